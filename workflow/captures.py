@@ -1,0 +1,36 @@
+"""Resolve a project's captures to image files, for stages that read raw captures.
+
+Layout contract of per-capture stage outputs: ``<stage folder>/<capture name>/...``.
+A synthetic capture is rendered by the ``synth`` stage into
+``work/synth/<capture>/left.png``, ``right.png`` and ``truth/``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import InputError
+
+
+@dataclass(frozen=True)
+class CapturePair:
+    name: str
+    left: Path
+    right: Path
+
+
+def capture_pairs(ctx) -> list[CapturePair]:
+    """The raw left/right image files of every capture of ``ctx.project``."""
+    pairs = []
+    for cap in ctx.project.captures:
+        if cap.synthetic is not None:
+            if "synth" not in ctx.inputs:
+                raise InputError("synthetic capture but the synth stage is not available",
+                                 path=str(ctx.project.path), line=cap.line,
+                                 fix="give left/right image files instead")
+            base = ctx.inputs["synth"] / cap.name
+            pairs.append(CapturePair(cap.name, base / "left.png", base / "right.png"))
+        else:
+            pairs.append(CapturePair(cap.name, cap.left, cap.right))
+    return pairs

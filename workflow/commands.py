@@ -1,0 +1,10 @@
+"""Extra CLI subcommands, each in its own module (imported only when used).
+
+A module listed here provides ``HELP`` (one line), ``add_arguments(parser)`` and
+``run(args) -> int`` (exit code). It raises WorkflowError for bad input; the CLI turns that into
+one line on stderr and the error's exit code.
+"""
+
+COMMANDS: dict[str, str] = {
+    # "name": "workflow.module",
+}

@@ -1,0 +1,81 @@
+"""Image and disparity I/O. The only place that deals with file formats of images.
+
+Colour images are returned as OpenCV does (BGR, uint8). Disparities follow the Middlebury
+convention: float32, ``inf`` where unknown, left pixel x matches right pixel x - d; stored as PFM
+(little-endian, rows bottom to top).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from .atomic import atomic_write_bytes
+
+
+def read_image(path: str | os.PathLike, *, grey: bool = False) -> np.ndarray:
+    """Read an image (uint8 BGR, or grey with ``grey=True``); one-line InputError if unreadable."""
+    import cv2
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("file not found", path=str(path), fix="check the path and the file name")
+    data = np.fromfile(str(path), dtype=np.uint8)
+    img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_COLOR) if data.size else None
+    if img is None:
+        raise InputError("not a readable image", path=str(path),
+                         fix="give a PNG, JPEG, PPM/PGM or TIFF file")
+    return img
+
+
+def write_image(path: str | os.PathLike, img: np.ndarray) -> Path:
+    """Write an image atomically; the format follows the suffix (PNG is lossless, deterministic)."""
+    import cv2
+
+    path = Path(path)
+    ext = path.suffix.lower() or ".png"
+    params = [cv2.IMWRITE_PNG_COMPRESSION, 3] if ext == ".png" else []
+    ok, buf = cv2.imencode(ext, img, params)
+    if not ok:
+        raise InputError("could not encode image", path=str(path), fix="use a .png path")
+    return atomic_write_bytes(path, buf.tobytes())
+
+
+def write_pfm(path: str | os.PathLike, data: np.ndarray) -> Path:
+    """Write a float32 H x W (or H x W x 3) array as little-endian PFM, rows bottom to top."""
+    data = np.asarray(data, dtype=np.float32)
+    if data.ndim == 2:
+        header = b"Pf\n"
+    elif data.ndim == 3 and data.shape[2] == 3:
+        header = b"PF\n"
+    else:
+        raise ValueError(f"PFM needs H x W or H x W x 3, got {data.shape}")
+    h, w = data.shape[:2]
+    body = np.flipud(data).astype("<f4").tobytes()
+    return atomic_write_bytes(path, header + f"{w} {h}\n-1.0\n".encode() + body)
+
+
+def read_pfm(path: str | os.PathLike) -> np.ndarray:
+    """Read a PFM file into a float32 array (top row first). Scale is *not* applied."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("file not found", path=str(path), fix="check the path")
+    raw = path.read_bytes()
+    m = re.match(rb"(P[Ff])\s+(\d+)\s+(\d+)\s+([-+0-9.eE]+)\s", raw)
+    if not m:
+        raise InputError("not a PFM file (bad header)", path=str(path),
+                         fix="give a float32 PFM written as Middlebury does")
+    kind, w, h, scale = m.group(1), int(m.group(2)), int(m.group(3)), float(m.group(4))
+    ch = 3 if kind == b"PF" else 1
+    dtype = "<f4" if scale < 0 else ">f4"
+    n = w * h * ch
+    arr = np.frombuffer(raw, dtype=dtype, count=n, offset=m.end())
+    if arr.size != n:
+        raise InputError(f"PFM truncated: {arr.size} of {n} values", path=str(path),
+                         fix="re-export the file")
+    arr = arr.reshape((h, w, ch) if ch == 3 else (h, w))
+    return np.flipud(arr).astype(np.float32)

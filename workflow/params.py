@@ -1,0 +1,198 @@
+"""Typed stage parameters: dataclasses with defaults, ranges and help, validated from YAML.
+
+A stage declares its parameters as a frozen dataclass whose fields are made with :func:`param`::
+
+    @dataclass(frozen=True)
+    class MatchParams:
+        window_px: int = param(7, "window side length", min=1, max=63, odd=True)
+        cost: str = param("zncc", "matching cost", choices=("sad", "ssd", "zncc"))
+
+Units go in the names (``_px``, ``_mm``, ``_deg``). :func:`params_from_mapping` turns a YAML
+mapping into an instance, rejecting unknown keys (with a did-you-mean), wrong types and
+out-of-range values with one-line :class:`~workflow.errors.ConfigError` messages that carry the
+file and line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import typing
+from dataclasses import MISSING, dataclass, field, fields
+from typing import Any
+
+from .errors import ConfigError
+
+
+def param(default: Any, help: str, *, min: float | None = None, max: float | None = None,
+          choices: tuple | None = None, odd: bool = False, length: int | None = None,
+          nullable: bool = False) -> Any:
+    """Declare a stage parameter (a dataclass field with validation metadata).
+
+    Parameters
+    ----------
+    default : the default value (lists are stored as tuples).
+    help : one sentence for the reference docs; state the unit.
+    min, max : inclusive numeric bounds (applied to each element of a sequence).
+    choices : allowed values.
+    odd : integer must be odd (window sizes).
+    length : exact length for sequence parameters.
+    nullable : ``None`` (YAML ``null``) is accepted.
+    """
+    meta = dict(help=help, min=min, max=max, choices=choices, odd=odd, length=length,
+                nullable=nullable)
+    if isinstance(default, list):
+        default = tuple(default)
+    return field(default=default, metadata=meta)
+
+
+def _did_you_mean(name: str, options) -> str:
+    close = difflib.get_close_matches(name, list(options), n=1, cutoff=0.5)
+    return f"did you mean '{close[0]}'?" if close else "known keys: " + ", ".join(sorted(options))
+
+
+def _type_name(tp) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _resolve_types(cls) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def coerce_value(value: Any, tp: Any, meta: dict, *, where: dict) -> Any:
+    """Check and coerce one value against a type annotation and metadata.
+
+    ``where`` holds ``path``, ``line`` and ``key`` for error messages.
+    """
+    def fail(problem: str, fix: str):
+        raise ConfigError(f"{problem} (got {value!r})", fix=fix, **where)
+
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if value is None:
+        if meta.get("nullable") or (origin is typing.Union and type(None) in args):
+            return None
+        fail("must not be empty", "give a value or remove the key to use the default")
+    if origin is typing.Union or (origin is not None and str(origin) == "<class 'types.UnionType'>"):
+        inner = [a for a in args if a is not type(None)]
+        tp = inner[0]
+        origin = typing.get_origin(tp)
+        args = typing.get_args(tp)
+    if origin in (tuple, list):
+        if not isinstance(value, (list, tuple)):
+            fail("must be a list", "write it as [a, b, ...]")
+        elem_tp = args[0] if args else Any
+        n = meta.get("length")
+        if n is not None and len(value) != n:
+            fail(f"must have {n} elements", f"give exactly {n} values")
+        return tuple(coerce_value(v, elem_tp, {**meta, "length": None}, where=where) for v in value)
+    if tp is bool:
+        if not isinstance(value, bool):
+            fail("must be true or false", "write true or false")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                value = int(value)
+            else:
+                fail("must be an integer", "write a whole number")
+        if meta.get("odd") and value % 2 == 0:
+            fail("must be odd", f"use {value + 1} or {value - 1}")
+    elif tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            fail("must be a number", "write a number such as 1.5")
+        value = float(value)
+    elif tp is str:
+        if not isinstance(value, str):
+            fail("must be a string", "quote the value")
+    if meta.get("choices") is not None and value not in meta["choices"]:
+        choices = meta["choices"]
+        hint = _did_you_mean(str(value), [str(c) for c in choices]) if isinstance(value, str) else ""
+        fail("must be one of " + ", ".join(map(str, choices)),
+             hint if hint.startswith("did") else "pick one of the listed values")
+    lo, hi = meta.get("min"), meta.get("max")
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if lo is not None and value < lo:
+            fail(f"must be >= {lo}", f"use a value in [{lo}, {hi if hi is not None else 'inf'}]")
+        if hi is not None and value > hi:
+            fail(f"must be <= {hi}", f"use a value in [{lo if lo is not None else '-inf'}, {hi}]")
+    return value
+
+
+def params_from_mapping(cls, data: Any, *, path: str | None = None, key: str = "",
+                        lines: dict | None = None, base_line: int | None = None):
+    """Build a params dataclass ``cls`` from a YAML mapping, validating every key.
+
+    Parameters
+    ----------
+    cls : a dataclass type whose fields were declared with :func:`param`.
+    data : the mapping (or ``None`` for all defaults).
+    path : the file the mapping came from (for messages).
+    key : dotted key prefix of the mapping, e.g. ``"stages.match"``.
+    lines : ``{dotted_key: line}`` from :func:`workflow.config.load_yaml`.
+    """
+    lines = lines or {}
+    line_of = lambda k: lines.get(k, base_line)  # noqa: E731
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"must be a mapping of parameters (got {data!r})", path=path,
+                          line=line_of(key), key=key, fix="write 'name: value' pairs")
+    known = {f.name: f for f in fields(cls)}
+    hints = _resolve_types(cls)
+    values = {}
+    for name, value in data.items():
+        dotted = f"{key}.{name}" if key else str(name)
+        if name not in known:
+            raise ConfigError(f"unknown parameter (got {name!r})", path=path, line=line_of(dotted),
+                              key=dotted, fix=_did_you_mean(str(name), known))
+        values[name] = coerce_value(value, hints[name], known[name].metadata,
+                                    where=dict(path=path, line=line_of(dotted), key=dotted))
+    try:
+        obj = cls(**values)
+    except TypeError as exc:  # a required field without default
+        raise ConfigError(str(exc), path=path, line=line_of(key), key=key,
+                          fix="add the missing key") from None
+    check = getattr(obj, "check", None)
+    if check is not None:
+        problem = check()
+        if problem:
+            k, msg, fix = problem
+            dotted = f"{key}.{k}" if key else k
+            raise ConfigError(msg, path=path, line=line_of(dotted), key=dotted, fix=fix)
+    return obj
+
+
+def params_to_dict(obj) -> dict:
+    """Plain JSON-able dict of a params dataclass (tuples become lists)."""
+    def conv(v):
+        if isinstance(v, tuple):
+            return [conv(x) for x in v]
+        if dataclasses.is_dataclass(v):
+            return params_to_dict(v)
+        return v
+    return {f.name: conv(getattr(obj, f.name)) for f in fields(obj)}
+
+
+def describe_params(cls) -> list[dict]:
+    """Rows (name, type, default, range, help) for the reference docs."""
+    rows = []
+    hints = _resolve_types(cls)
+    for f in fields(cls):
+        m = f.metadata
+        rng = ""
+        if m.get("choices"):
+            rng = " / ".join(map(str, m["choices"]))
+        elif m.get("min") is not None or m.get("max") is not None:
+            lo = m.get("min") if m.get("min") is not None else "-inf"
+            hi = m.get("max") if m.get("max") is not None else "inf"
+            rng = f"[{lo}, {hi}]" + (" odd" if m.get("odd") else "")
+        default = f.default if f.default is not MISSING else "(required)"
+        rows.append(dict(name=f.name, type=_type_name(hints[f.name]), default=default, range=rng,
+                         help=m.get("help", "")))
+    return rows
+
+
+@dataclass(frozen=True)
+class NoParams:
+    """For stages without parameters."""
