@@ -55,6 +55,8 @@ class ProjectConfig:
     stage_params: dict[str, Any]   # stage name -> params dataclass instance (effective)
     objects: tuple[ObjectConfig, ...] = ()
     fail_on_check: bool = False
+    work: Path | None = None       # output folders (default <project>/work, <project>/report);
+    report: Path | None = None     # config.py refuses any that escape the project folder
     lines: dict[str, int] = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -63,11 +65,11 @@ class ProjectConfig:
 
     @property
     def work_dir(self) -> Path:
-        return self.root / "work"
+        return self.work or self.root / "work"
 
     @property
     def report_dir(self) -> Path:
-        return self.root / "report"
+        return self.report or self.root / "report"
 
     def line(self, key: str) -> int | None:
         """Line number of a dotted key in project.yaml (for error messages)."""

@@ -1,0 +1,167 @@
+"""Runner: ordering, cache keys, rerun reasons, atomicity under SIGKILL, locking, safety."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from workflow.cache import DigestCache, explain_change, stage_key
+from workflow.config import load_project
+from workflow.errors import ConfigError, LockedError
+from workflow.runner import Runner
+
+sys.path.insert(0, str(Path(__file__).parent))
+import toy_stages  # noqa: E402
+
+TOY = toy_stages.SPECS
+
+
+def make_project(tmp_path: Path, stages: str = "{}", extra: str = "") -> Path:
+    (tmp_path / "l.png").write_bytes(b"left-bytes")
+    (tmp_path / "r.png").write_bytes(b"right-bytes!")
+    p = tmp_path / "project.yaml"
+    p.write_text(f"""schema_version: 1
+name: toy
+captures:
+  - {{name: c1, left: l.png, right: r.png}}
+stages: {stages}
+{extra}""")
+    return p
+
+
+def run(path: Path, overrides=None, **kw):
+    project = load_project(path, overrides=overrides, specs=TOY)
+    return {i.spec.name: (i.status, i.reason) for i in Runner(project, specs=TOY, quiet=True,
+                                                                **kw).run()}
+
+
+def test_key_stable_and_sensitive_to_each_ingredient():
+    base = {"stage": "m", "version": "1", "params": {"w": 7}, "inputs": {"a": "x"},
+            "files": {"f": "y"}, "libraries": {"numpy": "2.0"}}
+    assert stage_key(base) == stage_key(dict(reversed(list(base.items()))))
+    variants = [("stage", "n"), ("version", "2"), ("params", {"w": 9}), ("inputs", {"a": "z"}),
+                ("files", {"f": "q"}), ("libraries", {"numpy": "2.1"})]
+    keys = {stage_key(base)}
+    for k, v in variants:
+        keys.add(stage_key({**base, k: v}))
+    assert len(keys) == len(variants) + 1  # every ingredient changes the key
+    assert explain_change({**base, "params": {"w": 7}}, {**base, "params": {"w": 9}}) \
+        == "params changed: w 7 -> 9"
+
+
+def test_file_content_changes_key(tmp_path):
+    p = make_project(tmp_path)
+    assert run(p)["a"][0] == "run"
+    assert run(p)["a"] == ("skip", "up to date")
+    (tmp_path / "l.png").write_bytes(b"other-bytes")  # same size, new content
+    st = run(p)
+    assert st["a"] == ("run", "files changed: l.png")
+
+
+def test_param_change_reruns_exactly_downstream(tmp_path):
+    p = make_project(tmp_path)
+    first = run(p)
+    assert all(s == "run" for s, _ in first.values())
+    again = run(p)
+    assert all(v == ("skip", "up to date") for v in again.values())
+    # b's parameter: only b reruns
+    st = run(p, overrides=["b.suffix=?"])
+    assert st["b"] == ("run", "params changed: suffix ! -> ?")
+    assert st["a"][0] == st["c"][0] == st["slow"][0] == "skip"
+    # a's parameter that does not change a's output: a reruns, nothing downstream does
+    st = run(p, overrides=["b.suffix=?", "a.unused=3"])
+    assert st["a"] == ("run", "params changed: unused 0 -> 3")
+    assert st["b"][0] == st["c"][0] == st["slow"][0] == "skip"
+    # a's parameter that changes its output: everything downstream reruns, saying why
+    st = run(p, overrides=["b.suffix=?", "a.unused=3", "a.text=bye"])
+    assert st["a"][0] == "run"
+    assert st["b"] == ("run", "input changed: a") and st["c"] == ("run", "input changed: a")
+
+
+def test_modified_output_is_rebuilt(tmp_path):
+    p = make_project(tmp_path)
+    run(p)
+    (tmp_path / "work" / "c" / "c.txt").write_text("tampered")
+    assert run(p)["c"] == ("run", "output modified since last run")
+    assert (tmp_path / "work" / "c" / "c.txt").read_text() != "tampered"
+
+
+def test_sigkill_mid_stage_leaves_nothing_complete_and_next_run_finishes(tmp_path):
+    p = make_project(tmp_path, stages="{slow: {seconds: 30}}")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent) + os.pathsep
+           + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen([sys.executable, "-m", "toy_stages", str(p)], env=env)
+    tmp_root = tmp_path / "work" / ".tmp"
+    deadline = time.monotonic() + 60  # generous: imports on a loaded 2-core machine
+    while time.monotonic() < deadline:
+        if list(tmp_root.glob("slow.*/partial.txt")):
+            break
+        time.sleep(0.05)
+    else:
+        proc.kill()
+        pytest.fail("slow stage never started")
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (tmp_path / "work" / "slow").exists()  # nothing complete-looking
+    st = run(p, overrides=["slow.seconds=0"])
+    assert st["slow"][0] == "run" and st["a"][0] == "skip"
+    assert (tmp_path / "work" / "slow" / "done.txt").read_text() == "done"
+    assert not list(tmp_root.glob("slow.*"))  # leftovers cleaned
+
+
+def test_concurrent_run_is_refused(tmp_path):
+    p = make_project(tmp_path)
+    project = load_project(p, specs=TOY)
+    holder = Runner(project, specs=TOY, quiet=True)
+    fh = holder.acquire()
+    try:
+        with pytest.raises(LockedError, match=f"pid {os.getpid()}"):
+            Runner(project, specs=TOY, quiet=True).run()
+    finally:
+        fh.close()
+    assert run(p)["a"][0] == "run"  # free again once released
+
+
+def test_output_path_escaping_project_is_refused(tmp_path):
+    p = make_project(tmp_path / "proj", extra="output: {work: ../elsewhere}\n") \
+        if (tmp_path / "proj").mkdir() is None else None
+    with pytest.raises(ConfigError, match="escapes the project folder") as e:
+        load_project(p, specs=TOY)
+    assert str(e.value).startswith(f"{p}:")  # names the file and line
+    assert not (tmp_path / "elsewhere").exists()
+
+
+def test_python_object_tag_refused(tmp_path):
+    p = make_project(tmp_path, extra="description: !!python/object/apply:os.system ['echo x']\n")
+    with pytest.raises(ConfigError, match="tag not allowed") as e:
+        load_project(p, specs=TOY)
+    assert e.value.line == 6  # the description line
+
+
+def test_selection_only_from_until(tmp_path):
+    p = make_project(tmp_path)
+    with pytest.raises(ConfigError, match="has never run"):
+        run(p, only="b")
+    run(p)
+    st = run(p, only="b", force=True)
+    assert st["b"] == ("run", "forced") and st["a"][0] == "excluded"
+    st = run(p, until="a", force={"a"})
+    assert st["a"] == ("run", "forced") and st["b"][0] == "excluded"
+
+
+def test_digest_cache_memoises_by_stat(tmp_path):
+    f = tmp_path / "x.bin"
+    f.write_bytes(b"1234")
+    dc = DigestCache(tmp_path / "memo.json")
+    d1 = dc.file(f)
+    dc.save()
+    dc2 = DigestCache(tmp_path / "memo.json")
+    assert dc2.file(f) == d1 and not dc2.dirty  # served from the memo
+    f.write_bytes(b"5678")
+    assert dc2.file(f) != d1

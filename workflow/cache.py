@@ -1,0 +1,140 @@
+"""Content digests and stage keys.
+
+* File digests are SHA-256 of the bytes, memoised by ``(size, mtime_ns, inode)`` in a JSON file
+  (``work/.digests.json``), so a no-op rerun over large image folders stats files instead of
+  reading them.
+* A folder digest hashes the sorted relative paths with their file digests (hidden temporary
+  files, names starting with ``.``, are ignored).
+* A stage key is the SHA-256 of the canonical JSON of its *ingredients*: name, version, effective
+  parameters, the digests of its upstream outputs and of the project files it reads, and the
+  versions of the libraries it uses. The ingredients are stored in the lock file so that the reason
+  for a rerun can be stated (``params changed: window_px 7 -> 9``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from .io.atomic import atomic_write_json, canonical_json
+
+_CHUNK = 1 << 20
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while True:
+            b = fh.read(_CHUNK)
+            if not b:
+                break
+            h.update(b)
+    return h.hexdigest()
+
+
+class DigestCache:
+    """File digests memoised by stat signature, persisted to a JSON file."""
+
+    def __init__(self, store: Path | None = None):
+        self.store = store
+        self.memo: dict[str, list] = {}
+        self.dirty = False
+        if store is not None and store.is_file():
+            try:
+                self.memo = json.loads(store.read_text())
+            except (ValueError, OSError):
+                self.memo = {}
+
+    def file(self, path: Path) -> str:
+        path = Path(path)
+        st = path.stat()
+        sig = [st.st_size, st.st_mtime_ns, st.st_ino]
+        key = str(path.resolve())
+        hit = self.memo.get(key)
+        if hit is not None and hit[:3] == sig:
+            return hit[3]
+        digest = sha256_file(path)
+        self.memo[key] = sig + [digest]
+        self.dirty = True
+        return digest
+
+    def folder(self, path: Path) -> str | None:
+        """Digest of a folder's files, ``None`` when the folder does not exist."""
+        path = Path(path)
+        if not path.is_dir():
+            return None
+        h = hashlib.sha256()
+        for root, dirs, files in os.walk(path):
+            dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+            for name in sorted(files):
+                if name.startswith("."):
+                    continue
+                p = Path(root) / name
+                h.update(p.relative_to(path).as_posix().encode() + b"\0")
+                h.update(self.file(p).encode() + b"\n")
+        return h.hexdigest()
+
+    def path(self, path: Path) -> str | None:
+        path = Path(path)
+        if path.is_dir():
+            return self.folder(path)
+        if path.is_file():
+            return self.file(path)
+        return None
+
+    def save(self) -> None:
+        if self.store is not None and self.dirty:
+            atomic_write_json(self.store, self.memo)
+            self.dirty = False
+
+
+@lru_cache(maxsize=None)
+def library_version(dist: str) -> str:
+    """Installed version of a pip distribution (``"absent"`` if not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(dist)
+    except PackageNotFoundError:
+        return "absent"
+
+
+def stage_key(ingredients: dict[str, Any]) -> str:
+    return hashlib.sha256(canonical_json(ingredients).encode()).hexdigest()
+
+
+def _short(v: Any) -> str:
+    s = json.dumps(v, default=str) if not isinstance(v, str) else v
+    return s if len(s) <= 40 else s[:37] + "..."
+
+
+def explain_change(old: dict[str, Any] | None, new: dict[str, Any]) -> str | None:
+    """Why a stage must rerun, comparing stored and current ingredients (``None``: unchanged)."""
+    if old is None:
+        return "never run"
+    if old.get("version") != new.get("version"):
+        return f"stage version changed: {old.get('version')} -> {new.get('version')}"
+    op, np_ = old.get("params", {}), new.get("params", {})
+    if op != np_:
+        diffs = [f"{k} {_short(op.get(k, '(unset)'))} -> {_short(np_.get(k, '(unset)'))}"
+                 for k in sorted(set(op) | set(np_)) if op.get(k) != np_.get(k)]
+        return "params changed: " + ", ".join(diffs)
+    oi, ni = old.get("inputs", {}), new.get("inputs", {})
+    if oi != ni:
+        changed = sorted(k for k in set(oi) | set(ni) if oi.get(k) != ni.get(k))
+        return "input changed: " + ", ".join(changed)
+    of, nf = old.get("files", {}), new.get("files", {})
+    if of != nf:
+        changed = sorted(k for k in set(of) | set(nf) if of.get(k) != nf.get(k))
+        more = f" (+{len(changed) - 3} more)" if len(changed) > 3 else ""
+        return "files changed: " + ", ".join(changed[:3]) + more
+    ol, nl = old.get("libraries", {}), new.get("libraries", {})
+    if ol != nl:
+        changed = [f"{k} {ol.get(k)} -> {nl.get(k)}" for k in sorted(set(ol) | set(nl))
+                   if ol.get(k) != nl.get(k)]
+        return "library changed: " + ", ".join(changed)
+    return None

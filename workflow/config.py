@@ -1,0 +1,295 @@
+"""Read and validate ``project.yaml`` completely before anything runs.
+
+Every problem is one line ``path/to/project.yaml:LINE: key.path: problem (got VALUE); fix`` raised
+as :class:`~workflow.errors.ConfigError` (exit code 2). YAML is loaded with the safe loader only:
+tags such as ``!!python/object`` are refused.
+
+This module imports neither cv2 nor open3d nor pyvista: ``workflow check`` must stay fast.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .errors import ConfigError
+from .params import params_from_mapping
+from .project import CaptureConfig, ProjectConfig, RectifiedInput
+
+SCHEMA_VERSION = 1
+TOP_KEYS = ("schema_version", "name", "description", "calibration", "captures", "stages",
+            "objects", "fail_on_check", "output")
+OUTPUT_KEYS = ("work", "report")
+
+
+def load_yaml(path: str | Path) -> tuple[Any, dict[str, int]]:
+    """Safely load a YAML file; return ``(data, lines)`` with ``lines[dotted.key] = line``.
+
+    List items are addressed as ``captures[0].left``. Lines are 1-based.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError("file not found", path=str(path),
+                          fix="check the path (run 'workflow init DIR' to create a project)") from None
+    except (UnicodeDecodeError, IsADirectoryError) as exc:
+        raise ConfigError(f"not a readable YAML text file ({exc.__class__.__name__})",
+                          path=str(path), fix="give a UTF-8 YAML file") from None
+    try:
+        data = yaml.safe_load(text)
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.constructor.ConstructorError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        raise ConfigError(f"tag not allowed ({exc.problem})", path=str(path),
+                          line=mark.line + 1 if mark else None,
+                          fix="remove the '!!' tag: only plain YAML values are accepted") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"invalid YAML: {problem}", path=str(path),
+                          line=mark.line + 1 if mark else None,
+                          fix="fix the YAML syntax (indentation, colons, quotes)") from None
+    lines: dict[str, int] = {}
+
+    def walk(n, key: str) -> None:
+        if isinstance(n, yaml.MappingNode):
+            for k, v in n.value:
+                dotted = f"{key}.{k.value}" if key else str(k.value)
+                lines[dotted] = k.start_mark.line + 1
+                walk(v, dotted)
+        elif isinstance(n, yaml.SequenceNode):
+            for i, v in enumerate(n.value):
+                dotted = f"{key}[{i}]"
+                lines[dotted] = v.start_mark.line + 1
+                walk(v, dotted)
+
+    if node is not None:
+        walk(node, "")
+    return data, lines
+
+
+def _unknown_key(path, lines, key, name, known):
+    close = difflib.get_close_matches(str(name), list(known), n=1, cutoff=0.5)
+    fix = f"did you mean '{close[0]}'?" if close else "known keys: " + ", ".join(known)
+    dotted = f"{key}.{name}" if key else str(name)
+    raise ConfigError(f"unknown key (got {name!r})", path=str(path), line=lines.get(dotted),
+                      key=dotted, fix=fix)
+
+
+def _stage_param_classes(specs=None) -> dict[str, type]:
+    """Params class of every registered stage (imports stage modules: light by rule)."""
+    if specs is not None:
+        return {s.name: s.params for s in specs}
+    from .stages import REGISTRY
+
+    return {name: importlib.import_module(f"workflow.stages.{name}").SPEC.params
+            for name in REGISTRY}
+
+
+def _rel_path(root: Path, value: Any, *, path: Path, lines, key: str, must_exist: bool = True,
+              kind: str = "file") -> Path:
+    if not isinstance(value, str) or not value:
+        raise ConfigError(f"must be a path string (got {value!r})", path=str(path),
+                          line=lines.get(key), key=key, fix="write a path relative to project.yaml")
+    p = (root / value).resolve()
+    if must_exist:
+        ok = p.is_dir() if kind == "folder" else p.is_file()
+        if not ok:
+            raise ConfigError(f"{kind} not found (got {value!r})", path=str(path),
+                              line=lines.get(key), key=key,
+                              fix=f"paths are relative to {path.name}; check {p}")
+    return p
+
+
+def load_project(path: str | Path, overrides: list[str] | None = None,
+                 specs: list | None = None) -> ProjectConfig:
+    """Load and fully validate a project file.
+
+    Parameters
+    ----------
+    path : the ``project.yaml``.
+    overrides : ``["stage.param=value", ...]`` from ``--set``; values are parsed as YAML scalars.
+    specs : stage specs to validate ``stages:`` against (default: the registry).
+    """
+    path = Path(path).resolve()
+    data, lines = load_yaml(path)
+    if not isinstance(data, dict):
+        raise ConfigError("must be a mapping with schema_version, name, captures, ...",
+                          path=str(path), line=1, fix="start from 'workflow init DIR'")
+    for k in data:
+        if k not in TOP_KEYS:
+            _unknown_key(path, lines, "", k, TOP_KEYS)
+    root = path.parent
+
+    sv = data.get("schema_version")
+    if sv != SCHEMA_VERSION:
+        raise ConfigError(f"unsupported schema version (got {sv!r})", path=str(path),
+                          line=lines.get("schema_version", 1), key="schema_version",
+                          fix=f"set 'schema_version: {SCHEMA_VERSION}'")
+    name = data.get("name")
+    if not isinstance(name, str) or not name.strip():
+        raise ConfigError(f"must be a non-empty string (got {name!r})", path=str(path),
+                          line=lines.get("name", 1), key="name", fix="give the project a name")
+
+    calibration = rectified = None
+    cal = data.get("calibration")
+    if isinstance(cal, dict):
+        for k in cal:
+            if k != "calib_txt":
+                _unknown_key(path, lines, "calibration", k, ("calib_txt",))
+        rectified = RectifiedInput(
+            _rel_path(root, cal.get("calib_txt"), path=path, lines=lines,
+                      key="calibration.calib_txt"), lines.get("calibration"))
+    elif cal is not None:
+        calibration = _rel_path(root, cal, path=path, lines=lines, key="calibration",
+                                kind="folder")
+        if not (calibration / "session.yaml").is_file():
+            raise ConfigError(f"calibration session has no session.yaml (got {cal!r})",
+                              path=str(path), line=lines.get("calibration"), key="calibration",
+                              fix=f"create {calibration / 'session.yaml'} (see docs/calibration.md)")
+
+    caps_raw = data.get("captures")
+    if not isinstance(caps_raw, list) or not caps_raw:
+        raise ConfigError(f"must be a non-empty list of captures (got {caps_raw!r})",
+                          path=str(path), line=lines.get("captures", 1), key="captures",
+                          fix="add '- {name: c1, left: left.png, right: right.png}'")
+    captures = []
+    seen = set()
+    for i, c in enumerate(caps_raw):
+        key = f"captures[{i}]"
+        if not isinstance(c, dict):
+            raise ConfigError(f"must be a mapping (got {c!r})", path=str(path),
+                              line=lines.get(key), key=key, fix="give name and left/right or synthetic")
+        for k in c:
+            if k not in ("name", "left", "right", "synthetic"):
+                _unknown_key(path, lines, key, k, ("name", "left", "right", "synthetic"))
+        cname = c.get("name")
+        if not isinstance(cname, str) or not cname.replace("-", "").replace("_", "").isalnum():
+            raise ConfigError(f"capture name must be letters, digits, '-' or '_' (got {cname!r})",
+                              path=str(path), line=lines.get(f"{key}.name", lines.get(key)),
+                              key=f"{key}.name", fix="use a short name such as 'front'")
+        if cname in seen:
+            raise ConfigError(f"duplicate capture name (got {cname!r})", path=str(path),
+                              line=lines.get(f"{key}.name"), key=f"{key}.name",
+                              fix="give every capture its own name")
+        seen.add(cname)
+        if "synthetic" in c:
+            if "left" in c or "right" in c:
+                raise ConfigError("a capture is either synthetic or has left/right files",
+                                  path=str(path), line=lines.get(key), key=key,
+                                  fix="remove 'synthetic' or 'left'/'right'")
+            captures.append(CaptureConfig(cname, synthetic=_rel_path(
+                root, c["synthetic"], path=path, lines=lines, key=f"{key}.synthetic"),
+                line=lines.get(key)))
+        else:
+            for side in ("left", "right"):
+                if side not in c:
+                    raise ConfigError(f"missing '{side}' image", path=str(path),
+                                      line=lines.get(key), key=key,
+                                      fix=f"add '{side}: path/to/{side}.png' or 'synthetic: scene.yaml'")
+            captures.append(CaptureConfig(
+                cname,
+                left=_rel_path(root, c["left"], path=path, lines=lines, key=f"{key}.left"),
+                right=_rel_path(root, c["right"], path=path, lines=lines, key=f"{key}.right"),
+                line=lines.get(key)))
+
+    stage_classes = _stage_param_classes(specs)
+    stages_raw = data.get("stages") or {}
+    if not isinstance(stages_raw, dict):
+        raise ConfigError(f"must be a mapping of stage names (got {stages_raw!r})", path=str(path),
+                          line=lines.get("stages"), key="stages", fix="write 'match: {window_px: 9}'")
+    stages_raw = {k: dict(v) if isinstance(v, dict) else v for k, v in stages_raw.items()}
+    for ov in overrides or []:
+        lhs, sep, rhs = ov.partition("=")
+        sname, dot, pname = lhs.partition(".")
+        if not sep or not dot or not pname:
+            raise ConfigError(f"--set needs stage.param=value (got {ov!r})",
+                              fix="e.g. --set match.window_px=9")
+        if sname not in stage_classes:
+            _unknown_key("--set", {}, "", sname, tuple(stage_classes))
+        try:
+            value = yaml.safe_load(rhs)
+        except yaml.YAMLError:
+            value = rhs
+        if isinstance(value, (dict, list)) and not rhs.lstrip().startswith(("{", "[")):
+            value = rhs  # e.g. "?" or "a: b" meant as plain text
+        entry = stages_raw.setdefault(sname, {})
+        if not isinstance(entry, dict):
+            entry = stages_raw[sname] = {}
+        entry[pname] = value
+    stage_params = {}
+    for sname, raw in stages_raw.items():
+        if sname not in stage_classes:
+            _unknown_key(path, lines, "stages", sname, tuple(stage_classes))
+    for sname, cls in stage_classes.items():
+        stage_params[sname] = params_from_mapping(cls, stages_raw.get(sname), path=str(path),
+                                                  key=f"stages.{sname}", lines=lines,
+                                                  base_line=lines.get("stages"))
+
+    objects: tuple = ()
+    objs_raw = data.get("objects")
+    if objs_raw is not None:
+        if not isinstance(objs_raw, list):
+            raise ConfigError(f"must be a list of objects (got {objs_raw!r})", path=str(path),
+                              line=lines.get("objects"), key="objects",
+                              fix="write '- {name: box, type: box, ...}'")
+        try:
+            from .objects import parse_objects
+        except ImportError:
+            if objs_raw:
+                raise ConfigError("object checks are not available in this version",
+                                  path=str(path), line=lines.get("objects"), key="objects",
+                                  fix="remove the 'objects' list") from None
+        else:
+            objects = tuple(parse_objects(objs_raw, path=str(path), lines=lines))
+
+    foc = data.get("fail_on_check", False)
+    if not isinstance(foc, bool):
+        raise ConfigError(f"must be true or false (got {foc!r})", path=str(path),
+                          line=lines.get("fail_on_check"), key="fail_on_check",
+                          fix="write true or false")
+    outputs = _output_dirs(root, data.get("output"), path=path, lines=lines)
+    return ProjectConfig(path=path, name=name, schema_version=sv, calibration=calibration,
+                         rectified=rectified, captures=tuple(captures), stage_params=stage_params,
+                         objects=objects, fail_on_check=foc, lines=lines, **outputs)
+
+
+def inside(child: Path, parent: Path) -> bool:
+    """True when ``child`` (resolved, symlinks followed) lies inside ``parent``."""
+    try:
+        child.resolve().relative_to(parent.resolve())
+        return True
+    except ValueError:
+        return False
+
+
+def _output_dirs(root: Path, raw: Any, *, path: Path, lines) -> dict[str, Path]:
+    """``output: {work: work, report: report}``: folders inside the project, never outside."""
+    out = {"work": root / "work", "report": root / "report"}
+    if raw is None:
+        return out
+    if not isinstance(raw, dict):
+        raise ConfigError(f"must be a mapping (got {raw!r})", path=str(path),
+                          line=lines.get("output"), key="output", fix="write 'output: {work: work}'")
+    for k, v in raw.items():
+        if k not in OUTPUT_KEYS:
+            _unknown_key(path, lines, "output", k, OUTPUT_KEYS)
+        key = f"output.{k}"
+        if not isinstance(v, str) or not v:
+            raise ConfigError(f"must be a folder name (got {v!r})", path=str(path),
+                              line=lines.get(key), key=key, fix="write a folder inside the project")
+        p = (root / v).resolve()
+        if not inside(p, root) or p == root.resolve():
+            raise ConfigError(f"output folder escapes the project folder (got {v!r})",
+                              path=str(path), line=lines.get(key), key=key,
+                              fix=f"use a sub-folder of {root}, such as '{k}'")
+        out[k] = p
+    if inside(out["work"], out["report"]) or inside(out["report"], out["work"]):
+        raise ConfigError("work and report folders must not contain each other", path=str(path),
+                          line=lines.get("output"), key="output", fix="use two separate folders")
+    return out

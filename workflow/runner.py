@@ -1,0 +1,404 @@
+"""Run a project's stages in dependency order, skipping those that are up to date.
+
+Decisions (see docs/getting-started.md for the user's view):
+
+* A stage reruns when its key changes (name, version, params, upstream output digests, project
+  files it reads, library versions) or when its output folder is missing or was modified. Since
+  upstream digests are of *outputs*, a stage that reruns with an identical result does not make its
+  downstream rerun.
+* Outputs are built in ``work/.tmp/`` and renamed into place only on success; the lock file
+  (``work/lock.json``) is updated after the rename, so an interruption at any point leaves either
+  the old complete state or a stage that the next run redoes.
+* One run at a time per project: an exclusive ``flock`` on ``work/.run.lock``; a second run is
+  refused at once with the holder's pid.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import importlib
+import logging
+import os
+import platform
+import shutil
+import sys
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import __version__
+from .cache import DigestCache, explain_change, library_version, stage_key
+from .config import inside
+from .errors import ConfigError, LockedError, StageError, WorkflowError
+from .io.atomic import atomic_write_json
+from .params import params_to_dict
+from .project import ProjectConfig
+from .stage import StageContext, StageSpec
+
+log = logging.getLogger("workflow")
+
+#: distributions recorded in every manifest
+MANIFEST_LIBRARIES = ("numpy", "opencv-contrib-python-headless", "open3d", "pyvista", "vtk",
+                      "pycolmap", "pyyaml", "scipy")
+
+
+def load_specs() -> list[StageSpec]:
+    from .stages import REGISTRY
+
+    return [importlib.import_module(f"workflow.stages.{name}").SPEC for name in REGISTRY]
+
+
+@dataclass
+class PlanItem:
+    spec: StageSpec
+    deps: dict[str, str]  # declared token -> resolved stage name
+    selected: bool = True
+    forced: bool = False
+    status: str = ""  # "run" | "skip" | "excluded"
+    reason: str = ""
+    seconds: float = 0.0
+    metrics: dict[str, Any] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    ingredients: dict[str, Any] = field(default_factory=dict)
+    key: str = ""
+
+
+def resolve_order(specs: list[StageSpec], project: ProjectConfig) -> list[PlanItem]:
+    """Active stages in topological order of their inputs (ties keep registry order)."""
+    active = {s.name: s for s in specs if s.applies is None or s.applies(project)}
+    items: dict[str, PlanItem] = {}
+    for s in active.values():
+        deps = {}
+        for tok in s.inputs:
+            optional = tok.endswith("?")
+            alts = tok.rstrip("?").split("|")
+            hit = next((a for a in alts if a in active), None)
+            if hit is None:
+                if optional:
+                    continue
+                raise ConfigError(f"stage '{s.name}' needs '{tok}', which is not active for this "
+                                  "project", path=str(project.path),
+                                  fix="check 'calibration' and 'captures' in project.yaml")
+            deps[tok.rstrip("?")] = hit
+        items[s.name] = PlanItem(s, deps)
+    order: list[PlanItem] = []
+    done: set[str] = set()
+    pending = [s.name for s in specs if s.name in items]
+    while pending:
+        for name in pending:
+            if all(d in done for d in items[name].deps.values()):
+                order.append(items[name])
+                done.add(name)
+                pending.remove(name)
+                break
+        else:
+            raise ConfigError("stage inputs form a cycle: " + ", ".join(pending))
+    return order
+
+
+class _Spinner:
+    """Elapsed-time line on a terminal while a stage without its own progress runs."""
+
+    def __init__(self, text: str, enabled: bool):
+        self.text, self.enabled = text, enabled and sys.stderr.isatty()
+        self.stop = threading.Event()
+        self.thread = None
+
+    def __enter__(self):
+        if self.enabled:
+            t0 = time.monotonic()
+
+            def spin():
+                while not self.stop.wait(1.0):
+                    sys.stderr.write(f"\r  {self.text} ... {time.monotonic() - t0:5.0f}s")
+                    sys.stderr.flush()
+            self.thread = threading.Thread(target=spin, daemon=True)
+            self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        if self.thread:
+            self.stop.set()
+            self.thread.join()
+            sys.stderr.write("\r\033[K")
+        return False
+
+
+class Runner:
+    """Plan and execute a project's stages.
+
+    Parameters
+    ----------
+    project : validated project.
+    from_, until, only : stage selection (names).
+    force : ``True`` for all selected stages, or a set of stage names.
+    """
+
+    def __init__(self, project: ProjectConfig, *, from_: str | None = None,
+                 until: str | None = None, only: str | None = None,
+                 force: bool | set[str] = False, quiet: bool = False,
+                 specs: list[StageSpec] | None = None):
+        self.project = project
+        self.quiet = quiet
+        self.items = resolve_order(specs if specs is not None else load_specs(), project)
+        names = [i.spec.name for i in self.items]
+        for opt, val in (("--from", from_), ("--until", until), ("--only", only)):
+            if val is not None and val not in names:
+                import difflib
+
+                close = difflib.get_close_matches(val, names, n=1)
+                raise ConfigError(f"{opt}: no active stage named {val!r}",
+                                  fix=(f"did you mean '{close[0]}'?" if close else
+                                       "active stages: " + ", ".join(names)))
+        if isinstance(force, set):
+            for f in force:
+                if f not in names:
+                    raise ConfigError(f"--force: no active stage named {f!r}",
+                                      fix="active stages: " + ", ".join(names))
+        lo = names.index(from_) if from_ else 0
+        hi = names.index(until) if until else len(names) - 1
+        for k, item in enumerate(self.items):
+            item.selected = (item.spec.name == only) if only else (lo <= k <= hi)
+            item.forced = item.selected and (force is True or (isinstance(force, set)
+                                                                and item.spec.name in force))
+        self.work = project.work_dir
+        self.digests = DigestCache(self.work / ".digests.json")
+        self.lock_path = self.work / "lock.json"
+        self.lock = self._read_lock()
+
+    # ----- state -------------------------------------------------------------------------
+    def _read_lock(self) -> dict:
+        import json
+
+        try:
+            return json.loads(self.lock_path.read_text())
+        except (OSError, ValueError):
+            return {}
+
+    def output_dir(self, spec: StageSpec) -> Path:
+        if spec.output_root == "report":
+            return self.project.report_dir
+        out = self.work / spec.name
+        if not inside(out, self.work):
+            raise ConfigError(f"stage output {out} escapes the work folder {self.work}")
+        return out
+
+    def ingredients(self, item: PlanItem) -> dict[str, Any]:
+        spec = item.spec
+        params = self.project.stage_params.get(spec.name)
+        files = {}
+        if spec.files is not None:
+            for p in spec.files(self.project, params):
+                p = Path(p)
+                rel = os.path.relpath(p, self.project.root)
+                files[rel] = self.digests.path(p)
+        inputs = {name: self.digests.folder(self.output_dir(self._item(name).spec))
+                  for name in item.deps.values()}
+        return {
+            "stage": spec.name,
+            "version": spec.version,
+            "params": params_to_dict(params) if params is not None else {},
+            "inputs": inputs,
+            "files": files,
+            "libraries": {d: library_version(d) for d in spec.libraries},
+        }
+
+    def _item(self, name: str) -> PlanItem:
+        return next(i for i in self.items if i.spec.name == name)
+
+    def decide(self, item: PlanItem, upstream_pending: set[str]) -> tuple[bool, str]:
+        """Whether ``item`` must run, and why (a user-facing reason)."""
+        name = item.spec.name
+        stale_inputs = [d for d in item.deps.values() if d in upstream_pending]
+        if item.forced:
+            return True, "forced"
+        rec = self.lock.get(name)
+        item.ingredients = self.ingredients(item)
+        item.key = stage_key(item.ingredients)
+        if stale_inputs:
+            return True, "input will be rebuilt: " + ", ".join(stale_inputs)
+        if rec is None:
+            return True, "never run"
+        if rec.get("key") != item.key:
+            return True, explain_change(rec.get("ingredients"), item.ingredients) or "key changed"
+        out = self.output_dir(item.spec)
+        digest = self.digests.folder(out)
+        if digest is None:
+            return True, "output missing"
+        if digest != rec.get("output"):
+            return True, "output modified since last run"
+        return False, "up to date"
+
+    # ----- planning (status / dry-run) ---------------------------------------------------
+    def plan(self) -> list[PlanItem]:
+        pending: set[str] = set()
+        for item in self.items:
+            if not item.selected:
+                item.status, item.reason = "excluded", "not selected"
+                continue
+            run, reason = self.decide(item, pending)
+            item.status, item.reason = ("run" if run else "skip"), reason
+            if run:
+                pending.add(item.spec.name)
+        self.digests.save()
+        return self.items
+
+    # ----- execution -------------------------------------------------------------------
+    def acquire(self):
+        self.work.mkdir(parents=True, exist_ok=True)
+        fh = open(self.work / ".run.lock", "a+")
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            holder = fh.read().strip() or "?"
+            fh.close()
+            raise LockedError(f"another workflow run (pid {holder}) is working on this project",
+                              path=str(self.project.path),
+                              fix="wait for it to finish, or stop it, then run again") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(str(os.getpid()))
+        fh.flush()
+        return fh
+
+    def run(self) -> list[PlanItem]:
+        lock_fh = self.acquire()
+        try:
+            tmp_root = self.work / ".tmp"
+            shutil.rmtree(tmp_root, ignore_errors=True)  # leftovers of interrupted runs
+            tmp_root.mkdir(parents=True)
+            started = time.time()
+            self._log_file()
+            for item in self.items:
+                if not item.selected:
+                    item.status, item.reason = "excluded", "not selected"
+                    missing = self.lock.get(item.spec.name) is None
+                    if missing and any(i.selected and item.spec.name in i.deps.values()
+                                       for i in self.items):
+                        raise ConfigError(f"stage '{item.spec.name}' has never run but a selected "
+                                          "stage needs it", path=str(self.project.path),
+                                          fix="run without --only/--from first")
+                    continue
+                run, reason = self.decide(item, set())
+                if not run:
+                    item.status, item.reason = "skip", reason
+                    rec = self.lock.get(item.spec.name, {})
+                    item.metrics = rec.get("metrics", {})
+                    item.warnings = rec.get("warnings", [])
+                    log.info("%s: %s", item.spec.name, reason)
+                    continue
+                item.status, item.reason = "run", reason
+                log.info("%s: %s", item.spec.name, reason)
+                self._execute(item, tmp_root)
+            self.write_manifest(started)
+            return self.items
+        finally:
+            self.digests.save()
+            lock_fh.close()
+
+    def _execute(self, item: PlanItem, tmp_root: Path) -> None:
+        spec = item.spec
+        if not item.ingredients:
+            item.ingredients = self.ingredients(item)
+            item.key = stage_key(item.ingredients)
+        tmp = tmp_root / f"{spec.name}.{os.getpid()}"
+        tmp.mkdir(parents=True)
+        ctx = StageContext(spec=spec, project=self.project,
+                           params=self.project.stage_params.get(spec.name),
+                           inputs={n: self.output_dir(self._item(n).spec)
+                                   for n in item.deps.values()},
+                           out=tmp, log=log, quiet=self.quiet)
+        t0 = time.monotonic()
+        try:
+            with _Spinner(spec.name, not self.quiet):
+                spec.run(ctx)
+        except WorkflowError as exc:
+            shutil.rmtree(tmp, ignore_errors=True)
+            exc.stage = spec.name
+            raise
+        except KeyboardInterrupt:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        except Exception as exc:  # a bug or an unexpected failure: log it in full
+            shutil.rmtree(tmp, ignore_errors=True)
+            log.debug("stage %s failed:\n%s", spec.name, traceback.format_exc())
+            err = StageError(f"stage '{spec.name}' failed: {exc.__class__.__name__}: {exc}",
+                             fix=f"details in {self.work / 'workflow.log'}")
+            err.stage = spec.name
+            raise err from None
+        item.seconds = time.monotonic() - t0
+        item.metrics, item.warnings = ctx.metrics, ctx.warnings
+        final = self.output_dir(spec)
+        old = tmp_root / f"{spec.name}.old.{os.getpid()}"
+        if final.exists():
+            os.replace(final, old)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(tmp, final)
+        shutil.rmtree(old, ignore_errors=True)
+        self.lock[spec.name] = {
+            "key": item.key, "ingredients": item.ingredients,
+            "output": self.digests.folder(final), "seconds": round(item.seconds, 3),
+            "metrics": item.metrics, "warnings": item.warnings,
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        }
+        atomic_write_json(self.lock_path, self.lock)
+        self.digests.save()
+        log.info("%s: done in %.1f s", spec.name, item.seconds)
+
+    def _log_file(self) -> None:
+        path = self.work / "workflow.log"
+        for h in log.handlers:
+            if isinstance(h, logging.FileHandler) and Path(h.baseFilename) == path:
+                return
+        fh = logging.FileHandler(path)
+        fh.setLevel(logging.DEBUG)
+        fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+        log.addHandler(fh)
+
+    def write_manifest(self, started: float) -> Path:
+        stages = []
+        for item in self.items:
+            rec = self.lock.get(item.spec.name, {})
+            stages.append({
+                "name": item.spec.name, "version": item.spec.version, "status": item.status,
+                "reason": item.reason, "key": rec.get("key"),
+                "params": (rec.get("ingredients") or item.ingredients).get("params"),
+                "inputs": (rec.get("ingredients") or item.ingredients).get("inputs"),
+                "files": (rec.get("ingredients") or item.ingredients).get("files"),
+                "output": rec.get("output"), "seconds": rec.get("seconds"),
+                "seconds_this_run": round(item.seconds, 3),
+                "metrics": rec.get("metrics", {}), "warnings": rec.get("warnings", []),
+            })
+        manifest = {
+            "tool": {"name": "workflow", "version": __version__},
+            "python": platform.python_version(), "platform": platform.platform(),
+            "libraries": {d: library_version(d) for d in MANIFEST_LIBRARIES},
+            "project": {"name": self.project.name, "path": str(self.project.path)},
+            "command": sys.argv,
+            "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started)),
+            "seconds": round(time.time() - started, 3),
+            "stages": stages,
+        }
+        return atomic_write_json(self.work / "manifest.json", manifest)
+
+    def clean(self, stage: str | None = None) -> list[Path]:
+        """Remove the outputs of one stage (or all) and their lock entries."""
+        lock_fh = self.acquire()
+        try:
+            removed = []
+            for item in self.items:
+                if stage is not None and item.spec.name != stage:
+                    continue
+                out = self.output_dir(item.spec)
+                if out.exists():
+                    shutil.rmtree(out)
+                    removed.append(out)
+                self.lock.pop(item.spec.name, None)
+            atomic_write_json(self.lock_path, self.lock)
+            return removed
+        finally:
+            lock_fh.close()
