@@ -52,7 +52,12 @@ def _did_you_mean(name: str, options) -> str:
 
 
 def _type_name(tp) -> str:
-    return getattr(tp, "__name__", str(tp))
+    args = [a for a in typing.get_args(tp) if a is not type(None)]
+    if args and type(None) in typing.get_args(tp):
+        return _type_name(args[0]) + " or null"
+    if typing.get_origin(tp) in (tuple, list):
+        return "list of " + (_type_name(args[0]) if args else "values")
+    return getattr(tp, "__name__", str(tp).replace("typing.", ""))
 
 
 def _resolve_types(cls) -> dict[str, Any]:
