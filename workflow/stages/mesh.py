@@ -1,0 +1,120 @@
+"""Stage ``mesh``: point cloud -> cleaned, coloured triangle mesh per capture, in several formats.
+
+Inputs
+------
+``triangulate``  ``<cap>/points.ply`` (mm; its ``frame`` comment; row/col pixel of each point)
+``rectify``      ``<cap>/stereo.yaml`` (focal length and baseline set the depth-jump threshold)
+
+The grid mesh is built from the points' pixel indices, so it needs no disparity: points the
+triangulate stage removed (depth cut, outliers) leave holes.
+
+Outputs
+-------
+``<cap>/mesh.ply``  binary PLY, mm, frame as the points; red green blue, ``source`` (uchar)
+``<cap>/mesh.obj``  mm, vertex colours (``v x y z r g b``); units/frame in ``#`` comments
+``<cap>/mesh.stl``  binary, mm; units/frame in the 80-byte header
+``<cap>/mesh.glb``  glTF 2.0: metres, y up, (x, -y, -z) of the camera frame; COLOR_0, _SOURCE
+
+Parameters: see :class:`MeshParams` and docs/mesh.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError
+from ..params import param
+from ..stage import StageSpec
+
+METHODS = ("grid", "poisson", "ball_pivoting")
+FORMATS = ("ply", "obj", "stl", "glb")
+
+
+@dataclass(frozen=True)
+class MeshParams:
+    method: str = param("grid", "surface method: grid (neighbouring pixels), poisson or "
+                        "ball_pivoting (open3d)", choices=METHODS)
+    jump_k: float = param(3.0, "grid: largest continuous depth step between neighbours, in "
+                          "disparity steps (Z^2 / (f B) mm each)", min=0.0)
+    jump_floor_mm: float = param(1.0, "grid: added to the depth-step threshold, in mm", min=0.0)
+    poisson_depth: int = param(9, "poisson: octree depth", min=4, max=12)
+    poisson_density_quantile: float = param(0.05, "poisson: drop vertices below this density "
+                                            "quantile (extrapolated surface)", min=0.0, max=0.5)
+    min_component_faces: int = param(50, "remove connected pieces with fewer faces", min=0)
+    target_faces: int = param(0, "decimate to about this many faces (0: keep all)", min=0)
+    formats: tuple[str, ...] = param(FORMATS, "files to write besides mesh.ply",
+                                     choices=FORMATS)
+
+
+def run(ctx) -> None:
+    from ..core import mesh as M
+    from ..core.triangulate import FRAMES, cloud_from_vertex_attributes
+    from ..io import mesh_io
+    from ..io.rectified import read_geometry
+    from .triangulate import ply_comments
+
+    p = ctx.params
+    tri_dir, rect_dir = ctx.input("triangulate"), ctx.input("rectify")
+    build = {"grid": lambda c, g: M.grid_mesh(c, g, jump_k=p.jump_k,
+                                              jump_floor_mm=p.jump_floor_mm),
+             "poisson": lambda c, g: M.poisson_mesh(c, g, depth=p.poisson_depth,
+                                                    density_quantile=p.poisson_density_quantile),
+             "ball_pivoting": M.ball_pivoting_mesh}[p.method]
+    summary = {}
+    for cap in ctx.progress([c.name for c in ctx.project.captures], desc="mesh"):
+        geom = read_geometry(rect_dir / cap / "stereo.yaml")
+        ply = tri_dir / cap / "points.ply"
+        verts, _, attrs, comments = mesh_io.read_ply(ply)
+        frame = mesh_io.ply_comment_value(comments, "frame")
+        if frame not in FRAMES:
+            raise InputError(f"no 'frame: rectified|original' header comment (got {frame!r})",
+                             path=str(ply), fix="rerun the triangulate stage")
+        if p.method == "grid" and "row" not in attrs:
+            raise InputError("points have no row/col pixel properties", path=str(ply),
+                             fix="rerun the triangulate stage, or use method: poisson")
+        cloud = cloud_from_vertex_attributes(verts, attrs, frame)
+        if len(cloud) < 3:
+            raise InputError(f"only {len(cloud)} points, too few for a mesh", path=str(ply),
+                             fix="check the disparity and the triangulate depth range")
+        mesh = build(cloud, geom)
+        if p.target_faces:
+            mesh = M.decimate(M.clean_mesh(mesh, min_component_faces=0)[0], p.target_faces)
+        mesh, removed = M.clean_mesh(mesh, min_component_faces=p.min_component_faces)
+        if not len(mesh.faces):
+            ctx.warn(f"{cap}: the mesh is empty after clean-up")
+        out = ctx.out / cap
+        comments = ply_comments(frame, cap)
+        p_frame = frame
+        mesh_io.write_ply(out / "mesh.ply", mesh.vertices_mm.astype(np.float32), mesh.faces,
+                          M.mesh_vertex_attributes(mesh), comments)
+        if "obj" in p.formats:
+            mesh_io.write_obj(out / "mesh.obj", mesh.vertices_mm, mesh.faces, mesh.colors,
+                              comments)
+        if "stl" in p.formats:
+            mesh_io.write_stl(out / "mesh.stl", mesh.vertices_mm, mesh.faces,
+                              f"workflow mesh {cap}; units mm; frame {frame} left camera")
+        if "glb" in p.formats:
+            mesh_io.write_glb(out / "mesh.glb", mesh.vertices_mm, mesh.faces, mesh.colors,
+                              mesh.source, {"units": "m", "capture": cap,
+                                            "from_frame": f"{frame} left camera",
+                                            "axes": "glTF (x, y, z) = (x, -y, -z) / 1000 of the "
+                                                    "camera frame (x right, y down, z forward)"})
+        summary[cap] = {"vertices": len(mesh.vertices_mm), "faces": len(mesh.faces),
+                        "removed": removed, "area_mm2": float(mesh.face_areas_mm2().sum())}
+    ctx.metric("units", "mm (glb: m, y up)")
+    ctx.metric("method", p.method)
+    ctx.metric("frame", p_frame)
+    ctx.metric("captures", summary)
+
+
+SPEC = StageSpec(
+    name="mesh",
+    version="1",
+    run=run,
+    params=MeshParams,
+    inputs=("triangulate", "rectify"),
+    libraries=("numpy", "scipy", "open3d"),
+    description="points -> cleaned coloured triangle mesh (PLY/OBJ/STL/GLB)",
+)

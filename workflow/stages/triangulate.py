@@ -1,0 +1,141 @@
+"""Stage ``triangulate``: disparity + rectified geometry -> coloured metric point cloud per capture.
+
+Inputs
+------
+``planefill|match``  ``<cap>/disparity.pfm`` (px, inf = none); with planefill also
+                     ``<cap>/source.png`` (0 none, 1 matched, 2 plane-filled, 3 interpolated)
+``match?``           ``<cap>/confidence.pfm`` (float32 in [0, 1])
+``rectify``          ``<cap>/stereo.yaml`` (workflow/io/rectified.py), ``<cap>/left.png``
+
+Outputs
+-------
+``<cap>/points.ply``  binary little-endian PLY; x y z float (mm), red green blue, source (uchar),
+                      confidence (float), row col (int: the rectified left pixel). Header
+                      comments state ``units: mm`` and ``frame: rectified|original``.
+
+Parameters: see :class:`TriangulateParams` and docs/triangulation.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.triangulate import FRAME_TEXT, FRAMES
+from ..errors import InputError
+from ..params import param
+from ..stage import StageSpec
+
+
+@dataclass(frozen=True)
+class TriangulateParams:
+    frame: str = param("rectified", "frame of the output points: the left rectified camera, or "
+                       "the original left camera (rotated by R1.T; same origin)", choices=FRAMES)
+    min_depth_mm: float = param(0.0, "drop points nearer than this depth Z, in mm", min=0.0)
+    max_depth_mm: float | None = param(None, "drop points farther than this depth Z, in mm "
+                                       "(null: no limit)", min=0.0, nullable=True)
+    statistical_neighbors: int = param(20, "neighbours of the statistical outlier filter "
+                                       "(0 turns it off)", min=0, max=200)
+    statistical_std_ratio: float = param(3.0, "statistical filter: drop points whose mean "
+                                         "neighbour distance exceeds the cloud mean by this many "
+                                         "standard deviations", min=0.1)
+    radius_mm: float = param(0.0, "radius filter sphere radius in mm (0 turns it off)", min=0.0)
+    radius_min_points: int = param(4, "radius filter: fewest neighbours within radius_mm",
+                                   min=1)
+
+    def check(self):
+        if self.max_depth_mm is not None and self.max_depth_mm <= self.min_depth_mm:
+            return ("max_depth_mm", f"must be larger than min_depth_mm ({self.min_depth_mm})",
+                    "raise max_depth_mm or lower min_depth_mm")
+        return None
+
+
+def ply_comments(frame: str, capture: str) -> tuple[str, ...]:
+    """Header comments of points.ply / mesh.ply (``key: value``; read back by the mesh stage)."""
+    return ("units: mm", f"frame: {frame}", f"frame_axes: {FRAME_TEXT[frame]}",
+            "source: 0 none, 1 matched, 2 plane-filled, 3 interpolated",
+            f"capture: {capture}", "generator: workflow")
+
+
+def load_disparity(path, geometry) -> np.ndarray:
+    """Read a disparity PFM and check its size against the rectification (InputError)."""
+    from ..io.images import read_pfm
+
+    disp = read_pfm(path)
+    w, h = geometry.image_size
+    if disp.shape != (h, w):
+        raise InputError(f"disparity is {disp.shape[1]}x{disp.shape[0]} but the rectification "
+                         f"is {w}x{h}", path=str(path),
+                         fix="rerun the stages from match so both come from the same "
+                             "rectified images (workflow run PROJECT.yaml --from match)")
+    return disp
+
+
+def run(ctx) -> None:
+    from ..core.triangulate import points_from_disparity, remove_outliers, \
+        cloud_vertex_attributes
+    from ..io.images import read_image, read_pfm
+    from ..io.mesh_io import write_ply
+    from ..io.rectified import read_geometry
+
+    p = ctx.params
+    disp_stage = "planefill" if "planefill" in ctx.inputs else "match"
+    disp_dir, rect_dir = ctx.input(disp_stage), ctx.input("rectify")
+    match_dir = ctx.inputs.get("match")
+    summary = {}
+    for cap in ctx.progress([c.name for c in ctx.project.captures], desc="triangulate"):
+        geom = read_geometry(rect_dir / cap / "stereo.yaml")
+        disp = load_disparity(disp_dir / cap / "disparity.pfm", geom)
+        left = read_image(rect_dir / cap / "left.png")
+        if left.shape[:2] != disp.shape:
+            raise InputError(f"rectified left image is {left.shape[1]}x{left.shape[0]} but the "
+                             f"disparity is {disp.shape[1]}x{disp.shape[0]}",
+                             path=str(rect_dir / cap / "left.png"),
+                             fix="rerun the stages from rectify")
+        source = (read_image(disp_dir / cap / "source.png", grey=True)
+                  if disp_stage == "planefill" else None)
+        conf_path = match_dir / cap / "confidence.pfm" if match_dir else None
+        confidence = None
+        if conf_path is not None and conf_path.is_file():
+            confidence = read_pfm(conf_path)
+        else:
+            ctx.warn(f"{cap}: no confidence.pfm from match; point confidence set to 1")
+        try:
+            cloud = points_from_disparity(disp, geom, left_bgr=left, source=source,
+                                          confidence=confidence, min_depth_mm=p.min_depth_mm,
+                                          max_depth_mm=p.max_depth_mm, frame=p.frame)
+        except ValueError as exc:  # a source/confidence map of the wrong size
+            raise InputError(str(exc), path=str(disp_dir / cap),
+                             fix="rerun the stages from match") from None
+        n_in = len(cloud)
+        cloud, removed = remove_outliers(
+            cloud, statistical_neighbors=p.statistical_neighbors,
+            statistical_std_ratio=p.statistical_std_ratio, radius_mm=p.radius_mm,
+            radius_min_points=p.radius_min_points)
+        if not len(cloud):
+            ctx.warn(f"{cap}: no points left (disparity empty or all outside the depth range)")
+        write_ply(ctx.out / cap / "points.ply", cloud.points_mm.astype(np.float32), None,
+                  cloud_vertex_attributes(cloud), ply_comments(p.frame, cap))
+        z = cloud.points_mm[:, 2]
+        summary[cap] = {
+            "points": len(cloud), "triangulated": n_in, "removed_outliers": removed,
+            "source_counts": {str(k): int(v) for k, v in
+                              zip(*np.unique(cloud.source, return_counts=True))},
+            "depth_mm": ([float(z.min()), float(np.median(z)), float(z.max())] if len(z)
+                         else None),
+        }
+    ctx.metric("units", "mm")
+    ctx.metric("frame", p.frame)
+    ctx.metric("captures", summary)
+
+
+SPEC = StageSpec(
+    name="triangulate",
+    version="1",
+    run=run,
+    params=TriangulateParams,
+    inputs=("planefill|match", "match?", "rectify"),
+    libraries=("numpy", "open3d", "opencv-contrib-python-headless"),
+    description="disparity -> coloured metric point cloud (PLY, mm, left rectified frame)",
+)
