@@ -1,0 +1,254 @@
+"""Stereo calibration from checkerboard corners: each camera, then the pair; outlier views; gates.
+
+Conventions (OpenCV): ``K`` is the 3x3 camera matrix in px, ``D`` the distortion
+``(k1, k2, p1, p2, k3)``; ``R, T`` map a point from the left camera frame to the right one
+(``X_right = R @ X_left + T``, i.e. ``cam2_from_cam1``), ``T`` in mm because the board points are
+in mm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from ..session import CalibrationOptions
+from .rectify import Rectification, rectification
+
+_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-10)
+#: Names of the first entries of cv2.calibrateCameraExtended's stdDeviationsIntrinsics.
+STD_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+
+
+@dataclass(frozen=True)
+class MonoCalibration:
+    K: np.ndarray
+    D: np.ndarray
+    rms: float
+    per_view_rms: np.ndarray          # (N,)
+    std: dict[str, float]             # standard deviations of STD_NAMES entries
+
+
+@dataclass(frozen=True)
+class StereoCalibration:
+    """A calibrated stereo rig (see the module docstring for conventions)."""
+
+    K1: np.ndarray
+    D1: np.ndarray
+    K2: np.ndarray
+    D2: np.ndarray
+    R: np.ndarray
+    T: np.ndarray                     # (3, 1) mm
+    E: np.ndarray
+    F: np.ndarray
+    image_size: tuple[int, int]       # (width, height)
+    rms: float                        # stereo RMS over all used views (px)
+    rect: Rectification
+    view_names: tuple[str, ...] = ()
+    per_view_errors: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (N, 2) px
+    std1: dict[str, float] = field(default_factory=dict)
+    std2: dict[str, float] = field(default_factory=dict)
+    rms1: float = float("nan")
+    rms2: float = float("nan")
+
+    @property
+    def baseline_mm(self) -> float:
+        return float(np.linalg.norm(self.T))
+
+
+@dataclass(frozen=True)
+class RejectedView:
+    name: str
+    reason: str
+    rms_px: float
+
+
+def calibrate_camera(object_points: list[np.ndarray], image_points: list[np.ndarray],
+                     image_size: tuple[int, int], *, fix_k3: bool = True) -> MonoCalibration:
+    """Calibrate one camera with cv2.calibrateCameraExtended.
+
+    Parameters
+    ----------
+    object_points : per view (N, 3) float32 board points (mm).
+    image_points : per view (N, 2) float32 corners (px).
+    image_size : (width, height).
+    """
+    flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
+    rms, K, D, _, _, std_int, _, per_view = cv2.calibrateCameraExtended(
+        object_points, image_points, image_size, None, None, flags=flags, criteria=_CRITERIA)
+    std = {n: float(s) for n, s in zip(STD_NAMES, std_int.ravel())}
+    return MonoCalibration(K, D.reshape(1, -1)[:, :5], float(rms), per_view.ravel(), std)
+
+
+def _stereo(object_points, left, right, image_size, m1: MonoCalibration, m2: MonoCalibration,
+            refine: bool, fix_k3: bool):
+    flags = cv2.CALIB_USE_INTRINSIC_GUESS if refine else cv2.CALIB_FIX_INTRINSIC
+    if refine and fix_k3:
+        flags |= cv2.CALIB_FIX_K3
+    return cv2.stereoCalibrateExtended(object_points, left, right, m1.K.copy(), m1.D.copy(),
+                                       m2.K.copy(), m2.D.copy(), image_size, None, None,
+                                       flags=flags, criteria=_CRITERIA)
+
+
+def calibrate_stereo(names: list[str], left: list[np.ndarray], right: list[np.ndarray],
+                     board: np.ndarray, image_size: tuple[int, int],
+                     options: CalibrationOptions = CalibrationOptions(), *, alpha: float = 0.0,
+                     ) -> tuple[StereoCalibration, list[RejectedView]]:
+    """Calibrate both cameras, then the pair, dropping outlier views one at a time.
+
+    Parameters
+    ----------
+    names : a name per view (for reports).
+    left, right : per view (N, 2) float32 corners in canonical order.
+    board : (N, 3) float32 board points (mm), from :func:`~workflow.core.checkerboard.board_points`.
+    image_size : (width, height).
+    options : outlier and model options (the gates are checked by :func:`quality_problems`).
+    alpha : free-scaling parameter of the rectification stored with the result.
+
+    Returns
+    -------
+    (StereoCalibration, rejected views with reasons)
+
+    Notes
+    -----
+    After each stereo solve the per-view RMS (both images together) is compared with the median;
+    the worst view is removed when it exceeds ``outlier_factor`` times the median and
+    ``outlier_min_rms_px``, and everything is solved again, while more than ``min_views`` remain.
+    """
+    names = list(names)
+    left, right = list(left), list(right)
+    rejected: list[RejectedView] = []
+    while True:
+        obj = [board] * len(names)
+        m1 = calibrate_camera(obj, left, image_size, fix_k3=options.fix_k3)
+        m2 = calibrate_camera(obj, right, image_size, fix_k3=options.fix_k3)
+        rms, K1, D1, K2, D2, R, T, E, F, _, _, per_view = _stereo(
+            obj, left, right, image_size, m1, m2, options.refine_intrinsics, options.fix_k3)
+        view_rms = np.sqrt((per_view ** 2).mean(axis=1))
+        worst = int(np.argmax(view_rms))
+        limit = max(options.outlier_factor * float(np.median(view_rms)), options.outlier_min_rms_px)
+        if view_rms[worst] <= limit or len(names) <= options.min_views:
+            break
+        rejected.append(RejectedView(names[worst], f"outlier: view RMS {view_rms[worst]:.2f} px > "
+                                                   f"{limit:.2f} px", float(view_rms[worst])))
+        del names[worst], left[worst], right[worst]
+    rect = rectification(K1, D1, K2, D2, R, T, image_size, alpha=alpha)
+    calib = StereoCalibration(K1, D1.reshape(1, -1), K2, D2.reshape(1, -1), R, T.reshape(3, 1),
+                              E, F, tuple(image_size), float(rms), rect, tuple(names),
+                              per_view.astype(np.float64), m1.std, m2.std, m1.rms, m2.rms)
+    return calib, rejected
+
+
+def coverage(corners: list[np.ndarray], image_size: tuple[int, int], cell_px: int = 4) -> float:
+    """Fraction of the image covered by the convex hull of at least one board view.
+
+    Computed on a raster of ``cell_px``-pixel cells.
+    """
+    w, h = image_size
+    mask = np.zeros((-(-h // cell_px), -(-w // cell_px)), np.uint8)
+    for c in corners:
+        hull = cv2.convexHull(np.rint(c / cell_px).astype(np.int32).reshape(-1, 1, 2))
+        cv2.fillConvexPoly(mask, hull, 1)
+    return float(mask.mean())
+
+
+def quality_problems(calib: StereoCalibration, coverage_lr: tuple[float, float],
+                     options: CalibrationOptions) -> list[tuple[str, str, str]]:
+    """Failed quality gates as ``(options key, problem, fix)``; empty when all pass."""
+    problems = []
+    n = len(calib.view_names)
+    if n < options.min_views:
+        problems.append(("min_views", f"only {n} usable stereo views, need {options.min_views}",
+                         "add views where the whole board is sharp in both images"))
+    if calib.rms > options.max_rms_px:
+        problems.append(("max_rms_px", f"stereo RMS {calib.rms:.2f} px > {options.max_rms_px:g} px",
+                         "remove blurred or moving-board views, check the board is flat and "
+                         "board.inner_corners is right"))
+    for side, cov in zip(("left", "right"), coverage_lr):
+        if cov < options.min_coverage:
+            problems.append(("min_coverage", f"boards cover {100 * cov:.0f} % of the {side} image, "
+                                             f"need {100 * options.min_coverage:.0f} %",
+                             "add views with the board near the image corners and edges"))
+    return problems
+
+
+def _text(img, s, org, scale=0.45, colour=(40, 40, 40)):
+    cv2.putText(img, s, org, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, 1, cv2.LINE_AA)
+
+
+def reprojection_chart(names: list[str], per_view: np.ndarray, rms: float,
+                       rejected: list[tuple[str, float]] = (), height: int = 360) -> np.ndarray:
+    """Bar chart of the per-view RMS (left and right bars per view) as a BGR image.
+
+    Parameters
+    ----------
+    names : view names of the used views.
+    per_view : (N, 2) RMS of each used view in the left and right image (px).
+    rms : overall stereo RMS (drawn as a dashed line).
+    rejected : (name, RMS px) of views dropped as outliers, drawn in red.
+    """
+    items = [(n, float(a), float(b), False) for n, (a, b) in zip(names, per_view)]
+    items += [(n, e, e, True) for n, e in rejected]
+    bar, gap, left_m, bottom_m, top_m = 9, 12, 56, 70, 48
+    width = left_m + len(items) * (2 * bar + gap) + 20
+    width = max(width, 640)
+    img = np.full((height, width, 3), 255, np.uint8)
+    vmax = max([max(a, b) for _, a, b, _ in items] + [rms, 1e-3]) * 1.15
+    ph = height - bottom_m - top_m
+    y_of = lambda v: int(round(height - bottom_m - v / vmax * ph))  # noqa: E731
+    step = 10 ** np.floor(np.log10(vmax / 2))
+    for t in np.arange(0, vmax, step if vmax / step <= 8 else 2 * step):
+        y = y_of(t)
+        cv2.line(img, (left_m, y), (width - 10, y), (225, 225, 225), 1)
+        _text(img, f"{t:.2f}", (8, y + 4), 0.4)
+    cv2.line(img, (left_m, height - bottom_m), (width - 10, height - bottom_m), (0, 0, 0), 1)
+    cv2.line(img, (left_m, top_m), (left_m, height - bottom_m), (0, 0, 0), 1)
+    for i, (n, a, b, rej) in enumerate(items):
+        x = left_m + 8 + i * (2 * bar + gap)
+        ca, cb = ((60, 60, 220), (60, 60, 220)) if rej else ((200, 120, 30), (40, 160, 60))
+        cv2.rectangle(img, (x, y_of(a)), (x + bar - 1, y_of(0)), ca, -1)
+        cv2.rectangle(img, (x + bar, y_of(b)), (x + 2 * bar - 1, y_of(0)), cb, -1)
+        label = np.full((14, 90, 3), 255, np.uint8)
+        _text(label, n[:12], (1, 11), 0.38)
+        label = cv2.rotate(label, cv2.ROTATE_90_CLOCKWISE)
+        y0 = height - bottom_m + 3
+        sub = img[y0:y0 + min(label.shape[0], height - y0), x + bar - 7:x + bar + 7]
+        sub[:] = np.minimum(sub, label[:sub.shape[0], :sub.shape[1]])
+    y = y_of(rms)
+    for x0 in range(left_m, width - 10, 10):
+        cv2.line(img, (x0, y), (min(x0 + 5, width - 10), y), (0, 0, 0), 1)
+    _text(img, "reprojection RMS per view (px)", (left_m, 16), 0.45)
+    x0 = left_m
+    for colour, label in (((200, 120, 30), "left"), ((40, 160, 60), "right"),
+                          ((60, 60, 220), "rejected outlier"), (None, f"stereo RMS {rms:.3f}")):
+        if colour is None:
+            cv2.line(img, (x0, 30), (x0 + 4, 30), (0, 0, 0), 1)
+            cv2.line(img, (x0 + 8, 30), (x0 + 12, 30), (0, 0, 0), 1)
+        else:
+            cv2.rectangle(img, (x0, 25), (x0 + 11, 35), colour, -1)
+        _text(img, label, (x0 + 16, 35), 0.4)
+        x0 += 30 + 8 * len(label)
+    return img
+
+
+def coverage_image(background: np.ndarray, corners: list[np.ndarray]) -> np.ndarray:
+    """All accepted corners (and their board outlines) drawn over a dimmed image of one camera.
+
+    Parameters
+    ----------
+    background : (H, W) or (H, W, 3) uint8 image of the camera.
+    corners : per view (N, 2) corners.
+    """
+    img = background if background.ndim == 3 else cv2.cvtColor(background, cv2.COLOR_GRAY2BGR)
+    img = (img.astype(np.float32) * 0.45 + 255 * 0.35).astype(np.uint8)
+    fill = np.zeros(img.shape[:2], np.uint8)
+    for c in corners:
+        cv2.fillConvexPoly(fill, cv2.convexHull(np.rint(c).astype(np.int32)), 1)
+    img[fill > 0] = (0.7 * img[fill > 0] + 0.3 * np.array([80, 200, 80])).astype(np.uint8)
+    rng = np.random.default_rng(0)
+    for c in corners:
+        colour = tuple(int(v) for v in rng.integers(0, 200, 3))
+        for x, y in np.rint(c).astype(int):
+            cv2.circle(img, (int(x), int(y)), 2, colour, -1, cv2.LINE_AA)
+    return img

@@ -1,0 +1,149 @@
+"""Stereo rectification: transforms, remapping, triangulation of corners, and a row-alignment check.
+
+After rectification both views share the camera ``P1 = [f 0 cx 0; 0 f cy 0; 0 0 1 0]``,
+``P2 = [f 0 cx2 f*Tx; ...]`` with ``Tx = -baseline``: a scene point appears on the same row in both
+images and its disparity is ``x_left - x_right``. With ``zero_disparity`` (cv2.CALIB_ZERO_DISPARITY)
+``cx2 == cx``; otherwise OpenCV may shift ``cx2`` to use more of the image, and ``doffs = cx2 - cx``
+enters the depth (``Z = f * B / (d + doffs)``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..io.rectified import RectifiedGeometry
+
+
+@dataclass(frozen=True)
+class Rectification:
+    """Output of cv2.stereoRectify for one rig (left camera ``1``, right ``2``)."""
+
+    R1: np.ndarray  # rect1_from_cam1
+    R2: np.ndarray  # rect2_from_cam2
+    P1: np.ndarray  # (3, 4)
+    P2: np.ndarray  # (3, 4)
+    Q: np.ndarray   # (4, 4)
+    alpha: float
+    image_size: tuple[int, int]
+
+    def geometry(self) -> RectifiedGeometry:
+        """The ``stereo.yaml`` contract view of this rectification (mm, px)."""
+        f = float(self.P1[0, 0])
+        return RectifiedGeometry(f_px=f, cx_px=float(self.P1[0, 2]), cy_px=float(self.P1[1, 2]),
+                                 cx_right_px=float(self.P2[0, 2]),
+                                 baseline_mm=float(-self.P2[0, 3] / self.P2[0, 0]),
+                                 image_size=tuple(int(v) for v in self.image_size), R1=self.R1)
+
+
+def rectification(K1, D1, K2, D2, R, T, image_size: tuple[int, int], *, alpha: float = 0.0,
+                  zero_disparity: bool = True) -> Rectification:
+    """cv2.stereoRectify for a calibrated rig.
+
+    Parameters
+    ----------
+    alpha : 0 keeps only valid pixels (no black borders, some of the view is cropped), 1 keeps every
+        source pixel (black borders), values between interpolate; -1 is OpenCV's default scaling.
+    zero_disparity : make both principal points equal (points at infinity have disparity 0).
+    """
+    flags = cv2.CALIB_ZERO_DISPARITY if zero_disparity else 0
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(K1, D1, K2, D2, tuple(image_size), R, T,
+                                                flags=flags, alpha=alpha)
+    if P2[0, 3] > 0:  # right camera to the left of the left one: disparities would be negative
+        raise ValueError("the right camera is left of the left camera (T_x > 0); swap left and "
+                         "right images")
+    return Rectification(R1, R2, P1, P2, Q, float(alpha), tuple(int(v) for v in image_size))
+
+
+def rectify_maps(K, D, R_rect, P, image_size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Fixed-point remap tables for one camera (cv2.initUndistortRectifyMap, CV_16SC2)."""
+    return cv2.initUndistortRectifyMap(K, D, R_rect, P, tuple(image_size), cv2.CV_16SC2)
+
+
+def rectify_pair(left: np.ndarray, right: np.ndarray, K1, D1, K2, D2,
+                 rect: Rectification) -> tuple[np.ndarray, np.ndarray]:
+    """Remap a raw image pair into the rectified views (bilinear)."""
+    size = rect.image_size
+    if left.shape[1::-1] != tuple(size) or right.shape[1::-1] != tuple(size):
+        raise ValueError(f"image size {left.shape[1]}x{left.shape[0]} / {right.shape[1]}x"
+                         f"{right.shape[0]} differs from the calibration's {size[0]}x{size[1]}")
+    m1 = rectify_maps(K1, D1, rect.R1, rect.P1, size)
+    m2 = rectify_maps(K2, D2, rect.R2, rect.P2, size)
+    return (cv2.remap(left, *m1, cv2.INTER_LINEAR), cv2.remap(right, *m2, cv2.INTER_LINEAR))
+
+
+def triangulate_corners(points_left: np.ndarray, points_right: np.ndarray, K1, D1, K2, D2,
+                        rect: Rectification) -> np.ndarray:
+    """Triangulate matching raw-image points into the left rectified camera frame.
+
+    Parameters
+    ----------
+    points_left, points_right : (N, 2) raw (distorted) pixel coordinates.
+
+    Returns
+    -------
+    (N, 3) float64 points in mm.
+    """
+    ul = cv2.undistortPoints(points_left.reshape(-1, 1, 2).astype(np.float64), K1, D1,
+                             R=rect.R1, P=rect.P1)
+    ur = cv2.undistortPoints(points_right.reshape(-1, 1, 2).astype(np.float64), K2, D2,
+                             R=rect.R2, P=rect.P2)
+    X = cv2.triangulatePoints(rect.P1, rect.P2, ul.reshape(-1, 2).T, ur.reshape(-1, 2).T)
+    return (X[:3] / X[3]).T
+
+
+@dataclass(frozen=True)
+class RowAlignment:
+    """Vertical offsets |dy| of feature matches between two rectified images (px)."""
+
+    n_matches: int
+    mean_abs_dy_px: float
+    median_abs_dy_px: float
+    max_abs_dy_px: float
+
+    def as_dict(self) -> dict:
+        return {"n_matches": self.n_matches, "mean_abs_dy_px": self.mean_abs_dy_px,
+                "median_abs_dy_px": self.median_abs_dy_px, "max_abs_dy_px": self.max_abs_dy_px}
+
+
+def row_alignment(left: np.ndarray, right: np.ndarray, *, ratio: float = 0.7,
+                  ransac_px: float = 1.0, max_features: int = 4000) -> RowAlignment:
+    """Measure how well rows line up: |dy| of SIFT matches between rectified images.
+
+    Parameters
+    ----------
+    left, right : rectified images (grey or BGR uint8).
+    ratio : Lowe's ratio test threshold.
+    ransac_px : matches are also required to fit a fundamental matrix estimated by RANSAC from
+        the matches themselves (threshold in px). It removes false matches without assuming the
+        rows line up, so a poor rectification still shows as a large |dy|.
+    max_features : SIFT keypoints per image.
+
+    Returns
+    -------
+    RowAlignment (NaN statistics when fewer than 8 matches survive).
+    """
+    gl = cv2.cvtColor(left, cv2.COLOR_BGR2GRAY) if left.ndim == 3 else left
+    gr = cv2.cvtColor(right, cv2.COLOR_BGR2GRAY) if right.ndim == 3 else right
+    sift = cv2.SIFT_create(nfeatures=max_features)
+    kl, dl = sift.detectAndCompute(gl, None)
+    kr, dr = sift.detectAndCompute(gr, None)
+    nan = RowAlignment(0, float("nan"), float("nan"), float("nan"))
+    if dl is None or dr is None or len(kl) < 8 or len(kr) < 8:
+        return nan
+    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(dl, dr, k=2)
+    good = [m[0] for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance]
+    if len(good) < 8:
+        return nan
+    pl = np.float64([kl[m.queryIdx].pt for m in good])
+    pr = np.float64([kr[m.trainIdx].pt for m in good])
+    _, inl = cv2.findFundamentalMat(pl, pr, cv2.FM_RANSAC, ransac_px, 0.999)
+    if inl is None:
+        return nan
+    keep = inl.ravel().astype(bool)
+    if keep.sum() < 8:
+        return nan
+    dy = np.abs(pl[keep, 1] - pr[keep, 1])
+    return RowAlignment(int(keep.sum()), float(dy.mean()), float(np.median(dy)), float(dy.max()))
