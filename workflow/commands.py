@@ -6,5 +6,6 @@ one line on stderr and the error's exit code.
 """
 
 COMMANDS: dict[str, str] = {
+    "calibrate": "workflow.calibrate_cli",
     # "name": "workflow.module",
 }
