@@ -1,0 +1,133 @@
+"""Named stereo methods: ``METHODS[name](left_bgr, right_bgr, min_disp, max_disp, **opts)``.
+
+Each callable returns a :class:`StereoResult` in the Middlebury convention (left pixel ``x``
+matches right pixel ``x - d``; float32, ``inf`` where there is no estimate). The search range is
+``min_disp <= d < max_disp``. The plane-fill issue registers its fill methods here too
+(:func:`register`), and moves :data:`DEFAULT_METHOD` to the best full pipeline.
+
+Methods defined here
+--------------------
+window            best window pipeline without plane fill: census 5x5, 9x9 box, LR check,
+                  scanline fill of LR-rejected pixels from the background neighbour, 5x5 median
+window-nofill     the same without the scanline fill (holes stay ``inf``)
+seed000-ssd       seed 000: SSD 7x7, winner-take-all (no check, no sub-pixel, no median)
+seed000-ssd-pruned  the same with the intensity pruning threshold delta = 30
+seed001-sad / seed001-ssd / seed001-ncc   seed 001's fixed-window costs (9x9, median 3x3)
+seed001-adaptive  seed 001's adaptive window (3..11 px, mean + std of |L - R|, bias to large)
+opencv-bm         cv2.StereoBM (block 15, OpenCV sample settings)
+opencv-sgbm       cv2.StereoSGBM, MODE_SGBM_3WAY, block 5, P1 = 8*3*5^2, P2 = 32*3*5^2
+opencv-sgbm-wls   SGBM plus the ximgproc weighted-least-squares filter (dense)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class StereoResult:
+    """Disparity (float32, inf = none), confidence (float32 [0, 1] or None), source (uint8 or None).
+
+    ``source``: 0 none, 1 matched, 2 plane-filled, 3 interpolated (the scanline fill).
+    """
+
+    disparity: np.ndarray
+    confidence: np.ndarray | None = None
+    source: np.ndarray | None = None
+
+
+METHODS: dict[str, Callable[..., StereoResult]] = {}
+DEFAULT_METHOD = "window"
+
+
+def register(name: str, fn: Callable[..., StereoResult]) -> None:
+    """Add (or replace) the method ``name``."""
+    METHODS[name] = fn
+
+
+def _window_method(**base):
+    def run(left, right, min_disp, max_disp, **opts):
+        from .core.matching import MatchOptions, match
+
+        result = match(left, right, int(min_disp), int(max_disp), replace(MatchOptions(**base), **opts))
+        source = np.where(result.matched, 1, np.where(result.filled, 3, 0)).astype(np.uint8)
+        return StereoResult(result.disparity, result.confidence, source)
+    return run
+
+
+_SEED_PLAIN = dict(lr_check_px=None, subpixel=False, median_px=0)
+register("window", _window_method(cost="census", census_px=5, window_px=9, fill=True, median_px=5))
+register("window-nofill", _window_method(cost="census", census_px=5, window_px=9, median_px=5))
+register("seed000-ssd", _window_method(cost="ssd", window_px=7, **_SEED_PLAIN))
+register("seed000-ssd-pruned", _window_method(cost="ssd", window_px=7, prune_delta=30.0,
+                                              **_SEED_PLAIN))
+for _cost, _name in (("sad", "sad"), ("ssd", "ssd"), ("zncc", "ncc")):
+    register(f"seed001-{_name}", _window_method(cost=_cost, window_px=9, lr_check_px=None,
+                                                subpixel=False, median_px=3))
+register("seed001-adaptive", _window_method(cost="sad", aggregation="adaptive", lr_check_px=None,
+                                            subpixel=False, median_px=3))
+
+
+def _num_disp(min_disp: int, max_disp: int) -> int:
+    n = max_disp - min_disp
+    return 16 * ((n + 15) // 16)
+
+
+def _sgbm(min_disp, max_disp, block=5):
+    import cv2
+
+    return cv2.StereoSGBM_create(minDisparity=int(min_disp), numDisparities=_num_disp(min_disp, max_disp),
+                                 blockSize=block, P1=8 * 3 * block ** 2, P2=32 * 3 * block ** 2,
+                                 disp12MaxDiff=1, uniquenessRatio=10, speckleWindowSize=100,
+                                 speckleRange=32, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+
+
+def _from_fixed(raw: np.ndarray, min_disp: int, max_disp: int) -> StereoResult:
+    disp = raw.astype(np.float32) / 16.0
+    bad = (raw < 16 * min_disp) | (disp >= max_disp)
+    disp[bad] = np.inf
+    return StereoResult(disp, None, np.where(bad, 0, 1).astype(np.uint8))
+
+
+def opencv_bm(left, right, min_disp, max_disp, block=15):
+    """cv2.StereoBM on grey images (OpenCV sample settings)."""
+    import cv2
+
+    bm = cv2.StereoBM_create(numDisparities=_num_disp(min_disp, max_disp), blockSize=block)
+    bm.setMinDisparity(int(min_disp))
+    bm.setUniquenessRatio(10)
+    bm.setSpeckleWindowSize(100)
+    bm.setSpeckleRange(32)
+    bm.setDisp12MaxDiff(1)
+    grey = [cv2.cvtColor(x, cv2.COLOR_BGR2GRAY) if x.ndim == 3 else x for x in (left, right)]
+    return _from_fixed(bm.compute(*grey), min_disp, max_disp)
+
+
+def opencv_sgbm(left, right, min_disp, max_disp, block=5):
+    """cv2.StereoSGBM in 3-way mode."""
+    return _from_fixed(_sgbm(min_disp, max_disp, block).compute(left, right), min_disp, max_disp)
+
+
+def opencv_sgbm_wls(left, right, min_disp, max_disp, block=5, lam=8000.0, sigma=1.5):
+    """SGBM left and right disparities filtered by ximgproc's WLS filter (dense output)."""
+    import cv2
+
+    left_m = _sgbm(min_disp, max_disp, block)
+    right_m = cv2.ximgproc.createRightMatcher(left_m)
+    dl = left_m.compute(left, right)
+    dr = right_m.compute(right, left)
+    wls = cv2.ximgproc.createDisparityWLSFilter(left_m)
+    wls.setLambda(lam)
+    wls.setSigmaColor(sigma)
+    filtered = wls.filter(dl, left, disparity_map_right=dr)
+    conf = wls.getConfidenceMap().astype(np.float32) / 255.0
+    res = _from_fixed(filtered, min_disp, max_disp)
+    return StereoResult(res.disparity, conf, res.source)
+
+
+register("opencv-bm", opencv_bm)
+register("opencv-sgbm", opencv_sgbm)
+register("opencv-sgbm-wls", opencv_sgbm_wls)
