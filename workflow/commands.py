@@ -7,5 +7,7 @@ one line on stderr and the error's exit code.
 
 COMMANDS: dict[str, str] = {
     "calibrate": "workflow.calibrate_cli",
+    "stereo": "workflow.stereo_cli",
+    "eval": "workflow.eval_cli",
     # "name": "workflow.module",
 }
