@@ -287,11 +287,12 @@ def match(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
         matched &= inside & (np.abs(d_r - d_int) <= opts.lr_check_px)
     best, c_minus, c_plus = (a.astype(np.float32) for a in (best, c_minus, c_plus))
     if second is not None:
-        matched &= second.astype(np.float32) * np.float32(1 - opts.uniqueness) >= best
+        matched &= best < second.astype(np.float32) * np.float32(1 - opts.uniqueness)
     # parabola through (d-1, d, d+1); the curvature relative to the neighbours' costs is the
     # confidence (0: flat cost curve, 1: neighbours much worse than the winner)
-    have_nb = (c_minus != worst) & (c_plus != worst)
-    curv = np.where(have_nb, c_minus + c_plus - 2 * best, 0).astype(np.float32)
+    have_nb = (c_minus != worst) & (c_plus != worst) & matched
+    c_minus, c_plus, best = (np.where(have_nb, a, 0) for a in (c_minus, c_plus, best))
+    curv = (c_minus + c_plus - 2 * best).astype(np.float32)
     denom = np.where(have_nb, c_minus + c_plus, 1).astype(np.float32)
     conf = np.clip(curv / np.maximum(denom, np.float32(1e-6)), 0, 1).astype(np.float32)
     disp = d_int

@@ -1,0 +1,143 @@
+"""Stage ``match``: disparity of every rectified (optionally denoised) pair.
+
+Inputs: ``denoise|rectify`` (``<cap>/left.png``, ``<cap>/right.png``) and ``rectify``
+(``<cap>/stereo.yaml`` for a search range given as depths).
+Outputs per capture ``<cap>/``: ``disparity.pfm`` (float32, Middlebury convention, ``inf`` = no
+estimate) and ``confidence.pfm`` (float32 in [0, 1]; 0 where there is no estimate).
+
+Parameters
+----------
+method : a name of :data:`workflow.stereo_methods.METHODS` (``window`` is the best window
+    pipeline; ``seed000-ssd``, ``seed001-adaptive``, ``opencv-sgbm`` ... see docs/matching.md).
+cost, window_px, census_px, lr_check_px, uniqueness, median_px, fill : overrides of the window
+    method's options (null = the method's own value); not accepted by OpenCV methods.
+min_disparity_px, max_disparity_px : search range ``min <= d < max`` (px).
+depth_min_mm, depth_max_mm : alternatively the depth range to search; converted with the
+    rectified geometry, ``d = f * B / Z - doffs``. Given both ways, the depth range wins.
+When neither a maximum disparity nor a depth range is given, the search covers a quarter of the
+image width.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ..errors import InputError
+from ..params import param
+from ..stage import StageSpec
+
+_OVERRIDES = ("cost", "window_px", "census_px", "lr_check_px", "uniqueness", "median_px", "fill")
+
+
+@dataclass(frozen=True)
+class MatchParams:
+    method: str = param("window", "stereo method (workflow.stereo_methods.METHODS)")
+    cost: str | None = param(None, "window methods: matching cost",
+                             choices=("sad", "ssd", "zncc", "census"), nullable=True)
+    window_px: int | None = param(None, "window methods: aggregation window side (px)", min=1,
+                                  max=63, odd=True, nullable=True)
+    census_px: int | None = param(None, "census cost: census window side (px)", min=3, max=7,
+                                  odd=True, nullable=True)
+    lr_check_px: float | None = param(None, "window methods: left-right check tolerance (px)",
+                                      min=0.0, nullable=True)
+    uniqueness: float | None = param(None, "window methods: uniqueness ratio", min=0.0, max=0.99,
+                                     nullable=True)
+    median_px: int | None = param(None, "window methods: median post-filter side (0, 3 or 5)",
+                                  choices=(0, 3, 5), nullable=True)
+    fill: bool | None = param(None, "window methods: scanline fill of rejected pixels",
+                              nullable=True)
+    min_disparity_px: int = param(0, "smallest disparity searched (px)", min=-4096, max=4096)
+    max_disparity_px: int | None = param(None, "search disparities below this (px)", min=1,
+                                         max=8192, nullable=True)
+    depth_min_mm: float | None = param(None, "nearest depth to search (mm)", min=0.0,
+                                       nullable=True)
+    depth_max_mm: float | None = param(None, "farthest depth to search (mm); null = infinity",
+                                       min=0.0, nullable=True)
+
+    def check(self):
+        from ..stereo_methods import METHODS
+
+        if self.method not in METHODS:
+            return ("method", f"unknown method (got {self.method!r})",
+                    "choose one of " + ", ".join(METHODS))
+        if self.method.startswith("opencv-") and self.overrides():
+            return (next(iter(self.overrides())), "only window methods take this option",
+                    "remove it or choose a window method")
+        if self.max_disparity_px is not None and self.max_disparity_px <= self.min_disparity_px:
+            return ("max_disparity_px", f"must be above min_disparity_px "
+                    f"({self.min_disparity_px}) (got {self.max_disparity_px})",
+                    "give a larger maximum")
+        if (self.depth_max_mm is not None and self.depth_min_mm is not None
+                and self.depth_max_mm <= self.depth_min_mm):
+            return ("depth_max_mm", f"must be above depth_min_mm ({self.depth_min_mm}) "
+                    f"(got {self.depth_max_mm})", "give a larger maximum depth")
+        return None
+
+    def overrides(self) -> dict:
+        """The window-method options set in the project (not null)."""
+        return {k: getattr(self, k) for k in _OVERRIDES if getattr(self, k) is not None}
+
+
+def disparity_range(p: MatchParams, geometry, width: int) -> tuple[int, int]:
+    """``(min, max)`` search range in px from explicit values or the depth range (mm)."""
+    if p.depth_min_mm is not None:
+        fb, doffs = geometry.f_px * geometry.baseline_mm, geometry.doffs_px
+        d_max = math.ceil(fb / p.depth_min_mm - doffs) + 1
+        d_min = 0 if p.depth_max_mm is None else math.floor(fb / p.depth_max_mm - doffs)
+        return max(d_min, -width + 1), d_max
+    d_max = p.max_disparity_px if p.max_disparity_px is not None else \
+        p.min_disparity_px + 16 * math.ceil(width / 4 / 16)
+    return p.min_disparity_px, d_max
+
+
+def run(ctx) -> None:
+    import time
+
+    import numpy as np
+
+    from ..io.images import read_image, write_pfm
+    from ..io.rectified import read_geometry
+    from ..stereo_cli import check_pair
+    from ..stereo_methods import METHODS
+
+    p = ctx.params
+    fn = METHODS[p.method]
+    src = next(ctx.inputs[k] for k in ("denoise", "rectify") if k in ctx.inputs)
+    for cap in ctx.progress(ctx.project.captures, desc="match"):
+        left_path, right_path = src / cap.name / "left.png", src / cap.name / "right.png"
+        left, right = read_image(left_path), read_image(right_path)
+        geometry = read_geometry(ctx.input("rectify") / cap.name / "stereo.yaml")
+        d_min, d_max = disparity_range(p, geometry, left.shape[1])
+        try:
+            check_pair(left, right, d_min, d_max, left_path, right_path)
+        except InputError as exc:
+            raise InputError(f"{cap.name}: {exc.raw_message}", path=str(ctx.project.path),
+                             key="stages.match", fix="set max_disparity_px / depth_min_mm so that "
+                             "the range fits the image") from None
+        t0 = time.perf_counter()
+        result = fn(left, right, d_min, d_max, **p.overrides())
+        seconds = time.perf_counter() - t0
+        out = ctx.out / cap.name
+        out.mkdir(parents=True, exist_ok=True)
+        write_pfm(out / "disparity.pfm", result.disparity)
+        conf = result.confidence if result.confidence is not None else \
+            np.isfinite(result.disparity).astype(np.float32)
+        write_pfm(out / "confidence.pfm", np.where(np.isfinite(result.disparity), conf, 0))
+        density = float(np.isfinite(result.disparity).mean())
+        ctx.metric(f"{cap.name}.density", round(density, 4))
+        ctx.metric(f"{cap.name}.disparity_range_px", [d_min, d_max])
+        ctx.metric(f"{cap.name}.seconds", round(seconds, 3))
+        if density < 0.5:
+            ctx.warn(f"{cap.name}: only {100 * density:.0f} % of pixels matched")
+
+
+SPEC = StageSpec(
+    name="match",
+    version="1",
+    run=run,
+    params=MatchParams,
+    inputs=("denoise|rectify", "rectify"),
+    libraries=("numpy", "opencv-contrib-python-headless"),
+    description="window stereo matching (census/SAD/SSD/ZNCC, LR check, sub-pixel) or OpenCV",
+)
