@@ -46,7 +46,7 @@ UNTEXTURED_STD = 2.0
 class SceneFiles:
     """Where one scene's files are and how to read them."""
 
-    name: str          # "<dataset folder>/<scene folder>"
+    name: str          # "<parent folder>/<scene folder>"
     layout: str        # "2001-tsukuba" | "2001" | "2003" | "2005" | "2014"
     folder: Path
     left: Path
@@ -90,17 +90,11 @@ _LAYOUTS = (
 )
 
 
-def _scene_files(folder: Path, root: Path) -> SceneFiles | None:
+def _scene_files(folder: Path) -> SceneFiles | None:
     for layout, left, right, gtl, gtr, scale, mask in _LAYOUTS:
         needed = [left, right, gtl] + ([gtr] if gtr else []) + ([mask] if mask else [])
         if all((folder / n).is_file() for n in needed):
-            try:
-                rel = folder.relative_to(root)
-            except ValueError:
-                rel = Path(folder.name)
-            name = "/".join(rel.parts[-2:]) if rel.parts else folder.name
-            if name == ".":
-                name = f"{folder.parent.name}/{folder.name}"
+            name = f"{folder.parent.name}/{folder.name}"
             calib = folder / "calib.txt"
             return SceneFiles(name=name, layout=layout, folder=folder, left=folder / left,
                               right=folder / right, gt_left=folder / gtl,
@@ -123,7 +117,7 @@ def find_scenes(root: str | os.PathLike) -> list[SceneFiles]:
         raise InputError("not a folder", path=str(root),
                          fix="give a folder holding Middlebury scenes, e.g. ../shared/data")
     folders = [root] + sorted(p for p in root.rglob("*") if p.is_dir())
-    scenes = [s for s in (_scene_files(f, root.parent if f == root else root) for f in folders) if s]
+    scenes = [s for s in (_scene_files(f) for f in folders) if s]
     if not scenes:
         raise InputError("no Middlebury scene found", path=str(root),
                          fix="a scene folder holds e.g. im0.png, im1.png, disp0GT.pfm, mask0nocc.png "
@@ -179,7 +173,10 @@ def occlusion_free_mask(gt_left: np.ndarray, gt_right: np.ndarray,
     rows = np.broadcast_to(np.arange(h)[:, None], (h, w))
     d_r = np.full((h, w), np.inf, np.float32)
     d_r[inside] = gt_right[rows[inside], xr[inside]]
-    return inside & (np.abs(d_r - gt_left) <= tol_px)
+    agree = np.zeros((h, w), bool)
+    both = inside & np.isfinite(d_r)
+    agree[both] = np.abs(d_r[both] - gt_left[both]) <= tol_px
+    return agree
 
 
 def untextured_mask(image: np.ndarray, window_px: int = 7, std_max: float = UNTEXTURED_STD) -> np.ndarray:

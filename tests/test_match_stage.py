@@ -1,0 +1,75 @@
+"""The ``match`` stage: outputs per capture, and the search range from a depth range."""
+
+from __future__ import annotations
+
+import logging
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from test_match_synthetic import slanted_pair
+
+from workflow.errors import ConfigError, InputError
+from workflow.io.images import read_pfm, write_image
+from workflow.io.rectified import RectifiedGeometry, write_geometry
+from workflow.params import params_from_mapping
+from workflow.stage import StageContext
+from workflow.stages.match import SPEC, MatchParams, disparity_range
+
+GEOM = RectifiedGeometry(f_px=500.0, cx_px=60.0, cy_px=40.0, cx_right_px=60.0, baseline_mm=100.0,
+                         image_size=(120, 80))
+
+
+def _ctx(tmp_path, params):
+    rect = tmp_path / "rectify" / "cap"
+    rect.mkdir(parents=True)
+    left, right, gt = slanted_pair(h=80, w=120)
+    write_image(rect / "left.png", left)
+    write_image(rect / "right.png", right)
+    write_geometry(rect / "stereo.yaml", GEOM)
+    project = SimpleNamespace(captures=(SimpleNamespace(name="cap"),), path=tmp_path / "p.yaml")
+    out = tmp_path / "out"
+    out.mkdir()
+    ctx = StageContext(spec=SPEC, project=project, params=params,
+                       inputs={"rectify": tmp_path / "rectify"}, out=out,
+                       log=logging.getLogger("t"), quiet=True)
+    return ctx, gt
+
+
+def test_depth_range_converts_with_geometry():
+    # f B = 50000 px mm: 2000 mm -> d = 25, 5000 mm -> d = 10
+    p = MatchParams(depth_min_mm=2000.0, depth_max_mm=5000.0)
+    assert disparity_range(p, GEOM, 120) == (10, 26)
+    assert disparity_range(MatchParams(max_disparity_px=40), GEOM, 120) == (0, 40)
+    assert disparity_range(MatchParams(), GEOM, 120) == (0, 32)  # a quarter of 120, to 16
+
+
+def test_stage_writes_disparity_and_confidence(tmp_path):
+    ctx, gt = _ctx(tmp_path, MatchParams(max_disparity_px=24))
+    SPEC.run(ctx)
+    disp = read_pfm(ctx.out / "cap" / "disparity.pfm")
+    conf = read_pfm(ctx.out / "cap" / "confidence.pfm")
+    inner = np.s_[8:-8, 30:-8]
+    # the default method is dense (scanline fill); on the plane it is sub-pixel accurate
+    assert np.isfinite(disp).all()
+    assert np.median(np.abs(disp[inner] - gt[inner])) < 0.2
+    assert conf.dtype == np.float32 and 0 <= conf.min() and conf.max() <= 1
+    assert ctx.metrics["cap.disparity_range_px"] == [0, 24]
+
+
+def test_stage_range_too_wide_is_one_line(tmp_path):
+    ctx, _ = _ctx(tmp_path, MatchParams(max_disparity_px=400))
+    with pytest.raises(InputError) as e:
+        SPEC.run(ctx)
+    assert "wider than the image" in str(e.value) and "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("data,text", [({"method": "nope"}, "unknown method"),
+                                       ({"method": "opencv-sgbm", "window_px": 5},
+                                        "only window methods"),
+                                       ({"min_disparity_px": 10, "max_disparity_px": 5},
+                                        "must be above min_disparity_px")])
+def test_bad_params(data, text):
+    with pytest.raises(ConfigError) as e:
+        params_from_mapping(MatchParams, data, path="p.yaml", key="stages.match")
+    assert text in str(e.value)
