@@ -163,7 +163,7 @@ def detect_corners(gray: np.ndarray, inner_corners: tuple[int, int], *,
     cols, rows = inner_corners
     found = _find(gray, (cols, rows))
     if found is None:
-        for part in ((cols - 1, rows), (cols, rows - 1), (cols - 2, rows), (cols, rows - 2)):
+        for part in ((cols - 1, rows), (cols, rows - 1)):
             if min(part) >= 3 and _find(gray, part, fast=True) is not None:
                 return Detection(None, f"partial board: only {part[0]}x{part[1]} of the "
                                        f"{cols}x{rows} corners visible")

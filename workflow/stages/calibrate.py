@@ -110,7 +110,7 @@ def _suggest_board(session, images) -> str:
 
     c, r = session.board.inner_corners
     candidates = [(c - 1, r - 1), (c + 1, r + 1), (c - 1, r), (c, r - 1), (c + 1, r), (c, r + 1)]
-    for im in images[:4]:
+    for im in images[:2]:
         for size in candidates:
             if min(size) >= 2 and cv2.findChessboardCorners(
                     im, size, cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
