@@ -14,7 +14,7 @@ def test_valid_list_gives_typed_specs():
                                 "region": {"box_mm": [[-1, -2, 3], [4, 5, 6]]}},
                           {"name": "tip", "type": "distance", "points_px": [[1, 2], [3, 4]],
                            "distance_mm": 10}],
-                         path="p.yaml", lines={"objects.0": 12})
+                         path="p.yaml", lines={"objects[0]": 12})
     assert [o.name for o in objs] == ["crate", "ball", "tip"]
     assert isinstance(objs[0].spec, BoxSpec) and objs[0].spec.edges_mm == (200.0, 150.0, 100.0)
     assert objs[0].spec.region == Region("box_px", (10.0, 20.0, 300.0, 400.0))
@@ -41,7 +41,7 @@ def test_bad_entries_name_line_and_key(change, expect):
     with pytest.raises(ConfigError) as err:
         parse_objects([raw], path="proj.yaml", lines={"objects[0]": 7})
     msg = str(err.value)
-    assert expect in msg and msg.startswith("proj.yaml:7: objects.0") and "\n" not in msg
+    assert expect in msg and msg.startswith("proj.yaml:7: objects[0]") and "\n" not in msg
 
 
 def test_missing_required_and_duplicates():

@@ -208,13 +208,13 @@ _REGION_OPTIONAL = ("checkerboard", "distance", "reference")
 
 
 def _line_lookup(lines: dict, key: str) -> int | None:
-    """Line of a dotted key; list indices may be written ``objects.0`` or ``objects[0]``."""
-    alt = re.sub(r"\.(\d+)(?=\.|$)", r"[\1]", key)
-    for k in (key, alt):
-        if k in lines:
-            return lines[k]
-    parent = key.rpartition(".")[0]
-    return _line_lookup(lines, parent) if parent else None
+    """Line of a dotted key (list items as ``objects[0].name``), else of its nearest parent."""
+    while key not in lines:
+        parent = re.sub(r"(\.[^.\[]*|\[\d+\])$", "", key)
+        if parent == key:
+            return None
+        key = parent
+    return lines[key]
 
 
 def _parse_region(raw: Any, *, path, key: str, line_of) -> Region:
@@ -258,7 +258,7 @@ def parse_objects(raw_list: Any, *, path: str | None, lines: dict | None = None,
     ----------
     raw_list : the YAML value of ``objects`` (a list of mappings, or ``None`` for none).
     path : project.yaml (for messages).
-    lines : ``{dotted_key: line}`` from the YAML loader; list items as ``objects.0.name`` (or
+    lines : ``{dotted_key: line}`` from :func:`workflow.config.load_yaml` (list items as
         ``objects[0].name``).
     key : the key of the list in the file.
 
@@ -281,7 +281,7 @@ def parse_objects(raw_list: Any, *, path: str | None, lines: dict | None = None,
     out: list[ObjectConfig] = []
     seen: set[str] = set()
     for i, raw in enumerate(raw_list):
-        k = f"{key}.{i}"
+        k = f"{key}[{i}]"
         if not isinstance(raw, dict):
             raise ConfigError(f"must be a mapping (got {raw!r})", path=path, line=line_of(k), key=k,
                               fix="write {name: ..., type: ..., region: ...}")
