@@ -148,22 +148,16 @@ def read_calib(path: Path) -> dict:
     return out
 
 
-def middlebury_geometry(calib: dict) -> RectifiedGeometry:
-    """Geometry with cx_right = cx0 + doffs: calib.txt's doffs, not cam1's cx (they differ by
-    up to 0.001 px in rounding, e.g. Shelves 335.985 - 288.423 = 47.562 vs doffs 47.561)."""
-    k0 = calib["cam0"]
-    return RectifiedGeometry(k0[0, 0], k0[0, 2], k0[1, 2], k0[0, 2] + calib["doffs"],
-                             calib["baseline"], (int(calib["width"]), int(calib["height"])))
-
-
 def test_middlebury_gt_reproduces_z_equals_fB_over_d_plus_doffs(shared_data):
     from workflow.io.images import read_pfm
+
+    from workflow.io.middlebury_calib import read_middlebury_calib
 
     scenes = sorted((shared_data / "middlebury_2014_quarter").glob("*/calib.txt"))
     assert len(scenes) >= 7
     for calib_path in scenes:
-        calib = read_calib(calib_path)
-        g = middlebury_geometry(calib)
+        calib = read_calib(calib_path)  # independent parse for the expected values
+        g = read_middlebury_calib(calib_path).geometry()  # what the rectify stage writes
         gt = read_pfm(calib_path.parent / "disp0GT.pfm")
         cloud = T.points_from_disparity(gt, g)
         assert len(cloud) == np.isfinite(gt).sum(), calib_path.parent.name
