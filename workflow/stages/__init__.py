@@ -7,4 +7,10 @@ stages whose ``applies(project)`` is false. A stage that is not built yet is not
 
 REGISTRY: tuple[str, ...] = (
     # add a stage by adding its module name here, in pipeline order
+    "calibrate",
+    "rectify",
+    "denoise",
+    "match",
+    "triangulate",
+    "mesh",
 )
