@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .costs import COSTS, box, make_cost, to_grey, valid_columns
+from .costs import COSTS, box, make_cost, pad_for_range, to_grey, valid_columns
 
 AGGREGATIONS = ("box", "shiftable", "adaptive")
 
@@ -59,7 +59,7 @@ class MatchOptions:
     window_px: int = 9
     aggregation: str = "box"
     adaptive_windows_px: tuple[int, ...] = (3, 5, 7, 9, 11)
-    adaptive_bias: float = 0.1
+    adaptive_bias: float = 0.9
     census_px: int = 5
     prune_delta: float | None = None
     colour: bool = False
@@ -99,16 +99,23 @@ class MatchResult:
 
 
 class _Aggregator:
-    """Turns a cost model's slices into aggregated window costs (lower is better)."""
+    """Turns a cost model's slices into full-width aggregated costs (lower is better).
 
-    def __init__(self, model, opts: MatchOptions, grey_l: np.ndarray, grey_r: np.ndarray):
+    Columns whose partner lies outside the right image get the dtype's worst value.
+    """
+
+    def __init__(self, model, opts: MatchOptions, grey_l: np.ndarray, grey_r: np.ndarray,
+                 d_range: tuple[int, int]):
         self.model, self.opts = model, opts
-        self.grey_l, self.grey_r = grey_l, grey_r
+        self.grey_l = grey_l
+        self.grey_r, self.offset = pad_for_range(grey_r, *d_range)
+        self.width = grey_l.shape[1]
         self.kernel = np.ones((opts.window_px, opts.window_px), np.uint8)
         integer = (not model.windowed and opts.aggregation != "adaptive"
                    and opts.prune_delta is None
                    and model.max_value is not None and model.max_value * opts.window_px ** 2 < 65535)
         self.dtype = np.uint16 if integer else np.float32
+        self.worst = np.iinfo(np.uint16).max if integer else np.inf
 
     @property
     def margin_px(self) -> int:
@@ -117,8 +124,8 @@ class _Aggregator:
         sizes = [o.window_px, o.census_px] + list(o.adaptive_windows_px)
         return sum(sizes) // 2 + 1
 
-    def __call__(self, d: int, rows: slice = slice(None)) -> tuple[int, int, np.ndarray]:
-        lo, hi, raw = self.model.slice(d, rows)
+    def __call__(self, d: int, rows: slice = slice(None)) -> np.ndarray:
+        raw = self.model.slice(d, rows)
         o = self.opts
         if self.model.windowed:
             agg = raw
@@ -131,11 +138,15 @@ class _Aggregator:
                 agg = box(raw.astype(np.float32, copy=False), o.window_px, cv2.CV_32F)
             if o.aggregation == "shiftable":
                 agg = cv2.erode(agg, self.kernel, borderType=cv2.BORDER_REPLICATE)
+        agg = agg.astype(self.dtype, copy=False)
         if o.prune_delta is not None:
-            diff = cv2.absdiff(self.grey_l[rows, lo:hi], self.grey_r[rows, lo - d:hi - d])
-            agg = agg.astype(np.float32, copy=False) if agg.dtype != np.float32 else agg
-            agg[diff >= o.prune_delta] = np.inf
-        return lo, hi, agg
+            start = self.offset - d
+            diff = cv2.absdiff(self.grey_l[rows], self.grey_r[rows, start:start + self.width])
+            agg[diff >= o.prune_delta] = self.worst
+        lo, hi = valid_columns(self.width, d)
+        agg[:, :lo] = self.worst
+        agg[:, hi:] = self.worst
+        return agg
 
     def _adaptive(self, raw: np.ndarray) -> np.ndarray:
         """Seed 001: min over window sizes of ``(mean + std) * (1 - bias * rank)``."""
@@ -155,15 +166,15 @@ class _Aggregator:
         return best
 
 
-def _winners(agg_fn, h: int, w: int, dmin: int, dmax: int, dtype, want_second: bool):
-    """Stream WTA over ``dmin <= d < dmax`` with cv2 element-wise ops on the valid columns.
+def _winners(agg_fn, h: int, w: int, dmin: int, dmax: int, dtype, worst, want_second: bool):
+    """Stream WTA over ``dmin <= d < dmax`` with cv2 element-wise ops on full-width slices.
 
-    Returns the best disparity index, its cost, the costs at index - 1 and + 1, the second best
-    (non-adjacent, if ``want_second``; else None) and the right view's best index. Costs equal to
-    ``worst`` (dtype max or inf) mean "no candidate".
+    One slice of look-ahead gives the winner's upper neighbour without a second pass. Returns
+    the best disparity index, its cost, the costs at index - 1 and + 1, the second best
+    (non-adjacent, if ``want_second``; else None) and the right view's best index. A cost equal
+    to ``worst`` means "no candidate".
     """
     n = dmax - dmin
-    worst = np.inf if dtype == np.float32 else np.iinfo(dtype).max
     idx_t = np.uint8 if n <= 256 else np.uint16
     best = np.full((h, w), worst, dtype)
     c_minus = np.full((h, w), worst, dtype)
@@ -171,40 +182,40 @@ def _winners(agg_fn, h: int, w: int, dmin: int, dmax: int, dtype, want_second: b
     idx = np.zeros((h, w), idx_t)
     best_r = np.full((h, w), worst, dtype)
     idx_r = np.zeros((h, w), idx_t)
-    prev = np.full((h, w), worst, dtype)
     second = np.full((h, w), worst, dtype) if want_second else None
+    none = np.full((h, w), worst, dtype)
 
-    def set_index(index_view, mask, i):
+    def set_index(index, mask, i):
         if n <= 256:
-            cv2.max(index_view, cv2.bitwise_and(mask, int(i)), dst=index_view)
+            cv2.max(index, cv2.bitwise_and(mask, int(i)), dst=index)
         else:
-            np.copyto(index_view, i, where=mask.view(bool))
+            np.copyto(index, i, where=mask.view(bool))
 
+    prev, cur = none, agg_fn(dmin)
     for i in range(n):
         d = dmin + i
-        lo, hi, agg = agg_fn(d)
-        agg = agg.astype(dtype, copy=False)
-        cols = slice(lo, hi)
-        b, im, cm, cp = best[:, cols], idx[:, cols], c_minus[:, cols], c_plus[:, cols]
-        new = cv2.compare(agg, b, cv2.CMP_LT)
+        nxt = agg_fn(d + 1) if i + 1 < n else none
+        new = cv2.compare(cur, best, cv2.CMP_LT)
         if want_second:
-            s_v = second[:, cols]
-            not_adj = im != i - 1
-            cand = np.where(new.view(bool), np.where(not_adj, b, cm),
-                            np.where(not_adj, agg, worst))
-            np.minimum(s_v, cand, out=s_v)
-        cv2.copyTo(prev[:, cols], new, cm)
-        cv2.min(b, agg, dst=b)
-        set_index(im, new, i)
-        if i > 0:  # pixels whose best stayed at i - 1 see their upper neighbour now
-            cv2.copyTo(agg, cv2.compare(im, i - 1, cv2.CMP_EQ), cp)
-        # right view: right pixel x - d sees the same cost
-        br, ir = best_r[:, lo - d:hi - d], idx_r[:, lo - d:hi - d]
-        new_r = cv2.compare(agg, br, cv2.CMP_LT)
-        cv2.min(br, agg, dst=br)
-        set_index(ir, new_r, i)
-        prev[:, cols] = agg
-    return idx, best, c_minus, c_plus, second, idx_r, worst
+            # second best excludes the best's neighbours: a new winner demotes the old best
+            # (or, if adjacent, the old best's lower neighbour); a loser competes unless adjacent
+            not_adj = idx != i - 1
+            newb = new.view(bool)
+            cand = np.where(newb, np.where(not_adj, best, c_minus), np.where(not_adj, cur, worst))
+            np.minimum(second, cand, out=second)
+        cv2.copyTo(prev, new, c_minus)
+        cv2.copyTo(nxt, new, c_plus)
+        cv2.min(best, cur, dst=best)
+        set_index(idx, new, i)
+        # right view: right pixel x - d sees the cost of left pixel x
+        lo, hi = valid_columns(w, d)
+        if hi > lo:
+            c, br, ir = cur[:, lo:hi], best_r[:, lo - d:hi - d], idx_r[:, lo - d:hi - d]
+            new_r = cv2.compare(c, br, cv2.CMP_LT)
+            cv2.min(br, c, dst=br)
+            set_index(ir, new_r, i)
+        prev, cur = cur, nxt
+    return idx, best, c_minus, c_plus, second, idx_r
 
 
 def _banded_winners(agg, h, w, dmin, dmax, want_second, threads):
@@ -220,7 +231,8 @@ def _banded_winners(agg, h, w, dmin, dmax, want_second, threads):
         a, b = edges[k], edges[k + 1]
         ea, eb = max(0, a - agg.margin_px), min(h, b + agg.margin_px)
         rows = slice(ea, eb)
-        out = _winners(lambda d: agg(d, rows), eb - ea, w, dmin, dmax, agg.dtype, want_second)
+        out = _winners(lambda d: agg(d, rows), eb - ea, w, dmin, dmax, agg.dtype, agg.worst,
+                       want_second)
         inner = slice(a - ea, b - ea)
         return [x[inner] if isinstance(x, np.ndarray) else x for x in out]
 
@@ -273,35 +285,43 @@ def match(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
     grey_l, grey_r = to_grey(left), to_grey(right)
     use_colour = opts.colour and opts.cost in ("sad", "ssd") and left.ndim == 3
     src_l, src_r = (left, right) if use_colour else (grey_l, grey_r)
-    model = make_cost(opts.cost, src_l, src_r, window_px=opts.window_px, census_px=opts.census_px)
-    agg = _Aggregator(model, opts, grey_l, grey_r)
-    idx, best, c_minus, c_plus, second, idx_r, worst = _banded_winners(
+    d_range = (min_disp, max_disp)
+    model = make_cost(opts.cost, src_l, src_r, d_range, window_px=opts.window_px,
+                      census_px=opts.census_px)
+    agg = _Aggregator(model, opts, grey_l, grey_r, d_range)
+    worst = agg.worst
+    idx, best, c_minus, c_plus, second, idx_r = _banded_winners(
         agg, h, w, min_disp, max_disp, want_second=opts.uniqueness > 0, threads=threads)
     matched = best != worst
-    d_int = idx.astype(np.float32) + np.float32(min_disp)
     if opts.lr_check_px is not None:
-        xr = np.arange(w)[None, :] - d_int.astype(np.int64)
+        idx_i = idx.astype(np.int32)
+        xr = np.arange(w, dtype=np.int32) - idx_i - np.int32(min_disp)  # right column of x
         inside = (xr >= 0) & (xr < w)
-        rows = np.broadcast_to(np.arange(h)[:, None], (h, w))
-        d_r = idx_r[rows, np.clip(xr, 0, w - 1)].astype(np.float32) + np.float32(min_disp)
-        matched &= inside & (np.abs(d_r - d_int) <= opts.lr_check_px)
+        np.clip(xr, 0, w - 1, out=xr)
+        d_r = np.take_along_axis(idx_r, xr, axis=1).astype(np.int32)
+        matched &= inside & (np.abs(d_r - idx_i) <= opts.lr_check_px)
     best, c_minus, c_plus = (a.astype(np.float32) for a in (best, c_minus, c_plus))
     if second is not None:
         matched &= best < second.astype(np.float32) * np.float32(1 - opts.uniqueness)
     # parabola through (d-1, d, d+1); the curvature relative to the neighbours' costs is the
     # confidence (0: flat cost curve, 1: neighbours much worse than the winner)
-    have_nb = (c_minus != worst) & (c_plus != worst) & matched
-    c_minus, c_plus, best = (np.where(have_nb, a, 0) for a in (c_minus, c_plus, best))
-    curv = (c_minus + c_plus - 2 * best).astype(np.float32)
-    denom = np.where(have_nb, c_minus + c_plus, 1).astype(np.float32)
-    conf = np.clip(curv / np.maximum(denom, np.float32(1e-6)), 0, 1).astype(np.float32)
-    disp = d_int
+    have_nb = matched & (c_minus != worst) & (c_plus != worst)
+    zero = ~have_nb
+    for arr in (best, c_minus, c_plus):
+        arr[zero] = 0
+    total = c_minus + c_plus
+    curv = total - 2 * best
+    conf = curv / np.maximum(total, np.float32(1e-6))
+    np.clip(conf, 0, 1, out=conf)
+    disp = idx.astype(np.float32)
+    disp += np.float32(min_disp)
     if opts.subpixel:
-        ok = curv > 0
-        off = np.where(ok, (c_minus - c_plus) / (2 * np.where(ok, curv, 1)), 0)
-        disp = d_int + np.clip(off, -0.5, 0.5).astype(np.float32)
+        off = (c_minus - c_plus) / (2 * np.maximum(curv, np.float32(1e-6)))
+        off[curv <= 0] = 0
+        np.clip(off, -0.5, 0.5, out=off)
+        disp += off
     conf[~matched] = 0
-    disp = np.where(matched, disp, np.inf).astype(np.float32)
+    disp[~matched] = np.inf
     filled = np.zeros_like(matched)
     if opts.fill:
         dense = _scanline_fill(disp, matched)
