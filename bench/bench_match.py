@@ -188,8 +188,9 @@ rng = np.random.RandomState(0)
 import cv2
 tex = cv2.GaussianBlur(rng.uniform(0, 255, (h, w + n)).astype(np.float32), (0, 0), 1.2)
 tex = cv2.normalize(tex, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-left = cv2.cvtColor(np.ascontiguousarray(tex[:, n // 2:n // 2 + w]), cv2.COLOR_GRAY2BGR)
-right = cv2.cvtColor(np.ascontiguousarray(tex[:, :w]), cv2.COLOR_GRAY2BGR)  # d = n // 2 exactly
+# left x shows texture column x, right x' shows column x' + n // 2: d = n // 2 exactly
+left = cv2.cvtColor(np.ascontiguousarray(tex[:, :w]), cv2.COLOR_GRAY2BGR)
+right = cv2.cvtColor(np.ascontiguousarray(tex[:, n // 2:n // 2 + w]), cv2.COLOR_GRAY2BGR)
 del tex
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t0 = time.perf_counter()
