@@ -9,5 +9,6 @@ COMMANDS: dict[str, str] = {
     "calibrate": "workflow.calibrate_cli",
     "stereo": "workflow.stereo_cli",
     "eval": "workflow.eval_cli",
+    "synth": "workflow.synth.cli",
     # "name": "workflow.module",
 }

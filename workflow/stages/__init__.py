@@ -7,6 +7,7 @@ stages whose ``applies(project)`` is false. A stage that is not built yet is not
 
 REGISTRY: tuple[str, ...] = (
     # add a stage by adding its module name here, in pipeline order
+    "synth",
     "calibrate",
     "rectify",
     "denoise",
