@@ -152,7 +152,8 @@ class DistanceSpec:
     region: Any = None
 
     def check(self):
-        for name, pts, n in (("points_px", self.points_px, 2), ("true_xyz_mm", self.true_xyz_mm, 3)):
+        for name, n in (("points_px", 2), ("true_xyz_mm", 3)):
+            pts = getattr(self, name)
             if pts is not None and any(len(p) != n for p in pts):
                 form = "[[u, v], [u, v]]" if n == 2 else "[[x, y, z], [x, y, z]]"
                 return name, f"each point needs {n} coordinates (got {pts!r})", f"write {form}"
@@ -239,9 +240,10 @@ def _parse_region(raw: Any, *, path, key: str, line_of) -> Region:
                  "right and bottom pixel of the box", k)
         return Region(kind, tuple(float(v) for v in val))
     if kind == "polygon_px":
-        if not isinstance(val, (list, tuple)) or len(val) < 3 or not all(numbers(p, 2) for p in val):
-            fail("polygon_px must be a list of at least 3 [u, v] pixels", "list the corners in order",
-                 k)
+        if not isinstance(val, (list, tuple)) or len(val) < 3 \
+                or not all(numbers(p, 2) for p in val):
+            fail("polygon_px must be a list of at least 3 [u, v] pixels",
+                 "list the corners in order", k)
         return Region(kind, tuple((float(u), float(v)) for u, v in val))
     if (not isinstance(val, (list, tuple)) or len(val) != 2 or not all(numbers(p, 3) for p in val)
             or any(a >= b for a, b in zip(val[0], val[1]))):

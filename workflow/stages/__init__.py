@@ -14,4 +14,6 @@ REGISTRY: tuple[str, ...] = (
     "match",
     "triangulate",
     "mesh",
+    "measure",
+    "report",
 )

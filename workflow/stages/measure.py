@@ -1,4 +1,6 @@
-"""Stage ``measure``: check the model against the measured objects of project.yaml (VDI/VDE 2634-style).
+"""Stage ``measure``: check the model against the measured objects of project.yaml.
+
+Dimension checks in the style of VDI/VDE 2634 (ALGORITHMS.md section 6).
 
 Inputs
 ------
@@ -382,7 +384,7 @@ def _reference(obj, cap, ctx) -> dict:
         vd = distances(mesh[0])
         err = np.where(vd.inliers, vd.distances, np.nan).astype(np.float32)
         (ctx.out / cap.name).mkdir(parents=True, exist_ok=True)
-        name = f"{_safe(obj.name)}.vertex_error_mm.npy"
+        name = f"{safe_name(obj.name)}.vertex_error_mm.npy"
         buf = io.BytesIO()
         np.save(buf, err)
         atomic_write_bytes(ctx.out / cap.name / name, buf.getvalue())
@@ -400,7 +402,8 @@ def _icp(points, reference, max_distance_mm):
     return points @ t[:3, :3].T + t[:3, 3]
 
 
-def _safe(name: str) -> str:
+def safe_name(name: str) -> str:
+    """``name`` with characters other than letters, digits, - and _ replaced by _ (file names)."""
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
 
 
