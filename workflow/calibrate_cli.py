@@ -31,6 +31,8 @@ def format_summary(s: dict, result_dir: Path) -> str:
         f"focal        left fx {s['fx_px'][0]:.1f} fy {s['fy_px'][0]:.1f} "
         f"(+- {s['std_left']['fx']:.2f}, {s['std_left']['fy']:.2f}) px; right fx {s['fx_px'][1]:.1f} "
         f"fy {s['fy_px'][1]:.1f} (+- {s['std_right']['fx']:.2f}, {s['std_right']['fy']:.2f}) px",
+        f"rectified    board corners |dy| mean {s['rectified_corner_dy_px']['mean']:.3f} px, max "
+        f"{s['rectified_corner_dy_px']['max']:.3f} px (corner detector: {s['detector']})",
         f"coverage     left {100 * s['coverage'][0]:.0f} %, right {100 * s['coverage'][1]:.0f} %",
         f"views        {len(used)} used, {len(rejected)} rejected",
     ]

@@ -46,8 +46,13 @@ class CalibrationOptions:
                                      min=1.0)
     fix_k3: bool = param(True, "fix the 6th-order radial term k3 at 0 (few views cannot "
                                "constrain it)")
-    refine_intrinsics: bool = param(False, "let cv2.stereoCalibrate refine the intrinsics "
-                                           "(false: keep the single-camera results)")
+    refine_intrinsics: bool = param(True, "let cv2.stereoCalibrate refine both cameras' "
+                                          "intrinsics jointly with R, T (false: keep the "
+                                          "single-camera results)")
+    detector: str = param("auto", "corner positions: classic (cv2.findChessboardCorners + "
+                                  "cornerSubPix), sb (cv2.findChessboardCornersSB) or auto (both; "
+                                  "keep the one with the lower stereo RMS)",
+                          choices=("auto", "classic", "sb"))
 
 
 TOP_KEYS = ("board", "left", "right", "synthetic", "options", "description")

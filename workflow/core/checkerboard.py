@@ -174,3 +174,24 @@ def detect_corners(gray: np.ndarray, inner_corners: tuple[int, int], *,
         return Detection(None, f"blur: edge width {sharp:.1f} px > {max_edge_width_px:g} px",
                          sharpness_px=sharp)
     return Detection(corners, None, sharpness_px=sharp)
+
+
+def sector_corners(gray: np.ndarray, inner_corners: tuple[int, int],
+                   near: np.ndarray) -> np.ndarray | None:
+    """Corners from cv2.findChessboardCornersSB (CALIB_CB_ACCURACY), in canonical order.
+
+    Parameters
+    ----------
+    near : (N, 2) corners of the same image from :func:`detect_corners`; the result must agree
+        with them within 2 px (else None), which also guards the corner order.
+
+    Returns
+    -------
+    (N, 2) float32 or None when the detector fails or disagrees.
+    """
+    ok, c = cv2.findChessboardCornersSB(gray, tuple(inner_corners),
+                                        cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    if not ok:
+        return None
+    c = canonical_order(c, gray, inner_corners)
+    return c if np.abs(c - near).max() < 2.0 else None

@@ -74,6 +74,21 @@ def rectify_pair(left: np.ndarray, right: np.ndarray, K1, D1, K2, D2,
     return (cv2.remap(left, *m1, cv2.INTER_LINEAR), cv2.remap(right, *m2, cv2.INTER_LINEAR))
 
 
+def rectified_points(points_left: np.ndarray, points_right: np.ndarray, K1, D1, K2, D2,
+                     rect: Rectification) -> tuple[np.ndarray, np.ndarray]:
+    """Raw (distorted) pixel positions mapped into the rectified left and right images.
+
+    Returns
+    -------
+    (N, 2), (N, 2) float64; matching points should share their y (row).
+    """
+    ul = cv2.undistortPoints(points_left.reshape(-1, 1, 2).astype(np.float64), K1, D1,
+                             R=rect.R1, P=rect.P1)
+    ur = cv2.undistortPoints(points_right.reshape(-1, 1, 2).astype(np.float64), K2, D2,
+                             R=rect.R2, P=rect.P2)
+    return ul.reshape(-1, 2), ur.reshape(-1, 2)
+
+
 def triangulate_corners(points_left: np.ndarray, points_right: np.ndarray, K1, D1, K2, D2,
                         rect: Rectification) -> np.ndarray:
     """Triangulate matching raw-image points into the left rectified camera frame.
@@ -86,11 +101,8 @@ def triangulate_corners(points_left: np.ndarray, points_right: np.ndarray, K1, D
     -------
     (N, 3) float64 points in mm.
     """
-    ul = cv2.undistortPoints(points_left.reshape(-1, 1, 2).astype(np.float64), K1, D1,
-                             R=rect.R1, P=rect.P1)
-    ur = cv2.undistortPoints(points_right.reshape(-1, 1, 2).astype(np.float64), K2, D2,
-                             R=rect.R2, P=rect.P2)
-    X = cv2.triangulatePoints(rect.P1, rect.P2, ul.reshape(-1, 2).T, ur.reshape(-1, 2).T)
+    ul, ur = rectified_points(points_left, points_right, K1, D1, K2, D2, rect)
+    X = cv2.triangulatePoints(rect.P1, rect.P2, ul.T, ur.T)
     return (X[:3] / X[3]).T
 
 

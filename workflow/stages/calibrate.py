@@ -26,7 +26,7 @@ from ..errors import CalibrationError, InputError
 from ..stage import StageSpec
 
 #: Part of the session cache key; bump when detection, calibration or the output format changes.
-CALIBRATION_VERSION = "1"
+CALIBRATION_VERSION = "3"
 OUTPUTS = ("calibration.yaml", "views.json", "reprojection_errors.png", "coverage.png")
 
 
@@ -126,7 +126,8 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
     import numpy as np
 
     from ..core import calibrate as cal
-    from ..core.checkerboard import board_points, detect_corners
+    from ..core.checkerboard import board_points, detect_corners, sector_corners
+    from ..core.rectify import rectified_points
     from ..io.atomic import atomic_write_json
     from ..io.calibration_io import write_calibration
     from ..io.images import write_image
@@ -137,7 +138,7 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
     pattern = tuple(session.board.inner_corners)
     opts = session.options
     dets = [detect_corners(im, pattern, max_edge_width_px=opts.max_edge_width_px) for im in images]
-    views, names, left, right = [], [], [], []
+    views, names, left, right, idx = [], [], [], [], []
     for i, (lp, rp) in enumerate(pairs):
         dl, dr = dets[2 * i], dets[2 * i + 1]
         reason = "; ".join(f"{side}: {d.reason}" for side, d in (("left", dl), ("right", dr))
@@ -150,6 +151,7 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
             names.append(lp.stem)
             left.append(dl.corners)
             right.append(dr.corners)
+            idx.append(i)
     if not any(d.accepted for d in dets):
         files = ", ".join(p.name for p in flat[:3]) + (", ..." if len(flat) > 3 else "")
         raise CalibrationError(f"board not found in any of the {len(flat)} images ({files})",
@@ -161,11 +163,24 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
                                f"{opts.min_views} ({bad})", path=str(session.path),
                                fix="retake blurred or partial views, or lower options.min_views")
     board = board_points(pattern, session.board.square_mm)
-    try:
-        calib, rejected = cal.calibrate_stereo(names, left, right, board, size, opts)
-    except ValueError as exc:
-        raise CalibrationError(str(exc), path=str(session.path), key="left",
-                               fix="swap the left and right globs") from None
+    variants = {}
+    if opts.detector in ("auto", "classic"):
+        variants["classic"] = (left, right)
+    if opts.detector in ("auto", "sb"):
+        sb = [[sector_corners(images[2 * i + s], pattern, c[k]) for k, i in enumerate(idx)]
+              for s, c in ((0, left), (1, right))]
+        variants["sb"] = tuple([a if a is not None else b for a, b in zip(v, c)]
+                               for v, c in zip(sb, (left, right)))
+    results = {}
+    for name, (lc, rc) in variants.items():
+        try:
+            results[name] = cal.calibrate_stereo(names, lc, rc, board, size, opts)
+        except ValueError as exc:
+            raise CalibrationError(str(exc), path=str(session.path), key="left",
+                                   fix="swap the left and right globs") from None
+    detector = min(results, key=lambda k: results[k][0].rms)
+    calib, rejected = results[detector]
+    left, right = variants[detector]
     for r in rejected:
         v = next(v for v in views if v["name"] == r.name)
         v.update(used=False, reason=r.reason)
@@ -181,11 +196,15 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
         raise CalibrationError(msg, path=str(session.path), line=session.lines.get(f"options.{k}"),
                                key=f"options.{k}", fix=fix)
     write_calibration(out / "calibration.yaml", calib)
+    dy = np.concatenate([np.abs(np.subtract(*(p[:, 1] for p in rectified_points(
+        left[i], right[i], calib.K1, calib.D1, calib.K2, calib.D2, calib.rect)))) for i in kept])
     summary = {"session": str(session.root), "rms_px": calib.rms, "rms_left_px": calib.rms1,
                "rms_right_px": calib.rms2, "baseline_mm": calib.baseline_mm,
                "fx_px": [float(calib.K1[0, 0]), float(calib.K2[0, 0])],
                "fy_px": [float(calib.K1[1, 1]), float(calib.K2[1, 1])],
-               "coverage": list(cov), "square_mm": session.board.square_mm,
+               "coverage": list(cov), "square_mm": session.board.square_mm, "detector": detector,
+               "detector_rms_px": {k: r[0].rms for k, r in results.items()},
+               "rectified_corner_dy_px": {"mean": float(dy.mean()), "max": float(dy.max())},
                "inner_corners": list(pattern), "image_size": list(size),
                "std_left": calib.std1, "std_right": calib.std2, "views": views}
     atomic_write_json(out / "views.json", summary)
