@@ -319,3 +319,24 @@ def test_params_reject_an_empty_depth_range():
                             key="stages.triangulate")
     with pytest.raises(ConfigError, match="did you mean 'frame'"):
         params_from_mapping(TriangulateParams, {"frmae": "original"}, key="stages.triangulate")
+
+
+def test_stage_takes_a_source_map_from_match_and_requires_one_from_planefill(tmp_path):
+    g = RectifiedGeometry(F_PX, W / 2, H / 2, W / 2, B_MM, (W, H))
+    disp = np.full((H, W), 80.0, np.float32)
+    ctx = stage_context(tmp_path, statistical_neighbors=0)
+    write_capture(tmp_path, g, disp)
+    src = np.ones((H, W), np.uint8)
+    src[:, :10] = 3  # the matcher's own scanline fill
+    write_image(tmp_path / "match" / "cap" / "source.png", src)
+    ctx.spec.run(ctx)
+    _, _, attrs, _ = read_ply(tmp_path / "out" / "cap" / "points.ply")
+    assert (attrs["source"] == 3).sum() == 10 * H and (attrs["source"] == 1).sum() == (W - 10) * H
+
+    pf = tmp_path / "pf"
+    ctx = stage_context(pf, "planefill")
+    write_capture(pf, g, disp, planefill=True)
+    (pf / "planefill" / "cap" / "source.png").unlink()
+    with pytest.raises(InputError, match="planefill wrote no source.png") as exc:
+        ctx.spec.run(ctx)
+    assert "\n" not in str(exc.value)

@@ -26,13 +26,15 @@ from workflow.io.rectified import RectifiedGeometry  # noqa: E402
 
 
 def matchers() -> dict:
-    """SGBM (baseline) and, where it exists, the project's matcher (engineer C)."""
+    """SGBM (baseline), the project's default stereo method and its no-fill variant."""
+    from workflow.stereo_methods import DEFAULT_METHOD, METHODS
+
+    def method(name):
+        return lambda left, right, lo, hi: METHODS[name](left, right, lo, hi).disparity
+
     out = {"sgbm": lambda left, right, lo, hi: sgbm(left, right, lo, hi - lo)}
-    try:
-        from workflow.core.matching import match
-    except ImportError:
-        return out
-    out["workflow"] = lambda left, right, lo, hi: match(left, right, lo, hi).disparity
+    out.update({name: method(name) for name in (DEFAULT_METHOD, "window-nofill")
+                if name in METHODS})
     return out
 
 
@@ -54,11 +56,15 @@ def middlebury_dz(scene: Path, matcher) -> dict:
 
     cloud = T.points_from_disparity(disp, g)
     kept, removed = T.remove_outliers(cloud)
+    gone = np.ones(disp.shape, bool)
+    gone[kept.pixel_rc[:, 0], kept.pixel_rc[:, 1]] = False
+    dropped = cloud.subset(gone[cloud.pixel_rc[:, 0], cloud.pixel_rc[:, 1]])
     finite = z_gt[np.isfinite(z_gt)]
     return {"scene": scene.name, "points": len(cloud), "match_s": seconds,
             "median_dz_mm": float(np.median(dz(cloud))),
             "median_dz_filtered_mm": float(np.median(dz(kept))),
             "removed": removed["statistical"],
+            "median_dz_removed_mm": float(np.median(dz(dropped))) if len(dropped) else np.nan,
             "step_mm": float(np.median(finite ** 2 / (g.f_px * g.baseline_mm)))}
 
 
@@ -101,6 +107,9 @@ def main() -> None:
         rs = [middlebury_dz(scene, m) for m in matchers().values()]
         print(f"| {scene.name} | {rs[0]['step_mm']:.1f} | " + " | ".join(
             f"{r['median_dz_mm']:.2f} / {r['median_dz_filtered_mm']:.2f}" for r in rs) + " |")
+        print("  statistical filter removed: " + "; ".join(
+            f"{n} {r['removed']} points ({100 * r['removed'] / r['points']:.1f} %), median abs dZ "
+            f"{r['median_dz_removed_mm']:.0f} mm" for n, r in zip(matchers(), rs)))
 
 
 if __name__ == "__main__":

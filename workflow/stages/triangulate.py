@@ -2,8 +2,9 @@
 
 Inputs
 ------
-``planefill|match``  ``<cap>/disparity.pfm`` (px, inf = none); with planefill also
-                     ``<cap>/source.png`` (0 none, 1 matched, 2 plane-filled, 3 interpolated)
+``planefill|match``  ``<cap>/disparity.pfm`` (px, inf = none) and ``<cap>/source.png``
+                     (0 none, 1 matched, 2 plane-filled, 3 interpolated; required from
+                     planefill, used from match when it writes one, else every point is 1)
 ``match?``           ``<cap>/confidence.pfm`` (float32 in [0, 1])
 ``rectify``          ``<cap>/stereo.yaml`` (workflow/io/rectified.py), ``<cap>/left.png``
 
@@ -93,8 +94,11 @@ def run(ctx) -> None:
                              f"disparity is {disp.shape[1]}x{disp.shape[0]}",
                              path=str(rect_dir / cap / "left.png"),
                              fix="rerun the stages from rectify")
-        source = (read_image(disp_dir / cap / "source.png", grey=True)
-                  if disp_stage == "planefill" else None)
+        src_path = disp_dir / cap / "source.png"
+        if disp_stage == "planefill" and not src_path.is_file():
+            raise InputError("planefill wrote no source.png", path=str(src_path),
+                             fix="rerun the stages from planefill")
+        source = read_image(src_path, grey=True) if src_path.is_file() else None
         conf_path = match_dir / cap / "confidence.pfm" if match_dir else None
         confidence = None
         if conf_path is not None and conf_path.is_file():
