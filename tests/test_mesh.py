@@ -188,9 +188,10 @@ def test_read_ply_reads_open3d_files(tmp_path, ascii_):
     o3m.vertex_colors = o3d.utility.Vector3dVector(np.tile([1.0, 0.5, 0.0], (8, 1)))
     o3d.io.write_triangle_mesh(str(tmp_path / "b.ply"), o3m, write_ascii=ascii_)
     v, f, attrs, _ = mesh_io.read_ply(tmp_path / "b.ply")
-    np.testing.assert_allclose(v, np.asarray(o3m.vertices), atol=1e-5)  # float32 storage
+    np.testing.assert_array_equal(v, np.asarray(o3m.vertices))  # open3d writes doubles
     np.testing.assert_array_equal(f, np.asarray(o3m.triangles))
-    np.testing.assert_array_equal(attrs["green"], 128 if not ascii_ else attrs["green"][0])
+    assert attrs["green"].dtype == np.uint8
+    np.testing.assert_array_equal(attrs["green"], 128)  # open3d: round(0.5 * 255)
 
 
 def test_read_ply_bad_file_is_one_line(tmp_path):
@@ -294,3 +295,18 @@ def test_mesh_stage_needs_the_frame_comment(tmp_path):
     with pytest.raises(InputError) as exc:
         mesh_stage(tmp_path, project)
     assert "\n" not in str(exc.value) and "frame" in str(exc.value)
+
+
+def test_grid_mesh_is_the_same_in_the_original_frame():
+    import cv2
+
+    R1 = cv2.Rodrigues(np.array([0.05, -0.1, 0.02]))[0]
+    g = RectifiedGeometry(F_PX, 31.5, 23.5, 31.5, B_MM, (64, 48), R1)
+    z = np.full((48, 64), 1500.0)
+    z[:, 20:] = 1200.0
+    disp = (F_PX * B_MM / z).astype(np.float32)
+    rect = M.grid_mesh(T.points_from_disparity(disp, g), g)
+    orig = M.grid_mesh(T.points_from_disparity(disp, g, frame="original"), g)
+    # The jump rule works on rectified depth whatever the output frame: identical topology.
+    np.testing.assert_array_equal(orig.faces, rect.faces)
+    assert components(orig) == 2 and orig.frame == "original"

@@ -139,7 +139,7 @@ def grid_mesh(cloud: PointCloud, geometry, *, jump_k: float = 3.0,
     return Mesh(cloud.points_mm, faces, cloud.colors, cloud.source, cloud.frame)
 
 
-def _o3d_cloud(cloud: PointCloud, geometry, normal_neighbors: int):
+def _o3d_cloud(cloud: PointCloud, normal_neighbors: int):
     import open3d as o3d
 
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud.points_mm))
@@ -190,7 +190,7 @@ def poisson_mesh(cloud: PointCloud, geometry, *, depth: int = 9, density_quantil
     """
     import open3d as o3d
 
-    pcd = _o3d_cloud(cloud, geometry, normal_neighbors)
+    pcd = _o3d_cloud(cloud, normal_neighbors)
     o3m, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
         pcd, depth=int(depth), n_threads=1)
     dens = np.asarray(dens)
@@ -214,7 +214,7 @@ def ball_pivoting_mesh(cloud: PointCloud, geometry, *, radius_factors=(1.0, 2.0,
     """
     import open3d as o3d
 
-    pcd = _o3d_cloud(cloud, geometry, normal_neighbors)
+    pcd = _o3d_cloud(cloud, normal_neighbors)
     spacing = float(np.median(np.asarray(pcd.compute_nearest_neighbor_distance())))
     radii = o3d.utility.DoubleVector([spacing * f for f in radius_factors])
     o3m = o3d.geometry.TriangleMesh.create_from_point_cloud_ball_pivoting(pcd, radii)
