@@ -95,8 +95,9 @@ def grid_faces(depth_mm: np.ndarray, index: np.ndarray, f_px: float, baseline_mm
     ab, ac, bd, cd, ad, bc = ok(a, b), ok(a, c), ok(b, d), ok(c, d), ok(a, d), ok(b, c)
     with np.errstate(invalid="ignore"):
         # Split along a-d unless b-c is the better diagonal (continuous where a-d is not, or a
-        # smaller depth difference); a missing corner thus picks the diagonal that avoids it.
-        use_bc = bc & (~ad | (np.abs(b - c) < np.abs(a - d)))
+        # depth difference smaller by more than 1 nm, so that rounding noise cannot flip ties);
+        # a missing corner thus picks the diagonal that avoids it.
+        use_bc = bc & (~ad | (np.abs(b - c) < np.abs(a - d) - 1e-6))
     tris = [
         (~use_bc & ac & cd & ad, (ia, ic, id_)),   # a-d diagonal: (a, c, d), (a, d, b)
         (~use_bc & ad & bd & ab, (ia, id_, ib)),
