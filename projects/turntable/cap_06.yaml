@@ -1,0 +1,3 @@
+# Turntable capture 6: the rig on an orbit around the objects, azimuth 270 deg.
+base: scene_base.yaml
+camera: {look_at_mm: [0, 0, 45], distance_mm: 700, azimuth_deg: 270, elevation_deg: 35}

@@ -1,0 +1,25 @@
+# Turntable: the virtual demo rig (calib/demo-rig) sees a box and a sphere from 8 sides (every
+# 45 degrees of azimuth, 35 degrees above the turntable). register puts the 8 stereo captures in
+# one metric frame (pycolmap, fixed rig), fuse makes one closed mesh; docs/multiview.md.
+# Object regions are in the common frame: the original left camera of cap_00 (mm).
+schema_version: 1
+name: turntable
+description: Eight stereo captures around a box and a sphere, registered and fused into one model.
+calibration: ../../calib/demo-rig
+captures:
+  - {name: cap_00, synthetic: cap_00.yaml}
+  - {name: cap_01, synthetic: cap_01.yaml}
+  - {name: cap_02, synthetic: cap_02.yaml}
+  - {name: cap_03, synthetic: cap_03.yaml}
+  - {name: cap_04, synthetic: cap_04.yaml}
+  - {name: cap_05, synthetic: cap_05.yaml}
+  - {name: cap_06, synthetic: cap_06.yaml}
+  - {name: cap_07, synthetic: cap_07.yaml}
+stages:
+  fuse: {roi_radius_mm: 260, voxel_mm: 1.0}
+objects:
+  - {name: box, type: box, edges_mm: [160, 110, 80], tolerance_pct: 0.5, tolerance_mm: null,
+     region: {box_mm: [[-179, -78, 597], [29, 98, 792]]}}
+  - {name: sphere, type: sphere, diameter_mm: 100, tolerance_pct: 1.0,
+     region: {box_mm: [[35, -104, 646], [155, 55, 805]]}}
+fail_on_check: false

@@ -1,0 +1,187 @@
+"""Stage ``fuse``: one closed, coloured mesh from all registered captures.
+
+Inputs
+------
+``register``         ``registration.json`` (poses ``common_from_rect``, reference, failed).
+``triangulate``      ``<cap>/points.ply`` (mm, its ``frame`` comment, row/col of each point).
+``match|planefill``  ``<cap>/disparity.pfm``: the depth map where points.ply has no row/col.
+``rectify``          ``<cap>/stereo.yaml``.
+
+Outputs
+-------
+``mesh.ply``   closed triangle mesh, binary PLY, mm, in the common frame (the original left
+               camera frame of the reference capture; header ``frame: original``,
+               ``capture: <reference>``), vertex colours and ``source`` (of the nearest point).
+``fuse.json``  ICP corrections per capture, the fused region, voxel size, watertightness.
+
+Steps (docs/multiview.md): ICP point to plane refines each registered capture against the
+others; a truncated signed distance volume integrates all depth maps; its zero level set is the
+mesh. Captures that did not register are left out (register names them).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ConfigError, InputError
+from ..params import param
+from ..stage import StageSpec
+
+
+@dataclass(frozen=True)
+class FuseParams:
+    icp_voxel_mm: float = param(2.0, "ICP thins each capture's points to one per voxel of this "
+                                "side, mm", min=0.1)
+    icp_max_distance_mm: float = param(4.0, "largest point-pair distance ICP uses, mm", min=0.1)
+    icp_max_correction_mm: float = param(20.0, "an ICP correction moving a capture further than "
+                                         "this is refused (the registration stays), mm", min=0.0)
+    icp_rounds: int = param(3, "ICP passes over all captures (0 turns ICP off)", min=0, max=20)
+    voxel_mm: float = param(1.0, "voxel side of the signed distance volume, mm", min=0.1)
+    trunc_mm: float = param(3.0, "truncation distance of the signed distance, mm (>= 2 voxels, "
+                            "above the depth noise)", min=0.2)
+    roi_radius_mm: float | None = param(250.0, "fuse only points within this distance of the "
+                                        "point nearest to all optical axes (the turntable "
+                                        "centre), mm; null: all points", min=1.0, nullable=True)
+    max_voxels: int = param(80_000_000, "refuse volumes with more voxels than this (memory)",
+                            min=1000)
+
+    def check(self):
+        if self.trunc_mm < 2 * self.voxel_mm:
+            return ("trunc_mm", f"must be at least 2 voxels ({2 * self.voxel_mm} mm)",
+                    "raise trunc_mm or lower voxel_mm")
+        return None
+
+
+def applies(project) -> bool:
+    return len(project.captures) >= 2
+
+
+def _load_cloud(path, geometry):
+    """(points in the left rectified frame, PointCloud) of a triangulate points.ply."""
+    from ..core.triangulate import FRAMES, cloud_from_vertex_attributes, to_rectified
+    from ..io import mesh_io
+
+    verts, _, attrs, comments = mesh_io.read_ply(path)
+    frame = mesh_io.ply_comment_value(comments, "frame")
+    if frame not in FRAMES:
+        raise InputError(f"no 'frame: rectified|original' header comment (got {frame!r})",
+                         path=str(path), fix="rerun the triangulate stage")
+    cloud = cloud_from_vertex_attributes(verts, attrs, frame)
+    return to_rectified(cloud.points_mm, geometry, frame), cloud
+
+
+def _depth_map(points_rect, cloud, geometry, disparity_path):
+    """Z (mm) per rectified left pixel: from the points' row/col, else from the disparity."""
+    from ..io.images import read_pfm
+
+    w, h = geometry.image_size
+    rc = cloud.pixel_rc
+    if len(rc) and (rc >= 0).all() and (rc[:, 0] < h).all() and (rc[:, 1] < w).all():
+        depth = np.full((h, w), np.nan, np.float32)
+        depth[rc[:, 0], rc[:, 1]] = points_rect[:, 2]
+        return depth
+    return geometry.depth_mm(read_pfm(disparity_path)).astype(np.float32)
+
+
+def run(ctx) -> None:
+    from ..core.fuse import (DepthView, is_watertight, nearest_axes_point, nearest_points,
+                             refine_poses, transform, tsdf_volume, vertex_colors, zero_surface)
+    from ..core.triangulate import FRAME_TEXT
+    from ..io.atomic import atomic_write_json
+    from ..io.mesh_io import write_ply
+    from ..io.rectified import read_geometry
+
+    p = ctx.params
+    reg_path = ctx.input("register") / "registration.json"
+    reg = json.loads(reg_path.read_text())
+    disp_stage = "planefill" if "planefill" in ctx.inputs else "match"
+    names = [c.name for c in ctx.project.captures if reg["captures"].get(c.name, {}).get("registered")]
+    if not names:
+        raise InputError("no registered capture to fuse", path=str(reg_path),
+                         fix="rerun the register stage; see its warning")
+    names.remove(reg["reference"])
+    names.insert(0, reg["reference"])              # the reference stays fixed in ICP
+    clouds, views, colours, sources, poses = [], [], [], [], []
+    for name in ctx.progress(names, desc="fuse: load"):
+        geom = read_geometry(ctx.input("rectify") / name / "stereo.yaml")
+        pts, cloud = _load_cloud(ctx.input("triangulate") / name / "points.ply", geom)
+        depth = _depth_map(pts, cloud, geom, ctx.input(disp_stage) / name / "disparity.pfm")
+        clouds.append(pts)
+        colours.append(cloud.colors)
+        sources.append(cloud.source)
+        poses.append(np.array(reg["captures"][name]["common_from_rect"], dtype=np.float64))
+        views.append((depth, geom))
+    icp = [None] * len(names)
+    if p.icp_rounds > 0:
+        poses, icp = refine_poses(clouds, poses, voxel_mm=p.icp_voxel_mm,
+                                  max_distance_mm=p.icp_max_distance_mm,
+                                  max_correction_mm=p.icp_max_correction_mm, rounds=p.icp_rounds)
+        refused = [n for n, r in zip(names, icp) if not r.accepted]
+        if refused:
+            ctx.warn(f"ICP refinement refused for {', '.join(refused)} (too little overlap or a "
+                     f"correction above {p.icp_max_correction_mm} mm); their registration is used")
+    world = np.concatenate([transform(c, T) for c, T in zip(clouds, poses)])
+    rgb = np.concatenate(colours)
+    src = np.concatenate(sources)
+    centre = nearest_axes_point(poses) if len(poses) > 1 else world.mean(axis=0)
+    keep = np.ones(len(world), bool)
+    if p.roi_radius_mm is not None:
+        keep = np.linalg.norm(world - centre, axis=1) <= p.roi_radius_mm
+    if keep.sum() < 100:
+        raise InputError(f"only {int(keep.sum())} points within roi_radius_mm="
+                         f"{p.roi_radius_mm} of the common centre {np.round(centre, 1).tolist()}",
+                         path=str(reg_path), fix="raise stages.fuse.roi_radius_mm")
+    world, rgb, src = world[keep], rgb[keep], src[keep]
+    margin = 2 * p.trunc_mm
+    lo, hi = world.min(axis=0) - margin, world.max(axis=0) + margin
+    n_vox = int(np.prod(np.ceil((hi - lo) / p.voxel_mm) + 1))
+    if n_vox > p.max_voxels:
+        raise ConfigError(f"the fused region {np.round(hi - lo).tolist()} mm needs {n_vox} voxels "
+                          f"of {p.voxel_mm} mm (max_voxels {p.max_voxels})",
+                          path=str(ctx.project.path), key="stages.fuse",
+                          fix="raise voxel_mm or lower roi_radius_mm")
+    dviews = [DepthView(d, g.f_px, g.cx_px, g.cy_px, T) for (d, g), T in zip(views, poses)]
+    sdf, origin = tsdf_volume(dviews, lo, hi, voxel_mm=p.voxel_mm, trunc_mm=p.trunc_mm)
+    vertices, faces = zero_surface(sdf, origin, p.voxel_mm)
+    if not len(faces):
+        raise InputError("the fused volume holds no surface", path=str(reg_path),
+                         fix="check the depth maps (match stage) and the registration")
+    nn = nearest_points(vertices, world, k=4)
+    vcol = vertex_colors(rgb, nn)
+    watertight = is_watertight(faces)
+    write_ply(ctx.out / "mesh.ply", vertices.astype(np.float32), faces,
+              {"red": vcol[:, 0], "green": vcol[:, 1], "blue": vcol[:, 2],
+               "source": src[nn[:, 0]].astype(np.uint8)},
+              ("units: mm", "frame: original", f"frame_axes: {FRAME_TEXT['original']}",
+               f"capture: {reg['reference']}", f"fused captures: {' '.join(names)}",
+               "generator: workflow fuse (TSDF of registered stereo captures)"))
+    info = {
+        "units": "mm", "frame": reg["frame"], "reference": reg["reference"],
+        "fused": names, "left_out": reg.get("failed", []),
+        "icp": {n: (None if r is None else r.__dict__) for n, r in zip(names, icp)},
+        "common_from_rect_refined": {n: T.tolist() for n, T in zip(names, poses)},
+        "centre_mm": centre.tolist(), "region_mm": [lo.tolist(), hi.tolist()],
+        "voxel_mm": p.voxel_mm, "voxels": int(sdf.size),
+        "vertices": int(len(vertices)), "faces": int(len(faces)), "watertight": watertight,
+    }
+    atomic_write_json(ctx.out / "fuse.json", info)
+    ctx.metric("fused_captures", len(names))
+    ctx.metric("faces", int(len(faces)))
+    ctx.metric("watertight", watertight)
+    if not watertight:
+        ctx.warn("the fused mesh is not closed (some edges do not join two faces)")
+
+
+SPEC = StageSpec(
+    name="fuse",
+    version="1",
+    run=run,
+    params=FuseParams,
+    inputs=("register", "triangulate", "match|planefill", "rectify"),
+    libraries=("numpy", "open3d", "pyvista", "vtk", "scipy"),
+    applies=applies,
+    description="fuse registered captures into one closed coloured mesh (ICP + TSDF)",
+)
