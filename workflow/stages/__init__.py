@@ -14,6 +14,8 @@ REGISTRY: tuple[str, ...] = (
     "match",
     "triangulate",
     "mesh",
+    "register",
+    "fuse",
     "measure",
     "report",
 )
