@@ -1,0 +1,574 @@
+"""Mondrian plane fill (seed 004): planes from matched segment edges, merged with window matching.
+
+Pipeline (``docs/planefill.md`` has the details and measured numbers):
+
+1. :func:`workflow.core.segment.segment_colour` segments both rectified views.
+2. :func:`scan_edgels` marks, on every scanline, where the segment label changes, with a
+   sub-pixel position from the blended colours; :func:`fit_lines` chains the edgels and fits
+   them into straight line segments (recursive polyline split).
+3. :func:`match_lines` matches left lines to right lines that separate the same two colours
+   with overlapping rows and a disparity in range; each match gives a disparity that is linear
+   along the line, hence the disparities of its endpoints.
+4. :func:`edge_planes` chooses, per segment, which of its bounding edges it owns by a
+   depth-first search over include/exclude assignments: an excluded edge belongs to the
+   neighbour, so the segment's plane must lie behind it there (otherwise a contradiction); the
+   energy is the fit residual plus a cost per unit length of excluded edge.
+5. Same-coloured segments (one plane seen through a gap) are joined when one plane explains the
+   edges of both without contradiction; adjacent coplanar segments are joined and refitted.
+6. :func:`fill` merges with window matching: confident window disparities are kept, reliable
+   window matches inside a segment give a RANSAC plane, and the remaining pixels get the plane
+   of their segment (edge plane where there is no texture) or, failing that, the background
+   side of a scanline interpolation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .segment import segment_colour, segment_means
+
+NONE, MATCHED, PLANE, INTERPOLATED = 0, 1, 2, 3
+
+
+# ----------------------------------------------------------------------------- edgels and lines
+
+def scan_edgels(img: np.ndarray, labels: np.ndarray, means: np.ndarray):
+    """Scanline edgels where the segment label changes between x and x+1.
+
+    Returns ``(y, x, left_label, right_label)``: x is the sub-pixel edge position (pixel centres
+    at integers), from the share of the right-hand colour in the four pixels around the change.
+    """
+    h, w = labels.shape
+    ys, xs = np.nonzero(labels[:, :-1] != labels[:, 1:])
+    la, lb = labels[ys, xs], labels[ys, xs + 1]
+    ca, cb = means[la], means[lb]
+    diff = cb - ca
+    norm2 = np.maximum((diff * diff).sum(1), 1e-6)
+    imgf = img.astype(np.float32)
+    pos = xs - 1.5
+    for k in range(-1, 3):
+        p = imgf[ys, np.clip(xs + k, 0, w - 1)]
+        a = np.clip(((p - ca) * diff).sum(1) / norm2, 0.0, 1.0)
+        pos = pos + (1.0 - a)
+    weak = norm2 < 100.0  # colours closer than 10 grey levels: no reliable sub-pixel cue
+    x = np.where(weak, xs + 0.5, np.clip(pos, xs - 0.5, xs + 1.5))
+    return ys, x.astype(np.float64), la, lb
+
+
+@dataclass
+class Lines:
+    """Straight edge segments ``x = a*y + b`` for rows ``y0..y1`` between labels la | lb."""
+
+    la: np.ndarray
+    lb: np.ndarray
+    y0: np.ndarray
+    y1: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+
+    def x_at(self, idx, y):
+        return self.a[idx] * y + self.b[idx]
+
+
+def fit_lines(ys, xs, la, lb, shape, *, tol_px: float = 0.75, min_rows: int = 5) -> Lines:
+    """Chain edgels (8-connected, same label pair) and split each chain into straight lines."""
+    h, w = shape
+    mask = np.zeros((h, w), np.uint8)
+    xi = np.floor(xs + 0.5).astype(int).clip(0, w - 1)
+    mask[ys, xi] = 1
+    _, cc = cv2.connectedComponents(mask, connectivity=8)
+    key = np.stack([cc[ys, xi], la, lb], 1)
+    _, chain = np.unique(key, axis=0, return_inverse=True)
+    chain = chain.ravel()
+    # one edgel per (chain, row): average x
+    cr, inv = np.unique(np.stack([chain, ys], 1), axis=0, return_inverse=True)
+    inv = inv.ravel()
+    cnt = np.bincount(inv)
+    xm = np.bincount(inv, xs) / cnt
+    c_of, y_of = cr[:, 0], cr[:, 1]
+    la_of = np.zeros(len(cr), int)
+    lb_of = np.zeros(len(cr), int)
+    la_of[inv], lb_of[inv] = la, lb
+    starts = np.r_[0, np.flatnonzero(np.diff(c_of)) + 1, len(c_of)]
+    out = []
+    for s, e in zip(starts[:-1], starts[1:]):
+        if e - s < min_rows:
+            continue
+        stack = [(s, e)]
+        while stack:
+            i, j = stack.pop()
+            if j - i < min_rows:
+                continue
+            y, x = y_of[i:j].astype(float), xm[i:j]
+            if np.any(np.diff(y) != 1):  # a gap in rows: split there
+                g = i + 1 + int(np.flatnonzero(np.diff(y) != 1)[0])
+                stack += [(i, g), (g, j)]
+                continue
+            a, b = np.polyfit(y, x, 1)
+            res = np.abs(a * y + b - x)
+            k = int(res.argmax())
+            if res[k] > tol_px and j - i >= 2 * min_rows:
+                k = min(max(k, min_rows), j - i - min_rows)
+                stack += [(i, i + k), (i + k, j)]
+            elif res[k] <= 2 * tol_px:
+                out.append((la_of[i], lb_of[i], y[0], y[-1], a, b))
+    if not out:
+        z = np.zeros(0)
+        return Lines(z.astype(int), z.astype(int), z, z, z, z)
+    arr = np.array(out, dtype=float)
+    return Lines(arr[:, 0].astype(int), arr[:, 1].astype(int), arr[:, 2], arr[:, 3], arr[:, 4],
+                 arr[:, 5])
+
+
+@dataclass
+class EdgeMatches:
+    """Matched left lines: left-image geometry and disparity ``d = p*y + q`` over rows y0..y1."""
+
+    la: np.ndarray
+    lb: np.ndarray
+    y0: np.ndarray
+    y1: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    p: np.ndarray
+    q: np.ndarray
+
+    def __len__(self):
+        return len(self.la)
+
+    def points(self, idx):
+        """(x, y, d) at both endpoints and the middle of line ``idx`` (3 x 3 array)."""
+        y = np.array([self.y0[idx], 0.5 * (self.y0[idx] + self.y1[idx]), self.y1[idx]])
+        return np.stack([self.a[idx] * y + self.b[idx], y, self.p[idx] * y + self.q[idx]], 1)
+
+    def length(self, idx):
+        return self.y1[idx] - self.y0[idx] + 1
+
+
+def match_lines(L: Lines, meansL, R: Lines, meansR, min_disp: float, max_disp: float, *,
+                colour_tol: float = 30.0, min_rows: int = 5) -> EdgeMatches:
+    """Match left to right lines separating the same colours at a disparity in range.
+
+    A candidate pair needs both side colours within ``colour_tol`` (Euclidean BGR), rows
+    overlapping by ``min_rows`` and half the shorter line, and a disparity in
+    ``[min_disp, max_disp]`` at both ends of the overlap. Cost = colour distance / tol + (1 -
+    row IoU); only mutual best pairs are kept.
+    """
+    if len(L.la) == 0 or len(R.la) == 0:
+        z = np.zeros(0)
+        return EdgeMatches(z.astype(int), z.astype(int), z, z, z, z, z, z)
+    ca = np.linalg.norm(meansL[L.la][:, None] - meansR[R.la][None], axis=2)
+    cb = np.linalg.norm(meansL[L.lb][:, None] - meansR[R.lb][None], axis=2)
+    oy0 = np.maximum(L.y0[:, None], R.y0[None])
+    oy1 = np.minimum(L.y1[:, None], R.y1[None])
+    ov = oy1 - oy0 + 1
+    lenL, lenR = L.y1 - L.y0 + 1, R.y1 - R.y0 + 1
+    union = np.maximum(L.y1[:, None], R.y1[None]) - np.minimum(L.y0[:, None], R.y0[None]) + 1
+    d0 = (L.a[:, None] * oy0 + L.b[:, None]) - (R.a[None] * oy0 + R.b[None])
+    d1 = (L.a[:, None] * oy1 + L.b[:, None]) - (R.a[None] * oy1 + R.b[None])
+    ok = ((ca < colour_tol) & (cb < colour_tol) & (ov >= min_rows)
+          & (ov >= 0.5 * np.minimum(lenL[:, None], lenR[None]))
+          & (np.minimum(d0, d1) >= min_disp - 1) & (np.maximum(d0, d1) <= max_disp + 1))
+    cost = np.where(ok, (ca + cb) / (2 * colour_tol) + 1.0 - ov / union, np.inf)
+    bi = cost.argmin(1)
+    bj = cost.argmin(0)
+    i = np.flatnonzero(np.isfinite(cost[np.arange(len(bi)), bi]) & (bj[bi] == np.arange(len(bi))))
+    j = bi[i]
+    y0, y1 = oy0[i, j], oy1[i, j]
+    p = L.a[i] - R.a[j]
+    q = L.b[i] - R.b[j]
+    return EdgeMatches(L.la[i], L.lb[i], y0, y1, L.a[i], L.b[i], p, q)
+
+
+# ----------------------------------------------------------------------------- planes
+
+def fit_plane(pts: np.ndarray, ridge: float = 1e-3) -> np.ndarray:
+    """Least-squares plane ``d = c1 x + c2 y + c3`` through (x, y, d) points.
+
+    A small ridge on the slopes (relative to the point spread) makes a single edge give a plane
+    that is fronto-parallel across it instead of an undetermined one.
+    """
+    m = pts.mean(0)
+    q = pts - m
+    sxx, sxy, syy = (q[:, 0] ** 2).sum(), (q[:, 0] * q[:, 1]).sum(), (q[:, 1] ** 2).sum()
+    reg = ridge * 100.0 * len(pts)
+    A = np.array([[sxx + reg, sxy], [sxy, syy + reg]])
+    c = np.linalg.solve(A, [(q[:, 0] * q[:, 2]).sum(), (q[:, 1] * q[:, 2]).sum()])
+    return np.array([c[0], c[1], m[2] - c[0] * m[0] - c[1] * m[1]])
+
+
+def plane_at(c, x, y):
+    return c[0] * x + c[1] * y + c[2]
+
+
+def _dfs_plane(lines: list[int], E: EdgeMatches, *, tol_px: float, lam: float,
+               max_lines: int = 8):
+    """Depth-first search over which of ``lines`` a segment owns.
+
+    Returns ``(plane, used, energy)`` of the best non-contradicting assignment, or None.
+    An assignment is rejected when the plane fit to the used lines misses one of them by more
+    than ``tol_px`` or lies more than ``tol_px`` in front of an excluded line (an excluded line is
+    an occluding edge of a neighbour, so the neighbour must be nearer). Energy: mean squared
+    residual (px^2) + ``lam`` per row of excluded edge.
+    """
+    lines = sorted(lines, key=lambda i: -E.length(i))[:max_lines]
+    if not lines:
+        return None
+    pts = [E.points(i) for i in lines]
+    lens = [E.length(i) for i in lines]
+    best = [np.inf, None, None]
+
+    def plane_of(used):
+        P = np.concatenate([pts[k] for k in used])
+        c = fit_plane(P)
+        return c, np.abs(plane_at(c, P[:, 0], P[:, 1]) - P[:, 2])
+
+    def visit(k, used, excluded_len):
+        if lam * excluded_len >= best[0]:
+            return
+        if used:
+            c, res = plane_of(used)
+            if res.max() > tol_px:
+                return
+        if k == len(lines):
+            if not used:
+                return
+            for e in set(range(len(lines))) - set(used):
+                P = pts[e]
+                if np.any(plane_at(c, P[:, 0], P[:, 1]) > P[:, 2] + tol_px):
+                    return
+            energy = float(np.mean(res ** 2)) + lam * excluded_len
+            if energy < best[0]:
+                best[:] = [energy, c, [lines[u] for u in used]]
+            return
+        visit(k + 1, used + [k], excluded_len)
+        visit(k + 1, used, excluded_len + lens[k])
+
+    visit(0, [], 0.0)
+    if best[1] is None:
+        return None
+    return best[1], best[2], best[0]
+
+
+def _explained(E: EdgeMatches, i: int, planes: np.ndarray, tol_px: float) -> bool:
+    """Whether line ``i`` lies on the plane of the segment on its left or its right."""
+    P = E.points(i)
+    for s in (E.la[i], E.lb[i]):
+        c = planes[s]
+        if not np.isnan(c[0]) and np.all(np.abs(plane_at(c, P[:, 0], P[:, 1]) - P[:, 2]) <= tol_px):
+            return True
+    return False
+
+
+def edge_planes(n_seg: int, means: np.ndarray, E: EdgeMatches, *, known: np.ndarray | None = None,
+                tol_px: float = 1.0, lam: float = 0.01, colour_tol: float = 30.0,
+                max_candidates: int = 4):
+    """Planes for segments from their matched edges: per-segment DFS, then joins.
+
+    Parameters
+    ----------
+    n_seg : number of left segments.
+    means : their mean colours.
+    E : matched edges.
+    known : n_seg x 3 planes already known (from window matches; NaN rows = unknown). Those
+        segments are not searched, but their planes take part in the consistency checks.
+    tol_px : largest residual of an owned edge and largest "in front" violation, px.
+    lam : energy per row of an excluded edge.
+    colour_tol : colour distance under which segments count as the same colour.
+    max_candidates : same-coloured segments tried per join.
+
+    Returns
+    -------
+    planes : n_seg x 3 (NaN where none).
+    group : n_seg int; joined segments share a group id (the smallest member's label).
+    """
+    incident = [[] for _ in range(n_seg)]
+    for i in range(len(E)):
+        incident[E.la[i]].append(i)
+        incident[E.lb[i]].append(i)
+    planes = np.full((n_seg, 3), np.nan) if known is None else known.astype(float).copy()
+    search = [s for s in range(n_seg) if incident[s] and np.isnan(planes[s, 0])]
+    for s in search:
+        r = _dfs_plane(incident[s], E, tol_px=tol_px, lam=lam)
+        if r is not None:
+            planes[s] = r[0]
+    group = np.arange(n_seg)
+    # join same-coloured segments (one plane seen through a gap) when a plane for the union
+    # leaves every edge of the union explained by one of its sides
+    with_plane = np.flatnonzero(~np.isnan(planes[:, 0]))
+    for s in search:
+        dist = np.linalg.norm(means[with_plane] - means[s], axis=1)
+        cands = with_plane[(dist < colour_tol) & (group[with_plane] != group[s])]
+        cands = cands[np.argsort(np.linalg.norm(means[cands] - means[s], axis=1))][:max_candidates]
+        for t in cands:
+            members = np.flatnonzero((group == group[s]) | (group == group[t]))
+            lines = sorted({i for u in members for i in incident[u]})
+            r = _dfs_plane(lines, E, tol_px=tol_px, lam=lam, max_lines=10)
+            if r is None:
+                continue
+            trial = planes.copy()
+            trial[members] = r[0]
+            if all(_explained(E, i, trial, tol_px) for i in lines):
+                planes = trial
+                group[members] = min(group[s], group[t])
+                break
+    # join coplanar neighbours: an edge explained by the planes of both its sides
+    for i in range(len(E)):
+        a, b = E.la[i], E.lb[i]
+        if group[a] != group[b] and not np.isnan(planes[a, 0]) and not np.isnan(planes[b, 0]):
+            P = E.points(i)
+            if np.all(np.abs(plane_at(planes[a], P[:, 0], P[:, 1]) - P[:, 2]) <= tol_px) and \
+                    np.all(np.abs(plane_at(planes[b], P[:, 0], P[:, 1]) - P[:, 2]) <= tol_px):
+                group[group == group[b]] = group[a]
+    return planes, group
+
+
+# ----------------------------------------------------------------------------- window planes
+
+def ransac_plane(pts: np.ndarray, rng: np.random.Generator, *, iters: int = 64,
+                 tol_px: float = 1.0):
+    """Robust plane through (x, y, d) points: RANSAC on triples, then a refit on the inliers.
+
+    Returns ``(plane, inlier_fraction)``.
+    """
+    n = len(pts)
+    tri = rng.integers(0, n, size=(iters, 3))
+    p0, p1, p2 = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
+    nrm = np.cross(p1 - p0, p2 - p0)
+    good = np.abs(nrm[:, 2]) > 1e-6
+    if not good.any():
+        c = fit_plane(pts)
+        return c, float(np.mean(np.abs(plane_at(c, pts[:, 0], pts[:, 1]) - pts[:, 2]) < tol_px))
+    nrm, p0 = nrm[good], p0[good]
+    c1 = -nrm[:, 0] / nrm[:, 2]
+    c2 = -nrm[:, 1] / nrm[:, 2]
+    c3 = p0[:, 2] - c1 * p0[:, 0] - c2 * p0[:, 1]
+    sub = pts if n <= 1500 else pts[rng.choice(n, 1500, replace=False)]
+    res = np.abs(c1[:, None] * sub[:, 0] + c2[:, None] * sub[:, 1] + c3[:, None] - sub[:, 2])
+    k = int((res < tol_px).sum(1).argmax())
+    c = np.array([c1[k], c2[k], c3[k]])
+    for _ in range(2):
+        inl = np.abs(plane_at(c, pts[:, 0], pts[:, 1]) - pts[:, 2]) < tol_px
+        if inl.sum() < 3:
+            break
+        c = fit_plane(pts[inl], ridge=1e-6)
+    inl = np.abs(plane_at(c, pts[:, 0], pts[:, 1]) - pts[:, 2]) < tol_px
+    return c, float(inl.mean())
+
+
+def local_std(img: np.ndarray, window_px: int = 7) -> np.ndarray:
+    """Standard deviation of grey levels in a square window (the "untextured" test)."""
+    g = (cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img).astype(np.float32)
+    m = cv2.blur(g, (window_px, window_px))
+    m2 = cv2.blur(g * g, (window_px, window_px))
+    return np.sqrt(np.maximum(m2 - m * m, 0.0))
+
+
+def segment_interior(labels: np.ndarray, margin_px: int) -> np.ndarray:
+    """Pixels farther than ``margin_px`` (chessboard distance) from another segment."""
+    same = np.ones(labels.shape, np.uint8)
+    same[:, 1:] &= labels[:, 1:] == labels[:, :-1]
+    same[:, :-1] &= labels[:, :-1] == labels[:, 1:]
+    same[1:, :] &= labels[1:, :] == labels[:-1, :]
+    same[:-1, :] &= labels[:-1, :] == labels[1:, :]
+    if margin_px > 1:
+        same = cv2.erode(same, np.ones((2 * margin_px - 1,) * 2, np.uint8))
+    return same.astype(bool)
+
+
+def coherent(disp: np.ndarray, valid: np.ndarray, window_px: int = 5,
+             std_px: float = 1.0, min_share: float = 0.4) -> np.ndarray:
+    """Valid pixels whose valid neighbours (``window_px`` square) agree: at least ``min_share``
+    of the window valid, with a disparity standard deviation below ``std_px``. Matches on
+    untextured noise are valid here and there with random values; matches on a surface are not.
+    """
+    v = valid.astype(np.float32)
+    d = np.where(valid, disp, 0).astype(np.float32)
+    k = (window_px, window_px)
+    cnt = cv2.blur(v, k)
+    m1 = cv2.blur(d, k) / np.maximum(cnt, 1e-6)
+    m2 = cv2.blur(d * d, k) / np.maximum(cnt, 1e-6)
+    return valid & (cnt >= min_share) & (m2 - m1 * m1 < std_px ** 2)
+
+
+def _points_by_segment(mask, labels, disparity, n):
+    """(x, y, d) of the pixels in ``mask`` sorted by segment, and each segment's slice bounds."""
+    ys, xs = np.nonzero(mask)
+    lab = labels[ys, xs]
+    order = np.argsort(lab, kind="stable")
+    pts = np.stack([xs, ys, disparity[ys, xs]], 1).astype(np.float64)[order]
+    return pts, np.searchsorted(lab[order], np.arange(n + 1))
+
+
+def _inliers(c, P, tol_px):
+    return int((np.abs(plane_at(c, P[:, 0], P[:, 1]) - P[:, 2]) < tol_px).sum())
+
+
+def _run_interp(disp, valid, labels):
+    """Linear interpolation along rows between the nearest valid pixels of the same segment run."""
+    h, w = disp.shape
+    flat_idx = np.arange(h * w).reshape(h, w)
+    first = np.zeros((h, w), bool)
+    first[:, 0] = True
+    first[:, 1:] = labels[:, 1:] != labels[:, :-1]
+    run = np.cumsum(first.ravel()).reshape(h, w)
+    li = np.maximum.accumulate(np.where(valid, flat_idx, -1).ravel())
+    ri = np.minimum.accumulate(np.where(valid, flat_idx, h * w).ravel()[::-1])[::-1]
+    rf = run.ravel()
+    dv = disp.ravel()
+    okl = (li >= 0) & (rf[li.clip(0, h * w - 1)] == rf)
+    okr = (ri < h * w) & (rf[ri.clip(0, h * w - 1)] == rf)
+    dl = np.where(okl, dv[li.clip(0, h * w - 1)], np.nan)
+    dr = np.where(okr, dv[ri.clip(0, h * w - 1)], np.nan)
+    pos = np.arange(h * w)
+    t = np.where(okl & okr, (pos - li) / np.maximum(ri - li, 1), 0.0)
+    out = np.where(okl & okr, dl + t * (dr - dl), np.where(okl, dl, dr))
+    return out.reshape(h, w)
+
+
+def segment_interpolate(disp: np.ndarray, valid: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Fill invalid pixels from valid pixels of the same segment along their row and column.
+
+    Each direction interpolates linearly between the nearest valid pixels of the same segment on
+    either side (or copies the one side that exists); the two directions are averaged. NaN where
+    a pixel's segment has no valid pixel in its row or column.
+    """
+    horiz = _run_interp(disp, valid, labels)
+    vert = _run_interp(disp.T.copy(), valid.T.copy(), labels.T.copy()).T
+    with np.errstate(invalid="ignore"):
+        both = np.nanmean(np.stack([horiz, vert]), axis=0)
+    return np.where(valid, disp, both)
+
+
+def background_fill(disp: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Fill invalid pixels row by row with the smaller (background-side) of the nearest valid
+    disparities to the left and right; rows without any valid pixel take the column fill."""
+    h, w = disp.shape
+    idx = np.where(valid, np.arange(w)[None], -1)
+    left = np.maximum.accumulate(idx, axis=1)
+    idx_r = np.where(valid, np.arange(w)[None], w)
+    right = np.minimum.accumulate(idx_r[:, ::-1], axis=1)[:, ::-1]
+    rows = np.arange(h)[:, None]
+    big = np.float32(np.inf)
+    dl = np.where(left >= 0, disp[rows, left.clip(0, w - 1)], big)
+    dr = np.where(right < w, disp[rows, right.clip(0, w - 1)], big)
+    out = np.where(valid, disp, np.minimum(dl, dr))
+    if not np.isfinite(out).all():
+        finite = np.isfinite(out)
+        fill = np.nanmin(np.where(finite, out, np.nan)) if finite.any() else 0.0
+        out = np.where(finite, out, fill)
+    return out.astype(np.float32)
+
+
+# ----------------------------------------------------------------------------- the fill
+
+@dataclass(frozen=True)
+class FillOptions:
+    """Options of :func:`fill` (units in the names)."""
+
+    confidence_min: float = 0.5
+    seg_k: float = 300.0
+    seg_min_size_px: int = 40
+    colour_tol: float = 30.0
+    plane_tol_px: float = 1.0
+    min_support: int = 20
+    min_inliers: float = 0.5
+    edge_lambda: float = 0.01
+    texture_min: float = 2.0
+    textured_share: float = 0.5
+    override_px: float = 3.0
+    border_px: int = 4
+    segment_interp: bool = True
+
+
+def mondrian_planes(left, right, min_disp, max_disp, opts: FillOptions = FillOptions(), *,
+                    labels=None, known=None):
+    """Seed 004 alone: segments, matched edges and the edge planes of the left view.
+
+    Returns ``(labels, planes, edges)``; ``planes`` is n_seg x 3 with NaN rows where no plane.
+    """
+    lf = segment_colour(left, k=opts.seg_k, min_size=opts.seg_min_size_px) if labels is None \
+        else labels
+    rt = segment_colour(right, k=opts.seg_k, min_size=opts.seg_min_size_px)
+    mL = segment_means(left.astype(np.float32), lf)
+    mR = segment_means(right.astype(np.float32), rt)
+    Ll = fit_lines(*scan_edgels(left, lf, mL), lf.shape)
+    Rl = fit_lines(*scan_edgels(right, rt, mR), rt.shape)
+    E = match_lines(Ll, mL, Rl, mR, min_disp, max_disp, colour_tol=opts.colour_tol)
+    planes, _ = edge_planes(len(mL), mL, E, known=known, tol_px=opts.plane_tol_px,
+                            lam=opts.edge_lambda, colour_tol=opts.colour_tol)
+    return lf, planes, E
+
+
+def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
+         confidence: np.ndarray | None, min_disp: float, max_disp: float,
+         opts: FillOptions = FillOptions(), seed: int = 0):
+    """Merge window matching with plane fill into a 100 % dense disparity.
+
+    Parameters
+    ----------
+    left, right : rectified BGR uint8 views.
+    disparity : window-matching disparity of the left view (float32, inf = none).
+    confidence : [0, 1] per pixel, or None (every finite disparity counts as reliable).
+    min_disp, max_disp : disparity search range, px.
+    opts : :class:`FillOptions`.
+    seed : RANSAC seed.
+
+    Returns
+    -------
+    dense : float32 disparity, finite everywhere.
+    source : uint8, 1 matched, 2 plane-filled, 3 interpolated.
+    """
+    h, w = disparity.shape
+    conf = np.ones_like(disparity) if confidence is None else confidence
+    textured = local_std(left) >= opts.texture_min
+    reliable = np.isfinite(disparity) & (conf >= opts.confidence_min)
+    labels = segment_colour(left, k=opts.seg_k, min_size=opts.seg_min_size_px)
+    n = int(labels.max()) + 1
+    area = np.bincount(labels.ravel(), minlength=n)
+    tex_share = np.bincount(labels.ravel(), textured.ravel(), minlength=n) / np.maximum(area, 1)
+    pts, bounds = _points_by_segment(reliable, labels, disparity, n)
+    rng = np.random.default_rng(seed)
+    wplanes = np.full((n, 3), np.nan)
+    for s in range(n):
+        P = pts[bounds[s]:bounds[s + 1]]
+        if len(P) < max(opts.min_support, 0.05 * area[s]):
+            continue
+        c, frac = ransac_plane(P, rng, tol_px=opts.plane_tol_px)
+        if frac >= opts.min_inliers:
+            wplanes[s] = c
+    # textured segments keep their window plane; untextured ones are searched from their edges
+    known = np.where((tex_share >= opts.textured_share)[:, None], wplanes, np.nan)
+    _, planes, _ = mondrian_planes(left, right, min_disp, max_disp, opts, labels=labels,
+                                   known=known)
+    # An edge plane must explain the segment's window matches on texture away from its border
+    # (where windows straddle two surfaces and fatten the nearer one) as well as their RANSAC
+    # plane does, where there are enough of them; otherwise the RANSAC plane (or none) is used.
+    clean = reliable & segment_interior(labels, opts.border_px) & coherent(disparity, reliable)
+    cpts, cb = _points_by_segment(clean, labels, disparity, n)
+    supported = np.flatnonzero((np.diff(cb) >= np.maximum(opts.min_support, 0.05 * area))
+                               & np.isnan(known[:, 0]))
+    for s in supported:
+        P = cpts[cb[s]:cb[s + 1]]
+        need = opts.min_inliers * len(P)
+        if not np.isnan(wplanes[s, 0]):
+            need = max(need, 0.9 * _inliers(wplanes[s], P, opts.plane_tol_px))
+        if np.isnan(planes[s, 0]) or _inliers(planes[s], P, opts.plane_tol_px) < need:
+            planes[s] = wplanes[s]
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    pl = planes[labels]
+    pd = (pl[..., 0] * gx + pl[..., 1] * gy + pl[..., 2]).astype(np.float32)
+    in_range = np.isfinite(pd) & (pd >= min_disp - 1) & (pd <= max_disp + 1)
+    # a window match far off its segment's plane is a mismatch (fattening at depth edges)
+    reliable &= ~(in_range & (np.abs(disparity - pd) > opts.override_px))
+    out = np.where(reliable, disparity, np.where(in_range, pd, np.inf)).astype(np.float32)
+    source = np.where(reliable, MATCHED, np.where(in_range, PLANE, INTERPOLATED)).astype(np.uint8)
+    if opts.segment_interp:
+        with np.errstate(invalid="ignore"):
+            inside = segment_interpolate(out, np.isfinite(out), labels)
+        out = np.where(np.isfinite(inside), inside, np.inf).astype(np.float32)
+    out = background_fill(out, np.isfinite(out))
+    return np.clip(out, min_disp, max_disp).astype(np.float32), source
