@@ -1,4 +1,4 @@
-"""Checkerboard detection and stereo calibration: synthetic truth, the real OpenCV set, bad input."""
+"""Checkerboard detection and stereo calibration: synthetic truth, real OpenCV set, bad input."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ SQUARE = 30.0
 def _rays(K, D, size, ss=2):
     """Undistorted normalised coordinates (x, y) of an ss x ss sub-pixel grid, float32 each.
 
-    Inverts the 5-term distortion by fixed-point iteration (as cv2.undistortPoints does), vectorised.
+    Inverts the 5-term distortion by fixed-point iteration (as cv2.undistortPoints does).
     """
     w, h = size
     off = (np.arange(ss) + 0.5) / ss - 0.5
@@ -93,14 +93,15 @@ def _poses(n, seed=1):
 
 @pytest.fixture(scope="module")
 def synthetic_views():
-    """Rendered stereo views of a 9x6 board through RIG with their true corners, and a frontal view."""
+    """Stereo views of a 9x6 board rendered through RIG with their true corners; a frontal view."""
     size = RIG["size"]
     r1, r2 = _rays(RIG["K1"], RIG["D1"], size), _rays(RIG["K2"], RIG["D2"], size)
     obj = board_points(PATTERN, SQUARE).astype(np.float64)
     views = []
     for k, (R_b, t_b) in enumerate(_poses(10)):
         R_b2, t_b2 = RIG["R"] @ R_b, RIG["R"] @ t_b + RIG["T"]
-        imgs = (_render(r1, size, R_b, t_b, seed=2 * k), _render(r2, size, R_b2, t_b2, seed=2 * k + 1))
+        imgs = (_render(r1, size, R_b, t_b, seed=2 * k),
+                _render(r2, size, R_b2, t_b2, seed=2 * k + 1))
         truth = [cv2.projectPoints(obj, cv2.Rodrigues(Rb)[0], tb, RIG[K], RIG[D])[0].reshape(-1, 2)
                  for Rb, tb, K, D in ((R_b, t_b, "K1", "D1"), (R_b2, t_b2, "K2", "D2"))]
         views.append((imgs, truth))
@@ -116,8 +117,8 @@ def test_detected_corners_match_the_projected_truth(synthetic_views):
             assert d.accepted, d.reason
             errs.append(np.linalg.norm(d.corners - t, axis=1))
     errs = np.concatenate(errs)
-    # sub-pixel detectors reach ~0.05 px on clean renders; 0.15 px mean / 0.6 px max leaves margin for
-    # 1 grey-level noise and the 2x2 supersampling, and still catches any ordering slip (>= 30 px)
+    # sub-pixel detectors reach ~0.05 px on clean renders; 0.15 px mean / 0.6 px max leaves margin
+    # for 1 grey-level noise and 2x2 supersampling, and still catches an ordering slip (>= 30 px)
     assert errs.mean() < 0.15 and errs.max() < 0.6
 
 
@@ -300,7 +301,8 @@ def test_no_board_found_names_files(tmp_path):
     rng = np.random.default_rng(0)
     for s in ("left", "right"):
         for n in range(1, 3):  # blotchy grey images: no checkerboard anywhere
-            blotches = cv2.GaussianBlur(rng.integers(0, 255, (240, 320)).astype(np.uint8), (0, 0), 3)
+            noise = rng.integers(0, 255, (240, 320)).astype(np.uint8)
+            blotches = cv2.GaussianBlur(noise, (0, 0), 3)
             cv2.imwrite(str(tmp_path / f"{s}{n:02d}.png"), cv2.normalize(blotches, None, 0, 255,
                                                                          cv2.NORM_MINMAX))
     (tmp_path / "session.yaml").write_text(
@@ -308,8 +310,10 @@ def test_no_board_found_names_files(tmp_path):
     with pytest.raises(CalibrationError) as e:
         calibrate_session(tmp_path)
     msg = str(e.value)
-    assert "board not found in any of the 4 images (left01.png, right01.png, left02.png, ...)" in msg
-    assert msg.startswith(f"{tmp_path / 'session.yaml'}:1: board.inner_corners:") and "\n" not in msg
+    assert ("board not found in any of the 4 images (left01.png, right01.png, left02.png, ...)"
+            in msg)
+    assert msg.startswith(f"{tmp_path / 'session.yaml'}:1: board.inner_corners:")
+    assert "\n" not in msg
 
 
 def test_images_of_different_sizes(shared_data, tmp_path):
@@ -335,10 +339,10 @@ def test_missing_right_image(shared_data, tmp_path):
 
 def test_wrong_board_size_suggests_the_right_one(shared_data, tmp_path):
     src = shared_data / "opencv_stereo_calib"
-    files = [f"{s}{n:02d}.jpg" for s in ("left", "right") for n in (1, 2)]
+    files = ["left01.jpg", "right01.jpg"]
     session = _real_session(tmp_path, src, board="[10, 7]", files=files)  # squares, not corners
     with pytest.raises(CalibrationError) as e:
         calibrate_session(session)
     msg = str(e.value)
-    assert "board.inner_corners: board not found in any of the 4 images" in msg
+    assert "board.inner_corners: board not found in any of the 2 images" in msg
     assert "set board.inner_corners: [9, 6]" in msg and "\n" not in msg

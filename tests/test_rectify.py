@@ -88,7 +88,7 @@ def test_row_alignment_without_texture_reports_no_matches():
     assert q.n_matches == 0 and np.isnan(q.mean_abs_dy_px)
 
 
-# --- the stage -------------------------------------------------------------------------------------
+# --- the stage ------------------------------------------------------------------------------------
 
 def _ctx(tmp_path, captures, *, calibration=None, rectified=None, inputs=None, **params):
     project = SimpleNamespace(path=tmp_path / "project.yaml", captures=tuple(captures),
@@ -169,7 +169,7 @@ def test_already_rectified_input_passes_through(tmp_path, shared_data):
     np.testing.assert_array_equal(g.R1, np.eye(3))
 
 
-# --- calib.txt -------------------------------------------------------------------------------------
+# --- calib.txt ------------------------------------------------------------------------------------
 
 def test_calib_txt_tolerant_forms(tmp_path):
     p = tmp_path / "calib.txt"
@@ -210,7 +210,7 @@ def test_every_shared_calib_txt_parses(shared_data):
         assert g.f_px > 100 and g.baseline_mm > 0
 
 
-# --- the virtual demo rig: calibration against rig_true.yaml ---------------------------------------
+# --- the virtual demo rig: calibration against rig_true.yaml --------------------------------------
 
 @pytest.fixture(scope="module")
 def demo_rig(repo, tmp_path_factory):

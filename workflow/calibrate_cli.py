@@ -27,10 +27,12 @@ def format_summary(s: dict, result_dir: Path) -> str:
         f"{s['square_mm']:g} mm squares; images {s['image_size'][0]}x{s['image_size'][1]}",
         f"stereo RMS   {s['rms_px']:.3f} px (left {s['rms_left_px']:.3f}, right "
         f"{s['rms_right_px']:.3f})",
-        f"baseline     {s['baseline_mm']:.2f} mm ({s['baseline_mm'] / s['square_mm']:.3f} squares)",
+        f"baseline     {s['baseline_mm']:.2f} mm "
+        f"({s['baseline_mm'] / s['square_mm']:.3f} squares)",
         f"focal        left fx {s['fx_px'][0]:.1f} fy {s['fy_px'][0]:.1f} "
-        f"(+- {s['std_left']['fx']:.2f}, {s['std_left']['fy']:.2f}) px; right fx {s['fx_px'][1]:.1f} "
-        f"fy {s['fy_px'][1]:.1f} (+- {s['std_right']['fx']:.2f}, {s['std_right']['fy']:.2f}) px",
+        f"(+- {s['std_left']['fx']:.2f}, {s['std_left']['fy']:.2f}) px; "
+        f"right fx {s['fx_px'][1]:.1f} fy {s['fy_px'][1]:.1f} "
+        f"(+- {s['std_right']['fx']:.2f}, {s['std_right']['fy']:.2f}) px",
         f"rectified    board corners |dy| mean {s['rectified_corner_dy_px']['mean']:.3f} px, max "
         f"{s['rectified_corner_dy_px']['max']:.3f} px (corner detector: {s['detector']})",
         f"coverage     left {100 * s['coverage'][0]:.0f} %, right {100 * s['coverage'][1]:.0f} %",

@@ -1,4 +1,4 @@
-"""Calibration sessions: ``calib/<session>/session.yaml`` read, validated and resolved to image pairs.
+"""Calibration sessions: ``calib/<session>/session.yaml`` read, validated, resolved to image pairs.
 
 A session is a folder holding checkerboard images of one stereo rig and a ``session.yaml``::
 
@@ -42,7 +42,8 @@ class CalibrationOptions:
     outlier_min_rms_px: float = param(0.5, "views with an RMS below this (px) are never outliers",
                                       min=0.0)
     max_edge_width_px: float = param(5.0, "views whose board edges are wider than this (px, "
-                                          "cv2.estimateChessboardSharpness) are rejected as blurred",
+                                          "cv2.estimateChessboardSharpness) are rejected as "
+                                          "blurred",
                                      min=1.0)
     fix_k3: bool = param(True, "fix the 6th-order radial term k3 at 0 (few views cannot "
                                "constrain it)")
@@ -71,11 +72,13 @@ class BoardParams:
             key = "square_mm" if self.square_mm is None else "inner_corners"
             return key, "missing", "give board: {inner_corners: [COLUMNS, ROWS], square_mm: MM}"
         if self.square_mm < 1.0:
-            return ("square_mm", f"{self.square_mm:g} mm is implausibly small (got {self.square_mm!r})",
-                    f"square_mm is in millimetres: {self.square_mm:g} m = {self.square_mm * 1000:g} mm,"
-                    f" {self.square_mm:g} cm = {self.square_mm * 10:g} mm")
+            v = self.square_mm
+            return ("square_mm", f"{v:g} mm is implausibly small (got {v!r})",
+                    f"square_mm is in millimetres: {v:g} m = {v * 1000:g} mm, "
+                    f"{v:g} cm = {v * 10:g} mm")
         if self.square_mm > 1000.0:
-            return ("square_mm", f"{self.square_mm:g} mm is implausibly large (got {self.square_mm!r})",
+            return ("square_mm",
+                    f"{self.square_mm:g} mm is implausibly large (got {self.square_mm!r})",
                     "square_mm is in millimetres (a 25 mm square: square_mm: 25)")
         return None
 
@@ -131,8 +134,8 @@ class Session:
     def _glob(self, side: str, pattern: str) -> list[Path]:
         files = sorted(p for p in map(Path, glob.glob(str(self.root / pattern))) if p.is_file())
         if not files:
-            raise InputError(f"no image matches (got {pattern!r} in {self.root})", path=str(self.path),
-                             line=self.lines.get(side), key=side,
+            raise InputError(f"no image matches (got {pattern!r} in {self.root})",
+                             path=str(self.path), line=self.lines.get(side), key=side,
                              fix="check the glob; it is relative to the session folder")
         return files
 
@@ -148,7 +151,7 @@ class Session:
 
 
 def _wildcard_key(pattern: str, rel: Path) -> str:
-    """The part of a file name matched by the wildcards of ``pattern`` ("left*.jpg", left03 -> 03)."""
+    """The part of a name matched by the wildcards of ``pattern`` ("left*.jpg": left03 -> 03)."""
     rx = re.sub(r"\\\*|\\\?", lambda m: "(.*)" if m.group() == r"\*" else "(.)",
                 re.escape(Path(pattern).as_posix()))
     m = re.fullmatch(rx, rel.as_posix())

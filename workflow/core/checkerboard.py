@@ -12,7 +12,7 @@ number 0 in the left view and number N-1 in the right view, which silently ruins
 calibration. :func:`canonical_order` fixes the order from the board itself:
 
 1. *Handedness*: the grid is reordered so that the board x axis (along a row) crossed with the board
-   y axis (down the columns) points away from the camera, as it does for a board seen from the front.
+   y axis (down the columns) points away from the camera, as for a board seen from the front.
    This removes mirrored orderings.
 2. *Colour*: when ``columns + rows`` is odd the board is not symmetric under a 180-degree turn (the
    square inside the first 2x2 corners and the one inside the last 2x2 differ in colour), so the
@@ -31,8 +31,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-#: Edge width (px, 10 %-90 % rise as measured by cv2.estimateChessboardSharpness) above which a view is
-#: rejected as blurred. Sharp 640x480 images measure 2-3.5 px; at 5 px corner noise doubles.
+#: Edge width (px, 10 %-90 % rise, cv2.estimateChessboardSharpness) above which a view is rejected
+#: as blurred. Sharp 640x480 images measure 2-3.5 px; at 5 px corner noise doubles.
 MAX_EDGE_WIDTH_PX = 5.0
 
 
@@ -73,7 +73,8 @@ def board_points(inner_corners: tuple[int, int], square_mm: float) -> np.ndarray
 
 def _square_darkness_sign(gray: np.ndarray, grid: np.ndarray) -> float:
     """Positive when the inner squares with even (i + j) are darker than the odd ones."""
-    centres = 0.25 * (grid[:-1, :-1] + grid[1:, :-1] + grid[:-1, 1:] + grid[1:, 1:])  # (r-1, c-1, 2)
+    # (rows - 1, cols - 1, 2) centres of the inner squares
+    centres = 0.25 * (grid[:-1, :-1] + grid[1:, :-1] + grid[:-1, 1:] + grid[1:, 1:])
     h, w = gray.shape
     xs = np.clip(np.rint(centres[..., 0]).astype(int), 0, w - 1)
     ys = np.clip(np.rint(centres[..., 1]).astype(int), 0, h - 1)
@@ -156,9 +157,9 @@ def detect_corners(gray: np.ndarray, inner_corners: tuple[int, int], *,
 
     Notes
     -----
-    The classic cv2.findChessboardCorners with cv2.cornerSubPix first (fast, and on the OpenCV sample
-    set more accurate than the sector-based detector: stereo RMS 0.20 against 0.27 px), then
-    cv2.findChessboardCornersSB (slow, but finds boards in blur and noise) where it fails.
+    The classic cv2.findChessboardCorners with cv2.cornerSubPix first (fast, and on the OpenCV
+    sample set more accurate than the sector-based detector: stereo RMS 0.20 against 0.27 px),
+    then cv2.findChessboardCornersSB (slow, but finds boards in blur and noise) where it fails.
     """
     cols, rows = inner_corners
     found = _find(gray, (cols, rows))
@@ -169,7 +170,8 @@ def detect_corners(gray: np.ndarray, inner_corners: tuple[int, int], *,
                                        f"{cols}x{rows} corners visible")
         return Detection(None, "board not found")
     corners = canonical_order(found, gray, inner_corners)
-    sharp = float(cv2.estimateChessboardSharpness(gray, (cols, rows), corners.reshape(-1, 1, 2))[0][0])
+    sharp = float(cv2.estimateChessboardSharpness(gray, (cols, rows),
+                                                  corners.reshape(-1, 1, 2))[0][0])
     if sharp > max_edge_width_px:
         return Detection(None, f"blur: edge width {sharp:.1f} px > {max_edge_width_px:g} px",
                          sharpness_px=sharp)

@@ -51,8 +51,9 @@ class MiddleburyCalib:
         if size is None:
             raise ValueError("image size unknown: calib.txt has no width/height")
         cx = float(self.cam0[0, 2])
-        return RectifiedGeometry(f_px=float(self.cam0[0, 0]), cx_px=cx, cy_px=float(self.cam0[1, 2]),
-                                 cx_right_px=cx + self.doffs_px, baseline_mm=self.baseline_mm,
+        return RectifiedGeometry(f_px=float(self.cam0[0, 0]), cx_px=cx,
+                                 cy_px=float(self.cam0[1, 2]), cx_right_px=cx + self.doffs_px,
+                                 baseline_mm=self.baseline_mm,
                                  image_size=(int(size[0]), int(size[1])))
 
 
@@ -98,8 +99,9 @@ def read_middlebury_calib(path: str | os.PathLike) -> MiddleburyCalib:
         text, no = values[key]
         nums = re.findall(_NUM, text)
         if len(nums) != 9:
-            raise InputError(f"{key} must be a 3x3 matrix, {len(nums)} numbers found (got {text!r})",
-                             path=str(path), line=no, fix="write it as [f 0 cx; 0 f cy; 0 0 1]")
+            raise InputError(f"{key} must be a 3x3 matrix, {len(nums)} numbers found "
+                             f"(got {text!r})", path=str(path), line=no,
+                             fix="write it as [f 0 cx; 0 f cy; 0 0 1]")
         return np.array(nums, dtype=np.float64).reshape(3, 3)
 
     cam0, cam1 = matrix("cam0"), matrix("cam1")

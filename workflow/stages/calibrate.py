@@ -144,7 +144,8 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
         reason = "; ".join(f"{side}: {d.reason}" for side, d in (("left", dl), ("right", dr))
                            if not d.accepted) or None
         views.append({"name": lp.stem, "left": lp.name, "right": rp.name,
-                      "left_verdict": dl.reason or "accepted", "right_verdict": dr.reason or "accepted",
+                      "left_verdict": dl.reason or "accepted",
+                      "right_verdict": dr.reason or "accepted",
                       "left_edge_width_px": dl.sharpness_px, "right_edge_width_px": dr.sharpness_px,
                       "used": reason is None, "reason": reason})
         if reason is None:
@@ -155,7 +156,8 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
     if not any(d.accepted for d in dets):
         files = ", ".join(p.name for p in flat[:3]) + (", ..." if len(flat) > 3 else "")
         raise CalibrationError(f"board not found in any of the {len(flat)} images ({files})",
-                               path=str(session.path), line=session.lines.get("board.inner_corners"),
+                               path=str(session.path),
+                               line=session.lines.get("board.inner_corners"),
                                key="board.inner_corners", fix=_suggest_board(session, images))
     if len(names) < opts.min_views:
         bad = "; ".join(f"{v['name']}: {v['reason']}" for v in views if not v["used"])[:300]
@@ -189,7 +191,8 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
         if v["name"] in used:
             v["left_rms_px"], v["right_rms_px"] = (float(x) for x in used[v["name"]])
     kept = [names.index(n) for n in calib.view_names]
-    cov = (cal.coverage([left[i] for i in kept], size), cal.coverage([right[i] for i in kept], size))
+    cov = (cal.coverage([left[i] for i in kept], size),
+           cal.coverage([right[i] for i in kept], size))
     problems = cal.quality_problems(calib, cov, opts)
     if problems:
         k, msg, fix = problems[0]
@@ -210,7 +213,8 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
     atomic_write_json(out / "views.json", summary)
     rej = [(r.name, r.rms_px) for r in rejected]
     write_image(out / "reprojection_errors.png",
-                cal.reprojection_chart(list(calib.view_names), calib.per_view_errors, calib.rms, rej))
+                cal.reprojection_chart(list(calib.view_names), calib.per_view_errors, calib.rms,
+                                       rej))
     first = next(i for i, v in enumerate(views) if v["name"] == calib.view_names[0])
     panel = [cal.coverage_image(images[2 * first + s], [c[s] for c in
                                 zip([left[i] for i in kept], [right[i] for i in kept])])
@@ -231,7 +235,8 @@ def _files(project, params) -> list[Path]:
     from ..session import load_session
 
     session = load_session(project.calibration)
-    return [session.path] + ([session.synthetic] if session.synthetic else []) + session.image_files()
+    rig = [session.synthetic] if session.synthetic else []
+    return [session.path] + rig + session.image_files()
 
 
 def run(ctx) -> None:

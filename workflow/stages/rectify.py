@@ -46,8 +46,8 @@ def _read_pair(pair):
 
     left, right = read_image(pair.left), read_image(pair.right)
     if left.shape != right.shape:
-        raise InputError(f"left and right images differ in size ({left.shape[1]}x{left.shape[0]} vs "
-                         f"{right.shape[1]}x{right.shape[0]})", path=str(pair.right),
+        raise InputError(f"left and right images differ in size ({left.shape[1]}x{left.shape[0]}"
+                         f" vs {right.shape[1]}x{right.shape[0]})", path=str(pair.right),
                          fix="use the two images of one stereo shot")
     return left, right
 
