@@ -238,15 +238,32 @@ def _edge_ids(faces: np.ndarray) -> np.ndarray:
     return np.unique(key, return_inverse=True)[1].ravel()
 
 
-def _unique_rows_first(rows: np.ndarray) -> np.ndarray:
+def _first_of_unique_rows(rows: np.ndarray) -> np.ndarray:
     """Sorted indices of the first occurrence of each distinct row of an (M, 3) int array."""
-    order = np.lexsort(rows.T[::-1])
+    order = np.lexsort(rows.T[::-1])  # stable: equal rows stay in index order
     s = rows[order]
-    new = np.r_[True, np.any(s[1:] != s[:-1], axis=1)]
-    group = np.cumsum(new) - 1
-    first = np.full(group[-1] + 1 if len(group) else 0, len(rows), np.int64)
-    np.minimum.at(first, group, order)
-    return np.sort(first)
+    new = np.r_[True, np.any(s[1:] != s[:-1], axis=1)] if len(s) else np.zeros(0, bool)
+    return np.sort(order[new])
+
+
+def _non_manifold_faces(faces: np.ndarray, area: np.ndarray) -> np.ndarray:
+    """Boolean mask of the faces beyond the two largest on each edge used by > 2 faces."""
+    bad = np.zeros(len(faces), bool)
+    if not len(faces):
+        return bad
+    edge_id = _edge_ids(faces)
+    count = np.bincount(edge_id)
+    over = count[edge_id] > 2  # (3M,) face-edges on an over-used edge
+    if not over.any():
+        return bad
+    face_of = np.repeat(np.arange(len(faces)), 3)[over]
+    eid = edge_id[over]
+    order = np.lexsort((-area[face_of], eid))  # per edge, largest face first
+    sid = eid[order]
+    start = np.r_[0, np.flatnonzero(np.diff(sid)) + 1]
+    rank = np.arange(len(sid)) - np.repeat(start, np.diff(np.r_[start, len(sid)]))
+    bad[face_of[order][rank >= 2]] = True
+    return bad
 
 
 def clean_mesh(mesh: Mesh, *, min_component_faces: int = 50,
@@ -257,7 +274,8 @@ def clean_mesh(mesh: Mesh, *, min_component_faces: int = 50,
     ----------
     mesh : Mesh
     min_component_faces : int
-        Connected components (sharing edges) with fewer faces are removed (0 keeps all).
+        Connected pieces (faces linked through shared vertices) with fewer faces are removed
+        (0 keeps all).
     min_area_mm2 : float
         Faces with a smaller area (including repeated vertex indices) are degenerate.
 
@@ -278,36 +296,24 @@ def clean_mesh(mesh: Mesh, *, min_component_faces: int = 50,
 
     removed = {}
     f = np.asarray(mesh.faces, np.int64).reshape(-1, 3)
-    keep = (mesh.face_areas_mm2() if len(f) else np.zeros(0)) > min_area_mm2
-    keep &= (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+    area = mesh.face_areas_mm2() if len(f) else np.zeros(0)
+    keep = (area > min_area_mm2) & (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) \
+        & (f[:, 0] != f[:, 2])
     removed["degenerate"] = int((~keep).sum())
-    f = f[keep]
-    first = _unique_rows_first(np.sort(f, axis=1))
+    f, area = f[keep], area[keep]
+    first = _first_of_unique_rows(np.sort(f, axis=1))
     removed["duplicate"] = len(f) - len(first)
-    f = f[first]
-    m = replace(mesh, faces=f)
-    # Non-manifold edges: rank the faces on each edge by area and drop those ranked third on.
-    area = m.face_areas_mm2()
-    edge_id = _edge_ids(f)
-    face_of = np.repeat(np.arange(len(f)), 3)
-    order = np.lexsort((-area[face_of], edge_id))
-    sid = edge_id[order]
-    start = np.r_[0, np.flatnonzero(np.diff(sid)) + 1]
-    rank = np.arange(len(sid)) - np.repeat(start, np.diff(np.r_[start, len(sid)]))
-    bad = np.zeros(len(f), bool)
-    bad[face_of[order][rank >= 2]] = True
+    f, area = f[first], area[first]
+    bad = _non_manifold_faces(f, area)
     removed["non_manifold"] = int(bad.sum())
     f = f[~bad]
-    # Components of the face adjacency graph (faces sharing an edge).
     small = np.zeros(len(f), bool)
     if min_component_faces > 0 and len(f):
-        edge_id = _edge_ids(f)
-        face_of = np.repeat(np.arange(len(f)), 3)
-        n = len(f) + edge_id.max() + 1  # bipartite graph: faces, then edges
-        g = coo_matrix((np.ones(len(face_of)), (face_of, len(f) + edge_id)), shape=(n, n))
-        _, label = connected_components(g, directed=False)
-        size = np.bincount(label[:len(f)])
-        small = size[label[:len(f)]] < min_component_faces
+        n = len(mesh.vertices_mm)
+        e = np.concatenate([f[:, :2], f[:, 1:]])  # two edges per face link its 3 vertices
+        g = coo_matrix((np.ones(len(e), np.int8), (e[:, 0], e[:, 1])), shape=(n, n))
+        label = connected_components(g, directed=False)[1][f[:, 0]]
+        small = np.bincount(label)[label] < min_component_faces
     removed["small_components"] = int(small.sum())
     f = f[~small]
     out = _drop_vertices(replace(mesh, faces=f), f)
