@@ -17,6 +17,8 @@ seed001-adaptive  seed 001's adaptive window (3..11 px, mean + std of |L - R|, b
 opencv-bm         cv2.StereoBM (block 15, OpenCV sample settings)
 opencv-sgbm       cv2.StereoSGBM, MODE_SGBM_3WAY, block 5, P1 = 8*3*5^2, P2 = 32*3*5^2
 opencv-sgbm-wls   SGBM plus the ximgproc weighted-least-squares filter (dense)
+window-planefill  (default) window-nofill merged with the Mondrian plane fill (dense; docs/planefill.md)
+mondrian          seed 004 alone: planes from matched segment edges, no window matching (dense)
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ class StereoResult:
 
 
 METHODS: dict[str, Callable[..., StereoResult]] = {}
-DEFAULT_METHOD = "window"
+DEFAULT_METHOD = "window-planefill"
 
 
 def register(name: str, fn: Callable[..., StereoResult]) -> None:
@@ -131,3 +133,26 @@ def opencv_sgbm_wls(left, right, min_disp, max_disp, block=5, lam=8000.0, sigma=
 register("opencv-bm", opencv_bm)
 register("opencv-sgbm", opencv_sgbm)
 register("opencv-sgbm-wls", opencv_sgbm_wls)
+
+
+def _planefill(window: str):
+    """A window method merged with the plane fill (:func:`workflow.core.mondrian.fill`)."""
+    def run(left, right, min_disp, max_disp, **opts):
+        from .core.mondrian import fill
+
+        base = METHODS[window](left, right, min_disp, max_disp, **opts)
+        dense, source = fill(left, right, base.disparity, base.confidence, min_disp, max_disp - 1)
+        return StereoResult(dense, base.confidence, source)
+    return run
+
+
+def mondrian(left, right, min_disp, max_disp):
+    """Seed 004 alone: planes from matched segment edges (:mod:`workflow.core.mondrian`)."""
+    from .core.mondrian import mondrian_disparity
+
+    dense, source = mondrian_disparity(left, right, min_disp, max_disp - 1)
+    return StereoResult(dense, None, source)
+
+
+register("window-planefill", _planefill("window-nofill"))
+register("mondrian", mondrian)

@@ -80,15 +80,15 @@ def fit_lines(ys, xs, la, lb, shape, *, tol_px: float = 0.75, min_rows: int = 5)
     xi = np.floor(xs + 0.5).astype(int).clip(0, w - 1)
     mask[ys, xi] = 1
     _, cc = cv2.connectedComponents(mask, connectivity=8)
-    key = np.stack([cc[ys, xi], la, lb], 1)
-    _, chain = np.unique(key, axis=0, return_inverse=True)
-    chain = chain.ravel()
+    nl = int(max(la.max(initial=0), lb.max(initial=0))) + 1
+    key = (cc[ys, xi].astype(np.int64) * nl + la) * nl + lb
+    _, chain = np.unique(key, return_inverse=True)
     # one edgel per (chain, row): average x
-    cr, inv = np.unique(np.stack([chain, ys], 1), axis=0, return_inverse=True)
+    cr, inv = np.unique(chain.ravel().astype(np.int64) * h + ys, return_inverse=True)
     inv = inv.ravel()
     cnt = np.bincount(inv)
     xm = np.bincount(inv, xs) / cnt
-    c_of, y_of = cr[:, 0], cr[:, 1]
+    c_of, y_of = cr // h, cr % h
     la_of = np.zeros(len(cr), int)
     lb_of = np.zeros(len(cr), int)
     la_of[inv], lb_of[inv] = la, lb
@@ -107,7 +107,9 @@ def fit_lines(ys, xs, la, lb, shape, *, tol_px: float = 0.75, min_rows: int = 5)
                 g = i + 1 + int(np.flatnonzero(np.diff(y) != 1)[0])
                 stack += [(i, g), (g, j)]
                 continue
-            a, b = np.polyfit(y, x, 1)
+            yc = y - y.mean()
+            a = float((yc * (x - x.mean())).sum() / max((yc * yc).sum(), 1e-9))
+            b = float(x.mean() - a * y.mean())
             res = np.abs(a * y + b - x)
             k = int(res.argmax())
             if res[k] > tol_px and j - i >= 2 * min_rows:
@@ -195,9 +197,11 @@ def fit_plane(pts: np.ndarray, ridge: float = 1e-3) -> np.ndarray:
     q = pts - m
     sxx, sxy, syy = (q[:, 0] ** 2).sum(), (q[:, 0] * q[:, 1]).sum(), (q[:, 1] ** 2).sum()
     reg = ridge * 100.0 * len(pts)
-    A = np.array([[sxx + reg, sxy], [sxy, syy + reg]])
-    c = np.linalg.solve(A, [(q[:, 0] * q[:, 2]).sum(), (q[:, 1] * q[:, 2]).sum()])
-    return np.array([c[0], c[1], m[2] - c[0] * m[0] - c[1] * m[1]])
+    a, b, e = sxx + reg, sxy, syy + reg
+    u, v = (q[:, 0] * q[:, 2]).sum(), (q[:, 1] * q[:, 2]).sum()
+    det = a * e - b * b
+    c1, c2 = (e * u - b * v) / det, (a * v - b * u) / det
+    return np.array([c1, c2, m[2] - c1 * m[0] - c2 * m[1]])
 
 
 def plane_at(c, x, y):
@@ -205,7 +209,7 @@ def plane_at(c, x, y):
 
 
 def _dfs_plane(lines: list[int], E: EdgeMatches, *, tol_px: float, lam: float,
-               max_lines: int = 8):
+               max_lines: int = 7):
     """Depth-first search over which of ``lines`` a segment owns.
 
     Returns ``(plane, used, energy)`` of the best non-contradicting assignment, or None.
@@ -221,33 +225,29 @@ def _dfs_plane(lines: list[int], E: EdgeMatches, *, tol_px: float, lam: float,
     lens = [E.length(i) for i in lines]
     best = [np.inf, None, None]
 
-    def plane_of(used):
-        P = np.concatenate([pts[k] for k in used])
-        c = fit_plane(P)
-        return c, np.abs(plane_at(c, P[:, 0], P[:, 1]) - P[:, 2])
-
-    def visit(k, used, excluded_len):
+    def visit(k, used, excluded_len, c, res):
         if lam * excluded_len >= best[0]:
             return
-        if used:
-            c, res = plane_of(used)
-            if res.max() > tol_px:
-                return
         if k == len(lines):
             if not used:
                 return
-            for e in set(range(len(lines))) - set(used):
-                P = pts[e]
-                if np.any(plane_at(c, P[:, 0], P[:, 1]) > P[:, 2] + tol_px):
-                    return
+            for e in range(len(lines)):
+                if e not in used:
+                    P = pts[e]
+                    if np.any(plane_at(c, P[:, 0], P[:, 1]) > P[:, 2] + tol_px):
+                        return
             energy = float(np.mean(res ** 2)) + lam * excluded_len
             if energy < best[0]:
                 best[:] = [energy, c, [lines[u] for u in used]]
             return
-        visit(k + 1, used + [k], excluded_len)
-        visit(k + 1, used, excluded_len + lens[k])
+        P = np.concatenate([pts[u] for u in used + [k]])
+        c_new = fit_plane(P)
+        r_new = np.abs(plane_at(c_new, P[:, 0], P[:, 1]) - P[:, 2])
+        if r_new.max() <= tol_px:
+            visit(k + 1, used + [k], excluded_len, c_new, r_new)
+        visit(k + 1, used, excluded_len + lens[k], c, res)
 
-    visit(0, [], 0.0)
+    visit(0, [], 0.0, None, None)
     if best[1] is None:
         return None
     return best[1], best[2], best[0]
@@ -438,8 +438,7 @@ def segment_interpolate(disp: np.ndarray, valid: np.ndarray, labels: np.ndarray)
     """
     horiz = _run_interp(disp, valid, labels)
     vert = _run_interp(disp.T.copy(), valid.T.copy(), labels.T.copy()).T
-    with np.errstate(invalid="ignore"):
-        both = np.nanmean(np.stack([horiz, vert]), axis=0)
+    both = np.where(np.isnan(horiz), vert, np.where(np.isnan(vert), horiz, 0.5 * (horiz + vert)))
     return np.where(valid, disp, both)
 
 
@@ -467,9 +466,27 @@ def background_fill(disp: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class FillOptions:
-    """Options of :func:`fill` (units in the names)."""
+    """Options of :func:`fill` and :func:`mondrian_disparity` (units in the names).
 
-    confidence_min: float = 0.5
+    Attributes
+    ----------
+    confidence_min : window matches with a lower confidence are not kept (C's matcher: 1 -
+        best/second cost; below 0.1 more than a third of its matches are off by > 2 px).
+    seg_k : graph-segmentation scale (larger = fewer, bigger segments).
+    seg_min_size_px : smallest segment, pixels.
+    colour_tol : Euclidean BGR distance under which two colours count as the same.
+    plane_tol_px : plane fit tolerance: RANSAC inlier band, largest edge residual.
+    min_support : fewest window matches for a RANSAC plane (also at least 5 % of the segment).
+    min_inliers : smallest inlier share of an accepted RANSAC plane.
+    edge_lambda : DFS energy per row of an excluded edge.
+    texture_min : 7x7 grey standard deviation under which a pixel counts as untextured.
+    textured_share : segments with at least this share of textured pixels keep their RANSAC
+        plane; the others are searched from their edges.
+    override_px : a kept window match farther than this from its segment's plane is replaced.
+    border_px : window matches this close to a segment border do not validate edge planes.
+    """
+
+    confidence_min: float = 0.1
     seg_k: float = 300.0
     seg_min_size_px: int = 40
     colour_tol: float = 30.0
@@ -481,7 +498,6 @@ class FillOptions:
     textured_share: float = 0.5
     override_px: float = 3.0
     border_px: int = 4
-    segment_interp: bool = True
 
 
 def mondrian_planes(left, right, min_disp, max_disp, opts: FillOptions = FillOptions(), *,
@@ -558,17 +574,33 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
             need = max(need, 0.9 * _inliers(wplanes[s], P, opts.plane_tol_px))
         if np.isnan(planes[s, 0]) or _inliers(planes[s], P, opts.plane_tol_px) < need:
             planes[s] = wplanes[s]
+    return _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts.override_px)
+
+
+def _compose(disparity, reliable, labels, planes, min_disp, max_disp, override_px):
+    """Kept matches, then segment planes, then interpolation: the dense map and its sources."""
+    h, w = labels.shape
     gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
     pl = planes[labels]
     pd = (pl[..., 0] * gx + pl[..., 1] * gy + pl[..., 2]).astype(np.float32)
     in_range = np.isfinite(pd) & (pd >= min_disp - 1) & (pd <= max_disp + 1)
     # a window match far off its segment's plane is a mismatch (fattening at depth edges)
-    reliable &= ~(in_range & (np.abs(disparity - pd) > opts.override_px))
+    with np.errstate(invalid="ignore"):
+        reliable = reliable & ~(in_range & (np.abs(disparity - pd) > override_px))
     out = np.where(reliable, disparity, np.where(in_range, pd, np.inf)).astype(np.float32)
     source = np.where(reliable, MATCHED, np.where(in_range, PLANE, INTERPOLATED)).astype(np.uint8)
-    if opts.segment_interp:
-        with np.errstate(invalid="ignore"):
-            inside = segment_interpolate(out, np.isfinite(out), labels)
-        out = np.where(np.isfinite(inside), inside, np.inf).astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        inside = segment_interpolate(out, np.isfinite(out), labels)
+    out = np.where(np.isfinite(inside), inside, np.inf).astype(np.float32)
     out = background_fill(out, np.isfinite(out))
     return np.clip(out, min_disp, max_disp).astype(np.float32), source
+
+
+def mondrian_disparity(left: np.ndarray, right: np.ndarray, min_disp: float, max_disp: float,
+                       opts: FillOptions = FillOptions()):
+    """Seed 004 alone (no window matching): every segment with an edge plane is filled by it,
+    the rest interpolated. Returns ``(dense disparity, source)`` like :func:`fill`."""
+    labels, planes, _ = mondrian_planes(left, right, min_disp, max_disp, opts)
+    none = np.full(labels.shape, np.inf, np.float32)
+    return _compose(none, np.zeros(labels.shape, bool), labels, planes, min_disp, max_disp,
+                    opts.override_px)

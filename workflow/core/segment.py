@@ -7,7 +7,7 @@ import numpy as np
 
 
 def segment_colour(img: np.ndarray, *, k: float = 300.0, min_size: int = 40, sigma: float = 0.5,
-                   absorb_passes: int = 3) -> np.ndarray:
+                   absorb_passes: int = 3, max_pixels: int = 200_000) -> np.ndarray:
     """Segment a BGR image into components of like colour.
 
     Felzenszwalb-Huttenlocher graph segmentation (``cv2.ximgproc``), then pixels of *thin*
@@ -22,41 +22,47 @@ def segment_colour(img: np.ndarray, *, k: float = 300.0, min_size: int = 40, sig
     min_size : smallest segment kept by the graph segmentation, pixels.
     sigma : Gaussian pre-smoothing, pixels.
     absorb_passes : how many pixel layers of a thin segment are reassigned.
+    max_pixels : larger images are segmented at half size (``min_size`` scaled accordingly) and
+        the labels scaled back, which is four times faster; the edge positions are refined
+        from the full-size colours later (:func:`workflow.core.mondrian.scan_edgels`).
 
     Returns
     -------
     labels : H x W int32, consecutive from 0.
     """
-    seg = cv2.ximgproc.segmentation.createGraphSegmentation(sigma, k, min_size)
-    labels = seg.processImage(img).astype(np.int32)
+    h, w = img.shape[:2]
+    if h * w > max_pixels:
+        small = cv2.resize(img, ((w + 1) // 2, (h + 1) // 2), interpolation=cv2.INTER_AREA)
+        seg = cv2.ximgproc.segmentation.createGraphSegmentation(sigma, k, max(1, min_size // 4))
+        labels = cv2.resize(seg.processImage(small).astype(np.int32), (w, h),
+                            interpolation=cv2.INTER_NEAREST)
+    else:
+        seg = cv2.ximgproc.segmentation.createGraphSegmentation(sigma, k, min_size)
+        labels = seg.processImage(img).astype(np.int32)
     imgf = img.astype(np.float32)
+    pad = np.pad(labels, 1, mode="edge")
     for _ in range(absorb_passes):
         n = int(labels.max()) + 1
-        interior = np.ones(labels.shape, dtype=bool)
-        interior[1:, :] &= labels[1:, :] == labels[:-1, :]
-        interior[:-1, :] &= labels[:-1, :] == labels[1:, :]
-        interior[:, 1:] &= labels[:, 1:] == labels[:, :-1]
-        interior[:, :-1] &= labels[:, :-1] == labels[:, 1:]
+        pad[1:-1, 1:-1] = labels
+        interior = ((pad[:-2, 1:-1] == labels) & (pad[2:, 1:-1] == labels)
+                    & (pad[1:-1, :-2] == labels) & (pad[1:-1, 2:] == labels))
         n_interior = np.bincount(labels[interior], minlength=n)
         area = np.bincount(labels.ravel(), minlength=n)
         thin = n_interior < np.maximum(3, 0.1 * area)
-        if not thin[labels].any():
+        ys, xs = np.nonzero(thin[labels])
+        if len(ys) == 0:
             break
         mean = segment_means(imgf, labels, n)
-        pad = np.pad(labels, 1, mode="edge")
-        h, w = labels.shape
-        best = labels.copy()
-        best_cost = np.full(labels.shape, np.inf, dtype=np.float32)
-        for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)):
-            nb = pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
-            cost = np.linalg.norm(imgf - mean[nb], axis=2)
-            ok = ~thin[nb] & (cost < best_cost)
-            best[ok] = nb[ok]
-            best_cost[ok] = cost[ok]
-        move = thin[labels] & np.isfinite(best_cost)
-        labels = np.where(move, best, labels)
-        _, labels = np.unique(labels, return_inverse=True)
-        labels = labels.reshape(h, w).astype(np.int32)
+        pix = imgf[ys, xs]
+        nbs = np.stack([pad[ys + 1 + dy, xs + 1 + dx] for dy, dx in
+                        ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1))], 1)
+        cost = np.linalg.norm(pix[:, None, :] - mean[nbs], axis=2)
+        cost[thin[nbs]] = np.inf
+        k_best = cost.argmin(1)
+        ok = np.isfinite(cost[np.arange(len(ys)), k_best])
+        labels[ys[ok], xs[ok]] = nbs[ok, k_best[ok]]
+    _, labels = np.unique(labels, return_inverse=True)
+    labels = labels.reshape(h, w).astype(np.int32)
     return labels
 
 

@@ -12,6 +12,7 @@ REGISTRY: tuple[str, ...] = (
     "rectify",
     "denoise",
     "match",
+    "planefill",
     "triangulate",
     "mesh",
     "register",
