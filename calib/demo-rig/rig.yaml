@@ -16,6 +16,7 @@ right:
 R_rodrigues_deg: [0.35, -1.1, 0.25]   # right-from-left: X_right = R @ X_left + T
 T_mm: [-110.0, 0.6, -1.2]             # baseline ~110 mm, right camera on the +x side
 noise_sigma: 1.2                      # sensor noise, grey levels (of 255)
+blur_sigma_px: 0.7                    # optical blur: Gaussian PSF sigma (px)
 exposure: [1.0, 0.93]                 # linear gain left, right
 salt_pepper: 0.0                      # fraction of pixels forced to 0/255
 supersample: 4                        # 4 x 4 samples on edge pixels

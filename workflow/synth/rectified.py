@@ -45,7 +45,7 @@ def render_rectified_pair(scene: Scene | Sequence, f_px: float, baseline_mm: flo
                           size: tuple[int, int], *, cx: float | None = None,
                           cy: float | None = None, supersample: int = 4,
                           noise_sigma: float = 0.0, seed: int = 0,
-                          gain_right: float = 1.0) -> RectifiedPair:
+                          gain_right: float = 1.0, blur_sigma: float = 0.0) -> RectifiedPair:
     """Render ``scene`` (a :class:`Scene` or a list of primitives, left camera frame, mm)
     through an ideal rectified pair.
 
@@ -59,6 +59,7 @@ def render_rectified_pair(scene: Scene | Sequence, f_px: float, baseline_mm: flo
     noise_sigma : Gaussian sensor noise in grey levels (of 255), independent per image.
     seed : noise seed (the scene's textures have their own seeds).
     gain_right : linear exposure gain of the right image relative to the left.
+    blur_sigma : optical blur (Gaussian PSF sigma, px) of both images; 0 = none.
     """
     if not isinstance(scene, Scene):
         scene = Scene(list(scene), TEST_LIGHT)
@@ -76,8 +77,9 @@ def render_rectified_pair(scene: Scene | Sequence, f_px: float, baseline_mm: flo
     dl[~np.isfinite(vl.depth)] = np.inf
     dr[~np.isfinite(vr.depth)] = np.inf
     return RectifiedPair(
-        to_image(vl.radiance, noise_sigma=noise_sigma, seed=[seed, 0]),
-        to_image(vr.radiance, gain=gain_right, noise_sigma=noise_sigma, seed=[seed, 1]),
+        to_image(vl.radiance, noise_sigma=noise_sigma, seed=[seed, 0], blur_sigma=blur_sigma),
+        to_image(vr.radiance, gain=gain_right, noise_sigma=noise_sigma, seed=[seed, 1],
+                 blur_sigma=blur_sigma),
         dl, dr, vl.depth.astype(np.float32), vl.primitive, float(f_px), cx, cy,
         float(baseline_mm))
 

@@ -8,8 +8,8 @@ Algorithm
    primitive index.
 2. Pixels whose primitive/face differs from any 8-neighbour, or whose gamma-encoded value differs
    from a neighbour by more than ``edge_threshold``, are re-rendered with ``n x n`` stratified
-   samples at offsets ``(i + 0.5) / n - 0.5`` (a box filter over the pixel's footprint) and
-   replaced by their mean. Any straight edge that crosses a pixel separates its centre from at
+   samples (:func:`sample_offsets`; a box filter over the pixel's footprint) and replaced by
+   their mean. Any straight edge that crosses a pixel separates its centre from at
    least one 8-neighbour's centre, so every edge pixel is refined; smooth regions keep the single
    centre sample.
 """
@@ -138,6 +138,15 @@ def _edge_mask(key: np.ndarray, value: np.ndarray, threshold: float) -> np.ndarr
     return mask
 
 
+def sample_offsets(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """n x n sub-pixel sample offsets in (-0.5, 0.5), mean 0: one per cell of an n x n grid and
+    also one per row and per column of an n^2 x n^2 grid ("n-rooks", the canonical
+    multi-jittered pattern without jitter). A regular grid would give an axis-aligned edge only
+    n coverage levels (edge positions quantised to 1/n px); this pattern gives n^2."""
+    i, j = [a.ravel() for a in np.meshgrid(np.arange(n), np.arange(n))]
+    return (i + (j + 0.5) / n) / n - 0.5, (j + (i + 0.5) / n) / n - 0.5
+
+
 def render_view(scene: Scene, cam: Camera, *, supersample: int = 4, edge_threshold: float = 0.08,
                 chunk: int = 1 << 17) -> View:
     """Render ``scene`` through ``cam`` (see the module docstring).
@@ -169,9 +178,8 @@ def render_view(scene: Scene, cam: Camera, *, supersample: int = 4, edge_thresho
     if supersample > 1:
         value = encode(rad).max(axis=2)
         ys, xs = np.nonzero(_edge_mask(key.reshape(h, w), value, edge_threshold))
-        off = (np.arange(supersample) + 0.5) / supersample - 0.5
-        ox, oy = [a.ravel() for a in np.meshgrid(off, off)]
-        m = supersample * supersample
+        ox, oy = sample_offsets(supersample)
+        m = len(ox)
         acc = np.zeros((len(ys), 3))
         per = max(1, chunk // m)
         for s in range(0, len(ys), per):
@@ -188,11 +196,18 @@ def render_view(scene: Scene, cam: Camera, *, supersample: int = 4, edge_thresho
 
 
 def to_image(radiance: np.ndarray, *, gain: float = 1.0, noise_sigma: float = 0.0,
-             salt_pepper: float = 0.0, seed: int | list = 0) -> np.ndarray:
-    """Sensor model: gain (exposure), gamma, Gaussian noise (sigma in grey levels of 255),
-    rounding, and a fraction ``salt_pepper`` of pixels set to 0 or 255. Returns uint8 BGR."""
+             salt_pepper: float = 0.0, seed: int | list = 0, blur_sigma: float = 0.0) -> np.ndarray:
+    """Camera model: optical blur (Gaussian PSF, ``blur_sigma`` px, on linear radiance, so a
+    symmetric PSF moves no edge or corner), gain (exposure), gamma, Gaussian noise (sigma in
+    grey levels of 255), rounding, and a fraction ``salt_pepper`` of pixels set to 0 or 255.
+    Returns uint8 BGR."""
+    import cv2
+
     rng = np.random.default_rng(seed)
-    img = encode(radiance.astype(np.float32), gain) * np.float32(255.0)
+    rad = radiance.astype(np.float32)
+    if blur_sigma > 0:
+        rad = cv2.GaussianBlur(rad, (0, 0), blur_sigma)
+    img = encode(rad, gain) * np.float32(255.0)
     if noise_sigma > 0:
         img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(noise_sigma)
     img = np.clip(np.rint(img), 0, 255).astype(np.uint8)

@@ -8,6 +8,7 @@
     R_rodrigues_deg: [rx, ry, rz]      # right-from-left rotation: Rodrigues vector, length in deg
     T_mm: [-110, 0, 0]                 # X_right = R @ X_left + T (mm)
     noise_sigma: 1.0                   # Gaussian sensor noise, grey levels of 255
+    blur_sigma_px: 0.7                 # optical blur (Gaussian PSF sigma, px)
     exposure: [1.0, 0.92]              # linear gain of the left and right camera
     salt_pepper: 0.0                   # fraction of pixels set to 0 or 255
     supersample: 4                     # n x n samples on edge pixels
@@ -52,6 +53,7 @@ class Rig:
     T: np.ndarray
     image_size: tuple
     noise_sigma: float = 1.0
+    blur_sigma_px: float = 0.0
     exposure: tuple = (1.0, 1.0)
     salt_pepper: float = 0.0
     supersample: int = 4
@@ -122,8 +124,8 @@ def load_rig(path: str | Path) -> Rig:
                           fix="fix the YAML syntax") from None
     if not isinstance(data, dict):
         raise ConfigError("must be a mapping", path=str(path), fix="see docs/synthetic.md")
-    known = {"image_size", "left", "right", "R_rodrigues_deg", "T_mm", "noise_sigma", "exposure",
-             "salt_pepper", "supersample", "seed", "session"}
+    known = {"image_size", "left", "right", "R_rodrigues_deg", "T_mm", "noise_sigma",
+             "blur_sigma_px", "exposure", "salt_pepper", "supersample", "seed", "session"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise ConfigError(f"unknown key {unknown[0]!r}", path=str(path),
@@ -149,7 +151,8 @@ def load_rig(path: str | Path) -> Rig:
         raise ConfigError(f"session.views must be >= 3 (got {session.views})", path=str(path),
                           fix="use about 20 views")
     rig = Rig(K1, D1, K2, D2, rodrigues(rvec), T, (int(w), int(h)),
-              noise_sigma=float(data.get("noise_sigma", 1.0)), exposure=exposure,
+              noise_sigma=float(data.get("noise_sigma", 1.0)),
+              blur_sigma_px=float(data.get("blur_sigma_px", 0.0)), exposure=exposure,
               salt_pepper=float(data.get("salt_pepper", 0.0)),
               supersample=int(data.get("supersample", 4)), seed=int(data.get("seed", 0)),
               session=session, path=path)

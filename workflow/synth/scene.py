@@ -330,7 +330,8 @@ def render_capture(scene_path: str | Path, out_dir: str | Path) -> dict:
     for k, (side, cam, gain) in enumerate(zip(("left", "right"), (left, right), rig.exposure)):
         view = render_view(spec.world, cam, supersample=rig.supersample)
         img = to_image(view.radiance, gain=gain, noise_sigma=rig.noise_sigma,
-                       salt_pepper=rig.salt_pepper, seed=[rig.seed, spec.seed, 1000 + k])
+                       salt_pepper=rig.salt_pepper, seed=[rig.seed, spec.seed, 1000 + k],
+                       blur_sigma=rig.blur_sigma_px)
         write_png(out / f"{side}.png", img)
         write_pfm(truth_dir / f"depth_{side}.pfm", view.depth.astype(np.float32))
         views[side] = view

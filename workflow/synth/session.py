@@ -26,7 +26,7 @@ from .primitives import Light, Rect, Scene
 from .rig import Rig, load_rig, rig_true_text
 from .textures import Checkerboard, Noise
 
-RENDER_VERSION = "1"  # bump when rendering changes pixels: stale session images are re-rendered
+RENDER_VERSION = "2"  # bump when rendering changes pixels: stale session images are re-rendered
 
 
 @dataclass(frozen=True)
@@ -150,7 +150,8 @@ def _render_board_view(rig: Rig, board: Board, k: int, R: np.ndarray, t: np.ndar
     for side, cam, gain in zip(("left", "right"), rig.cameras(), rig.exposure):
         view = render_view(scene, cam, supersample=rig.supersample)
         img = to_image(view.radiance, gain=gain, noise_sigma=rig.noise_sigma,
-                       salt_pepper=rig.salt_pepper, seed=[rig.seed, k, side == "right"])
+                       salt_pepper=rig.salt_pepper, seed=[rig.seed, k, side == "right"],
+                       blur_sigma=rig.blur_sigma_px)
         write_png(out_dir / f"{side}_{k:02d}.png", img)
         Rc, tc = cam.R @ R, cam.R @ t + cam.t
         rec[side] = {"rvec": cv2.Rodrigues(Rc)[0].ravel().tolist(), "tvec": tc.tolist()}
