@@ -3,6 +3,7 @@
 Run as a script for the tables in docs/triangulation.md::
 
     .venv/bin/python tests/test_triangulate_benchmark.py
+    .venv/bin/python tests/test_triangulate_benchmark.py --demo projects/demo/work  # after a run
 
 The test below checks one scene so that the numbers in the docs cannot silently rot.
 """
@@ -26,15 +27,14 @@ from workflow.io.rectified import RectifiedGeometry  # noqa: E402
 
 
 def matchers() -> dict:
-    """SGBM (baseline), the project's default stereo method and its no-fill variant."""
-    from workflow.stereo_methods import DEFAULT_METHOD, METHODS
+    """SGBM (baseline) and engineer C's window matcher with and without its scanline fill."""
+    from workflow.stereo_methods import METHODS
 
     def method(name):
         return lambda left, right, lo, hi: METHODS[name](left, right, lo, hi).disparity
 
     out = {"sgbm": lambda left, right, lo, hi: sgbm(left, right, lo, hi - lo)}
-    out.update({name: method(name) for name in (DEFAULT_METHOD, "window-nofill")
-                if name in METHODS})
+    out.update({name: method(name) for name in ("window", "window-nofill") if name in METHODS})
     return out
 
 
@@ -82,6 +82,47 @@ def plane_rms(matcher) -> dict:
             "rms_mm": rms(kept), "removed": removed["statistical"], "rms_exact_mm": rms(exact)}
 
 
+def demo_accuracy(work: Path, capture: str = "objects") -> None:
+    """Print the demo capture's point accuracy against the synth stage's true scene mesh.
+
+    Compares the pipeline's disparity (``match``) and matchers run on the rectified pair: the
+    true depth of each point's pixel comes from casting its ray (original left frame, via R1)
+    onto ``synth/<capture>/truth/scene.ply``.
+    """
+    import open3d as o3d
+
+    from workflow.io.mesh_io import read_ply
+    from workflow.io.rectified import read_geometry
+
+    tv, tf, _, _ = read_ply(work / "synth" / capture / "truth" / "scene.ply")
+    g = read_geometry(work / "rectify" / capture / "stereo.yaml")
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(tv.astype(np.float32)),
+                        o3d.core.Tensor(tf.astype(np.uint32)))
+    left = read_image(work / "rectify" / capture / "left.png")
+    right = read_image(work / "rectify" / capture / "right.png")
+    runs = {"pipeline (work/match)": read_pfm(work / "match" / capture / "disparity.pfm")}
+    runs.update({f"{n} on the rectified pair": m(left, right, 0, 256)
+                 for n, m in matchers().items()})
+    fb = g.f_px * g.baseline_mm
+    for name, disp in runs.items():
+        cloud, _ = T.remove_outliers(T.points_from_disparity(disp, g))
+        r, c = cloud.pixel_rc.T
+        rays = np.stack([(c - g.cx_px) / g.f_px, (r - g.cy_px) / g.f_px, np.ones(len(r))], 1)
+        rays = np.hstack([np.zeros((len(r), 3)), rays @ g.R1]).astype(np.float32)
+        z_true = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()  # ray has z_rect = 1
+        ok = np.isfinite(z_true)
+        z, zt = cloud.points_mm[ok, 2], z_true[ok]
+        dd = fb / z - fb / zt
+        dist = scene.compute_distance(o3d.core.Tensor(
+            T.to_frame(cloud.points_mm, g, "original").astype(np.float32))).numpy()
+        print(f"{name}: {np.isfinite(disp).mean():.2f} of pixels, median |dZ| "
+              f"{np.median(np.abs(z - zt)):.2f} mm, median Z ratio {np.median(z / zt):.4f}, "
+              f"disparity error median {np.median(dd):+.3f} px, median abs "
+              f"{np.median(np.abs(dd)):.3f} px; distance to the true surface median "
+              f"{np.median(dist):.2f} mm, share < 5 mm {(dist < 5).mean():.2f}")
+
+
 def test_sgbm_teddy_median_depth_error(shared_data):
     r = middlebury_dz(shared_data / "middlebury_2014_quarter" / "Teddy", matchers()["sgbm"])
     # Measured 4.4 mm = 0.25 disparity steps of 17.5 mm; half a step means the triangulation or
@@ -113,4 +154,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) == 3 and sys.argv[1] == "--demo":
+        demo_accuracy(Path(sys.argv[2]))
+    else:
+        main()
