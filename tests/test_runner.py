@@ -165,3 +165,17 @@ def test_digest_cache_memoises_by_stat(tmp_path):
     assert dc2.file(f) == d1 and not dc2.dirty  # served from the memo
     f.write_bytes(b"5678")
     assert dc2.file(f) != d1
+
+
+def test_files_created_by_a_stage_do_not_count_as_changed(tmp_path):
+    p = make_project(tmp_path)
+    specs = toy_stages.GEN_SPECS
+
+    def go():
+        project = load_project(p, specs=specs)
+        return Runner(project, specs=specs, quiet=True).run()[0]
+
+    assert go().reason == "never run"
+    assert go().status == "skip"
+    (tmp_path / "gen" / "img.txt").write_text("edited by hand")
+    assert go().reason == "files changed: gen/img.txt"

@@ -75,3 +75,19 @@ if __name__ == "__main__":
     import sys
 
     main(sys.argv[1])
+
+
+def _gen_files(project, params):
+    return sorted((project.root / "gen").glob("*.txt"))
+
+
+def run_gen(ctx):
+    """Like a synthetic calibration session: renders its own input files on first use."""
+    folder = ctx.project.root / "gen"
+    if not folder.exists():
+        folder.mkdir()
+        (folder / "img.txt").write_text("rendered")
+    (ctx.out / "g.txt").write_text(str([p.read_text() for p in _gen_files(ctx.project, None)]))
+
+
+GEN_SPECS = [StageSpec("g", "1", run_gen, files=_gen_files)]

@@ -189,12 +189,7 @@ class Runner:
     def ingredients(self, item: PlanItem) -> dict[str, Any]:
         spec = item.spec
         params = self.project.stage_params.get(spec.name)
-        files = {}
-        if spec.files is not None:
-            for p in spec.files(self.project, params):
-                p = Path(p)
-                rel = os.path.relpath(p, self.project.root)
-                files[rel] = self.digests.path(p)
+        files = self._files(spec)
         inputs = {name: self.digests.folder(self.output_dir(self._item(name).spec))
                   for name in item.deps.values()}
         return {
@@ -205,6 +200,14 @@ class Runner:
             "files": files,
             "libraries": {d: library_version(d) for d in spec.libraries},
         }
+
+    def _files(self, spec: StageSpec) -> dict[str, str | None]:
+        """Digests of the project files a stage reads, keyed by path relative to the project."""
+        if spec.files is None:
+            return {}
+        params = self.project.stage_params.get(spec.name)
+        return {os.path.relpath(p, self.project.root): self.digests.path(Path(p))
+                for p in spec.files(self.project, params)}
 
     def _item(self, name: str) -> PlanItem:
         return next(i for i in self.items if i.spec.name == name)
@@ -332,6 +335,14 @@ class Runner:
             raise err from None
         item.seconds = time.monotonic() - t0
         item.metrics, item.warnings = ctx.metrics, ctx.warnings
+        # A stage may create project files it reads (synthetic calibration images rendered on
+        # first use): record those as they are now, so the next run does not see them "change".
+        before = item.ingredients["files"]
+        after = self._files(spec)
+        created = {k: v for k, v in after.items() if before.get(k) is None}
+        if created:
+            item.ingredients["files"] = {**before, **created}
+            item.key = stage_key(item.ingredients)
         final = self.output_dir(spec)
         old = tmp_root / f"{spec.name}.old.{os.getpid()}"
         if final.exists():
