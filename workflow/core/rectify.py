@@ -121,21 +121,27 @@ class RowAlignment:
 
 
 def row_alignment(left: np.ndarray, right: np.ndarray, *, ratio: float = 0.7,
-                  ransac_px: float = 1.0, max_features: int = 4000) -> RowAlignment:
+                  outlier_mads: float = 5.0, min_outlier_px: float = 0.5,
+                  max_features: int = 4000) -> RowAlignment:
     """Measure how well rows line up: |dy| of SIFT matches between rectified images.
 
     Parameters
     ----------
     left, right : rectified images (grey or BGR uint8).
-    ratio : Lowe's ratio test threshold.
-    ransac_px : matches are also required to fit a fundamental matrix estimated by RANSAC from
-        the matches themselves (threshold in px). It removes false matches without assuming the
-        rows line up, so a poor rectification still shows as a large |dy|.
+    ratio : Lowe's ratio test threshold; matches must also be mutual nearest neighbours.
+    outlier_mads, min_outlier_px : false matches are dropped when their dy lies further than
+        ``max(outlier_mads * 1.4826 * MAD, min_outlier_px)`` from the median dy. The filter is
+        centred on the median, not on 0, so a misaligned pair still shows its full |dy|.
     max_features : SIFT keypoints per image.
 
     Returns
     -------
     RowAlignment (NaN statistics when fewer than 8 matches survive).
+
+    Notes
+    -----
+    SIFT keypoints localise to about 0.07 px (median |dy| with the true rig of the demo scene);
+    the mean |dy| of a perfect rectification therefore reads about 0.1 px, not 0.
     """
     gl = cv2.cvtColor(left, cv2.COLOR_BGR2GRAY) if left.ndim == 3 else left
     gr = cv2.cvtColor(right, cv2.COLOR_BGR2GRAY) if right.ndim == 3 else right
@@ -145,17 +151,14 @@ def row_alignment(left: np.ndarray, right: np.ndarray, *, ratio: float = 0.7,
     nan = RowAlignment(0, float("nan"), float("nan"), float("nan"))
     if dl is None or dr is None or len(kl) < 8 or len(kr) < 8:
         return nan
-    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(dl, dr, k=2)
-    good = [m[0] for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance]
+    bf = cv2.BFMatcher(cv2.NORM_L2)
+    back = {m[0].queryIdx: m[0].trainIdx for m in bf.knnMatch(dr, dl, k=1) if m}
+    good = [m[0] for m in bf.knnMatch(dl, dr, k=2) if len(m) == 2
+            and m[0].distance < ratio * m[1].distance and back.get(m[0].trainIdx) == m[0].queryIdx]
     if len(good) < 8:
         return nan
-    pl = np.float64([kl[m.queryIdx].pt for m in good])
-    pr = np.float64([kr[m.trainIdx].pt for m in good])
-    _, inl = cv2.findFundamentalMat(pl, pr, cv2.FM_RANSAC, ransac_px, 0.999)
-    if inl is None:
-        return nan
-    keep = inl.ravel().astype(bool)
-    if keep.sum() < 8:
-        return nan
-    dy = np.abs(pl[keep, 1] - pr[keep, 1])
-    return RowAlignment(int(keep.sum()), float(dy.mean()), float(np.median(dy)), float(dy.max()))
+    dy = np.float64([kl[m.queryIdx].pt[1] - kr[m.trainIdx].pt[1] for m in good])
+    med = np.median(dy)
+    spread = max(outlier_mads * 1.4826 * np.median(np.abs(dy - med)), min_outlier_px)
+    dy = np.abs(dy[np.abs(dy - med) <= spread])
+    return RowAlignment(len(dy), float(dy.mean()), float(np.median(dy)), float(dy.max()))
