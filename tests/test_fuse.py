@@ -1,0 +1,118 @@
+"""fuse core: ICP pose refinement, the carving TSDF volume and its closed zero surface.
+
+Truth: analytic depth maps (ray-sphere and ray-plane intersections) of two spheres on a floor
+seen from known poses; no rendering, so the tests are fast.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from workflow.core.fuse import (DepthView, is_watertight, nearest_axes_point, refine_poses,
+                                transform, tsdf_volume, zero_surface)
+
+F_PX, W, H = 240.0, 320, 240
+SPHERES = [(np.array([-40.0, 0.0, 30.0]), 30.0), (np.array([45.0, 10.0, 25.0]), 25.0)]
+
+
+def world_from_cam(azimuth_deg: float, distance_mm: float = 330.0, elevation_deg: float = 40.0):
+    """4x4 camera-to-world pose of a camera on an orbit looking at (0, 0, 20) (x right, y down)."""
+    az, el = np.radians(azimuth_deg), np.radians(elevation_deg)
+    target = np.array([0.0, 0.0, 20.0])
+    pos = target + distance_mm * np.array([np.cos(el) * np.sin(az), -np.cos(el) * np.cos(az),
+                                           np.sin(el)])
+    z = (target - pos) / np.linalg.norm(target - pos)
+    x = np.cross(z, [0, 0, 1.0])
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+    T[:3, 3] = pos
+    return T
+
+
+def depth_map(T: np.ndarray, floor: bool = True) -> np.ndarray:
+    """Exact Z (mm) per pixel of the camera ``T`` (camera -> world), inf where nothing is hit."""
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    d_cam = np.stack([(u - (W - 1) / 2) / F_PX, (v - (H - 1) / 2) / F_PX, np.ones_like(u, float)],
+                     axis=-1)
+    d = d_cam @ T[:3, :3].T                       # world ray directions, z-component 1 in camera
+    o = T[:3, 3]
+    t = np.full(u.shape, np.inf)
+    if floor:
+        with np.errstate(divide="ignore"):
+            tf = -o[2] / d[..., 2]
+        t = np.where(tf > 0, tf, np.inf)
+    for c, r in SPHERES:
+        oc = o - c
+        a = (d * d).sum(-1)
+        b = 2 * (d @ oc)
+        disc = b * b - 4 * a * (oc @ oc - r * r)
+        ts = np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), np.inf)
+        t = np.minimum(t, np.where(ts > 0, ts, np.inf))
+    return t.astype(np.float32)                   # t along d_cam, whose z is 1: t = Z
+
+
+def cloud(depth: np.ndarray) -> np.ndarray:
+    r, c = np.nonzero(np.isfinite(depth))
+    z = depth[r, c].astype(np.float64)
+    return np.stack([(c - (W - 1) / 2) * z / F_PX, (r - (H - 1) / 2) * z / F_PX, z], axis=1)
+
+
+def test_is_watertight_needs_every_edge_twice():
+    tetra = np.array([[0, 1, 2], [0, 3, 1], [1, 3, 2], [2, 3, 0]])
+    assert is_watertight(tetra)
+    assert not is_watertight(tetra[:3])
+
+
+def test_nearest_axes_point_is_the_orbit_target():
+    poses = [world_from_cam(a) for a in (0, 90, 200)]
+    # all optical axes pass through the target exactly
+    np.testing.assert_allclose(nearest_axes_point(poses), [0, 0, 20], atol=1e-9)
+
+
+def test_tsdf_surface_is_closed_and_on_the_spheres():
+    poses = [world_from_cam(a) for a in (0, 72, 144, 216, 288)]
+    views = [DepthView(depth_map(T), F_PX, (W - 1) / 2, (H - 1) / 2, T) for T in poses]
+    voxel = 1.0
+    sdf, origin = tsdf_volume(views, [-80, -40, -10], [80, 50, 65], voxel_mm=voxel,
+                              trunc_mm=3.0)
+    v, f = zero_surface(sdf, origin, voxel)
+    assert is_watertight(f)
+    up = v[:, 2] > 3.0                              # off the floor: on a sphere
+    dist = np.min([np.abs(np.linalg.norm(v[up] - c, axis=1) - r) for c, r in SPHERES], axis=0)
+    # exact depth: the zero crossing is linearly interpolated between voxel centres, and the
+    # nearest-pixel depth lookup (1 px = 1.4 mm at 330 mm) errs on slanted rims and near the
+    # floor contact; 0.3 mm median and 1.5 mm at the 95th percentile
+    assert np.median(dist) < 0.3
+    assert np.percentile(dist, 95) < 1.5
+    floor = v[(np.abs(v[:, 0]) < 70) & (v[:, 1] < -30) & (np.abs(v[:, 2]) < 3)]
+    # the floor in front of the spheres: flat at z = 0 to 0.1 mm (exact depth, averaged)
+    assert len(floor) > 100 and abs(np.median(floor[:, 2])) < 0.1
+    # outward winding: the enclosed volume (floor slab + spheres) is positive
+    a, b, c = (v[f[:, i]] for i in range(3))
+    assert np.einsum("ij,ij->i", a, np.cross(b, c)).sum() > 0
+
+
+def test_icp_undoes_a_small_pose_error_and_refuses_a_large_one():
+    poses = [world_from_cam(a) for a in (0, 120, 240)]
+    clouds = [cloud(depth_map(T)) for T in poses]
+    bad = [p.copy() for p in poses]
+    bad[1][:3, 3] += [1.5, -1.0, 1.0]
+    refined, res = refine_poses(clouds, bad, voxel_mm=2.0, max_distance_mm=4.0, rounds=3)
+    # the capture's points land where they belong: RMS displacement below 0.3 mm (from 2 mm),
+    # limited by the 2 mm thinning and the 1.4 mm pixel footprint of the exact clouds
+    moved = transform(clouds[1], refined[1]) - transform(clouds[1], poses[1])
+    assert np.sqrt((moved ** 2).sum(axis=1).mean()) < 0.3
+    assert res[1].accepted and res[0].correction_mm == 0.0
+    refined, res = refine_poses(clouds, bad, voxel_mm=2.0, max_distance_mm=4.0, rounds=1,
+                                max_correction_mm=0.5)
+    # a 2 mm correction is above the 0.5 mm limit: refused, the given pose is kept
+    assert not res[1].accepted
+    np.testing.assert_array_equal(refined[1], bad[1])
+
+
+def test_transform_applies_rotation_then_translation():
+    T = np.eye(4)
+    T[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
+    T[:3, 3] = [1, 2, 3]
+    np.testing.assert_array_equal(transform(np.array([[1.0, 0, 0]]), T), [[1, 3, 3]])
