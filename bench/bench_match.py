@@ -61,7 +61,8 @@ def method_table(scenes, repeats):
             r["ratio"] = r["seconds"] / sgbm_row["seconds"]
             rows[m].append(r)
         w = rows["window"][-1]
-        print(f"  {s.name:38s} window bad2 {w['nonocc_bad2']:5.1f} sgbm {sgbm_row['nonocc_bad2']:5.1f}"
+        print(f"  {s.name:38s} window bad2 {w['nonocc_bad2']:5.1f} "
+              f"sgbm {sgbm_row['nonocc_bad2']:5.1f}"
               f"  t {w['seconds']:.3f}/{sgbm_row['seconds']:.3f} s (x{w['ratio']:.2f})",
               file=sys.stderr, flush=True)
     return rows
@@ -82,7 +83,8 @@ def print_method_table(rows):
 
 
 def print_scene_table(rows, methods=("window", "opencv-sgbm", "opencv-sgbm-wls", "opencv-bm")):
-    print("| scene | " + " | ".join(f"{m} bad-2" for m in methods) + " | window s | SGBM s | ratio |")
+    print("| scene | " + " | ".join(f"{m} bad-2" for m in methods)
+          + " | window s | SGBM s | ratio |")
     print("|---|" + "---|" * (len(methods) + 3))
     for i, r in enumerate(rows["window"]):
         cells = " | ".join(f"{rows[m][i]['nonocc_bad2']:.2f}" for m in methods)
@@ -166,13 +168,15 @@ def print_seed_findings(sweep, adaptive, prune):
     best_adapt = min(((v[0], w) for w, v in adaptive.items()))
     speed = {c: np.mean([sweep[(c, w)][2] for w in SWEEP_WINDOWS]) for c in ("sad", "ssd", "zncc")}
     fastest = min(speed, key=speed.get)
-    print(f"\n- most accurate fixed window: {best_fixed[1][0]} {best_fixed[1][1]}x{best_fixed[1][1]} "
+    cost, size = best_fixed[1]
+    print(f"\n- most accurate fixed window: {cost} {size}x{size} "
           f"({100 - best_fixed[0]:.1f} %); adaptive best (max window {best_adapt[1]}): "
           f"{100 - best_adapt[0]:.1f} %")
     print("- mean seconds per sweep point: " + ", ".join(f"{c} {speed[c]:.2f} s" for c in speed)
           + f"; fastest: {fastest}")
     print("\nPruning (seed 000), SSD 7x7 plain WTA:\n")
-    print("| delta | accuracy (100 - bad-1) % | Tsukuba exactly right % | seconds | candidates pruned % |")
+    print("| delta | accuracy (100 - bad-1) % | Tsukuba exactly right % | seconds "
+          "| candidates pruned % |")
     print("|---|---|---|---|---|")
     for delta, (b1, exact, secs, frac) in prune.items():
         print(f"| {'none' if delta is None else f'{delta:g}'} | {100 - b1:.1f} | "

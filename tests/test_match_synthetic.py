@@ -33,8 +33,11 @@ def slanted_pair(h=120, w=160, a=0.05, b=0.03, c=8.0, seed=0):
     src_x = (xs + b * ys + c) / (1 - a)
     right = cv2.remap(tex, src_x, ys, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
     disp = (a * xs + b * ys + c).astype(np.float32)
-    to_bgr = lambda g: cv2.cvtColor(np.clip(np.rint(g), 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
-    return to_bgr(left), to_bgr(right), disp
+    return _bgr(left), _bgr(right), disp
+
+
+def _bgr(grey: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(np.clip(np.rint(grey), 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
 
 
 def step_pair(h=100, w=160, d_back=4, d_front=14, x0=70, x1=120, seed=1):
@@ -49,16 +52,13 @@ def step_pair(h=100, w=160, d_back=4, d_front=14, x0=70, x1=120, seed=1):
     left = np.where((xs >= x0) & (xs < x1), front[:, :w], back[:, :w])
     # right view: the strip moves to x0 - d_front .. x1 - d_front, the background by d_back
     right = back[:, d_back:d_back + w].copy()
-    xr = xs - d_front
     cols = (xs >= x0 - d_front) & (xs < x1 - d_front)
     right[:, cols] = front[:, xs[cols] + d_front]
     disp = np.where((xs >= x0) & (xs < x1), d_front, d_back).astype(np.float32)
     disp = np.broadcast_to(disp, (h, w)).copy()
     # background left pixels whose right position x - d_back falls behind the strip
     hidden = (xs < x0) & (xs - d_back >= x0 - d_front)
-    to_bgr = lambda g: cv2.cvtColor(np.clip(np.rint(g), 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
-    del xr
-    return to_bgr(left), to_bgr(right), disp, np.broadcast_to(hidden, (h, w))
+    return _bgr(left), _bgr(right), disp, np.broadcast_to(hidden, (h, w))
 
 
 def _interior(disp, margin):

@@ -37,7 +37,8 @@ def evaluate_scene(scene, fn, repeats: int = 1) -> dict:
 def format_table(rows: list[dict]) -> str:
     """Fixed-width table of :func:`evaluate_scene` rows plus a MEAN row."""
     head = ("scene".ljust(38) + " ".join(f"{'n' + c:>8}" for c in COLUMNS) + " "
-            + " ".join(f"{'a' + c:>8}" for c in COLUMNS) + f" {'avgerr':>7} {'rms':>6} {'dens%':>6} {'sec':>6}")
+            + " ".join(f"{'a' + c:>8}" for c in COLUMNS)
+            + f" {'avgerr':>7} {'rms':>6} {'dens%':>6} {'sec':>6}")
     lines = [head]
     keys = [f"nonocc_{c}" for c in COLUMNS] + [f"all_{c}" for c in COLUMNS]
     mean = {k: float(np.mean([r[k] for r in rows])) for k in keys + ["nonocc_avgerr", "nonocc_rms",

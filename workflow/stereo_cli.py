@@ -1,4 +1,4 @@
-"""``workflow stereo LEFT RIGHT --max-disparity N [...] --out OUT.pfm``: disparity of a rectified pair.
+"""``workflow stereo LEFT RIGHT --max-disparity N [...] --out OUT.pfm``: disparity of a pair.
 
 The output follows the Middlebury convention: float32 PFM (little-endian, rows bottom to top),
 ``inf`` where there is no estimate, left pixel ``x`` matches right pixel ``x - d``. The search

@@ -11,7 +11,7 @@ window            best window pipeline without plane fill: census 5x5, 9x9 box, 
                   scanline fill of LR-rejected pixels from the background neighbour, 5x5 median
 window-nofill     the same without the scanline fill (holes stay ``inf``)
 seed000-ssd       seed 000: SSD 7x7, winner-take-all (no check, no sub-pixel, no median)
-seed000-ssd-pruned  the same with the intensity pruning threshold delta = 30
+seed000-ssd-pruned  seed000-ssd with the intensity pruning threshold delta = 30
 seed001-sad / seed001-ssd / seed001-ncc   seed 001's fixed-window costs (9x9, median 3x3)
 seed001-adaptive  seed 001's adaptive window (3..11 px, mean + std of |L - R|, bias to large)
 opencv-bm         cv2.StereoBM (block 15, OpenCV sample settings)
@@ -54,7 +54,8 @@ def _window_method(**base):
     def run(left, right, min_disp, max_disp, **opts):
         from .core.matching import MatchOptions, match
 
-        result = match(left, right, int(min_disp), int(max_disp), replace(MatchOptions(**base), **opts))
+        options = replace(MatchOptions(**base), **opts)
+        result = match(left, right, int(min_disp), int(max_disp), options)
         source = np.where(result.matched, 1, np.where(result.filled, 3, 0)).astype(np.uint8)
         return StereoResult(result.disparity, result.confidence, source)
     return run
@@ -81,8 +82,9 @@ def _num_disp(min_disp: int, max_disp: int) -> int:
 def _sgbm(min_disp, max_disp, block=5):
     import cv2
 
-    return cv2.StereoSGBM_create(minDisparity=int(min_disp), numDisparities=_num_disp(min_disp, max_disp),
-                                 blockSize=block, P1=8 * 3 * block ** 2, P2=32 * 3 * block ** 2,
+    return cv2.StereoSGBM_create(minDisparity=int(min_disp),
+                                 numDisparities=_num_disp(min_disp, max_disp), blockSize=block,
+                                 P1=8 * 3 * block ** 2, P2=32 * 3 * block ** 2,
                                  disp12MaxDiff=1, uniquenessRatio=10, speckleWindowSize=100,
                                  speckleRange=32, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
 

@@ -10,8 +10,9 @@ The pipeline for a rectified pair (left pixel ``x`` matches right pixel ``x - d`
    larger windows);
 3. optional pruning (seed 000): a candidate whose centre intensities differ by ``delta`` or more
    is not considered;
-4. winner-take-all, streamed over disparities: a running best, second best and the costs of the
-   best's two neighbours (for the sub-pixel parabola) are kept, never the cost volume. The right
+4. winner-take-all, streamed over disparities: a running best, the costs of the best's two
+   neighbours (for the sub-pixel parabola) and, for the uniqueness ratio, the best non-adjacent
+   second cost are kept, never the cost volume. The right
    view's winners come from the same slices (the right pixel ``x - d`` sees the same cost), so
    the left-right check costs no second matching pass;
 5. refinement: left-right consistency check, uniqueness ratio, parabola sub-pixel offset, an
@@ -29,7 +30,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .costs import COSTS, box, make_cost, pad_for_range, to_grey, valid_columns
+from .costs import (COSTS, SquaredDiff, box, make_cost, pad_for_range, to_grey,
+                    valid_columns)
 
 AGGREGATIONS = ("box", "shiftable", "adaptive")
 
@@ -74,12 +76,13 @@ class MatchOptions:
         if self.cost not in COSTS:
             return f"cost must be one of {', '.join(COSTS)} (got {self.cost!r})"
         if self.aggregation not in AGGREGATIONS:
-            return f"aggregation must be one of {', '.join(AGGREGATIONS)} (got {self.aggregation!r})"
+            return (f"aggregation must be one of {', '.join(AGGREGATIONS)} "
+                    f"(got {self.aggregation!r})")
         if self.window_px < 1 or self.window_px % 2 == 0:
             return f"window_px must be odd and >= 1 (got {self.window_px})"
         if self.census_px not in (3, 5, 7):
             return f"census_px must be 3, 5 or 7 (got {self.census_px})"
-        if self.median_px not in (0, 1, 3, 5):
+        if self.median_px not in (0, 3, 5):
             return f"median_px must be 0, 3 or 5 (got {self.median_px})"
         if not 0 <= self.uniqueness < 1:
             return f"uniqueness must be in [0, 1) (got {self.uniqueness})"
@@ -111,9 +114,10 @@ class _Aggregator:
         self.grey_r, self.offset = pad_for_range(grey_r, *d_range)
         self.width = grey_l.shape[1]
         self.kernel = np.ones((opts.window_px, opts.window_px), np.uint8)
+        # uint16 sums when they cannot overflow: half the memory traffic of float32
         integer = (not model.windowed and opts.aggregation != "adaptive"
-                   and opts.prune_delta is None
-                   and model.max_value is not None and model.max_value * opts.window_px ** 2 < 65535)
+                   and opts.prune_delta is None and model.max_value is not None
+                   and model.max_value * opts.window_px ** 2 < 65535)
         self.dtype = np.uint16 if integer else np.float32
         self.worst = np.iinfo(np.uint16).max if integer else np.inf
 
@@ -152,7 +156,7 @@ class _Aggregator:
         """Seed 001: min over window sizes of ``(mean + std) * (1 - bias * rank)``."""
         o = self.opts
         err = raw.astype(np.float32)
-        if self.model.__class__.__name__ == "SquaredDiff":
+        if isinstance(self.model, SquaredDiff):
             err = np.sqrt(err)  # work on |L - R| for both SAD and SSD inputs
         err_sq = err * err
         sizes = sorted(o.adaptive_windows_px)
@@ -327,7 +331,7 @@ def match(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
         dense = _scanline_fill(disp, matched)
         filled = ~matched & np.isfinite(dense)
         disp = dense
-    if opts.median_px in (3, 5):
+    if opts.median_px:
         valid = np.isfinite(disp)
         med = cv2.medianBlur(np.where(valid, disp, 0).astype(np.float32), opts.median_px)
         disp = np.where(valid, med, np.inf).astype(np.float32)

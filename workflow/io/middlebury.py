@@ -120,8 +120,9 @@ def find_scenes(root: str | os.PathLike) -> list[SceneFiles]:
     scenes = [s for s in (_scene_files(f) for f in folders) if s]
     if not scenes:
         raise InputError("no Middlebury scene found", path=str(root),
-                         fix="a scene folder holds e.g. im0.png, im1.png, disp0GT.pfm, mask0nocc.png "
-                             "(2014) or view1.png, view5.png, disp1.png, disp5.png (2005/2006)")
+                         fix="a scene folder holds e.g. im0.png, im1.png, disp0GT.pfm, "
+                             "mask0nocc.png (2014) or view1.png, view5.png, disp1.png, disp5.png "
+                             "(2005/2006)")
     return scenes
 
 
@@ -179,8 +180,9 @@ def occlusion_free_mask(gt_left: np.ndarray, gt_right: np.ndarray,
     return agree
 
 
-def untextured_mask(image: np.ndarray, window_px: int = 7, std_max: float = UNTEXTURED_STD) -> np.ndarray:
-    """Pixels whose grey-level standard deviation over a ``window_px`` square is below ``std_max``."""
+def untextured_mask(image: np.ndarray, window_px: int = 7,
+                    std_max: float = UNTEXTURED_STD) -> np.ndarray:
+    """Pixels whose grey-level standard deviation over a ``window_px`` square is < ``std_max``."""
     import cv2
 
     grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
