@@ -88,6 +88,24 @@ def test_every_cost_finds_the_plane(cost):
     assert np.median(np.abs(res.disparity[m] - gt[m])) < 0.25
 
 
+def test_colour_matching_uses_all_channels():
+    # three independent textures as B, G, R; the grey image (a weighted sum) keeps less contrast
+    gt = None
+    chans_l, chans_r = [], []
+    for seed in (10, 11, 12):
+        left, right, gt = slanted_pair(seed=seed)
+        chans_l.append(left[:, :, 0])
+        chans_r.append(right[:, :, 0])
+    left, right = np.dstack(chans_l), np.dstack(chans_r)
+    m = _interior(gt, 8)
+    for cost in ("sad", "ssd"):
+        res = match(left, right, 0, 32, MatchOptions(cost=cost, colour=True, window_px=5,
+                                                     median_px=0))
+        ok = np.isfinite(res.disparity[m])
+        # same sub-pixel bound as the grey costs (0.25 px), on colour sums
+        assert np.median(np.abs(res.disparity[m][ok] - gt[m][ok])) < 0.25 and ok.mean() > 0.95
+
+
 def test_subpixel_refinement_reduces_error():
     left, right, gt = slanted_pair(seed=4)
     m = _interior(gt, 8)

@@ -51,11 +51,11 @@ def _fuzzy_channel(img: np.ndarray, window_px: int, k: int) -> np.ndarray:
     out = np.empty((h, w), img.dtype)
     rows = max(1, CHUNK_PIXELS // max(w, 1))
     for y0 in range(0, h, rows):  # chunks of rows bound memory; the work inside is vectorised
-        vals = win[y0:y0 + rows].reshape(-1, w, n2).astype(np.float32)
-        lo = vals.min(axis=2, keepdims=True)
-        hi = vals.max(axis=2, keepdims=True)
-        mean = vals.mean(axis=2, keepdims=True)
-        central = np.partition(vals, kth, axis=2)[:, :, kth]          # sorted central values
+        vals = win[y0:y0 + rows].reshape(-1, w, n2)  # copy in the input dtype (uint8: small)
+        lo = vals.min(axis=2, keepdims=True).astype(np.float32)
+        hi = vals.max(axis=2, keepdims=True).astype(np.float32)
+        mean = vals.mean(axis=2, keepdims=True, dtype=np.float32)
+        central = np.partition(vals, kth, axis=2)[:, :, kth].astype(np.float32)  # sorted
         memb = pi_membership(central, lo, mean, hi)
         pick = np.argmax(memb, axis=2)[..., None]
         out[y0:y0 + rows] = np.take_along_axis(central, pick, axis=2)[..., 0].astype(img.dtype)

@@ -9,8 +9,8 @@ Parameters
 ----------
 method : a name of :data:`workflow.stereo_methods.METHODS` (``window`` is the best window
     pipeline; ``seed000-ssd``, ``seed001-adaptive``, ``opencv-sgbm`` ... see docs/matching.md).
-cost, window_px, census_px, lr_check_px, uniqueness, median_px, fill : overrides of the window
-    method's options (null = the method's own value); not accepted by OpenCV methods.
+cost, window_px, census_px, colour, lr_check_px, uniqueness, median_px, fill : overrides of the
+    window method's options (null = the method's own value); not accepted by OpenCV methods.
 min_disparity_px, max_disparity_px : search range ``min <= d < max`` (px).
 depth_min_mm, depth_max_mm : alternatively the depth range to search; converted with the
     rectified geometry, ``d = f * B / Z - doffs``. Given both ways, the depth range wins.
@@ -27,7 +27,8 @@ from ..errors import InputError
 from ..params import param
 from ..stage import StageSpec
 
-_OVERRIDES = ("cost", "window_px", "census_px", "lr_check_px", "uniqueness", "median_px", "fill")
+_OVERRIDES = ("cost", "window_px", "census_px", "colour", "lr_check_px", "uniqueness",
+              "median_px", "fill")
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,8 @@ class MatchParams:
                                   max=63, odd=True, nullable=True)
     census_px: int | None = param(None, "census cost: census window side (px)", min=3, max=7,
                                   odd=True, nullable=True)
+    colour: bool | None = param(None, "window methods: match colour (sad/ssd) instead of grey",
+                                nullable=True)
     lr_check_px: float | None = param(None, "window methods: left-right check tolerance (px)",
                                       min=0.0, nullable=True)
     uniqueness: float | None = param(None, "window methods: uniqueness ratio", min=0.0, max=0.99,
