@@ -176,8 +176,8 @@ def render_view(scene: Scene, cam: Camera, *, supersample: int = 4, edge_thresho
         prim[s:s + chunk] = idx
     rad = rad.reshape(h, w, 3)
     if supersample > 1:
-        value = encode(rad).max(axis=2)
-        ys, xs = np.nonzero(_edge_mask(key.reshape(h, w), value, edge_threshold))
+        value = encode(rad.astype(np.float32)).max(axis=2)
+        ys, xs = np.nonzero(_edge_mask(key.reshape(h, w).astype(np.int32), value, edge_threshold))
         ox, oy = sample_offsets(supersample)
         m = len(ox)
         acc = np.zeros((len(ys), 3))
@@ -218,17 +218,36 @@ def to_image(radiance: np.ndarray, *, gain: float = 1.0, noise_sigma: float = 0.
 
 
 def write_png(path, img: np.ndarray):
-    """Write a PNG atomically with fast settings (zlib level 1, RLE: sensor noise does not
-    compress, level 3 takes 2x longer for 15 % smaller files); deterministic bytes."""
+    """Write a PNG atomically with fast settings (zlib level 1, Huffman coding only: sensor
+    noise does not compress, level 3 takes 3x longer for 10 % smaller files); deterministic
+    bytes."""
     import cv2
 
     from ..io.atomic import atomic_write_bytes
 
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1,
-                                         cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE])
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY,
+                                         cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY])
     if not ok:
         raise ValueError(f"could not encode {path}")
     return atomic_write_bytes(path, buf.tobytes())
 
 
-__all__ = ["View", "cast", "shade", "encode", "render_view", "to_image", "write_png"]
+def parallel_map(fn, jobs: list[tuple], workers: int | None = None, progress=None) -> list:
+    """``[fn(*job) for job in jobs]`` in ``workers`` forked processes (default: one per core, at
+    most 2); results in job order, so outputs never depend on ``workers``."""
+    import os
+
+    workers = min(2, os.cpu_count() or 1, len(jobs)) if workers is None else workers
+    wrap = progress or (lambda items, total=None: items)
+    if workers <= 1 or os.name != "posix":
+        return [fn(*job) for job in wrap(jobs, total=len(jobs))]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+        futures = [pool.submit(fn, *job) for job in jobs]
+        return [f.result() for f in wrap(futures, total=len(futures))]
+
+
+__all__ = ["View", "cast", "shade", "encode", "render_view", "to_image", "write_png",
+           "parallel_map"]

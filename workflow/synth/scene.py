@@ -306,6 +306,19 @@ def write_ply_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray, labels: 
     atomic_write_bytes(path, header.encode() + vertices.astype("<f4").tobytes() + fr.tobytes())
 
 
+def _render_side(world: Scene, cam, rig: Rig, gain: float, seed: list, png: Path,
+                 pfm: Path) -> np.ndarray:
+    """Render one camera of a capture: image and depth files; returns the primitive map."""
+    from ..io.images import write_pfm
+    from .render import render_view, to_image, write_png
+
+    view = render_view(world, cam, supersample=rig.supersample)
+    write_png(png, to_image(view.radiance, gain=gain, noise_sigma=rig.noise_sigma,
+                            salt_pepper=rig.salt_pepper, seed=seed, blur_sigma=rig.blur_sigma_px))
+    write_pfm(pfm, view.depth.astype(np.float32))
+    return view.primitive
+
+
 def render_capture(scene_path: str | Path, out_dir: str | Path) -> dict:
     """Render one capture of a scene file into ``out_dir``.
 
@@ -318,27 +331,20 @@ def render_capture(scene_path: str | Path, out_dir: str | Path) -> dict:
     ``rig_true.yaml``. Returns the objects.json content.
     """
     from ..io.atomic import atomic_write_json, atomic_write_text
-    from ..io.images import write_pfm
-    from .render import render_view, to_image, write_png
+    from .render import parallel_map, write_png
 
     spec = load_scene(scene_path)
     out = Path(out_dir)
     truth_dir = out / "truth"
     rig = spec.rig
-    left, right = rig.cameras(spec.R_world, spec.t_world)
-    views = {}
-    for k, (side, cam, gain) in enumerate(zip(("left", "right"), (left, right), rig.exposure)):
-        view = render_view(spec.world, cam, supersample=rig.supersample)
-        img = to_image(view.radiance, gain=gain, noise_sigma=rig.noise_sigma,
-                       salt_pepper=rig.salt_pepper, seed=[rig.seed, spec.seed, 1000 + k],
-                       blur_sigma=rig.blur_sigma_px)
-        write_png(out / f"{side}.png", img)
-        write_pfm(truth_dir / f"depth_{side}.pfm", view.depth.astype(np.float32))
-        views[side] = view
+    cams = rig.cameras(spec.R_world, spec.t_world)
+    jobs = [(spec.world, cam, rig, rig.exposure[k], [rig.seed, spec.seed, 1000 + k],
+             out / f"{side}.png", truth_dir / f"depth_{side}.pfm")
+            for k, (side, cam) in enumerate(zip(("left", "right"), cams))]
+    prim = parallel_map(_render_side, jobs)[0]
     # labels: primitive index -> object label (floor = 1, objects from 2, background = 0)
     names = ["floor", "backdrop"] + [o["name"] for o in spec.objects]
     label_of_prim = np.array([names.index(p.name) + 1 for p in spec.world.primitives])
-    prim = views["left"].primitive
     labels = np.where(prim >= 0, label_of_prim[np.maximum(prim, 0)], 0).astype(np.uint8)
     write_png(truth_dir / "labels_left.png", labels)
     R, t = spec.R_world, spec.t_world

@@ -23,10 +23,11 @@ import numpy as np
 
 from ..errors import ConfigError
 from .primitives import Light, Rect, Scene
+from .render import parallel_map
 from .rig import Rig, load_rig, rig_true_text
 from .textures import Checkerboard, Noise
 
-RENDER_VERSION = "2"  # bump when rendering changes pixels: stale session images are re-rendered
+RENDER_VERSION = "3"  # bump when rendering changes pixels: stale session images are re-rendered
 
 
 @dataclass(frozen=True)
@@ -105,11 +106,12 @@ def board_poses(rig: Rig, board: Board) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def session_scene(board: Board, R: np.ndarray, t: np.ndarray, seed: int) -> Scene:
-    """Board at pose (R, t) (board frame -> left camera) in front of a plain wall at 1.6 m."""
+    """Board at pose (R, t) (board frame -> left camera) in front of a grey wall at 1.6 m
+    (smooth blotches only: no fine texture to detect false corners in, and cheap)."""
     nx, ny = board.inner_corners
     center = t + R @ (np.array([(nx - 1) / 2, (ny - 1) / 2, 0.0]) * board.square_mm)
     wall = Rect.facing([0, 0, 1600.0], [0, 0, -1], (5000, 4000),
-                       Noise((0.12, 0.12, 0.13), (0.3, 0.29, 0.27), 150.0, 3, seed), name="wall")
+                       Noise((0.15, 0.15, 0.16), (0.27, 0.26, 0.25), 150.0, 2, seed), name="wall")
     return Scene([board_rect(board, R, center), wall],
                  Light((-0.35, -0.55, -1.0), ambient=0.4, diffuse=0.7))
 
@@ -166,17 +168,7 @@ def render_session(rig: Rig, board: Board, out_dir: Path, progress=None,
     ``workers``: every view has its own noise seed."""
     poses = board_poses(rig, board)
     jobs = [(rig, board, k, R, t, out_dir) for k, (R, t) in enumerate(poses, start=1)]
-    workers = min(2, os.cpu_count() or 1) if workers is None else workers
-    wrap = progress or (lambda items, total=None: items)
-    if workers <= 1:
-        return [_render_board_view(*job) for job in wrap(jobs, total=len(jobs))]
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
-    with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-        futures = [pool.submit(_render_board_view, *job) for job in jobs]
-        return [f.result() for f in wrap(futures, total=len(futures))]
+    return parallel_map(_render_board_view, jobs, workers, progress)
 
 
 def _lock(path: Path):
