@@ -291,8 +291,8 @@ def test_two_processes_calibrating_at_once(shared_data, tmp_path):
     assert [p.exitcode for p in procs] == [0, 0]
     results = {q.get(timeout=5), q.get(timeout=5)}
     assert len(results) == 1
-    assert sorted(p.name for p in (session / "work").iterdir() if not p.name.endswith(".lock")) == \
-        [Path(results.pop()).name]  # no temporary folders left behind
+    assert sorted(p.name for p in (session / "work").iterdir()) == \
+        sorted([Path(results.pop()).name, "calibrate.lock"])  # no temporary folders left behind
 
 
 # --- bad input: one line naming the files --------------------------------------------------------

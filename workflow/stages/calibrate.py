@@ -7,9 +7,9 @@ Outputs in ``work/calibrate/``: ``calibration.yaml`` (see :mod:`workflow.io.cali
 The work is done once per session, not per project: results are cached in
 ``calib/<session>/work/<key>/``, ``key`` a hash of the images, session.yaml and
 :data:`CALIBRATION_VERSION`; the stage copies them into its output. Writes to the cache are atomic
-(temporary folder + rename) and serialised by a file lock, so two processes calibrating the same
-session at once compute it once and both read the same result. Inactive for projects with
-already-rectified input (``calibration: {calib_txt: ...}``).
+(temporary folder + rename) and serialised by a file lock (``work/calibrate.lock``), so two
+processes calibrating the same session at once compute it once and both read the same result.
+Inactive for projects with already-rectified input (``calibration: {calib_txt: ...}``).
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ def calibrate_session(session_dir: str | Path, log=None) -> Path:
         if log:
             log.info("calibrate: reusing %s", dest)
         return dest
-    with _locked(session.work_dir / f".{key}.lock"):
+    with _locked(session.work_dir / "calibrate.lock"):
         if (dest / "calibration.yaml").is_file():  # another process finished it meanwhile
             return dest
         tmp = session.work_dir / f".tmp-{key}-{os.getpid()}"
