@@ -25,6 +25,7 @@ The result holds ``inf`` where there is no estimate and a confidence in [0, 1].
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 from dataclasses import dataclass
 
 import cv2
@@ -125,8 +126,10 @@ class _Aggregator:
     def margin_px(self) -> int:
         """Rows of context a band needs on each side for its windows to be exact."""
         o = self.opts
-        sizes = [o.window_px, o.census_px] + list(o.adaptive_windows_px)
-        return sum(sizes) // 2 + 1
+        window = max(o.adaptive_windows_px) if o.aggregation == "adaptive" else o.window_px
+        if o.aggregation == "shiftable":
+            window = 2 * window - 1  # the min filter reaches one more window
+        return window // 2 + (o.census_px // 2 if o.cost == "census" else 0) + 1
 
     def __call__(self, d: int, rows: slice = slice(None)) -> np.ndarray:
         raw = self.model.slice(d, rows)
@@ -222,11 +225,13 @@ def _winners(agg_fn, h: int, w: int, dmin: int, dmax: int, dtype, worst, want_se
     return idx, best, c_minus, c_plus, second, idx_r
 
 
-def _banded_winners(agg, h, w, dmin, dmax, want_second, threads):
-    """:func:`_winners` on horizontal bands in parallel threads (cv2 and numpy release the GIL).
+def _banded(agg, h, w, dmin, dmax, want_second, threads, finish):
+    """:func:`_winners` and ``finish`` on horizontal bands in parallel threads.
 
-    Each band is matched with ``agg.margin_px`` extra rows above and below so that its windows
-    see the same pixels as on the whole image; only its own rows are kept.
+    cv2 and numpy release the GIL, so bands run concurrently. Each band is matched with
+    ``agg.margin_px`` extra rows above and below so that its windows see the same pixels as on
+    the whole image; only its own rows are kept and passed to ``finish`` (which must work row by
+    row). Returns ``finish``'s arrays concatenated over the bands.
     """
     n_bands = max(1, min(threads, h // (4 * agg.margin_px)))
     edges = np.linspace(0, h, n_bands + 1).astype(int)
@@ -238,15 +243,13 @@ def _banded_winners(agg, h, w, dmin, dmax, want_second, threads):
         out = _winners(lambda d: agg(d, rows), eb - ea, w, dmin, dmax, agg.dtype, agg.worst,
                        want_second)
         inner = slice(a - ea, b - ea)
-        return [x[inner] if isinstance(x, np.ndarray) else x for x in out]
+        return finish(*[x[inner] if x is not None else None for x in out])
 
     if n_bands == 1:
         return run(0)
     with ThreadPoolExecutor(n_bands) as pool:
         parts = list(pool.map(run, range(n_bands)))
-    merged = [np.concatenate([p[j] for p in parts]) if isinstance(parts[0][j], np.ndarray)
-              else parts[0][j] for j in range(len(parts[0]))]
-    return merged
+    return tuple(np.concatenate([p[j] for p in parts]) for j in range(len(parts[0])))
 
 
 def _scanline_fill(disp: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -255,10 +258,58 @@ def _scanline_fill(disp: np.ndarray, valid: np.ndarray) -> np.ndarray:
     cols = np.arange(w, dtype=np.int32)
     left_idx = np.maximum.accumulate(np.where(valid, cols, np.int32(-1)), axis=1)
     right_idx = np.minimum.accumulate(np.where(valid, cols, np.int32(w))[:, ::-1], axis=1)[:, ::-1]
-    padded = np.concatenate([disp, np.full((h, 1), np.inf, np.float32)], axis=1)  # col w = none
-    from_l = np.take_along_axis(padded, np.where(left_idx < 0, w, left_idx), axis=1)
-    from_r = np.take_along_axis(padded, right_idx, axis=1)
-    return np.where(valid, disp, np.minimum(from_l, from_r)).astype(np.float32)
+    holes = np.flatnonzero(~valid)
+    rows = holes // w
+    # one padding column per row (index w) stands for "no valid neighbour on this side"
+    padded = np.concatenate([disp, np.full((h, 1), np.inf, np.float32)], axis=1).ravel()
+    li, ri = left_idx.ravel()[holes], right_idx.ravel()[holes]
+    from_l = padded[rows * (w + 1) + np.where(li < 0, w, li)]
+    from_r = padded[rows * (w + 1) + ri]
+    out = disp.copy()
+    out.ravel()[holes] = np.minimum(from_l, from_r)
+    return out
+
+
+def _refine(idx, best, c_minus, c_plus, second, idx_r, *, opts, min_disp, worst):
+    """Left-right check, uniqueness, sub-pixel, confidence and the scanline fill (row-local)."""
+    h, w = idx.shape
+    matched = best != worst
+    if opts.lr_check_px is not None:
+        idx_i = idx.astype(np.int32)
+        xr = np.arange(w, dtype=np.int32) - idx_i - np.int32(min_disp)  # right column of x
+        inside = (xr >= 0) & (xr < w)
+        np.clip(xr, 0, w - 1, out=xr)
+        xr += np.arange(0, h * w, w, dtype=np.int32)[:, None]  # flat index of (y, xr)
+        d_r = idx_r.ravel()[xr].astype(np.int32)
+        matched &= inside & (np.abs(d_r - idx_i) <= opts.lr_check_px)
+    best, c_minus, c_plus = (a.astype(np.float32) for a in (best, c_minus, c_plus))
+    if second is not None:
+        matched &= best < second.astype(np.float32) * np.float32(1 - opts.uniqueness)
+    # parabola through (d-1, d, d+1); the curvature relative to the neighbours' costs is the
+    # confidence (0: flat cost curve, 1: neighbours much worse than the winner)
+    zero = ~(matched & (c_minus != worst) & (c_plus != worst))
+    for arr in (best, c_minus, c_plus):
+        np.copyto(arr, 0, where=zero)  # (copyto is much faster than boolean indexing)
+    total = c_minus + c_plus
+    curv = total - 2 * best
+    conf = curv / np.maximum(total, np.float32(1e-6))
+    np.clip(conf, 0, 1, out=conf)
+    disp = idx.astype(np.float32)
+    disp += np.float32(min_disp)
+    if opts.subpixel:
+        off = (c_minus - c_plus) / (2 * np.maximum(curv, np.float32(1e-6)))
+        np.copyto(off, 0, where=curv <= 0)
+        np.clip(off, -0.5, 0.5, out=off)
+        disp += off
+    rejected = ~matched
+    np.copyto(conf, 0, where=rejected)
+    np.copyto(disp, np.inf, where=rejected)
+    filled = np.zeros_like(matched)
+    if opts.fill:
+        dense = _scanline_fill(disp, matched)
+        filled = rejected & np.isfinite(dense)
+        disp = dense
+    return disp, conf, matched, filled
 
 
 def match(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
@@ -293,46 +344,12 @@ def match(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
     model = make_cost(opts.cost, src_l, src_r, d_range, window_px=opts.window_px,
                       census_px=opts.census_px)
     agg = _Aggregator(model, opts, grey_l, grey_r, d_range)
-    worst = agg.worst
-    idx, best, c_minus, c_plus, second, idx_r = _banded_winners(
-        agg, h, w, min_disp, max_disp, want_second=opts.uniqueness > 0, threads=threads)
-    matched = best != worst
-    if opts.lr_check_px is not None:
-        idx_i = idx.astype(np.int32)
-        xr = np.arange(w, dtype=np.int32) - idx_i - np.int32(min_disp)  # right column of x
-        inside = (xr >= 0) & (xr < w)
-        np.clip(xr, 0, w - 1, out=xr)
-        d_r = np.take_along_axis(idx_r, xr, axis=1).astype(np.int32)
-        matched &= inside & (np.abs(d_r - idx_i) <= opts.lr_check_px)
-    best, c_minus, c_plus = (a.astype(np.float32) for a in (best, c_minus, c_plus))
-    if second is not None:
-        matched &= best < second.astype(np.float32) * np.float32(1 - opts.uniqueness)
-    # parabola through (d-1, d, d+1); the curvature relative to the neighbours' costs is the
-    # confidence (0: flat cost curve, 1: neighbours much worse than the winner)
-    have_nb = matched & (c_minus != worst) & (c_plus != worst)
-    zero = ~have_nb
-    for arr in (best, c_minus, c_plus):
-        arr[zero] = 0
-    total = c_minus + c_plus
-    curv = total - 2 * best
-    conf = curv / np.maximum(total, np.float32(1e-6))
-    np.clip(conf, 0, 1, out=conf)
-    disp = idx.astype(np.float32)
-    disp += np.float32(min_disp)
-    if opts.subpixel:
-        off = (c_minus - c_plus) / (2 * np.maximum(curv, np.float32(1e-6)))
-        off[curv <= 0] = 0
-        np.clip(off, -0.5, 0.5, out=off)
-        disp += off
-    conf[~matched] = 0
-    disp[~matched] = np.inf
-    filled = np.zeros_like(matched)
-    if opts.fill:
-        dense = _scanline_fill(disp, matched)
-        filled = ~matched & np.isfinite(dense)
-        disp = dense
+    finish = partial(_refine, opts=opts, min_disp=min_disp, worst=agg.worst)
+    disp, conf, matched, filled = _banded(agg, h, w, min_disp, max_disp, opts.uniqueness > 0,
+                                          threads, finish)
     if opts.median_px:
-        valid = np.isfinite(disp)
-        med = cv2.medianBlur(np.where(valid, disp, 0).astype(np.float32), opts.median_px)
-        disp = np.where(valid, med, np.inf).astype(np.float32)
+        holes = ~np.isfinite(disp)
+        med = cv2.medianBlur(np.where(holes, np.float32(0), disp), opts.median_px)
+        np.copyto(med, np.inf, where=holes)
+        disp = med
     return MatchResult(disparity=disp, confidence=conf, matched=matched, filled=filled)
