@@ -15,6 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..stage import StageSpec
+from ..synth import RENDER_VERSION
 
 
 def _synthetic(project):
@@ -45,7 +46,7 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="synth",
-    version="1",
+    version="1." + RENDER_VERSION,
     run=run,
     inputs=(),
     files=files,

@@ -23,11 +23,10 @@ import numpy as np
 
 from ..errors import ConfigError
 from .primitives import Light, Rect, Scene
+from . import RENDER_VERSION
 from .render import parallel_map
 from .rig import Rig, load_rig, rig_true_text
 from .textures import Checkerboard, Noise
-
-RENDER_VERSION = "3"  # bump when rendering changes pixels: stale session images are re-rendered
 
 
 @dataclass(frozen=True)
