@@ -346,3 +346,19 @@ def test_wrong_board_size_suggests_the_right_one(shared_data, tmp_path):
     msg = str(e.value)
     assert "board.inner_corners: board not found in any of the 2 images" in msg
     assert "set board.inner_corners: [9, 6]" in msg and "\n" not in msg
+
+
+def test_cli_prints_summary_and_rejected_views(shared_data, tmp_path, capsys):
+    from workflow.cli import main
+
+    src = shared_data / "opencv_stereo_calib"
+    files = [f"{s}{n:02d}.jpg" for s in ("left", "right") for n in range(1, 8)]
+    session = _real_session(tmp_path / "s", src, files=files)
+    img = cv2.imread(str(session / "left03.jpg"))
+    cv2.imwrite(str(session / "left03.jpg"), cv2.GaussianBlur(img, (0, 0), 3.5))
+    assert main(["calibrate", str(session), "--out", str(tmp_path / "c.yaml")]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"stereo RMS   0\.\d+ px", out) and re.search(r"baseline     \d+\.\d\d mm", out)
+    assert "views        6 used, 1 rejected" in out
+    assert re.search(r"rejected   left03.jpg \+ right03.jpg: left: blur: edge width \d+\.\d px", out)
+    assert read_calibration(tmp_path / "c.yaml").view_names == ("01", "02", "04", "05", "06", "07")

@@ -38,7 +38,7 @@ def format_summary(s: dict, result_dir: Path) -> str:
         f"coverage     left {100 * s['coverage'][0]:.0f} %, right {100 * s['coverage'][1]:.0f} %",
         f"views        {len(used)} used, {len(rejected)} rejected",
     ]
-    lines += [f"  rejected   {v['name']}: {v['reason']}" for v in rejected]
+    lines += [f"  rejected   {v['left']} + {v['right']}: {v['reason']}" for v in rejected]
     lines.append(f"result       {result_dir}")
     return "\n".join(lines)
 

@@ -140,8 +140,8 @@ class Session:
         return files
 
     def _unpaired(self, left: list[Path], right: list[Path]):
-        lk = {_wildcard_key(self.left_glob, self.relative(p)): p for p in left}
-        rk = {_wildcard_key(self.right_glob, self.relative(p)): p for p in right}
+        lk = {wildcard_key(self.left_glob, self.relative(p)): p for p in left}
+        rk = {wildcard_key(self.right_glob, self.relative(p)): p for p in right}
         missing = [f"{p.name} has no right image" for k, p in sorted(lk.items()) if k not in rk]
         missing += [f"{p.name} has no left image" for k, p in sorted(rk.items()) if k not in lk]
         detail = "; ".join(missing) if missing else "pairing is by sorted order"
@@ -150,7 +150,7 @@ class Session:
                          fix="add the missing images or delete their partners")
 
 
-def _wildcard_key(pattern: str, rel: Path) -> str:
+def wildcard_key(pattern: str, rel: Path) -> str:
     """The part of a name matched by the wildcards of ``pattern`` ("left*.jpg": left03 -> 03)."""
     rx = re.sub(r"\\\*|\\\?", lambda m: "(.*)" if m.group() == r"\*" else "(.)",
                 re.escape(Path(pattern).as_posix()))

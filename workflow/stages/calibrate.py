@@ -26,7 +26,7 @@ from ..errors import CalibrationError, InputError
 from ..stage import StageSpec
 
 #: Part of the session cache key; bump when detection, calibration or the output format changes.
-CALIBRATION_VERSION = "3"
+CALIBRATION_VERSION = "4"
 OUTPUTS = ("calibration.yaml", "views.json", "reprojection_errors.png", "coverage.png")
 
 
@@ -131,6 +131,7 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
     from ..io.atomic import atomic_write_json
     from ..io.calibration_io import write_calibration
     from ..io.images import write_image
+    from ..session import wildcard_key
 
     flat = [p for pair in pairs for p in pair]
     images = _read_grey(flat)
@@ -143,13 +144,14 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
         dl, dr = dets[2 * i], dets[2 * i + 1]
         reason = "; ".join(f"{side}: {d.reason}" for side, d in (("left", dl), ("right", dr))
                            if not d.accepted) or None
-        views.append({"name": lp.stem, "left": lp.name, "right": rp.name,
+        name = wildcard_key(session.left_glob, session.relative(lp)) or lp.stem
+        views.append({"name": name, "left": lp.name, "right": rp.name,
                       "left_verdict": dl.reason or "accepted",
                       "right_verdict": dr.reason or "accepted",
                       "left_edge_width_px": dl.sharpness_px, "right_edge_width_px": dr.sharpness_px,
                       "used": reason is None, "reason": reason})
         if reason is None:
-            names.append(lp.stem)
+            names.append(name)
             left.append(dl.corners)
             right.append(dr.corners)
             idx.append(i)
