@@ -362,3 +362,23 @@ def test_cli_prints_summary_and_rejected_views(shared_data, tmp_path, capsys):
     assert "views        6 used, 1 rejected" in out
     assert re.search(r"rejected   left03.jpg \+ right03.jpg: left: blur: edge width \d+\.\d px", out)
     assert read_calibration(tmp_path / "c.yaml").view_names == ("01", "02", "04", "05", "06", "07")
+
+
+def test_calibrate_stage_copies_the_cached_result(opencv_set, tmp_path):
+    import logging
+    from types import SimpleNamespace
+
+    from workflow.stage import StageContext
+    from workflow.stages import calibrate as stage
+
+    _, session, result = opencv_set
+    project = SimpleNamespace(calibration=session, rectified=None)
+    assert stage.SPEC.applies(project)
+    assert len(stage.SPEC.files(project, None)) == 1 + 26  # session.yaml + the images
+    ctx = StageContext(spec=stage.SPEC, project=project, params=None, inputs={}, out=tmp_path,
+                       log=logging.getLogger("test"), quiet=True)
+    stage.run(ctx)
+    for name in stage.OUTPUTS:
+        assert (tmp_path / name).read_bytes() == (result / name).read_bytes()
+    assert ctx.metrics["views_used"] == 13 and ctx.metrics["views_rejected"] == {}
+    assert not stage.SPEC.applies(SimpleNamespace(calibration=None, rectified=object()))
