@@ -45,9 +45,12 @@ def _rz(deg: float) -> np.ndarray:
 
 
 def _merge(base: dict, over: dict) -> dict:
+    """``over`` on top of ``base``: mappings merge key by key, except ``camera``, which is
+    replaced whole (a position_mm must not survive under a new orbit); lists are replaced."""
     out = copy.deepcopy(base)
     for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        both = isinstance(v, dict) and isinstance(out.get(k), dict) and k != "camera"
+        out[k] = _merge(out[k], v) if both else v
     return out
 
 
