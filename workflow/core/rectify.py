@@ -120,15 +120,41 @@ class RowAlignment:
                 "median_abs_dy_px": self.median_abs_dy_px, "max_abs_dy_px": self.max_abs_dy_px}
 
 
+def _refined_dy(gl: np.ndarray, gr: np.ndarray, pl: np.ndarray, pr: np.ndarray, half: int = 7,
+                search: int = 2, min_ncc: float = 0.9) -> np.ndarray:
+    """Vertical offsets of matches refined by normalised cross-correlation (NaN where unusable).
+
+    A (2 half + 1)^2 patch around each left point is located in a +-``search`` px window around the
+    right point; the row of the correlation peak is refined by a parabola through its neighbours.
+    Loops over matches (a few hundred), not pixels.
+    """
+    glf, grf = gl.astype(np.float32), gr.astype(np.float32)
+    side, win = 2 * half + 1, 2 * (half + search) + 1
+    dy = np.full(len(pl), np.nan)
+    for k, ((xl, yl), (xr, yr)) in enumerate(zip(pl, pr)):
+        tpl = cv2.getRectSubPix(glf, (side, side), (float(xl), float(yl)))
+        if tpl.std() < 4.0:  # untextured: no reliable peak
+            continue
+        res = cv2.matchTemplate(cv2.getRectSubPix(grf, (win, win), (float(xr), float(yr))), tpl,
+                                cv2.TM_CCOEFF_NORMED)
+        iy, ix = np.unravel_index(int(res.argmax()), res.shape)
+        if res[iy, ix] < min_ncc or not (0 < iy < res.shape[0] - 1 and 0 < ix < res.shape[1] - 1):
+            continue
+        a, b, c = res[iy - 1, ix], res[iy, ix], res[iy + 1, ix]
+        dy[k] = yl - (yr + iy - search + 0.5 * (a - c) / (a - 2 * b + c))
+    return dy
+
+
 def row_alignment(left: np.ndarray, right: np.ndarray, *, ratio: float = 0.7,
                   outlier_mads: float = 5.0, min_outlier_px: float = 0.5,
                   max_features: int = 4000) -> RowAlignment:
-    """Measure how well rows line up: |dy| of SIFT matches between rectified images.
+    """Measure how well rows line up: |dy| of feature matches between rectified images.
 
     Parameters
     ----------
     left, right : rectified images (grey or BGR uint8).
-    ratio : Lowe's ratio test threshold; matches must also be mutual nearest neighbours.
+    ratio : Lowe's ratio test threshold for SIFT matches, which must also be mutual nearest
+        neighbours.
     outlier_mads, min_outlier_px : false matches are dropped when their dy lies further than
         ``max(outlier_mads * 1.4826 * MAD, min_outlier_px)`` from the median dy. The filter is
         centred on the median, not on 0, so a misaligned pair still shows its full |dy|.
@@ -140,8 +166,10 @@ def row_alignment(left: np.ndarray, right: np.ndarray, *, ratio: float = 0.7,
 
     Notes
     -----
-    SIFT keypoints localise to about 0.07 px (median |dy| with the true rig of the demo scene);
-    the mean |dy| of a perfect rectification therefore reads about 0.1 px, not 0.
+    SIFT keypoints alone localise to about 0.07 px (median), so the mean |dy| of a perfect
+    rectification would read 0.1 px; each match's dy is therefore refined by normalised
+    cross-correlation of 15 x 15 patches (:func:`_refined_dy`): on the demo scene the true rig
+    then reads 0.078 px.
     """
     gl = cv2.cvtColor(left, cv2.COLOR_BGR2GRAY) if left.ndim == 3 else left
     gr = cv2.cvtColor(right, cv2.COLOR_BGR2GRAY) if right.ndim == 3 else right
@@ -155,9 +183,12 @@ def row_alignment(left: np.ndarray, right: np.ndarray, *, ratio: float = 0.7,
     back = {m[0].queryIdx: m[0].trainIdx for m in bf.knnMatch(dr, dl, k=1) if m}
     good = [m[0] for m in bf.knnMatch(dl, dr, k=2) if len(m) == 2
             and m[0].distance < ratio * m[1].distance and back.get(m[0].trainIdx) == m[0].queryIdx]
-    if len(good) < 8:
+    pl = np.float64([kl[m.queryIdx].pt for m in good]).reshape(-1, 2)
+    pr = np.float64([kr[m.trainIdx].pt for m in good]).reshape(-1, 2)
+    dy = _refined_dy(gl, gr, pl, pr)
+    dy = dy[np.isfinite(dy)]
+    if len(dy) < 8:
         return nan
-    dy = np.float64([kl[m.queryIdx].pt[1] - kr[m.trainIdx].pt[1] for m in good])
     med = np.median(dy)
     spread = max(outlier_mads * 1.4826 * np.median(np.abs(dy - med)), min_outlier_px)
     dy = np.abs(dy[np.abs(dy - med) <= spread])

@@ -8,9 +8,10 @@ pass through unchanged and the geometry comes from ``calib.txt``.
 Outputs per capture ``<cap>/``: ``left.png``, ``right.png`` (rectified, BGR), ``stereo.yaml``
 (:mod:`workflow.io.rectified`: f, cx, cy, cx of the right view, baseline, Q, R1) and
 ``quality.json``: mean, median and max |dy| (px) of SIFT matches between the rectified images
-(Lowe ratio test and mutual nearest neighbours; false matches dropped by a median/MAD filter on dy
-that does not assume aligned rows). A warning is recorded when the mean |dy| exceeds
-``max_mean_dy_px``. SIFT localisation puts a floor of about 0.1 px under that mean.
+(Lowe ratio test, mutual nearest neighbours, dy refined by patch correlation, false matches dropped
+by a median/MAD filter on dy that does not assume aligned rows; see
+:func:`workflow.core.rectify.row_alignment`). A warning is recorded when the mean |dy| exceeds
+``max_mean_dy_px``.
 
 Parameters
 ----------
