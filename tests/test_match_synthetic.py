@@ -202,3 +202,26 @@ def test_uniqueness_rejects_ambiguous_matches_on_a_periodic_pattern():
     # candidates exist (x >= 24): uniqueness must reject all of them, the plain WTA keeps them
     assert np.isfinite(plain.disparity[:, 24:]).mean() > 0.9
     assert np.isfinite(unique.disparity[:, 24:]).mean() == 0
+
+
+def test_census_codes_and_hamming_cost_match_a_direct_computation():
+    from workflow.core.costs import Census, census_transform
+
+    rng = np.random.RandomState(13)
+    left = rng.randint(0, 256, (9, 11)).astype(np.uint8)
+    right = rng.randint(0, 256, (9, 11)).astype(np.uint8)
+    pad_l = np.pad(left, 2, mode="edge")
+    pad_r = np.pad(right, 2, mode="edge")
+
+    def code(pad, y, x):
+        bits = [pad[y + dy, x + dx] < pad[y + 2, x + 2]
+                for dy in range(5) for dx in range(5) if (dy, dx) != (2, 2)]
+        return sum(int(b) << i for i, b in enumerate(bits))
+
+    planes = census_transform(left, 5)
+    packed = sum(p.astype(np.int64) << (8 * k) for k, p in enumerate(planes))
+    expect = np.array([[code(pad_l, y, x) for x in range(11)] for y in range(9)])
+    np.testing.assert_array_equal(packed, expect)
+    cost = Census(left, right, (0, 4)).slice(3)
+    for y, x in ((0, 3), (4, 7), (8, 10)):
+        assert cost[y, x] == bin(code(pad_l, y, x) ^ code(pad_r, y, x - 3)).count("1")
