@@ -207,7 +207,7 @@ def test_calibration_yaml_round_trip(tmp_path, synthetic_views):
 
 # --- the real OpenCV sample set ----------------------------------------------------------------
 
-def _real_session(dst: Path, src: Path, board="[9, 6]", files=None) -> Path:
+def _real_session(dst: Path, src: Path, board="[9, 6]", files=None, options="") -> Path:
     """A session over copies (or, without ``files``, the originals) of the OpenCV images."""
     dst.mkdir(parents=True, exist_ok=True)
     if files is None:
@@ -217,7 +217,7 @@ def _real_session(dst: Path, src: Path, board="[9, 6]", files=None) -> Path:
             shutil.copy(src / f, dst / f)
         left, right = "left*.jpg", "right*.jpg"
     (dst / "session.yaml").write_text(f"board: {{inner_corners: {board}, square_mm: 30}}\n"
-                                      f"left: \"{left}\"\nright: \"{right}\"\n")
+                                      f"left: \"{left}\"\nright: \"{right}\"\n{options}")
     return dst
 
 
@@ -280,7 +280,7 @@ def _calibrate_in_child(session, queue):
 def test_two_processes_calibrating_at_once(shared_data, tmp_path):
     src = shared_data / "opencv_stereo_calib"
     files = [f"{s}{n:02d}.jpg" for s in ("left", "right") for n in range(1, 8)]
-    session = _real_session(tmp_path / "s", src, files=files)
+    session = _real_session(tmp_path / "s", src, files=files, options="options: {detector: sb}\n")
     ctx = multiprocessing.get_context("fork")
     q = ctx.Queue()
     procs = [ctx.Process(target=_calibrate_in_child, args=(session, q)) for _ in range(2)]
@@ -353,7 +353,8 @@ def test_cli_prints_summary_and_rejected_views(shared_data, tmp_path, capsys):
 
     src = shared_data / "opencv_stereo_calib"
     files = [f"{s}{n:02d}.jpg" for s in ("left", "right") for n in range(1, 8)]
-    session = _real_session(tmp_path / "s", src, files=files)
+    session = _real_session(tmp_path / "s", src, files=files,
+                            options="options: {detector: classic}\n")
     img = cv2.imread(str(session / "left03.jpg"))
     cv2.imwrite(str(session / "left03.jpg"), cv2.GaussianBlur(img, (0, 0), 3.5))
     assert main(["calibrate", str(session), "--out", str(tmp_path / "c.yaml")]) == 0

@@ -253,3 +253,21 @@ def test_demo_rig_rectified_rows(demo_rig):
         dy.append(np.abs(ul[:, 1] - ur[:, 1]).mean())
     # with the true rig the |dy| is corner noise alone; the estimate may add at most 0.02 px
     assert dy[0] < 0.1 and dy[0] < dy[1] + 0.02, dy
+
+
+def test_demo_capture_rows_after_rectification(demo_rig, repo, tmp_path):
+    """The rectify stage's feature measure on the rendered demo capture: mean |dy| < 0.1 px."""
+    from workflow.core.rectify import rectify_pair
+    from workflow.synth import render_capture
+
+    _, result, t = demo_rig
+    render_capture(repo / "projects" / "demo" / "scene.yaml", tmp_path)
+    left, right = cv2.imread(str(tmp_path / "left.png")), cv2.imread(str(tmp_path / "right.png"))
+    c = read_calibration(result / "calibration.yaml")
+    est = row_alignment(*rectify_pair(left, right, c.K1, c.D1, c.K2, c.D2, c.rect))
+    rect_true = rectification(t["K1"], t["D1"], t["K2"], t["D2"], t["R"], t["T"], c.image_size)
+    true = row_alignment(*rectify_pair(left, right, t["K1"], t["D1"], t["K2"], t["D2"], rect_true))
+    assert est.n_matches > 100
+    # measured 0.080 px; the true rig reads 0.078 px (the measure's floor): the calibration may add
+    # at most 0.02 px to it
+    assert est.mean_abs_dy_px < 0.1 and est.mean_abs_dy_px < true.mean_abs_dy_px + 0.02
