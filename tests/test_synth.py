@@ -196,7 +196,8 @@ def test_capture_is_byte_identical_for_the_same_seed(tmp_path):
     scene = _small_project(tmp_path)
     a = render_capture(scene, tmp_path / "a")
     render_capture(scene, tmp_path / "b")
-    files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
+    files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*")
+                   if p.is_file())
     assert len(files) == 8
     for f in files:
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
@@ -279,7 +280,8 @@ def test_bad_files_raise_config_errors(tmp_path):
     with pytest.raises(ConfigError, match="T_mm must be a list of 3 numbers"):
         load_rig(tmp_path / "rig.yaml")
     (tmp_path / "rig.yaml").write_text(SMALL_RIG)
-    (tmp_path / "s.yaml").write_text("rig: rig.yaml\nobjects: [{name: x, type: cube, at_mm: [0, 0]}]\n")
+    (tmp_path / "s.yaml").write_text(
+        "rig: rig.yaml\nobjects: [{name: x, type: cube, at_mm: [0, 0]}]\n")
     with pytest.raises(ConfigError, match=r"objects\[0\]\.type: unknown object type 'cube'"):
         load_scene(tmp_path / "s.yaml")
     (tmp_path / "s.yaml").write_text("rig: rig.yaml\ncolour: red\n")
@@ -317,4 +319,5 @@ def test_synth_stage_renders_every_synthetic_capture(tmp_path):
     assert sorted(p.name for p in (out / "objects").iterdir()) == ["left.png", "right.png", "truth"]
     assert not (out / "real").exists()
     assert ctx.metrics["objects.objects"] == 7
-    assert not SPEC.applies(SimpleNamespace(captures=(CaptureConfig("real", left=scene, right=scene),)))
+    real_only = SimpleNamespace(captures=(CaptureConfig("real", left=scene, right=scene),))
+    assert not SPEC.applies(real_only)

@@ -25,7 +25,7 @@ def distort(x: np.ndarray, y: np.ndarray, dist) -> tuple[np.ndarray, np.ndarray]
 
 def undistort(xd: np.ndarray, yd: np.ndarray, dist, iterations: int = 30, tol: float = 1e-13,
               x0: np.ndarray | None = None, y0: np.ndarray | None = None):
-    """Invert :func:`distort` by Newton's method (analytic Jacobian), to ``tol`` in normalised units.
+    """Invert :func:`distort` by Newton's method (analytic Jacobian) to ``tol`` (normalised).
 
     ``tol`` = 1e-13 is ~1e-10 px at f = 1000 px; convergence is quadratic, typically 4-6
     iterations from ``(x0, y0) = (xd, yd)`` (the default start) for moderate distortion, 2-3

@@ -299,7 +299,8 @@ class Cylinder:
         v = np.concatenate([self.p0 + ring, self.p1 + ring])
         i = np.arange(segments)
         j = (i + 1) % segments
-        f = np.concatenate([np.stack([i, j, j + segments], 1), np.stack([i, j + segments, i + segments], 1)])
+        f = np.concatenate([np.stack([i, j, j + segments], 1),
+                            np.stack([i, j + segments, i + segments], 1)])
         return v, f
 
 
@@ -361,7 +362,8 @@ class _RotatedSphere(Sphere):
         n, _, sub = super().surface(p, d)
         q = _mat(p - self.center, self.frame)  # back into the sphere's texture frame
         r = self.radius
-        uv = np.stack([r * np.arctan2(q[:, 1], q[:, 0]), r * np.arcsin(np.clip(q[:, 2] / r, -1, 1))], 1)
+        uv = np.stack([r * np.arctan2(q[:, 1], q[:, 0]),
+                       r * np.arcsin(np.clip(q[:, 2] / r, -1, 1))], 1)
         return n, self.texture.albedo(uv, q), sub
 
 

@@ -42,8 +42,8 @@ def _table(dim: int, seed: int) -> np.ndarray:
 def value_noise(p: np.ndarray, seed: int = 0) -> np.ndarray:
     """Smooth value noise in [0, 1] on a unit lattice; ``p`` is (N, d), d = 2 or 3.
 
-    Lattice values come from a seeded random table (period 256 cells in 2D, 32 in 3D; every octave of
-    :func:`fbm` uses its own table, so the repetition is not visible),
+    Lattice values come from a seeded random table (period 256 cells in 2D, 32 in 3D; every
+    octave of :func:`fbm` uses its own table, so the repetition is not visible),
     blended with the smoothstep weight ``3f^2 - 2f^3``.
     """
     p = np.asarray(p, dtype=np.float64)
