@@ -291,7 +291,8 @@ def test_bad_files_raise_config_errors(tmp_path):
 
 def test_scene_base_file_and_orbit_pose(tmp_path):
     scene = _small_project(tmp_path)
-    (tmp_path / "side.yaml").write_text("base: scene.yaml\ncamera: {azimuth_deg: 90}\n")
+    (tmp_path / "side.yaml").write_text(
+        "base: scene.yaml\ncamera: {look_at_mm: [0, 100, 60], distance_mm: 1150, azimuth_deg: 90}\n")
     a, b = load_scene(scene), load_scene(tmp_path / "side.yaml")
     assert len(a.world.primitives) == len(b.world.primitives)
     look = np.array([0, 100, 60.0])
