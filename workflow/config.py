@@ -152,6 +152,9 @@ def load_project(path: str | Path, overrides: list[str] | None = None,
             raise ConfigError(f"calibration session has no session.yaml (got {cal!r})",
                               path=str(path), line=lines.get("calibration"), key="calibration",
                               fix=f"create {calibration / 'session.yaml'} (see docs/calibration.md)")
+        from .session import load_session
+
+        load_session(calibration)  # session.yaml mistakes are reported before anything runs
 
     caps_raw = data.get("captures")
     if not isinstance(caps_raw, list) or not caps_raw:
