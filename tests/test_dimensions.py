@@ -132,3 +132,32 @@ def test_signed_distances_to_mesh_and_cloud():
     assert sd.inliers.sum() == 1980
     sc = dim.signed_distances_to_cloud(pts[20:], np.asarray(ref.points), 20).stats()
     assert sc["mean"] == pytest.approx(0.3, abs=0.02)
+
+
+def test_small_sphere_in_clutter_and_limb_bias():
+    rng = np.random.default_rng(6)
+    centre = np.array([30.0, -20.0, 900.0])
+    cap = sphere_cap(40.0, centre, n=1500, noise=0.1, cap_deg=85, seed=7)
+    # in the silhouette zone points are pushed outwards, as window matching does (measured on
+    # the demo's sphere: +1.8 mm at 70-80 deg, +4.5 mm at 80-90 deg)
+    inc = dim.incidence_deg(cap, centre)
+    push = 6.0 * np.clip((inc - 70) / 20, 0, None)
+    cap += push[:, None] * (cap - centre) / 20.0
+    floor = np.c_[rng.uniform(-300, 300, (30000, 2)), np.zeros(30000)] + [0, 0, 960]
+    pts = np.r_[cap, floor]                      # 1500 sphere points among 30000 floor points
+    plain = dim.fit_sphere(pts, 1.0, radius_range=(17, 23), min_points=100)
+    capped = dim.fit_sphere(pts, 1.0, radius_range=(17, 23), max_incidence_deg=70,
+                            min_points=100)
+    # local sampling finds the 5 % of sphere points at all; leaving out the biased limb gives
+    # the true diameter (0.1 mm noise: ~0.05 mm), keeping it inflates it by more than 0.2 mm
+    assert capped.diameter_mm == pytest.approx(40.0, abs=0.1)
+    assert plain.diameter_mm - 40.0 > 0.2
+    assert np.linalg.norm(capped.centre - centre) < 0.1
+
+
+def test_adaptive_threshold_follows_the_noise():
+    rng = np.random.default_rng(8)
+    res = rng.normal(0, 1.0, 5000)
+    # 2.5 robust sigmas of unit noise, inside [inlier, 5 x inlier]
+    assert dim.adaptive_threshold(res, 1.0) == pytest.approx(2.5, rel=0.1)
+    assert dim.adaptive_threshold(0.01 * res, 1.0) == 1.0

@@ -43,6 +43,20 @@ def robust_range(residuals: np.ndarray, exclude: float = RANGE_EXCLUDE) -> float
     return float(hi - lo)
 
 
+def adaptive_threshold(residuals: np.ndarray, inlier_mm: float, *, k: float = 2.5,
+                       widen: float = 5.0) -> float:
+    """Inlier distance matched to the noise: ``k`` robust sigmas, within [inlier_mm, widen x].
+
+    Sigma is 1.4826 x the median absolute residual of the points within ``widen x inlier_mm``
+    of the model, so noisy models keep their points and clean ones keep a tight band.
+    """
+    r = np.abs(residuals[np.abs(residuals) < widen * inlier_mm])
+    if r.size < 10:
+        return inlier_mm
+    sigma = 1.4826 * float(np.median(r))
+    return float(np.clip(k * sigma, inlier_mm, widen * inlier_mm))
+
+
 def _score_subset(pts: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     if len(pts) <= _MAX_SCORE_POINTS:
         return pts
@@ -59,6 +73,7 @@ class PlaneFit:
     offset: float
     inliers: np.ndarray  # bool mask over the input points
     residuals: np.ndarray  # signed distances of the inliers, mm
+    threshold_mm: float = 0.0  # the inlier distance used (see adaptive_threshold)
 
     @property
     def points_used(self) -> int:
@@ -82,8 +97,12 @@ def plane_lsq(pts: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def fit_plane(points, inlier_mm: float, *, iterations: int = 300, seed: int = 0,
-              min_points: int = 3) -> PlaneFit | None:
-    """RANSAC plane, then least squares on the inliers (twice). ``None`` if too few points."""
+              min_points: int = 3, adapt: bool = True) -> PlaneFit | None:
+    """RANSAC plane, then least squares on the inliers. ``None`` if too few points.
+
+    ``inlier_mm`` is the RANSAC band; with ``adapt`` the least-squares refits widen it to the
+    noise (:func:`adaptive_threshold`).
+    """
     pts = _as_points(points)
     if len(pts) < max(3, min_points):
         return None
@@ -101,13 +120,18 @@ def fit_plane(points, inlier_mm: float, *, iterations: int = 300, seed: int = 0,
     counts = (np.abs(sub @ n.T - d) < inlier_mm).sum(axis=0)
     best = int(np.argmax(counts))
     normal, offset = n[best], d[best]
-    for _ in range(2):
-        inl = np.abs(pts @ normal - offset) < inlier_mm
+    thr = inlier_mm
+    for it in range(3):
+        res = pts @ normal - offset
+        if it == 1 and adapt:
+            thr = adaptive_threshold(res, inlier_mm)
+        inl = np.abs(res) < thr
         if inl.sum() < max(3, min_points):
             return None
         normal, offset = plane_lsq(pts[inl])
-    inl = np.abs(pts @ normal - offset) < inlier_mm
-    return PlaneFit(normal, offset, inl, pts[inl] @ normal - offset)
+    res = pts @ normal - offset
+    inl = np.abs(res) < thr
+    return PlaneFit(normal, offset, inl, res[inl], thr)
 
 
 # -------------------------------------------------------------------------------------- sphere
@@ -118,6 +142,7 @@ class SphereFit:
     radius: float
     inliers: np.ndarray     # bool mask over the input points
     residuals: np.ndarray   # radial residuals |p - c| - r of the inliers, mm
+    threshold_mm: float = 0.0  # the inlier distance used (see adaptive_threshold)
 
     @property
     def diameter_mm(self) -> float:
@@ -158,16 +183,47 @@ def sphere_lsq(pts: np.ndarray, centre=None, radius=None, iterations: int = 20):
     return c, abs(r)
 
 
+def incidence_deg(points: np.ndarray, centre: np.ndarray, eye=np.zeros(3)) -> np.ndarray:
+    """Angle between each point's sphere normal and its line of sight to ``eye``, degrees."""
+    n = points - centre
+    v = eye - points
+    cos = np.einsum("ij,ij->i", n, v) / (np.linalg.norm(n, axis=1) * np.linalg.norm(v, axis=1))
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def _sphere_samples(pts: np.ndarray, k: int, radius_range, rng) -> np.ndarray:
+    """(k, 4) indices of minimal samples. With a known radius range, the three partners of each
+    random seed point are drawn from within one diameter of it, so a small sphere in a cluttered
+    region still gets all-inlier samples."""
+    if radius_range is None:
+        return rng.integers(0, len(pts), size=(k, 4))
+    from scipy.spatial import cKDTree
+
+    seeds = rng.integers(0, len(pts), size=k)
+    near = cKDTree(pts).query_ball_point(pts[seeds], 2.0 * radius_range[1])
+    out = np.empty((k, 4), np.int64)
+    for j, (s0, nb) in enumerate(zip(seeds, near)):
+        out[j, 0] = s0
+        out[j, 1:] = rng.choice(nb, 3, replace=len(nb) < 3)
+    return out
+
+
 def fit_sphere(points, inlier_mm: float, *, radius_range: tuple[float, float] | None = None,
-               iterations: int = 500, seed: int = 0, min_points: int = 4) -> SphereFit | None:
-    """RANSAC sphere (4-point samples, optional radius bounds), then geometric least squares."""
+               max_incidence_deg: float | None = None, iterations: int = 500, seed: int = 0,
+               min_points: int = 4) -> SphereFit | None:
+    """RANSAC sphere (4-point samples, optional radius bounds), then geometric least squares.
+
+    The refits widen the inlier band to the noise (:func:`adaptive_threshold`) and, with
+    ``max_incidence_deg``, leave out points seen at grazing incidence (camera at the origin):
+    near the silhouette stereo depth is biased outwards (window fattening), so the limb would
+    inflate the diameter.
+    """
     pts = _as_points(points)
     if len(pts) < max(4, min_points):
         return None
     rng = np.random.default_rng(seed)
     sub = _score_subset(pts, rng)
-    idx = rng.integers(0, len(pts), size=(iterations, 4))
-    s = pts[idx]                                            # (K, 4, 3)
+    s = pts[_sphere_samples(pts, iterations, radius_range, rng)]   # (K, 4, 3)
     a = np.concatenate([2 * s, np.ones((iterations, 4, 1))], axis=2)
     rhs = (s ** 2).sum(axis=2)
     good = np.abs(np.linalg.det(a)) > 1e-6
@@ -189,14 +245,26 @@ def fit_sphere(points, inlier_mm: float, *, radius_range: tuple[float, float] | 
          < inlier_mm).sum(axis=1) for k in range(0, len(r), 64)])
     best = int(np.argmax(counts))
     centre, radius = c[best], r[best]
-    for _ in range(3):
-        inl = np.abs(np.linalg.norm(pts - centre, axis=1) - radius) < inlier_mm
+    thr = inlier_mm
+
+    def select(centre, radius):
+        res = np.linalg.norm(pts - centre, axis=1) - radius
+        inl = np.abs(res) < thr
+        if max_incidence_deg is not None:
+            inl &= incidence_deg(pts, centre) < max_incidence_deg
+        return res, inl
+
+    for it in range(4):
+        res, inl = select(centre, radius)
+        if it == 1:
+            thr = adaptive_threshold(res[inl] if max_incidence_deg is not None else res,
+                                     inlier_mm)
+            res, inl = select(centre, radius)
         if inl.sum() < max(4, min_points):
             return None
         centre, radius = sphere_lsq(pts[inl], centre, radius)
-    res = np.linalg.norm(pts - centre, axis=1) - radius
-    inl = np.abs(res) < inlier_mm
-    return SphereFit(centre, radius, inl, res[inl])
+    res, inl = select(centre, radius)
+    return SphereFit(centre, radius, inl, res[inl], thr)
 
 
 @dataclass(frozen=True)
@@ -213,17 +281,20 @@ class BallBarFit:
 
 
 def fit_ball_bar(points, sphere_diameter_mm: float, inlier_mm: float, *, seed: int = 0,
-                 min_points: int = 4) -> BallBarFit | None:
+                 max_incidence_deg: float | None = None, min_points: int = 4
+                 ) -> BallBarFit | None:
     """Two spheres of about the nominal diameter (±15 %): fit one, remove its points, fit again."""
     pts = _as_points(points)
     r0 = sphere_diameter_mm / 2.0
     bounds = (0.85 * r0, 1.15 * r0)
-    first = fit_sphere(pts, inlier_mm, radius_range=bounds, seed=seed, min_points=min_points)
+    first = fit_sphere(pts, inlier_mm, radius_range=bounds, seed=seed, min_points=min_points,
+                       max_incidence_deg=max_incidence_deg)
     if first is None:
         return None
     # drop everything inside (or on) the first sphere before looking for the second
-    rest = pts[np.linalg.norm(pts - first.centre, axis=1) > first.radius + 2 * inlier_mm]
-    second = fit_sphere(rest, inlier_mm, radius_range=bounds, seed=seed + 1, min_points=min_points)
+    rest = pts[np.linalg.norm(pts - first.centre, axis=1) > first.radius + 2 * first.threshold_mm]
+    second = fit_sphere(rest, inlier_mm, radius_range=bounds, seed=seed + 1, min_points=min_points,
+                        max_incidence_deg=max_incidence_deg)
     if second is None:
         return None
     return BallBarFit((first, second))
@@ -235,14 +306,24 @@ def fit_ball_bar(points, sphere_diameter_mm: float, inlier_mm: float, *, seed: i
 class BoxFit:
     """Oriented box from its visible faces.
 
-    ``axes`` are the rows of an orthonormal frame (one per face normal; a third by cross product
-    when only two faces are seen); ``edges_mm`` the extents along them; ``faces`` the plane fits.
+    ``axes`` are the rows of an orthonormal frame (row ``i`` is the normal of ``faces[i]``; a
+    third by cross product when only two faces are seen); ``bounds[a] = (lo, hi)`` the box's
+    extent along ``axes[a]`` (mm); ``plane_end[a]`` which end (0 lo, 1 hi) is the plane of a
+    visible face, -1 for none. The other ends are the box's outline.
     """
 
     axes: np.ndarray
-    edges_mm: np.ndarray
+    bounds: np.ndarray
+    plane_end: tuple[int, int, int]
     faces: tuple[PlaneFit, ...]
-    centre: np.ndarray
+
+    @property
+    def edges_mm(self) -> np.ndarray:
+        return self.bounds[:, 1] - self.bounds[:, 0]
+
+    @property
+    def centre(self) -> np.ndarray:
+        return self.axes.T @ self.bounds.mean(axis=1)
 
     @property
     def points_used(self) -> int:
@@ -285,13 +366,15 @@ def fit_box(points, inlier_mm: float, *, min_points: int = 50, seed: int = 0,
         if len(faces) == 3 or remaining.sum() < min_points:
             break
         cand_idx = np.flatnonzero(remaining)
-        fit = fit_plane(pts[cand_idx], inlier_mm, seed=seed + k, min_points=min_points)
+        # a fixed band: widened to the noise, a face would swallow its neighbours' edge strips
+        fit = fit_plane(pts[cand_idx], inlier_mm, seed=seed + k, min_points=min_points,
+                        adapt=False)
         if fit is None:
             break
         if all(abs(fit.normal @ f.normal) < cos_tol for f in faces):
             mask = np.zeros(len(pts), bool)
             mask[cand_idx[fit.inliers]] = True
-            faces.append(PlaneFit(fit.normal, fit.offset, mask, fit.residuals))
+            faces.append(PlaneFit(fit.normal, fit.offset, mask, fit.residuals, fit.threshold_mm))
         remaining[cand_idx[fit.inliers]] = False
     if len(faces) < 2:
         return None
@@ -299,22 +382,17 @@ def fit_box(points, inlier_mm: float, *, min_points: int = 50, seed: int = 0,
     if len(faces) == 2:
         normals = np.vstack([normals, np.cross(normals[0], normals[1])])
     axes = _nearest_orthonormal(normals)
-    edges, lo_hi = np.zeros(3), np.zeros((3, 2))
+    bounds, plane_end = np.zeros((3, 2)), [-1, -1, -1]
     face_pts = [pts[f.inliers] for f in faces]
     for a in range(3):
         others = [p @ axes[a] for i, p in enumerate(face_pts) if i != a]
-        proj = np.concatenate(others) if others else np.empty(0)
-        lo, hi = _interval(proj)
+        bounds[a] = _interval(np.concatenate(others))
         if a < len(faces):
             plane = float(np.median(face_pts[a] @ axes[a]))
-            if abs(plane - hi) < abs(plane - lo):
-                hi = plane
-            else:
-                lo = plane
-        lo_hi[a] = lo, hi
-        edges[a] = hi - lo
-    centre = axes.T @ lo_hi.mean(axis=1)
-    return BoxFit(axes, edges, tuple(faces), centre)
+            end = int(abs(plane - bounds[a, 1]) < abs(plane - bounds[a, 0]))
+            bounds[a, end] = plane
+            plane_end[a] = end
+    return BoxFit(axes, bounds, tuple(plane_end), tuple(faces))
 
 
 def match_edges(measured, true) -> tuple[np.ndarray, np.ndarray]:

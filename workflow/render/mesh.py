@@ -2,10 +2,10 @@
 
 Views are named by where the eye is relative to the object, as a user standing at the rig sees
 it: ``camera`` (from the left camera), ``front-left``/``front-right`` (45 degrees to the side),
-``top`` (from above, 60 degrees down) and ``side`` (90 degrees, from the right). Every render is lit
-by a light kit, framed on the mesh, on a light gradient background, with a title and (for
-scalar colourings) a labelled colour bar.
-"""
+``top`` (from above, 60 degrees down) and ``side`` (90 degrees, from the right). Every render is
+lit by a light kit, framed on the central 80 % of the vertices and clipped 4 radii before and
+behind them (stray far points neither shrink nor clutter the object), on a light gradient
+background, with a title on a white box and (for scalar colourings) a labelled colour bar."""
 
 from __future__ import annotations
 
@@ -44,6 +44,13 @@ def _eye_direction(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
     az, el = np.radians(azimuth_deg), np.radians(elevation_deg)
     # azimuth 0, elevation 0: eye at the camera, i.e. towards -z; +azimuth moves it to +x (right)
     return np.array([np.sin(az) * np.cos(el), -np.sin(el), -np.cos(az) * np.cos(el)])
+
+
+def _boxed(actor) -> None:
+    """Give a text actor a translucent white background, legible over any geometry."""
+    prop = actor.GetTextProperty()
+    prop.SetBackgroundColor(1.0, 1.0, 1.0)
+    prop.SetBackgroundOpacity(0.75)
 
 
 def to_polydata(vertices: np.ndarray, faces: np.ndarray | None):
@@ -104,8 +111,9 @@ def render_mesh(vertices: np.ndarray, faces: np.ndarray | None, path: str | Path
                     interpolate_before_map=False, **common)
         share = {c: 100.0 * np.mean(codes == c) for c in present}
         for k, c in enumerate(reversed(present)):   # a legend: one coloured line per source
-            pl.add_text(f"{SOURCE_LABELS[c]}  {share[c]:.1f} %", font_size=14,
-                        position=(int(0.70 * size[0]), 20 + 32 * k), color=SOURCE_COLOURS[c])
+            _boxed(pl.add_text(f"{SOURCE_LABELS[c]}  {share[c]:.1f} %", font_size=14,
+                               position=(int(0.70 * size[0]), 20 + 32 * k),
+                               color=SOURCE_COLOURS[c]))
     else:
         vals = np.asarray(colouring.values, dtype=np.float64)
         mesh.point_data[colouring.title or colouring.kind] = vals
@@ -122,15 +130,21 @@ def render_mesh(vertices: np.ndarray, faces: np.ndarray | None, path: str | Path
         pl.add_mesh(mesh, scalars=colouring.title or colouring.kind, cmap=cmap, clim=clim,
                     nan_color="#bdbdbd", scalar_bar_args=bar, **common)
     if title:
-        pl.add_text(title, position="upper_left", font_size=12, color="#202020")
-    centre = np.asarray(mesh.center)
+        _boxed(pl.add_text(title, position="upper_left", font_size=12, color="#202020"))
+    # frame on the bulk of the vertices: stray far-away points must not shrink the object
+    pts = np.asarray(mesh.points)
+    lo, hi = np.quantile(pts, [0.1, 0.9], axis=0)
+    centre = (lo + hi) / 2
+    radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-3)
     eye = _eye_direction(*VIEWS[view])
-    radius = float(np.linalg.norm(np.ptp(np.asarray(mesh.points), axis=0))) or 1.0
     up = (0.0, -1.0, 0.0) if abs(eye[1]) < 0.95 else (0.0, 0.0, 1.0)
-    pl.camera_position = [tuple(centre + 2.5 * radius * eye), tuple(centre), up]
-    pl.camera.view_angle = 30.0
-    pl.reset_camera()
-    pl.camera.zoom(1.4 if colouring.kind in ("shaded", "source") else 1.2)
+    view_angle = 30.0
+    fill = 0.8 if colouring.kind in ("shaded", "source") else 0.7   # share of the frame height
+    dist = radius / np.tan(np.radians(view_angle / 2)) / fill
+    pl.camera_position = [tuple(centre + dist * eye), tuple(centre), up]
+    pl.camera.view_angle = view_angle
+    # clip what lies far from the framed bulk (long spikes of bad depth), so it cannot clutter
+    pl.camera.clipping_range = (max(dist - 4 * radius, 1e-3 * dist), dist + 4 * radius)
     img = pl.screenshot(return_img=True)
     pl.close()
     return write_image(path, np.ascontiguousarray(img[:, :, 2::-1]))

@@ -201,7 +201,8 @@ def _sphere(obj, cap, ctx) -> dict:
     pts = select_points(cap, s.region)
     r = s.diameter_mm / 2
     fit = dim.fit_sphere(pts, s.inlier_mm, radius_range=(0.5 * r, 1.5 * r),
-                         min_points=s.min_points, seed=ctx.params.seed)
+                         max_incidence_deg=s.max_incidence_deg, min_points=s.min_points,
+                         seed=ctx.params.seed)
     tol = tolerance_for(s, s.diameter_mm)
     if fit is None:
         return {"points_used": 0, "problem": _too_few(len(pts), s.min_points, "no sphere found"),
@@ -220,11 +221,12 @@ def _ball_bar(obj, cap, ctx) -> dict:
     s = obj.spec
     pts = select_points(cap, s.region)
     fit = dim.fit_ball_bar(pts, s.sphere_diameter_mm, s.inlier_mm, min_points=s.min_points,
-                           seed=ctx.params.seed)
+                           max_incidence_deg=s.max_incidence_deg, seed=ctx.params.seed)
     tol = tolerance_for(s, s.distance_mm)
     if fit is None:
-        return {"points_used": 0, "problem": _too_few(len(pts), 2 * s.min_points,
-                                                      "two spheres not found"),
+        return {"points_used": 0, "problem": f"two spheres of about {s.sphere_diameter_mm} mm "
+                f"not found among the {len(pts)} points of the region; check the region and "
+                "sphere_diameter_mm",
                 "quantities": [quantity("centre distance (sphere-spacing error)", None,
                                         s.distance_mm, "mm", tol)]}
     q = [quantity("centre distance (sphere-spacing error)", fit.distance_mm, s.distance_mm, "mm",
