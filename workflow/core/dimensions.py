@@ -422,25 +422,20 @@ def board_spacing(corners_3d: np.ndarray) -> BoardSpacing:
     return BoardSpacing(float(d.mean()), float(d.std(ddof=1)) if d.size > 1 else 0.0, d.size, d)
 
 
-def detect_board(grey: np.ndarray, inner_corners: tuple[int, int]) -> np.ndarray | None:
-    """Inner corners (``(rows, cols, 2)`` pixels) of a chessboard, or ``None`` if not found.
+def detect_board(grey: np.ndarray, inner_corners: tuple[int, int]
+                 ) -> tuple[np.ndarray | None, str | None]:
+    """Inner corners ``(rows, cols, 2)`` (pixels) of a chessboard, or ``(None, reason)``.
 
-    ``inner_corners`` is ``(cols, rows)``. Uses the sector-based detector (sub-pixel by design)
-    and falls back to the classic detector refined with ``cornerSubPix``.
+    ``inner_corners`` is ``(cols, rows)``; detection, sub-pixel refinement and the canonical
+    corner order are those of calibration (:func:`workflow.core.checkerboard.detect_corners`).
     """
-    import cv2
+    from .checkerboard import detect_corners
 
     cols, rows = inner_corners
-    ok, c = cv2.findChessboardCornersSB(grey, (cols, rows), flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
-    if not ok:
-        ok, c = cv2.findChessboardCorners(grey, (cols, rows),
-                                          flags=cv2.CALIB_CB_ADAPTIVE_THRESH
-                                          | cv2.CALIB_CB_NORMALIZE_IMAGE)
-        if not ok:
-            return None
-        c = cv2.cornerSubPix(grey, c, (5, 5), (-1, -1),
-                             (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3))
-    return c.reshape(rows, cols, 2).astype(np.float64)
+    det = detect_corners(grey, (cols, rows))
+    if det.corners is None:
+        return None, det.reason
+    return np.asarray(det.corners, np.float64).reshape(rows, cols, 2), None
 
 
 def pair_board_corners(left: np.ndarray, right: np.ndarray) -> np.ndarray:

@@ -265,17 +265,17 @@ def _checkerboard(obj, cap, ctx) -> dict:
         if s.region is not None and side == "left":
             g = np.where(region_mask(s.region, cap.geometry.image_size), g, 128).astype(np.uint8)
         greys[side] = g
-    left = dim.detect_board(greys["left"], s.inner_corners)
+    left, why = dim.detect_board(greys["left"], s.inner_corners)
     fail = {"points_used": 0, "quantities": [quantity("square size (mean)", None, s.square_mm,
                                                       "mm", tol)]}
     if left is None:
-        return {**fail, "problem": f"board with {s.inner_corners[0]}x{s.inner_corners[1]} inner "
-                "corners not found in the rectified left image; check inner_corners and region"}
+        return {**fail, "problem": f"{s.inner_corners[0]}x{s.inner_corners[1]} board in the "
+                f"rectified left image: {why}; check inner_corners and region"}
     g = cap.geometry
     if s.method == "right":
-        right = dim.detect_board(greys["right"], s.inner_corners)
+        right, why = dim.detect_board(greys["right"], s.inner_corners)
         if right is None:
-            return {**fail, "problem": "board not found in the rectified right image; use "
+            return {**fail, "problem": f"board in the rectified right image: {why}; use "
                     "method: disparity"}
         right = dim.pair_board_corners(left, right)
         disp = left[..., 0] - right[..., 0]
@@ -454,7 +454,7 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="measure",
-    version="1",
+    version="2",
     run=run,
     params=MeasureParams,
     inputs=("triangulate", "rectify", "planefill|match", "mesh?", "synth?"),

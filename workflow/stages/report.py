@@ -365,7 +365,7 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="report",
-    version="1",
+    version="2",
     run=run,
     params=ReportParams,
     inputs=("rectify", "measure?", "mesh?", "match?", "planefill?", "calibrate?"),
