@@ -193,7 +193,7 @@ def fit_plane(pts: np.ndarray, ridge: float = 1e-3) -> np.ndarray:
     A small ridge on the slopes (relative to the point spread) makes a single edge give a plane
     that is fronto-parallel across it instead of an undetermined one.
     """
-    m = pts.mean(0)
+    m = pts.sum(0) / len(pts)
     q = pts - m
     sxx, sxy, syy = (q[:, 0] ** 2).sum(), (q[:, 0] * q[:, 1]).sum(), (q[:, 1] ** 2).sum()
     reg = ridge * 100.0 * len(pts)
@@ -253,14 +253,17 @@ def _dfs_plane(lines: list[int], E: EdgeMatches, *, tol_px: float, lam: float,
     return best[1], best[2], best[0]
 
 
+def _on_plane(E: EdgeMatches, i: int, c: np.ndarray, tol_px: float) -> bool:
+    """Whether line ``i`` lies on plane ``c`` (False for a NaN plane)."""
+    if np.isnan(c[0]):
+        return False
+    P = E.points(i)
+    return bool(np.all(np.abs(plane_at(c, P[:, 0], P[:, 1]) - P[:, 2]) <= tol_px))
+
+
 def _explained(E: EdgeMatches, i: int, planes: np.ndarray, tol_px: float) -> bool:
     """Whether line ``i`` lies on the plane of the segment on its left or its right."""
-    P = E.points(i)
-    for s in (E.la[i], E.lb[i]):
-        c = planes[s]
-        if not np.isnan(c[0]) and np.all(np.abs(plane_at(c, P[:, 0], P[:, 1]) - P[:, 2]) <= tol_px):
-            return True
-    return False
+    return _on_plane(E, i, planes[E.la[i]], tol_px) or _on_plane(E, i, planes[E.lb[i]], tol_px)
 
 
 def edge_planes(n_seg: int, means: np.ndarray, E: EdgeMatches, *, known: np.ndarray | None = None,
@@ -407,41 +410,6 @@ def _inliers(c, P, tol_px):
     return int((np.abs(plane_at(c, P[:, 0], P[:, 1]) - P[:, 2]) < tol_px).sum())
 
 
-def _run_interp(disp, valid, labels):
-    """Linear interpolation along rows between the nearest valid pixels of the same segment run."""
-    h, w = disp.shape
-    flat_idx = np.arange(h * w).reshape(h, w)
-    first = np.zeros((h, w), bool)
-    first[:, 0] = True
-    first[:, 1:] = labels[:, 1:] != labels[:, :-1]
-    run = np.cumsum(first.ravel()).reshape(h, w)
-    li = np.maximum.accumulate(np.where(valid, flat_idx, -1).ravel())
-    ri = np.minimum.accumulate(np.where(valid, flat_idx, h * w).ravel()[::-1])[::-1]
-    rf = run.ravel()
-    dv = disp.ravel()
-    okl = (li >= 0) & (rf[li.clip(0, h * w - 1)] == rf)
-    okr = (ri < h * w) & (rf[ri.clip(0, h * w - 1)] == rf)
-    dl = np.where(okl, dv[li.clip(0, h * w - 1)], np.nan)
-    dr = np.where(okr, dv[ri.clip(0, h * w - 1)], np.nan)
-    pos = np.arange(h * w)
-    t = np.where(okl & okr, (pos - li) / np.maximum(ri - li, 1), 0.0)
-    out = np.where(okl & okr, dl + t * (dr - dl), np.where(okl, dl, dr))
-    return out.reshape(h, w)
-
-
-def segment_interpolate(disp: np.ndarray, valid: np.ndarray, labels: np.ndarray) -> np.ndarray:
-    """Fill invalid pixels from valid pixels of the same segment along their row and column.
-
-    Each direction interpolates linearly between the nearest valid pixels of the same segment on
-    either side (or copies the one side that exists); the two directions are averaged. NaN where
-    a pixel's segment has no valid pixel in its row or column.
-    """
-    horiz = _run_interp(disp, valid, labels)
-    vert = _run_interp(disp.T.copy(), valid.T.copy(), labels.T.copy()).T
-    both = np.where(np.isnan(horiz), vert, np.where(np.isnan(vert), horiz, 0.5 * (horiz + vert)))
-    return np.where(valid, disp, both)
-
-
 def background_fill(disp: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Fill invalid pixels row by row with the smaller (background-side) of the nearest valid
     disparities to the left and right; rows without any valid pixel take the column fill."""
@@ -484,12 +452,16 @@ class FillOptions:
         plane; the others are searched from their edges.
     override_px : a kept window match farther than this from its segment's plane is replaced.
     border_px : window matches this close to a segment border do not validate edge planes.
+    fill_margin_px : matches this close to pixels the matcher filled itself (finite with
+        confidence 0, as in the ``window`` method) are not kept: its median filter mixes them.
+    planar_min : a textured segment whose window matches fit its plane less often than this is
+        taken as curved and interpolated instead of plane-filled.
     """
 
     confidence_min: float = 0.1
     seg_k: float = 300.0
     seg_min_size_px: int = 40
-    colour_tol: float = 30.0
+    colour_tol: float = 45.0
     plane_tol_px: float = 1.0
     min_support: int = 20
     min_inliers: float = 0.5
@@ -498,6 +470,8 @@ class FillOptions:
     textured_share: float = 0.5
     override_px: float = 3.0
     border_px: int = 4
+    fill_margin_px: int = 2
+    planar_min: float = 0.6
 
 
 def mondrian_planes(left, right, min_disp, max_disp, opts: FillOptions = FillOptions(), *,
@@ -542,6 +516,13 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     conf = np.ones_like(disparity) if confidence is None else confidence
     textured = local_std(left) >= opts.texture_min
     reliable = np.isfinite(disparity) & (conf >= opts.confidence_min)
+    filled = np.isfinite(disparity) & (conf <= 0)  # values the matcher filled in itself
+    if filled.any() and opts.fill_margin_px > 0:
+        side = 2 * opts.fill_margin_px + 1
+        reliable &= ~cv2.dilate(filled.astype(np.uint8), np.ones((side, side), np.uint8)) \
+            .astype(bool)
+    # on untextured pixels only matches that agree with their neighbours are kept
+    reliable &= textured | coherent(disparity, reliable)
     labels = segment_colour(left, k=opts.seg_k, min_size=opts.seg_min_size_px)
     n = int(labels.max()) + 1
     area = np.bincount(labels.ravel(), minlength=n)
@@ -574,24 +555,36 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
             need = max(need, 0.9 * _inliers(wplanes[s], P, opts.plane_tol_px))
         if np.isnan(planes[s, 0]) or _inliers(planes[s], P, opts.plane_tol_px) < need:
             planes[s] = wplanes[s]
-    return _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts.override_px)
+    # segments whose window matches mostly miss their plane are curved: interpolate them instead
+    if opts.planar_min > 0:
+        for s in np.flatnonzero(~np.isnan(planes[:, 0]) & (tex_share >= opts.textured_share)):
+            P = pts[bounds[s]:bounds[s + 1]]
+            if len(P) >= max(opts.min_support, 0.05 * area[s]) and \
+                    _inliers(planes[s], P, opts.plane_tol_px) < opts.planar_min * len(P):
+                planes[s] = np.nan
+    # matches off the plane on untextured pixels of a segment planed from its edges are refilled
+    edge_planed = np.isnan(known[:, 0]) & ~np.isnan(planes[:, 0])
+    return _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts,
+                    ~textured & edge_planed[labels])
 
 
-def _compose(disparity, reliable, labels, planes, min_disp, max_disp, override_px):
+def _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts, doubtful=None):
     """Kept matches, then segment planes, then interpolation: the dense map and its sources."""
     h, w = labels.shape
     gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
     pl = planes[labels]
     pd = (pl[..., 0] * gx + pl[..., 1] * gy + pl[..., 2]).astype(np.float32)
     in_range = np.isfinite(pd) & (pd >= min_disp - 1) & (pd <= max_disp + 1)
-    # a window match far off its segment's plane is a mismatch (fattening at depth edges)
+    # A window match far off its segment's plane is a mismatch near a segment border (the
+    # window straddled it and took the other surface's disparity: fattening) or where the caller
+    # says so (``doubtful``); elsewhere it is kept (the surface may be curved).
     with np.errstate(invalid="ignore"):
-        reliable = reliable & ~(in_range & (np.abs(disparity - pd) > override_px))
+        off = in_range & (np.abs(disparity - pd) > opts.override_px)
+    near_border = ~segment_interior(labels, opts.border_px)
+    off &= near_border if doubtful is None else (near_border | doubtful)
+    reliable = reliable & ~off
     out = np.where(reliable, disparity, np.where(in_range, pd, np.inf)).astype(np.float32)
     source = np.where(reliable, MATCHED, np.where(in_range, PLANE, INTERPOLATED)).astype(np.uint8)
-    with np.errstate(invalid="ignore"):
-        inside = segment_interpolate(out, np.isfinite(out), labels)
-    out = np.where(np.isfinite(inside), inside, np.inf).astype(np.float32)
     out = background_fill(out, np.isfinite(out))
     return np.clip(out, min_disp, max_disp).astype(np.float32), source
 
@@ -602,5 +595,4 @@ def mondrian_disparity(left: np.ndarray, right: np.ndarray, min_disp: float, max
     the rest interpolated. Returns ``(dense disparity, source)`` like :func:`fill`."""
     labels, planes, _ = mondrian_planes(left, right, min_disp, max_disp, opts)
     none = np.full(labels.shape, np.inf, np.float32)
-    return _compose(none, np.zeros(labels.shape, bool), labels, planes, min_disp, max_disp,
-                    opts.override_px)
+    return _compose(none, np.zeros(labels.shape, bool), labels, planes, min_disp, max_disp, opts)

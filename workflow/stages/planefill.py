@@ -26,7 +26,7 @@ class PlanefillParams:
     segment_scale: float = param(300.0, "colour segmentation scale (larger = bigger segments)",
                                  min=1.0)
     segment_min_px: int = param(40, "smallest colour segment (pixels)", min=1)
-    colour_tol: float = param(30.0, "BGR distance under which two colours are the same "
+    colour_tol: float = param(45.0, "BGR distance under which two colours are the same "
                               "(grey levels)", min=1.0, max=442.0)
     plane_tol_px: float = param(1.0, "plane fit tolerance (px of disparity)", min=0.1, max=10.0)
     override_px: float = param(3.0, "kept matches farther than this from their segment's plane "

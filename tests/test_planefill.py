@@ -1,0 +1,56 @@
+"""The planefill stage: match + rectify folders in, dense disparity + source map out."""
+
+from __future__ import annotations
+
+import logging
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from workflow.core.mondrian import INTERPOLATED, MATCHED, PLANE
+from workflow.core.mondrian_scene import mondrian_scene, render_pair
+from workflow.errors import InputError
+from workflow.io.images import read_image, read_pfm, write_image, write_pfm
+from workflow.stage import StageContext
+from workflow.stages import planefill
+
+
+def _context(tmp_path, left, right, disp, conf):
+    match, rect, out = tmp_path / "match", tmp_path / "rectify", tmp_path / "out"
+    for d in (match / "cap", rect / "cap", out):
+        d.mkdir(parents=True)
+    write_image(rect / "cap" / "left.png", left)
+    write_image(rect / "cap" / "right.png", right)
+    write_pfm(match / "cap" / "disparity.pfm", disp)
+    write_pfm(match / "cap" / "confidence.pfm", conf)
+    project = SimpleNamespace(captures=[SimpleNamespace(name="cap")])
+    return StageContext(spec=planefill.SPEC, project=project, params=planefill.PlanefillParams(),
+                        inputs={"match": match, "rectify": rect}, out=out,
+                        log=logging.getLogger("test"), quiet=True)
+
+
+def test_stage_writes_dense_disparity_and_sources(tmp_path):
+    from workflow.stereo_methods import METHODS
+
+    left, right, truth, _ = render_pair(mondrian_scene(), (400, 300), noise=1.0, seed=5)
+    win = METHODS["window"](left, right, 0, 64)  # the match stage's default method
+    ctx = _context(tmp_path, left, right, win.disparity, win.confidence)
+    planefill.SPEC.run(ctx)
+    dense = read_pfm(ctx.out / "cap" / "disparity.pfm")
+    source = read_image(ctx.out / "cap" / "source.png", grey=True)
+    assert np.isfinite(dense).all()
+    assert set(np.unique(source)) <= {MATCHED, PLANE, INTERPOLATED}
+    # the issue's bound for synthetic Mondrian scenes (bad-2 <= 3 % of all pixels)
+    assert np.mean(np.abs(dense - truth) > 2) <= 0.03
+    shares = [ctx.metrics[f"cap.{k}_share"] for k in ("matched", "plane_filled", "interpolated")]
+    assert abs(sum(shares) - 1) < 1e-3
+    assert ctx.metrics["cap.plane_filled_share"] > 0.3  # the solid panels are plane-filled
+
+
+def test_stage_rejects_mismatched_sizes(tmp_path):
+    img = np.zeros((40, 60, 3), np.uint8)
+    ctx = _context(tmp_path, img, img, np.zeros((30, 60), np.float32),
+                   np.zeros((30, 60), np.float32))
+    with pytest.raises(InputError, match="differ in size"):
+        planefill.SPEC.run(ctx)
