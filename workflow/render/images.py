@@ -106,8 +106,11 @@ def regions_overlay(left_bgr: np.ndarray, regions: list[tuple[str, np.ndarray]],
         closed = np.vstack([poly, poly[:1]]) if len(poly) > 2 else poly
         ax.plot(closed[:, 0], closed[:, 1], color=c, lw=2,
                 marker="o" if len(poly) <= 2 else None)
-        ax.text(poly[:, 0].min(), poly[:, 1].min() - 4, name, color="white", fontsize=10,
-                va="bottom", bbox=dict(fc=c, alpha=0.85, lw=0))
+        # regions: name above the top-left; picked point pairs: below the lower point
+        below = len(poly) <= 2
+        ax.text(poly[:, 0].min(), poly[:, 1].max() + 6 if below else poly[:, 1].min() - 4, name,
+                color="white", fontsize=10, va="top" if below else "bottom",
+                bbox=dict(fc=c, alpha=0.85, lw=0))
     ax.set_xlim(-0.5, w - 0.5)
     ax.set_ylim(h - 0.5, -0.5)
     ax.set_axis_off()
