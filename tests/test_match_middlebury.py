@@ -22,3 +22,20 @@ def test_window_beats_the_sgbm_floor(shared_data, scene):
     assert ours["nonocc_bad2"] <= 0.6 * sgbm["nonocc_bad2"]
     assert ours["nonocc_density"] == 100.0  # the scanline fill leaves no hole
     assert ours["nonocc_avgerr"] < 1.0      # measured 0.3-0.9 px on these scenes
+
+
+def test_confidence_ranks_errors(shared_data):
+    import numpy as np
+
+    from workflow.core.matching import MatchOptions, match
+
+    files = next(f for f in find_scenes(shared_data) if f.name == "middlebury_2003/teddy")
+    s = load_scene(files)
+    r = match(s.left, s.right, s.min_disp, s.max_disp, MatchOptions(median_px=0))
+    m = s.nonocc & r.matched
+    bad = np.abs(np.where(m, r.disparity, 0) - np.where(m, s.gt, 0)) > 2
+    q1, q2 = np.quantile(r.confidence[m], [0.25, 0.5])
+    low, high = m & (r.confidence < q1), m & (r.confidence >= q2)
+    # measured: 13.1 % bad-2 in the lowest confidence quartile, 1.8 % in the upper half; demand
+    # a factor 3 so that a confidence unrelated to correctness (factor ~1) fails
+    assert bad[low].mean() > 3 * bad[high].mean()
