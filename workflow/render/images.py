@@ -62,8 +62,9 @@ def epipolar_pair(left_bgr: np.ndarray, right_bgr: np.ndarray, path: str | Path,
 
 def scalar_map(data: np.ndarray, path: str | Path, *, title: str, label: str,
                cmap: str = "turbo", vmin: float | None = None, vmax: float | None = None,
-               width_px: int = 760) -> Path:
-    """A float image with a labelled colour bar; non-finite pixels are drawn grey."""
+               width_px: int = 760, show_valid: bool = True) -> Path:
+    """A float image with a labelled colour bar; non-finite pixels are drawn grey (their share
+    is printed with ``show_valid``)."""
     d = np.asarray(data, dtype=np.float64)
     finite = d[np.isfinite(d)]
     if vmin is None or vmax is None:
@@ -82,8 +83,9 @@ def scalar_map(data: np.ndarray, path: str | Path, *, title: str, label: str,
     bar = fig.colorbar(im, cax=cax)
     bar.set_label(label, fontsize=11)
     share = 100.0 * finite.size / d.size
-    ax.text(0.01, 0.01, f"valid {share:.1f} % (grey: none)", transform=ax.transAxes, fontsize=9,
-            color="white", bbox=dict(fc="black", alpha=0.5, lw=0))
+    if show_valid:
+        ax.text(0.01, 0.01, f"valid {share:.1f} % (grey: none)", transform=ax.transAxes,
+                fontsize=9, color="white", bbox=dict(fc="black", alpha=0.5, lw=0))
     return _save(plt, fig, path)
 
 

@@ -150,7 +150,8 @@ def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
     if c_path.is_file():
         name = f"{cap_file}_confidence.png"
         scalar_map(read_pfm(c_path), figs.path(name), title="matching confidence",
-                   label="confidence [0..1]", cmap="magma", vmin=0.0, vmax=1.0)
+                   label="confidence [0..1]", cmap="magma", vmin=0.0, vmax=1.0,
+                   show_valid=False)
         figs.add(sec, "Matching confidence (1: unambiguous).", name)
     m_path = ctx.inputs.get("mesh", Path("/nonexistent")) / cap / "mesh.ply"
     if not m_path.is_file():
