@@ -60,7 +60,7 @@ def test_finds_all_scenes_with_readme_values(shared_data):
     assert (aloe.min_disp, aloe.max_disp) == (0, 96)
     adk = load_scene(scenes["middlebury_2014_quarter/Adirondack"])
     # calib.txt ndisp = 73 -> 80; README: GT 9.46 - 63.04 px, 91 % non-occluded
-    assert adk.max_disp == 80 and adk.calib["baseline"] == pytest.approx(176.252)
+    assert adk.max_disp == 80 and adk.calib.baseline_mm == pytest.approx(176.252)
     np.testing.assert_allclose(adk.gt[adk.has_gt].min(), 9.46, atol=0.01)
     assert abs(100 * adk.nonocc.mean() - 91) < 1
 

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 import os
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,6 +33,7 @@ import numpy as np
 
 from ..errors import InputError
 from .images import read_image, read_pfm
+from .middlebury_calib import MiddleburyCalib, read_middlebury_calib
 
 #: Tolerance of the left-right check between left and right GT that derives occlusion masks (px).
 LR_GT_TOLERANCE_PX = 1.0
@@ -69,7 +69,7 @@ class Scene:
     nonocc: np.ndarray          # (H, W) bool: non-occluded pixels with GT
     min_disp: int
     max_disp: int               # exclusive upper bound of the search, multiple of 16
-    calib: dict | None = None   # parsed calib.txt (2014 only)
+    calib: MiddleburyCalib | None = None   # calib.txt (2014 only)
 
     @property
     def name(self) -> str:
@@ -124,22 +124,6 @@ def find_scenes(root: str | os.PathLike) -> list[SceneFiles]:
                              "mask0nocc.png (2014) or view1.png, view5.png, disp1.png, disp5.png "
                              "(2005/2006)")
     return scenes
-
-
-def read_calib_txt(path: str | os.PathLike) -> dict:
-    """Parse a Middlebury ``calib.txt``: ``cam0``/``cam1`` as 3x3 arrays, other keys as floats."""
-    path = Path(path)
-    out: dict = {}
-    for key, value in re.findall(r"^\s*(\w+)\s*=\s*(.+?)\s*$", path.read_text(), flags=re.M):
-        if value.startswith("["):
-            nums = [float(v) for v in re.findall(r"[-+0-9.eE]+", value)]
-            if len(nums) != 9:
-                raise InputError(f"{key} must be a 3x3 matrix", path=str(path),
-                                 fix="write it as [f 0 cx; 0 f cy; 0 0 1]")
-            out[key] = np.array(nums, dtype=np.float64).reshape(3, 3)
-        else:
-            out[key] = float(value)
-    return out
 
 
 def _read_gt(path: Path, scale: float) -> np.ndarray:
@@ -206,14 +190,14 @@ def load_scene(files: SceneFiles) -> Scene:
         raise InputError(f"image and GT sizes differ ({left.shape[1]}x{left.shape[0]}, "
                          f"{right.shape[1]}x{right.shape[0]}, GT {gt.shape[1]}x{gt.shape[0]})",
                          path=str(files.folder), fix="check that the scene's files belong together")
-    calib = read_calib_txt(files.calib) if files.calib else None
+    calib = read_middlebury_calib(files.calib) if files.calib else None
     if files.mask_nonocc is not None:
         mask = read_image(files.mask_nonocc, grey=True)
         nonocc = (mask == 255) & np.isfinite(gt)
     else:
         nonocc = occlusion_free_mask(gt, _read_gt(files.gt_right, files.scale))
-    if calib is not None and "ndisp" in calib:
-        max_disp = _round16(calib["ndisp"])
+    if calib is not None and calib.ndisp:
+        max_disp = _round16(calib.ndisp)
     else:
         max_disp = _round16(255.0 / files.scale)
     return Scene(files=files, left=left, right=right, gt=gt, nonocc=nonocc, min_disp=0,
