@@ -13,8 +13,9 @@ Pipeline (``docs/planefill.md`` has the details and measured numbers):
    depth-first search over include/exclude assignments: an excluded edge belongs to the
    neighbour, so the segment's plane must lie behind it there (otherwise a contradiction); the
    energy is the fit residual plus a cost per unit length of excluded edge.
-5. Same-coloured segments (one plane seen through a gap) are joined when one plane explains the
-   edges of both without contradiction; adjacent coplanar segments are joined and refitted.
+5. Same-coloured segments (one plane seen through a gap) are joined when one plane for both
+   leaves every edge explained by one of its sides; adjacent coplanar segments are joined and
+   their plane refitted from all their edges.
 6. :func:`fill` merges with window matching: confident window disparities are kept, reliable
    window matches inside a segment give a RANSAC plane, and the remaining pixels get the plane
    of their segment (edge plane where there is no texture) or, failing that, the background
@@ -293,7 +294,8 @@ def edge_planes(n_seg: int, means: np.ndarray, E: EdgeMatches, *, known: np.ndar
         incident[E.la[i]].append(i)
         incident[E.lb[i]].append(i)
     planes = np.full((n_seg, 3), np.nan) if known is None else known.astype(float).copy()
-    search = [s for s in range(n_seg) if incident[s] and np.isnan(planes[s, 0])]
+    fixed = ~np.isnan(planes[:, 0])
+    search = [s for s in range(n_seg) if incident[s] and not fixed[s]]
     for s in search:
         r = _dfs_plane(incident[s], E, tol_px=tol_px, lam=lam)
         if r is not None:
@@ -313,19 +315,31 @@ def edge_planes(n_seg: int, means: np.ndarray, E: EdgeMatches, *, known: np.ndar
             if r is None:
                 continue
             trial = planes.copy()
-            trial[members] = r[0]
+            trial[members[~fixed[members]]] = r[0]
             if all(_explained(E, i, trial, tol_px) for i in lines):
                 planes = trial
                 group[members] = min(group[s], group[t])
                 break
-    # join coplanar neighbours: an edge explained by the planes of both its sides
+    # join coplanar neighbours (an edge on the planes of both its sides) and refit each joined
+    # group from all the edges on its plane
     for i in range(len(E)):
         a, b = E.la[i], E.lb[i]
-        if group[a] != group[b] and not np.isnan(planes[a, 0]) and not np.isnan(planes[b, 0]):
-            P = E.points(i)
-            if np.all(np.abs(plane_at(planes[a], P[:, 0], P[:, 1]) - P[:, 2]) <= tol_px) and \
-                    np.all(np.abs(plane_at(planes[b], P[:, 0], P[:, 1]) - P[:, 2]) <= tol_px):
-                group[group == group[b]] = group[a]
+        if group[a] != group[b] and _on_plane(E, i, planes[a], tol_px) and \
+                _on_plane(E, i, planes[b], tol_px):
+            group[group == group[b]] = group[a]
+    for g in np.unique(group):
+        members = np.flatnonzero(group == g)
+        free = members[~fixed[members]]
+        if len(members) < 2 or len(free) == 0:
+            continue
+        lines = {i for u in members for i in incident[u]
+                 if _on_plane(E, i, planes[E.la[i]], tol_px) and group[E.la[i]] == g
+                 or _on_plane(E, i, planes[E.lb[i]], tol_px) and group[E.lb[i]] == g}
+        if len(lines) >= 2:
+            c = fit_plane(np.concatenate([E.points(i) for i in sorted(lines)]))
+            if all(_explained(E, i, np.where(np.isin(np.arange(n_seg), free)[:, None], c, planes),
+                              tol_px) for i in lines):
+                planes[free] = c
     return planes, group
 
 
