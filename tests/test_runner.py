@@ -179,3 +179,24 @@ def test_files_created_by_a_stage_do_not_count_as_changed(tmp_path):
     assert go().status == "skip"
     (tmp_path / "gen" / "img.txt").write_text("edited by hand")
     assert go().reason == "files changed: gen/img.txt"
+
+
+def test_atomic_writes_are_readable_by_others(tmp_path):
+    from workflow.io.atomic import atomic_write_text
+
+    p = atomic_write_text(tmp_path / "index.html", "<html></html>")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert p.stat().st_mode & 0o777 == 0o666 & ~umask  # as open() would create it, not 0600
+
+
+def test_manifest_records_stages_and_libraries(tmp_path):
+    import json
+
+    p = make_project(tmp_path)
+    run(p, overrides=["a.text=manifest"])
+    m = json.loads((tmp_path / "work" / "manifest.json").read_text())
+    assert [s["name"] for s in m["stages"]] == ["a", "b", "c", "slow"]
+    a = m["stages"][0]
+    assert a["params"]["text"] == "manifest" and a["status"] == "run" and a["output"]
+    assert set(a["files"]) == {"l.png", "r.png"} and m["libraries"]["numpy"] != "absent"

@@ -296,6 +296,7 @@ class Runner:
                     continue
                 item.status, item.reason = "run", reason
                 log.info("%s: %s", item.spec.name, reason)
+                self.write_manifest(started)  # so a stage (report) sees this run's manifest
                 self._execute(item, tmp_root)
             self.write_manifest(started)
             return self.items
