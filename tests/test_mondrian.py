@@ -157,6 +157,15 @@ def test_fill_keeps_texture_and_fills_holes():
     assert kept.mean() > 0.8 and np.array_equal(dense[kept], disp[kept])
 
 
+def test_fill_without_matches_or_edges_is_still_dense():
+    """A uniform grey pair with no match at all: nothing to fit, yet every pixel gets a value in
+    the search range, marked as interpolated."""
+    img = np.full((40, 60), 90, np.uint8)
+    dense, source = M.fill(img, img, np.full((40, 60), np.inf, np.float32), None, 2, 30)
+    assert np.isfinite(dense).all() and (dense >= 2).all() and (dense <= 30).all()
+    assert (source == M.INTERPOLATED).all()
+
+
 def test_background_fill_takes_the_far_side():
     disp = np.array([[5, np.inf, np.inf, 20], [np.inf, 7, np.inf, np.inf]], np.float32)
     out = M.background_fill(disp, np.isfinite(disp))

@@ -514,7 +514,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
 
     Parameters
     ----------
-    left, right : rectified BGR uint8 views.
+    left, right : rectified BGR (or grey) uint8 views.
     disparity : window-matching disparity of the left view (float32, inf = none).
     confidence : [0, 1] per pixel, or None (every finite disparity counts as reliable).
     min_disp, max_disp : disparity search range, px.
@@ -526,6 +526,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     dense : float32 disparity, finite everywhere.
     source : uint8, 1 matched, 2 plane-filled, 3 interpolated.
     """
+    left, right = _bgr(left), _bgr(right)
     h, w = disparity.shape
     conf = np.ones_like(disparity) if confidence is None else confidence
     textured = local_std(left) >= opts.texture_min
@@ -582,6 +583,10 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
                     ~textured & edge_planed[labels])
 
 
+def _bgr(img: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img
+
+
 def _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts, doubtful=None):
     """Kept matches, then segment planes, then interpolation: the dense map and its sources."""
     h, w = labels.shape
@@ -607,6 +612,6 @@ def mondrian_disparity(left: np.ndarray, right: np.ndarray, min_disp: float, max
                        opts: FillOptions = FillOptions()):
     """Seed 004 alone (no window matching): every segment with an edge plane is filled by it,
     the rest interpolated. Returns ``(dense disparity, source)`` like :func:`fill`."""
-    labels, planes, _ = mondrian_planes(left, right, min_disp, max_disp, opts)
+    labels, planes, _ = mondrian_planes(_bgr(left), _bgr(right), min_disp, max_disp, opts)
     none = np.full(labels.shape, np.inf, np.float32)
     return _compose(none, np.zeros(labels.shape, bool), labels, planes, min_disp, max_disp, opts)
