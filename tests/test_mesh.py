@@ -310,3 +310,13 @@ def test_grid_mesh_is_the_same_in_the_original_frame():
     # The jump rule works on rectified depth whatever the output frame: identical topology.
     np.testing.assert_array_equal(orig.faces, rect.faces)
     assert components(orig) == 2 and orig.frame == "original"
+
+
+def test_mesh_stage_rejects_points_from_another_rectification(tmp_path):
+    project, g, z = demo_capture(tmp_path)
+    small = RectifiedGeometry(F_PX, 40.0, 30.0, 40.0, B_MM, (80, 60))
+    write_geometry(tmp_path / "rectify" / "cap" / "stereo.yaml", small)
+    with pytest.raises(InputError) as exc:
+        mesh_stage(tmp_path, project)
+    msg = str(exc.value)
+    assert "\n" not in msg and "outside the 80x60 rectified image" in msg and "points.ply" in msg

@@ -78,7 +78,11 @@ def run(ctx) -> None:
         if len(cloud) < 3:
             raise InputError(f"only {len(cloud)} points, too few for a mesh", path=str(ply),
                              fix="check the disparity and the triangulate depth range")
-        mesh = build(cloud, geom)
+        try:
+            mesh = build(cloud, geom)
+        except ValueError as exc:  # pixel indices from another rectification
+            raise InputError(str(exc), path=str(ply),
+                             fix="rerun the stages from triangulate") from None
         if p.target_faces:
             mesh = M.decimate(M.clean_mesh(mesh, min_component_faces=0)[0], p.target_faces)
         mesh, removed = M.clean_mesh(mesh, min_component_faces=p.min_component_faces)
@@ -86,7 +90,6 @@ def run(ctx) -> None:
             ctx.warn(f"{cap}: the mesh is empty after clean-up")
         out = ctx.out / cap
         comments = ply_comments(frame, cap)
-        p_frame = frame
         mesh_io.write_ply(out / "mesh.ply", mesh.vertices_mm.astype(np.float32), mesh.faces,
                           M.mesh_vertex_attributes(mesh), comments)
         if "obj" in p.formats:
@@ -101,11 +104,11 @@ def run(ctx) -> None:
                                             "from_frame": f"{frame} left camera",
                                             "axes": "glTF (x, y, z) = (x, -y, -z) / 1000 of the "
                                                     "camera frame (x right, y down, z forward)"})
+        ctx.metric("frame", frame)  # the same for every capture (one triangulate setting)
         summary[cap] = {"vertices": len(mesh.vertices_mm), "faces": len(mesh.faces),
                         "removed": removed, "area_mm2": float(mesh.face_areas_mm2().sum())}
     ctx.metric("units", "mm (glb: m, y up)")
     ctx.metric("method", p.method)
-    ctx.metric("frame", p_frame)
     ctx.metric("captures", summary)
 
 
