@@ -6,11 +6,12 @@ pairs from known poses around the objects (small images, so the test stays fast)
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
-from workflow.core.register import (RegisterOptions, StereoCapture, colmap_pinhole_params,
-                                    register_captures, similarity_fit)
+from workflow.core.register import colmap_pinhole_params, similarity_fit
 from workflow.io.images import write_image
 from workflow.io.rectified import RectifiedGeometry
 
@@ -52,36 +53,60 @@ def left_from_world(azimuth_deg: float, distance_mm: float = 480.0, elevation_de
 
 
 def render_captures(folder, azimuths, unrelated=()):
-    """Render rectified pairs; return (StereoCapture list, {name: left_from_world}, {name: pair})."""
+    """Render rectified pairs as the rectify stage writes them (left/right.png, stereo.yaml) and
+    the synth truth (objects.json: world_from_left); return ({name: left_from_world}, pairs)."""
+    from workflow.io.atomic import atomic_write_json
+    from workflow.io.rectified import write_geometry
     from workflow.synth import render_rectified_pair
 
     geom = RectifiedGeometry(F_PX, (SIZE[0] - 1) / 2, (SIZE[1] - 1) / 2, (SIZE[0] - 1) / 2,
                              B_MM, SIZE)
-    caps, poses, pairs = [], {}, {}
+    poses, pairs = {}, {}
     for k, az in enumerate(azimuths):
         name = f"u{k}" if k in unrelated else f"c{k}"
         T = left_from_world(az, elevation_deg=60.0 if k in unrelated else 35.0)
         scene = turntable_world(unrelated=k in unrelated).transformed(T[:3, :3], T[:3, 3])
         pair = render_rectified_pair(scene, F_PX, B_MM, SIZE, supersample=1, noise_sigma=1.0,
                                      seed=k)
-        d = folder / name
+        d = folder / "rectify" / name
         write_image(d / "left.png", pair.left)
         write_image(d / "right.png", pair.right)
-        caps.append(StereoCapture(name, d / "left.png", d / "right.png", geom))
+        write_geometry(d / "stereo.yaml", geom)
+        atomic_write_json(folder / "synth" / name / "truth" / "objects.json",
+                          {"world_from_left": np.linalg.inv(T).tolist()})
         poses[name], pairs[name] = T, pair
-    return caps, poses, pairs
+    return poses, pairs
+
+
+def stage_context(stage, folder, names, inputs, **params):
+    """A StageContext as the runner makes it: empty ctx.out, inputs = upstream folders."""
+    import logging
+    from types import SimpleNamespace
+
+    from workflow.project import CaptureConfig
+    from workflow.stage import StageContext
+
+    project = SimpleNamespace(path=folder / "project.yaml",
+                              captures=tuple(CaptureConfig(n) for n in names))
+    out = folder / stage.SPEC.name
+    out.mkdir()
+    return StageContext(stage.SPEC, project, stage.SPEC.params(**params), inputs, out,
+                        logging.getLogger("test"), quiet=True)
 
 
 @pytest.fixture(scope="module")
 def registered(tmp_path_factory):
-    """Five captures around the objects and one of a bare floor elsewhere, registered."""
-    import pycolmap
+    """The register stage on five captures around the objects and one of a floor elsewhere."""
+    from workflow.stages import register
 
-    pycolmap.logging.minloglevel = 2
     tmp = tmp_path_factory.mktemp("register")
-    caps, poses, pairs = render_captures(tmp / "rect", [0, 60, 120, 180, 240, 300], unrelated=(5,))
-    reg = register_captures(caps, tmp / "colmap", RegisterOptions(max_features=2000, num_threads=1))
-    return reg, poses, pairs, caps
+    poses, pairs = render_captures(tmp, [0, 60, 120, 180, 240, 300], unrelated=(5,))
+    ctx = stage_context(register, tmp, list(poses), {"rectify": tmp / "rectify",
+                                                     "synth": tmp / "synth"},
+                        max_features=2000)
+    register.SPEC.run(ctx)
+    result = json.loads((ctx.out / "registration.json").read_text())
+    return result, ctx, poses, pairs, tmp
 
 
 def test_colmap_principal_point_moves_half_a_pixel():
@@ -103,36 +128,77 @@ def test_similarity_fit_recovers_a_known_transform():
     np.testing.assert_allclose(t, [5.0, -2.0, 40.0], atol=1e-9)
 
 
-def test_unrelated_capture_fails_and_the_rest_register(registered):
-    reg, _, _, _ = registered
-    assert reg.failed == ["u5"]
-    assert reg.reference == "c0"
-    assert [c.registered for c in reg.captures] == [True] * 5 + [False]
+def test_unrelated_capture_fails_in_one_warning_and_the_rest_register(registered):
+    result, ctx, _, _, _ = registered
+    assert result["failed"] == ["u5"]
+    assert result["reference"] == "c0"
+    assert [c["registered"] for c in result["captures"].values()] == [True] * 5 + [False]
+    # one warning line, naming the capture that failed
+    assert len(ctx.warnings) == 1 and "u5" in ctx.warnings[0] and "c1" not in ctx.warnings[0]
+    assert (ctx.out / "sparse.ply").is_file() and not (ctx.out / "_colmap").exists()
 
 
 def test_registration_is_metric_and_matches_the_true_poses(registered):
-    reg, poses, _, _ = registered
-    ok = [c for c in reg.captures if c.registered]
+    result, _, poses, _, _ = registered
+    ok = {n: c for n, c in result["captures"].items() if c["registered"]}
     # common frame = left camera of c0: the true pose of capture k there is c0 <- world <- k
-    true = {c.name: poses["c0"] @ np.linalg.inv(poses[c.name]) for c in ok}
-    est_c = np.array([c.common_from_rect[:3, 3] for c in ok])
-    true_c = np.array([true[c.name][:3, 3] for c in ok])
+    true = {n: poses["c0"] @ np.linalg.inv(poses[n]) for n in ok}
+    est_c = np.array([np.array(c["common_from_rect"])[:3, 3] for c in ok.values()])
+    true_c = np.array([true[n][:3, 3] for n in ok])
     s, R, t = similarity_fit(est_c, true_c)
     # 320x240 images, f = 320 px, B = 60 mm at ~0.5 m: disparities ~40 px, so 0.1 px of
     # feature noise is 0.25 % in depth per point; thousands of points average it to below 0.3 %
     assert abs(s - 1) < 3e-3, s
+    # the stage's own truth check agrees
+    np.testing.assert_allclose(result["truth"]["scale"], s, rtol=1e-9)
     # after the similarity, camera centres within 4 mm RMS (0.8 % of the 480 mm orbit radius;
-    # measured 3.0 mm with 2000 SIFT features on 320x240 images;
-    # without it the reference camera's own orientation error, ~0.3 deg at f = 320 px, adds
-    # a few mm at 400 mm)
+    # measured 3.0 mm with 2000 SIFT features on 320x240 images; without it the reference
+    # camera's own orientation error, ~0.3 deg at f = 320 px, adds a few mm at 400 mm)
     res = true_c - (s * est_c @ R.T + t)
     assert np.sqrt((res ** 2).sum(axis=1).mean()) < 4.0
-    for c in ok:
+    for c in ok.values():
         # the rig is fixed in the mapper, so the model baseline is the calibration's exactly
-        np.testing.assert_allclose(c.baseline_model_mm, B_MM, rtol=1e-9)
+        np.testing.assert_allclose(c["baseline_model_mm"], B_MM, rtol=1e-9)
         # the right view re-posed alone (PnP on points other captures see): 2 % of 60 mm, since
         # one view's pose from ~100 points at 0.5 m is uncertain by about 1 mm along x
-        assert c.baseline_check_mm is not None
-        np.testing.assert_allclose(c.baseline_check_mm, B_MM, rtol=0.02)
+        assert c["baseline_check_mm"] is not None
+        np.testing.assert_allclose(c["baseline_check_mm"], B_MM, rtol=0.02)
         # synthetic pinhole images: SIFT localises to a fraction of a pixel
-        assert c.reprojection_error_px < 0.5
+        assert c["reprojection_error_px"] < 0.5
+
+
+def test_fuse_stage_makes_one_closed_mesh_without_the_failed_capture(registered):
+    from workflow.core.dimensions import fit_sphere
+    from workflow.core.fuse import is_watertight
+    from workflow.core.triangulate import cloud_vertex_attributes, points_from_disparity
+    from workflow.io.images import write_pfm
+    from workflow.io.mesh_io import read_ply, write_ply
+    from workflow.io.rectified import read_geometry
+    from workflow.stages import fuse
+    from workflow.stages.triangulate import ply_comments
+
+    result, _, poses, pairs, tmp = registered
+    for name, pair in pairs.items():            # exact disparities stand in for match/triangulate
+        geom = read_geometry(tmp / "rectify" / name / "stereo.yaml")
+        write_pfm(tmp / "match" / name / "disparity.pfm", pair.disparity)
+        cloud = points_from_disparity(pair.disparity, geom, left_bgr=pair.left)
+        write_ply(tmp / "triangulate" / name / "points.ply", cloud.points_mm.astype(np.float32),
+                  None, cloud_vertex_attributes(cloud), ply_comments("rectified", name))
+    ctx = stage_context(fuse, tmp, list(pairs), {
+        "register": tmp / "register", "triangulate": tmp / "triangulate",
+        "match": tmp / "match", "rectify": tmp / "rectify"},
+        voxel_mm=1.5, trunc_mm=4.5, roi_radius_mm=160.0, icp_voxel_mm=3.0, icp_rounds=2)
+    fuse.SPEC.run(ctx)
+    info = json.loads((ctx.out / "fuse.json").read_text())
+    assert info["fused"] == ["c0", "c1", "c2", "c3", "c4"] and info["left_out"] == ["u5"]
+    v, f, attrs, comments = read_ply(ctx.out / "mesh.ply")
+    assert is_watertight(f) and info["watertight"]
+    assert {"red", "green", "blue", "source"} <= set(attrs) and "capture: c0" in comments
+    # the sphere (r = 40 mm at (80, 30, 40) in the world) in the common frame (c0's left camera)
+    centre = (poses["c0"] @ [80.0, 30.0, 40.0, 1.0])[:3]
+    near = v[np.linalg.norm(v - centre, axis=1) < 50]
+    fit = fit_sphere(near, 1.0, radius_range=(30, 50))
+    # 1.5 mm voxels and a registration good to ~1 mm at 0.5 m on 320x240 images: the diameter
+    # within 1 % (0.8 mm), the centre within 2 mm
+    np.testing.assert_allclose(2 * fit.radius, 80.0, rtol=0.01)
+    np.testing.assert_allclose(fit.centre, centre, atol=2.0)

@@ -93,7 +93,8 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray], *, voxel_mm:
     import open3d as o3d
 
     est = o3d.pipelines.registration.TransformationEstimationPointToPlane()
-    crit = o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=30)
+    crit = o3d.pipelines.registration.ICPConvergenceCriteria(relative_fitness=1e-5,
+                                                             relative_rmse=1e-5, max_iteration=30)
     local = [_pcd(c, voxel_mm) for c in clouds]       # thinned, normals in the capture frame
     poses = [np.array(p, dtype=np.float64) for p in poses]
     results = [IcpResult(True, 0.0, 0.0, 1.0, 0.0) for _ in clouds]
@@ -120,8 +121,42 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray], *, voxel_mm:
     return poses, results
 
 
+def _votes(views: list[DepthView], centres: np.ndarray, trunc_mm: float,
+           chunk: int = 1 << 20) -> np.ndarray:
+    """Fused truncated signed distance at (N, 3) points (common frame), in [-1, 1].
+
+    Each view votes ``clip(D(u, v) - z, -trunc, trunc) / trunc`` where the point is in front of
+    its surface or within ``trunc_mm`` behind it; votes are averaged. Without votes a point is
+    solid (-1) if some view sees it hidden behind a surface, else empty (+1).
+    """
+    out = np.empty(len(centres), np.float32)
+    for start in range(0, len(centres), chunk):
+        pts = centres[start:start + chunk]
+        total = np.zeros(len(pts), np.float32)
+        weight = np.zeros(len(pts), np.float32)
+        hidden = np.zeros(len(pts), bool)
+        for v in views:
+            p = transform(pts, np.linalg.inv(v.common_from_rect)).astype(np.float32)
+            h, w = v.depth_mm.shape
+            z = p[:, 2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u = np.rint(v.f_px * p[:, 0] / z + v.cx_px)
+                r = np.rint(v.f_px * p[:, 1] / z + v.cy_px)
+            ok = np.flatnonzero((z > 0) & (u >= 0) & (u < w) & (r >= 0) & (r < h))
+            d = v.depth_mm[r[ok].astype(np.intp), u[ok].astype(np.intp)] - z[ok]
+            d[~(d > -1e30)] = np.nan                           # unknown depth (nan, inf, 0)
+            seen = d >= -trunc_mm
+            total[ok[seen]] += np.minimum(d[seen], trunc_mm) / trunc_mm
+            weight[ok[seen]] += 1.0
+            hidden[ok[d < -trunc_mm]] = True
+        out[start:start + chunk] = np.where(weight > 0, total / np.maximum(weight, 1),
+                                            np.where(hidden, -1.0, 1.0))
+    return out
+
+
 def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
-                voxel_mm: float = 1.0, trunc_mm: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
+                voxel_mm: float = 1.0, trunc_mm: float = 4.0,
+                coarse: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """Fuse depth maps into a truncated signed distance grid; space seen only behind surfaces
     is solid.
 
@@ -132,12 +167,17 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
     closes behind what was seen (the underside of a floor, the inside of an object). The grid's
     outer layer is empty, so the surface also closes at the border of the region.
 
+    The grid is first evaluated at ``coarse`` times the voxel size; only coarse cells near a
+    surface (within the truncation band, or next to a sign change) are evaluated at full
+    resolution, the others keep their (+1 or -1) coarse value.
+
     Parameters
     ----------
-    views : depth maps, intrinsics and poses.
+    views : depth maps (Z, mm; nan, inf or 0 where unknown), intrinsics and poses.
     lo_mm, hi_mm : (3,) corners of the axis-aligned region in the common frame, mm.
     voxel_mm : voxel side, mm.
     trunc_mm : truncation distance, mm (a few voxels, more than the depth noise).
+    coarse : coarse-to-fine factor (1: evaluate every voxel).
 
     Returns
     -------
@@ -145,38 +185,38 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
     origin : (3,) float64, the centre of voxel (0, 0, 0).
     """
     lo = np.asarray(lo_mm, dtype=np.float64)
-    n = np.maximum(np.ceil((np.asarray(hi_mm, np.float64) - lo) / voxel_mm).astype(int) + 1, 3)
-    nx, ny, nz = (int(c) for c in n)
-    total = np.zeros((nz, ny, nx), np.float32)
-    weight = np.zeros((nz, ny, nx), np.uint16)
-    hidden = np.zeros((nz, ny, nx), bool)
-    ii = np.arange(nx, dtype=np.float32)[None, :]
-    jj = np.arange(ny, dtype=np.float32)[:, None]
-    for v in views:
-        rect_from_common = np.linalg.inv(v.common_from_rect)
-        R = rect_from_common[:3, :3]
-        step = (R * voxel_mm).astype(np.float32)          # columns: one voxel along x, y, z
-        base = (R @ lo + rect_from_common[:3, 3]).astype(np.float32)
-        h, w = v.depth_mm.shape
-        depth = np.where(np.isfinite(v.depth_mm) & (v.depth_mm > 0), v.depth_mm,
-                         np.nan).astype(np.float32)
-        for k in range(nz):
-            # camera coordinates of the slab's voxel centres, (ny, nx) each
-            x, y, z = (base[c] + step[c, 2] * k + step[c, 1] * jj + step[c, 0] * ii
-                       for c in range(3))
-            with np.errstate(divide="ignore", invalid="ignore"):
-                u = np.rint(v.f_px * x / z + v.cx_px)
-                r = np.rint(v.f_px * y / z + v.cy_px)
-            ok = (z > 0) & (u >= 0) & (u < w) & (r >= 0) & (r < h)
-            d = np.full(z.shape, np.nan, np.float32)
-            d[ok] = depth[r[ok].astype(np.intp), u[ok].astype(np.intp)] - z[ok]
-            seen = d >= -trunc_mm                                  # False where NaN
-            total[k][seen] += np.minimum(d[seen], trunc_mm) / trunc_mm
-            weight[k][seen] += 1
-            hidden[k] |= d < -trunc_mm
-    with np.errstate(invalid="ignore", divide="ignore"):
-        sdf = np.where(weight > 0, total / np.maximum(weight, 1),
-                       np.where(hidden, -1.0, 1.0)).astype(np.float32)
+    views = [DepthView(np.where(np.isfinite(v.depth_mm) & (v.depth_mm > 0), v.depth_mm,
+                                np.nan).astype(np.float32), v.f_px, v.cx_px, v.cy_px,
+                       np.asarray(v.common_from_rect, np.float64)) for v in views]
+    cells = np.maximum(np.ceil((np.asarray(hi_mm, np.float64) - lo) / (voxel_mm * coarse)),
+                       1).astype(int)
+    n = cells * coarse + 1                                   # fine voxels per axis (x, y, z)
+    cz, cy, cx = np.meshgrid(*(np.arange(c) for c in cells[::-1]), indexing="ij")
+    cell_ijk = np.stack([cx.ravel(), cy.ravel(), cz.ravel()], axis=1)  # (C, 3) x, y, z
+    centres = lo + (cell_ijk + 0.5) * coarse * voxel_mm
+    cval = _votes(views, centres, max(trunc_mm, coarse * voxel_mm)).reshape(cells[::-1])
+    near = np.abs(cval) < 1
+    for ax in range(3):                                      # sign changes between neighbours
+        flip = np.diff(np.sign(cval), axis=ax) != 0
+        sl_a = [slice(None)] * 3
+        sl_b = [slice(None)] * 3
+        sl_a[ax], sl_b[ax] = slice(0, -1), slice(1, None)
+        near[tuple(sl_a)] |= flip
+        near[tuple(sl_b)] |= flip
+    grown = near.copy()                                      # one cell of margin
+    for ax in range(3):
+        grown |= np.roll(near, 1, axis=ax) | np.roll(near, -1, axis=ax)
+    # fine grid: coarse values everywhere, then the voxels of the cells near a surface
+    idx = [np.minimum(np.arange(m) // coarse, c - 1) for m, c in zip(n[::-1], cells[::-1])]
+    sdf = cval[np.ix_(*idx)].astype(np.float32)
+    sel = np.argwhere(grown)                                 # (S, 3) z, y, x cells
+    off = np.stack(np.meshgrid(*(np.arange(coarse + 1),) * 3, indexing="ij"),
+                   axis=-1).reshape(-1, 3)
+    fine = np.minimum((sel[:, None, :] * coarse + off[None]).reshape(-1, 3), n[::-1] - 1)
+    lin = np.unique(np.ravel_multi_index(fine.T, tuple(n[::-1])))
+    fine = np.stack(np.unravel_index(lin, tuple(n[::-1])), axis=1)  # (M, 3) z, y, x voxels
+    sdf[fine[:, 0], fine[:, 1], fine[:, 2]] = _votes(views, lo + fine[:, ::-1] * voxel_mm,
+                                                     trunc_mm)
     sdf[[0, -1], :, :] = 1.0
     sdf[:, [0, -1], :] = 1.0
     sdf[:, :, [0, -1]] = 1.0
@@ -214,18 +254,28 @@ def zero_surface(sdf: np.ndarray, origin: np.ndarray,
     return vertices, faces
 
 
-def nearest_points(vertices: np.ndarray, points: np.ndarray, k: int = 4) -> np.ndarray:
-    """(V, k) indices of the ``k`` points nearest to each vertex (k is capped at len(points))."""
+def nearest_points(vertices: np.ndarray, points: np.ndarray, k: int = 4,
+                   max_distance_mm: float = 5.0) -> np.ndarray:
+    """(V, k) indices of the ``k`` points nearest to each vertex, -1 where none is within
+    ``max_distance_mm`` (surfaces that no capture saw: the closing walls of the volume)."""
     from scipy.spatial import cKDTree
 
     k = max(1, min(k, len(points)))
-    _, idx = cKDTree(points).query(vertices, k=k)
-    return np.asarray(idx).reshape(len(vertices), k)
+    _, idx = cKDTree(points).query(vertices, k=k, distance_upper_bound=max_distance_mm)
+    idx = np.asarray(idx).reshape(len(vertices), k)
+    idx[idx >= len(points)] = -1
+    return idx
 
 
-def vertex_colors(colors: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
-    """(V, 3) uint8: the mean of the colours of each vertex's neighbours (``nearest_points``)."""
-    return np.rint(colors[neighbours].astype(np.float64).mean(axis=1)).astype(np.uint8)
+def vertex_colors(colors: np.ndarray, neighbours: np.ndarray,
+                  unseen=(128, 128, 128)) -> np.ndarray:
+    """(V, 3) uint8: mean colour of each vertex's neighbours (``nearest_points``); ``unseen``
+    for vertices without any."""
+    ok = neighbours >= 0
+    c = colors[np.maximum(neighbours, 0)].astype(np.float64) * ok[..., None]
+    n = ok.sum(axis=1, keepdims=True)
+    mean = np.where(n > 0, c.sum(axis=1) / np.maximum(n, 1), np.asarray(unseen, np.float64))
+    return np.rint(mean).astype(np.uint8)
 
 
 def is_watertight(faces: np.ndarray) -> bool:
@@ -233,7 +283,8 @@ def is_watertight(faces: np.ndarray) -> bool:
     if len(faces) == 0:
         return False
     e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    _, counts = np.unique(e, axis=0, return_counts=True)
+    _, counts = np.unique(e[:, 0].astype(np.int64) * (int(faces.max()) + 1) + e[:, 1],
+                          return_counts=True)
     return bool(np.all(counts == 2))
 
 

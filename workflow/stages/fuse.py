@@ -149,12 +149,13 @@ def run(ctx) -> None:
     if not len(faces):
         raise InputError("the fused volume holds no surface", path=str(reg_path),
                          fix="check the depth maps (match stage) and the registration")
-    nn = nearest_points(vertices, world, k=4)
+    nn = nearest_points(vertices, world, k=4, max_distance_mm=2 * p.trunc_mm)
     vcol = vertex_colors(rgb, nn)
+    vsrc = np.where(nn[:, 0] >= 0, src[np.maximum(nn[:, 0], 0)], 0).astype(np.uint8)
     watertight = is_watertight(faces)
     write_ply(ctx.out / "mesh.ply", vertices.astype(np.float32), faces,
               {"red": vcol[:, 0], "green": vcol[:, 1], "blue": vcol[:, 2],
-               "source": src[nn[:, 0]].astype(np.uint8)},
+               "source": vsrc},
               ("units: mm", "frame: original", f"frame_axes: {FRAME_TEXT['original']}",
                f"capture: {reg['reference']}", f"fused captures: {' '.join(names)}",
                "generator: workflow fuse (TSDF of registered stereo captures)"))
