@@ -46,6 +46,7 @@ def test_stage_writes_dense_disparity_and_sources(tmp_path):
     shares = [ctx.metrics[f"cap.{k}_share"] for k in ("matched", "plane_filled", "interpolated")]
     assert abs(sum(shares) - 1) < 1e-3
     assert ctx.metrics["cap.plane_filled_share"] > 0.3  # the solid panels are plane-filled
+    assert any("window-nofill" in w for w in ctx.warnings)  # the input was already filled
 
 
 def test_stage_rejects_mismatched_sizes(tmp_path):
