@@ -16,12 +16,13 @@ def test_window_beats_the_sgbm_floor(shared_data, scene):
     s = load_scene(files)
     ours = evaluate_scene(s, METHODS["window"])
     sgbm = evaluate_scene(s, METHODS["opencv-sgbm"])
-    # the floor is mean bad-2 <= 1.1x SGBM over all scenes; on these three scenes the
-    # bench measures 0.41x (Teddy), 0.14x (Aloe), 0.17x (Venus). 0.6x leaves ~50 % margin over
-    # the worst and still fails a plain SSD 7x7 WTA (1.13x on Teddy, 1.17x on Venus)
-    assert ours["nonocc_bad2"] <= 0.6 * sgbm["nonocc_bad2"]
-    assert ours["nonocc_density"] == 100.0  # the scanline fill leaves no hole
-    assert ours["nonocc_avgerr"] < 1.0      # measured 0.3-0.9 px on these scenes
+    # the floor is mean bad-2 <= 1.1x SGBM over all scenes; on these three scenes
+    # `window` (no fill, holes count as bad) measures 0.65x (Teddy), 0.27x (Aloe), 0.54x (Venus).
+    # 0.85x leaves ~30 % margin over the worst and still fails a plain SSD 7x7 WTA (1.13x on
+    # Teddy, 1.17x on Venus)
+    assert ours["nonocc_bad2"] <= 0.85 * sgbm["nonocc_bad2"]
+    assert ours["nonocc_density"] >= 90.0  # measured 94.6-97.5 %: the LR check rejects a few %
+    assert ours["nonocc_avgerr"] < 1.0      # measured 0.2-0.74 px on these scenes
 
 
 def test_confidence_ranks_errors(shared_data):

@@ -67,7 +67,7 @@ def _interior(disp, margin):
     return m
 
 
-@pytest.mark.parametrize("method", ["window", "window-nofill"])
+@pytest.mark.parametrize("method", ["window", "window-scanfill"])
 def test_slanted_plane_median_error_below_0p2(method):
     left, right, gt = slanted_pair()
     res = METHODS[method](left, right, 0, 32)

@@ -29,7 +29,7 @@ def window(scene):
     from workflow.stereo_methods import METHODS
 
     left, right, _, _ = scene
-    return METHODS["window-nofill"](left, right, 0, 64)
+    return METHODS["window"](left, right, 0, 64)
 
 
 def test_renderer_views_agree(scene):
@@ -178,7 +178,7 @@ def test_middlebury_venus_fill_beats_window_and_sgbm(shared_data):
     from workflow.stereo_methods import METHODS
 
     s = load_scene(find_scenes(shared_data / "middlebury_2001" / "venus")[0])
-    win = METHODS["window-nofill"](s.left, s.right, s.min_disp, s.max_disp)
+    win = METHODS["window"](s.left, s.right, s.min_disp, s.max_disp)
     sgbm = METHODS["opencv-sgbm"](s.left, s.right, s.min_disp, s.max_disp)
     dense, _ = M.fill(s.left, s.right, win.disparity, win.confidence, s.min_disp, s.max_disp - 1)
     flat = untextured_mask(s.left) & s.has_gt

@@ -34,7 +34,7 @@ def test_stage_writes_dense_disparity_and_sources(tmp_path):
     from workflow.stereo_methods import METHODS
 
     left, right, truth, _ = render_pair(mondrian_scene(), (400, 300), noise=1.0, seed=5)
-    win = METHODS["window"](left, right, 0, 64)  # the match stage's default method
+    win = METHODS["window-scanfill"](left, right, 0, 64)  # pre-filled input
     ctx = _context(tmp_path, left, right, win.disparity, win.confidence)
     planefill.SPEC.run(ctx)
     dense = read_pfm(ctx.out / "cap" / "disparity.pfm")
@@ -46,7 +46,7 @@ def test_stage_writes_dense_disparity_and_sources(tmp_path):
     shares = [ctx.metrics[f"cap.{k}_share"] for k in ("matched", "plane_filled", "interpolated")]
     assert abs(sum(shares) - 1) < 1e-3
     assert ctx.metrics["cap.plane_filled_share"] > 0.3  # the solid panels are plane-filled
-    assert any("window-nofill" in w for w in ctx.warnings)  # the input was already filled
+    assert any("method: window" in w for w in ctx.warnings)  # the input was already filled
 
 
 def test_stage_rejects_mismatched_sizes(tmp_path):

@@ -22,7 +22,7 @@ def pair(tmp_path):
 def test_stereo_writes_middlebury_pfm_and_confidence(pair, tmp_path, capsys):
     lp, rp, gt = pair
     out, conf = tmp_path / "d.pfm", tmp_path / "c.png"
-    rc = main(["stereo", str(lp), str(rp), "--max-disparity", "24", "--method", "window-nofill",
+    rc = main(["stereo", str(lp), str(rp), "--max-disparity", "24", "--method", "window",
                "--out", str(out), "--confidence", str(conf)])
     assert rc == 0
     raw = out.read_bytes()

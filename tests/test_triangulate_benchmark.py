@@ -34,7 +34,7 @@ def matchers() -> dict:
         return lambda left, right, lo, hi: METHODS[name](left, right, lo, hi).disparity
 
     out = {"sgbm": lambda left, right, lo, hi: sgbm(left, right, lo, hi - lo)}
-    out.update({name: method(name) for name in ("window", "window-nofill") if name in METHODS})
+    out.update({name: method(name) for name in ("window", "window-scanfill") if name in METHODS})
     return out
 
 
@@ -85,13 +85,15 @@ def plane_rms(matcher) -> dict:
 def demo_accuracy(work: Path, capture: str = "objects") -> None:
     """Print the demo capture's point accuracy against the synth stage's true scene mesh.
 
-    Compares the pipeline's disparity (``match``) and matchers run on the rectified pair: the
-    true depth of each point's pixel comes from casting its ray (original left frame, via R1)
-    onto ``synth/<capture>/truth/scene.ply``.
+    Compares the pipeline's disparity (``match``), matchers run on the rectified pair and the
+    triangulate stage's points per source: the true depth of each point's pixel comes from
+    casting its ray (original left frame, via R1) onto ``synth/<capture>/truth/scene.ply``.
     """
     import open3d as o3d
 
-    from workflow.io.mesh_io import read_ply
+    from dataclasses import replace
+
+    from workflow.io.mesh_io import ply_comment_value, read_ply
     from workflow.io.rectified import read_geometry
 
     tv, tf, _, _ = read_ply(work / "synth" / capture / "truth" / "scene.ply")
@@ -102,11 +104,20 @@ def demo_accuracy(work: Path, capture: str = "objects") -> None:
     left = read_image(work / "rectify" / capture / "left.png")
     right = read_image(work / "rectify" / capture / "right.png")
     runs = {"pipeline (work/match)": read_pfm(work / "match" / capture / "disparity.pfm")}
+    disp_size = g.image_size[0] * g.image_size[1]
     runs.update({f"{n} on the rectified pair": m(left, right, 0, 256)
                  for n, m in matchers().items()})
     fb = g.f_px * g.baseline_mm
-    for name, disp in runs.items():
-        cloud, _ = T.remove_outliers(T.points_from_disparity(disp, g))
+    clouds = {name: T.remove_outliers(T.points_from_disparity(disp, g))[0]
+              for name, disp in runs.items()}
+    v, _, attrs, comments = read_ply(work / "triangulate" / capture / "points.ply")
+    ply = T.cloud_from_vertex_attributes(v, attrs, ply_comment_value(comments, "frame"))
+    for k, label in ((1, "matched"), (2, "plane-filled"), (3, "interpolated")):
+        if (ply.source == k).any():
+            clouds[f"triangulate points.ply, source {k} ({label})"] = ply.subset(ply.source == k)
+    for name, cloud in clouds.items():
+        cloud = replace(cloud, points_mm=T.to_rectified(cloud.points_mm, g, cloud.frame),
+                        frame="rectified")
         r, c = cloud.pixel_rc.T
         rays = np.stack([(c - g.cx_px) / g.f_px, (r - g.cy_px) / g.f_px, np.ones(len(r))], 1)
         rays = np.hstack([np.zeros((len(r), 3)), rays @ g.R1]).astype(np.float32)
@@ -116,7 +127,7 @@ def demo_accuracy(work: Path, capture: str = "objects") -> None:
         dd = fb / z - fb / zt
         dist = scene.compute_distance(o3d.core.Tensor(
             T.to_frame(cloud.points_mm, g, "original").astype(np.float32))).numpy()
-        print(f"{name}: {np.isfinite(disp).mean():.2f} of pixels, median |dZ| "
+        print(f"{name}: {len(cloud) / disp_size:.2f} of pixels, median |dZ| "
               f"{np.median(np.abs(z - zt)):.2f} mm, median Z ratio {np.median(z / zt):.4f}, "
               f"disparity error median {np.median(dd):+.3f} px, median abs "
               f"{np.median(np.abs(dd)):.3f} px; distance to the true surface median "

@@ -7,9 +7,10 @@ matches right pixel ``x - d``; float32, ``inf`` where there is no estimate). The
 
 Methods defined here
 --------------------
-window            best window pipeline without plane fill: census 5x5, 9x9 box, LR check,
-                  scanline fill of LR-rejected pixels from the background neighbour, 5x5 median
-window-nofill     the same without the scanline fill (holes stay ``inf``)
+window            best window-matching pipeline, without any fill: census 5x5, 9x9 box,
+                  LR check, uniqueness, sub-pixel, 5x5 median; rejected pixels stay ``inf``
+window-scanfill   the same plus a scanline fill of rejected pixels from the background
+                  neighbour (dense; filled pixels have confidence 0)
 seed000-ssd       seed 000: SSD 7x7, winner-take-all (no check, no sub-pixel, no median)
 seed000-ssd-pruned  seed000-ssd with the intensity pruning threshold delta = 30
 seed001-sad / seed001-ssd / seed001-ncc   seed 001's fixed-window costs (9x9, median 3x3)
@@ -17,7 +18,7 @@ seed001-adaptive  seed 001's adaptive window (3..11 px, mean + std of |L - R|, b
 opencv-bm         cv2.StereoBM (block 15, OpenCV sample settings)
 opencv-sgbm       cv2.StereoSGBM, MODE_SGBM_3WAY, block 5, P1 = 8*3*5^2, P2 = 32*3*5^2
 opencv-sgbm-wls   SGBM plus the ximgproc weighted-least-squares filter (dense)
-window-planefill  (default) window-nofill merged with the Mondrian plane fill (dense; docs/planefill.md)
+window-planefill  (default) window merged with the Mondrian plane fill (dense; docs/planefill.md)
 mondrian          seed 004 alone: planes from matched segment edges, no window matching (dense)
 """
 
@@ -62,8 +63,9 @@ def _window_method(**base):
 
 
 _SEED_PLAIN = dict(lr_check_px=None, subpixel=False, median_px=0)
-register("window", _window_method(cost="census", census_px=5, window_px=9, fill=True, median_px=5))
-register("window-nofill", _window_method(cost="census", census_px=5, window_px=9, median_px=5))
+register("window", _window_method(cost="census", census_px=5, window_px=9, median_px=5))
+register("window-scanfill", _window_method(cost="census", census_px=5, window_px=9, fill=True,
+                                          median_px=5))
 register("seed000-ssd", _window_method(cost="ssd", window_px=7, **_SEED_PLAIN))
 register("seed000-ssd-pruned", _window_method(cost="ssd", window_px=7, prune_delta=30.0,
                                               **_SEED_PLAIN))
@@ -156,5 +158,5 @@ def mondrian(left, right, min_disp, max_disp):
     return StereoResult(dense, None, source)
 
 
-register("window-planefill", _planefill("window-nofill"))
+register("window-planefill", _planefill("window"))
 register("mondrian", mondrian)

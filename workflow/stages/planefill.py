@@ -6,8 +6,9 @@ Outputs per capture ``<cap>/``: ``disparity.pfm`` (float32, finite everywhere) a
 ``source.png`` (uint8 per pixel: 1 matched, 2 plane-filled, 3 interpolated; 0 is not used
 because every pixel gets a value). See docs/planefill.md.
 
-Give it the match stage's holes: with ``method: window`` (the match stage's own scanline fill) the
-Middlebury all-pixel bad-2 is 14.8 % instead of 13.2 % with ``window-nofill``; a warning says so.
+Give it the match stage's holes: with ``method: window-scanfill`` (a scanline fill before this
+one) the Middlebury all-pixel bad-2 is 14.8 % instead of 13.2 % with ``window`` (the match
+stage's default, which leaves holes); a warning says so.
 The search range of the edge matching follows from the window disparities (their 0.5 and 99.5
 percentiles, widened by ``range_margin_px``), so it needs no extra configuration.
 """
@@ -70,7 +71,7 @@ def run(ctx) -> None:
         if prefilled > 0.01:
             ctx.warn(f"{cap.name}: the match output is already filled ({100 * prefilled:.0f} % of "
                      "pixels finite with confidence 0); the fill works best on holes: set "
-                     "stages.match.method: window-nofill")
+                     "stages.match.method: window")
         finite = disp[np.isfinite(disp)]
         if finite.size:
             lo, hi = np.percentile(finite, [0.5, 99.5])
