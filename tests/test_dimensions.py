@@ -161,3 +161,75 @@ def test_adaptive_threshold_follows_the_noise():
     # 2.5 robust sigmas of unit noise, inside [inlier, 5 x inlier]
     assert dim.adaptive_threshold(res, 1.0) == pytest.approx(2.5, rel=0.1)
     assert dim.adaptive_threshold(0.01 * res, 1.0) == 1.0
+
+
+def _box_scene(fatten_mm, seed=0):
+    """A box on a floor seen by an ideal camera at the origin: its points (the visible faces
+    spread ``fatten_mm`` past their outline, as a window matcher does), floor points around it,
+    and an anti-aliased image of the faces over a darker floor. Returns (points, floor, image,
+    view, true edges)."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    e = np.array([200.0, 150.0, 100.0])
+    rot = cv2.Rodrigues(np.array([0.5, -0.6, 0.15]))[0]        # columns = box axes
+    c = np.array([-60.0, 20.0, 900.0])
+    k = np.array([[1000.0, 0, 512], [0, 1000.0, 384], [0, 0, 1]])
+    view = dim.PinholeView(k, np.eye(3))
+    parts, polys = [], []
+    floor_axis = None
+    for a in range(3):
+        for sgn in (-1, 1):
+            n = sgn * rot[:, a]
+            fc = c + n * e[a] / 2
+            if fc @ n >= 0:                       # turned away from the camera
+                if floor_axis is None:
+                    floor_axis, floor_n, floor_c = a, n, fc
+                continue
+            b, d = [i for i in range(3) if i != a]
+            m = int(e[b] * e[d] * 0.4)
+            u = rng.uniform(-e[b] / 2 - fatten_mm, e[b] / 2 + fatten_mm, m)
+            v = rng.uniform(-e[d] / 2 - fatten_mm, e[d] / 2 + fatten_mm, m)
+            parts.append(fc + np.outer(u, rot[:, b]) + np.outer(v, rot[:, d]))
+            corners = np.array([fc + su * e[b] / 2 * rot[:, b] + sv * e[d] / 2 * rot[:, d]
+                                for su, sv in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
+            polys.append(view.project(corners))
+    pts = np.concatenate(parts) + rng.normal(0, 0.3, (sum(map(len, parts)), 3))
+    # floor: the plane of the bottom face, 60-250 mm around the box centre
+    b, d = [i for i in range(3) if i != floor_axis]
+    r = rng.uniform(-250, 250, (20000, 2))
+    r = r[np.abs(r).max(axis=1) > 130]
+    floor = floor_c + np.outer(r[:, 0], rot[:, b]) + np.outer(r[:, 1], rot[:, d])
+    floor += rng.normal(0, 1.5, floor.shape)
+    ss = 8                                        # supersampled polygons: anti-aliased edges
+    big = np.full((768 * ss, 1024 * ss, 3), 60, np.uint8)
+    for i, p in enumerate(polys):
+        cv2.fillPoly(big, [np.round((p + 0.5) * ss - 0.5).astype(np.int32)],
+                     (170 + 25 * i, 150 + 20 * i, 120 + 30 * i))
+    img = cv2.resize(big, (1024, 768), interpolation=cv2.INTER_AREA).astype(np.float32)
+    img += rng.normal(0, 2.0, img.shape).astype(np.float32)
+    return pts, floor, img, view, e
+
+
+def test_box_outline_and_floor_undo_fattening():
+    pts, floor, img, view, true = _box_scene(fatten_mm=2.0)
+    fit = dim.fit_box(pts, inlier_mm=1.0)
+    before, _ = dim.match_edges(fit.edges_mm, true)
+    # the fattened outline makes every edge from point extents about 2 x 2 mm too long
+    assert np.abs(before - true).min() > 1.0
+    ref, edges, used_floor = dim.refine_box_outline(fit, pts, img, view, floor_points=floor)
+    after, _ = dim.match_edges(ref.edges_mm, true)
+    assert used_floor
+    # 0.5 mm is the demo's box tolerance (0.55 px at Z ~ 900 mm, f = 1000 px); the image edges
+    # are exact to ~1/8 px (8x supersampled polygons, grey noise 2); measured: max 0.41 mm
+    assert np.abs(after - true).max() < 0.5, (before, after)
+    assert len(edges) >= 2 and all(ed.support > 0.8 for ed in edges)
+
+
+def test_box_outline_without_edges_keeps_the_points_outline():
+    pts, floor, img, view, true = _box_scene(fatten_mm=0.0)
+    fit = dim.fit_box(pts, inlier_mm=1.0)
+    flat = np.full_like(img, 100.0)               # no contrast: nothing to find
+    ref, edges, used_floor = dim.refine_box_outline(fit, pts, flat, view)
+    assert edges == [] and not used_floor
+    np.testing.assert_allclose(ref.bounds, fit.bounds)

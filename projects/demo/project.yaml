@@ -13,16 +13,17 @@ stages: {}
 # in mm are in the rig frame (left camera, x right, y down, z forward).
 objects:
   - {name: box, type: box, edges_mm: [200.0, 150.0, 100.0], tolerance_mm: 0.5, tolerance_pct: 0.5,
-     region: {polygon_px: [[415.7, 408.0], [244.3, 455.6], [214.1, 379.0], [200.1, 309.6],
-                           [367.9, 271.4], [411.8, 337.9]]}}
+     region: {polygon_px: [[416.5, 385.2], [341.8, 455.6], [209.3, 398.5], [194.2, 330.8],
+                           [280.1, 271.5], [412.6, 318.2]]}}
   - {name: sphere, type: sphere, diameter_mm: 120.0, tolerance_pct: 1.0,
      region: {box_mm: [[-10.0, -162.3, 1198.2], [130.0, -22.3, 1338.2]]}}
   - {name: ballbar, type: ball_bar, distance_mm: 300.0, sphere_diameter_mm: 40.0,
      tolerance_pct: 0.3, region: {box_mm: [[-214.9, 131.5, 917.0], [134.9, 239.3, 1038.2]]}}
   - {name: plate, type: plane,
      region: {polygon_px: [[623.3, 482.1], [803.6, 461.4], [860.2, 553.6], [659.2, 580.2]]}}
-  - {name: plate diagonal, type: distance, points_px: [[662.8, 576.9], [802.0, 462.3]],
-     distance_mm: 245.18, true_xyz_mm: [[161.4, 193.2, 990.4], [338.6, 88.9, 1123.9]],
-     tolerance_pct: 0.5}
+  # two points picked on the box's printed top face (the brushed plate's streaks run along the
+  # epipolar lines: no reliable match there); truth = where the pixels' rays meet the true top
+  - {name: box top, type: distance, points_px: [[222, 329], [386, 320]], distance_mm: 187.75,
+     true_xyz_mm: [[-323.2, -55.7, 1156.3], [-136.7, -68.9, 1173.3]], tolerance_pct: 0.5}
   - {name: scene vs truth, type: reference, reference: truth, max_distance_mm: 20}
 fail_on_check: false

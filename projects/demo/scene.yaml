@@ -12,7 +12,7 @@ light: {direction: [-0.4, -0.7, 1.0], ambient: 0.35, diffuse: 0.75, shadows: tru
 floor: {texture: wood, size_mm: [4000, 4000]}
 backdrop: {y_mm: 650, size_mm: [2600, 1100], texture: concrete}
 objects:
-  - {name: box, type: box, size_mm: [200, 150, 100], at_mm: [-230, 150], yaw_deg: 25,
+  - {name: box, type: box, size_mm: [200, 150, 100], at_mm: [-230, 150], yaw_deg: -30,
      texture: cardboard}
   - {name: sphere, type: sphere, diameter_mm: 120, at_mm: [60, 250], texture: speckle}
   - {name: ballbar, type: ball_bar, ball_diameter_mm: 40, centre_distance_mm: 300,

@@ -337,6 +337,28 @@ def _nearest_orthonormal(m: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
+def _snap_axes(normals: np.ndarray, anchor: int) -> np.ndarray:
+    """Orthonormal rows close to the face ``normals`` (2 or 3), keeping ``normals[anchor]``.
+
+    The face with the most points keeps its own normal and the others are made perpendicular
+    to it, then snapped among themselves. On the demo box the window matcher tilts the two
+    slanted side faces by about 1 deg in opposite senses about the vertical while the top face
+    is within 0.2 deg: snapping all three equally spread the tilt into every axis (0.46-0.63
+    deg), anchored on the top the axes are within 0.21-0.29 deg of the truth.
+    """
+    n = normals / np.linalg.norm(normals, axis=1)[:, None]
+    t = n[anchor]
+    rest = np.delete(n, anchor, axis=0)
+    rest = rest - np.outer(rest @ t, t)
+    rest /= np.linalg.norm(rest, axis=1)[:, None]
+    if len(rest) == 1:
+        rest = np.vstack([rest, np.cross(t, rest[0])])
+    others = _nearest_orthonormal(np.vstack([rest, t]))[:2]
+    axes = np.insert(others, anchor, t, axis=0) if len(normals) == 3 else \
+        np.vstack([np.insert(others[:1], anchor, t, axis=0), others[1]])
+    return axes
+
+
 def _interval(x: np.ndarray, q: float = 0.01) -> tuple[float, float]:
     """Support [lo, hi] of roughly uniform samples ``x``, from inner quantiles (outlier-robust).
 
@@ -378,10 +400,8 @@ def fit_box(points, inlier_mm: float, *, min_points: int = 50, seed: int = 0,
         remaining[cand_idx[fit.inliers]] = False
     if len(faces) < 2:
         return None
-    normals = np.array([f.normal for f in faces])
-    if len(faces) == 2:
-        normals = np.vstack([normals, np.cross(normals[0], normals[1])])
-    axes = _nearest_orthonormal(normals)
+    axes = _snap_axes(np.array([f.normal for f in faces]),
+                      int(np.argmax([f.points_used for f in faces])))
     bounds, plane_end = np.zeros((3, 2)), [-1, -1, -1]
     face_pts = [pts[f.inliers] for f in faces]
     for a in range(3):
@@ -393,6 +413,215 @@ def fit_box(points, inlier_mm: float, *, min_points: int = 50, seed: int = 0,
             bounds[a, end] = plane
             plane_end[a] = end
     return BoxFit(axes, bounds, tuple(plane_end), tuple(faces))
+
+
+@dataclass(frozen=True)
+class PinholeView:
+    """The camera the points were seen from: pixel ~ ``K @ R @ x`` (camera centre at the origin)."""
+
+    K: np.ndarray   # 3x3 intrinsics of the image the outline is searched in
+    R: np.ndarray   # 3x3 rotation, points' frame -> camera frame
+
+    def project(self, x: np.ndarray) -> np.ndarray:
+        """(N, 2) pixels of (N, 3) points."""
+        c = np.asarray(x, np.float64) @ (self.K @ self.R).T
+        return c[:, :2] / c[:, 2:3]
+
+    def rays(self, uv: np.ndarray) -> np.ndarray:
+        """(N, 3) directions (points' frame) of the rays through (N, 2) pixels."""
+        h = np.c_[np.asarray(uv, np.float64), np.ones(len(uv))]
+        return h @ np.linalg.inv(self.K).T @ self.R
+
+
+@dataclass(frozen=True)
+class OutlineEdge:
+    """A box outline edge found in the image: the fitted line and its support."""
+
+    axis: int            # the box axis whose end it sets
+    end: int             # 0 lo, 1 hi
+    face: int            # the visible face (axis index) whose plane the line is back-projected on
+    coordinate_mm: float  # the end's coordinate along ``axes[axis]``
+    shift_px: float      # mean shift of the found line from the predicted outline (+ = outward)
+    support: float       # share of the samples along the edge on the fitted line
+
+
+def _face_visible(axes, bounds, a: int, e: int) -> bool:
+    """Whether the face at end ``e`` of axis ``a`` faces the camera (at the origin)."""
+    centre = axes.T @ bounds.mean(axis=1)
+    normal = axes[a] * (1 if e else -1)
+    face_centre = centre + normal * (bounds[a, e] - bounds[a].mean())
+    return bool(face_centre @ normal < 0)
+
+
+def _step_profile_edge(image: np.ndarray, p0, p1, outward, band_px, *, step_px=0.25,
+                       half_px=2.0, spacing_px=1.0, inlier_px=0.4, seed=0):
+    """Straight step edge near the image segment p0-p1, searched across it within ``band_px``.
+
+    For samples every ``spacing_px`` along the middle 80 % of the segment, the colour profile
+    across it (``outward`` unit normal, offsets ``band_px = (inner, outer)`` px) gives a step
+    response ``|mean(before) - mean(after)|`` over ``half_px`` on each side; the two strongest
+    local maxima per sample are candidates; RANSAC then least squares fit the straight line
+    ``offset = a + b t`` through them. Returns ``(a, b, length, support)`` or ``None``.
+    """
+    import cv2
+
+    p0, p1, n = (np.asarray(v, np.float64) for v in (p0, p1, outward))
+    length = float(np.linalg.norm(p1 - p0))
+    if length < 10:
+        return None
+    d = (p1 - p0) / length
+    t = np.arange(0.1 * length, 0.9 * length, spacing_px)
+    w = int(round(half_px / step_px))
+    s = np.arange(band_px[0] - half_px, band_px[1] + half_px + step_px / 2, step_px)
+    xy = p0 + t[:, None, None] * d + s[None, :, None] * n          # (T, S, 2)
+    prof = cv2.remap(image, xy[..., 0].astype(np.float32), xy[..., 1].astype(np.float32),
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+    if prof.ndim == 2:
+        prof = prof[..., None]
+    cs = np.concatenate([np.zeros((len(t), 1, prof.shape[2])), np.cumsum(prof, axis=1)], axis=1)
+    k = np.arange(w, len(s) - w)
+    resp = np.linalg.norm((cs[:, k + w] - cs[:, k]) - (cs[:, k] - cs[:, k - w]), axis=2) / w
+    sk = s[k]
+    # local maxima with sub-sample (parabola) positions
+    left, mid, right = resp[:, :-2], resp[:, 1:-1], resp[:, 2:]
+    peak = (mid >= left) & (mid > right)
+    denom = left - 2 * mid + right
+    frac = np.where(peak & (denom < 0), 0.5 * (left - right) / np.where(denom < 0, denom, -1), 0)
+    pos = sk[1:-1] + frac * step_px
+    score = np.where(peak, mid, 0.0)
+    top = np.argsort(-score, axis=1)[:, :2]
+    rows = np.repeat(np.arange(len(t)), 2)
+    cand_s = pos[rows, top.ravel()]
+    cand_w = score[rows, top.ravel()]
+    ok = cand_w > 0.25 * np.quantile(score.max(axis=1), 0.9)
+    ct, cs_, cw = t[rows][ok], cand_s[ok], cand_w[ok]
+    if len(ct) < 10:
+        return None
+    rng = np.random.default_rng(seed)
+    pairs = rng.integers(0, len(ct), size=(300, 2))
+    dt = ct[pairs[:, 1]] - ct[pairs[:, 0]]
+    good = np.abs(dt) > 0.2 * length
+    pairs, dt = pairs[good], dt[good]
+    if not len(pairs):
+        return None
+    b = (cs_[pairs[:, 1]] - cs_[pairs[:, 0]]) / dt
+    a = cs_[pairs[:, 0]] - b * ct[pairs[:, 0]]
+    keep = np.abs(b) < 0.1                      # the outline runs within ~6 deg of the prediction
+    if not keep.any():
+        return None
+    a, b = a[keep], b[keep]
+    inl = np.abs(cs_[None] - (a[:, None] + b[:, None] * ct[None])) < inlier_px
+    best = int(np.argmax((inl * cw[None]).sum(axis=1)))
+    m = inl[best]
+    for _ in range(2):
+        if m.sum() < 10:
+            return None
+        bb, aa = np.polyfit(ct[m], cs_[m], 1, w=np.sqrt(cw[m]))
+        m = np.abs(cs_ - (aa + bb * ct)) < inlier_px
+    support = len(np.unique(ct[m])) / len(t)
+    return float(aa), float(bb), length, float(support)
+
+
+def _parallel_gap(a: np.ndarray, b: np.ndarray) -> float:
+    """Distance between two parallel planes fitted jointly to point sets ``a`` and ``b``.
+
+    One normal for both (smallest eigenvector of the two scatter matrices, each weighted by
+    1 / its robust residual variance), offsets through each set's centroid. A normal fitted
+    to one set alone, tilted by ``e``, moves the gap by ``e`` times the sideways distance of
+    the centroids (on the demo: floor ring 140 mm off the top face's centroid, own floor tilt
+    0.84 deg: +1.3 mm; the joint normal: -0.12 mm).
+    """
+    scat, sig = [], []
+    for p in (a, b):
+        c = p - p.mean(axis=0)
+        n, _ = plane_lsq(p)
+        sig.append(max(1.4826 * float(np.median(np.abs(c @ n))), 1e-6))
+        scat.append(c.T @ c)
+    m = scat[0] / sig[0] ** 2 + scat[1] / sig[1] ** 2
+    n = np.linalg.eigh(m)[1][:, 0]
+    return float(abs(n @ (a.mean(axis=0) - b.mean(axis=0))))
+
+
+def refine_box_outline(fit: BoxFit, points, image: np.ndarray, view: PinholeView, *,
+                       floor_points=None, floor_inlier_mm: float = 2.0,
+                       min_floor_points: int = 200, band_px: tuple[float, float] = (-3.0, 3.0),
+                       min_support: float = 0.4, max_floor_deg: float = 3.0, seed: int = 0
+                       ) -> tuple[BoxFit, list[OutlineEdge], bool]:
+    """Box ends that no visible face fixes, from the floor plane and the outline in the image.
+
+    The point cloud's outline is fattened by the matcher (foreground disparity spreads onto
+    the background), so an end taken from the extent of the points is too long. Here
+
+    * the end opposite a face parallel to the plane of ``floor_points`` (within
+      ``max_floor_deg``; RANSAC band ``floor_inlier_mm``) is the floor (the box stands on it):
+      the height is the gap between the face and the floor fitted as two parallel planes
+      (:func:`_parallel_gap`);
+    * every other end whose face is turned away from the camera is found in ``image``: for
+      each edge it shares with a visible, fitted face, the straight colour step next to the
+      edge's projection (searched within ``band_px``, inner and outer, px) is back-projected
+      onto that face's plane, and the end is the support-weighted mean of the edges found.
+
+    Ends without a usable edge (support below ``min_support``) keep their outline value.
+    ``points`` are those given to :func:`fit_box`. Returns the refined fit, the edges used,
+    and whether the floor set an end.
+    """
+    pts = _as_points(points)
+    axes, bounds = fit.axes, fit.bounds.copy()
+    fitted = {a: fit.plane_end[a] for a in range(len(fit.faces))}
+    used_floor = False
+    floor = None
+    if floor_points is not None:
+        floor_points = _as_points(floor_points)
+        floor = fit_plane(floor_points, floor_inlier_mm, seed=seed, min_points=min_floor_points)
+    if floor is not None:
+        for a, e_top in fitted.items():
+            if abs(floor.normal @ axes[a]) > np.cos(np.radians(max_floor_deg)):
+                bounds[a, 1 - e_top] = bounds[a, e_top] - (2 * e_top - 1) * _parallel_gap(
+                    pts[fit.faces[a].inliers], floor_points[floor.inliers])
+                used_floor = True
+                floor_axis = a
+                break
+    edges: list[OutlineEdge] = []
+    for a in range(3):
+        for e in (0, 1):
+            if fitted.get(a) == e or (used_floor and a == floor_axis) \
+                    or _face_visible(axes, bounds, a, e):
+                continue
+            found = []
+            for j, ej in fitted.items():
+                if j == a or not _face_visible(axes, bounds, j, ej):
+                    continue
+                k = 3 - a - j
+                ends = np.zeros((2, 3))
+                for i in (0, 1):
+                    coords = np.zeros(3)
+                    coords[a], coords[j], coords[k] = bounds[a, e], bounds[j, ej], bounds[k, i]
+                    ends[i] = axes.T @ coords
+                p = view.project(ends)
+                mid = bounds.mean(axis=1)
+                mid[j] = bounds[j, ej]                   # centre of the visible face j
+                inward = view.project((axes.T @ mid)[None])[0] - p.mean(axis=0)
+                d = (p[1] - p[0]) / np.linalg.norm(p[1] - p[0])
+                n = np.array([-d[1], d[0]])
+                if n @ inward > 0:
+                    n = -n
+                line = _step_profile_edge(image, p[0], p[1], n, band_px, seed=seed)
+                if line is None or line[3] < min_support:
+                    continue
+                aa, bb, length, support = line
+                tt = np.array([0.1, 0.9]) * length
+                uv = p[0] + tt[:, None] * d + (aa + bb * tt)[:, None] * n
+                ray = view.rays(uv)
+                plane_c = bounds[j, ej]
+                lam = plane_c / (ray @ axes[j])
+                q = ray * lam[:, None]
+                found.append(OutlineEdge(a, e, j, float(np.mean(q @ axes[a])),
+                                         float(aa + bb * length / 2), support))
+            if found:
+                wts = np.array([f.support for f in found])
+                bounds[a, e] = float(np.average([f.coordinate_mm for f in found], weights=wts))
+                edges += found
+    return BoxFit(axes, bounds, fit.plane_end, fit.faces), edges, used_floor
 
 
 def match_edges(measured, true) -> tuple[np.ndarray, np.ndarray]:

@@ -170,6 +170,32 @@ def select_points(cap: _Capture, region) -> np.ndarray:
     return rig[np.all((rig >= lo) & (rig <= hi), axis=1)]
 
 
+FLOOR_RING_PX = (8, 40)  # the floor around a box: this far outside its image region, px
+
+
+def floor_ring(cap: _Capture, region) -> np.ndarray | None:
+    """Rig-frame matched points in a ring around an image region (the floor a box stands on).
+
+    Only matched points: on the demo the plane-filled floor around the box was off by tens of
+    mm (10-90 % range of distances to the true floor -167..+66 mm; matched ones -5..+7 mm).
+    ``None`` for regions in mm.
+    """
+    import cv2
+    if region is None or not region.in_image:
+        return None
+    rig, cloud = cap.cloud
+    mask = region_mask(region, cap.geometry.image_size).astype(np.uint8)
+    near, far = (cv2.dilate(mask, np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0
+                 for r in FLOOR_RING_PX)
+    ring = far & ~near
+    r, c = cloud.pixel_rc[:, 0], cloud.pixel_rc[:, 1]
+    h, w = ring.shape
+    ok = (r >= 0) & (r < h) & (c >= 0) & (c < w) & (cloud.source == 1)
+    keep = np.zeros(len(rig), bool)
+    keep[ok] = ring[r[ok], c[ok]]
+    return rig[keep]
+
+
 # ------------------------------------------------------------------------- per type
 
 def _too_few(n: int, need: int, what: str) -> str:
@@ -183,13 +209,26 @@ def _box(obj, cap, ctx) -> dict:
     pts = select_points(cap, s.region)
     fit = dim.fit_box(pts, s.inlier_mm, min_points=s.min_points, seed=ctx.params.seed)
     true = np.sort(np.asarray(s.edges_mm))[::-1]
+    extra = {}
+    if fit is not None:
+        import cv2
+        g = cap.geometry
+        k = np.array([[g.f_px, 0, g.cx_px], [0, g.f_px, g.cy_px], [0, 0, 1.0]])
+        # light smoothing: the step search samples the image bilinearly at 1/4 px
+        img = cv2.GaussianBlur(cap.image("left").astype(np.float32), (0, 0), 0.7)
+        fit, edges, used_floor = dim.refine_box_outline(
+            fit, pts, img, dim.PinholeView(k, np.asarray(g.R1)), floor_points=floor_ring(cap, s.region),
+            seed=ctx.params.seed)
+        extra = {"height_from_floor": used_floor,
+                 "outline_edges": [{"axis": e.axis, "end": e.end, "shift_px": e.shift_px,
+                                    "support": e.support} for e in edges]}
     if fit is None:
         return {"points_used": 0, "problem": _too_few(len(pts), s.min_points, "fewer than two "
                 "perpendicular faces found"),
                 "quantities": [quantity(f"edge {k + 1}", None, t, "mm", tolerance_for(s, t))
                                for k, t in enumerate(true)]}
     measured = np.sort(fit.edges_mm)[::-1]
-    return {"points_used": fit.points_used, "faces_seen": len(fit.faces),
+    return {"points_used": fit.points_used, "faces_seen": len(fit.faces), **extra,
             "quantities": [quantity(f"edge {k + 1}", m, t, "mm", tolerance_for(s, t))
                            for k, (m, t) in enumerate(zip(measured, true))]}
 
@@ -454,7 +493,7 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="measure",
-    version="2",
+    version="3",
     run=run,
     params=MeasureParams,
     inputs=("triangulate", "rectify", "planefill|match", "mesh?", "synth?"),
