@@ -247,7 +247,10 @@ def load_scene(path: str | Path) -> SceneSpec:
                   bool(li.get("shadows", True)))
     fl = data.get("floor") or {}
     fw, fh = ctx.vec(fl, "size_mm", 2, "floor", (4000.0, 4000.0))
-    prims = [Rect([0, 0, 0.0], [1, 0, 0], [0, 1, 0], (fw, fh),
+    # grain_deg turns the floor's texture (wood planks run along its u axis) about z; 90 makes
+    # the planks run away from a camera on the -y side, across the epipolar lines
+    g = np.radians(ctx.num(fl, "grain_deg", "floor", 0.0))
+    prims = [Rect([0, 0, 0.0], [np.cos(g), np.sin(g), 0], [-np.sin(g), np.cos(g), 0], (fw, fh),
                   _texture(fl.get("texture"), seed * 1000 + 1, ctx, "floor.texture", "wood"),
                   "floor")]
     bd = data.get("backdrop")
