@@ -204,8 +204,13 @@ def _box_scene(fatten_mm, seed=0):
     ss = 8                                        # supersampled polygons: anti-aliased edges
     big = np.full((768 * ss, 1024 * ss, 3), 60, np.uint8)
     for i, p in enumerate(polys):
-        cv2.fillPoly(big, [np.round((p + 0.5) * ss - 0.5).astype(np.int32)],
-                     (170 + 25 * i, 150 + 20 * i, 120 + 30 * i))
+        face = np.zeros(big.shape[:2], np.uint8)
+        cv2.fillPoly(face, [np.round((p + 0.5) * ss - 0.5).astype(np.int32)], 1)
+        big[face > 0] = (170 + 25 * i, 150 + 20 * i, 120 + 30 * i)
+        # a dark printed frame 4-5 px inside each face: stronger straight edges than the outline
+        band = cv2.erode(face, np.ones((8 * ss + 1, 8 * ss + 1), np.uint8)) & \
+            ~cv2.erode(face, np.ones((10 * ss + 1, 10 * ss + 1), np.uint8))
+        big[band > 0] = 20
     img = cv2.resize(big, (1024, 768), interpolation=cv2.INTER_AREA).astype(np.float32)
     img += rng.normal(0, 2.0, img.shape).astype(np.float32)
     return pts, floor, img, view, e
@@ -220,9 +225,9 @@ def test_box_outline_and_floor_undo_fattening():
     ref, edges, used_floor = dim.refine_box_outline(fit, pts, img, view, floor_points=floor)
     after, _ = dim.match_edges(ref.edges_mm, true)
     assert used_floor
-    # 0.5 mm is the demo's box tolerance (0.55 px at Z ~ 900 mm, f = 1000 px); the image edges
-    # are exact to ~1/8 px (8x supersampled polygons, grey noise 2); measured: max 0.41 mm
-    assert np.abs(after - true).max() < 0.5, (before, after)
+    # the image edges are exact to ~1/8 px (8x supersampled polygons, grey noise 2): 0.3 mm is
+    # 0.33 px at Z ~ 900 mm, f = 1000 px (measured: max 0.16 mm); the inner frame is not taken
+    assert np.abs(after - true).max() < 0.3, (before, after)
     assert len(edges) >= 2 and all(ed.support > 0.8 for ed in edges)
 
 

@@ -337,6 +337,37 @@ def _nearest_orthonormal(m: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
+def _refit_faces(pts: np.ndarray, faces: list[PlaneFit], inlier_mm: float,
+                 iterations: int = 4) -> list[PlaneFit]:
+    """Face planes refitted on every point nearest to them, within a band matched to the noise.
+
+    The RANSAC band (``inlier_mm``) separates the faces but, narrower than the matcher's noise,
+    it is a slab around the chosen hypothesis that least squares hardly moves, so the plane
+    depends on the random samples. Here each point belongs to its nearest face plane and each
+    face is refitted on its own points within :func:`adaptive_threshold` of it.
+    """
+    normals = np.array([f.normal for f in faces])
+    offsets = np.array([f.offset for f in faces])
+    thr = np.full(len(faces), inlier_mm)
+    for it in range(iterations):
+        d = pts @ normals.T - offsets
+        owner = np.argmin(np.abs(d), axis=1)
+        for i in range(len(faces)):
+            mine = owner == i
+            if it == 1:
+                thr[i] = adaptive_threshold(d[mine, i], inlier_mm)
+            sel = mine & (np.abs(d[:, i]) < thr[i])
+            if sel.sum() >= 3:
+                normals[i], offsets[i] = plane_lsq(pts[sel])
+    d = pts @ normals.T - offsets
+    owner = np.argmin(np.abs(d), axis=1)
+    out = []
+    for i in range(len(faces)):
+        sel = (owner == i) & (np.abs(d[:, i]) < thr[i])
+        out.append(PlaneFit(normals[i], float(offsets[i]), sel, d[sel, i], float(thr[i])))
+    return out
+
+
 def _snap_axes(normals: np.ndarray, anchor: int) -> np.ndarray:
     """Orthonormal rows close to the face ``normals`` (2 or 3), keeping ``normals[anchor]``.
 
@@ -400,6 +431,7 @@ def fit_box(points, inlier_mm: float, *, min_points: int = 50, seed: int = 0,
         remaining[cand_idx[fit.inliers]] = False
     if len(faces) < 2:
         return None
+    faces = _refit_faces(pts, faces, inlier_mm)
     axes = _snap_axes(np.array([f.normal for f in faces]),
                       int(np.argmax([f.points_used for f in faces])))
     bounds, plane_end = np.zeros((3, 2)), [-1, -1, -1]
@@ -454,21 +486,23 @@ def _face_visible(axes, bounds, a: int, e: int) -> bool:
 
 
 def _step_profile_edge(image: np.ndarray, p0, p1, outward, band_px, *, step_px=0.25,
-                       half_px=2.0, spacing_px=1.0, inlier_px=0.4, seed=0):
+                       half_px=1.5, spacing_px=1.0, inlier_px=0.4, max_lines=3, seed=0):
     """Straight step edge near the image segment p0-p1, searched across it within ``band_px``.
 
     For samples every ``spacing_px`` along the middle 80 % of the segment, the colour profile
     across it (``outward`` unit normal, offsets ``band_px = (inner, outer)`` px) gives a step
     response ``|mean(before) - mean(after)|`` over ``half_px`` on each side; the two strongest
-    local maxima per sample are candidates; RANSAC then least squares fit the straight line
-    ``offset = a + b t`` through them. Returns ``(a, b, length, support)`` or ``None``.
+    local maxima per sample are candidates; RANSAC then least squares fit straight lines
+    ``offset = a + b t`` (t along the segment from p0, px) through them, up to ``max_lines``
+    one after the other. Returns ``([(a, b, support), ...], length)``; support is the share of
+    the samples on the line.
     """
     import cv2
 
     p0, p1, n = (np.asarray(v, np.float64) for v in (p0, p1, outward))
     length = float(np.linalg.norm(p1 - p0))
     if length < 10:
-        return None
+        return [], length
     d = (p1 - p0) / length
     t = np.arange(0.1 * length, 0.9 * length, spacing_px)
     w = int(round(half_px / step_px))
@@ -481,7 +515,7 @@ def _step_profile_edge(image: np.ndarray, p0, p1, outward, band_px, *, step_px=0
     cs = np.concatenate([np.zeros((len(t), 1, prof.shape[2])), np.cumsum(prof, axis=1)], axis=1)
     k = np.arange(w, len(s) - w)
     resp = np.linalg.norm((cs[:, k + w] - cs[:, k]) - (cs[:, k] - cs[:, k - w]), axis=2) / w
-    sk = s[k]
+    sk = s[k] - step_px / 2              # the step of window pair k lies between samples k-1, k
     # local maxima with sub-sample (parabola) positions
     left, mid, right = resp[:, :-2], resp[:, 1:-1], resp[:, 2:]
     peak = (mid >= left) & (mid > right)
@@ -496,55 +530,70 @@ def _step_profile_edge(image: np.ndarray, p0, p1, outward, band_px, *, step_px=0
     ok = cand_w > 0.25 * np.quantile(score.max(axis=1), 0.9)
     ct, cs_, cw = t[rows][ok], cand_s[ok], cand_w[ok]
     if len(ct) < 10:
-        return None
+        return [], length
     rng = np.random.default_rng(seed)
     pairs = rng.integers(0, len(ct), size=(300, 2))
     dt = ct[pairs[:, 1]] - ct[pairs[:, 0]]
     good = np.abs(dt) > 0.2 * length
     pairs, dt = pairs[good], dt[good]
     if not len(pairs):
-        return None
+        return [], length
     b = (cs_[pairs[:, 1]] - cs_[pairs[:, 0]]) / dt
     a = cs_[pairs[:, 0]] - b * ct[pairs[:, 0]]
     keep = np.abs(b) < 0.1                      # the outline runs within ~6 deg of the prediction
     if not keep.any():
-        return None
+        return [], length
     a, b = a[keep], b[keep]
-    inl = np.abs(cs_[None] - (a[:, None] + b[:, None] * ct[None])) < inlier_px
-    best = int(np.argmax((inl * cw[None]).sum(axis=1)))
-    m = inl[best]
-    for _ in range(2):
+    lines, free = [], np.ones(len(ct), bool)
+    for _ in range(max_lines):
+        inl = (np.abs(cs_[None] - (a[:, None] + b[:, None] * ct[None])) < inlier_px) & free
+        best = int(np.argmax((inl * cw[None]).sum(axis=1)))
+        m = inl[best]
+        for _ in range(2):
+            if m.sum() < 10:
+                break
+            bb, aa = np.polyfit(ct[m], cs_[m], 1, w=np.sqrt(cw[m]))
+            m = (np.abs(cs_ - (aa + bb * ct)) < inlier_px) & free
         if m.sum() < 10:
-            return None
-        bb, aa = np.polyfit(ct[m], cs_[m], 1, w=np.sqrt(cw[m]))
-        m = np.abs(cs_ - (aa + bb * ct)) < inlier_px
-    support = len(np.unique(ct[m])) / len(t)
-    return float(aa), float(bb), length, float(support)
+            break
+        lines.append((float(aa), float(bb), len(np.unique(ct[m])) / len(t)))
+        free &= np.abs(cs_ - (aa + bb * ct)) >= 2 * inlier_px
+    return lines, length
 
 
-def _parallel_gap(a: np.ndarray, b: np.ndarray) -> float:
+def _parallel_gap(a: np.ndarray, b: np.ndarray, b_init: np.ndarray,
+                  iterations: int = 5) -> float:
     """Distance between two parallel planes fitted jointly to point sets ``a`` and ``b``.
 
     One normal for both (smallest eigenvector of the two scatter matrices, each weighted by
-    1 / its robust residual variance), offsets through each set's centroid. A normal fitted
-    to one set alone, tilted by ``e``, moves the gap by ``e`` times the sideways distance of
-    the centroids (on the demo: floor ring 140 mm off the top face's centroid, own floor tilt
-    0.84 deg: +1.3 mm; the joint normal: -0.12 mm).
+    1 / its robust residual variance), offsets through each set's centroid; ``b``'s points are
+    re-selected within 3 robust sigmas of its plane every round, starting from the mask
+    ``b_init``. A normal fitted to one set alone, tilted by ``e``, moves the gap by ``e`` times
+    the sideways distance of the centroids (on the demo: floor ring 140 mm off the top face's
+    centroid, the floor's own tilt 0.84 deg: +1.3 mm; with the joint normal: -0.1 mm).
     """
-    scat, sig = [], []
-    for p in (a, b):
+    sel = b_init.copy()
+
+    def scatter(p):
         c = p - p.mean(axis=0)
         n, _ = plane_lsq(p)
-        sig.append(max(1.4826 * float(np.median(np.abs(c @ n))), 1e-6))
-        scat.append(c.T @ c)
-    m = scat[0] / sig[0] ** 2 + scat[1] / sig[1] ** 2
-    n = np.linalg.eigh(m)[1][:, 0]
-    return float(abs(n @ (a.mean(axis=0) - b.mean(axis=0))))
+        sig = max(1.4826 * float(np.median(np.abs(c @ n))), 1e-6)
+        return c.T @ c / sig ** 2
+
+    sa = scatter(a)
+    for _ in range(iterations):
+        if sel.sum() < 3:
+            break
+        n = np.linalg.eigh(sa + scatter(b[sel]))[1][:, 0]
+        r = b @ n - np.median(b[sel] @ n)
+        sel = np.abs(r) < 3 * 1.4826 * np.median(np.abs(r[sel]))
+    n = np.linalg.eigh(sa + scatter(b[sel]))[1][:, 0]
+    return float(abs(n @ (a.mean(axis=0) - b[sel].mean(axis=0))))
 
 
 def refine_box_outline(fit: BoxFit, points, image: np.ndarray, view: PinholeView, *,
                        floor_points=None, floor_inlier_mm: float = 2.0,
-                       min_floor_points: int = 200, band_px: tuple[float, float] = (-3.0, 3.0),
+                       min_floor_points: int = 200, band_px: tuple[float, float] = (-6.0, 4.0),
                        min_support: float = 0.4, max_floor_deg: float = 3.0, seed: int = 0
                        ) -> tuple[BoxFit, list[OutlineEdge], bool]:
     """Box ends that no visible face fixes, from the floor plane and the outline in the image.
@@ -577,7 +626,7 @@ def refine_box_outline(fit: BoxFit, points, image: np.ndarray, view: PinholeView
         for a, e_top in fitted.items():
             if abs(floor.normal @ axes[a]) > np.cos(np.radians(max_floor_deg)):
                 bounds[a, 1 - e_top] = bounds[a, e_top] - (2 * e_top - 1) * _parallel_gap(
-                    pts[fit.faces[a].inliers], floor_points[floor.inliers])
+                    pts[fit.faces[a].inliers], floor_points, floor.inliers)
                 used_floor = True
                 floor_axis = a
                 break
@@ -605,10 +654,12 @@ def refine_box_outline(fit: BoxFit, points, image: np.ndarray, view: PinholeView
                 n = np.array([-d[1], d[0]])
                 if n @ inward > 0:
                     n = -n
-                line = _step_profile_edge(image, p[0], p[1], n, band_px, seed=seed)
-                if line is None or line[3] < min_support:
+                lines, length = _step_profile_edge(image, p[0], p[1], n, band_px, seed=seed)
+                lines = [ln for ln in lines if ln[2] >= min_support]
+                if not lines:
                     continue
-                aa, bb, length, support = line
+                # the outermost well-supported line: print and creases lie inside the outline
+                aa, bb, support = max(lines, key=lambda ln: ln[0] + ln[1] * length / 2)
                 tt = np.array([0.1, 0.9]) * length
                 uv = p[0] + tt[:, None] * d + (aa + bb * tt)[:, None] * n
                 ray = view.rays(uv)
