@@ -27,7 +27,7 @@ from workflow.io.rectified import RectifiedGeometry  # noqa: E402
 
 
 def matchers() -> dict:
-    """SGBM (baseline) and engineer C's window matcher with and without its scanline fill."""
+    """SGBM (baseline) and engineer C's window matcher, without and with its scanline fill."""
     from workflow.stereo_methods import METHODS
 
     def method(name):
