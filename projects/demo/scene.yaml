@@ -9,7 +9,7 @@ camera:                       # pose of the LEFT camera: an orbit around look_at
   azimuth_deg: 0              # 0: camera on the -y side looking along +y; 90: on the +x side
   elevation_deg: 38
 light: {direction: [-0.4, -0.7, 1.0], ambient: 0.35, diffuse: 0.75, shadows: true}
-floor: {texture: wood, size_mm: [4000, 4000]}
+floor: {texture: wood, size_mm: [4000, 4000], grain_deg: 90}   # planks run away from the rig
 backdrop: {y_mm: 650, size_mm: [2600, 1100], texture: concrete}
 objects:
   - {name: box, type: box, size_mm: [200, 150, 100], at_mm: [-230, 150], yaw_deg: -30,
