@@ -267,6 +267,24 @@ def fit_sphere(points, inlier_mm: float, *, radius_range: tuple[float, float] | 
     return SphereFit(centre, radius, inl, res[inl], thr)
 
 
+def without_dominant_plane(points, inlier_mm: float, *, min_share: float = 0.25,
+                           seed: int = 0) -> tuple[np.ndarray, PlaneFit | None]:
+    """``points`` less those of the plane they mostly lie on (the floor under a sphere).
+
+    The plane (RANSAC band ``inlier_mm``, refits widened to the noise) is removed only when it
+    holds at least ``min_share`` of the points; a sphere's own points never do (a band of a few
+    mm holds a small cap of it). Floor points next to a small resting ball otherwise pull the
+    fit: on the demo ball bar (40 mm balls), 301.13 mm with the floor, 300.17 mm without it.
+    (Not used for the 120 mm demo sphere: there the widened band cuts into the ball's lower
+    half, 119.44 mm with the floor, 121.8-125.9 mm without it over three seeds.)
+    """
+    pts = _as_points(points)
+    plane = fit_plane(pts, inlier_mm, seed=seed, min_points=3)
+    if plane is None or plane.points_used < min_share * len(pts):
+        return pts, None
+    return pts[~plane.inliers], plane
+
+
 @dataclass(frozen=True)
 class BallBarFit:
     spheres: tuple[SphereFit, SphereFit]

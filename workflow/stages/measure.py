@@ -258,7 +258,8 @@ def _ball_bar(obj, cap, ctx) -> dict:
     from ..core import dimensions as dim
     from ..objects import tolerance_for
     s = obj.spec
-    pts = select_points(cap, s.region)
+    pts, floor = dim.without_dominant_plane(select_points(cap, s.region), 2 * s.inlier_mm,
+                                            seed=ctx.params.seed)
     fit = dim.fit_ball_bar(pts, s.sphere_diameter_mm, s.inlier_mm, min_points=s.min_points,
                            max_incidence_deg=s.max_incidence_deg, seed=ctx.params.seed)
     tol = tolerance_for(s, s.distance_mm)
@@ -273,6 +274,7 @@ def _ball_bar(obj, cap, ctx) -> dict:
     q += [quantity(f"sphere {k} diameter", sp.diameter_mm, s.sphere_diameter_mm, "mm", None)
           for k, sp in zip("AB", fit.spheres)]
     return {"points_used": fit.points_used, "quantities": q,
+            "floor_points_removed": 0 if floor is None else floor.points_used,
             "centres_mm": [sp.centre.tolist() for sp in fit.spheres]}
 
 
