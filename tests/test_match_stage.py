@@ -50,9 +50,11 @@ def test_stage_writes_disparity_and_confidence(tmp_path):
     disp = read_pfm(ctx.out / "cap" / "disparity.pfm")
     conf = read_pfm(ctx.out / "cap" / "confidence.pfm")
     inner = np.s_[8:-8, 30:-8]
-    # the default method is dense (scanline fill); on the plane it is sub-pixel accurate
-    assert np.isfinite(disp).all()
-    assert np.median(np.abs(disp[inner] - gt[inner])) < 0.2
+    # the default method ('window') leaves rejected pixels as holes (inf), few of them on this
+    # textured plane; where it matched, it is sub-pixel accurate
+    ok = np.isfinite(disp[inner])
+    assert ok.mean() > 0.9, ok.mean()
+    assert np.median(np.abs(disp[inner][ok] - gt[inner][ok])) < 0.2
     assert conf.dtype == np.float32 and 0 <= conf.min() and conf.max() <= 1
     assert ctx.metrics["cap.disparity_range_px"] == [0, 24]
 

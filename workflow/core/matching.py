@@ -312,6 +312,26 @@ def _refine(idx, best, c_minus, c_plus, second, idx_r, *, opts, min_disp, worst)
     return disp, conf, matched, filled
 
 
+def valid_median(disp: np.ndarray, k: int) -> np.ndarray:
+    """k x k median of the finite disparities around each finite pixel; holes stay holes.
+
+    (Holes counted as 0, as a plain median filter needs, pull the median down wherever a
+    window holds some: on the demo floor, where the left-right check rejects about half of the
+    pixels, that was a -0.05 px bias, -0.7 mm at Z = 1.2 m.)
+    """
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    holes = ~np.isfinite(disp)
+    padded = np.pad(np.where(holes, np.float32(np.nan), disp), k // 2, constant_values=np.nan)
+    win = np.sort(sliding_window_view(padded, (k, k)).reshape(*disp.shape, k * k), axis=2)
+    n = (k * k - np.isnan(win).sum(axis=2))[..., None]        # NaNs sort last
+    lo = np.take_along_axis(win, np.maximum(n - 1, 0) // 2, axis=2)[..., 0]
+    hi = np.take_along_axis(win, np.minimum(n // 2, k * k - 1), axis=2)[..., 0]
+    out = (lo + hi) / np.float32(2)
+    out[holes] = np.inf
+    return out.astype(np.float32)
+
+
 def match(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
           opts: MatchOptions = MatchOptions(), threads: int | None = None) -> MatchResult:
     """Disparity of the left view of a rectified pair, searched over ``min_disp <= d < max_disp``.
@@ -348,8 +368,5 @@ def match(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
     disp, conf, matched, filled = _banded(agg, h, w, min_disp, max_disp, opts.uniqueness > 0,
                                           threads, finish)
     if opts.median_px:
-        holes = ~np.isfinite(disp)
-        med = cv2.medianBlur(np.where(holes, np.float32(0), disp), opts.median_px)
-        np.copyto(med, np.inf, where=holes)
-        disp = med
+        disp = valid_median(disp, opts.median_px)
     return MatchResult(disparity=disp, confidence=conf, matched=matched, filled=filled)
