@@ -36,7 +36,7 @@ from workflow.eval_cli import evaluate_scene  # noqa: E402
 from workflow.io.middlebury import find_scenes, load_scene  # noqa: E402
 from workflow.stereo_methods import METHODS  # noqa: E402
 
-TABLE_METHODS = ("window", "window-nofill", "seed000-ssd", "seed000-ssd-pruned", "seed001-sad",
+TABLE_METHODS = ("window", "window-scanfill", "seed000-ssd", "seed000-ssd-pruned", "seed001-sad",
                  "seed001-ssd", "seed001-ncc", "seed001-adaptive", "opencv-bm", "opencv-sgbm",
                  "opencv-sgbm-wls")
 SWEEP_WINDOWS = (3, 5, 7, 9, 11, 15)

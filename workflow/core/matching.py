@@ -315,21 +315,21 @@ def _refine(idx, best, c_minus, c_plus, second, idx_r, *, opts, min_disp, worst)
 def valid_median(disp: np.ndarray, k: int) -> np.ndarray:
     """k x k median of the finite disparities around each finite pixel; holes stay holes.
 
-    (Holes counted as 0, as a plain median filter needs, pull the median down wherever a
-    window holds some: on the demo floor, where the left-right check rejects about half of the
-    pixels, that was a -0.05 px bias, -0.7 mm at Z = 1.2 m.)
+    Holes enter ``cv2.medianBlur`` as +-1e6 in a checkerboard pattern, so a window's holes add
+    about as many values above as below its valid ones and leave their median in place (within
+    half a rank); where holes outnumber the valid values the pixel keeps its own disparity.
+    (Holes counted as 0, as before, pulled the median down wherever a window held some: on the
+    demo floor, where the left-right check rejects about half of the pixels, a -0.04 px bias,
+    -0.5 mm at Z = 1.2 m.)
     """
-    from numpy.lib.stride_tricks import sliding_window_view
-
     holes = ~np.isfinite(disp)
-    padded = np.pad(np.where(holes, np.float32(np.nan), disp), k // 2, constant_values=np.nan)
-    win = np.sort(sliding_window_view(padded, (k, k)).reshape(*disp.shape, k * k), axis=2)
-    n = (k * k - np.isnan(win).sum(axis=2))[..., None]        # NaNs sort last
-    lo = np.take_along_axis(win, np.maximum(n - 1, 0) // 2, axis=2)[..., 0]
-    hi = np.take_along_axis(win, np.minimum(n // 2, k * k - 1), axis=2)[..., 0]
-    out = (lo + hi) / np.float32(2)
+    big = np.float32(1e6)
+    checker = (np.add.outer(np.arange(disp.shape[0]), np.arange(disp.shape[1])) % 2).astype(bool)
+    med = cv2.medianBlur(np.where(holes, np.where(checker, big, -big), disp).astype(np.float32),
+                         k)
+    out = np.where(np.abs(med) < big / 2, med, disp)
     out[holes] = np.inf
-    return out.astype(np.float32)
+    return out.astype(np.float32, copy=False)
 
 
 def match(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
