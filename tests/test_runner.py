@@ -42,11 +42,11 @@ def run(path: Path, overrides=None, **kw):
 
 
 def test_key_stable_and_sensitive_to_each_ingredient():
-    base = {"stage": "m", "version": "1", "params": {"w": 7}, "inputs": {"a": "x"},
-            "files": {"f": "y"}, "libraries": {"numpy": "2.0"}}
+    base = {"stage": "m", "version": "1", "code": "0.1.0:a", "params": {"w": 7},
+            "inputs": {"a": "x"}, "files": {"f": "y"}, "libraries": {"numpy": "2.0"}}
     assert stage_key(base) == stage_key(dict(reversed(list(base.items()))))
-    variants = [("stage", "n"), ("version", "2"), ("params", {"w": 9}), ("inputs", {"a": "z"}),
-                ("files", {"f": "q"}), ("libraries", {"numpy": "2.1"})]
+    variants = [("stage", "n"), ("version", "2"), ("code", "0.1.0:b"), ("params", {"w": 9}),
+                ("inputs", {"a": "z"}), ("files", {"f": "q"}), ("libraries", {"numpy": "2.1"})]
     keys = {stage_key(base)}
     for k, v in variants:
         keys.add(stage_key({**base, k: v}))
@@ -200,3 +200,12 @@ def test_manifest_records_stages_and_libraries(tmp_path):
     a = m["stages"][0]
     assert a["params"]["text"] == "manifest" and a["status"] == "run" and a["output"]
     assert set(a["files"]) == {"l.png", "r.png"} and m["libraries"]["numpy"] != "absent"
+
+
+def test_code_change_reruns_with_reason(tmp_path, monkeypatch):
+    p = make_project(tmp_path)
+    run(p)
+    monkeypatch.setattr(Runner, "code_digest", lambda self: "0.1.0:edited")
+    st = run(p)
+    assert st["a"][0] == "run" and st["a"][1].startswith("code changed: workflow 0.1.0:")
+    assert st["b"][0] == "run"  # every stage's own code may have changed

@@ -5,8 +5,8 @@
   reading them.
 * A folder digest hashes the sorted relative paths with their file digests (hidden temporary
   files, names starting with ``.``, are ignored).
-* A stage key is the SHA-256 of the canonical JSON of its *ingredients*: name, version, effective
-  parameters, the digests of its upstream outputs and of the project files it reads, and the
+* A stage key is the SHA-256 of the canonical JSON of its *ingredients*: name, version, a digest
+  of the workflow package's source code, effective parameters, the digests of its upstream outputs and of the project files it reads, and the
   versions of the libraries it uses. The ingredients are stored in the lock file so that the reason
   for a rerun can be stated (``params changed: window_px 7 -> 9``).
 """
@@ -118,6 +118,8 @@ def explain_change(old: dict[str, Any] | None, new: dict[str, Any]) -> str | Non
         return "never run"
     if old.get("version") != new.get("version"):
         return f"stage version changed: {old.get('version')} -> {new.get('version')}"
+    if old.get("code") != new.get("code"):
+        return f"code changed: workflow {old.get('code')} -> {new.get('code')}"
     op, np_ = old.get("params", {}), new.get("params", {})
     if op != np_:
         diffs = [f"{k} {_short(op.get(k, '(unset)'))} -> {_short(np_.get(k, '(unset)'))}"

@@ -164,6 +164,7 @@ class Runner:
             item.selected = (item.spec.name == only) if only else (lo <= k <= hi)
             item.forced = item.selected and (force is True or (isinstance(force, set)
                                                                 and item.spec.name in force))
+        self._code: str | None = None
         self.work = project.work_dir
         self.digests = DigestCache(self.work / ".digests.json")
         self.lock_path = self.work / "lock.json"
@@ -195,11 +196,29 @@ class Runner:
         return {
             "stage": spec.name,
             "version": spec.version,
+            "code": self.code_digest(),
             "params": params_to_dict(params) if params is not None else {},
             "inputs": inputs,
             "files": files,
             "libraries": {d: library_version(d) for d in spec.libraries},
         }
+
+    def code_digest(self) -> str:
+        """Digest of the workflow package's source: any code change reruns the stages.
+
+        Stage versions mark intended changes of meaning; this catches everything else (a changed
+        default inside a method, a bug fix), so a cached result always comes from this code.
+        """
+        if self._code is None:
+            import hashlib
+
+            pkg = Path(__file__).resolve().parent
+            h = hashlib.sha256()
+            for p in sorted(pkg.rglob("*.py")):
+                h.update(p.relative_to(pkg).as_posix().encode() + b"\0")
+                h.update(self.digests.file(p).encode())
+            self._code = f"{__version__}:{h.hexdigest()[:16]}"
+        return self._code
 
     def _files(self, spec: StageSpec) -> dict[str, str | None]:
         """Digests of the project files a stage reads, keyed by path relative to the project."""
