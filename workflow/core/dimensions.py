@@ -273,8 +273,9 @@ def without_dominant_plane(points, inlier_mm: float, *, min_share: float = 0.25,
 
     The plane (RANSAC band ``inlier_mm``, refits widened to the noise) is removed only when it
     holds at least ``min_share`` of the points; a sphere's own points never do (a band of a few
-    mm holds a small cap of it). Floor points next to a small resting ball otherwise pull the
-    fit: on the demo ball bar (40 mm balls), 301.13 mm with the floor, 300.17 mm without it.
+    mm holds a small cap of it). Floor points next to a small resting ball can pull the fit:
+    on the demo ball bar (40 mm balls) with a floor biased by the matcher, 301.13 mm with the
+    floor, 300.17 mm without it.
     (Not used for the 120 mm demo sphere: there the widened band cuts into the ball's lower
     half, 119.44 mm with the floor, 121.8-125.9 mm without it over three seeds.)
     """
