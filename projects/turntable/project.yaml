@@ -16,7 +16,8 @@ captures:
   - {name: cap_06, synthetic: cap_06.yaml}
   - {name: cap_07, synthetic: cap_07.yaml}
 stages:
-  fuse: {roi_radius_mm: 260, voxel_mm: 1.0}
+  match: {depth_min_mm: 450, depth_max_mm: 1400, fill: false}
+  fuse: {roi_radius_mm: 200, voxel_mm: 1.5, trunc_mm: 6.0}
 objects:
   - {name: box, type: box, edges_mm: [160, 110, 80], tolerance_pct: 0.5, tolerance_mm: null,
      region: {box_mm: [[-179, -78, 597], [29, 98, 792]]}}

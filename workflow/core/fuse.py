@@ -242,7 +242,9 @@ def zero_surface(sdf: np.ndarray, origin: np.ndarray,
     nz, ny, nx = sdf.shape
     grid = pv.ImageData(dimensions=(nx, ny, nz), spacing=(voxel_mm,) * 3,
                         origin=tuple(float(c) for c in origin))
-    grid.point_data["sdf"] = np.ascontiguousarray(sdf).ravel()
+    # a value of exactly 0 puts contour points of several edges on one voxel centre, which
+    # ``clean`` would merge into a non-manifold vertex: nudge it off the level
+    grid.point_data["sdf"] = np.where(sdf == 0, np.float32(1e-6), sdf).ravel()
     surf = grid.contour([0.0], scalars="sdf", method="flying_edges").triangulate().clean()
     vertices = np.asarray(surf.points, dtype=np.float64)
     faces = np.asarray(surf.faces).reshape(-1, 4)[:, 1:].astype(np.int64)

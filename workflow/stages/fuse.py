@@ -6,6 +6,9 @@ Inputs
 ``triangulate``      ``<cap>/points.ply`` (mm, its ``frame`` comment, row/col of each point).
 ``match|planefill``  ``<cap>/disparity.pfm``: the depth map where points.ply has no row/col.
 ``rectify``          ``<cap>/stereo.yaml``.
+``synth?``           ``<cap>/truth/``: with synthetic captures, ``fuse.json`` gets ``truth`` (the
+                     fused box faces and sphere against the true objects of the reference
+                     capture), and ``depth_source: truth`` fuses the exact rendered depth.
 
 Outputs
 -------
@@ -47,6 +50,10 @@ class FuseParams:
                                         "centre), mm; null: all points", min=1.0, nullable=True)
     max_voxels: int = param(80_000_000, "refuse volumes with more voxels than this (memory)",
                             min=1000)
+    depth_source: str = param("points", "depth maps fused: the triangulated points ('points'), "
+                              "or, for synthetic captures, the exact rendered depth ('truth': "
+                              "measures registration and fusion without the matcher's errors)",
+                              choices=("points", "truth"))
 
     def check(self):
         if self.trunc_mm < 2 * self.voxel_mm:
@@ -86,10 +93,75 @@ def _depth_map(points_rect, cloud, geometry, disparity_path):
     return geometry.depth_mm(read_pfm(disparity_path)).astype(np.float32)
 
 
+def _truth_depth(truth_dir, geometry):
+    """The rendered depth (raw, distorted left view) resampled into the rectified left view."""
+    import cv2
+
+    from ..io.images import read_pfm
+
+    raw = read_pfm(truth_dir / "depth_left.pfm")
+    fs = cv2.FileStorage(str(truth_dir / "rig_true.yaml"), cv2.FILE_STORAGE_READ)
+    K1, D1 = fs.getNode("K1").mat(), fs.getNode("D1").mat()
+    fs.release()
+    g = geometry
+    w, h = g.image_size
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    ray = np.stack([(u - g.cx_px) / g.f_px, (v - g.cy_px) / g.f_px, np.ones((h, w))],
+                   axis=-1).reshape(-1, 3) @ np.asarray(g.R1)  # original camera, R1.T @ r
+    px = cv2.projectPoints(ray, np.zeros(3), np.zeros(3), K1, D1)[0].reshape(-1, 2)
+    x, y = np.rint(px[:, 0]).astype(int), np.rint(px[:, 1]).astype(int)
+    ok = (x >= 0) & (x < raw.shape[1]) & (y >= 0) & (y < raw.shape[0])
+    z = np.full(len(ray), np.nan)
+    z[ok] = raw[y[ok], x[ok]]
+    z_rect = ((ray * (z / ray[:, 2])[:, None]) @ np.asarray(g.R1).T)[:, 2]
+    return np.where(np.isfinite(z_rect), z_rect, np.nan).reshape(h, w).astype(np.float32)
+
+
+def _truth_check(vertices, truth_json) -> list[dict]:
+    """Fused surface against the true objects of the reference capture (its camera frame).
+
+    Box: the median offset of the mesh from each true face plane (inner part of the face), and
+    the edge lengths they give; sphere: a least-squares sphere through the vertices near the
+    true surface.
+    """
+    from ..core.dimensions import sphere_lsq
+
+    out = []
+    for obj in json.loads(truth_json.read_text())["objects"]:
+        if obj["type"] == "box":
+            axes, centre = np.array(obj["axes_R"]), np.array(obj["center_mm"])
+            half = np.array(obj["edges_mm"]) / 2
+            q = (vertices - centre) @ axes                        # box coordinates
+            faces, edges = {}, []
+            for a in range(3):
+                inner = np.all(np.abs(np.delete(q, a, 1)) < np.delete(half, a) - 8, axis=1)
+                off = []
+                for sgn in (-1, 1):
+                    m = inner & (np.abs(q[:, a] - sgn * half[a]) < 3)
+                    off.append(float(np.median(q[m, a]) - sgn * half[a]) if m.sum() > 50
+                               else None)
+                faces[f"axis{a}"] = off
+                if None not in off:
+                    edges.append(2 * half[a] + off[1] - off[0])
+                else:
+                    edges.append(None)
+            out.append({"name": obj["name"], "type": "box", "true_edges_mm": obj["edges_mm"],
+                        "face_offsets_mm": faces, "edges_mm": edges})
+        elif obj["type"] == "sphere":
+            c, r = np.array(obj["center_mm"]), obj["diameter_mm"] / 2
+            near = vertices[np.abs(np.linalg.norm(vertices - c, axis=1) - r) < 3]
+            if len(near) > 50:
+                cf, rf = sphere_lsq(near, c, r)
+                out.append({"name": obj["name"], "type": "sphere",
+                            "true_diameter_mm": 2 * r, "diameter_mm": 2 * float(rf),
+                            "centre_error_mm": float(np.linalg.norm(cf - c))})
+    return out
+
+
 def run(ctx) -> None:
     from ..core.fuse import (DepthView, is_watertight, nearest_axes_point, nearest_points,
                              refine_poses, transform, tsdf_volume, vertex_colors, zero_surface)
-    from ..core.triangulate import FRAME_TEXT
+    from ..core.triangulate import FRAME_TEXT, PointCloud
     from ..io.atomic import atomic_write_json
     from ..io.mesh_io import write_ply
     from ..io.rectified import read_geometry
@@ -98,7 +170,8 @@ def run(ctx) -> None:
     reg_path = ctx.input("register") / "registration.json"
     reg = json.loads(reg_path.read_text())
     disp_stage = "planefill" if "planefill" in ctx.inputs else "match"
-    names = [c.name for c in ctx.project.captures if reg["captures"].get(c.name, {}).get("registered")]
+    names = [c.name for c in ctx.project.captures
+             if reg["captures"].get(c.name, {}).get("registered")]
     if not names:
         raise InputError("no registered capture to fuse", path=str(reg_path),
                          fix="rerun the register stage; see its warning")
@@ -108,15 +181,39 @@ def run(ctx) -> None:
     for name in ctx.progress(names, desc="fuse: load"):
         geom = read_geometry(ctx.input("rectify") / name / "stereo.yaml")
         pts, cloud = _load_cloud(ctx.input("triangulate") / name / "points.ply", geom)
-        depth = _depth_map(pts, cloud, geom, ctx.input(disp_stage) / name / "disparity.pfm")
+        if p.depth_source == "truth":
+            if "synth" not in ctx.inputs:
+                raise ConfigError("depth_source: truth needs synthetic captures",
+                                  path=str(ctx.project.path), key="stages.fuse.depth_source",
+                                  fix="use depth_source: points")
+            depth = _truth_depth(ctx.input("synth") / name / "truth", geom)
+            rr, cc = np.nonzero(np.isfinite(depth))
+            zz = depth[rr, cc].astype(np.float64)
+            pts = np.stack([(cc - geom.cx_px) * zz / geom.f_px,
+                            (rr - geom.cy_px) * zz / geom.f_px, zz], axis=1)
+            cloud = PointCloud(pts, np.full((len(pts), 3), 128, np.uint8),
+                                np.ones(len(pts), np.uint8), np.ones(len(pts), np.float32),
+                                np.stack([rr, cc], axis=1).astype(np.int32), "rectified")
+        else:
+            depth = _depth_map(pts, cloud, geom,
+                               ctx.input(disp_stage) / name / "disparity.pfm")
         clouds.append(pts)
         colours.append(cloud.colors)
         sources.append(cloud.source)
         poses.append(np.array(reg["captures"][name]["common_from_rect"], dtype=np.float64))
         views.append((depth, geom))
+    centre = (nearest_axes_point(poses) if len(poses) > 1
+              else transform(clouds[0], poses[0]).mean(axis=0))
+
+    def in_roi(pts, T):
+        if p.roi_radius_mm is None:
+            return np.ones(len(pts), bool)
+        return np.linalg.norm(transform(pts, T) - centre, axis=1) <= p.roi_radius_mm
+
     icp = [None] * len(names)
-    if p.icp_rounds > 0:
-        poses, icp = refine_poses(clouds, poses, voxel_mm=p.icp_voxel_mm,
+    if p.icp_rounds > 0:                           # ICP on the fused region only
+        roi_clouds = [c[in_roi(c, T)] for c, T in zip(clouds, poses)]
+        poses, icp = refine_poses(roi_clouds, poses, voxel_mm=p.icp_voxel_mm,
                                   max_distance_mm=p.icp_max_distance_mm,
                                   max_correction_mm=p.icp_max_correction_mm, rounds=p.icp_rounds)
         refused = [n for n, r in zip(names, icp) if not r.accepted]
@@ -126,10 +223,7 @@ def run(ctx) -> None:
     world = np.concatenate([transform(c, T) for c, T in zip(clouds, poses)])
     rgb = np.concatenate(colours)
     src = np.concatenate(sources)
-    centre = nearest_axes_point(poses) if len(poses) > 1 else world.mean(axis=0)
-    keep = np.ones(len(world), bool)
-    if p.roi_radius_mm is not None:
-        keep = np.linalg.norm(world - centre, axis=1) <= p.roi_radius_mm
+    keep = np.concatenate([in_roi(c, T) for c, T in zip(clouds, poses)])
     if keep.sum() < 100:
         raise InputError(f"only {int(keep.sum())} points within roi_radius_mm="
                          f"{p.roi_radius_mm} of the common centre {np.round(centre, 1).tolist()}",
@@ -168,6 +262,16 @@ def run(ctx) -> None:
         "voxel_mm": p.voxel_mm, "voxels": int(sdf.size),
         "vertices": int(len(vertices)), "faces": int(len(faces)), "watertight": watertight,
     }
+    truth_json = (ctx.inputs["synth"] / reg["reference"] / "truth" / "objects.json"
+                  if "synth" in ctx.inputs else None)
+    if truth_json is not None and truth_json.is_file():
+        info["truth"] = _truth_check(vertices, truth_json)
+        for t in info["truth"]:
+            if t["type"] == "box":
+                ctx.metric(f"{t['name']}_edges_mm_vs_truth", [t["edges_mm"], t["true_edges_mm"]])
+            else:
+                ctx.metric(f"{t['name']}_diameter_mm_vs_truth",
+                           [t["diameter_mm"], t["true_diameter_mm"]])
     atomic_write_json(ctx.out / "fuse.json", info)
     ctx.metric("fused_captures", len(names))
     ctx.metric("faces", int(len(faces)))
@@ -181,7 +285,7 @@ SPEC = StageSpec(
     version="1",
     run=run,
     params=FuseParams,
-    inputs=("register", "triangulate", "match|planefill", "rectify"),
+    inputs=("register", "triangulate", "match|planefill", "rectify", "synth?"),
     libraries=("numpy", "open3d", "pyvista", "vtk", "scipy"),
     applies=applies,
     description="fuse registered captures into one closed coloured mesh (ICP + TSDF)",
