@@ -7,7 +7,11 @@ calibration: ../../calib/demo-rig
 captures:
   - name: objects
     synthetic: scene.yaml
-stages: {}
+stages:
+  # the scene's depth range (objects at 0.8-1.6 m): a narrower search is faster and keeps plane
+  # fills from running off to infinity along the floor's vanishing rows
+  match: {depth_min_mm: 600, depth_max_mm: 2500}
+  triangulate: {max_depth_mm: 2500}
 # Objects of known size (docs/measure.md). True sizes from scene.yaml; image regions are the
 # objects' outlines in the rectified left image (projected from the scene's truth), boxes
 # in mm are in the rig frame (left camera, x right, y down, z forward).
