@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from workflow.core.fuse import (DepthView, is_watertight, nearest_axes_point, refine_poses,
+from workflow.core.fuse import (DepthView, edge_use, is_closed, nearest_axes_point, refine_poses,
                                 transform, tsdf_volume, zero_surface)
 
 F_PX, W, H = 240.0, 320, 240
@@ -58,10 +58,14 @@ def cloud(depth: np.ndarray) -> np.ndarray:
     return np.stack([(c - (W - 1) / 2) * z / F_PX, (r - (H - 1) / 2) * z / F_PX, z], axis=1)
 
 
-def test_is_watertight_needs_every_edge_twice():
+def test_is_closed_needs_no_boundary_edge():
     tetra = np.array([[0, 1, 2], [0, 3, 1], [1, 3, 2], [2, 3, 0]])
-    assert is_watertight(tetra)
-    assert not is_watertight(tetra[:3])
+    assert is_closed(tetra)
+    assert not is_closed(tetra[:3])
+    # two tetrahedra sharing the edge (0, 1): that edge joins 4 faces, the mesh is still closed
+    other = np.array([[0, 1, 4], [0, 5, 1], [1, 5, 4], [4, 5, 0]])
+    both = np.vstack([tetra, other])
+    assert is_closed(both) and sorted(set(edge_use(both))) == [2, 4]
 
 
 def test_nearest_axes_point_is_the_orbit_target():
@@ -77,7 +81,7 @@ def test_tsdf_surface_is_closed_and_on_the_spheres():
     sdf, origin = tsdf_volume(views, [-80, -40, -10], [80, 50, 65], voxel_mm=voxel,
                               trunc_mm=3.0)
     v, f = zero_surface(sdf, origin, voxel)
-    assert is_watertight(f)
+    assert is_closed(f)
     up = v[:, 2] > 3.0                              # off the floor: on a sphere
     dist = np.min([np.abs(np.linalg.norm(v[up] - c, axis=1) - r) for c, r in SPHERES], axis=0)
     # exact depth: the zero crossing is linearly interpolated between voxel centres, and the

@@ -169,7 +169,7 @@ def test_registration_is_metric_and_matches_the_true_poses(registered):
 
 def test_fuse_stage_makes_one_closed_mesh_without_the_failed_capture(registered):
     from workflow.core.dimensions import fit_sphere
-    from workflow.core.fuse import is_watertight
+    from workflow.core.fuse import is_closed
     from workflow.core.triangulate import cloud_vertex_attributes, points_from_disparity
     from workflow.io.images import write_pfm
     from workflow.io.mesh_io import read_ply, write_ply
@@ -192,7 +192,7 @@ def test_fuse_stage_makes_one_closed_mesh_without_the_failed_capture(registered)
     info = json.loads((ctx.out / "fuse.json").read_text())
     assert info["fused"] == ["c0", "c1", "c2", "c3", "c4"] and info["left_out"] == ["u5"]
     v, f, attrs, comments = read_ply(ctx.out / "mesh.ply")
-    assert is_watertight(f) and info["watertight"]
+    assert is_closed(f) and info["closed"]
     assert {"red", "green", "blue", "source"} <= set(attrs) and "capture: c0" in comments
     # the sphere (r = 40 mm at (80, 30, 40) in the world) in the common frame (c0's left camera)
     centre = (poses["c0"] @ [80.0, 30.0, 40.0, 1.0])[:3]

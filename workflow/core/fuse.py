@@ -280,14 +280,21 @@ def vertex_colors(colors: np.ndarray, neighbours: np.ndarray,
     return np.rint(mean).astype(np.uint8)
 
 
-def is_watertight(faces: np.ndarray) -> bool:
-    """True when every edge of the triangle mesh is shared by exactly two faces."""
-    if len(faces) == 0:
-        return False
+def edge_use(faces: np.ndarray) -> np.ndarray:
+    """How many faces share each (undirected) edge of a triangle mesh, one count per edge."""
     e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
     _, counts = np.unique(e[:, 0].astype(np.int64) * (int(faces.max()) + 1) + e[:, 1],
                           return_counts=True)
-    return bool(np.all(counts == 2))
+    return counts
+
+
+def is_closed(faces: np.ndarray) -> bool:
+    """True when the mesh has no boundary: every edge joins an even number (>= 2) of faces.
+
+    (Where two closed sheets touch along an edge it joins 4 faces: still closed, though not
+    manifold there; :func:`edge_use` counts those.)
+    """
+    return bool(len(faces)) and bool(np.all(edge_use(faces) % 2 == 0))
 
 
 def nearest_axes_point(poses: list[np.ndarray]) -> np.ndarray:

@@ -15,7 +15,7 @@ Outputs
 ``mesh.ply``   closed triangle mesh, binary PLY, mm, in the common frame (the original left
                camera frame of the reference capture; header ``frame: original``,
                ``capture: <reference>``), vertex colours and ``source`` (of the nearest point).
-``fuse.json``  ICP corrections per capture, the fused region, voxel size, watertightness.
+``fuse.json``  ICP corrections per capture, the fused region, voxel size, closedness.
 
 Steps (docs/multiview.md): ICP point to plane refines each registered capture against the
 others; a truncated signed distance volume integrates all depth maps; its zero level set is the
@@ -50,6 +50,9 @@ class FuseParams:
                                         "centre), mm; null: all points", min=1.0, nullable=True)
     max_voxels: int = param(80_000_000, "refuse volumes with more voxels than this (memory)",
                             min=1000)
+    sources: tuple[int, ...] = param((1,), "point sources fused: 1 matched, 2 plane-filled, "
+                                     "3 interpolated (filled depth at object outlines carves "
+                                     "into the objects)", min=1, max=3)
     depth_source: str = param("points", "depth maps fused: the triangulated points ('points'), "
                               "or, for synthetic captures, the exact rendered depth ('truth': "
                               "measures registration and fusion without the matcher's errors)",
@@ -120,9 +123,9 @@ def _truth_depth(truth_dir, geometry):
 def _truth_check(vertices, truth_json) -> list[dict]:
     """Fused surface against the true objects of the reference capture (its camera frame).
 
-    Box: the median offset of the mesh from each true face plane (inner part of the face), and
-    the edge lengths they give; sphere: a least-squares sphere through the vertices near the
-    true surface.
+    Box: the median offset of the mesh from each true face plane (inner part of the face; for
+    the face it stands on, the supporting surface around it), and the edge lengths they give;
+    sphere: a least-squares sphere through the vertices within 3 mm of the true surface.
     """
     from ..core.dimensions import sphere_lsq
 
@@ -136,8 +139,13 @@ def _truth_check(vertices, truth_json) -> list[dict]:
             for a in range(3):
                 inner = np.all(np.abs(np.delete(q, a, 1)) < np.delete(half, a) - 8, axis=1)
                 off = []
+                others = np.abs(np.delete(q, a, 1)) - np.delete(half, a)
+                # where the box stands on a surface, that face is not seen: its plane is the
+                # surface just around the footprint (2 to 30 mm outside)
+                ring = np.any(others > 2, axis=1) & np.all(others < 30, axis=1)
                 for sgn in (-1, 1):
-                    m = inner & (np.abs(q[:, a] - sgn * half[a]) < 3)
+                    on = np.abs(q[:, a] - sgn * half[a]) < 3
+                    m = inner & on if (inner & on).sum() > 50 else ring & on
                     off.append(float(np.median(q[m, a]) - sgn * half[a]) if m.sum() > 50
                                else None)
                 faces[f"axis{a}"] = off
@@ -159,7 +167,7 @@ def _truth_check(vertices, truth_json) -> list[dict]:
 
 
 def run(ctx) -> None:
-    from ..core.fuse import (DepthView, is_watertight, nearest_axes_point, nearest_points,
+    from ..core.fuse import (DepthView, edge_use, is_closed, nearest_axes_point, nearest_points,
                              refine_poses, transform, tsdf_volume, vertex_colors, zero_surface)
     from ..core.triangulate import FRAME_TEXT, PointCloud
     from ..io.atomic import atomic_write_json
@@ -181,6 +189,8 @@ def run(ctx) -> None:
     for name in ctx.progress(names, desc="fuse: load"):
         geom = read_geometry(ctx.input("rectify") / name / "stereo.yaml")
         pts, cloud = _load_cloud(ctx.input("triangulate") / name / "points.ply", geom)
+        use = np.isin(cloud.source, p.sources)
+        pts, cloud = pts[use], cloud.subset(use)
         if p.depth_source == "truth":
             if "synth" not in ctx.inputs:
                 raise ConfigError("depth_source: truth needs synthetic captures",
@@ -246,7 +256,8 @@ def run(ctx) -> None:
     nn = nearest_points(vertices, world, k=4, max_distance_mm=2 * p.trunc_mm)
     vcol = vertex_colors(rgb, nn)
     vsrc = np.where(nn[:, 0] >= 0, src[np.maximum(nn[:, 0], 0)], 0).astype(np.uint8)
-    watertight = is_watertight(faces)
+    closed = is_closed(faces)
+    non_manifold = int((edge_use(faces) > 2).sum())
     write_ply(ctx.out / "mesh.ply", vertices.astype(np.float32), faces,
               {"red": vcol[:, 0], "green": vcol[:, 1], "blue": vcol[:, 2],
                "source": vsrc},
@@ -260,7 +271,8 @@ def run(ctx) -> None:
         "common_from_rect_refined": {n: T.tolist() for n, T in zip(names, poses)},
         "centre_mm": centre.tolist(), "region_mm": [lo.tolist(), hi.tolist()],
         "voxel_mm": p.voxel_mm, "voxels": int(sdf.size),
-        "vertices": int(len(vertices)), "faces": int(len(faces)), "watertight": watertight,
+        "vertices": int(len(vertices)), "faces": int(len(faces)), "closed": closed,
+        "non_manifold_edges": non_manifold,
     }
     truth_json = (ctx.inputs["synth"] / reg["reference"] / "truth" / "objects.json"
                   if "synth" in ctx.inputs else None)
@@ -275,9 +287,10 @@ def run(ctx) -> None:
     atomic_write_json(ctx.out / "fuse.json", info)
     ctx.metric("fused_captures", len(names))
     ctx.metric("faces", int(len(faces)))
-    ctx.metric("watertight", watertight)
-    if not watertight:
-        ctx.warn("the fused mesh is not closed (some edges do not join two faces)")
+    ctx.metric("closed", closed)
+    ctx.metric("non_manifold_edges", non_manifold)
+    if not closed:
+        ctx.warn("the fused mesh is not closed (some edges border a single face)")
 
 
 SPEC = StageSpec(
