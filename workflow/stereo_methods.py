@@ -8,9 +8,9 @@ matches right pixel ``x - d``; float32, ``inf`` where there is no estimate). The
 Methods defined here
 --------------------
 window            best window-matching pipeline, without any fill: census 5x5, 9x9 box,
-                  LR check, uniqueness, sub-pixel, 5x5 median; rejected pixels stay ``inf``
-window-scanfill   the same plus a scanline fill of rejected pixels from the background
-                  neighbour (dense; filled pixels have confidence 0)
+                  LR check, uniqueness, sub-pixel, 3x3 median; rejected pixels stay ``inf``
+window-scanfill   the same with a 5x5 median, plus a scanline fill of rejected pixels from the
+                  background neighbour (dense; filled pixels have confidence 0)
 seed000-ssd       seed 000: SSD 7x7, winner-take-all (no check, no sub-pixel, no median)
 seed000-ssd-pruned  seed000-ssd with the intensity pruning threshold delta = 30
 seed001-sad / seed001-ssd / seed001-ncc   seed 001's fixed-window costs (9x9, median 3x3)
@@ -63,7 +63,11 @@ def _window_method(**base):
 
 
 _SEED_PLAIN = dict(lr_check_px=None, subpixel=False, median_px=0)
-register("window", _window_method(cost="census", census_px=5, window_px=9, median_px=5))
+# median 3 for `window`: with the valid-only median, 5 x 5 kept clusters of confident mismatches on
+# solid colours that the plane fill then trusted (synthetic Mondrian fill bad-2 7.9 % vs 1.1 %;
+# Middlebury, 21 scenes: window 15.82 vs 15.68 % non-occluded bad-2, window-planefill 12.55 vs
+# 12.79 % all-pixel bad-2)
+register("window", _window_method(cost="census", census_px=5, window_px=9, median_px=3))
 register("window-scanfill", _window_method(cost="census", census_px=5, window_px=9, fill=True,
                                           median_px=5))
 register("seed000-ssd", _window_method(cost="ssd", window_px=7, **_SEED_PLAIN))
