@@ -71,16 +71,10 @@ def applies(project) -> bool:
 
 def _load_cloud(path, geometry):
     """(points in the left rectified frame, PointCloud) of a triangulate points.ply."""
-    from ..core.triangulate import FRAMES, cloud_from_vertex_attributes, to_rectified
-    from ..io import mesh_io
+    from ..core.triangulate import read_points, to_rectified
 
-    verts, _, attrs, comments = mesh_io.read_ply(path)
-    frame = mesh_io.ply_comment_value(comments, "frame")
-    if frame not in FRAMES:
-        raise InputError(f"no 'frame: rectified|original' header comment (got {frame!r})",
-                         path=str(path), fix="rerun the triangulate stage")
-    cloud = cloud_from_vertex_attributes(verts, attrs, frame)
-    return to_rectified(cloud.points_mm, geometry, frame), cloud
+    cloud = read_points(path)
+    return to_rectified(cloud.points_mm, geometry, cloud.frame), cloud
 
 
 def _depth_map(points_rect, cloud, geometry, disparity_path):

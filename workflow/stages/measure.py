@@ -102,16 +102,9 @@ class _Capture:
     def cloud(self):
         """(points in the rig frame, PointCloud) of triangulate's points.ply."""
         def load():
-            from ..core.triangulate import FRAMES, cloud_from_vertex_attributes, to_frame, \
-                to_rectified
-            from ..io import mesh_io
-            path = self.ctx.input("triangulate") / self.name / "points.ply"
-            verts, _, attrs, comments = mesh_io.read_ply(path)
-            frame = mesh_io.ply_comment_value(comments, "frame")
-            if frame not in FRAMES:
-                raise InputError(f"no 'frame: rectified|original' header comment (got {frame!r})",
-                                 path=str(path), fix="rerun the triangulate stage")
-            cloud = cloud_from_vertex_attributes(verts, attrs, frame)
+            from ..core.triangulate import read_points, to_frame, to_rectified
+            cloud = read_points(self.ctx.input("triangulate") / self.name / "points.ply")
+            frame = cloud.frame
             if self.ctx.params.points == "matched":
                 cloud = cloud.subset(cloud.source == 1)
             rig = to_frame(to_rectified(cloud.points_mm, self.geometry, frame), self.geometry,

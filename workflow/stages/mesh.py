@@ -50,7 +50,7 @@ class MeshParams:
 
 def run(ctx) -> None:
     from ..core import mesh as M
-    from ..core.triangulate import FRAMES, cloud_from_vertex_attributes
+    from ..core.triangulate import read_points
     from ..io import mesh_io
     from ..io.rectified import read_geometry
     from .triangulate import ply_comments
@@ -66,15 +66,10 @@ def run(ctx) -> None:
     for cap in ctx.progress([c.name for c in ctx.project.captures], desc="mesh"):
         geom = read_geometry(rect_dir / cap / "stereo.yaml")
         ply = tri_dir / cap / "points.ply"
-        verts, _, attrs, comments = mesh_io.read_ply(ply)
-        frame = mesh_io.ply_comment_value(comments, "frame")
-        if frame not in FRAMES:
-            raise InputError(f"no 'frame: rectified|original' header comment (got {frame!r})",
-                             path=str(ply), fix="rerun the triangulate stage")
-        if p.method == "grid" and "row" not in attrs:
+        cloud = read_points(ply)
+        if p.method == "grid" and len(cloud) and (cloud.pixel_rc < 0).all():
             raise InputError("points have no row/col pixel properties", path=str(ply),
                              fix="rerun the triangulate stage, or use method: poisson")
-        cloud = cloud_from_vertex_attributes(verts, attrs, frame)
         if len(cloud) < 3:
             raise InputError(f"only {len(cloud)} points, too few for a mesh", path=str(ply),
                              fix="check the disparity and the triangulate depth range")
@@ -89,6 +84,7 @@ def run(ctx) -> None:
         if not len(mesh.faces):
             ctx.warn(f"{cap}: the mesh is empty after clean-up")
         out = ctx.out / cap
+        frame = cloud.frame
         comments = ply_comments(frame, cap)
         mesh_io.write_ply(out / "mesh.ply", mesh.vertices_mm.astype(np.float32), mesh.faces,
                           M.mesh_vertex_attributes(mesh), comments)
