@@ -209,3 +209,13 @@ def test_code_change_reruns_with_reason(tmp_path, monkeypatch):
     st = run(p)
     assert st["a"][0] == "run" and st["a"][1].startswith("code changed: workflow 0.1.0:")
     assert st["b"][0] == "run"  # every stage's own code may have changed
+
+
+def test_clean_one_stage_then_rerun_redoes_only_it(tmp_path):
+    p = make_project(tmp_path)
+    run(p)
+    project = load_project(p, specs=TOY)
+    removed = Runner(project, specs=TOY, quiet=True).clean("b")
+    assert removed == [tmp_path / "work" / "b"] and not removed[0].exists()
+    st = run(p)
+    assert st["b"] == ("run", "never run") and st["a"][0] == st["c"][0] == "skip"
