@@ -187,9 +187,6 @@ class _LazyCommand:
                       re.MULTILINE)
         return m.group(1) if m else ""
 
-    def add_arguments(self, parser):
-        self._load().add_arguments(parser)
-
     def run(self, args) -> int:
         return self._load().run(args)
 

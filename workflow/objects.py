@@ -57,6 +57,12 @@ _CAPTURE_HELP = "capture the object is in (default: the first capture)"
 _MIN_POINTS_HELP = "fewest points a fit may use; fewer is a failed check"
 
 
+def _max_incidence():
+    return param(70.0, "leave out points whose surface normal is farther than this from the line "
+                 "of sight, degrees (the silhouette zone, where stereo depth is biased); null: "
+                 "use all", min=1.0, max=90.0, nullable=True)
+
+
 @dataclass(frozen=True)
 class BoxSpec:
     """Box: three edge lengths, from the visible faces (2 or 3) of an oriented box."""
@@ -81,11 +87,7 @@ class SphereSpec:
                                             "residual), mm; null: reported only", min=0.0,
                                             nullable=True)
     inlier_mm: float = param(1.0, "RANSAC inlier distance to the sphere surface, mm", min=0.0)
-    max_incidence_deg: float | None = param(70.0, "leave out points whose surface normal is "
-                                            "farther than this from the line of sight, degrees "
-                                            "(the silhouette zone, where stereo depth is "
-                                            "biased); null: use all", min=1.0, max=90.0,
-                                            nullable=True)
+    max_incidence_deg: float | None = _max_incidence()
     capture: str | None = param(None, _CAPTURE_HELP, nullable=True)
     min_points: int = param(100, _MIN_POINTS_HELP, min=4)
     region: Any = None
@@ -100,11 +102,7 @@ class BallBarSpec:
     tolerance_mm: float | None = _tol(None, 0.3)[0]
     tolerance_pct: float | None = _tol(None, 0.3)[1]
     inlier_mm: float = param(1.0, "RANSAC inlier distance to a sphere surface, mm", min=0.0)
-    max_incidence_deg: float | None = param(70.0, "leave out points whose surface normal is "
-                                            "farther than this from the line of sight, degrees "
-                                            "(the silhouette zone, where stereo depth is "
-                                            "biased); null: use all", min=1.0, max=90.0,
-                                            nullable=True)
+    max_incidence_deg: float | None = _max_incidence()
     capture: str | None = param(None, _CAPTURE_HELP, nullable=True)
     min_points: int = param(100, "fewest points per sphere", min=4)
     region: Any = None
