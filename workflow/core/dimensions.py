@@ -832,3 +832,350 @@ def signed_distances_to_cloud(points, reference, max_distance_mm: float, *, k: i
     _, nn = cKDTree(ref).query(pts)
     d = np.einsum("ij,ij->i", pts - ref[nn], normals[nn])
     return SignedDistances(d, np.abs(d) <= max_distance_mm)
+
+
+# ------------------------------------------------------------------------- complete (fused) models
+
+def sample_surface(vertices, faces, n: int, *, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` points uniformly distributed by area over a triangle mesh, with their face normals.
+
+    Triangles are drawn with probability proportional to their area, then a point in each by
+    uniform barycentric coordinates (``(1 - sqrt(r1), sqrt(r1) (1 - r2), sqrt(r1) r2)``), so the
+    samples do not depend on how finely the mesh is tessellated. Normals follow the winding
+    (outward for a closed mesh wound outward). Returns ``(points (n, 3), normals (n, 3))``;
+    empty arrays for a mesh without area.
+    """
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    if n <= 0 or not len(f):
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    cross = np.cross(b - a, c - a)
+    area = np.linalg.norm(cross, axis=1)
+    total = area.sum()
+    if not total > 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    rng = np.random.default_rng(seed)
+    tri = np.minimum(np.searchsorted(np.cumsum(area), rng.random(n) * total, side="right"),
+                     len(f) - 1)
+    r1, r2 = np.sqrt(rng.random(n)), rng.random(n)
+    pts = ((1 - r1)[:, None] * a[tri] + (r1 * (1 - r2))[:, None] * b[tri]
+           + (r1 * r2)[:, None] * c[tri])
+    return pts, cross[tri] / area[tri, None]
+
+
+@dataclass(frozen=True)
+class ClosedBoxFit:
+    """Oriented box measured on a complete (closed, fused) model.
+
+    ``axes`` rows are the box axes, ``bounds[a] = (lo, hi)`` the extent along ``axes[a]`` (mm);
+    ``support[a][e]`` says whether end ``e`` (0 lo, 1 hi) of axis ``a`` is a supporting
+    surface (the box stands on it, so that face is not on the model) rather than a face;
+    ``face_points[a][e]`` the samples that set it; ``missing`` the (axis, end) pairs that
+    neither a face nor a supporting surface could set (their bounds are the initial guess).
+    """
+
+    axes: np.ndarray
+    bounds: np.ndarray
+    support: tuple[tuple[bool, bool], ...]
+    face_points: tuple[tuple[int, int], ...]
+    missing: tuple[tuple[int, int], ...]
+
+    @property
+    def edges_mm(self) -> np.ndarray:
+        return self.bounds[:, 1] - self.bounds[:, 0]
+
+    @property
+    def centre(self) -> np.ndarray:
+        return self.axes.T @ self.bounds.mean(axis=1)
+
+    @property
+    def points_used(self) -> int:
+        return int(sum(sum(p) for p in self.face_points))
+
+
+def _facing_peak(x: np.ndarray, *, bin_mm: float = 1.0, rel: float = 0.3,
+                 over_background: float = 3.0, min_count: int = 30) -> tuple[float, ...]:
+    """Positions of the dense planar clusters in coordinates ``x`` (outward = larger), outermost
+    first: 3-bin sums of a ``bin_mm`` histogram that are local maxima, at least ``rel`` x the
+    highest and ``over_background`` x the median bin (the background of scattered samples)."""
+    if len(x) < min_count:
+        return ()
+    edges = np.arange(x.min() - 2 * bin_mm, x.max() + 3 * bin_mm, bin_mm)
+    h = np.convolve(np.histogram(x, bins=edges)[0], np.ones(3), mode="same")
+    thr = max(rel * h.max(), over_background * float(np.median(h)), min_count)
+    peak = (h >= thr) & (h >= np.roll(h, 1)) & (h >= np.roll(h, -1))
+    centres = (edges[:-1] + edges[1:]) / 2
+    return tuple(float(c) for c in centres[peak][::-1])
+
+
+def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    """Median of ``x`` with non-negative weights ``w`` (plain median if they sum to 0)."""
+    if not w.sum() > 0:
+        return float(np.median(x))
+    o = np.argsort(x)
+    c = np.cumsum(w[o])
+    return float(x[o][min(np.searchsorted(c, c[-1] / 2), len(x) - 1)])
+
+
+def _support_offset(q: np.ndarray, a: int, centre: np.ndarray, w: np.ndarray,
+                    rounds: int = 3) -> float:
+    """Height (coordinate ``a``) under the footprint centre of the plane through supporting
+    samples ``q`` (box coordinates): weighted least squares ``q_a = c0 + c1 q_b + c2 q_c``,
+    leaving out points beyond 3 robust sigmas. A ring median instead depends on which parts
+    of the ring the region holds when the floor is slightly tilted."""
+    b = np.delete(np.arange(3), a)
+    x = np.c_[np.ones(len(q)), q[:, b] - centre[b]]
+    keep = np.ones(len(q), bool)
+    for _ in range(rounds):
+        sw = np.sqrt(w[keep])
+        coef = np.linalg.lstsq(x[keep] * sw[:, None], q[keep, a] * sw, rcond=None)[0]
+        r = q[:, a] - x @ coef
+        keep = np.abs(r) < 3 * 1.4826 * np.median(np.abs(r[keep])) + 1e-9
+    return float(coef[0])
+
+
+def _normal_axes(normals: np.ndarray, *, seed: int = 0, cone_deg: float = 15.0,
+                 candidates: int = 1000, subset: int = 20000) -> np.ndarray:
+    """Three orthonormal box axes (rows) from the dominant directions of surface normals.
+
+    The direction (either sign) shared by most normals within ``cone_deg`` is the first axis
+    (on a box on a floor: the top and the floor); the most shared direction within 10 deg of
+    perpendicular to it is the second; each is refined as the principal direction of the normals
+    in its cone. Random normals (rough or spurious surfaces) add the same count to every
+    direction, so they do not move the maxima.
+    """
+    rng = np.random.default_rng(seed)
+    sub = normals[rng.choice(len(normals), min(len(normals), subset), replace=False)]
+    cand = sub[:candidates]
+    cos_c = np.cos(np.radians(cone_deg))
+
+    def best(c):
+        d = c[int(np.argmax((np.abs(c @ sub.T) > cos_c).sum(axis=1)))]
+        for _ in range(3):
+            near = sub[np.abs(sub @ d) > cos_c]
+            d = np.linalg.eigh(near.T @ near)[1][:, -1] if len(near) >= 3 else d
+            d = d - (axes[0] @ d) * axes[0] if axes else d
+            d /= np.linalg.norm(d)
+        return d
+
+    axes: list[np.ndarray] = []
+    axes.append(best(cand))
+    perp = cand[np.abs(cand @ axes[0]) < np.sin(np.radians(10.0))]
+    perp = perp - np.outer(perp @ axes[0], axes[0])
+    if not len(perp):
+        perp = np.cross(axes[0], np.eye(3)[np.argmin(np.abs(axes[0]))])[None]
+    axes.append(best(perp / np.linalg.norm(perp, axis=1)[:, None]))
+    return np.array([axes[0], axes[1], np.cross(axes[0], axes[1])])
+
+
+def fit_closed_box(points, normals, *, seed: int = 0, min_points: int = 200,
+                   max_normal_deg: float = 45.0, band_mm: float = 3.0, margin_mm: float = 8.0,
+                   ring_mm: tuple[float, float] = (2.0, 30.0), iterations: int = 4
+                   ) -> ClosedBoxFit | None:
+    """Box edge lengths on a closed model: every face, or the surface the box stands on.
+
+    ``points``/``normals`` are samples of the model surface, uniform by area, with their face
+    normals (:func:`sample_surface`); the selections below use the normals averaged over 32
+    neighbours (:func:`smooth_normals`). The axes start from the dominant normal directions
+    (:func:`_normal_axes`; a floor is parallel to the top, so it gives the same axis). Then,
+    ``iterations`` times,
+    for each axis and each outward direction:
+
+    * the **face** is the samples whose normal is within ``max_normal_deg`` of that direction,
+      inside the face's inner area (``margin_mm`` from its edges: the fused volume rounds the
+      edges) and within ``band_mm`` of the current bound; the bound is their median along the
+      axis, each weighted by its projected area (the face normal's component along the axis:
+      on a rough surface, uniform-by-area samples over-weight the steep flanks of bumps). It counts when it has ``min_points`` samples holding at least 35 % of all samples
+      in that slab (a random normal points within 45 deg of a direction 15 % of the time);
+    * where no face is found (the box stands on that side), the **supporting surface**: samples
+      in a ring ``ring_mm`` outside the footprint, within the band, whose normals point the
+      other way (the floor faces up); the bound is the height of their plane (weighted least
+      squares) under the centre of the footprint;
+
+    and the axes are refitted from the face samples (per axis one normal for both faces; the
+    axis with the most samples is kept, the others made perpendicular, as in ``_snap_axes``).
+    Initial bounds: the outermost dense cluster of facing samples along each direction
+    (:func:`_facing_peak`), unless a dense cluster of samples facing the other way lies between
+    the two (clear of both by 2 bands and the margin, with at least 20 % of the highest count):
+    then the densest such (the floor under the top;
+    surfaces below the floor are not the box's).
+    Returns ``None`` with fewer than ``3 * min_points`` samples.
+    """
+    pts, nrm = np.asarray(points, np.float64), np.asarray(normals, np.float64)
+    ok = np.all(np.isfinite(pts), axis=1) & np.all(np.isfinite(nrm), axis=1)
+    pts, raw = pts[ok], nrm[ok]
+    if len(pts) < 3 * min_points:
+        return None
+    nrm = smooth_normals(pts, raw)
+    axes = _normal_axes(nrm, seed=seed)
+    cos_t = np.cos(np.radians(max_normal_deg))
+    q, m = pts @ axes.T, nrm @ axes.T
+    bounds = np.zeros((3, 2))
+    found = np.zeros((3, 2), bool)
+    for a in range(3):
+        for e, s in ((0, -1.0), (1, 1.0)):
+            peaks = _facing_peak(s * q[m[:, a] * s > cos_t, a])
+            if peaks:
+                bounds[a, e], found[a, e] = s * peaks[0], True
+    for a in range(3):
+        if not found[a].any():
+            bounds[a] = _interval(q[:, a])
+            continue
+        for e, s in ((0, -1.0), (1, 1.0)):
+            if not found[a, 1 - e]:
+                continue
+            # a dense surface facing the other way, inside the opposite face and inside this
+            # end's face (if any): the box stands on it (junk beyond the floor is no face)
+            x = -s * q[m[:, a] * -s > cos_t, a]       # outward coordinate of the opposite face
+            gap = 2 * band_mm + margin_mm             # clear of both faces' rounded edges
+            inside = [p for p in _facing_peak(x, rel=0.2)
+                      if p < -s * bounds[a, 1 - e] - gap
+                      and (not found[a, e] or -p < s * bounds[a, e] - gap)]
+            if inside:
+                bounds[a, e] = -s * max(inside, key=lambda p: np.sum(np.abs(x - p) < 1.5))
+                found[a, e] = True
+        for e in np.flatnonzero(~found[a]):
+            bounds[a, e] = np.quantile(q[:, a], 0.01 if e == 0 else 0.99)
+    support = np.zeros((3, 2), bool)
+    counts = np.zeros((3, 2), int)
+    for it in range(iterations + 1):
+        q, m = pts @ axes.T, nrm @ axes.T
+        centre, half = bounds.mean(axis=1), (bounds[:, 1] - bounds[:, 0]) / 2
+        rel = np.abs(q - centre) - half                 # > 0: outside the box along that axis
+        sel = {}
+        for a in range(3):
+            others = np.delete(rel, a, axis=1)
+            inner = np.all(others < -np.minimum(margin_mm, 0.25 * np.delete(half, a)), axis=1)
+            ring = np.any(others > ring_mm[0], axis=1) & np.all(others < ring_mm[1], axis=1)
+            for e, s in ((0, -1.0), (1, 1.0)):
+                slab = np.abs(q[:, a] - bounds[a, e]) < band_mm
+                face = slab & inner & (m[:, a] * s > cos_t)
+                if face.sum() >= min_points and face.sum() >= 0.35 * (slab & inner).sum():
+                    sel[a, e], support[a, e] = face, False
+                else:
+                    sup = slab & ring & (m[:, a] * -s > cos_t)
+                    sel[a, e], support[a, e] = sup, True
+                    if sup.sum() < min_points:
+                        continue
+                counts[a, e] = int(sel[a, e].sum())
+                k = sel[a, e]
+                if support[a, e]:
+                    bounds[a, e] = _support_offset(q[k], a, centre, w=np.abs(raw[k] @ axes[a]))
+                else:
+                    bounds[a, e] = _weighted_median(q[k, a], np.maximum(s * raw[k] @ axes[a], 0))
+        missing = tuple((a, e) for a in range(3) for e in (0, 1)
+                        if sel.get((a, e)) is None or sel[a, e].sum() < min_points)
+        if it == iterations:
+            break
+        # refit the axes from the face samples (not the supporting surface)
+        normals_fit, weight = np.zeros((3, 3)), np.zeros(3)
+        for a in range(3):
+            sc = np.zeros((3, 3))
+            for e in (0, 1):
+                if not support[a, e]:
+                    p = pts[sel[a, e]]
+                    c = p - p.mean(axis=0)
+                    sc += c.T @ c
+                    weight[a] += len(p)
+            if weight[a] == 0:
+                normals_fit[a] = axes[a]
+                continue
+            n = np.linalg.eigh(sc)[1][:, 0]
+            normals_fit[a] = n if n @ axes[a] > 0 else -n
+        new = _snap_axes(normals_fit, int(np.argmax(weight)))
+        new *= np.sign(np.einsum("ij,ij->i", new, axes))[:, None]
+        # the bounds move with the axes: re-express them about the same box centre
+        c_world = axes.T @ bounds.mean(axis=1)
+        bounds = bounds - bounds.mean(axis=1, keepdims=True) + (new @ c_world)[:, None]
+        axes = new
+    counts = np.where([[(a, e) in missing for e in (0, 1)] for a in range(3)], 0, counts)
+    return ClosedBoxFit(axes, bounds, tuple(tuple(bool(x) for x in r) for r in support),
+                        tuple(tuple(int(x) for x in r) for r in counts), missing)
+
+
+def smooth_normals(points, normals, *, k: int = 32) -> np.ndarray:
+    """Unit normals averaged over each point's ``k`` nearest neighbours (samples of a surface).
+
+    For samples uniform by area, the mean of the face normals over a patch is the patch's
+    vector area over its area: the normal of its mean plane, whatever the roughness inside it
+    (the staircase of a zero level set cancels). Triangle normals of a fused mesh scatter by
+    tens of degrees about the surface (and cluster on the voxel grid's axes); these do not.
+    """
+    from scipy.spatial import cKDTree
+
+    pts, nrm = np.asarray(points, np.float64), np.asarray(normals, np.float64)
+    if len(pts) <= 1:
+        return nrm.copy()
+    _, nn = cKDTree(pts).query(pts, k=min(k, len(pts)))
+    s = nrm[nn].sum(axis=1)
+    norm = np.linalg.norm(s, axis=1)
+    return s / np.where(norm > 0, norm, 1.0)[:, None]
+
+
+def solid_parts(vertices, faces, *, min_share: float = 0.01) -> np.ndarray:
+    """Mask of the faces of a closed mesh that bound solid parts: its connected pieces that
+    enclose a positive volume of at least ``min_share`` of the largest one.
+
+    A fused (signed distance) mesh wound outward also holds closed surfaces of cavities inside
+    the solid (negative enclosed volume) and small floating specks; neither is an object's
+    surface. (Turntable: 60 006 pieces; one of 9.9 M faces and 22 litres, 46 318 cavities
+    with 0.68 M faces, the largest speck 0.8 cm^3.)
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    if not len(f):
+        return np.zeros(0, bool)
+    n = len(v)
+    g = coo_matrix((np.ones(2 * len(f), np.int8),
+                    (np.r_[f[:, 0], f[:, 1]], np.r_[f[:, 1], f[:, 2]])), shape=(n, n))
+    _, label = connected_components(g, directed=False)
+    part = label[f[:, 0]]
+    six_vol = np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]]))
+    volume = np.bincount(part, six_vol) / 6.0
+    keep = volume >= min_share * max(volume.max(), 0.0)
+    return keep[part] & (volume[part] > 0)
+
+
+class OuterSurface:
+    """Which surface samples of a closed mesh lie on its outside (seen from somewhere outside).
+
+    A sample is outside when at least one of nine rays from it (along its smoothed normal and 8
+    more at ``cone_deg`` around it, starting ``offset_mm`` off the surface) leaves the mesh
+    without hitting it. Fused meshes hold rough closed channels below what the cameras saw
+    (the turntable floor: half the samples in the box's region lay 3-76 mm below it); their
+    rays hit the channel walls. (Turntable box region: samples more than 10 mm below the floor
+    50 % -> 0.4 %; 77-95 % of each side face's samples kept, the side facing the sphere the
+    fewest; with the normal ray alone 4 % of that face.)
+    """
+
+    def __init__(self, vertices, faces, *, cone_deg: float = 45.0, offset_mm: float = 0.75):
+        import open3d as o3d
+
+        mesh = o3d.t.geometry.TriangleMesh()
+        mesh.vertex.positions = o3d.core.Tensor(np.asarray(vertices, np.float32))
+        mesh.triangle.indices = o3d.core.Tensor(np.asarray(faces, np.int32))
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._scene.add_triangles(mesh)
+        self.cone, self.offset = np.radians(cone_deg), offset_mm
+
+    def mask(self, points, smoothed_normals) -> np.ndarray:
+        """Boolean mask of the samples on the outside."""
+        import open3d as o3d
+
+        p, n = np.asarray(points, np.float64), np.asarray(smoothed_normals, np.float64)
+        helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+        t1 = np.cross(n, helper)
+        t1 /= np.linalg.norm(t1, axis=1)[:, None]
+        t2 = np.cross(n, t1)
+        out = np.zeros(len(p), bool)
+        dirs = [n] + [np.cos(self.cone) * n + np.sin(self.cone) * (np.cos(k) * t1 + np.sin(k) * t2)
+                      for k in np.arange(8) * np.pi / 4]
+        for d in dirs:
+            rays = np.c_[p + self.offset * d, d].astype(np.float32)
+            hit = self._scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+            out |= ~np.isfinite(hit)
+        return out

@@ -42,7 +42,10 @@ from ..stage import StageSpec
 class MeasureParams:
     points: str = param("all", "which model points the fits use: 'all', or only 'matched' "
                         "ones (not plane-filled or interpolated)", choices=("all", "matched"))
-    seed: int = param(0, "random seed of the RANSAC samples", min=0)
+    seed: int = param(0, "random seed of the RANSAC samples (and of the fused model's surface "
+                      "samples)", min=0)
+    surface_samples: int = param(50_000, "points sampled uniformly by area over the fused "
+                                 "model's surface inside each object's region", min=1000)
 
 
 def _reference_files(project) -> list[Path]:
@@ -128,6 +131,71 @@ class _Capture:
         return self._get("mesh", load)
 
 
+FUSED = "fused"  # the "capture" of a measurement on the fused model
+
+
+class _Fused:
+    """The fuse stage's closed mesh (common frame), measured through surface samples."""
+
+    name = FUSED
+    fused = True
+
+    def __init__(self, ctx):
+        self.ctx = ctx
+        self._mesh = self._outer = None
+        self.density = 0.0
+
+    def mesh(self):
+        """(vertices, faces) of the fused mesh's solid parts (cavities and specks left out)."""
+        if self._mesh is None:
+            from ..core.dimensions import solid_parts
+            from ..io import mesh_io
+            path = self.ctx.input("fuse") / "mesh.ply"
+            v, f, _, comments = mesh_io.read_ply(path)
+            if mesh_io.ply_comment_value(comments, "frame") != "original":
+                raise InputError("the fused mesh is not in the original camera frame", path=str(
+                    path), fix="rerun the fuse stage")
+            self._mesh = (v, f[solid_parts(v, f)])
+            self._reference = (mesh_io.ply_comment_value(comments, "capture")
+                               or self.ctx.project.captures[0].name)
+        return self._mesh
+
+    @property
+    def reference(self) -> str:
+        """The capture whose original left camera frame is the fused model's frame."""
+        self.mesh()
+        return self._reference
+
+    def samples(self, region, seed: int):
+        """(points, face normals) sampled uniformly by area inside ``region`` (all: ``None``)."""
+        from ..core.dimensions import sample_surface
+        v, f = self.mesh()
+        n = self.ctx.params.surface_samples
+        if region is None:
+            self.density = n / (0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]],
+                                                              v[f[:, 2]] - v[f[:, 0]]),
+                                                     axis=1).sum())
+            return self._outside(*sample_surface(v, f, n, seed=seed))
+        lo, hi = (np.asarray(x) for x in region.values)
+        c = (v[f[:, 0]] + v[f[:, 1]] + v[f[:, 2]]) / 3
+        span = np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)[:, None]
+        near = np.all((c >= lo - span) & (c <= hi + span), axis=1)
+        area = 0.5 * np.linalg.norm(np.cross(v[f[near, 1]] - v[f[near, 0]],
+                                             v[f[near, 2]] - v[f[near, 0]]), axis=1).sum()
+        pts, nrm = sample_surface(v, f[near], n, seed=seed)
+        inside = np.all((pts >= lo) & (pts <= hi), axis=1)
+        self.density = n / area if area > 0 else 0.0
+        return self._outside(pts[inside], nrm[inside])
+
+    def _outside(self, pts, nrm):
+        """The samples on the model's outside (:class:`~workflow.core.dimensions.OuterSurface`)."""
+        from ..core.dimensions import OuterSurface, smooth_normals
+        if self._outer is None:
+            self._outer = OuterSurface(*self.mesh())
+        keep = self._outer.mask(pts, smooth_normals(pts, nrm))
+        return pts[keep], nrm[keep]
+
+
 def region_polygon(region) -> np.ndarray:
     """Corners (K, 2) of an image region, in pixels."""
     if region.kind == "box_px":
@@ -147,7 +215,10 @@ def region_mask(region, size: tuple[int, int]) -> np.ndarray:
 
 
 def select_points(cap: _Capture, region) -> np.ndarray:
-    """Rig-frame points of the capture's cloud inside ``region`` (all points for ``None``)."""
+    """Rig-frame points of the capture's cloud inside ``region`` (all points for ``None``); for
+    the fused model, surface samples in the common frame."""
+    if getattr(cap, "fused", False):
+        return cap.samples(region, cap.ctx.params.seed)[0]
     rig, cloud = cap.cloud
     if region is None:
         return rig
@@ -195,9 +266,38 @@ def _too_few(n: int, need: int, what: str) -> str:
     return f"{what}: {n} points in the region, at least {need} needed; check the region"
 
 
+def _box_fused(obj, cap, ctx) -> dict:
+    from ..core import dimensions as dim
+    from ..objects import tolerance_for
+    s = obj.spec
+    pts, nrm = cap.samples(s.region, ctx.params.seed)
+    fit = dim.fit_closed_box(pts, nrm, min_points=s.min_points, seed=ctx.params.seed)
+    true = np.sort(np.asarray(s.edges_mm))[::-1]
+    names = [f"edge {k + 1}" for k in range(3)]
+    if fit is None or fit.missing:
+        what = ("fewer than 3 x min_points surface samples in the region" if fit is None else
+                "no face and no supporting surface for " + ", ".join(
+                    f"end {'lo hi'.split()[e]} of the {fit.edges_mm[a]:.0f} mm axis"
+                    for a, e in fit.missing))
+        return {"points_used": 0 if fit is None else fit.points_used,
+                "problem": f"{what}; check the region and that the model is complete",
+                "quantities": [quantity(n, None, t, "mm", tolerance_for(s, t))
+                               for n, t in zip(names, true)]}
+    order = np.argsort(fit.edges_mm)[::-1]
+    return {"points_used": fit.points_used, "centre_mm": fit.centre.tolist(),
+            "axes": fit.axes[order].tolist(),
+            "from_support": [[["lo", "hi"][e] for e in (0, 1) if fit.support[a][e]]
+                             for a in order],
+            "samples_per_mm2": round(float(cap.density), 4),
+            "quantities": [quantity(n, fit.edges_mm[a], t, "mm", tolerance_for(s, t))
+                           for n, a, t in zip(names, order, true)]}
+
+
 def _box(obj, cap, ctx) -> dict:
     from ..core import dimensions as dim
     from ..objects import tolerance_for
+    if getattr(cap, "fused", False):
+        return _box_fused(obj, cap, ctx)
     s = obj.spec
     pts = select_points(cap, s.region)
     fit = dim.fit_box(pts, s.inlier_mm, min_points=s.min_points, seed=ctx.params.seed)
@@ -226,6 +326,11 @@ def _box(obj, cap, ctx) -> dict:
                            for k, (m, t) in enumerate(zip(measured, true))]}
 
 
+def _incidence(spec, cap) -> float | None:
+    """The incidence limit: none on the fused model (its surface is not seen from one camera)."""
+    return None if getattr(cap, "fused", False) else spec.max_incidence_deg
+
+
 def _sphere(obj, cap, ctx) -> dict:
     from ..core import dimensions as dim
     from ..objects import tolerance_for
@@ -233,7 +338,7 @@ def _sphere(obj, cap, ctx) -> dict:
     pts = select_points(cap, s.region)
     r = s.diameter_mm / 2
     fit = dim.fit_sphere(pts, s.inlier_mm, radius_range=(0.5 * r, 1.5 * r),
-                         max_incidence_deg=s.max_incidence_deg, min_points=s.min_points,
+                         max_incidence_deg=_incidence(s, cap), min_points=s.min_points,
                          seed=ctx.params.seed)
     tol = tolerance_for(s, s.diameter_mm)
     if fit is None:
@@ -254,7 +359,7 @@ def _ball_bar(obj, cap, ctx) -> dict:
     pts, floor = dim.without_dominant_plane(select_points(cap, s.region), 2 * s.inlier_mm,
                                             seed=ctx.params.seed)
     fit = dim.fit_ball_bar(pts, s.sphere_diameter_mm, s.inlier_mm, min_points=s.min_points,
-                           max_incidence_deg=s.max_incidence_deg, seed=ctx.params.seed)
+                           max_incidence_deg=_incidence(s, cap), seed=ctx.params.seed)
     tol = tolerance_for(s, s.distance_mm)
     if fit is None:
         return {"points_used": 0, "problem": f"two spheres of about {s.sphere_diameter_mm} mm "
@@ -372,7 +477,8 @@ def _load_reference(obj, cap, ctx):
         if "synth" not in ctx.inputs:
             raise ConfigError("reference 'truth' needs a synthetic capture", path=str(
                 ctx.project.path), line=obj.line, fix="give a reference mesh file")
-        path = ctx.inputs["synth"] / cap.name / "truth" / "scene.ply"
+        name = cap.reference if getattr(cap, "fused", False) else cap.name
+        path = ctx.inputs["synth"] / name / "truth" / "scene.ply"
     else:
         path = (ctx.project.root / ref).resolve()
     if not path.is_file():
@@ -415,7 +521,7 @@ def _reference(obj, cap, ctx) -> dict:
     if sd.inliers.sum() < s.min_points:
         out["problem"] = _too_few(int(sd.inliers.sum()), s.min_points,
                                   f"points within {s.max_distance_mm} mm of the reference")
-    mesh = cap.mesh()
+    mesh = None if getattr(cap, "fused", False) else cap.mesh()
     if mesh is not None and s.align == "none":
         vd = distances(mesh[0])
         err = np.where(vd.inliers, vd.distances, np.nan).astype(np.float32)
@@ -457,6 +563,20 @@ def measure_object(obj, cap: _Capture, ctx) -> dict:
             "problem": res.pop("problem", None), **res}
 
 
+#: types measured on the fused model when a project fuses and the object names no capture
+ON_FUSED = ("box", "sphere", "ball_bar", "plane", "reference")
+
+
+def _record(obj, cap, ctx) -> dict:
+    rec = measure_object(obj, cap, ctx)
+    if rec["problem"]:
+        ctx.warn(f"{obj.name}: {rec['problem']}")
+    for q in rec["quantities"]:
+        if q["measured"] is not None and q["true"] is not None:
+            ctx.metric(f"{obj.name}: {q['quantity']}", round(q["measured"], 4))
+    return rec
+
+
 def run(ctx) -> None:
     from ..io.atomic import atomic_write_json
 
@@ -464,21 +584,26 @@ def run(ctx) -> None:
     caps = {c.name: c for c in project.captures}
     loaded: dict[str, _Capture] = {}
     results = []
+    fused = _Fused(ctx) if "fuse" in ctx.inputs else None
     for obj in ctx.progress(project.objects, desc="measure"):
+        if fused is not None and obj.spec.capture is None and obj.type in ON_FUSED:
+            region = obj.spec.region
+            if region is not None and region.in_image:
+                raise ConfigError(f"object {obj.name!r}: an image region ({region.kind}) has no "
+                                  "meaning on the fused model", path=str(project.path),
+                                  line=obj.line, fix="give region: {box_mm: ...} in the "
+                                  "reference capture's camera frame, or capture: NAME")
+            results.append(_record(obj, fused, ctx))
+            continue
         cname = obj.spec.capture or project.captures[0].name
         if cname not in caps:
             raise ConfigError(f"object {obj.name!r}: unknown capture {cname!r}",
                               path=str(project.path), line=obj.line,
                               fix="use one of " + ", ".join(caps))
         cap = loaded.setdefault(cname, _Capture(ctx, cname))
-        rec = measure_object(obj, cap, ctx)
-        if rec["problem"]:
-            ctx.warn(f"{obj.name}: {rec['problem']}")
-        results.append(rec)
-        for q in rec["quantities"]:
-            if q["measured"] is not None and q["true"] is not None:
-                ctx.metric(f"{obj.name}: {q['quantity']}", round(q["measured"], 4))
+        results.append(_record(obj, cap, ctx))
     failed = [r["name"] for r in results if r["pass"] is False]
+
     atomic_write_json(ctx.out / "measurements.json", results)
     ctx.metric("objects", len(results))
     ctx.metric("checks_failed", len(failed))
@@ -488,10 +613,10 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="measure",
-    version="3",
+    version="4",
     run=run,
     params=MeasureParams,
-    inputs=("triangulate", "rectify", "planefill|match", "mesh?", "synth?"),
+    inputs=("triangulate", "rectify", "planefill|match", "mesh?", "fuse?", "synth?"),
     files=_files,
     libraries=("numpy", "opencv-contrib-python-headless", "open3d", "scipy"),
     applies=lambda project: bool(project.objects),
