@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from workflow.core.fuse import (DepthView, edge_use, is_closed, nearest_axes_point, refine_poses,
-                                transform, tsdf_volume, zero_surface)
+from workflow.core.fuse import (DepthView, clean_volume, edge_use, is_closed, nearest_axes_point,
+                                refine_poses, transform, tsdf_volume, zero_surface)
 
 F_PX, W, H = 240.0, 320, 240
 SPHERES = [(np.array([-40.0, 0.0, 30.0]), 30.0), (np.array([45.0, 10.0, 25.0]), 25.0)]
@@ -95,6 +95,28 @@ def test_tsdf_surface_is_closed_and_on_the_spheres():
     # outward winding: the enclosed volume (floor slab + spheres) is positive
     a, b, c = (v[f[:, i]] for i in range(3))
     assert np.einsum("ij,ij->i", a, np.cross(b, c)).sum() > 0
+
+
+def test_clean_volume_removes_islands_and_fills_voids_only():
+    # a solid ball of radius 12 voxels with a void of radius 3 inside, and a floating blob of
+    # radius 2: exact signed distances (voxel units, clipped like the TSDF's [-1, 1])
+    n = 48
+    g = np.stack(np.meshgrid(*(np.arange(n),) * 3, indexing="ij"), axis=-1).astype(np.float32)
+    ball = np.linalg.norm(g - 20, axis=-1) - 12
+    void = 3 - np.linalg.norm(g - [20, 20, 24], axis=-1)
+    blob = np.linalg.norm(g - 40, axis=-1) - 2
+    sdf = np.clip(np.minimum(np.maximum(ball, void), blob) / 3, -1, 1).astype(np.float32)
+    out, stats = clean_volume(sdf, min_share=0.01)
+    assert stats == {"solid_islands_removed": 1, "voids_filled": 1}
+    expected = np.clip(ball / 3, -1, 1)
+    # the ball's own surface is untouched: same values wherever neither the void nor the blob is
+    away = (void < -1) & (blob > 3)
+    assert np.array_equal(out[away], sdf[away])
+    assert (out[np.linalg.norm(g - [20, 20, 24], axis=-1) < 3] < 0).all()   # void now solid
+    assert (out[np.linalg.norm(g - 40, axis=-1) < 2] > 0).all()             # blob now empty
+    assert np.array_equal(out < 0, expected < 0)              # solid exactly where the ball is
+    v, f = zero_surface(out, np.zeros(3), 1.0)
+    assert is_closed(f)
 
 
 def test_icp_undoes_a_small_pose_error_and_refuses_a_large_one():

@@ -223,6 +223,51 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
     return sdf, lo
 
 
+def clean_volume(sdf: np.ndarray, min_share: float = 0.01) -> tuple[np.ndarray, dict]:
+    """Drop small solid islands and fill enclosed voids of a signed distance grid.
+
+    Matching outliers leave, around the real surface, thousands of small blobs floating in free
+    space and bubbles carved inside the objects (the turntable mesh: 60 006 connected
+    components, 9 % of its faces outside the largest). A solid component (``sdf < 0``,
+    6-connected) smaller than ``min_share`` of the largest is made empty; an empty component
+    that does not reach the grid's border is enclosed, so no camera can have seen into it: it
+    is made solid. Only the sign of those voxels changes (magnitude at least 1e-3), so the
+    rest of the surface does not move.
+
+    Parameters
+    ----------
+    sdf : (nz, ny, nx) float32 grid from :func:`tsdf_volume` (border layer empty).
+    min_share : smallest solid component kept, as a share of the largest one's voxels.
+
+    Returns
+    -------
+    sdf : cleaned copy.
+    stats : {"solid_islands_removed", "voids_filled"} (component counts).
+    """
+    from scipy import ndimage
+
+    out = sdf.copy()
+    solid = sdf < 0
+    lab, n = ndimage.label(solid)
+    removed = 0
+    if n > 1:
+        size = np.bincount(lab.ravel())[1:]
+        small = np.concatenate([[False], size < min_share * size.max()])
+        removed = int(small.sum())
+        drop = small[lab]
+        out[drop] = np.abs(out[drop]) + np.float32(1e-3)
+    empty = out >= 0
+    lab, n = ndimage.label(empty)
+    border = np.unique(np.concatenate([lab[[0, -1]].ravel(), lab[:, [0, -1]].ravel(),
+                                       lab[:, :, [0, -1]].ravel()]))
+    enclosed = np.ones(n + 1, bool)
+    enclosed[0] = False
+    enclosed[border] = False
+    fill = enclosed[lab]
+    out[fill] = -np.abs(out[fill]) - np.float32(1e-3)
+    return out, {"solid_islands_removed": removed, "voids_filled": int(enclosed.sum())}
+
+
 def zero_surface(sdf: np.ndarray, origin: np.ndarray,
                  voxel_mm: float) -> tuple[np.ndarray, np.ndarray]:
     """Triangle mesh of the zero level set of a grid (VTK flying edges), outward normals.

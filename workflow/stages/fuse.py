@@ -53,6 +53,10 @@ class FuseParams:
     sources: tuple[int, ...] = param((1,), "point sources fused: 1 matched, 2 plane-filled, "
                                      "3 interpolated (filled depth at object outlines carves "
                                      "into the objects)", min=1, max=3)
+    min_component_share: float = param(0.01, "solid pieces of the volume smaller than this share "
+                                       "of the largest are removed and enclosed voids filled "
+                                       "(matching outliers); 0: keep everything", min=0.0,
+                                       max=1.0)
     depth_source: str = param("points", "depth maps fused: the triangulated points ('points'), "
                               "or, for synthetic captures, the exact rendered depth ('truth': "
                               "measures registration and fusion without the matcher's errors)",
@@ -124,7 +128,9 @@ def _truth_check(vertices, truth_json) -> list[dict]:
     from ..core.dimensions import sphere_lsq
 
     out = []
-    for obj in json.loads(truth_json.read_text())["objects"]:
+    truth = json.loads(truth_json.read_text())
+    up = np.asarray(truth.get("floor_plane", {}).get("normal", np.zeros(3)), dtype=np.float64)
+    for obj in truth["objects"]:
         if obj["type"] == "box":
             axes, centre = np.array(obj["axes_R"]), np.array(obj["center_mm"])
             half = np.array(obj["edges_mm"]) / 2
@@ -139,7 +145,10 @@ def _truth_check(vertices, truth_json) -> list[dict]:
                 ring = np.any(others > 2, axis=1) & np.all(others < 30, axis=1)
                 for sgn in (-1, 1):
                     on = np.abs(q[:, a] - sgn * half[a]) < 3
-                    m = inner & on if (inner & on).sum() > 50 else ring & on
+                    # the face standing on the floor (outward normal opposite to the floor's):
+                    # always the ring; carved tunnels leave surface inside its footprint
+                    standing = sgn * axes[:, a] @ up < -0.9
+                    m = ring & on if standing or (inner & on).sum() <= 50 else inner & on
                     off.append(float(np.median(q[m, a]) - sgn * half[a]) if m.sum() > 50
                                else None)
                 faces[f"axis{a}"] = off
@@ -161,8 +170,9 @@ def _truth_check(vertices, truth_json) -> list[dict]:
 
 
 def run(ctx) -> None:
-    from ..core.fuse import (DepthView, edge_use, is_closed, nearest_axes_point, nearest_points,
-                             refine_poses, transform, tsdf_volume, vertex_colors, zero_surface)
+    from ..core.fuse import (DepthView, clean_volume, edge_use, is_closed, nearest_axes_point,
+                             nearest_points, refine_poses, transform, tsdf_volume, vertex_colors,
+                             zero_surface)
     from ..core.triangulate import FRAME_TEXT, PointCloud
     from ..io.atomic import atomic_write_json
     from ..io.mesh_io import write_ply
@@ -243,6 +253,9 @@ def run(ctx) -> None:
                           fix="raise voxel_mm or lower roi_radius_mm")
     dviews = [DepthView(d, g.f_px, g.cx_px, g.cy_px, T) for (d, g), T in zip(views, poses)]
     sdf, origin = tsdf_volume(dviews, lo, hi, voxel_mm=p.voxel_mm, trunc_mm=p.trunc_mm)
+    cleaned = None
+    if p.min_component_share > 0:
+        sdf, cleaned = clean_volume(sdf, p.min_component_share)
     vertices, faces = zero_surface(sdf, origin, p.voxel_mm)
     if not len(faces):
         raise InputError("the fused volume holds no surface", path=str(reg_path),
@@ -261,6 +274,7 @@ def run(ctx) -> None:
     info = {
         "units": "mm", "frame": reg["frame"], "reference": reg["reference"],
         "fused": names, "left_out": reg.get("failed", []),
+        "cleaned": cleaned,
         "icp": {n: (None if r is None else r.__dict__) for n, r in zip(names, icp)},
         "common_from_rect_refined": {n: T.tolist() for n, T in zip(names, poses)},
         "centre_mm": centre.tolist(), "region_mm": [lo.tolist(), hi.tolist()],
@@ -289,7 +303,7 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="fuse",
-    version="1",
+    version="2",
     run=run,
     params=FuseParams,
     inputs=("register", "triangulate", "match|planefill", "rectify", "synth?"),
