@@ -166,3 +166,54 @@ def test_image_region_without_capture_on_a_fused_project_is_a_config_error(tmp_p
     with pytest.raises(ConfigError, match="box_mm"):
         _stage(tmp_path, v, f, [{"name": "box", "type": "box", "edges_mm": [1, 2, 3],
                                  "region": {"box_px": [0, 0, 10, 10]}}])
+
+
+def test_decimated_model_stays_closed_and_measures_the_same(scene):
+    from workflow.core.fuse import is_closed
+    from workflow.stages.fuse import FuseParams, decimate
+
+    v, f = scene
+    dv, df = decimate(v, f, 20000, FuseParams().max_quadric_error_mm2)
+    # the error bound stops it above the target (the vertices carry 0.3 mm noise), still a
+    # fifth of the triangles
+    assert is_closed(df) and 20000 <= len(df) < len(f) / 5
+    lo, hi = (np.asarray(x) for x in _region(_box_corners(), 25.0)["box_mm"])
+    edges = []
+    for verts, faces in ((v, f), (dv, df)):
+        pts, nrm = dim.sample_surface(verts, faces, 60000, seed=0)
+        keep = np.all((pts >= lo) & (pts <= hi), axis=1)
+        edges.append(np.sort(dim.fit_closed_box(pts[keep], nrm[keep]).edges_mm))
+    # the truth tolerance of the fit test, for both: decimation moves no face measurably
+    np.testing.assert_allclose(edges, [np.sort(EDGES)] * 2, atol=0.1)
+
+
+def test_report_renders_the_fused_model_and_lists_its_rows(tmp_path, scene):
+    from workflow.io.images import read_image
+    from workflow.stages import fuse, report
+
+    v, f = fuse.decimate(*scene, 20000)
+    (tmp_path / "fuse").mkdir()
+    grey = np.full(len(v), 150, np.uint8)
+    write_ply(tmp_path / "fuse" / "mesh.ply", v.astype(np.float32), f,
+              {"red": grey, "green": (v[:, 0] % 255).astype(np.uint8), "blue": grey},
+              ("units: mm", "frame: original", "capture: cap_a"))
+    (tmp_path / "measure").mkdir()
+    rows = [{"name": "box", "type": "box", "capture": "fused", "pass": True, "points_used": 9,
+             "problem": None, "quantities": [measure.quantity("edge 1", 120.02, 120.0, "mm",
+                                                              0.6)]}]
+    (tmp_path / "measure" / "measurements.json").write_text(json.dumps(rows))
+    project = SimpleNamespace(name="t", path=tmp_path / "p.yaml", root=tmp_path,
+                              work_dir=tmp_path / "work", objects=(), captures=())
+    out = tmp_path / "report"
+    out.mkdir()
+    ctx = StageContext(spec=report.SPEC, project=project,
+                       params=report.ReportParams(render_size_px=(320, 240), fused_views=2),
+                       inputs={s: tmp_path / s for s in ("rectify", "fuse", "measure")}, out=out,
+                       log=logging.getLogger("test"), quiet=True)
+    report.run(ctx)
+    shots = sorted((out / "img").glob("fused_*.png"))
+    assert len(shots) == 3 == ctx.metrics["figures"]          # 2 turned views + shaded top
+    a, b = (read_image(s).astype(float) for s in shots[:2])
+    assert a.std() > 5 and np.abs(a - b).mean() > 2           # pictures, and not the same one
+    assert "<td class=l>fused</td>" in (out / "index.html").read_text()
+    assert "| box | fused | edge 1 |" in (out / "summary.md").read_text()

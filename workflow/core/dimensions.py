@@ -935,7 +935,7 @@ def _support_offset(q: np.ndarray, a: int, centre: np.ndarray, w: np.ndarray,
     return float(coef[0])
 
 
-def _normal_axes(normals: np.ndarray, *, seed: int = 0, cone_deg: float = 15.0,
+def dominant_axes(normals: np.ndarray, *, seed: int = 0, cone_deg: float = 15.0,
                  candidates: int = 1000, subset: int = 20000) -> np.ndarray:
     """Three orthonormal box axes (rows) from the dominant directions of surface normals.
 
@@ -969,6 +969,24 @@ def _normal_axes(normals: np.ndarray, *, seed: int = 0, cone_deg: float = 15.0,
     return np.array([axes[0], axes[1], np.cross(axes[0], axes[1])])
 
 
+def _end_samples(a: int, e: int, bounds: np.ndarray, *, q, m, cos_t, band_mm, margin_mm, ring_mm,
+                 min_points) -> tuple[np.ndarray | None, bool]:
+    """The samples that set end ``e`` of axis ``a`` (box coordinates ``q``, smoothed normals
+    ``m``): its face, else the supporting surface (see :func:`fit_closed_box`); ``(None,
+    False)`` when neither has ``min_points``. Returns ``(mask, from_support)``."""
+    s = 1.0 if e else -1.0
+    centre, half = bounds.mean(axis=1), (bounds[:, 1] - bounds[:, 0]) / 2
+    others = np.delete(np.abs(q - centre) - half, a, axis=1)   # > 0: outside along that axis
+    slab = np.abs(q[:, a] - bounds[a, e]) < band_mm
+    inner = slab & np.all(others < -np.minimum(margin_mm, 0.25 * np.delete(half, a)), axis=1)
+    face = inner & (m[:, a] * s > cos_t)
+    if face.sum() >= min_points and face.sum() >= 0.35 * inner.sum():
+        return face, False
+    ring = np.any(others > ring_mm[0], axis=1) & np.all(others < ring_mm[1], axis=1)
+    sup = slab & ring & (m[:, a] * -s > cos_t)
+    return (sup, True) if sup.sum() >= min_points else (None, False)
+
+
 def fit_closed_box(points, normals, *, seed: int = 0, min_points: int = 200,
                    max_normal_deg: float = 45.0, band_mm: float = 3.0, margin_mm: float = 8.0,
                    ring_mm: tuple[float, float] = (2.0, 30.0), iterations: int = 4
@@ -978,7 +996,7 @@ def fit_closed_box(points, normals, *, seed: int = 0, min_points: int = 200,
     ``points``/``normals`` are samples of the model surface, uniform by area, with their face
     normals (:func:`sample_surface`); the selections below use the normals averaged over 32
     neighbours (:func:`smooth_normals`). The axes start from the dominant normal directions
-    (:func:`_normal_axes`; a floor is parallel to the top, so it gives the same axis). Then,
+    (:func:`dominant_axes`; a floor is parallel to the top, so it gives the same axis). Then,
     ``iterations`` times,
     for each axis and each outward direction:
 
@@ -995,11 +1013,12 @@ def fit_closed_box(points, normals, *, seed: int = 0, min_points: int = 200,
 
     and the axes are refitted from the face samples (per axis one normal for both faces; the
     axis with the most samples is kept, the others made perpendicular, as in ``_snap_axes``).
-    Initial bounds: the outermost dense cluster of facing samples along each direction
-    (:func:`_facing_peak`), unless a dense cluster of samples facing the other way lies between
-    the two (clear of both by 2 bands and the margin, with at least 20 % of the highest count):
-    then the densest such (the floor under the top;
-    surfaces below the floor are not the box's).
+    Initial bounds: dense clusters of samples facing outwards (face candidates) or inwards
+    (supporting surfaces) along each axis (:func:`_facing_peak`), each checked as above; per
+    end the densest valid supporting surface inside the outermost valid face (the box stands
+    on it: rough channels below a floor are no face), else that face, else any valid
+    supporting surface (a face candidate inside the box, such as a channel's roof, fails the
+    check).
     Returns ``None`` with fewer than ``3 * min_points`` samples.
     """
     pts, nrm = np.asarray(points, np.float64), np.asarray(normals, np.float64)
@@ -1008,64 +1027,61 @@ def fit_closed_box(points, normals, *, seed: int = 0, min_points: int = 200,
     if len(pts) < 3 * min_points:
         return None
     nrm = smooth_normals(pts, raw)
-    axes = _normal_axes(nrm, seed=seed)
+    axes = dominant_axes(nrm, seed=seed)
     cos_t = np.cos(np.radians(max_normal_deg))
     q, m = pts @ axes.T, nrm @ axes.T
+    # candidate planes per end: dense clusters of samples facing outwards (faces, outermost
+    # first) and facing inwards (supporting surfaces)
+    faces_c, sup_c = {}, {}
     bounds = np.zeros((3, 2))
-    found = np.zeros((3, 2), bool)
     for a in range(3):
         for e, s in ((0, -1.0), (1, 1.0)):
-            peaks = _facing_peak(s * q[m[:, a] * s > cos_t, a])
-            if peaks:
-                bounds[a, e], found[a, e] = s * peaks[0], True
-    for a in range(3):
-        if not found[a].any():
-            bounds[a] = _interval(q[:, a])
-            continue
-        for e, s in ((0, -1.0), (1, 1.0)):
-            if not found[a, 1 - e]:
-                continue
-            # a dense surface facing the other way, inside the opposite face and inside this
-            # end's face (if any): the box stands on it (junk beyond the floor is no face)
-            x = -s * q[m[:, a] * -s > cos_t, a]       # outward coordinate of the opposite face
-            gap = 2 * band_mm + margin_mm             # clear of both faces' rounded edges
-            inside = [p for p in _facing_peak(x, rel=0.2)
-                      if p < -s * bounds[a, 1 - e] - gap
-                      and (not found[a, e] or -p < s * bounds[a, e] - gap)]
-            if inside:
-                bounds[a, e] = -s * max(inside, key=lambda p: np.sum(np.abs(x - p) < 1.5))
-                found[a, e] = True
-        for e in np.flatnonzero(~found[a]):
-            bounds[a, e] = np.quantile(q[:, a], 0.01 if e == 0 else 0.99)
+            faces_c[a, e] = [s * x for x in _facing_peak(s * q[m[:, a] * s > cos_t, a])]
+            sup_c[a, e] = [-s * x for x in _facing_peak(-s * q[m[:, a] * -s > cos_t, a], rel=0.2)]
+        ends = faces_c[a, 0][:1] + faces_c[a, 1][:1]
+        bounds[a] = ends if len(ends) == 2 else _interval(q[:, a])
+    ends = dict(q=q, m=m, cos_t=cos_t, band_mm=band_mm, margin_mm=margin_mm, ring_mm=ring_mm,
+                min_points=min_points)
+    gap = 2 * band_mm + margin_mm                     # clear of both faces' rounded edges
+    for _ in range(2):
+        for a in range(3):
+            for e, s in ((0, -1.0), (1, 1.0)):
+                other = bounds[a, 1 - e]
+
+                def valid(b, want_support):
+                    trial = bounds.copy()
+                    trial[a, e] = b
+                    k, sup = _end_samples(a, e, trial, **ends)
+                    return k is not None and sup == want_support
+
+                face = next((b for b in faces_c[a, e] if s * (b - other) > gap
+                             and valid(b, False)), None)
+                sups = [b for b in sup_c[a, e] if s * (b - other) > gap and valid(b, True)]
+                inner = [b for b in sups if face is None or s * (face - b) > gap]
+                if inner:          # the box stands on it: a "face" beyond it is not the box's
+                    bounds[a, e] = max(inner, key=lambda b: np.sum(
+                        np.abs(q[:, a] - b) < band_mm))
+                elif face is not None:
+                    bounds[a, e] = face
     support = np.zeros((3, 2), bool)
     counts = np.zeros((3, 2), int)
     for it in range(iterations + 1):
         q, m = pts @ axes.T, nrm @ axes.T
-        centre, half = bounds.mean(axis=1), (bounds[:, 1] - bounds[:, 0]) / 2
-        rel = np.abs(q - centre) - half                 # > 0: outside the box along that axis
+        ends.update(q=q, m=m)
+        centre = bounds.mean(axis=1)
         sel = {}
         for a in range(3):
-            others = np.delete(rel, a, axis=1)
-            inner = np.all(others < -np.minimum(margin_mm, 0.25 * np.delete(half, a)), axis=1)
-            ring = np.any(others > ring_mm[0], axis=1) & np.all(others < ring_mm[1], axis=1)
             for e, s in ((0, -1.0), (1, 1.0)):
-                slab = np.abs(q[:, a] - bounds[a, e]) < band_mm
-                face = slab & inner & (m[:, a] * s > cos_t)
-                if face.sum() >= min_points and face.sum() >= 0.35 * (slab & inner).sum():
-                    sel[a, e], support[a, e] = face, False
-                else:
-                    sup = slab & ring & (m[:, a] * -s > cos_t)
-                    sel[a, e], support[a, e] = sup, True
-                    if sup.sum() < min_points:
-                        continue
-                counts[a, e] = int(sel[a, e].sum())
-                k = sel[a, e]
-                if support[a, e]:
+                k, sup = _end_samples(a, e, bounds, **ends)
+                if k is None:
+                    continue
+                sel[a, e], support[a, e] = k, sup
+                counts[a, e] = int(k.sum())
+                if sup:
                     bounds[a, e] = _support_offset(q[k], a, centre, w=np.abs(raw[k] @ axes[a]))
                 else:
                     bounds[a, e] = _weighted_median(q[k, a], np.maximum(s * raw[k] @ axes[a], 0))
-        missing = tuple((a, e) for a in range(3) for e in (0, 1)
-                        if sel.get((a, e)) is None or sel[a, e].sum() < min_points)
+        missing = tuple((a, e) for a in range(3) for e in (0, 1) if (a, e) not in sel)
         if it == iterations:
             break
         # refit the axes from the face samples (not the supporting surface)
@@ -1073,7 +1089,7 @@ def fit_closed_box(points, normals, *, seed: int = 0, min_points: int = 200,
         for a in range(3):
             sc = np.zeros((3, 3))
             for e in (0, 1):
-                if not support[a, e]:
+                if (a, e) in sel and not support[a, e]:
                     p = pts[sel[a, e]]
                     c = p - p.mean(axis=0)
                     sc += c.T @ c
@@ -1179,3 +1195,27 @@ class OuterSurface:
             hit = self._scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
             out |= ~np.isfinite(hit)
         return out
+
+
+def refine_sphere(points, fit: SphereFit, *, k: float = 3.0, iterations: int = 10) -> SphereFit:
+    """``fit`` refitted to its fixed point: least squares on the points within ``k`` robust
+    sigmas (1.4826 x median |radial residual| of the current inliers) of the sphere, repeated.
+
+    RANSAC's pick and the adaptive band of :func:`fit_sphere` vary with the seed; on a rough
+    fused surface (form ~3 mm) that moved the turntable sphere's diameter by 0.26 mm over three
+    seeds. Started from any of them, the iteration ends at the same sphere.
+    """
+    pts = _as_points(points)
+    c, r, inl = fit.centre, fit.radius, fit.inliers
+    for _ in range(iterations):
+        res = np.linalg.norm(pts - c, axis=1) - r
+        thr = k * 1.4826 * float(np.median(np.abs(res[inl])))
+        new = np.abs(res) < thr
+        if new.sum() < 4:
+            break
+        c, r = sphere_lsq(pts[new], c, r)
+        if np.array_equal(new, inl):
+            break
+        inl = new
+    res = np.linalg.norm(pts - c, axis=1) - r
+    return SphereFit(c, r, inl, res[inl], thr)

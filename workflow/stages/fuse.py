@@ -15,7 +15,8 @@ Outputs
 ``mesh.ply``   closed triangle mesh, binary PLY, mm, in the common frame (the original left
                camera frame of the reference capture; header ``frame: original``,
                ``capture: <reference>``), vertex colours and ``source`` (of the nearest point).
-``fuse.json``  ICP corrections per capture, the fused region, voxel size, closedness.
+``fuse.json``  ICP corrections per capture, the fused region, voxel size, closedness, the
+               triangles before decimation (``max_faces``).
 
 Steps (docs/multiview.md): ICP point to plane refines each registered capture against the
 others; a truncated signed distance volume integrates all depth maps; its zero level set is the
@@ -57,6 +58,14 @@ class FuseParams:
                                        "of the largest are removed and enclosed voids filled "
                                        "(matching outliers); 0: keep everything", min=0.0,
                                        max=1.0)
+    max_faces: int | None = param(400_000, "decimate meshes with more triangles than this "
+                                  "towards this many (quadric error metric); null: keep them "
+                                  "all", min=1000, nullable=True)
+    max_quadric_error_mm2: float = param(50.0, "no decimation step may exceed this quadric "
+                                         "error (sum of squared distances to the merged "
+                                         "triangles' planes, mm^2): rough surfaces keep their "
+                                         "triangles rather than flat ones losing their shape",
+                                         min=0.0)
     depth_source: str = param("points", "depth maps fused: the triangulated points ('points'), "
                               "or, for synthetic captures, the exact rendered depth ('truth': "
                               "measures registration and fusion without the matcher's errors)",
@@ -169,6 +178,28 @@ def _truth_check(vertices, truth_json) -> list[dict]:
     return out
 
 
+def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int,
+             max_error: float = float("inf")) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh simplified towards ``max_faces`` triangles by quadric error metric decimation
+    (open3d, Garland and Heckbert): edges collapse in the order of the error they cause, so flat
+    faces keep few large triangles, and the surface stays closed (checked by the caller).
+    ``max_error`` (mm^2) stops it earlier: on the rough fused turntable mesh (matching noise,
+    channels under the floor) the collapses there cost the most, so with a bare target the
+    smooth objects went first (the sphere became a coarse polyhedron, 102.2 mm). Cavities and
+    specks are left out first (:func:`workflow.core.dimensions.solid_parts`). Colours are
+    assigned afterwards, from the dense points."""
+    import open3d as o3d
+
+    from ..core.dimensions import solid_parts
+
+    faces = np.asarray(faces)[solid_parts(vertices, faces)]
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(vertices, np.float64)),
+                                     o3d.utility.Vector3iVector(np.asarray(faces, np.int32)))
+    out = mesh.simplify_quadric_decimation(int(max_faces), maximum_error=max_error)
+    out = out.remove_unreferenced_vertices()
+    return np.asarray(out.vertices, np.float64), np.asarray(out.triangles, np.int64)
+
+
 def run(ctx) -> None:
     from ..core.fuse import (DepthView, clean_volume, edge_use, is_closed, nearest_axes_point,
                              nearest_points, refine_poses, transform, tsdf_volume, vertex_colors,
@@ -260,6 +291,9 @@ def run(ctx) -> None:
     if not len(faces):
         raise InputError("the fused volume holds no surface", path=str(reg_path),
                          fix="check the depth maps (match stage) and the registration")
+    full = (vertices, faces)
+    if p.max_faces is not None and len(faces) > p.max_faces:
+        vertices, faces = decimate(vertices, faces, p.max_faces, p.max_quadric_error_mm2)
     nn = nearest_points(vertices, world, k=4, max_distance_mm=2 * p.trunc_mm)
     vcol = vertex_colors(rgb, nn)
     vsrc = np.where(nn[:, 0] >= 0, src[np.maximum(nn[:, 0], 0)], 0).astype(np.uint8)
@@ -280,12 +314,15 @@ def run(ctx) -> None:
         "centre_mm": centre.tolist(), "region_mm": [lo.tolist(), hi.tolist()],
         "voxel_mm": p.voxel_mm, "voxels": int(sdf.size),
         "vertices": int(len(vertices)), "faces": int(len(faces)), "closed": closed,
+        "faces_before_decimation": int(len(full[1])),
         "non_manifold_edges": non_manifold,
     }
     truth_json = (ctx.inputs["synth"] / reg["reference"] / "truth" / "objects.json"
                   if "synth" in ctx.inputs else None)
     if truth_json is not None and truth_json.is_file():
         info["truth"] = _truth_check(vertices, truth_json)
+        if len(full[1]) != len(faces):
+            info["truth_before_decimation"] = _truth_check(full[0], truth_json)
         for t in info["truth"]:
             if t["type"] == "box":
                 ctx.metric(f"{t['name']}_edges_mm_vs_truth", [t["edges_mm"], t["true_edges_mm"]])

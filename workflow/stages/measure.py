@@ -340,6 +340,8 @@ def _sphere(obj, cap, ctx) -> dict:
     fit = dim.fit_sphere(pts, s.inlier_mm, radius_range=(0.5 * r, 1.5 * r),
                          max_incidence_deg=_incidence(s, cap), min_points=s.min_points,
                          seed=ctx.params.seed)
+    if fit is not None and getattr(cap, "fused", False):
+        fit = dim.refine_sphere(pts, fit)
     tol = tolerance_for(s, s.diameter_mm)
     if fit is None:
         return {"points_used": 0, "problem": _too_few(len(pts), s.min_points, "no sphere found"),

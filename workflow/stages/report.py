@@ -8,6 +8,7 @@ Inputs (all optional except ``rectify``)
 ``match?``        ``<cap>/disparity.pfm``, ``<cap>/confidence.pfm``
 ``planefill?``    ``<cap>/disparity.pfm`` (dense), ``<cap>/source.png``
 ``calibrate?``    ``reprojection_errors.png``, ``coverage.png``, ``views.json``
+``fuse?``         ``mesh.ply`` (the fused model of all captures, common frame, vertex colours)
 
 It also reads the runner's ``work/lock.json`` (stage timings of the current outputs) and
 ``work/manifest.json`` (tool and library versions; written at the end of each run, so the one
@@ -43,6 +44,9 @@ class ReportParams:
                                             "height], pixels", min=64, max=4096, length=2)
     epipolar_lines: int = param(14, "horizontal lines drawn across the rectified pair", min=0,
                                 max=100)
+    fused_views: int = param(4, "renders of the fused model from around it (equal steps of "
+                             "azimuth about its vertical, at the reference camera's elevation)",
+                             min=0, max=12)
 
 
 def _fmt(v, digits: int = 3) -> str:
@@ -198,6 +202,67 @@ def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
                  f"'{rec['name']}' (grey: farther than the outlier limit).", name)
 
 
+def _model_up(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unit vertical of a fused model: the normal of the plane holding most of its surface (the
+    floor or turntable; RANSAC, 4 mm band), turned towards the camera at the origin (the
+    reference camera looks down on it)."""
+    from ..core.dimensions import fit_plane, sample_surface
+
+    pts, _ = sample_surface(vertices, faces, 20000, seed=0)
+    plane = fit_plane(pts, 4.0, seed=0, adapt=False)
+    up = plane.normal if plane is not None else np.array([0.0, -1.0, 0.0])
+    return up if up @ (-np.median(vertices, axis=0)) > 0 else -up
+
+
+def _turn_about(points: np.ndarray, axis: np.ndarray, centre: np.ndarray, deg: float):
+    import cv2
+    r = cv2.Rodrigues(axis * np.radians(deg))[0]
+    return (points - centre) @ r.T + centre
+
+
+def _fused_figures(ctx, figs: _Figures) -> None:
+    """Colour renders of the fused model from around it (it turns about its vertical in front
+    of the reference camera, which keeps its elevation)."""
+    from ..core.dimensions import solid_parts
+    from ..io.mesh_io import read_ply
+    from ..render.mesh import Colouring, render_mesh
+
+    p = ctx.params
+    path = ctx.inputs["fuse"] / "mesh.ply"
+    if not path.is_file() or p.fused_views == 0:
+        return
+    v, f, attrs, _ = read_ply(path)
+    f = f[solid_parts(v, f)]            # no cavities inside, no specks floating around it
+    seen = ""
+    if "source" in attrs:               # leave out what closes the volume where no camera saw
+        f = f[np.any(attrs["source"][f] > 0, axis=1)]
+        seen = " (the parts some camera saw)"
+    used = np.unique(f)                 # only the drawn vertices (they frame the renders)
+    index = np.zeros(len(v), np.int64)
+    index[used] = np.arange(len(used))
+    v, f = v[used], index[f]
+    sec = "Fused model"
+    rgb = (np.stack([attrs["red"], attrs["green"], attrs["blue"]], axis=1)[used] if "red" in attrs
+           else None)
+    up = _model_up(v, f)
+    centre = np.median(v, axis=0)
+    size = tuple(p.render_size_px)
+    for k in range(p.fused_views):
+        az = 360.0 * k / p.fused_views
+        name = f"fused_{int(round(az)):03d}.png"
+        render_mesh(_turn_about(v, up, centre, az), f, figs.path(name), view="camera", size=size,
+                    colouring=Colouring("shaded", rgb=rgb),
+                    title=f"{ctx.project.name}: fused model, turned {az:.0f} deg")
+        figs.add(sec, f"Fused model{seen} with the images' colours, turned by {az:.0f} deg "
+                 "about its vertical, seen from the reference camera.", name)
+    name = "fused_shaded_top.png"
+    render_mesh(_turn_about(v, up, centre, 0.0), f, figs.path(name), view="top", size=size,
+                title=f"{ctx.project.name}: fused model, shaded, from above")
+    figs.add(sec, f"Fused model{seen}, shaded (no colours: the shape alone), from above the "
+             "reference camera.", name)
+    ctx.metric("fused_faces", int(len(f)))
+
+
 def _calibration_figures(ctx, figs: _Figures) -> dict | None:
     if "calibrate" not in ctx.inputs:
         return None
@@ -233,7 +298,8 @@ pre{background:#f6f8fa;padding:.8em;overflow:auto;font-size:.82em;max-height:30e
 
 def _table_html(measurements: list) -> str:
     e = html.escape
-    rows = ["<table><tr><th class=l>object</th><th class=l>type</th><th class=l>quantity</th>"
+    rows = ["<table><tr><th class=l>object</th><th class=l>type</th><th class=l>model</th>"
+            "<th class=l>quantity</th>"
             "<th>measured</th><th>true</th><th>error</th><th>error %</th><th>tolerance</th>"
             "<th>unit</th><th class=l>result</th><th>points used</th></tr>"]
     for r in measurements:
@@ -242,14 +308,15 @@ def _table_html(measurements: list) -> str:
             first = k == 0
             rows.append(
                 "<tr>" + (f"<td class=l>{e(r['name'])}</td><td class=l>{e(r['type'])}</td>"
-                          if first else "<td></td><td></td>")
+                          f"<td class=l>{e(str(r.get('capture') or ''))}</td>"
+                          if first else "<td></td><td></td><td></td>")
                 + f"<td class=l>{e(q['quantity'])}</td><td>{_fmt(q['measured'])}</td>"
                 f"<td>{_fmt(q['true'])}</td><td>{_fmt(q['error'])}</td>"
                 f"<td>{_fmt(q.get('error_pct'), 2)}</td><td>{_fmt(q['tolerance'])}</td>"
                 f"<td>{e(q['unit'])}</td><td class='l {v}'>{v}</td>"
                 f"<td>{r['points_used'] if first else ''}</td></tr>")
         if r.get("problem"):
-            rows.append(f"<tr><td></td><td></td><td class='l FAIL' colspan=9>"
+            rows.append(f"<tr><td></td><td></td><td></td><td class='l FAIL' colspan=9>"
                         f"{e(r['problem'])}</td></tr>")
     rows.append("</table>")
     return "\n".join(rows)
@@ -327,16 +394,18 @@ def _write_markdown(out: Path, project, measurements: list, figs: _Figures) -> N
         lines.append(f"**{'FAIL' if failed else 'PASS'}**: "
                      + (f"out of tolerance: {', '.join(map(cell, failed))}" if failed else
                         "every checked object is within tolerance"))
-        lines += ["", "| object | quantity | measured | true | error | error % | tolerance | "
-                  "unit | result | points |", "|---|---|---:|---:|---:|---:|---:|---|---|---:|"]
+        lines += ["", "| object | model | quantity | measured | true | error | error % | "
+                  "tolerance | unit | result | points |",
+                  "|---|---|---|---:|---:|---:|---:|---:|---|---|---:|"]
         for r in measurements:
             for q in r["quantities"]:
-                lines.append(f"| {cell(r['name'])} | {cell(q['quantity'])} | "
+                lines.append(f"| {cell(r['name'])} | {cell(r.get('capture') or '')} | "
+                             f"{cell(q['quantity'])} | "
                              f"{_fmt(q['measured'])} | {_fmt(q['true'])} | {_fmt(q['error'])} | "
                              f"{_fmt(q.get('error_pct'), 2)} | {_fmt(q['tolerance'])} | "
                              f"{q['unit']} | {_verdict(q['pass'])} | {r['points_used']} |")
             if r.get("problem"):
-                lines.append(f"| {cell(r['name'])} | problem: {cell(r['problem'])} "
+                lines.append(f"| {cell(r['name'])} | | problem: {cell(r['problem'])} "
                              "| | | | | | | FAIL | |")
     else:
         lines.append("No objects to check.")
@@ -354,6 +423,8 @@ def run(ctx) -> None:
         measurements = _read_json(ctx.inputs["measure"] / "measurements.json") or []
     atomic_write_json(out / "measurements.json", measurements)
     views = _calibration_figures(ctx, figs)
+    if "fuse" in ctx.inputs:
+        _fused_figures(ctx, figs)
     for cap in ctx.progress([c.name for c in ctx.project.captures], desc="report"):
         _capture_figures(ctx, cap, figs, measurements)
     work = ctx.project.work_dir
@@ -366,10 +437,10 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="report",
-    version="2",
+    version="3",
     run=run,
     params=ReportParams,
-    inputs=("rectify", "measure?", "mesh?", "match?", "planefill?", "calibrate?"),
+    inputs=("rectify", "measure?", "mesh?", "match?", "planefill?", "calibrate?", "fuse?"),
     libraries=("numpy", "pyvista", "vtk", "matplotlib"),
     output_root="report",
     description="HTML report: dimension table, mesh renders, rectified pair, disparity, "
