@@ -871,14 +871,14 @@ class ClosedBoxFit:
     ``axes`` rows are the box axes, ``bounds[a] = (lo, hi)`` the extent along ``axes[a]`` (mm);
     ``support[a][e]`` says whether end ``e`` (0 lo, 1 hi) of axis ``a`` is a supporting
     surface (the box stands on it, so that face is not on the model) rather than a face;
-    ``face_points[a][e]`` the samples that set it; ``missing`` the (axis, end) pairs that
+    ``face_counts[a][e]`` how many samples set it; ``missing`` the (axis, end) pairs that
     neither a face nor a supporting surface could set (their bounds are the initial guess).
     """
 
     axes: np.ndarray
     bounds: np.ndarray
     support: tuple[tuple[bool, bool], ...]
-    face_points: tuple[tuple[int, int], ...]
+    face_counts: tuple[tuple[int, int], ...]
     missing: tuple[tuple[int, int], ...]
 
     @property
@@ -891,7 +891,7 @@ class ClosedBoxFit:
 
     @property
     def points_used(self) -> int:
-        return int(sum(sum(p) for p in self.face_points))
+        return int(sum(sum(p) for p in self.face_counts))
 
 
 def _facing_peak(x: np.ndarray, *, bin_mm: float = 1.0, rel: float = 0.3,
@@ -997,16 +997,16 @@ def fit_closed_box(points, normals, *, seed: int = 0, min_points: int = 200,
     normals (:func:`sample_surface`); the selections below use the normals averaged over 32
     neighbours (:func:`smooth_normals`). The axes start from the dominant normal directions
     (:func:`dominant_axes`; a floor is parallel to the top, so it gives the same axis). Then,
-    ``iterations`` times,
-    for each axis and each outward direction:
+    ``iterations`` times, for each axis and each outward direction:
 
     * the **face** is the samples whose normal is within ``max_normal_deg`` of that direction,
       inside the face's inner area (``margin_mm`` from its edges: the fused volume rounds the
-      edges) and within ``band_mm`` of the current bound; the bound is their median along the
-      axis, each weighted by its projected area (the face normal's component along the axis:
-      on a rough surface, uniform-by-area samples over-weight the steep flanks of bumps). It counts when it has ``min_points`` samples holding at least 35 % of all samples
-      in that slab (a random normal points within 45 deg of a direction 15 % of the time);
-    * where no face is found (the box stands on that side), the **supporting surface**: samples
+      edges) and within ``band_mm`` of the current bound. It counts with ``min_points``
+      samples holding at least 35 % of all samples in that slab (a random normal points within
+      45 deg of a direction 15 % of the time). The bound is their median along the axis, each
+      weighted by its projected area (the face normal's component along the axis: on a rough
+      surface, uniform-by-area samples over-weight the steep flanks of bumps);
+    * where no face counts (the box stands on that side), the **supporting surface**: samples
       in a ring ``ring_mm`` outside the footprint, within the band, whose normals point the
       other way (the floor faces up); the bound is the height of their plane (weighted least
       squares) under the centre of the footprint;

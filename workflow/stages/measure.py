@@ -8,6 +8,9 @@ Inputs
 ``rectify``          ``<cap>/stereo.yaml``, ``<cap>/left.png``, ``<cap>/right.png``
 ``planefill|match``  ``<cap>/disparity.pfm`` (distance and checkerboard-by-disparity objects)
 ``mesh?``            ``<cap>/mesh.ply`` (compared with a reference where an object asks for it)
+``fuse?``            ``mesh.ply``: the fused model of all captures (common frame). Where it is
+                     active, box/sphere/ball_bar/plane/reference objects without ``capture:``
+                     are measured on it (``"capture": "fused"``), from surface samples.
 ``synth?``           ``<cap>/truth/scene.ply`` (the reference ``truth``)
 
 Outputs
@@ -18,7 +21,8 @@ Outputs
 ``<cap>/<object>.vertex_error_mm.npy``  signed distance of every mesh vertex to the reference
                        (float32, NaN beyond ``max_distance_mm``), for ``reference`` objects.
 
-All fits work in the rig frame (original left camera, mm). The metric ``checks_failed`` counts
+All fits work in the rig frame (original left camera, mm; for the fused model, that of the
+reference capture). The metric ``checks_failed`` counts
 objects out of tolerance; with ``fail_on_check: true`` the CLI exits 1 after the run (so the
 results and the report are still written).
 """
@@ -605,7 +609,6 @@ def run(ctx) -> None:
         cap = loaded.setdefault(cname, _Capture(ctx, cname))
         results.append(_record(obj, cap, ctx))
     failed = [r["name"] for r in results if r["pass"] is False]
-
     atomic_write_json(ctx.out / "measurements.json", results)
     ctx.metric("objects", len(results))
     ctx.metric("checks_failed", len(failed))
