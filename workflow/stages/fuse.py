@@ -185,7 +185,7 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int,
     faces keep few large triangles, and the surface stays closed (checked by the caller).
     ``max_error`` (mm^2) stops it earlier: on the rough fused turntable mesh (matching noise,
     channels under the floor) the collapses there cost the most, so with a bare target the
-    smooth objects went first (the sphere became a coarse polyhedron, 102.2 mm). Cavities and
+    smooth objects went first (the sphere became a coarse polyhedron). Cavities and
     specks are left out first (:func:`workflow.core.dimensions.solid_parts`). Colours are
     assigned afterwards, from the dense points."""
     import open3d as o3d
