@@ -111,7 +111,7 @@ def test_closed_box_on_a_floor_recovers_the_edges(scene):
     assert np.degrees(np.arccos(abs(fit.axes[up] @ true_up))) < 0.3
 
 
-def test_closed_box_without_a_face_or_a_floor_is_a_problem():
+def test_closed_box_without_a_face_or_a_floor_is_a_problem(tmp_path):
     v, f = _scene(floor=False)
     # remove the bottom face: the model is open there and nothing supports the box
     bottom = _to_cam(BOX_C - [0, 0, EDGES[2] / 2])
@@ -123,6 +123,10 @@ def test_closed_box_without_a_face_or_a_floor_is_a_problem():
     keep = np.all((pts >= lo) & (pts <= hi), axis=1)
     fit = dim.fit_closed_box(pts[keep], nrm[keep])
     assert fit is not None and len(fit.missing) == 1
+    rec, = _stage(tmp_path, v, f, [{"name": "box", "type": "box", "edges_mm": EDGES.tolist(),
+                                    "region": _region(_box_corners(), 10.0)}])
+    assert rec["pass"] is False and "no face and no supporting surface" in rec["problem"]
+    assert all(q["measured"] is None for q in rec["quantities"])
 
 
 def _stage(tmp_path, v, f, objects, captures=("cap_a", "cap_b")):
