@@ -68,7 +68,10 @@ def run(ctx) -> None:
                              path=str(mdir / "disparity.pfm"),
                              fix="rerun the match stage on the current rectified images")
         prefilled = float((np.isfinite(disp) & (conf <= 0)).mean())
-        if prefilled > 0.01:
+        # unfilled window matching already leaves 0.9-1.4 % of its pixels finite with zero
+        # confidence (a flat or concave cost curve at the winner; the 8 turntable captures),
+        # a scanline-filled one tens of percent: 5 % separates them
+        if prefilled > 0.05:
             ctx.warn(f"{cap.name}: the match output is already filled ({100 * prefilled:.0f} % of "
                      "pixels finite with confidence 0); the fill works best on holes: set "
                      "stages.match.method: window")
