@@ -66,6 +66,9 @@ class FuseParams:
                                          "triangles' planes, mm^2): rough surfaces keep their "
                                          "triangles rather than flat ones losing their shape",
                                          min=0.0)
+    smooth_iterations: int = param(10, "Taubin smoothing passes over the mesh before "
+                                   "decimation (shape-preserving: no shrinkage); 0: none",
+                                   min=0, max=200)
     depth_source: str = param("points", "depth maps fused: the triangulated points ('points'), "
                               "or, for synthetic captures, the exact rendered depth ('truth': "
                               "measures registration and fusion without the matcher's errors)",
@@ -200,6 +203,18 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int,
     return np.asarray(out.vertices, np.float64), np.asarray(out.triangles, np.int64)
 
 
+def smooth_taubin(vertices: np.ndarray, faces: np.ndarray, iterations: int) -> np.ndarray:
+    """Vertices after ``iterations`` Taubin (lambda/mu) smoothing passes (open3d; topology kept,
+    so a closed mesh stays closed). On the turntable, 10 passes took the decimated mesh from
+    1.19 M to 0.97 M faces and moved the measured box edges and sphere by at most 0.06 mm, within
+    the fit's seed spread (docs/multiview.md)."""
+    import open3d as o3d
+
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(vertices, np.float64)),
+                                     o3d.utility.Vector3iVector(np.asarray(faces, np.int32)))
+    return np.asarray(mesh.filter_smooth_taubin(number_of_iterations=int(iterations)).vertices)
+
+
 def run(ctx) -> None:
     from ..core.fuse import (DepthView, clean_volume, edge_use, is_closed, nearest_axes_point,
                              nearest_points, refine_poses, transform, tsdf_volume, vertex_colors,
@@ -291,6 +306,8 @@ def run(ctx) -> None:
     if not len(faces):
         raise InputError("the fused volume holds no surface", path=str(reg_path),
                          fix="check the depth maps (match stage) and the registration")
+    if p.smooth_iterations:
+        vertices = smooth_taubin(vertices, faces, p.smooth_iterations)
     full = (vertices, faces)
     if p.max_faces is not None and len(faces) > p.max_faces:
         vertices, faces = decimate(vertices, faces, p.max_faces, p.max_quadric_error_mm2)
@@ -323,7 +340,9 @@ def run(ctx) -> None:
         info["truth"] = _truth_check(vertices, truth_json)
         if len(full[1]) != len(faces):
             info["truth_before_decimation"] = _truth_check(full[0], truth_json)
-        for t in info["truth"]:
+        # the check takes medians over vertices, which a decimated mesh has few of and unevenly
+        # (docs/multiview.md): the metrics come from the mesh before decimation
+        for t in info.get("truth_before_decimation", info["truth"]):
             if t["type"] == "box":
                 ctx.metric(f"{t['name']}_edges_mm_vs_truth", [t["edges_mm"], t["true_edges_mm"]])
             else:
@@ -340,7 +359,7 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="fuse",
-    version="2",
+    version="3",
     run=run,
     params=FuseParams,
     inputs=("register", "triangulate", "match|planefill", "rectify", "synth?"),
