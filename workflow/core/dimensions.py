@@ -321,8 +321,24 @@ def fit_ball_bar(points, sphere_diameter_mm: float, inlier_mm: float, *, seed: i
 
 # ----------------------------------------------------------------------------------------- box
 
+class _OrientedBox:
+    """Edge lengths and centre of a box from ``axes`` (rows) and ``bounds`` ((lo, hi) per
+    axis, mm), for the box fits below."""
+
+    axes: np.ndarray
+    bounds: np.ndarray
+
+    @property
+    def edges_mm(self) -> np.ndarray:
+        return self.bounds[:, 1] - self.bounds[:, 0]
+
+    @property
+    def centre(self) -> np.ndarray:
+        return self.axes.T @ self.bounds.mean(axis=1)
+
+
 @dataclass(frozen=True)
-class BoxFit:
+class BoxFit(_OrientedBox):
     """Oriented box from its visible faces.
 
     ``axes`` are the rows of an orthonormal frame (row ``i`` is the normal of ``faces[i]``; a
@@ -335,14 +351,6 @@ class BoxFit:
     bounds: np.ndarray
     plane_end: tuple[int, int, int]
     faces: tuple[PlaneFit, ...]
-
-    @property
-    def edges_mm(self) -> np.ndarray:
-        return self.bounds[:, 1] - self.bounds[:, 0]
-
-    @property
-    def centre(self) -> np.ndarray:
-        return self.axes.T @ self.bounds.mean(axis=1)
 
     @property
     def points_used(self) -> int:
@@ -865,7 +873,7 @@ def sample_surface(vertices, faces, n: int, *, seed: int = 0) -> tuple[np.ndarra
 
 
 @dataclass(frozen=True)
-class ClosedBoxFit:
+class ClosedBoxFit(_OrientedBox):
     """Oriented box measured on a complete (closed, fused) model.
 
     ``axes`` rows are the box axes, ``bounds[a] = (lo, hi)`` the extent along ``axes[a]`` (mm);
@@ -880,14 +888,6 @@ class ClosedBoxFit:
     support: tuple[tuple[bool, bool], ...]
     face_counts: tuple[tuple[int, int], ...]
     missing: tuple[tuple[int, int], ...]
-
-    @property
-    def edges_mm(self) -> np.ndarray:
-        return self.bounds[:, 1] - self.bounds[:, 0]
-
-    @property
-    def centre(self) -> np.ndarray:
-        return self.axes.T @ self.bounds.mean(axis=1)
 
     @property
     def points_used(self) -> int:
