@@ -1129,33 +1129,6 @@ def smooth_normals(points, normals, *, k: int = 32) -> np.ndarray:
     return s / np.where(norm > 0, norm, 1.0)[:, None]
 
 
-def solid_parts(vertices, faces, *, min_share: float = 0.01) -> np.ndarray:
-    """Mask of the faces of a closed mesh that bound solid parts: its connected pieces that
-    enclose a positive volume of at least ``min_share`` of the largest one.
-
-    A fused (signed distance) mesh wound outward also holds closed surfaces of cavities inside
-    the solid (negative enclosed volume) and small floating specks; neither is an object's
-    surface. (Turntable: 60 006 pieces; one of 9.9 M faces and 22 litres, 46 318 cavities
-    with 0.68 M faces, the largest speck 0.8 cm^3.)
-    """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    v = np.asarray(vertices, np.float64)
-    f = np.asarray(faces, np.int64)
-    if not len(f):
-        return np.zeros(0, bool)
-    n = len(v)
-    g = coo_matrix((np.ones(2 * len(f), np.int8),
-                    (np.r_[f[:, 0], f[:, 1]], np.r_[f[:, 1], f[:, 2]])), shape=(n, n))
-    _, label = connected_components(g, directed=False)
-    part = label[f[:, 0]]
-    six_vol = np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]]))
-    volume = np.bincount(part, six_vol) / 6.0
-    keep = volume >= min_share * max(volume.max(), 0.0)
-    return keep[part] & (volume[part] > 0)
-
-
 class OuterSurface:
     """Which surface samples of a closed mesh lie on its outside (seen from somewhere outside).
 

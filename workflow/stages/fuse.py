@@ -181,6 +181,13 @@ def _truth_check(vertices, truth_json) -> list[dict]:
     return out
 
 
+def _o3d_mesh(vertices: np.ndarray, faces: np.ndarray):
+    import open3d as o3d
+
+    return o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(vertices, np.float64)),
+                                     o3d.utility.Vector3iVector(np.asarray(faces, np.int32)))
+
+
 def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int,
              max_error: float = float("inf")) -> tuple[np.ndarray, np.ndarray]:
     """The mesh simplified towards ``max_faces`` triangles by quadric error metric decimation
@@ -188,17 +195,10 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int,
     faces keep few large triangles, and the surface stays closed (checked by the caller).
     ``max_error`` (mm^2) stops it earlier: on the rough fused turntable mesh (matching noise,
     channels under the floor) the collapses there cost the most, so with a bare target the
-    smooth objects went first (the sphere became a coarse polyhedron). Cavities and
-    specks are left out first (:func:`workflow.core.dimensions.solid_parts`). Colours are
-    assigned afterwards, from the dense points."""
-    import open3d as o3d
-
-    from ..core.dimensions import solid_parts
-
-    faces = np.asarray(faces)[solid_parts(vertices, faces)]
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(vertices, np.float64)),
-                                     o3d.utility.Vector3iVector(np.asarray(faces, np.int32)))
-    out = mesh.simplify_quadric_decimation(int(max_faces), maximum_error=max_error)
+    smooth objects went first (the sphere became a coarse polyhedron). Colours are assigned
+    afterwards, from the dense points."""
+    out = _o3d_mesh(vertices, faces).simplify_quadric_decimation(int(max_faces),
+                                                                 maximum_error=max_error)
     out = out.remove_unreferenced_vertices()
     return np.asarray(out.vertices, np.float64), np.asarray(out.triangles, np.int64)
 
@@ -208,11 +208,8 @@ def smooth_taubin(vertices: np.ndarray, faces: np.ndarray, iterations: int) -> n
     so a closed mesh stays closed). On the turntable, 10 passes took the decimated mesh from
     1.19 M to 0.97 M faces and moved the measured box edges and sphere by at most 0.06 mm, within
     the fit's seed spread (docs/multiview.md)."""
-    import open3d as o3d
-
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(vertices, np.float64)),
-                                     o3d.utility.Vector3iVector(np.asarray(faces, np.int32)))
-    return np.asarray(mesh.filter_smooth_taubin(number_of_iterations=int(iterations)).vertices)
+    mesh = _o3d_mesh(vertices, faces).filter_smooth_taubin(number_of_iterations=int(iterations))
+    return np.asarray(mesh.vertices)
 
 
 def run(ctx) -> None:

@@ -150,16 +150,15 @@ class _Fused:
         self.density = 0.0
 
     def mesh(self):
-        """(vertices, faces) of the fused mesh's solid parts (cavities and specks left out)."""
+        """(vertices, faces) of the fused mesh (one solid piece: fuse cleans its volume)."""
         if self._mesh is None:
-            from ..core.dimensions import solid_parts
             from ..io import mesh_io
             path = self.ctx.input("fuse") / "mesh.ply"
             v, f, _, comments = mesh_io.read_ply(path)
             if mesh_io.ply_comment_value(comments, "frame") != "original":
                 raise InputError("the fused mesh is not in the original camera frame", path=str(
                     path), fix="rerun the fuse stage")
-            self._mesh = (v, f[solid_parts(v, f)])
+            self._mesh = (v, f)
             self._reference = (mesh_io.ply_comment_value(comments, "capture")
                                or self.ctx.project.captures[0].name)
         return self._mesh

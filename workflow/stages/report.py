@@ -223,7 +223,6 @@ def _turn_about(points: np.ndarray, axis: np.ndarray, centre: np.ndarray, deg: f
 def _fused_figures(ctx, figs: _Figures) -> None:
     """Colour renders of the fused model from around it (it turns about its vertical in front
     of the reference camera, which keeps its elevation)."""
-    from ..core.dimensions import solid_parts
     from ..io.mesh_io import read_ply
     from ..render.mesh import Colouring, render_mesh
 
@@ -231,8 +230,7 @@ def _fused_figures(ctx, figs: _Figures) -> None:
     path = ctx.inputs["fuse"] / "mesh.ply"
     if not path.is_file() or p.fused_views == 0:
         return
-    v, f, attrs, _ = read_ply(path)
-    f = f[solid_parts(v, f)]            # no cavities inside, no specks floating around it
+    v, f, attrs, _ = read_ply(path)     # one solid piece: fuse cleans its volume
     seen = ""
     if "source" in attrs:               # leave out what closes the volume where no camera saw
         f = f[np.any(attrs["source"][f] > 0, axis=1)]
@@ -256,7 +254,7 @@ def _fused_figures(ctx, figs: _Figures) -> None:
         figs.add(sec, f"Fused model{seen} with the images' colours, turned by {az:.0f} deg "
                  "about its vertical, seen from the reference camera.", name)
     name = "fused_shaded_top.png"
-    render_mesh(_turn_about(v, up, centre, 0.0), f, figs.path(name), view="top", size=size,
+    render_mesh(v, f, figs.path(name), view="top", size=size,
                 title=f"{ctx.project.name}: fused model, shaded, from above")
     figs.add(sec, f"Fused model{seen}, shaded (no colours: the shape alone), from above the "
              "reference camera.", name)
