@@ -127,15 +127,9 @@ def fit_lines(ys, xs, la, lb, shape, *, tol_px: float = 0.75, min_rows: int = 5)
 
 
 @dataclass
-class EdgeMatches:
+class EdgeMatches(Lines):
     """Matched left lines: left-image geometry and disparity ``d = p*y + q`` over rows y0..y1."""
 
-    la: np.ndarray
-    lb: np.ndarray
-    y0: np.ndarray
-    y1: np.ndarray
-    a: np.ndarray
-    b: np.ndarray
     p: np.ndarray
     q: np.ndarray
 
@@ -145,7 +139,7 @@ class EdgeMatches:
     def points(self, idx):
         """(x, y, d) at both endpoints and the middle of line ``idx`` (3 x 3 array)."""
         y = np.array([self.y0[idx], 0.5 * (self.y0[idx] + self.y1[idx]), self.y1[idx]])
-        return np.stack([self.a[idx] * y + self.b[idx], y, self.p[idx] * y + self.q[idx]], 1)
+        return np.stack([self.x_at(idx, y), y, self.p[idx] * y + self.q[idx]], 1)
 
     def length(self, idx):
         return self.y1[idx] - self.y0[idx] + 1
