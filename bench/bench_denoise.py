@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from workflow.core.fuzzy import fuzzy_denoise, median_denoise  # noqa: E402
+from workflow.core.fuzzy import fuzzy_denoise, median_denoise
 
 
 def psnr(a: np.ndarray, ref: np.ndarray) -> float:
@@ -48,7 +48,7 @@ def matching_effect(data: str, sigma: float = 10.0) -> None:
     from workflow.core.evaluation import disparity_errors
     from workflow.core.fuzzy import denoise
     from workflow.io.middlebury import find_scenes, load_scene
-    from workflow.stereo_methods import METHODS
+    from workflow.core.stereo_methods import METHODS
 
     filters = (("clean input", None), ("noisy, none", ("none", 3, 0)),
                ("noisy, median 3", ("median", 3, 0)), ("noisy, fuzzy 3 k=1", ("fuzzy", 3, 1)),

@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from workflow.config import load_project
+from workflow.pipeline.config import load_project
 from workflow.core.fuse import edge_use, is_closed
 from workflow.io.mesh_io import read_ply, write_ply
-from workflow.stage import StageContext
+from workflow.stages.base import StageContext
 from workflow.stages import fuse, measure
 
 

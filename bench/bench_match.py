@@ -2,7 +2,7 @@
 
 Prints (markdown):
 
-1. accuracy and time of every method in :data:`workflow.stereo_methods.METHODS` on every scene
+1. accuracy and time of every method in :data:`workflow.core.stereo_methods.METHODS` on every scene
    under ``--data`` (bad-2 over non-occluded pixels, missing = bad), with the per-scene time
    ratio to OpenCV SGBM (3-way) measured in the same run (fastest of ``--repeats``, interleaved);
 2. the seeds' findings: accuracy against window size for SAD/SSD/NCC, the fastest cost, whether
@@ -30,11 +30,11 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from workflow.core.evaluation import disparity_errors  # noqa: E402
-from workflow.core.matching import MatchOptions, match  # noqa: E402
-from workflow.eval_cli import evaluate_scene  # noqa: E402
-from workflow.io.middlebury import find_scenes, load_scene  # noqa: E402
-from workflow.stereo_methods import METHODS  # noqa: E402
+from workflow.core.evaluation import disparity_errors
+from workflow.core.matching import MatchOptions, match
+from workflow.cli.eval import evaluate_scene
+from workflow.io.middlebury import find_scenes, load_scene
+from workflow.core.stereo_methods import METHODS
 
 TABLE_METHODS = ("window", "window-scanfill", "seed000-ssd", "seed000-ssd-pruned", "seed001-sad",
                  "seed001-ssd", "seed001-ncc", "seed001-adaptive", "opencv-bm", "opencv-sgbm",
@@ -186,7 +186,7 @@ def print_seed_findings(sweep, adaptive, prune):
 LARGE_SNIPPET = """
 import resource, sys, time, numpy as np
 sys.path.insert(0, {repo!r})
-from workflow.stereo_methods import METHODS
+from workflow.core.stereo_methods import METHODS
 h, w, n = 2000, 3000, 256
 rng = np.random.RandomState(0)
 import cv2

@@ -14,9 +14,9 @@ import pytest
 from workflow.core.calibrate import calibrate_stereo, coverage, quality_problems
 from workflow.core.checkerboard import board_points, detect_corners
 from workflow.core.rectify import triangulate_corners
-from workflow.errors import CalibrationError, InputError
+from workflow.core.errors import CalibrationError, InputError
 from workflow.io.calibration_io import read_calibration, write_calibration
-from workflow.session import CalibrationOptions
+from workflow.core.calibrate import CalibrationOptions
 from workflow.stages.calibrate import calibrate_session, summary
 
 PATTERN = (9, 6)
@@ -369,7 +369,7 @@ def test_calibrate_stage_copies_the_cached_result(opencv_set, tmp_path):
     import logging
     from types import SimpleNamespace
 
-    from workflow.stage import StageContext
+    from workflow.stages.base import StageContext
     from workflow.stages import calibrate as stage
 
     _, session, result = opencv_set

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from workflow.core import dimensions as dim
-from workflow.io.rectified import RectifiedGeometry
+from workflow.core.camera import RectifiedGeometry
 
 ROT = np.array([[0.80, -0.36, 0.48], [0.48, 0.85, -0.20], [-0.34, 0.38, 0.86]])
 ROT = np.linalg.svd(ROT)[0] @ np.linalg.svd(ROT)[2]  # a fixed, generic rotation

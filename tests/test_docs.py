@@ -2,11 +2,11 @@
 
 from pathlib import Path
 
-from workflow.docgen import render
+from workflow.cli.docgen import render
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "project-yaml.md"
 
 
 def test_reference_matches_parameter_definitions():
     assert DOC.read_text() == render(), \
-        "docs/project-yaml.md is stale: run `.venv/bin/python -m workflow.docgen` and commit it"
+        "docs/project-yaml.md is stale: run `.venv/bin/python -m workflow.cli.docgen` and commit it"

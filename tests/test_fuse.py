@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from workflow.core.fuse import (DepthView, clean_volume, edge_use, is_closed, nearest_axes_point,
-                                refine_poses, transform, tsdf_volume, zero_surface)
+    refine_poses, transform, tsdf_volume, zero_surface)
 
 F_PX, W, H = 240.0, 320, 240
 SPHERES = [(np.array([-40.0, 0.0, 30.0]), 30.0), (np.array([45.0, 10.0, 25.0]), 25.0)]

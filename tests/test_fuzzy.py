@@ -125,7 +125,7 @@ def test_denoise_stage_writes_filtered_pairs(tmp_path):
     from types import SimpleNamespace
 
     from workflow.io.images import read_image, write_image
-    from workflow.stage import StageContext
+    from workflow.stages.base import StageContext
     from workflow.stages.denoise import SPEC, DenoiseParams
 
     rect = tmp_path / "rectify" / "cap1"

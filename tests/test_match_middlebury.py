@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from workflow.eval_cli import evaluate_scene
+from workflow.cli.eval import evaluate_scene
 from workflow.io.middlebury import find_scenes, load_scene
-from workflow.stereo_methods import METHODS
+from workflow.core.stereo_methods import METHODS
 
 
 @pytest.mark.parametrize("scene", ["middlebury_2003/teddy", "middlebury_2005_2006_third/Aloe",

@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 from test_match_synthetic import slanted_pair
 
-from workflow.errors import ConfigError, InputError
+from workflow.core.errors import ConfigError, InputError
 from workflow.io.images import read_pfm, write_image
-from workflow.io.rectified import RectifiedGeometry, write_geometry
-from workflow.params import params_from_mapping
-from workflow.stage import StageContext
+from workflow.core.camera import RectifiedGeometry
+from workflow.io.rectified import write_geometry
+from workflow.core.options import params_from_mapping
+from workflow.stages.base import StageContext
 from workflow.stages.match import SPEC, MatchParams, disparity_range
 
 GEOM = RectifiedGeometry(f_px=500.0, cx_px=60.0, cy_px=40.0, cx_right_px=60.0, baseline_mm=100.0,

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from workflow.core.matching import MatchOptions, match
-from workflow.stereo_methods import METHODS
+from workflow.core.stereo_methods import METHODS
 
 
 def texture(h: int, w: int, seed: int = 0, blur_px: float = 1.2) -> np.ndarray:

@@ -17,9 +17,10 @@ import pytest
 from workflow.core.triangulate import cloud_vertex_attributes, points_from_disparity
 from workflow.io.images import write_image, write_pfm
 from workflow.io.mesh_io import write_ply
-from workflow.io.rectified import RectifiedGeometry, write_geometry
-from workflow.objects import parse_objects
-from workflow.stage import StageContext
+from workflow.core.camera import RectifiedGeometry
+from workflow.io.rectified import write_geometry
+from workflow.stages.objects import parse_objects
+from workflow.stages.base import StageContext
 from workflow.stages import measure
 from workflow.stages.triangulate import ply_comments
 

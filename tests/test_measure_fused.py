@@ -18,10 +18,10 @@ import pytest
 
 from workflow.core import dimensions as dim
 from workflow.core.fuse import zero_surface
-from workflow.errors import ConfigError
+from workflow.core.errors import ConfigError
 from workflow.io.mesh_io import write_ply
-from workflow.objects import parse_objects
-from workflow.stage import StageContext
+from workflow.stages.objects import parse_objects
+from workflow.stages.base import StageContext
 from workflow.stages import measure
 
 EDGES = np.array([120.0, 80.0, 60.0])          # box x, y, z (z up), standing on the floor z = 0

@@ -14,7 +14,7 @@ from workflow.core import dimensions as dim
 from workflow.core.calibrate import calibrate_stereo
 from workflow.core.checkerboard import board_points
 from workflow.core.rectify import rectify_pair
-from workflow.io.rectified import RectifiedGeometry
+from workflow.core.camera import RectifiedGeometry
 
 CAL = ("01", "03", "05", "07", "09", "12", "14")
 HELD_OUT = ("02", "04", "06", "08", "11", "13")

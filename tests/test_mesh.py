@@ -11,11 +11,12 @@ import pytest
 
 from workflow.core import mesh as M
 from workflow.core import triangulate as T
-from workflow.errors import InputError
+from workflow.core.errors import InputError
 from workflow.io import mesh_io
-from workflow.io.rectified import RectifiedGeometry, write_geometry
-from workflow.project import CaptureConfig
-from workflow.stage import StageContext
+from workflow.core.camera import RectifiedGeometry
+from workflow.io.rectified import write_geometry
+from workflow.stages.project import CaptureConfig
+from workflow.stages.base import StageContext
 
 F_PX, B_MM = 1000.0, 100.0
 

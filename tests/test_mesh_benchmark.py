@@ -16,10 +16,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 
 from test_triangulate_benchmark import matchers  # noqa: E402
-from workflow.core import mesh as M  # noqa: E402
-from workflow.core import triangulate as T  # noqa: E402
-from workflow.io.images import read_image, read_pfm  # noqa: E402
-from workflow.io.middlebury_calib import read_middlebury_calib  # noqa: E402
+from workflow.core import mesh as M
+from workflow.core import triangulate as T
+from workflow.io.images import read_image, read_pfm
+from workflow.io.middlebury_calib import read_middlebury_calib
 
 
 def scene_mesh(scene: Path, matcher=None, jump_k: float = 3.0) -> dict:

@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from workflow.errors import InputError
-from workflow.io.middlebury import (find_scenes, load_scene, occlusion_free_mask,
-                                    untextured_mask)
+from workflow.core.errors import InputError
+from workflow.io.middlebury import find_scenes, load_scene, occlusion_free_mask, untextured_mask
 
 
 def test_occlusion_mask_from_left_right_check():

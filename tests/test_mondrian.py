@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from workflow.core import mondrian as M
-from workflow.core.mondrian_scene import Panel, mondrian_scene, render_pair
+from workflow.synth.mondrian_panels import Panel, mondrian_scene, render_pair
 from workflow.core.segment import segment_colour, segment_means
 
 SIZE = (400, 300)
@@ -26,7 +26,7 @@ def scene():
 
 @pytest.fixture(scope="module")
 def window(scene):
-    from workflow.stereo_methods import METHODS
+    from workflow.core.stereo_methods import METHODS
 
     left, right, _, _ = scene
     return METHODS["window"](left, right, 0, 64)
@@ -175,7 +175,7 @@ def test_background_fill_takes_the_far_side():
 def test_middlebury_venus_fill_beats_window_and_sgbm(shared_data):
     """Venus (piecewise planar, 27 % untextured): fill vs window alone and OpenCV SGBM."""
     from workflow.io.middlebury import find_scenes, load_scene, untextured_mask
-    from workflow.stereo_methods import METHODS
+    from workflow.core.stereo_methods import METHODS
 
     s = load_scene(find_scenes(shared_data / "middlebury_2001" / "venus")[0])
     win = METHODS["window"](s.left, s.right, s.min_disp, s.max_disp)

@@ -2,8 +2,8 @@
 
 import pytest
 
-from workflow.errors import ConfigError
-from workflow.objects import BoxSpec, Region, parse_objects, tolerance_for
+from workflow.core.errors import ConfigError
+from workflow.stages.objects import BoxSpec, Region, parse_objects, tolerance_for
 
 BOX = {"name": "crate", "type": "box", "edges_mm": [200, 150, 100],
        "region": {"box_px": [10, 20, 300, 400]}}

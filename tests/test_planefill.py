@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from workflow.core.mondrian import INTERPOLATED, MATCHED, PLANE
-from workflow.core.mondrian_scene import mondrian_scene, render_pair
-from workflow.errors import InputError
+from workflow.synth.mondrian_panels import mondrian_scene, render_pair
+from workflow.core.errors import InputError
 from workflow.io.images import read_image, read_pfm, write_image, write_pfm
-from workflow.stage import StageContext
+from workflow.stages.base import StageContext
 from workflow.stages import planefill
 
 
@@ -31,7 +31,7 @@ def _context(tmp_path, left, right, disp, conf):
 
 
 def test_stage_writes_dense_disparity_and_sources(tmp_path):
-    from workflow.stereo_methods import METHODS
+    from workflow.core.stereo_methods import METHODS
 
     left, right, truth, _ = render_pair(mondrian_scene(), (400, 300), noise=1.0, seed=5)
     win = METHODS["window-scanfill"](left, right, 0, 64)  # pre-filled input

@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 
 from workflow.core.rectify import (rectification, rectified_points, row_alignment,
-                                   triangulate_corners)
-from workflow.errors import InputError
+    triangulate_corners)
+from workflow.core.errors import InputError
 from workflow.io.calibration_io import read_calibration, write_calibration
 from workflow.io.middlebury_calib import read_middlebury_calib
 from workflow.io.rectified import read_geometry
-from workflow.project import CaptureConfig, RectifiedInput
-from workflow.stage import StageContext
+from workflow.stages.project import CaptureConfig, RectifiedInput
+from workflow.stages.base import StageContext
 from workflow.stages import rectify as rectify_stage
 from workflow.stages.calibrate import calibrate_session, summary
 

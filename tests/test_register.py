@@ -13,7 +13,7 @@ import pytest
 
 from workflow.core.register import colmap_pinhole_params, similarity_fit
 from workflow.io.images import write_image
-from workflow.io.rectified import RectifiedGeometry
+from workflow.core.camera import RectifiedGeometry
 
 F_PX, B_MM, SIZE = 320.0, 60.0, (320, 240)
 
@@ -83,8 +83,8 @@ def stage_context(stage, folder, names, inputs, **params):
     import logging
     from types import SimpleNamespace
 
-    from workflow.project import CaptureConfig
-    from workflow.stage import StageContext
+    from workflow.stages.project import CaptureConfig
+    from workflow.stages.base import StageContext
 
     project = SimpleNamespace(path=folder / "project.yaml",
                               captures=tuple(CaptureConfig(n) for n in names))

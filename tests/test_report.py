@@ -10,9 +10,10 @@ import pytest
 
 from workflow.io.images import read_image, write_image, write_pfm
 from workflow.io.mesh_io import write_ply
-from workflow.io.rectified import RectifiedGeometry, write_geometry
-from workflow.objects import parse_objects
-from workflow.stage import StageContext
+from workflow.core.camera import RectifiedGeometry
+from workflow.io.rectified import write_geometry
+from workflow.stages.objects import parse_objects
+from workflow.stages.base import StageContext
 from workflow.stages import report
 
 EVIL = "<script>alert('x')</script> & co"

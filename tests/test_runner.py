@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from workflow.cache import DigestCache, explain_change, stage_key
-from workflow.config import load_project
-from workflow.errors import ConfigError, LockedError
-from workflow.runner import Runner
+from workflow.pipeline.cache import DigestCache, explain_change, stage_key
+from workflow.pipeline.config import load_project
+from workflow.core.errors import ConfigError, LockedError
+from workflow.pipeline.runner import Runner
 
 sys.path.insert(0, str(Path(__file__).parent))
 import toy_stages  # noqa: E402

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from workflow.errors import ConfigError, InputError
-from workflow.session import load_session
+from workflow.core.errors import ConfigError, InputError
+from workflow.io.session import load_session
 
 
 def _session(tmp_path: Path, text: str, files=()) -> Path:

@@ -14,11 +14,10 @@ import numpy as np
 import pytest
 import yaml
 
-from workflow.errors import ConfigError
+from workflow.core.errors import ConfigError
 from workflow.io.images import read_pfm
 from workflow.synth import (Camera, GaussianSpot, Rect, Scene, Light, Solid, Board, load_rig,
-                            mondrian_scene, render_rectified_pair, render_view,
-                            slanted_planes_scene)
+    mondrian_scene, render_rectified_pair, render_view, slanted_planes_scene)
 from workflow.synth.scene import load_scene, render_capture
 from workflow.synth.session import board_poses, ensure_session_images, render_session
 
@@ -305,8 +304,8 @@ def test_scene_base_file_and_orbit_pose(tmp_path):
 
 
 def test_synth_stage_renders_every_synthetic_capture(tmp_path):
-    from workflow.project import CaptureConfig
-    from workflow.stage import StageContext
+    from workflow.stages.project import CaptureConfig
+    from workflow.stages.base import StageContext
     from workflow.stages.synth import SPEC
 
     scene = _small_project(tmp_path)

@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 
 from workflow.core import triangulate as T
-from workflow.errors import InputError
+from workflow.core.errors import InputError
 from workflow.io.images import write_image, write_pfm
 from workflow.io.mesh_io import ply_comment_value, read_ply
-from workflow.io.rectified import RectifiedGeometry, write_geometry
-from workflow.project import CaptureConfig
-from workflow.stage import StageContext
+from workflow.core.camera import RectifiedGeometry
+from workflow.io.rectified import write_geometry
+from workflow.stages.project import CaptureConfig
+from workflow.stages.base import StageContext
 
 F_PX, B_MM = 1000.0, 100.0
 W, H = 320, 240
@@ -310,8 +311,8 @@ def test_stage_reports_a_missing_stereo_yaml_in_one_line(tmp_path):
 
 
 def test_params_reject_an_empty_depth_range():
-    from workflow.errors import ConfigError
-    from workflow.params import params_from_mapping
+    from workflow.core.errors import ConfigError
+    from workflow.core.options import params_from_mapping
     from workflow.stages.triangulate import TriangulateParams
 
     with pytest.raises(ConfigError, match="max_depth_mm: must be larger than min_depth_mm"):

@@ -20,15 +20,15 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from test_triangulate import (sgbm, textured_plane_pair, tilted_plane,  # noqa: E402
                               plane_disparity)
-from workflow.core import triangulate as T  # noqa: E402
-from workflow.io.images import read_image, read_pfm  # noqa: E402
-from workflow.io.middlebury_calib import read_middlebury_calib  # noqa: E402
-from workflow.io.rectified import RectifiedGeometry  # noqa: E402
+from workflow.core import triangulate as T
+from workflow.io.images import read_image, read_pfm
+from workflow.io.middlebury_calib import read_middlebury_calib
+from workflow.core.camera import RectifiedGeometry
 
 
 def matchers() -> dict:
     """SGBM (baseline) and engineer C's window matcher, without and with its scanline fill."""
-    from workflow.stereo_methods import METHODS
+    from workflow.core.stereo_methods import METHODS
 
     def method(name):
         return lambda left, right, lo, hi: METHODS[name](left, right, lo, hi).disparity

@@ -11,8 +11,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from workflow.params import param
-from workflow.stage import StageSpec
+from workflow.core.options import param
+from workflow.stages.base import StageSpec
 
 
 @dataclass(frozen=True)
@@ -64,8 +64,8 @@ SPECS = [
 
 def main(project_path: str) -> None:
     """Entry for subprocess tests: run the toy pipeline on a project."""
-    from workflow.config import load_project
-    from workflow.runner import Runner
+    from workflow.pipeline.config import load_project
+    from workflow.pipeline.runner import Runner
 
     project = load_project(project_path, specs=SPECS)
     Runner(project, specs=SPECS, quiet=True).run()

@@ -13,8 +13,37 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..session import CalibrationOptions
+from .options import param
 from .rectify import Rectification, rectification
+
+
+@dataclass(frozen=True)
+class CalibrationOptions:
+    """Options of a calibration session (``options:`` in session.yaml)."""
+
+    max_rms_px: float = param(1.0, "quality gate: largest acceptable stereo reprojection RMS (px)",
+                              min=0.01)
+    min_views: int = param(6, "quality gate: fewest accepted stereo views", min=3)
+    min_coverage: float = param(0.3, "quality gate: smallest fraction of each image covered by "
+                                     "at least one accepted board", min=0.0, max=1.0)
+    outlier_factor: float = param(3.0, "a view is an outlier when its RMS exceeds this many "
+                                       "times the median view RMS", min=1.0)
+    outlier_min_rms_px: float = param(0.5, "views with an RMS below this (px) are never outliers",
+                                      min=0.0)
+    max_edge_width_px: float = param(5.0, "views whose board edges are wider than this (px, "
+                                          "cv2.estimateChessboardSharpness) are rejected as "
+                                          "blurred",
+                                     min=1.0)
+    fix_k3: bool = param(True, "fix the 6th-order radial term k3 at 0 (few views cannot "
+                               "constrain it)")
+    refine_intrinsics: bool = param(True, "let cv2.stereoCalibrate refine both cameras' "
+                                          "intrinsics jointly with R, T (false: keep the "
+                                          "single-camera results)")
+    detector: str = param("auto", "corner positions: classic (cv2.findChessboardCorners + "
+                                  "cornerSubPix), sb (cv2.findChessboardCornersSB) or auto (both; "
+                                  "keep the one with the lower stereo RMS)",
+                          choices=("auto", "classic", "sb"))
+
 
 _CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-10)
 #: Names of the first entries of cv2.calibrateCameraExtended's stdDeviationsIntrinsics.

@@ -31,6 +31,33 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .options import param
+
+
+@dataclass(frozen=True)
+class BoardParams:
+    """The checkerboard of a session (``board:`` in session.yaml)."""
+
+    inner_corners: tuple[int, ...] = param(None, "columns x rows of inner corners (a board of "
+                                                 "10 x 7 squares has 9 x 6)", min=2, length=2)
+    square_mm: float = param(None, "side of one square in millimetres", min=0.0)
+
+    def check(self):
+        if self.square_mm is None or self.inner_corners is None:
+            key = "square_mm" if self.square_mm is None else "inner_corners"
+            return key, "missing", "give board: {inner_corners: [COLUMNS, ROWS], square_mm: MM}"
+        if self.square_mm < 1.0:
+            v = self.square_mm
+            return ("square_mm", f"{v:g} mm is implausibly small (got {v!r})",
+                    f"square_mm is in millimetres: {v:g} m = {v * 1000:g} mm, "
+                    f"{v:g} cm = {v * 10:g} mm")
+        if self.square_mm > 1000.0:
+            return ("square_mm",
+                    f"{self.square_mm:g} mm is implausibly large (got {self.square_mm!r})",
+                    "square_mm is in millimetres (a 25 mm square: square_mm: 25)")
+        return None
+
+
 #: Edge width (px, 10 %-90 % rise, cv2.estimateChessboardSharpness) above which a view is rejected
 #: as blurred. Sharp 640x480 images measure 2-3.5 px; at 5 px corner noise doubles.
 MAX_EDGE_WIDTH_PX = 5.0

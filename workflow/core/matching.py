@@ -25,14 +25,13 @@ The result holds ``inf`` where there is no estimate and a confidence in [0, 1].
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from functools import partial
 from dataclasses import dataclass
+from functools import partial
 
 import cv2
 import numpy as np
 
-from .costs import (COSTS, SquaredDiff, box, make_cost, pad_for_range, to_grey,
-                    valid_columns)
+from .costs import COSTS, SquaredDiff, box, make_cost, pad_for_range, to_grey, valid_columns
 
 AGGREGATIONS = ("box", "shiftable", "adaptive")
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..io.rectified import RectifiedGeometry
+from .camera import RectifiedGeometry
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.rectified import RectifiedGeometry
+from .camera import RectifiedGeometry
 
 LEFT, RIGHT = "left", "right"
 

@@ -1,7 +1,7 @@
 """Disparity to metric 3-D points: back-projection, depth-range cut and outlier removal.
 
 Pure functions over arrays; no paths. The geometry is a
-:class:`workflow.io.rectified.RectifiedGeometry` (``stereo.yaml``). For a left-view disparity
+:class:`workflow.core.camera.RectifiedGeometry` (``stereo.yaml``). For a left-view disparity
 ``d`` at pixel (x = column, y = row) of the rectified left image::
 
     Z = f B / (d + doffs),   X = (x - cx) Z / f,   Y = (y - cy) Z / f        [mm]
@@ -247,8 +247,8 @@ def cloud_vertex_attributes(cloud: PointCloud) -> dict[str, np.ndarray]:
 def read_points(path) -> "PointCloud":
     """The triangulate stage's ``points.ply`` as a PointCloud (one-line InputError on a file
     without the ``frame: rectified|original`` header comment)."""
-    from ..errors import InputError
     from ..io import mesh_io
+    from .errors import InputError
 
     verts, _, attrs, comments = mesh_io.read_ply(path)
     frame = mesh_io.ply_comment_value(comments, "frame")

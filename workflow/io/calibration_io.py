@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..core.errors import InputError
 
 MATRICES = ("K1", "D1", "K2", "D2", "R", "T", "E", "F")
 RECT = ("R1", "R2", "P1", "P2", "Q")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..core.errors import InputError
 from .atomic import atomic_write_bytes
 
 
@@ -79,3 +79,20 @@ def read_pfm(path: str | os.PathLike) -> np.ndarray:
                          fix="re-export the file")
     arr = arr.reshape((h, w, ch) if ch == 3 else (h, w))
     return np.flipud(arr).astype(np.float32)
+
+
+def check_pair(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
+               left_path=None, right_path=None) -> None:
+    """One-line :class:`InputError` for a pair or a disparity range that cannot be matched."""
+    if left.shape[:2] != right.shape[:2]:
+        raise InputError(f"left and right images differ in size ({left.shape[1]}x{left.shape[0]} "
+                         f"vs {right.shape[1]}x{right.shape[0]})", path=right_path,
+                         fix="give both views of one rectified pair (rectify them first)")
+    if max_disp <= min_disp:
+        raise InputError(f"maximum disparity {max_disp} is not above the minimum {min_disp}",
+                         key="--max-disparity", fix="give a maximum larger than the minimum")
+    width = left.shape[1]
+    if max_disp - min_disp > width:
+        raise InputError(f"disparity range {min_disp}..{max_disp} ({max_disp - min_disp} px) is "
+                         f"wider than the image ({width} px)", path=left_path,
+                         key="--max-disparity", fix=f"use a range of at most {width} px")

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..core.errors import InputError
 from .images import read_image, read_pfm
 from .middlebury_calib import MiddleburyCalib, read_middlebury_calib
 

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from .rectified import RectifiedGeometry
+from ..core.camera import RectifiedGeometry
+from ..core.errors import InputError
 
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 

@@ -22,8 +22,8 @@ import shutil
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..errors import CalibrationError, InputError
-from ..stage import StageSpec
+from ..core.errors import CalibrationError, InputError
+from .base import StageSpec
 
 #: Part of the session cache key; bump when detection, calibration or the output format changes.
 CALIBRATION_VERSION = "4"
@@ -45,7 +45,7 @@ def session_key(session, pairs) -> str:
     """Content key of a session: images, session.yaml, rig file, code and OpenCV versions."""
     import cv2
 
-    from ..cache import sha256_file
+    from ..pipeline.cache import sha256_file
 
     files = [session.path] + ([session.synthetic] if session.synthetic else [])
     files += [p for pair in pairs for p in pair]
@@ -62,7 +62,7 @@ def calibrate_session(session_dir: str | Path, log=None) -> Path:
     ConfigError, InputError, CalibrationError
         One line naming session.yaml or the offending image files.
     """
-    from ..session import load_session
+    from ..io.session import load_session
 
     session = load_session(session_dir)
     pairs = session.pairs()
@@ -131,7 +131,7 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
     from ..io.atomic import atomic_write_json
     from ..io.calibration_io import write_calibration
     from ..io.images import write_image
-    from ..session import wildcard_key
+    from ..io.session import wildcard_key
 
     flat = [p for pair in pairs for p in pair]
     images = _read_grey(flat)
@@ -234,7 +234,7 @@ def summary(result_dir: Path) -> dict:
 
 
 def _files(project, params) -> list[Path]:
-    from ..session import load_session
+    from ..io.session import load_session
 
     session = load_session(project.calibration)
     rig = [session.synthetic] if session.synthetic else []

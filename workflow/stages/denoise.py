@@ -15,8 +15,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..params import param
-from ..stage import StageSpec
+from ..core.options import param
+from .base import StageSpec
 
 
 @dataclass(frozen=True)

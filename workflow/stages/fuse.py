@@ -30,9 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError, InputError
-from ..params import param
-from ..stage import StageSpec
+from ..core.errors import ConfigError, InputError
+from ..core.options import param
+from .base import StageSpec
 
 
 @dataclass(frozen=True)
@@ -213,9 +213,19 @@ def smooth_taubin(vertices: np.ndarray, faces: np.ndarray, iterations: int) -> n
 
 
 def run(ctx) -> None:
-    from ..core.fuse import (DepthView, clean_volume, edge_use, is_closed, nearest_axes_point,
-                             nearest_points, refine_poses, transform, tsdf_volume, vertex_colors,
-                             zero_surface)
+    from ..core.fuse import (
+        DepthView,
+        clean_volume,
+        edge_use,
+        is_closed,
+        nearest_axes_point,
+        nearest_points,
+        refine_poses,
+        transform,
+        tsdf_volume,
+        vertex_colors,
+        zero_surface,
+    )
     from ..core.triangulate import FRAME_TEXT, PointCloud
     from ..io.atomic import atomic_write_json
     from ..io.mesh_io import write_ply

@@ -7,7 +7,7 @@ estimate) and ``confidence.pfm`` (float32 in [0, 1]; 0 where there is no estimat
 
 Parameters
 ----------
-method : a name of :data:`workflow.stereo_methods.METHODS` (``window`` is the best window
+method : a name of :data:`workflow.core.stereo_methods.METHODS` (``window`` is the best window
     pipeline; ``seed000-ssd``, ``seed001-adaptive``, ``opencv-sgbm`` ... see docs/matching.md).
 cost, window_px, census_px, colour, lr_check_px, uniqueness, median_px, fill : overrides of the
     window method's options (null = the method's own value); not accepted by OpenCV methods.
@@ -23,9 +23,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..errors import InputError
-from ..params import param
-from ..stage import StageSpec
+from ..core.errors import InputError
+from ..core.options import param
+from .base import StageSpec
 
 _OVERRIDES = ("cost", "window_px", "census_px", "colour", "lr_check_px", "uniqueness",
               "median_px", "fill")
@@ -33,7 +33,7 @@ _OVERRIDES = ("cost", "window_px", "census_px", "colour", "lr_check_px", "unique
 
 @dataclass(frozen=True)
 class MatchParams:
-    method: str = param("window", "stereo method (workflow.stereo_methods.METHODS)")
+    method: str = param("window", "stereo method (workflow.core.stereo_methods.METHODS)")
     cost: str | None = param(None, "window methods: matching cost",
                              choices=("sad", "ssd", "zncc", "census"), nullable=True)
     window_px: int | None = param(None, "window methods: aggregation window side (px)", min=1,
@@ -59,7 +59,7 @@ class MatchParams:
                                        min=0.0, nullable=True)
 
     def check(self):
-        from ..stereo_methods import METHODS
+        from ..core.stereo_methods import METHODS
 
         if self.method not in METHODS:
             return ("method", f"unknown method (got {self.method!r})",
@@ -99,10 +99,9 @@ def run(ctx) -> None:
 
     import numpy as np
 
-    from ..io.images import read_image, write_pfm
+    from ..core.stereo_methods import METHODS
+    from ..io.images import check_pair, read_image, write_pfm
     from ..io.rectified import read_geometry
-    from ..stereo_cli import check_pair
-    from ..stereo_methods import METHODS
 
     p = ctx.params
     fn = METHODS[p.method]

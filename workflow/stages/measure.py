@@ -36,10 +36,10 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError, InputError
+from ..core.errors import ConfigError, InputError
+from ..core.options import param
 from ..io.atomic import atomic_write_bytes
-from ..params import param
-from ..stage import StageSpec
+from .base import StageSpec
 
 
 @dataclass(frozen=True)
@@ -271,7 +271,7 @@ def _too_few(n: int, need: int, what: str) -> str:
 
 def _box_fused(obj, cap, ctx) -> dict:
     from ..core import dimensions as dim
-    from ..objects import tolerance_for
+    from .objects import tolerance_for
     s = obj.spec
     pts, nrm = cap.samples(s.region, ctx.params.seed)
     fit = dim.fit_closed_box(pts, nrm, min_points=s.min_points, seed=ctx.params.seed)
@@ -298,7 +298,7 @@ def _box_fused(obj, cap, ctx) -> dict:
 
 def _box(obj, cap, ctx) -> dict:
     from ..core import dimensions as dim
-    from ..objects import tolerance_for
+    from .objects import tolerance_for
     if getattr(cap, "fused", False):
         return _box_fused(obj, cap, ctx)
     s = obj.spec
@@ -336,7 +336,7 @@ def _incidence(spec, cap) -> float | None:
 
 def _sphere(obj, cap, ctx) -> dict:
     from ..core import dimensions as dim
-    from ..objects import tolerance_for
+    from .objects import tolerance_for
     s = obj.spec
     pts = select_points(cap, s.region)
     r = s.diameter_mm / 2
@@ -359,7 +359,7 @@ def _sphere(obj, cap, ctx) -> dict:
 
 def _ball_bar(obj, cap, ctx) -> dict:
     from ..core import dimensions as dim
-    from ..objects import tolerance_for
+    from .objects import tolerance_for
     s = obj.spec
     pts, floor = dim.without_dominant_plane(select_points(cap, s.region), 2 * s.inlier_mm,
                                             seed=ctx.params.seed)
@@ -400,7 +400,7 @@ def _checkerboard(obj, cap, ctx) -> dict:
     import cv2
 
     from ..core import dimensions as dim
-    from ..objects import tolerance_for
+    from .objects import tolerance_for
     s = obj.spec
     tol = tolerance_for(s, s.square_mm)
     greys = {}
@@ -447,7 +447,7 @@ def _checkerboard(obj, cap, ctx) -> dict:
 def _distance(obj, cap, ctx) -> dict:
     from ..core import dimensions as dim
     from ..core.triangulate import to_frame
-    from ..objects import tolerance_for
+    from .objects import tolerance_for
     s = obj.spec
     g = cap.geometry
     pts, counts = [], []

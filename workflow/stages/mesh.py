@@ -24,9 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InputError
-from ..params import param
-from ..stage import StageSpec
+from ..core.errors import InputError
+from ..core.options import param
+from .base import StageSpec
 
 METHODS = ("grid", "poisson", "ball_pivoting")
 FORMATS = ("ply", "obj", "stl", "glb")

@@ -17,9 +17,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..errors import InputError
-from ..params import param
-from ..stage import StageSpec
+from ..core.errors import InputError
+from ..core.options import param
+from .base import StageSpec
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,7 @@ def run(ctx) -> None:
 
     import numpy as np
 
-    from ..core.mondrian import MATCHED, PLANE, INTERPOLATED, fill
+    from ..core.mondrian import INTERPOLATED, MATCHED, PLANE, fill
     from ..io.images import read_image, read_pfm, write_image, write_pfm
 
     p = ctx.params

@@ -1,7 +1,7 @@
 """Stage ``rectify``: remap every capture pair so that epipolar lines are image rows.
 
 Inputs: ``calibrate`` (``calibration.yaml``) and the raw capture pairs
-(:func:`workflow.captures.capture_pairs`; synthetic captures from ``synth``). For projects with
+(:func:`workflow.stages.captures.capture_pairs`; synthetic captures from ``synth``). For projects with
 already-rectified input (``calibration: {calib_txt: ...}``, a Middlebury ``calib.txt``) the images
 pass through unchanged and the geometry comes from ``calib.txt``.
 
@@ -28,10 +28,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..captures import capture_pairs
-from ..errors import InputError
-from ..params import param
-from ..stage import StageSpec
+from ..core.errors import InputError
+from ..core.options import param
+from .base import StageSpec
+from .captures import capture_pairs
 
 
 @dataclass(frozen=True)

@@ -31,9 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InputError
-from ..params import param
-from ..stage import StageSpec
+from ..core.errors import InputError
+from ..core.options import param
+from .base import StageSpec
 
 
 @dataclass(frozen=True)

@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.options import param
 from ..io.atomic import atomic_write_text
-from ..params import param
-from ..stage import StageSpec
+from .base import StageSpec
 
 VIEW_NAMES = ("camera", "front-left", "front-right", "top", "side")
 
@@ -87,7 +87,7 @@ class _Figures:
 
 def _project_regions(objects, cap: str, first_cap: str, geom) -> list[tuple[str, np.ndarray]]:
     """(name, polygon px) of every object region of ``cap`` in the rectified left image."""
-    from ..stages.measure import region_polygon
+    from .measure import region_polygon
 
     out = []
     for o in objects:
@@ -121,7 +121,6 @@ def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
     from ..io.rectified import read_geometry
     from ..render.images import epipolar_pair, regions_overlay, scalar_map
     from ..render.mesh import Colouring, render_mesh
-
     from .measure import safe_name
 
     p = ctx.params

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..stage import StageSpec
 from ..synth import RENDER_VERSION
+from .base import StageSpec
 
 
 def _synthetic(project):

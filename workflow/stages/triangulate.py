@@ -23,10 +23,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.errors import InputError
+from ..core.options import param
 from ..core.triangulate import FRAME_TEXT, FRAMES
-from ..errors import InputError
-from ..params import param
-from ..stage import StageSpec
+from .base import StageSpec
 
 
 @dataclass(frozen=True)
@@ -74,8 +74,7 @@ def load_disparity(path, geometry) -> np.ndarray:
 
 
 def run(ctx) -> None:
-    from ..core.triangulate import points_from_disparity, remove_outliers, \
-        cloud_vertex_attributes
+    from ..core.triangulate import cloud_vertex_attributes, points_from_disparity, remove_outliers
     from ..io.images import read_image, read_pfm
     from ..io.mesh_io import write_ply
     from ..io.rectified import read_geometry

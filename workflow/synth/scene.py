@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..core.errors import ConfigError
 from . import textures as tx
 from .primitives import Box, Cylinder, Light, Rect, Scene, Sphere, scene_mesh
 from .rig import Rig, load_rig, rig_true_text

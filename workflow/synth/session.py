@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError
-from .primitives import Light, Rect, Scene
+from ..core.errors import ConfigError
 from . import RENDER_VERSION
+from .primitives import Light, Rect, Scene
 from .render import parallel_map
 from .rig import Rig, load_rig, rig_true_text
 from .textures import Checkerboard, Noise

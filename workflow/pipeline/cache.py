@@ -20,7 +20,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from .io.atomic import atomic_write_json, canonical_json
+from ..io.atomic import atomic_write_json, canonical_json
 
 _CHUNK = 1 << 20
 

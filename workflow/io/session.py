@@ -8,7 +8,7 @@ A session is a folder holding checkerboard images of one stereo rig and a ``sess
     synthetic: rig.yaml                                 # optional: rendered by workflow.synth
     options: {max_rms_px: 1.0, min_views: 6}            # optional: CalibrationOptions
 
-Every problem is one :class:`~workflow.errors.ConfigError` / :class:`~workflow.errors.InputError`
+Every problem is one :class:`~workflow.core.errors.ConfigError` / :class:`~workflow.core.errors.InputError`
 line ``session.yaml:LINE: key: problem (got X); fix``. This module does not import cv2, so
 projects validate quickly.
 """
@@ -23,64 +23,13 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .config import load_yaml
-from .errors import ConfigError, InputError
-from .params import param, params_from_mapping
-
-
-@dataclass(frozen=True)
-class CalibrationOptions:
-    """Options of a calibration session (``options:`` in session.yaml)."""
-
-    max_rms_px: float = param(1.0, "quality gate: largest acceptable stereo reprojection RMS (px)",
-                              min=0.01)
-    min_views: int = param(6, "quality gate: fewest accepted stereo views", min=3)
-    min_coverage: float = param(0.3, "quality gate: smallest fraction of each image covered by "
-                                     "at least one accepted board", min=0.0, max=1.0)
-    outlier_factor: float = param(3.0, "a view is an outlier when its RMS exceeds this many "
-                                       "times the median view RMS", min=1.0)
-    outlier_min_rms_px: float = param(0.5, "views with an RMS below this (px) are never outliers",
-                                      min=0.0)
-    max_edge_width_px: float = param(5.0, "views whose board edges are wider than this (px, "
-                                          "cv2.estimateChessboardSharpness) are rejected as "
-                                          "blurred",
-                                     min=1.0)
-    fix_k3: bool = param(True, "fix the 6th-order radial term k3 at 0 (few views cannot "
-                               "constrain it)")
-    refine_intrinsics: bool = param(True, "let cv2.stereoCalibrate refine both cameras' "
-                                          "intrinsics jointly with R, T (false: keep the "
-                                          "single-camera results)")
-    detector: str = param("auto", "corner positions: classic (cv2.findChessboardCorners + "
-                                  "cornerSubPix), sb (cv2.findChessboardCornersSB) or auto (both; "
-                                  "keep the one with the lower stereo RMS)",
-                          choices=("auto", "classic", "sb"))
-
+from ..core.calibrate import CalibrationOptions
+from ..core.checkerboard import BoardParams
+from ..core.errors import ConfigError, InputError
+from ..core.options import params_from_mapping
+from .yaml_io import load_yaml
 
 TOP_KEYS = ("board", "left", "right", "synthetic", "options", "description")
-
-
-@dataclass(frozen=True)
-class BoardParams:
-    """The checkerboard of a session (``board:`` in session.yaml)."""
-
-    inner_corners: tuple[int, ...] = param(None, "columns x rows of inner corners (a board of "
-                                                 "10 x 7 squares has 9 x 6)", min=2, length=2)
-    square_mm: float = param(None, "side of one square in millimetres", min=0.0)
-
-    def check(self):
-        if self.square_mm is None or self.inner_corners is None:
-            key = "square_mm" if self.square_mm is None else "inner_corners"
-            return key, "missing", "give board: {inner_corners: [COLUMNS, ROWS], square_mm: MM}"
-        if self.square_mm < 1.0:
-            v = self.square_mm
-            return ("square_mm", f"{v:g} mm is implausibly small (got {v!r})",
-                    f"square_mm is in millimetres: {v:g} m = {v * 1000:g} mm, "
-                    f"{v:g} cm = {v * 10:g} mm")
-        if self.square_mm > 1000.0:
-            return ("square_mm",
-                    f"{self.square_mm:g} mm is implausibly large (got {self.square_mm!r})",
-                    "square_mm is in millimetres (a 25 mm square: square_mm: 25)")
-        return None
 
 
 @dataclass(frozen=True)
@@ -117,7 +66,7 @@ class Session:
             (naming the files without a partner).
         """
         if self.synthetic is not None:
-            from .synth import ensure_session_images
+            from ..synth import ensure_session_images
 
             ensure_session_images(self.root)
         left = self._glob("left", self.left_glob)

@@ -17,8 +17,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from .scene import render_capture
-    from .session import ensure_session_images
+    from ..synth.scene import render_capture
+    from ..synth.session import ensure_session_images
 
     t0 = time.monotonic()
     if args.scene.is_dir():
@@ -26,7 +26,7 @@ def run(args) -> int:
         print(f"session images in {args.scene / 'images'} ({time.monotonic() - t0:.1f} s)")
         return 0
     if args.out is None:
-        from ..errors import ConfigError
+        from ..core.errors import ConfigError
         raise ConfigError("--out is missing", path=str(args.scene),
                           fix="give the output folder: workflow synth SCENE.yaml --out DIR")
     meta = render_capture(args.scene, args.out)

@@ -2,7 +2,7 @@
 
 Each entry names an object, its ``type``, its known (measured) dimensions, a tolerance and a
 ``region`` that selects the object's points. :func:`parse_objects` validates the list and returns
-:class:`workflow.project.ObjectConfig` items whose ``spec`` is the type's params dataclass below.
+:class:`workflow.stages.project.ObjectConfig` items whose ``spec`` is the type's params dataclass below.
 
 Regions (one key)::
 
@@ -31,8 +31,8 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-from .errors import ConfigError
-from .params import params_from_mapping, param
+from ..core.errors import ConfigError
+from ..core.options import param, params_from_mapping
 from .project import ObjectConfig
 
 
@@ -268,7 +268,7 @@ def parse_objects(raw_list: Any, *, path: str | None, lines: dict | None = None,
     ----------
     raw_list : the YAML value of ``objects`` (a list of mappings, or ``None`` for none).
     path : project.yaml (for messages).
-    lines : ``{dotted_key: line}`` from :func:`workflow.config.load_yaml` (list items as
+    lines : ``{dotted_key: line}`` from :func:`workflow.io.yaml_io.load_yaml` (list items as
         ``objects[0].name``).
     key : the key of the list in the file.
 

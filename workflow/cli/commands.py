@@ -6,9 +6,9 @@ one line on stderr and the error's exit code.
 """
 
 COMMANDS: dict[str, str] = {
-    "calibrate": "workflow.calibrate_cli",
-    "stereo": "workflow.stereo_cli",
-    "eval": "workflow.eval_cli",
-    "synth": "workflow.synth.cli",
+    "calibrate": "workflow.cli.calibrate",
+    "stereo": "workflow.cli.stereo",
+    "eval": "workflow.cli.eval",
+    "synth": "workflow.cli.synth",
     # "name": "workflow.module",
 }

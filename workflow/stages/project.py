@@ -1,6 +1,6 @@
 """The validated project: what stages see as ``ctx.project``.
 
-Built by :func:`workflow.config.load_project` from ``project.yaml``. All paths are absolute,
+Built by :func:`workflow.pipeline.config.load_project` from ``project.yaml``. All paths are absolute,
 resolved relative to the project file.
 """
 
@@ -36,7 +36,7 @@ class RectifiedInput:
 
 @dataclass(frozen=True)
 class ObjectConfig:
-    """A measured object (validated by :mod:`workflow.objects`)."""
+    """A measured object (validated by :mod:`workflow.stages.objects`)."""
 
     name: str
     type: str

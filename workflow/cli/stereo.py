@@ -13,33 +13,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from ..core.errors import InputError
+from ..io.images import check_pair
 
 HELP = "disparity of a rectified pair (Middlebury PFM, inf = no estimate)"
 
 
-def check_pair(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
-               left_path=None, right_path=None) -> None:
-    """One-line :class:`InputError` for a pair or a disparity range that cannot be matched."""
-    if left.shape[:2] != right.shape[:2]:
-        raise InputError(f"left and right images differ in size ({left.shape[1]}x{left.shape[0]} "
-                         f"vs {right.shape[1]}x{right.shape[0]})", path=right_path,
-                         fix="give both views of one rectified pair (rectify them first)")
-    if max_disp <= min_disp:
-        raise InputError(f"maximum disparity {max_disp} is not above the minimum {min_disp}",
-                         key="--max-disparity", fix="give a maximum larger than the minimum")
-    width = left.shape[1]
-    if max_disp - min_disp > width:
-        raise InputError(f"disparity range {min_disp}..{max_disp} ({max_disp - min_disp} px) is "
-                         f"wider than the image ({width} px)", path=left_path,
-                         key="--max-disparity", fix=f"use a range of at most {width} px")
-
-
 def method_function(name: str):
-    """The stereo method ``name`` from :mod:`workflow.stereo_methods` (InputError if unknown)."""
+    """The stereo method ``name`` from :mod:`workflow.core.stereo_methods` (InputError if unknown)."""
     import difflib
 
-    from .stereo_methods import METHODS
+    from ..core.stereo_methods import METHODS
 
     if name not in METHODS:
         close = difflib.get_close_matches(name, list(METHODS), n=1)
@@ -49,7 +33,7 @@ def method_function(name: str):
 
 
 def add_arguments(parser) -> None:
-    from .stereo_methods import DEFAULT_METHOD
+    from ..core.stereo_methods import DEFAULT_METHOD
 
     parser.add_argument("left", help="left rectified image")
     parser.add_argument("right", help="right rectified image")
@@ -64,7 +48,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from .io.images import read_image, write_image, write_pfm
+    from ..io.images import read_image, write_image, write_pfm
 
     fn = method_function(args.method)
     left = read_image(args.left)

@@ -46,7 +46,7 @@ def format_summary(s: dict, result_dir: Path) -> str:
 def run(args) -> int:
     import logging
 
-    from .stages.calibrate import calibrate_session, summary
+    from ..stages.calibrate import calibrate_session, summary
 
     result = calibrate_session(args.session, logging.getLogger("workflow"))
     print(format_summary(summary(result), result))

@@ -14,7 +14,7 @@ Rules for stage modules
   by ``SPEC.files(project, params)`` (they are hashed into the cache key). Never read another
   stage's folder by guessing its path.
 * Write only into ``ctx.out``. Record numbers with ``ctx.metric(name, value)`` and problems the user
-  should see with ``ctx.warn(message)``. Raise :class:`workflow.errors.WorkflowError` subclasses
+  should see with ``ctx.warn(message)``. Raise :class:`workflow.core.errors.WorkflowError` subclasses
   for bad input (one line, file + problem + fix).
 * Bump ``version`` whenever the meaning or format of the outputs changes.
 """
@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
-from .params import NoParams
+from ..core.options import NoParams
 
 
 @dataclass(frozen=True)
@@ -40,7 +40,7 @@ class StageSpec:
     name : registry name, also the output folder name.
     version : bump when outputs change meaning; part of the cache key.
     run : ``run(ctx: StageContext) -> None``.
-    params : frozen dataclass of parameters (see :mod:`workflow.params`); YAML ``stages.<name>``.
+    params : frozen dataclass of parameters (see :mod:`workflow.core.options`); YAML ``stages.<name>``.
     inputs : upstream stage tokens. ``"calibrate"`` is required; ``"synth?"`` is optional (used
         when that stage is active for the project); ``"planefill|match"`` takes the first active.
         ``ctx.inputs`` maps the *resolved* stage name to its output folder.
@@ -68,7 +68,7 @@ class StageContext:
     """What a running stage gets from the runner."""
 
     spec: StageSpec
-    project: Any  # workflow.config.ProjectConfig
+    project: Any  # workflow.pipeline.config.ProjectConfig
     params: Any
     inputs: dict[str, Path]
     out: Path

@@ -12,8 +12,8 @@ import sys
 import time
 from pathlib import Path
 
-from . import __version__
-from .errors import WorkflowError
+from .. import __version__
+from ..core.errors import WorkflowError
 
 log = logging.getLogger("workflow")
 
@@ -33,8 +33,8 @@ def _resume_hint(args) -> str:
 
 
 def cmd_run(args) -> int:
-    from .config import load_project
-    from .runner import Runner
+    from ..pipeline.config import load_project
+    from ..pipeline.runner import Runner
 
     project = load_project(args.project, overrides=args.set)
     force = True if args.force == [] else (set(args.force) if args.force else False)
@@ -71,8 +71,8 @@ def cmd_run(args) -> int:
 
 
 def cmd_status(args) -> int:
-    from .config import load_project
-    from .runner import Runner
+    from ..pipeline.config import load_project
+    from ..pipeline.runner import Runner
 
     project = load_project(args.project)
     for item in Runner(project).plan():
@@ -81,7 +81,7 @@ def cmd_status(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from .config import load_project
+    from ..pipeline.config import load_project
 
     project = load_project(args.project)
     n_obj = len(project.objects)
@@ -91,13 +91,13 @@ def cmd_check(args) -> int:
 
 
 def cmd_clean(args) -> int:
-    from .config import load_project
-    from .runner import Runner
+    from ..pipeline.config import load_project
+    from ..pipeline.runner import Runner
 
     project = load_project(args.project)
     runner = Runner(project)
     if args.stage and args.stage not in [i.spec.name for i in runner.items]:
-        from .errors import ConfigError
+        from ..core.errors import ConfigError
 
         raise ConfigError(f"no active stage named {args.stage!r}",
                           fix="active stages: " + ", ".join(i.spec.name for i in runner.items))

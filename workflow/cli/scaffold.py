@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .errors import InputError
-from .io.atomic import atomic_write_text
+from ..core.errors import InputError
+from ..io.atomic import atomic_write_text
 
 TEMPLATE = """\
 # project.yaml: one stereo photogrammetry project (reference: docs/project-yaml.md)

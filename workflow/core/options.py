@@ -9,7 +9,7 @@ A stage declares its parameters as a frozen dataclass whose fields are made with
 
 Units go in the names (``_px``, ``_mm``, ``_deg``). :func:`params_from_mapping` turns a YAML
 mapping into an instance, rejecting unknown keys (with a did-you-mean), wrong types and
-out-of-range values with one-line :class:`~workflow.errors.ConfigError` messages that carry the
+out-of-range values with one-line :class:`~workflow.core.errors.ConfigError` messages that carry the
 file and line.
 """
 
@@ -134,7 +134,7 @@ def params_from_mapping(cls, data: Any, *, path: str | None = None, key: str = "
     data : the mapping (or ``None`` for all defaults).
     path : the file the mapping came from (for messages).
     key : dotted key prefix of the mapping, e.g. ``"stages.match"``.
-    lines : ``{dotted_key: line}`` from :func:`workflow.config.load_yaml`.
+    lines : ``{dotted_key: line}`` from :func:`workflow.io.yaml_io.load_yaml`.
     """
     lines = lines or {}
     line_of = lambda k: lines.get(k, base_line)  # noqa: E731

@@ -53,7 +53,7 @@ def register(name: str, fn: Callable[..., StereoResult]) -> None:
 
 def _window_method(**base):
     def run(left, right, min_disp, max_disp, **opts):
-        from .core.matching import MatchOptions, match
+        from .matching import MatchOptions, match
 
         options = replace(MatchOptions(**base), **opts)
         result = match(left, right, int(min_disp), int(max_disp), options)
@@ -146,7 +146,7 @@ register("opencv-sgbm-wls", opencv_sgbm_wls)
 def _planefill(window: str):
     """A window method merged with the plane fill (:func:`workflow.core.mondrian.fill`)."""
     def run(left, right, min_disp, max_disp, **opts):
-        from .core.mondrian import fill
+        from .mondrian import fill
 
         base = METHODS[window](left, right, min_disp, max_disp, **opts)
         dense, source = fill(left, right, base.disparity, base.confidence, min_disp, max_disp - 1)
@@ -156,7 +156,7 @@ def _planefill(window: str):
 
 def mondrian(left, right, min_disp, max_disp):
     """Seed 004 alone: planes from matched segment edges (:mod:`workflow.core.mondrian`)."""
-    from .core.mondrian import mondrian_disparity
+    from .mondrian import mondrian_disparity
 
     dense, source = mondrian_disparity(left, right, min_disp, max_disp - 1)
     return StereoResult(dense, None, source)

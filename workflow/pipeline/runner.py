@@ -29,14 +29,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from . import __version__
+from .. import __version__
+from ..core.errors import ConfigError, LockedError, StageError, WorkflowError
+from ..core.options import params_to_dict
+from ..io.atomic import atomic_write_json
+from ..stages.base import StageContext, StageSpec
+from ..stages.project import ProjectConfig
 from .cache import DigestCache, explain_change, library_version, stage_key
 from .config import inside
-from .errors import ConfigError, LockedError, StageError, WorkflowError
-from .io.atomic import atomic_write_json
-from .params import params_to_dict
-from .project import ProjectConfig
-from .stage import StageContext, StageSpec
 
 log = logging.getLogger("workflow")
 
@@ -46,7 +46,7 @@ MANIFEST_LIBRARIES = ("numpy", "opencv-contrib-python-headless", "open3d", "pyvi
 
 
 def load_specs() -> list[StageSpec]:
-    from .stages import REGISTRY
+    from ..stages import REGISTRY
 
     return [importlib.import_module(f"workflow.stages.{name}").SPEC for name in REGISTRY]
 
@@ -212,7 +212,7 @@ class Runner:
         if self._code is None:
             import hashlib
 
-            pkg = Path(__file__).resolve().parent
+            pkg = Path(__file__).resolve().parents[1]
             h = hashlib.sha256()
             for p in sorted(pkg.rglob("*.py")):
                 h.update(p.relative_to(pkg).as_posix().encode() + b"\0")

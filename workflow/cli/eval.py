@@ -21,14 +21,14 @@ COLUMNS = ("bad0.5", "bad1", "bad2", "bad4")
 
 def evaluate_scene(scene, fn, repeats: int = 1) -> dict:
     """Run ``fn`` on ``scene`` (fastest of ``repeats`` runs) and score it against the GT."""
-    from .core.evaluation import disparity_errors
+    from ..core.evaluation import disparity_errors
 
     seconds = []
     for _ in range(max(1, repeats)):
         t0 = time.perf_counter()
         result = fn(scene.left, scene.right, scene.min_disp, scene.max_disp)
         seconds.append(time.perf_counter() - t0)
-    from .io.middlebury import untextured_mask
+    from ..io.middlebury import untextured_mask
 
     nonocc = disparity_errors(result.disparity, scene.gt, scene.nonocc)
     every = disparity_errors(result.disparity, scene.gt, scene.has_gt)
@@ -87,7 +87,7 @@ def format_comparison(results: dict[str, list[dict]]) -> str:
 
 
 def add_arguments(parser) -> None:
-    from .stereo_methods import DEFAULT_METHOD
+    from ..core.stereo_methods import DEFAULT_METHOD
 
     parser.add_argument("root", help="folder holding Middlebury scenes (e.g. ../shared/data)")
     parser.add_argument("--method", default=DEFAULT_METHOD,
@@ -96,8 +96,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from .io.middlebury import find_scenes, load_scene
-    from .stereo_cli import method_function
+    from ..io.middlebury import find_scenes, load_scene
+    from .stereo import method_function
 
     names = [m.strip() for m in args.method.split(",") if m.strip()]
     fns = {name: method_function(name) for name in names}  # unknown names fail before any work

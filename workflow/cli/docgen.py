@@ -1,6 +1,6 @@
 """Generate docs/project-yaml.md from the parameter definitions, so the reference cannot drift.
 
-Run ``python -m workflow.docgen`` after changing a stage's parameters; a test compares the
+Run ``python -m workflow.cli.docgen`` after changing a stage's parameters; a test compares the
 committed file with this output.
 """
 
@@ -9,12 +9,12 @@ from __future__ import annotations
 import importlib
 from pathlib import Path
 
-from .params import describe_params
+from ..core.options import describe_params
 
 HEADER = """\
 # `project.yaml` reference
 
-Generated from the parameter definitions by `python -m workflow.docgen`; do not edit by hand
+Generated from the parameter definitions by `python -m workflow.cli.docgen`; do not edit by hand
 (`tests/test_docs.py` fails when this page and the code disagree).
 
 ## Top level
@@ -57,7 +57,7 @@ def _table(cls) -> list[str]:
 
 
 def render() -> str:
-    from .stages import REGISTRY
+    from ..stages import REGISTRY
 
     parts = [HEADER, "## Stages (`stages.<name>`)", ""]
     for name in REGISTRY:
@@ -67,7 +67,7 @@ def render() -> str:
                   ""]
         parts += _table(spec.params)
     try:
-        from . import objects
+        from ..stages import objects
     except ImportError:
         return "\n".join(parts)
     parts += ["## Objects (`objects[]`)", "",
@@ -80,7 +80,7 @@ def render() -> str:
 
 
 def main() -> int:
-    path = Path(__file__).resolve().parents[1] / "docs" / "project-yaml.md"
+    path = Path(__file__).resolve().parents[2] / "docs" / "project-yaml.md"
     path.write_text(render())
     print(f"wrote {path}")
     return 0

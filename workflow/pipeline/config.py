@@ -1,7 +1,7 @@
 """Read and validate ``project.yaml`` completely before anything runs.
 
 Every problem is one line ``path/to/project.yaml:LINE: key.path: problem (got VALUE); fix`` raised
-as :class:`~workflow.errors.ConfigError` (exit code 2). YAML is loaded with the safe loader only:
+as :class:`~workflow.core.errors.ConfigError` (exit code 2). YAML is loaded with the safe loader only:
 tags such as ``!!python/object`` are refused.
 
 This module imports neither cv2 nor open3d nor pyvista: ``workflow check`` must stay fast.
@@ -16,61 +16,15 @@ from typing import Any
 
 import yaml
 
-from .errors import ConfigError
-from .params import params_from_mapping
-from .project import CaptureConfig, ProjectConfig, RectifiedInput
+from ..core.errors import ConfigError
+from ..core.options import params_from_mapping
+from ..io.yaml_io import load_yaml
+from ..stages.project import CaptureConfig, ProjectConfig, RectifiedInput
 
 SCHEMA_VERSION = 1
 TOP_KEYS = ("schema_version", "name", "description", "calibration", "captures", "stages",
             "objects", "fail_on_check", "output")
 OUTPUT_KEYS = ("work", "report")
-
-
-def load_yaml(path: str | Path) -> tuple[Any, dict[str, int]]:
-    """Safely load a YAML file; return ``(data, lines)`` with ``lines[dotted.key] = line``.
-
-    List items are addressed as ``captures[0].left``. Lines are 1-based.
-    """
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError("file not found", path=str(path),
-                          fix="check the path (run 'workflow init DIR' to create a project)") from None
-    except (UnicodeDecodeError, IsADirectoryError) as exc:
-        raise ConfigError(f"not a readable YAML text file ({exc.__class__.__name__})",
-                          path=str(path), fix="give a UTF-8 YAML file") from None
-    try:
-        data = yaml.safe_load(text)
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-    except yaml.constructor.ConstructorError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        raise ConfigError(f"tag not allowed ({exc.problem})", path=str(path),
-                          line=mark.line + 1 if mark else None,
-                          fix="remove the '!!' tag: only plain YAML values are accepted") from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"invalid YAML: {problem}", path=str(path),
-                          line=mark.line + 1 if mark else None,
-                          fix="fix the YAML syntax (indentation, colons, quotes)") from None
-    lines: dict[str, int] = {}
-
-    def walk(n, key: str) -> None:
-        if isinstance(n, yaml.MappingNode):
-            for k, v in n.value:
-                dotted = f"{key}.{k.value}" if key else str(k.value)
-                lines[dotted] = k.start_mark.line + 1
-                walk(v, dotted)
-        elif isinstance(n, yaml.SequenceNode):
-            for i, v in enumerate(n.value):
-                dotted = f"{key}[{i}]"
-                lines[dotted] = v.start_mark.line + 1
-                walk(v, dotted)
-
-    if node is not None:
-        walk(node, "")
-    return data, lines
 
 
 def _unknown_key(path, lines, key, name, known):
@@ -85,7 +39,7 @@ def _stage_param_classes(specs=None) -> dict[str, type]:
     """Params class of every registered stage (imports stage modules: light by rule)."""
     if specs is not None:
         return {s.name: s.params for s in specs}
-    from .stages import REGISTRY
+    from ..stages import REGISTRY
 
     return {name: importlib.import_module(f"workflow.stages.{name}").SPEC.params
             for name in REGISTRY}
@@ -152,7 +106,7 @@ def load_project(path: str | Path, overrides: list[str] | None = None,
             raise ConfigError(f"calibration session has no session.yaml (got {cal!r})",
                               path=str(path), line=lines.get("calibration"), key="calibration",
                               fix=f"create {calibration / 'session.yaml'} (see docs/calibration.md)")
-        from .session import load_session
+        from ..io.session import load_session
 
         load_session(calibration)  # session.yaml mistakes are reported before anything runs
 
@@ -242,7 +196,7 @@ def load_project(path: str | Path, overrides: list[str] | None = None,
                               line=lines.get("objects"), key="objects",
                               fix="write '- {name: box, type: box, ...}'")
         try:
-            from .objects import parse_objects
+            from ..stages.objects import parse_objects
         except ImportError:
             if objs_raw:
                 raise ConfigError("object checks are not available in this version",

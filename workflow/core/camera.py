@@ -1,0 +1,44 @@
+"""The rectified stereo camera model: one ideal pinhole camera for the left view and a baseline.
+
+The conventions (disparity, depth, frames) are those of ``stereo.yaml``, written and read by
+:mod:`workflow.io.rectified`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RectifiedGeometry:
+    f_px: float
+    cx_px: float
+    cy_px: float
+    cx_right_px: float
+    baseline_mm: float
+    image_size: tuple[int, int]  # (width, height)
+    R1: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    @property
+    def doffs_px(self) -> float:
+        return self.cx_right_px - self.cx_px
+
+    @property
+    def Q(self) -> np.ndarray:
+        """OpenCV-style Q with doffs folded in: W = (d + doffs) / B."""
+        f, cx, cy, B = self.f_px, self.cx_px, self.cy_px, self.baseline_mm
+        return np.array([[1, 0, 0, -cx],
+                         [0, 1, 0, -cy],
+                         [0, 0, 0, f],
+                         [0, 0, 1.0 / B, self.doffs_px / B]], dtype=np.float64)
+
+    def depth_mm(self, disparity: np.ndarray) -> np.ndarray:
+        """Z in mm for a disparity map (non-finite where the disparity is unknown)."""
+        d = np.asarray(disparity, dtype=np.float64) + self.doffs_px
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = self.f_px * self.baseline_mm / d
+        z[~np.isfinite(disparity) | (d <= 0)] = np.nan
+        return z
+
