@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import InputError
+from ..core.errors import InputError, did_you_mean
 from ..io.images import check_pair
 
 HELP = "disparity of a rectified pair (Middlebury PFM, inf = no estimate)"
@@ -21,14 +21,11 @@ HELP = "disparity of a rectified pair (Middlebury PFM, inf = no estimate)"
 
 def method_function(name: str):
     """The stereo method ``name`` from :mod:`workflow.core.stereo_methods` (InputError if unknown)."""
-    import difflib
-
     from ..core.stereo_methods import METHODS
 
     if name not in METHODS:
-        close = difflib.get_close_matches(name, list(METHODS), n=1)
-        hint = f"did you mean '{close[0]}'?" if close else "choose one of " + ", ".join(METHODS)
-        raise InputError(f"unknown method {name!r}", key="--method", fix=hint)
+        raise InputError(f"unknown method {name!r}", key="--method",
+                         fix=did_you_mean(name, METHODS, listing="choose one of "))
     return METHODS[name]
 
 

@@ -10,6 +10,21 @@ name the file, the problem and the fix, e.g.::
 
 from __future__ import annotations
 
+import difflib
+from collections.abc import Iterable
+
+
+def did_you_mean(name: object, known: Iterable, listing: str = "known keys: ") -> str:
+    """The fix for an unknown name: ``did you mean 'x'?`` for the closest known name, else
+    ``listing`` followed by all of them (in the order given).
+
+    One cutoff (0.5 of difflib's similarity ratio) for every message of the package, so a typo
+    gets the same help wherever it is made.
+    """
+    known = [str(k) for k in known]
+    close = difflib.get_close_matches(str(name), known, n=1, cutoff=0.5)
+    return f"did you mean '{close[0]}'?" if close else listing + ", ".join(known)
+
 
 class WorkflowError(Exception):
     """Base class. ``exit_code`` 2 means bad input or usage."""

@@ -16,12 +16,11 @@ file and line.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import typing
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any
 
-from .errors import ConfigError
+from .errors import ConfigError, did_you_mean
 
 
 def param(default: Any, help: str, *, min: float | None = None, max: float | None = None,
@@ -44,11 +43,6 @@ def param(default: Any, help: str, *, min: float | None = None, max: float | Non
     if isinstance(default, list):
         default = tuple(default)
     return field(default=default, metadata=meta)
-
-
-def _did_you_mean(name: str, options) -> str:
-    close = difflib.get_close_matches(name, list(options), n=1, cutoff=0.5)
-    return f"did you mean '{close[0]}'?" if close else "known keys: " + ", ".join(sorted(options))
 
 
 def _type_name(tp) -> str:
@@ -112,7 +106,7 @@ def coerce_value(value: Any, tp: Any, meta: dict, *, where: dict) -> Any:
             fail("must be a string", "quote the value")
     if meta.get("choices") is not None and value not in meta["choices"]:
         choices = meta["choices"]
-        hint = _did_you_mean(str(value), [str(c) for c in choices]) if isinstance(value, str) else ""
+        hint = did_you_mean(value, choices) if isinstance(value, str) else ""
         fail("must be one of " + ", ".join(map(str, choices)),
              hint if hint.startswith("did") else "pick one of the listed values")
     lo, hi = meta.get("min"), meta.get("max")
@@ -150,7 +144,7 @@ def params_from_mapping(cls, data: Any, *, path: str | None = None, key: str = "
         dotted = f"{key}.{name}" if key else str(name)
         if name not in known:
             raise ConfigError(f"unknown parameter (got {name!r})", path=path, line=line_of(dotted),
-                              key=dotted, fix=_did_you_mean(str(name), known))
+                              key=dotted, fix=did_you_mean(name, sorted(known)))
         values[name] = coerce_value(value, hints[name], known[name].metadata,
                                     where=dict(path=path, line=line_of(dotted), key=dotted))
     try:

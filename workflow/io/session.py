@@ -15,7 +15,6 @@ projects validate quickly.
 
 from __future__ import annotations
 
-import difflib
 import fnmatch
 import glob
 import os
@@ -25,7 +24,7 @@ from pathlib import Path
 
 from ..core.calibrate import CalibrationOptions
 from ..core.checkerboard import BoardParams
-from ..core.errors import ConfigError, InputError
+from ..core.errors import ConfigError, InputError, did_you_mean
 from ..core.options import params_from_mapping
 from .yaml_io import load_yaml
 
@@ -110,11 +109,9 @@ def wildcard_key(pattern: str, rel: Path) -> str:
 
 
 def _unknown(path: Path, lines: dict, key: str, name, known) -> ConfigError:
-    close = difflib.get_close_matches(str(name), list(known), n=1, cutoff=0.5)
-    fix = f"did you mean '{close[0]}'?" if close else "known keys: " + ", ".join(known)
     dotted = f"{key}.{name}" if key else str(name)
     return ConfigError(f"unknown key (got {name!r})", path=str(path), line=lines.get(dotted),
-                       key=dotted, fix=fix)
+                       key=dotted, fix=did_you_mean(name, known))
 
 
 def load_session(session: str | Path) -> Session:

@@ -9,14 +9,13 @@ This module imports neither cv2 nor open3d nor pyvista: ``workflow check`` must 
 
 from __future__ import annotations
 
-import difflib
 import importlib
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from ..core.errors import ConfigError
+from ..core.errors import ConfigError, did_you_mean
 from ..core.options import params_from_mapping
 from ..io.yaml_io import load_yaml
 from ..stages.project import CaptureConfig, ProjectConfig, RectifiedInput
@@ -28,11 +27,9 @@ OUTPUT_KEYS = ("work", "report")
 
 
 def _unknown_key(path, lines, key, name, known):
-    close = difflib.get_close_matches(str(name), list(known), n=1, cutoff=0.5)
-    fix = f"did you mean '{close[0]}'?" if close else "known keys: " + ", ".join(known)
     dotted = f"{key}.{name}" if key else str(name)
     raise ConfigError(f"unknown key (got {name!r})", path=str(path), line=lines.get(dotted),
-                      key=dotted, fix=fix)
+                      key=dotted, fix=did_you_mean(name, known))
 
 
 def _stage_param_classes(specs=None) -> dict[str, type]:

@@ -26,12 +26,11 @@ Example::
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import re
 from dataclasses import dataclass
 from typing import Any
 
-from ..core.errors import ConfigError
+from ..core.errors import ConfigError, did_you_mean
 from ..core.options import param, params_from_mapping
 from .project import ObjectConfig
 
@@ -307,11 +306,9 @@ def parse_objects(raw_list: Any, *, path: str | None, lines: dict | None = None,
         seen.add(name)
         typ = data.pop("type", None)
         if typ not in OBJECT_TYPES:
-            close = difflib.get_close_matches(str(typ), list(OBJECT_TYPES), n=1, cutoff=0.5)
             raise ConfigError(f"unknown object type (got {typ!r})", path=path,
                               line=line_of(f"{k}.type"), key=f"{k}.type",
-                              fix=f"did you mean '{close[0]}'?" if close else
-                              "use one of " + ", ".join(OBJECT_TYPES))
+                              fix=did_you_mean(typ, OBJECT_TYPES, listing="use one of "))
         cls = OBJECT_TYPES[typ]
         region_raw = data.pop("region", None)
         spec = params_from_mapping(cls, data, path=path, key=k, lines=lines,
