@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import ConfigError
+from ..io.locks import locked
 from . import RENDER_VERSION
 from .primitives import Light, Rect, Scene
 from .render import parallel_map
@@ -170,15 +171,6 @@ def render_session(rig: Rig, board: Board, out_dir: Path, progress=None,
     return parallel_map(_render_board_view, jobs, workers, progress)
 
 
-def _lock(path: Path):
-    import fcntl
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fh = open(path, "w")
-    fcntl.flock(fh, fcntl.LOCK_EX)
-    return fh
-
-
 def ensure_session_images(session_dir: str | os.PathLike, progress=None) -> None:
     """Render a synthetic session's images if any is missing or stale (no-op otherwise).
 
@@ -209,7 +201,8 @@ def ensure_session_images(session_dir: str | os.PathLike, progress=None) -> None
     if complete() and truth.is_file() and truth.read_text() == text:
         return
     work = session_dir / "work"
-    with _lock(work / "synth.lock"):
+    # the render pool forks while the lock is held: the workers do not inherit it (io.locks)
+    with locked(work / "synth.lock"):
         if not (truth.is_file() and truth.read_text() == text):
             from ..io.atomic import atomic_write_text
             atomic_write_text(truth, text)

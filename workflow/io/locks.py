@@ -1,0 +1,98 @@
+"""File locks: the one helper for every lock the package takes, built on ``filelock``.
+
+* :func:`locked` -- wait for an exclusive lock for a ``with`` block (the calibration session
+  cache's ``work/calibrate.lock``, the synthetic session images' ``work/synth.lock``).
+* :func:`try_lock` -- take the lock now or raise :class:`Busy` naming the holder's pid, which a
+  holder writes into the lock file (the project's ``work/.run.lock``: one run at a time).
+
+The locks are ``flock(2)`` locks on an open file (filelock's Unix lock): the kernel drops one when
+the holding process exits, however it exits (``kill -9`` included), so there is never a stale lock
+to clean up. The lock file itself stays in place.
+
+Child processes. A program started by ``subprocess`` / ``exec`` never holds the lock: filelock
+opens the descriptor close-on-exec (``os.open`` descriptors are not inheritable, PEP 446). A
+*forked* child (multiprocessing's ``fork`` start, the synthetic renderer's worker pool) gets a
+copy of every descriptor, and a flock lock belongs to the open file that all the copies share:
+it would stay held while any copy is open, so a worker left running after ``kill -9`` of its
+parent would keep the project locked. filelock closes its lock descriptors in the child right
+after ``fork()`` (an ``os.register_at_fork`` hook), so a lock stays with the process that took
+it and is free once that process is gone, even while its workers run on
+(tests/test_locks.py checks both cases).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import filelock
+
+
+class Busy(Exception):
+    """The lock is held elsewhere; ``holder`` is the pid written in the lock file (or ``?``)."""
+
+    def __init__(self, path: Path, holder: str):
+        self.path, self.holder = path, holder
+        super().__init__(f"{path} is locked by pid {holder}")
+
+
+class Lock:
+    """A held lock: release it with :meth:`close` or by leaving a ``with`` block."""
+
+    def __init__(self, lock: filelock.BaseFileLock):
+        self._lock = lock
+
+    def close(self) -> None:
+        if self._lock.is_locked:
+            self._lock.release(force=True)
+
+    def __enter__(self) -> Lock:
+        return self
+
+    def __exit__(self, *exc) -> bool:
+        self.close()
+        return False
+
+
+def _new(path: Path) -> filelock.BaseFileLock:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # thread_local=False: the lock belongs to the process (a run may release it from another
+    # thread than the one that took it)
+    return filelock.FileLock(path, thread_local=False)
+
+
+@contextmanager
+def locked(path: str | os.PathLike) -> Iterator[None]:
+    """Hold an exclusive lock on ``path`` (created if needed) for the ``with`` block, waiting
+    for other holders first."""
+    lock = _new(Path(path))
+    lock.acquire()
+    try:
+        yield
+    finally:
+        lock.release(force=True)
+
+
+def try_lock(path: str | os.PathLike, *, record_pid: bool = True) -> Lock:
+    """Take the lock on ``path`` now, or raise :class:`Busy` with the holder's pid.
+
+    With ``record_pid`` the holder writes its pid into the lock file (flock is advisory: the
+    content does not matter to the lock, and writing through a second descriptor keeps it).
+    """
+    path = Path(path)
+    lock = _new(path)
+    try:
+        lock.acquire(blocking=False)
+    except filelock.Timeout:
+        try:
+            holder = path.read_text().strip() or "?"
+        except OSError:
+            holder = "?"
+        raise Busy(path, holder) from None
+    if record_pid:
+        with open(path, "r+") as fh:
+            fh.truncate(0)
+            fh.write(str(os.getpid()))
+    return Lock(lock)
