@@ -14,7 +14,7 @@ import pytest
 from workflow.pipeline.cache import DigestCache, explain_change, stage_key
 from workflow.pipeline.config import load_project
 from workflow.core.errors import ConfigError, LockedError
-from workflow.pipeline.runner import Runner
+from workflow.pipeline.runner import Runner, load_specs, resolve_order
 
 sys.path.insert(0, str(Path(__file__).parent))
 import toy_stages  # noqa: E402
@@ -42,11 +42,13 @@ def run(path: Path, overrides=None, **kw):
 
 
 def test_key_stable_and_sensitive_to_each_ingredient():
-    base = {"stage": "m", "version": "1", "code": "0.1.0:a", "params": {"w": 7},
-            "inputs": {"a": "x"}, "files": {"f": "y"}, "libraries": {"numpy": "2.0"}}
+    base = {"stage": "m", "code": {"workflow.m": "a"}, "params": {"w": 7},
+            "inputs": {"a": "x"}, "files": {"f": "y"}, "libraries": {"numpy": "2.0"},
+            "records": {"lock.json": {"a": ["k", "o", []]}}}
     assert stage_key(base) == stage_key(dict(reversed(list(base.items()))))
-    variants = [("stage", "n"), ("version", "2"), ("code", "0.1.0:b"), ("params", {"w": 9}),
-                ("inputs", {"a": "z"}), ("files", {"f": "q"}), ("libraries", {"numpy": "2.1"})]
+    variants = [("stage", "n"), ("code", {"workflow.m": "b"}), ("params", {"w": 9}),
+                ("inputs", {"a": "z"}), ("files", {"f": "q"}), ("libraries", {"numpy": "2.1"}),
+                ("records", {"lock.json": {"a": ["k2", "o", []]}})]
     keys = {stage_key(base)}
     for k, v in variants:
         keys.add(stage_key({**base, k: v}))
@@ -205,10 +207,12 @@ def test_manifest_records_stages_and_libraries(tmp_path):
 def test_code_change_reruns_with_reason(tmp_path, monkeypatch):
     p = make_project(tmp_path)
     run(p)
-    monkeypatch.setattr(Runner, "code_digest", lambda self: "0.1.0:edited")
+    real = Runner.code_digest
+    monkeypatch.setattr(Runner, "code_digest", lambda self, spec: {
+        **real(self, spec), "workflow.core.options": "edited"})
     st = run(p)
-    assert st["a"][0] == "run" and st["a"][1].startswith("code changed: workflow 0.1.0:")
-    assert st["b"][0] == "run"  # every stage's own code may have changed
+    assert st["a"] == ("run", "code changed: workflow.core.options")
+    assert st["b"][0] == "run"  # every toy stage imports workflow.core.options
 
 
 def test_clean_one_stage_then_rerun_redoes_only_it(tmp_path):
@@ -219,3 +223,79 @@ def test_clean_one_stage_then_rerun_redoes_only_it(tmp_path):
     assert removed == [tmp_path / "work" / "b"] and not removed[0].exists()
     st = run(p)
     assert st["b"] == ("run", "never run") and st["a"][0] == st["c"][0] == "skip"
+
+
+def _order(specs, project_path):
+    specs = specs if specs is not None else load_specs()
+    project = load_project(project_path, specs=specs)
+    return [i.spec.name for i in resolve_order(specs, project)]
+
+
+def test_stage_order(tmp_path, repo):
+    # the order the hand-written sort gave before graphlib (registry order, already topological)
+    assert _order(None, repo / "projects" / "demo" / "project.yaml") == [
+        "synth", "calibrate", "rectify", "denoise", "match", "planefill", "triangulate", "mesh",
+        "measure", "report"]
+    assert _order(None, repo / "projects" / "turntable" / "project.yaml") == [
+        "synth", "calibrate", "rectify", "denoise", "match", "planefill", "triangulate", "mesh",
+        "register", "fuse", "measure", "report"]
+    # registered out of order: inputs first, ties in registry order (x waits for z; y, z are
+    # ready from the start and keep their order)
+    from workflow.stages.base import StageSpec
+
+    p = make_project(tmp_path)
+    specs = [StageSpec("x", toy_stages.run_c, inputs=("z",)), StageSpec("y", toy_stages.run_c),
+             StageSpec("z", toy_stages.run_c), StageSpec("w", toy_stages.run_c, inputs=("x",))]
+    assert _order(specs, p) == ["y", "z", "x", "w"]
+    cyclic = [StageSpec("x", toy_stages.run_c, inputs=("y",)),
+              StageSpec("y", toy_stages.run_c, inputs=("x",))]
+    with pytest.raises(ConfigError, match="stage inputs form a cycle"):
+        _order(cyclic, p)
+
+
+def test_input_roles_are_resolved_by_the_runner(tmp_path):
+    from workflow.stages.base import Input, StageSpec
+
+    assert Input.parse("disparity=planefill|match?") == Input("disparity", ("planefill", "match"),
+                                                              True)
+    assert Input.parse("rectify") == Input("rectify", ("rectify",), False)
+    with pytest.raises(ValueError, match="name its role"):
+        Input.parse("planefill|match")
+    seen = {}
+
+    def run_u(ctx):
+        seen.update(folder=ctx.input("src"), stage=ctx.resolved["src"], opt=ctx.optional("b"))
+        (ctx.out / "u.txt").write_text((ctx.input("src") / "a.txt").read_text())
+
+    off = StageSpec("off", toy_stages.run_c, applies=lambda project: False)
+    specs = [*TOY[:2], off, StageSpec("u", run_u, inputs=("src=off|a", "off?", "b?"))]
+    project = load_project(make_project(tmp_path), specs=specs)
+    Runner(project, specs=specs, quiet=True).run()
+    assert seen == {"folder": tmp_path / "work" / "a", "stage": "a",
+                    "opt": tmp_path / "work" / "b"}
+
+
+def test_runner_records_are_in_the_key_but_times_are_not(tmp_path):
+    from workflow.stages.base import StageSpec
+
+    def run_r(ctx):
+        lock = ctx.record("lock.json")
+        (ctx.out / "r.txt").write_text(" ".join(sorted(lock)))
+        with pytest.raises(KeyError, match="without declaring"):
+            ctx.record("other.json")
+
+    specs = [*TOY[:2], StageSpec("r", run_r, records=("lock.json", "manifest.json"))]
+    p = make_project(tmp_path)
+
+    def go(**kw):
+        project = load_project(p, overrides=kw.pop("overrides", None), specs=specs)
+        return {i.spec.name: (i.status, i.reason) for i in Runner(project, specs=specs,
+                                                                   quiet=True, **kw).run()}
+
+    assert go()["r"][0] == "run"
+    assert (tmp_path / "work" / "r" / "r.txt").read_text() == "a b"
+    assert go()["r"] == ("skip", "up to date")
+    st = go(force={"a"})  # a new time, the same result
+    assert st["a"] == ("run", "forced") and st["r"] == ("skip", "up to date")
+    st = go(overrides=["b.suffix=?"])  # b's output changes; r does not take b as input
+    assert st["r"] == ("run", "runner records changed: lock.json")

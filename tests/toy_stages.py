@@ -55,10 +55,10 @@ def run_slow(ctx):
 
 
 SPECS = [
-    StageSpec("a", "1", run_a, AParams, files=_files),
-    StageSpec("b", "1", run_b, BParams, inputs=("a",)),
-    StageSpec("c", "1", run_c, inputs=("a",)),
-    StageSpec("slow", "1", run_slow, SlowParams, inputs=("a",)),
+    StageSpec("a", run_a, AParams, files=_files),
+    StageSpec("b", run_b, BParams, inputs=("a",)),
+    StageSpec("c", run_c, inputs=("a",)),
+    StageSpec("slow", run_slow, SlowParams, inputs=("a",)),
 ]
 
 
@@ -90,4 +90,4 @@ def run_gen(ctx):
     (ctx.out / "g.txt").write_text(str([p.read_text() for p in _gen_files(ctx.project, None)]))
 
 
-GEN_SPECS = [StageSpec("g", "1", run_gen, files=_gen_files)]
+GEN_SPECS = [StageSpec("g", run_gen, files=_gen_files)]

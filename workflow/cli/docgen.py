@@ -63,7 +63,7 @@ def render() -> str:
     for name in REGISTRY:
         spec = importlib.import_module(f"workflow.stages.{name}").SPEC
         parts += [f"### `{name}`", "", spec.description or "", "",
-                  f"Inputs: {', '.join(spec.inputs) or 'project files only'}. Version {spec.version}.",
+                  f"Inputs: {', '.join(spec.inputs) or 'project files only'}.",
                   ""]
         parts += _table(spec.params)
     try:

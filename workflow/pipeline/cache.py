@@ -5,10 +5,12 @@
   reading them.
 * A folder digest hashes the sorted relative paths with their file digests (hidden temporary
   files, names starting with ``.``, are ignored).
-* A stage key is the SHA-256 of the canonical JSON of its *ingredients*: name, version, a digest
-  of the workflow package's source code, effective parameters, the digests of its upstream outputs and of the project files it reads, and the
-  versions of the libraries it uses. The ingredients are stored in the lock file so that the reason
-  for a rerun can be stated (``params changed: window_px 7 -> 9``).
+* A stage key is the SHA-256 of the canonical JSON of its *ingredients*: name, the digest of every
+  module of its code (the stage module and what it imports, :mod:`workflow.io.digest`),
+  effective parameters, the digests of its upstream outputs, of the project files it reads and of
+  the runner records it reads (the report), and the versions of the libraries it uses. The
+  ingredients are stored in the lock file so that the reason for a rerun can be stated
+  (``params changed: window_px 7 -> 9``, ``code changed: workflow.core.matching``).
 """
 
 from __future__ import annotations
@@ -21,23 +23,18 @@ from pathlib import Path
 from typing import Any
 
 from ..io.atomic import atomic_write_json, canonical_json
+from ..io.digest import code_digests, sha256_file
 
-_CHUNK = 1 << 20
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while True:
-            b = fh.read(_CHUNK)
-            if not b:
-                break
-            h.update(b)
-    return h.hexdigest()
+#: key of the parsed imports of source files in the store (file keys are absolute paths)
+_IMPORTS = "#imports"
 
 
 class DigestCache:
-    """File digests memoised by stat signature, persisted to a JSON file."""
+    """File digests memoised by stat signature, persisted to a JSON file.
+
+    The store also keeps the imports found in each version of the package's source files
+    (:func:`code`), so a no-op run does not parse the package again.
+    """
 
     def __init__(self, store: Path | None = None):
         self.store = store
@@ -48,6 +45,20 @@ class DigestCache:
                 self.memo = json.loads(store.read_text())
             except (ValueError, OSError):
                 self.memo = {}
+        if not isinstance(self.memo, dict):
+            self.memo = {}
+        if not isinstance(self.memo.get(_IMPORTS), dict):
+            self.memo[_IMPORTS] = {}
+        self._used_imports: set[str] = set()
+
+    def code(self, modules: tuple[str, ...]) -> dict[str, str]:
+        """``{module: digest}`` of ``modules`` and everything they import (first 16 digits)."""
+        imports = self.memo[_IMPORTS]
+        n = len(imports)
+        found = code_digests(modules, memo=imports)
+        self.dirty |= len(imports) != n
+        self._used_imports.update(f"{d}:{m}" for m, d in found.items())
+        return {m: d[:16] for m, d in found.items()}
 
     def file(self, path: Path) -> str:
         path = Path(path)
@@ -87,6 +98,12 @@ class DigestCache:
         return None
 
     def save(self) -> None:
+        imports = self.memo[_IMPORTS]
+        if self._used_imports and not self._used_imports.issuperset(imports):
+            # entries of edited-away file versions (modules no stage used this time are
+            # dropped too, and parsed again when needed)
+            self.memo[_IMPORTS] = {k: v for k, v in imports.items() if k in self._used_imports}
+            self.dirty = True
         if self.store is not None and self.dirty:
             atomic_write_json(self.store, self.memo)
             self.dirty = False
@@ -116,10 +133,13 @@ def explain_change(old: dict[str, Any] | None, new: dict[str, Any]) -> str | Non
     """Why a stage must rerun, comparing stored and current ingredients (``None``: unchanged)."""
     if old is None:
         return "never run"
-    if old.get("version") != new.get("version"):
-        return f"stage version changed: {old.get('version')} -> {new.get('version')}"
-    if old.get("code") != new.get("code"):
-        return f"code changed: workflow {old.get('code')} -> {new.get('code')}"
+    oc, nc = old.get("code"), new.get("code")
+    if oc != nc:
+        if not isinstance(oc, dict) or not isinstance(nc, dict):
+            return "code changed"  # a lock file of a version that kept one digest per package
+        changed = sorted(k for k in set(oc) | set(nc) if oc.get(k) != nc.get(k))
+        more = f" (+{len(changed) - 3} more)" if len(changed) > 3 else ""
+        return "code changed: " + ", ".join(changed[:3]) + more
     op, np_ = old.get("params", {}), new.get("params", {})
     if op != np_:
         diffs = [f"{k} {_short(op.get(k, '(unset)'))} -> {_short(np_.get(k, '(unset)'))}"
@@ -134,6 +154,10 @@ def explain_change(old: dict[str, Any] | None, new: dict[str, Any]) -> str | Non
         changed = sorted(k for k in set(of) | set(nf) if of.get(k) != nf.get(k))
         more = f" (+{len(changed) - 3} more)" if len(changed) > 3 else ""
         return "files changed: " + ", ".join(changed[:3]) + more
+    os_, ns = old.get("records", {}), new.get("records", {})
+    if os_ != ns:
+        changed = sorted(k for k in set(os_) | set(ns) if os_.get(k) != ns.get(k))
+        return "runner records changed: " + ", ".join(changed)
     ol, nl = old.get("libraries", {}), new.get("libraries", {})
     if ol != nl:
         changed = [f"{k} {ol.get(k)} -> {nl.get(k)}" for k in sorted(set(ol) | set(nl))

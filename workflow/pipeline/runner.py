@@ -2,20 +2,23 @@
 
 Decisions (see docs/getting-started.md for the user's view):
 
-* A stage reruns when its key changes (name, version, params, upstream output digests, project
-  files it reads, library versions) or when its output folder is missing or was modified. Since
-  upstream digests are of *outputs*, a stage that reruns with an identical result does not make its
-  downstream rerun.
+* A stage reruns when its key changes (name, the digests of its code -- the stage module and
+  every module it imports, so editing the report does not rerun calibration --, params, upstream
+  output digests, project files and runner records it reads, library versions) or when its
+  output folder is missing or was modified. Since upstream digests are of *outputs*, a stage that
+  reruns with an identical result does not make its downstream rerun.
+* Stage order: a topological sort of the declared inputs (:class:`graphlib.TopologicalSorter`);
+  among the stages ready at a time the first in registry order goes first.
 * Outputs are built in ``work/.tmp/`` and renamed into place only on success; the lock file
   (``work/lock.json``) is updated after the rename, so an interruption at any point leaves either
   the old complete state or a stage that the next run redoes.
-* One run at a time per project: an exclusive ``flock`` on ``work/.run.lock``; a second run is
-  refused at once with the holder's pid.
+* One run at a time per project: an exclusive lock on ``work/.run.lock``
+  (:mod:`workflow.io.locks`); a second run is refused at once with the holder's pid.
 """
 
 from __future__ import annotations
 
-import fcntl
+import graphlib
 import importlib
 import logging
 import os
@@ -30,10 +33,12 @@ from pathlib import Path
 from typing import Any
 
 from .. import __version__
-from ..core.errors import ConfigError, LockedError, StageError, WorkflowError
+from ..core.errors import ConfigError, LockedError, StageError, WorkflowError, did_you_mean
 from ..core.options import params_to_dict
 from ..io.atomic import atomic_write_json
-from ..stages.base import StageContext, StageSpec
+from ..io.digest import combine
+from ..io.locks import Busy, try_lock
+from ..stages.base import StageContext, StageSpec, resolve_inputs
 from ..stages.project import ProjectConfig
 from .cache import DigestCache, explain_change, library_version, stage_key
 from .config import inside
@@ -51,10 +56,19 @@ def load_specs() -> list[StageSpec]:
     return [importlib.import_module(f"workflow.stages.{name}").SPEC for name in REGISTRY]
 
 
+def _module_name(obj) -> str:
+    """The module that defines ``obj``, by its import name also when run as ``python -m``."""
+    name = obj.__module__
+    if name == "__main__":
+        spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+        name = spec.name if spec is not None else name
+    return name
+
+
 @dataclass
 class PlanItem:
     spec: StageSpec
-    deps: dict[str, str]  # declared token -> resolved stage name
+    deps: dict[str, str]  # input role -> resolved stage name
     selected: bool = True
     forced: bool = False
     status: str = ""  # "run" | "skip" | "excluded"
@@ -71,31 +85,27 @@ def resolve_order(specs: list[StageSpec], project: ProjectConfig) -> list[PlanIt
     active = {s.name: s for s in specs if s.applies is None or s.applies(project)}
     items: dict[str, PlanItem] = {}
     for s in active.values():
-        deps = {}
-        for tok in s.inputs:
-            optional = tok.endswith("?")
-            alts = tok.rstrip("?").split("|")
-            hit = next((a for a in alts if a in active), None)
-            if hit is None:
-                if optional:
-                    continue
-                raise ConfigError(f"stage '{s.name}' needs '{tok}', which is not active for this "
-                                  "project", path=str(project.path),
-                                  fix="check 'calibration' and 'captures' in project.yaml")
-            deps[tok.rstrip("?")] = hit
+        deps, missing = resolve_inputs(s, active)
+        if missing:
+            raise ConfigError(f"stage '{s.name}' needs '{missing[0]}', which is not active for "
+                              "this project", path=str(project.path),
+                              fix="check 'calibration' and 'captures' in project.yaml")
         items[s.name] = PlanItem(s, deps)
+    rank = {s.name: k for k, s in enumerate(specs)}
+    sorter = graphlib.TopologicalSorter({n: set(i.deps.values()) for n, i in items.items()})
+    try:
+        sorter.prepare()
+    except graphlib.CycleError as exc:
+        raise ConfigError("stage inputs form a cycle: " + ", ".join(exc.args[1])) from None
     order: list[PlanItem] = []
-    done: set[str] = set()
-    pending = [s.name for s in specs if s.name in items]
-    while pending:
-        for name in pending:
-            if all(d in done for d in items[name].deps.values()):
-                order.append(items[name])
-                done.add(name)
-                pending.remove(name)
-                break
-        else:
-            raise ConfigError("stage inputs form a cycle: " + ", ".join(pending))
+    ready: list[str] = []
+    while sorter.is_active():
+        # one at a time, the first ready stage in registry order: the order does not depend on
+        # how graphlib hands out a batch of ready stages
+        ready = sorted([*ready, *sorter.get_ready()], key=rank.__getitem__)
+        name = ready.pop(0)
+        order.append(items[name])
+        sorter.done(name)
     return order
 
 
@@ -147,24 +157,20 @@ class Runner:
         names = [i.spec.name for i in self.items]
         for opt, val in (("--from", from_), ("--until", until), ("--only", only)):
             if val is not None and val not in names:
-                import difflib
-
-                close = difflib.get_close_matches(val, names, n=1)
                 raise ConfigError(f"{opt}: no active stage named {val!r}",
-                                  fix=(f"did you mean '{close[0]}'?" if close else
-                                       "active stages: " + ", ".join(names)))
+                                  fix=did_you_mean(val, names, listing="active stages: "))
         if isinstance(force, set):
             for f in force:
                 if f not in names:
                     raise ConfigError(f"--force: no active stage named {f!r}",
-                                      fix="active stages: " + ", ".join(names))
+                                      fix=did_you_mean(f, names, listing="active stages: "))
         lo = names.index(from_) if from_ else 0
         hi = names.index(until) if until else len(names) - 1
         for k, item in enumerate(self.items):
             item.selected = (item.spec.name == only) if only else (lo <= k <= hi)
             item.forced = item.selected and (force is True or (isinstance(force, set)
                                                                 and item.spec.name in force))
-        self._code: str | None = None
+        self._code: dict[str, dict[str, str]] = {}
         self.work = project.work_dir
         self.digests = DigestCache(self.work / ".digests.json")
         self.lock_path = self.work / "lock.json"
@@ -193,32 +199,53 @@ class Runner:
         files = self._files(spec)
         inputs = {name: self.digests.folder(self.output_dir(self._item(name).spec))
                   for name in item.deps.values()}
-        return {
+        out = {
             "stage": spec.name,
-            "version": spec.version,
-            "code": self.code_digest(),
+            "code": self.code_digest(spec),
             "params": params_to_dict(params) if params is not None else {},
             "inputs": inputs,
             "files": files,
             "libraries": {d: library_version(d) for d in spec.libraries},
         }
+        if spec.records:
+            out["records"] = self.records(spec)
+        return out
 
-    def code_digest(self) -> str:
-        """Digest of the workflow package's source: any code change reruns the stages.
+    def code_digest(self, spec: StageSpec) -> dict[str, str]:
+        """``{module: digest}`` of the stage's code: its module, every module of the package that
+        it imports (directly or not, found statically) and ``workflow.stages.base``.
 
-        Stage versions mark intended changes of meaning; this catches everything else (a changed
-        default inside a method, a bug fix), so a cached result always comes from this code.
+        Any change there reruns the stage (a changed default inside a method, a bug fix), so a
+        cached result always comes from this code; a change anywhere else does not.
         """
-        if self._code is None:
-            import hashlib
+        if spec.name not in self._code:
+            modules = {_module_name(f) for f in (spec.run, spec.files, spec.applies, spec.params)
+                       if f is not None}
+            self._code[spec.name] = self.digests.code(
+                tuple(sorted(modules | {"workflow.stages.base"})))
+        return self._code[spec.name]
 
-            pkg = Path(__file__).resolve().parents[1]
-            h = hashlib.sha256()
-            for p in sorted(pkg.rglob("*.py")):
-                h.update(p.relative_to(pkg).as_posix().encode() + b"\0")
-                h.update(self.digests.file(p).encode())
-            self._code = f"{__version__}:{h.hexdigest()[:16]}"
-        return self._code
+    def records(self, spec: StageSpec) -> dict[str, Any]:
+        """What the stage reads of the runner's files (``spec.records``), as hashed into its key.
+
+        ``lock.json``: every other stage's key, output digest and warnings (its own record is
+        left out: it changes when the stage runs). ``manifest.json``: tool, Python, platform and
+        library versions. Times (seconds, when a stage finished, the command line) are left out
+        on purpose: they change on every run, and a report that reran on every run would never
+        be up to date; a report shows the times of the run that made it.
+        """
+        out: dict[str, Any] = {}
+        for name in spec.records:
+            if name == "lock.json":
+                out[name] = {k: [r.get("key"), r.get("output"), r.get("warnings", [])]
+                             for k, r in sorted(self.lock.items())
+                             if k != spec.name and isinstance(r, dict)}
+            elif name == "manifest.json":
+                out[name] = self._environment()
+            else:
+                raise ConfigError(f"stage '{spec.name}' declares the unknown runner record "
+                                  f"{name!r}", fix="use 'lock.json' or 'manifest.json'")
+        return out
 
     def _files(self, spec: StageSpec) -> dict[str, str | None]:
         """Digests of the project files a stage reads, keyed by path relative to the project."""
@@ -242,6 +269,8 @@ class Runner:
         item.key = stage_key(item.ingredients)
         if stale_inputs:
             return True, "input will be rebuilt: " + ", ".join(stale_inputs)
+        if item.spec.records and upstream_pending:  # (status: their records will change)
+            return True, "runner records will change: " + ", ".join(sorted(upstream_pending))
         if rec is None:
             return True, "never run"
         if rec.get("key") != item.key:
@@ -270,22 +299,13 @@ class Runner:
 
     # ----- execution -------------------------------------------------------------------
     def acquire(self):
-        self.work.mkdir(parents=True, exist_ok=True)
-        fh = open(self.work / ".run.lock", "a+")
+        """The project's run lock (``work/.run.lock``, holding this pid); release with close()."""
         try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            fh.seek(0)
-            holder = fh.read().strip() or "?"
-            fh.close()
-            raise LockedError(f"another workflow run (pid {holder}) is working on this project",
-                              path=str(self.project.path),
+            return try_lock(self.work / ".run.lock")
+        except Busy as busy:
+            raise LockedError(f"another workflow run (pid {busy.holder}) is working on this "
+                              "project", path=str(self.project.path),
                               fix="wait for it to finish, or stop it, then run again") from None
-        fh.seek(0)
-        fh.truncate()
-        fh.write(str(os.getpid()))
-        fh.flush()
-        return fh
 
     def run(self) -> list[PlanItem]:
         lock_fh = self.acquire()
@@ -334,7 +354,7 @@ class Runner:
                            params=self.project.stage_params.get(spec.name),
                            inputs={n: self.output_dir(self._item(n).spec)
                                    for n in item.deps.values()},
-                           out=tmp, log=log, quiet=self.quiet)
+                           out=tmp, log=log, quiet=self.quiet, resolved=dict(item.deps))
         t0 = time.monotonic()
         try:
             with _Spinner(spec.name, not self.quiet):
@@ -394,8 +414,10 @@ class Runner:
         stages = []
         for item in self.items:
             rec = self.lock.get(item.spec.name, {})
+            code = (rec.get("ingredients") or item.ingredients).get("code")
             stages.append({
-                "name": item.spec.name, "version": item.spec.version, "status": item.status,
+                "name": item.spec.name, "code": combine(code) if isinstance(code, dict) else code,
+                "status": item.status,
                 "reason": item.reason, "key": rec.get("key"),
                 "params": (rec.get("ingredients") or item.ingredients).get("params"),
                 "inputs": (rec.get("ingredients") or item.ingredients).get("inputs"),
@@ -405,9 +427,7 @@ class Runner:
                 "metrics": rec.get("metrics", {}), "warnings": rec.get("warnings", []),
             })
         manifest = {
-            "tool": {"name": "workflow", "version": __version__},
-            "python": platform.python_version(), "platform": platform.platform(),
-            "libraries": {d: library_version(d) for d in MANIFEST_LIBRARIES},
+            **self._environment(),
             "project": {"name": self.project.name, "path": str(self.project.path)},
             "command": sys.argv,
             "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started)),
@@ -415,6 +435,12 @@ class Runner:
             "stages": stages,
         }
         return atomic_write_json(self.work / "manifest.json", manifest)
+
+    @staticmethod
+    def _environment() -> dict[str, Any]:
+        return {"tool": {"name": "workflow", "version": __version__},
+                "python": platform.python_version(), "platform": platform.platform(),
+                "libraries": {d: library_version(d) for d in MANIFEST_LIBRARIES}}
 
     def clean(self, stage: str | None = None) -> list[Path]:
         """Remove the outputs of one stage (or all) and their lock entries."""

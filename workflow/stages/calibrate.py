@@ -5,51 +5,41 @@ Outputs in ``work/calibrate/``: ``calibration.yaml`` (see :mod:`workflow.io.cali
 ``views.json`` (verdict per image pair), ``reprojection_errors.png``, ``coverage.png``.
 
 The work is done once per session, not per project: results are cached in
-``calib/<session>/work/<key>/``, ``key`` a hash of the images, session.yaml and
-:data:`CALIBRATION_VERSION`; the stage copies them into its output. Writes to the cache are atomic
-(temporary folder + rename) and serialised by a file lock (``work/calibrate.lock``), so two
-processes calibrating the same session at once compute it once and both read the same result.
+``calib/<session>/work/<key>/``, ``key`` a hash of the images, session.yaml, the rig file, the
+OpenCV version and the digest of the calibration code (this module and every module it imports,
+:data:`CODE`), so results of older code are never reused; the stage copies them into its output.
+Writes to the cache are atomic (temporary folder + rename) and serialised by a file lock
+(``work/calibrate.lock``), so two processes calibrating the same session at once compute it once
+and both read the same result.
 Inactive for projects with already-rectified input (``calibration: {calib_txt: ...}``).
 """
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import json
 import os
 import shutil
-from contextlib import contextmanager
 from pathlib import Path
 
 from ..core.errors import CalibrationError, InputError
+from ..io.digest import code_digest, sha256_file
+from ..io.locks import locked
 from .base import StageSpec
 
-#: Part of the session cache key; bump when detection, calibration or the output format changes.
-CALIBRATION_VERSION = "4"
 OUTPUTS = ("calibration.yaml", "views.json", "reprojection_errors.png", "coverage.png")
-
-
-@contextmanager
-def _locked(path: Path):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
+#: the calibration code: this module (detection, the quality gates, the outputs) and, through
+#: its imports, workflow.core.calibrate / checkerboard / rectify and the session reader
+CODE = (__name__,)
 
 
 def session_key(session, pairs) -> str:
-    """Content key of a session: images, session.yaml, rig file, code and OpenCV versions."""
+    """Content key of a session: images, session.yaml, rig file, calibration code, OpenCV."""
     import cv2
-
-    from ..pipeline.cache import sha256_file
 
     files = [session.path] + ([session.synthetic] if session.synthetic else [])
     files += [p for pair in pairs for p in pair]
-    ingredients = {"version": CALIBRATION_VERSION, "opencv": cv2.__version__,
+    ingredients = {"code": code_digest(CODE), "opencv": cv2.__version__,
                    "files": [[session.relative(p).as_posix(), sha256_file(p)] for p in files]}
     return hashlib.sha256(json.dumps(ingredients, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -72,7 +62,7 @@ def calibrate_session(session_dir: str | Path, log=None) -> Path:
         if log:
             log.info("calibrate: reusing %s", dest)
         return dest
-    with _locked(session.work_dir / "calibrate.lock"):
+    with locked(session.work_dir / "calibrate.lock"):
         if (dest / "calibration.yaml").is_file():  # another process finished it meanwhile
             return dest
         tmp = session.work_dir / f".tmp-{key}-{os.getpid()}"
@@ -258,7 +248,6 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="calibrate",
-    version="1",
     run=run,
     files=_files,
     libraries=("numpy", "opencv-contrib-python-headless"),

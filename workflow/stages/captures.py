@@ -25,11 +25,12 @@ def capture_pairs(ctx) -> list[CapturePair]:
     pairs = []
     for cap in ctx.project.captures:
         if cap.synthetic is not None:
-            if "synth" not in ctx.inputs:
+            synth = ctx.optional("synth")
+            if synth is None:
                 raise InputError("synthetic capture but the synth stage is not available",
                                  path=str(ctx.project.path), line=cap.line,
                                  fix="give left/right image files instead")
-            base = ctx.inputs["synth"] / cap.name
+            base = synth / cap.name
             pairs.append(CapturePair(cap.name, base / "left.png", base / "right.png"))
         else:
             pairs.append(CapturePair(cap.name, cap.left, cap.right))

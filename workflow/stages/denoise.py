@@ -52,7 +52,6 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="denoise",
-    version="1",
     run=run,
     params=DenoiseParams,
     inputs=("rectify",),

@@ -4,7 +4,11 @@ Inputs
 ------
 ``register``         ``registration.json`` (poses ``common_from_rect``, reference, failed).
 ``triangulate``      ``<cap>/points.ply`` (mm, its ``frame`` comment, row/col of each point).
-``match|planefill``  ``<cap>/disparity.pfm``: the depth map where points.ply has no row/col.
+``disparity=match``  ``<cap>/disparity.pfm``: the depth map where points.ply has no row/col.
+                     Matched depth only, as ``sources`` fuses by default: plane-filled depth
+                     at object outlines carves the objects (docs/multiview.md). (The input was
+                     ``match|planefill``, whose planefill branch could never be taken: match is
+                     active wherever planefill is.)
 ``rectify``          ``<cap>/stereo.yaml``.
 ``synth?``           ``<cap>/truth/``: with synthetic captures, ``fuse.json`` gets ``truth`` (the
                      fused box faces and sphere against the true objects of the reference
@@ -234,7 +238,6 @@ def run(ctx) -> None:
     p = ctx.params
     reg_path = ctx.input("register") / "registration.json"
     reg = json.loads(reg_path.read_text())
-    disp_stage = "planefill" if "planefill" in ctx.inputs else "match"
     names = [c.name for c in ctx.project.captures
              if reg["captures"].get(c.name, {}).get("registered")]
     if not names:
@@ -249,7 +252,7 @@ def run(ctx) -> None:
         use = np.isin(cloud.source, p.sources)
         pts, cloud = pts[use], cloud.subset(use)
         if p.depth_source == "truth":
-            if "synth" not in ctx.inputs:
+            if ctx.optional("synth") is None:
                 raise ConfigError("depth_source: truth needs synthetic captures",
                                   path=str(ctx.project.path), key="stages.fuse.depth_source",
                                   fix="use depth_source: points")
@@ -263,7 +266,7 @@ def run(ctx) -> None:
                                 np.stack([rr, cc], axis=1).astype(np.int32), "rectified")
         else:
             depth = _depth_map(pts, cloud, geom,
-                               ctx.input(disp_stage) / name / "disparity.pfm")
+                               ctx.input("disparity") / name / "disparity.pfm")
         clouds.append(pts)
         colours.append(cloud.colors)
         sources.append(cloud.source)
@@ -341,8 +344,8 @@ def run(ctx) -> None:
         "faces_before_decimation": int(len(full[1])),
         "non_manifold_edges": non_manifold,
     }
-    truth_json = (ctx.inputs["synth"] / reg["reference"] / "truth" / "objects.json"
-                  if "synth" in ctx.inputs else None)
+    synth = ctx.optional("synth")
+    truth_json = synth / reg["reference"] / "truth" / "objects.json" if synth else None
     if truth_json is not None and truth_json.is_file():
         info["truth"] = _truth_check(vertices, truth_json)
         if len(full[1]) != len(faces):
@@ -366,10 +369,9 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="fuse",
-    version="3",
     run=run,
     params=FuseParams,
-    inputs=("register", "triangulate", "match|planefill", "rectify", "synth?"),
+    inputs=("register", "triangulate", "disparity=match", "rectify", "synth?"),
     libraries=("numpy", "open3d", "pyvista", "vtk", "scipy"),
     applies=applies,
     description="fuse registered captures into one closed coloured mesh (ICP + TSDF)",

@@ -1,6 +1,7 @@
 """Stage ``match``: disparity of every rectified (optionally denoised) pair.
 
-Inputs: ``denoise|rectify`` (``<cap>/left.png``, ``<cap>/right.png``) and ``rectify``
+Inputs: ``images=denoise|rectify`` (``<cap>/left.png``, ``<cap>/right.png``: denoised when the
+denoise stage is active, else rectified) and ``rectify``
 (``<cap>/stereo.yaml`` for a search range given as depths).
 Outputs per capture ``<cap>/``: ``disparity.pfm`` (float32, Middlebury convention, ``inf`` = no
 estimate) and ``confidence.pfm`` (float32 in [0, 1]; 0 where there is no estimate).
@@ -105,7 +106,7 @@ def run(ctx) -> None:
 
     p = ctx.params
     fn = METHODS[p.method]
-    src = next(ctx.inputs[k] for k in ("denoise", "rectify") if k in ctx.inputs)
+    src = ctx.input("images")
     for cap in ctx.progress(ctx.project.captures, desc="match"):
         left_path, right_path = src / cap.name / "left.png", src / cap.name / "right.png"
         left, right = read_image(left_path), read_image(right_path)
@@ -136,10 +137,9 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="match",
-    version="1",
     run=run,
     params=MatchParams,
-    inputs=("denoise|rectify", "rectify"),
+    inputs=("images=denoise|rectify", "rectify"),
     libraries=("numpy", "opencv-contrib-python-headless"),
     description="window stereo matching (census/SAD/SSD/ZNCC, LR check, sub-pixel) or OpenCV",
 )

@@ -6,7 +6,9 @@ Inputs
 ------
 ``triangulate``      ``<cap>/points.ply`` (mm, its ``frame`` comment, row/col of each point)
 ``rectify``          ``<cap>/stereo.yaml``, ``<cap>/left.png``, ``<cap>/right.png``
-``planefill|match``  ``<cap>/disparity.pfm`` (distance and checkerboard-by-disparity objects)
+``disparity=planefill|match``
+                     ``<cap>/disparity.pfm`` (distance and checkerboard-by-disparity objects):
+                     the plane-filled one where the planefill stage is active
 ``mesh?``            ``<cap>/mesh.ply`` (compared with a reference where an object asks for it)
 ``fuse?``            ``mesh.ply``: the fused model of all captures (common frame). Where it is
                      active, box/sphere/ball_bar/plane/reference objects without ``capture:``
@@ -101,9 +103,8 @@ class _Capture:
     @property
     def disparity(self) -> np.ndarray:
         from .triangulate import load_disparity
-        stage = "planefill" if "planefill" in self.ctx.inputs else "match"
         return self._get("disp", lambda: load_disparity(
-            self.ctx.input(stage) / self.name / "disparity.pfm", self.geometry))
+            self.ctx.input("disparity") / self.name / "disparity.pfm", self.geometry))
 
     @property
     def cloud(self):
@@ -124,9 +125,10 @@ class _Capture:
         def load():
             from ..core.triangulate import FRAMES, to_frame, to_rectified
             from ..io import mesh_io
-            if "mesh" not in self.ctx.inputs:
+            mesh_dir = self.ctx.optional("mesh")
+            if mesh_dir is None:
                 return None
-            path = self.ctx.inputs["mesh"] / self.name / "mesh.ply"
+            path = mesh_dir / self.name / "mesh.ply"
             verts, faces, _, comments = mesh_io.read_ply(path)
             frame = mesh_io.ply_comment_value(comments, "frame")
             frame = frame if frame in FRAMES else "rectified"
@@ -479,11 +481,12 @@ def _load_reference(obj, cap, ctx):
     from ..io import mesh_io
     ref = obj.spec.reference
     if ref == "truth":
-        if "synth" not in ctx.inputs:
+        synth = ctx.optional("synth")
+        if synth is None:
             raise ConfigError("reference 'truth' needs a synthetic capture", path=str(
                 ctx.project.path), line=obj.line, fix="give a reference mesh file")
         name = cap.reference if getattr(cap, "fused", False) else cap.name
-        path = ctx.inputs["synth"] / name / "truth" / "scene.ply"
+        path = synth / name / "truth" / "scene.ply"
     else:
         path = (ctx.project.root / ref).resolve()
     if not path.is_file():
@@ -589,7 +592,7 @@ def run(ctx) -> None:
     caps = {c.name: c for c in project.captures}
     loaded: dict[str, _Capture] = {}
     results = []
-    fused = _Fused(ctx) if "fuse" in ctx.inputs else None
+    fused = _Fused(ctx) if ctx.optional("fuse") is not None else None
     for obj in ctx.progress(project.objects, desc="measure"):
         if fused is not None and obj.spec.capture is None and obj.type in ON_FUSED:
             region = obj.spec.region
@@ -617,10 +620,9 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="measure",
-    version="4",
     run=run,
     params=MeasureParams,
-    inputs=("triangulate", "rectify", "planefill|match", "mesh?", "fuse?", "synth?"),
+    inputs=("triangulate", "rectify", "disparity=planefill|match", "mesh?", "fuse?", "synth?"),
     files=_files,
     libraries=("numpy", "opencv-contrib-python-headless", "open3d", "scipy"),
     applies=lambda project: bool(project.objects),

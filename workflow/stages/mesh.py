@@ -110,7 +110,6 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="mesh",
-    version="1",
     run=run,
     params=MeshParams,
     inputs=("triangulate", "rectify"),

@@ -102,7 +102,6 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="planefill",
-    version="1",
     run=run,
     params=PlanefillParams,
     inputs=("match", "rectify"),

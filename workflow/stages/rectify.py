@@ -130,7 +130,6 @@ def _files(project, params) -> list[Path]:
 
 SPEC = StageSpec(
     name="rectify",
-    version="1",
     run=run,
     params=RectifyParams,
     inputs=("calibrate?", "synth?"),

@@ -132,7 +132,8 @@ def run(ctx) -> None:
             "baseline_check_mm": c.baseline_check_mm,
             "baseline_calibration_mm": geoms[c.name].baseline_mm,
         }
-    truth = _truth_check(reg, ctx.inputs["synth"], geoms) if "synth" in ctx.inputs else None
+    synth = ctx.optional("synth")
+    truth = _truth_check(reg, synth, geoms) if synth is not None else None
     result = {
         "units": "mm",
         "frame": f"original left camera of capture {reg.reference} (x right, y down, z forward)",
@@ -163,7 +164,6 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="register",
-    version="1",
     run=run,
     params=RegisterParams,
     inputs=("rectify", "synth?"),

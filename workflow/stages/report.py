@@ -11,8 +11,11 @@ Inputs (all optional except ``rectify``)
 ``fuse?``         ``mesh.ply`` (the fused model of all captures, common frame, vertex colours)
 
 It also reads the runner's ``work/lock.json`` (stage timings of the current outputs) and
-``work/manifest.json`` (tool and library versions; written at the end of each run, so the one
-shown is from the previous run) when they exist.
+``work/manifest.json`` (tool and library versions; the runner writes it before each stage it
+runs and at the end of the run) when they exist. Both are declared in ``SPEC.records``, so the
+report reruns when what they say about the results changes: a stage's key, output or warnings,
+or a library version. Times alone do not rerun it (they change on every run): the report shows
+the times of the run that made it.
 
 Outputs (``report/``): ``index.html`` (self-contained; pictures in ``img/`` beside it),
 ``summary.md``, ``measurements.json`` (a copy of the measure stage's), ``img/*.png``.
@@ -143,20 +146,20 @@ def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
         regions_overlay(left, regions, figs.path(name), title="object regions (rectified left)")
         figs.add(sec, "Where each measured object is looked for.", name)
     for stage, what in (("match", "matched"), ("planefill", "dense (plane-filled)")):
-        d_path = ctx.inputs.get(stage, Path("/nonexistent")) / cap / "disparity.pfm"
+        d_path = (ctx.optional(stage) or Path("/nonexistent")) / cap / "disparity.pfm"
         if d_path.is_file():
             name = f"{cap_file}_disparity_{stage}.png"
             scalar_map(read_pfm(d_path), figs.path(name), title=f"disparity, {what}",
                        label="disparity [px]")
             figs.add(sec, f"Disparity from the {stage} stage (grey: no estimate).", name)
-    c_path = ctx.inputs.get("match", Path("/nonexistent")) / cap / "confidence.pfm"
+    c_path = (ctx.optional("match") or Path("/nonexistent")) / cap / "confidence.pfm"
     if c_path.is_file():
         name = f"{cap_file}_confidence.png"
         scalar_map(read_pfm(c_path), figs.path(name), title="matching confidence",
                    label="confidence [0..1]", cmap="magma", vmin=0.0, vmax=1.0,
                    show_valid=False)
         figs.add(sec, "Matching confidence (1: unambiguous).", name)
-    m_path = ctx.inputs.get("mesh", Path("/nonexistent")) / cap / "mesh.ply"
+    m_path = (ctx.optional("mesh") or Path("/nonexistent")) / cap / "mesh.ply"
     if not m_path.is_file():
         return
     v, f, attrs, _ = read_ply(m_path)
@@ -226,7 +229,7 @@ def _fused_figures(ctx, figs: _Figures) -> None:
     from ..render.mesh import Colouring, render_mesh
 
     p = ctx.params
-    path = ctx.inputs["fuse"] / "mesh.ply"
+    path = ctx.input("fuse") / "mesh.ply"
     if not path.is_file() or p.fused_views == 0:
         return
     v, f, attrs, _ = read_ply(path)     # one solid piece: fuse cleans its volume
@@ -261,9 +264,9 @@ def _fused_figures(ctx, figs: _Figures) -> None:
 
 
 def _calibration_figures(ctx, figs: _Figures) -> dict | None:
-    if "calibrate" not in ctx.inputs:
+    cal = ctx.optional("calibrate")
+    if cal is None:
         return None
-    cal = ctx.inputs["calibrate"]
     for fname, caption in (("reprojection_errors.png", "Calibration: reprojection error per "
                             "view (rejected views marked)."),
                            ("coverage.png", "Calibration: where the board corners fell in each "
@@ -416,17 +419,15 @@ def run(ctx) -> None:
     out = ctx.out
     figs = _Figures(out)
     measurements = []
-    if "measure" in ctx.inputs:
-        measurements = _read_json(ctx.inputs["measure"] / "measurements.json") or []
+    if ctx.optional("measure") is not None:
+        measurements = _read_json(ctx.input("measure") / "measurements.json") or []
     atomic_write_json(out / "measurements.json", measurements)
     views = _calibration_figures(ctx, figs)
-    if "fuse" in ctx.inputs:
+    if ctx.optional("fuse") is not None:
         _fused_figures(ctx, figs)
     for cap in ctx.progress([c.name for c in ctx.project.captures], desc="report"):
         _capture_figures(ctx, cap, figs, measurements)
-    work = ctx.project.work_dir
-    lock = _read_json(work / "lock.json")
-    manifest = _read_json(work / "manifest.json")
+    lock, manifest = ctx.record("lock.json"), ctx.record("manifest.json")
     _write_html(out, ctx.project, measurements, figs, views, lock, manifest)
     _write_markdown(out, ctx.project, measurements, figs)
     ctx.metric("figures", len(figs.items))
@@ -434,10 +435,12 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="report",
-    version="3",
     run=run,
     params=ReportParams,
     inputs=("rectify", "measure?", "mesh?", "match?", "planefill?", "calibrate?", "fuse?"),
+    # the runner's files it shows (stage timings and warnings, tool and library versions):
+    # declared, so the runner hashes them into the key (Runner.records)
+    records=("lock.json", "manifest.json"),
     libraries=("numpy", "pyvista", "vtk", "matplotlib"),
     output_root="report",
     description="HTML report: dimension table, mesh renders, rectified pair, disparity, "

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..synth import RENDER_VERSION
 from .base import StageSpec
 
 
@@ -46,7 +45,6 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="synth",
-    version="1." + RENDER_VERSION,
     run=run,
     inputs=(),
     files=files,

@@ -2,7 +2,7 @@
 
 Inputs
 ------
-``planefill|match``  ``<cap>/disparity.pfm`` (px, inf = none) and ``<cap>/source.png``
+``disparity=planefill|match``  ``<cap>/disparity.pfm`` (px, inf = none) and ``<cap>/source.png``
                      (0 none, 1 matched, 2 plane-filled, 3 interpolated; required from
                      planefill, used from match when it writes one, else every point is 1)
 ``match?``           ``<cap>/confidence.pfm`` (float32 in [0, 1])
@@ -80,9 +80,9 @@ def run(ctx) -> None:
     from ..io.rectified import read_geometry
 
     p = ctx.params
-    disp_stage = "planefill" if "planefill" in ctx.inputs else "match"
-    disp_dir, rect_dir = ctx.input(disp_stage), ctx.input("rectify")
-    match_dir = ctx.inputs.get("match")
+    disp_stage = ctx.resolved["disparity"]
+    disp_dir, rect_dir = ctx.input("disparity"), ctx.input("rectify")
+    match_dir = ctx.optional("match")
     summary = {}
     for cap in ctx.progress([c.name for c in ctx.project.captures], desc="triangulate"):
         geom = read_geometry(rect_dir / cap / "stereo.yaml")
@@ -135,10 +135,9 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="triangulate",
-    version="1",
     run=run,
     params=TriangulateParams,
-    inputs=("planefill|match", "match?", "rectify"),
+    inputs=("disparity=planefill|match", "match?", "rectify"),
     libraries=("numpy", "open3d", "opencv-contrib-python-headless"),
     description="disparity -> coloured metric point cloud (PLY, mm, left rectified frame)",
 )
