@@ -299,3 +299,12 @@ def test_runner_records_are_in_the_key_but_times_are_not(tmp_path):
     assert st["a"] == ("run", "forced") and st["r"] == ("skip", "up to date")
     st = go(overrides=["b.suffix=?"])  # b's output changes; r does not take b as input
     assert st["r"] == ("run", "runner records changed: lock.json")
+
+
+def test_unknown_stage_names_get_one_suggestion_style(tmp_path):
+    project = load_project(make_project(tmp_path), specs=TOY)
+    with pytest.raises(ConfigError, match=r"--from: no active stage named 'slo'; did you mean "
+                                          r"'slow'\?"):
+        Runner(project, specs=TOY, quiet=True, from_="slo")
+    with pytest.raises(ConfigError, match="; active stages: a, b, c, slow$"):
+        Runner(project, specs=TOY, quiet=True, force={"zzz"})
