@@ -196,6 +196,15 @@ except Exception as exc:  # fake images: the calibration itself fails
 """
 
 
+_SESSION_KEY = """
+import sys
+from workflow.io.session import load_session
+from workflow.stages.calibrate import session_key
+s = load_session(sys.argv[1])
+print(session_key(s, s.pairs()))
+"""
+
+
 def test_calibration_code_change_invalidates_the_session_cache(package_copy, tmp_path):
     session = tmp_path / "session"
     session.mkdir()
@@ -205,20 +214,19 @@ def test_calibration_code_change_invalidates_the_session_cache(package_copy, tmp
         for side in ("left", "right"):
             (session / f"{side}_{k}.png").write_bytes(f"{side}{k}".encode())
 
-    def calibrate() -> str:
-        env = {**os.environ, "PYTHONPATH": str(package_copy)}
-        r = subprocess.run([sys.executable, "-c", _CALIBRATE, str(session)], env=env,
-                           cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    def python(script: str) -> str:
+        """Output of ``script`` run on the session with the package copy (the code as edited)."""
+        r = subprocess.run([sys.executable, "-c", script, str(session)], cwd=tmp_path,
+                           env={**os.environ, "PYTHONPATH": str(package_copy)},
+                           capture_output=True, text=True, timeout=120, check=False)
         assert r.returncode == 0, r.stderr
         return r.stdout.strip()
 
+    def calibrate() -> str:
+        return python(_CALIBRATE)
+
     assert calibrate().startswith("computed")
-    key = subprocess.run(
-        [sys.executable, "-c", "import sys\nfrom workflow.io.session import load_session\n"
-         "from workflow.stages.calibrate import session_key\ns = load_session(sys.argv[1])\n"
-         "print(session_key(s, s.pairs()))", str(session)],
-        env={**os.environ, "PYTHONPATH": str(package_copy)}, capture_output=True, text=True,
-        timeout=120, check=True).stdout.strip()
+    key = python(_SESSION_KEY)
     (session / "work" / key).mkdir(parents=True)  # a result of this code, as if calibrated
     (session / "work" / key / "calibration.yaml").write_text("cached")
     assert calibrate() == f"reused {key}"

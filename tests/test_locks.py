@@ -45,9 +45,8 @@ def test_busy_names_the_holder_and_release_frees(tmp_path):
     held.close()
     held.close()  # twice is harmless
     try_lock(path).close()
-    with locked(tmp_path / "session" / "calibrate.lock"):  # waits, then holds
-        with pytest.raises(Busy):
-            try_lock(tmp_path / "session" / "calibrate.lock", record_pid=False)
+    with locked(tmp_path / "session" / "calibrate.lock"), pytest.raises(Busy):  # waits, holds
+        try_lock(tmp_path / "session" / "calibrate.lock", record_pid=False)
     try_lock(tmp_path / "session" / "calibrate.lock").close()
 
 

@@ -55,7 +55,7 @@ def _top_location(top: str, search_path: tuple[str, ...] | None) -> tuple[Path, 
     if spec is None:
         return None
     if spec.submodule_search_locations:
-        return Path(list(spec.submodule_search_locations)[0]), True
+        return Path(next(iter(spec.submodule_search_locations))), True
     return (Path(spec.origin), False) if spec.origin and spec.origin.endswith(".py") else None
 
 
