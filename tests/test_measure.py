@@ -14,15 +14,15 @@ import cv2
 import numpy as np
 import pytest
 
+from workflow.core.camera import RectifiedGeometry
 from workflow.core.triangulate import cloud_vertex_attributes, points_from_disparity
 from workflow.io.images import write_image, write_pfm
 from workflow.io.mesh_io import write_ply
-from workflow.core.camera import RectifiedGeometry
+from workflow.io.points_io import ply_comments
 from workflow.io.rectified import write_geometry
-from workflow.stages.objects import parse_objects
-from workflow.stages.base import StageContext
 from workflow.stages import measure
-from workflow.stages.triangulate import ply_comments
+from workflow.stages.base import StageContext
+from workflow.stages.objects import parse_objects
 
 W, H, F, B = 800, 600, 800.0, 120.0
 GEOM = RectifiedGeometry(F, W / 2, H / 2, W / 2, B, (W, H))

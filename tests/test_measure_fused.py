@@ -16,13 +16,15 @@ import cv2
 import numpy as np
 import pytest
 
-from workflow.core import dimensions as dim
-from workflow.core.fuse import zero_surface
 from workflow.core.errors import ConfigError
+from workflow.core.fit import fit_closed_box
+from workflow.core.fuse import zero_surface
+from workflow.core.sampling import sample_surface
 from workflow.io.mesh_io import write_ply
-from workflow.stages.objects import parse_objects
-from workflow.stages.base import StageContext
 from workflow.stages import measure
+from workflow.stages.base import StageContext
+from workflow.stages.measuring.measurers import quantity
+from workflow.stages.objects import parse_objects
 
 EDGES = np.array([120.0, 80.0, 60.0])          # box x, y, z (z up), standing on the floor z = 0
 BOX_C, YAW = np.array([-45.0, -5.0, 30.0]), np.radians(25.0)
@@ -78,7 +80,7 @@ def scene():
 def test_sample_surface_is_uniform_by_area_with_face_normals():
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [10, 0, 0], [13, 0, 0], [10, 2, 0.0]])
     f = np.array([[0, 1, 2], [3, 4, 5]])           # areas 0.5 and 3
-    pts, nrm = dim.sample_surface(v, f, 70000, seed=3)
+    pts, nrm = sample_surface(v, f, 70000, seed=3)
     share = np.mean(pts[:, 0] >= 10)
     # binomial spread of the share: sqrt(p (1 - p) / n) = 0.0013; 5 sigma
     assert abs(share - 3 / 3.5) < 0.0065
@@ -95,9 +97,9 @@ def test_closed_box_on_a_floor_recovers_the_edges(scene):
     region = parse_objects([{"name": "b", "type": "box", "edges_mm": EDGES.tolist(),
                              "region": _region(_box_corners(), 25.0)}], path="p.yaml")[0]
     lo, hi = (np.asarray(x) for x in region.spec.region.values)
-    pts, nrm = dim.sample_surface(v, f, 60000, seed=0)
+    pts, nrm = sample_surface(v, f, 60000, seed=0)
     keep = np.all((pts >= lo) & (pts <= hi), axis=1)
-    fit = dim.fit_closed_box(pts[keep], nrm[keep])
+    fit = fit_closed_box(pts[keep], nrm[keep])
     del fuse
     assert fit is not None and not fit.missing
     # each face bound is a median of >= 500 samples with 0.3 mm noise (1.25 x 0.3 / sqrt(500)
@@ -118,10 +120,10 @@ def test_closed_box_without_a_face_or_a_floor_is_a_problem(tmp_path):
     down = -POSE_R[:, 2]
     c = v[f].mean(axis=1)
     f = f[np.abs((c - bottom) @ down) > 1.5]
-    pts, nrm = dim.sample_surface(v, f, 60000, seed=0)
+    pts, nrm = sample_surface(v, f, 60000, seed=0)
     lo, hi = (np.asarray(x) for x in _region(_box_corners(), 10.0)["box_mm"])
     keep = np.all((pts >= lo) & (pts <= hi), axis=1)
-    fit = dim.fit_closed_box(pts[keep], nrm[keep])
+    fit = fit_closed_box(pts[keep], nrm[keep])
     assert fit is not None and len(fit.missing) == 1
     rec, = _stage(tmp_path, v, f, [{"name": "box", "type": "box", "edges_mm": EDGES.tolist(),
                                     "region": _region(_box_corners(), 10.0)}])
@@ -184,9 +186,9 @@ def test_decimated_model_stays_closed_and_measures_the_same(scene):
     lo, hi = (np.asarray(x) for x in _region(_box_corners(), 25.0)["box_mm"])
     edges = []
     for verts, faces in ((v, f), (dv, df)):
-        pts, nrm = dim.sample_surface(verts, faces, 60000, seed=0)
+        pts, nrm = sample_surface(verts, faces, 60000, seed=0)
         keep = np.all((pts >= lo) & (pts <= hi), axis=1)
-        edges.append(np.sort(dim.fit_closed_box(pts[keep], nrm[keep]).edges_mm))
+        edges.append(np.sort(fit_closed_box(pts[keep], nrm[keep]).edges_mm))
     # the truth tolerance of the fit test, for both: decimation moves no face measurably
     np.testing.assert_allclose(edges, [np.sort(EDGES)] * 2, atol=0.1)
 
@@ -203,8 +205,7 @@ def test_report_renders_the_fused_model_and_lists_its_rows(tmp_path, scene):
               ("units: mm", "frame: original", "capture: cap_a"))
     (tmp_path / "measure").mkdir()
     rows = [{"name": "box", "type": "box", "capture": "fused", "pass": True, "points_used": 9,
-             "problem": None, "quantities": [measure.quantity("edge 1", 120.02, 120.0, "mm",
-                                                              0.6)]}]
+             "problem": None, "quantities": [quantity("edge 1", 120.02, 120.0, "mm", 0.6)]}]
     (tmp_path / "measure" / "measurements.json").write_text(json.dumps(rows))
     project = SimpleNamespace(name="t", path=tmp_path / "p.yaml", root=tmp_path,
                               work_dir=tmp_path / "work", objects=(), captures=())

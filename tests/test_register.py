@@ -11,9 +11,9 @@ import json
 import numpy as np
 import pytest
 
+from workflow.core.camera import RectifiedGeometry
 from workflow.core.register import colmap_pinhole_params, similarity_fit
 from workflow.io.images import write_image
-from workflow.core.camera import RectifiedGeometry
 
 F_PX, B_MM, SIZE = 320.0, 60.0, (320, 240)
 
@@ -83,8 +83,8 @@ def stage_context(stage, folder, names, inputs, **params):
     import logging
     from types import SimpleNamespace
 
-    from workflow.stages.project import CaptureConfig
     from workflow.stages.base import StageContext
+    from workflow.stages.project import CaptureConfig
 
     project = SimpleNamespace(path=folder / "project.yaml",
                               captures=tuple(CaptureConfig(n) for n in names))
@@ -168,14 +168,14 @@ def test_registration_is_metric_and_matches_the_true_poses(registered):
 
 
 def test_fuse_stage_makes_one_closed_mesh_without_the_failed_capture(registered):
-    from workflow.core.dimensions import fit_sphere
+    from workflow.core.fit import fit_sphere
     from workflow.core.fuse import is_closed
     from workflow.core.triangulate import cloud_vertex_attributes, points_from_disparity
     from workflow.io.images import write_pfm
     from workflow.io.mesh_io import read_ply, write_ply
+    from workflow.io.points_io import ply_comments
     from workflow.io.rectified import read_geometry
     from workflow.stages import fuse
-    from workflow.stages.triangulate import ply_comments
 
     result, _, poses, pairs, tmp = registered
     for name, pair in pairs.items():            # exact disparities stand in for match/triangulate

@@ -3,7 +3,8 @@
 A board is described by its *inner* corners, ``(columns, rows)``, e.g. ``(9, 6)`` for a board of
 10 x 7 squares. Corners come back as ``(N, 2) float32`` image coordinates (x = column), in row-major
 board order: corner ``k`` is board point ``(k % columns, k // columns)``, matching
-:func:`board_points`.
+:func:`board_points`. :func:`detect_board` and :func:`board_spacing` measure a detected board's
+square size (the measure stage's ``checkerboard`` objects).
 
 Canonical order (the 180-degree ambiguity)
 ------------------------------------------
@@ -224,3 +225,48 @@ def sector_corners(gray: np.ndarray, inner_corners: tuple[int, int],
         return None
     c = canonical_order(c, gray, inner_corners)
     return c if np.abs(c - near).max() < 2.0 else None
+
+
+# ------------------------------------------------------------------- measuring a board (measure)
+
+@dataclass(frozen=True)
+class BoardSpacing:
+    mean_mm: float
+    std_mm: float
+    count: int          # neighbouring-corner pairs
+    distances: np.ndarray
+
+
+def board_spacing(corners_3d: np.ndarray) -> BoardSpacing:
+    """Distances between neighbouring corners of a ``(rows, cols, 3)`` grid of 3D corners."""
+    g = np.asarray(corners_3d, dtype=np.float64)
+    d = np.concatenate([np.linalg.norm(np.diff(g, axis=0), axis=2).ravel(),
+                        np.linalg.norm(np.diff(g, axis=1), axis=2).ravel()])
+    d = d[np.isfinite(d)]
+    return BoardSpacing(float(d.mean()), float(d.std(ddof=1)) if d.size > 1 else 0.0, d.size, d)
+
+
+def detect_board(grey: np.ndarray, inner_corners: tuple[int, int]
+                 ) -> tuple[np.ndarray | None, str | None]:
+    """Inner corners ``(rows, cols, 2)`` (pixels) of a chessboard, or ``(None, reason)``.
+
+    ``inner_corners`` is ``(cols, rows)``; detection, sub-pixel refinement and the canonical
+    corner order are those of calibration (:func:`detect_corners`).
+    """
+    cols, rows = inner_corners
+    det = detect_corners(grey, (cols, rows))
+    if det.corners is None:
+        return None, det.reason
+    return np.asarray(det.corners, np.float64).reshape(rows, cols, 2), None
+
+
+def pair_board_corners(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """Right-image corners reordered to match the left ones (detectors may start at either end).
+
+    In a rectified pair matching corners share a row, so the order with the smaller mean row
+    difference wins.
+    """
+    flipped = right[::-1, ::-1]
+    dy = lambda r: np.abs(left[..., 1] - r[..., 1]).mean()  # noqa: E731
+    return right if dy(right) <= dy(flipped) else flipped
+

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from .camera import RectifiedGeometry
+from .fit.robust import MAD_TO_SIGMA
 
 
 @dataclass(frozen=True)
@@ -156,8 +157,9 @@ def row_alignment(left: np.ndarray, right: np.ndarray, *, ratio: float = 0.7,
     ratio : Lowe's ratio test threshold for SIFT matches, which must also be mutual nearest
         neighbours.
     outlier_mads, min_outlier_px : false matches are dropped when their dy lies further than
-        ``max(outlier_mads * 1.4826 * MAD, min_outlier_px)`` from the median dy. The filter is
-        centred on the median, not on 0, so a misaligned pair still shows its full |dy|.
+        ``max(outlier_mads * MAD_TO_SIGMA * MAD, min_outlier_px)`` from the median dy (the
+        robust sigma of :data:`workflow.core.fit.robust.MAD_TO_SIGMA`). The filter is centred on
+        the median, not on 0, so a misaligned pair still shows its full |dy|.
     max_features : SIFT keypoints per image.
 
     Returns
@@ -190,6 +192,6 @@ def row_alignment(left: np.ndarray, right: np.ndarray, *, ratio: float = 0.7,
     if len(dy) < 8:
         return nan
     med = np.median(dy)
-    spread = max(outlier_mads * 1.4826 * np.median(np.abs(dy - med)), min_outlier_px)
+    spread = max(outlier_mads * MAD_TO_SIGMA * np.median(np.abs(dy - med)), min_outlier_px)
     dy = np.abs(dy[np.abs(dy - med) <= spread])
     return RowAlignment(len(dy), float(dy.mean()), float(np.median(dy)), float(dy.max()))

@@ -103,12 +103,42 @@ def organised_points(disparity: np.ndarray, geometry) -> np.ndarray:
     [0.0, 0.0, 2000.0]
     """
     check_disparity(disparity, geometry)
-    z = geometry.depth_mm(disparity)  # (H, W), NaN where unknown
     h, w = disparity.shape
     rows, cols = np.mgrid[0:h, 0:w]
-    x = (cols - geometry.cx_px) * z / geometry.f_px
-    y = (rows - geometry.cy_px) * z / geometry.f_px
-    return np.stack([x, y, z], axis=-1)
+    return triangulate_rectified(cols, rows, disparity, geometry)
+
+
+def triangulate_rectified(u, v, disparity, geometry) -> np.ndarray:
+    """3D points (mm, left rectified frame) of left pixels ``(u, v)`` with disparities.
+
+    The one back-projection of the package (the formula of the module docstring; depth from
+    :meth:`~workflow.core.camera.RectifiedGeometry.depth_mm`). ``u``, ``v`` and ``disparity``
+    are arrays of one shape; returns that shape + ``(3,)``, NaN where the disparity is unknown
+    or ``d + doffs <= 0``.
+    """
+    z = geometry.depth_mm(disparity)
+    return np.stack([(np.asarray(u) - geometry.cx_px) * z / geometry.f_px,
+                     (np.asarray(v) - geometry.cy_px) * z / geometry.f_px, z], axis=-1)
+
+
+def point_at_pixel(disparity: np.ndarray, geometry, u: float, v: float, window_px: int
+                   ) -> tuple[np.ndarray, int]:
+    """Median 3D point (left rectified frame) of the valid disparities in a ``window_px``
+    window around left pixel (u, v), and how many there were (NaN point for none)."""
+    h, w = disparity.shape
+    r = window_px // 2
+    x0, x1 = int(round(u)) - r, int(round(u)) + r + 1
+    y0, y1 = int(round(v)) - r, int(round(v)) + r + 1
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if x0 >= x1 or y0 >= y1:
+        return np.full(3, np.nan), 0
+    ys, xs = np.mgrid[y0:y1, x0:x1]
+    d = disparity[y0:y1, x0:x1]
+    ok = np.isfinite(d)
+    if not ok.any():
+        return np.full(3, np.nan), 0
+    pts = triangulate_rectified(xs[ok], ys[ok], d[ok], geometry)
+    return np.median(pts, axis=0), int(ok.sum())
 
 
 def to_frame(points_rect_mm: np.ndarray, geometry, frame: str) -> np.ndarray:
@@ -242,20 +272,6 @@ def cloud_vertex_attributes(cloud: PointCloud) -> dict[str, np.ndarray]:
     return {"red": cloud.colors[:, 0], "green": cloud.colors[:, 1], "blue": cloud.colors[:, 2],
             "source": cloud.source, "confidence": cloud.confidence.astype(np.float32),
             "row": cloud.pixel_rc[:, 0], "col": cloud.pixel_rc[:, 1]}
-
-
-def read_points(path) -> "PointCloud":
-    """The triangulate stage's ``points.ply`` as a PointCloud (one-line InputError on a file
-    without the ``frame: rectified|original`` header comment)."""
-    from ..io import mesh_io
-    from .errors import InputError
-
-    verts, _, attrs, comments = mesh_io.read_ply(path)
-    frame = mesh_io.ply_comment_value(comments, "frame")
-    if frame not in FRAMES:
-        raise InputError(f"no 'frame: rectified|original' header comment (got {frame!r})",
-                         path=str(path), fix="rerun the triangulate stage")
-    return cloud_from_vertex_attributes(verts, attrs, frame)
 
 
 def cloud_from_vertex_attributes(points_mm: np.ndarray, attrs: dict[str, np.ndarray],

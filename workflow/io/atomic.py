@@ -1,4 +1,7 @@
-"""Atomic file writes: write to a temporary file beside the target, fsync, then os.replace."""
+"""Atomic file writes: write to a temporary file beside the target, fsync, then os.replace.
+
+Also :func:`safe_name`, the file-name form of a user string (capture and object names).
+"""
 
 from __future__ import annotations
 
@@ -50,3 +53,8 @@ def canonical_json(obj: Any) -> str:
 
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
     return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
+
+
+def safe_name(name: str) -> str:
+    """``name`` with characters other than letters, digits, - and _ replaced by _ (file names)."""
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)

@@ -81,6 +81,20 @@ def read_pfm(path: str | os.PathLike) -> np.ndarray:
     return np.flipud(arr).astype(np.float32)
 
 
+
+def load_disparity(path: str | os.PathLike, geometry) -> np.ndarray:
+    """Read a disparity PFM and check its size against the rectification ``geometry``
+    (:class:`~workflow.core.camera.RectifiedGeometry`; one-line InputError)."""
+    disp = read_pfm(path)
+    w, h = geometry.image_size
+    if disp.shape != (h, w):
+        raise InputError(f"disparity is {disp.shape[1]}x{disp.shape[0]} but the rectification "
+                         f"is {w}x{h}", path=str(path),
+                         fix="rerun the stages from match so both come from the same "
+                             "rectified images (workflow run PROJECT.yaml --from match)")
+    return disp
+
+
 def check_pair(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
                left_path=None, right_path=None) -> None:
     """One-line :class:`InputError` for a pair or a disparity range that cannot be matched."""

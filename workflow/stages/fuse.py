@@ -87,7 +87,8 @@ def applies(project) -> bool:
 
 def _load_cloud(path, geometry):
     """(points in the left rectified frame, PointCloud) of a triangulate points.ply."""
-    from ..core.triangulate import read_points, to_rectified
+    from ..core.triangulate import to_rectified
+    from ..io.points_io import read_points
 
     cloud = read_points(path)
     return to_rectified(cloud.points_mm, geometry, cloud.frame), cloud
@@ -137,7 +138,7 @@ def _truth_check(vertices, truth_json) -> list[dict]:
     the face it stands on, the supporting surface around it), and the edge lengths they give;
     sphere: a least-squares sphere through the vertices within 3 mm of the true surface.
     """
-    from ..core.dimensions import sphere_lsq
+    from ..core.fit.sphere import sphere_lsq
 
     out = []
     truth = json.loads(truth_json.read_text())

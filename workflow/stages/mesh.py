@@ -50,10 +50,9 @@ class MeshParams:
 
 def run(ctx) -> None:
     from ..core import mesh as M
-    from ..core.triangulate import read_points
     from ..io import mesh_io
+    from ..io.points_io import ply_comments, read_points
     from ..io.rectified import read_geometry
-    from .triangulate import ply_comments
 
     p = ctx.params
     tri_dir, rect_dir = ctx.input("triangulate"), ctx.input("rectify")

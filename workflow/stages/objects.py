@@ -31,6 +31,8 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from ..core.errors import ConfigError
 from ..core.options import param, params_from_mapping
 from .project import ObjectConfig
@@ -46,6 +48,13 @@ class Region:
     @property
     def in_image(self) -> bool:
         return self.kind != "box_mm"
+
+    def polygon_px(self) -> np.ndarray:
+        """Corners (K, 2) of an image region, in pixels."""
+        if self.kind == "box_px":
+            u0, v0, u1, v1 = self.values
+            return np.array([[u0, v0], [u1, v0], [u1, v1], [u0, v1]], dtype=np.float64)
+        return np.asarray(self.values, dtype=np.float64)
 
 
 def _tol(mm: float | None, pct: float | None):

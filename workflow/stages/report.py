@@ -87,8 +87,6 @@ class _Figures:
 
 def _project_regions(objects, cap: str, first_cap: str, geom) -> list[tuple[str, np.ndarray]]:
     """(name, polygon px) of every object region of ``cap`` in the rectified left image."""
-    from .measure import region_polygon
-
     out = []
     for o in objects:
         if (o.spec.capture or first_cap) != cap:
@@ -98,7 +96,7 @@ def _project_regions(objects, cap: str, first_cap: str, geom) -> list[tuple[str,
         elif o.spec.region is None:
             continue
         elif o.spec.region.in_image:
-            out.append((o.name, region_polygon(o.spec.region)))
+            out.append((o.name, o.spec.region.polygon_px()))
         else:
             import cv2
             lo, hi = (np.asarray(v) for v in o.spec.region.values)
@@ -116,12 +114,12 @@ def _project_regions(objects, cap: str, first_cap: str, geom) -> list[tuple[str,
 
 def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
     from ..core.triangulate import SOURCE_MATCHED
+    from ..io.atomic import safe_name
     from ..io.images import read_image, read_pfm
     from ..io.mesh_io import read_ply
     from ..io.rectified import read_geometry
     from ..render.images import epipolar_pair, regions_overlay, scalar_map
     from ..render.mesh import Colouring, render_mesh
-    from .measure import safe_name
 
     p = ctx.params
     rect = ctx.input("rectify") / cap
@@ -201,18 +199,6 @@ def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
                  f"'{rec['name']}' (grey: farther than the outlier limit).", name)
 
 
-def _model_up(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Unit vertical of a fused model: the normal of the plane holding most of its surface (the
-    floor or turntable; RANSAC, 4 mm band), turned towards the camera at the origin (the
-    reference camera looks down on it)."""
-    from ..core.dimensions import fit_plane, sample_surface
-
-    pts, _ = sample_surface(vertices, faces, 20000, seed=0)
-    plane = fit_plane(pts, 4.0, seed=0, adapt=False)
-    up = plane.normal if plane is not None else np.array([0.0, -1.0, 0.0])
-    return up if up @ (-np.median(vertices, axis=0)) > 0 else -up
-
-
 def _turn_about(points: np.ndarray, axis: np.ndarray, centre: np.ndarray, deg: float):
     import cv2
     r = cv2.Rodrigues(axis * np.radians(deg))[0]
@@ -222,6 +208,7 @@ def _turn_about(points: np.ndarray, axis: np.ndarray, centre: np.ndarray, deg: f
 def _fused_figures(ctx, figs: _Figures) -> None:
     """Colour renders of the fused model from around it (it turns about its vertical in front
     of the reference camera, which keeps its elevation)."""
+    from ..core.fit import model_up
     from ..io.mesh_io import read_ply
     from ..render.mesh import Colouring, render_mesh
 
@@ -241,7 +228,7 @@ def _fused_figures(ctx, figs: _Figures) -> None:
     sec = "Fused model"
     rgb = (np.stack([attrs["red"], attrs["green"], attrs["blue"]], axis=1)[used] if "red" in attrs
            else None)
-    up = _model_up(v, f)
+    up = model_up(v, f)
     centre = np.median(v, axis=0)
     size = tuple(p.render_size_px)
     for k in range(p.fused_views):

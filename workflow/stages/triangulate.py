@@ -25,7 +25,7 @@ import numpy as np
 
 from ..core.errors import InputError
 from ..core.options import param
-from ..core.triangulate import FRAME_TEXT, FRAMES
+from ..core.triangulate import FRAMES
 from .base import StageSpec
 
 
@@ -52,31 +52,11 @@ class TriangulateParams:
         return None
 
 
-def ply_comments(frame: str, capture: str) -> tuple[str, ...]:
-    """Header comments of points.ply / mesh.ply (``key: value``; read back by the mesh stage)."""
-    return ("units: mm", f"frame: {frame}", f"frame_axes: {FRAME_TEXT[frame]}",
-            "source: 0 none, 1 matched, 2 plane-filled, 3 interpolated",
-            f"capture: {capture}", "generator: workflow")
-
-
-def load_disparity(path, geometry) -> np.ndarray:
-    """Read a disparity PFM and check its size against the rectification (InputError)."""
-    from ..io.images import read_pfm
-
-    disp = read_pfm(path)
-    w, h = geometry.image_size
-    if disp.shape != (h, w):
-        raise InputError(f"disparity is {disp.shape[1]}x{disp.shape[0]} but the rectification "
-                         f"is {w}x{h}", path=str(path),
-                         fix="rerun the stages from match so both come from the same "
-                             "rectified images (workflow run PROJECT.yaml --from match)")
-    return disp
-
-
 def run(ctx) -> None:
     from ..core.triangulate import cloud_vertex_attributes, points_from_disparity, remove_outliers
-    from ..io.images import read_image, read_pfm
+    from ..io.images import load_disparity, read_image, read_pfm
     from ..io.mesh_io import write_ply
+    from ..io.points_io import ply_comments
     from ..io.rectified import read_geometry
 
     p = ctx.params
