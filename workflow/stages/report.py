@@ -16,14 +16,19 @@ shown is from the previous run) when they exist.
 
 Outputs (``report/``): ``index.html`` (self-contained; pictures in ``img/`` beside it),
 ``summary.md``, ``measurements.json`` (a copy of the measure stage's), ``img/*.png``.
-Every string that comes from project.yaml is HTML-escaped.
+The page is rendered from the fragments of ``templates/report.html`` (:func:`_fill`); every
+value filled in that is not itself a rendered fragment, such as any string that comes from
+project.yaml, is HTML-escaped.
 """
 
 from __future__ import annotations
 
+import functools
 import html
 import json
+import re
 import shutil
+import string
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -263,109 +268,92 @@ def _calibration_figures(ctx, figs: _Figures) -> dict | None:
 
 # ----------------------------------------------------------------------------- writers
 
-_CSS = """
-body{font-family:system-ui,-apple-system,'Segoe UI',sans-serif;margin:2em auto;max-width:1180px;
-color:#1d232a;background:#fff;padding:0 1em}
-h1{font-size:1.7em;margin-bottom:.2em}h2{margin-top:1.6em;border-bottom:1px solid #d5dde5}
-table{border-collapse:collapse;margin:.6em 0;font-size:.93em}
-th,td{padding:.28em .7em;border-bottom:1px solid #e3e8ee;text-align:right}
-th{background:#f1f4f7}td.l,th.l{text-align:left}
-.pass{color:#1b5e20;font-weight:600}.FAIL{color:#b71c1c;font-weight:700}.reported{color:#555}
-.verdict{font-size:1.15em;padding:.5em .8em;border-radius:6px;display:inline-block}
-.ok{background:#e8f5e9}.bad{background:#ffebee}
-figure{margin:1em 0}figure img{max-width:100%;border:1px solid #d5dde5;border-radius:4px}
-figcaption{color:#444;font-size:.92em}.grid{display:grid;grid-template-columns:1fr 1fr;gap:1em}
-pre{background:#f6f8fa;padding:.8em;overflow:auto;font-size:.82em;max-height:30em}
-.muted{color:#666;font-size:.9em}
-"""
+TEMPLATE = Path(__file__).with_name("templates") / "report.html"
+_MARKER = re.compile(r"^<!-- template (\w+) -->\n", re.M)
 
 
-def _table_html(measurements: list) -> str:
-    e = html.escape
-    rows = ["<table><tr><th class=l>object</th><th class=l>type</th><th class=l>model</th>"
-            "<th class=l>quantity</th>"
-            "<th>measured</th><th>true</th><th>error</th><th>error %</th><th>tolerance</th>"
-            "<th>unit</th><th class=l>result</th><th>points used</th></tr>"]
+class Html(str):
+    """Markup rendered from the template: filled in as it is (other values are escaped)."""
+
+
+@functools.lru_cache(maxsize=None)
+def _fragments(path: Path = TEMPLATE) -> dict[str, string.Template]:
+    """The named fragments of the report template (see the comment at its top)."""
+    text = path.read_text(encoding="utf-8")
+    parts = _MARKER.split(text)[1:]
+    return {name: string.Template(body[:-1] if body.endswith("\n") else body)
+            for name, body in zip(parts[::2], parts[1::2])}
+
+
+def _fill(fragment: str, /, **values) -> Html:
+    """Fragment ``fragment`` of the template with ``values``: :class:`Html` as it is, anything
+    else as HTML-escaped text."""
+    return Html(_fragments()[fragment].substitute(
+        {k: v if isinstance(v, Html) else html.escape(str(v)) for k, v in values.items()}))
+
+
+def _lines(parts) -> Html:
+    """Fragments one per line, each ending in a newline (the rows of a table, the figures)."""
+    return Html("".join(f"{p}\n" for p in parts))
+
+
+def _table_html(measurements: list) -> Html:
+    rows = []
     for r in measurements:
         for k, q in enumerate(r["quantities"]):
             v = _verdict(q["pass"])
             first = k == 0
-            rows.append(
-                "<tr>" + (f"<td class=l>{e(r['name'])}</td><td class=l>{e(r['type'])}</td>"
-                          f"<td class=l>{e(str(r.get('capture') or ''))}</td>"
-                          if first else "<td></td><td></td><td></td>")
-                + f"<td class=l>{e(q['quantity'])}</td><td>{_fmt(q['measured'])}</td>"
-                f"<td>{_fmt(q['true'])}</td><td>{_fmt(q['error'])}</td>"
-                f"<td>{_fmt(q.get('error_pct'), 2)}</td><td>{_fmt(q['tolerance'])}</td>"
-                f"<td>{e(q['unit'])}</td><td class='l {v}'>{v}</td>"
-                f"<td>{r['points_used'] if first else ''}</td></tr>")
+            cells = (_fill("object_cells", name=r["name"], type=r["type"],
+                           model=str(r.get("capture") or "")) if first
+                     else _fill("no_object_cells"))
+            rows.append(_fill("quantity_row", object=cells, quantity=q["quantity"],
+                              measured=_fmt(q["measured"]), true=_fmt(q["true"]),
+                              error=_fmt(q["error"]), error_pct=_fmt(q.get("error_pct"), 2),
+                              tolerance=_fmt(q["tolerance"]), unit=q["unit"], result=v,
+                              points_used=r["points_used"] if first else ""))
         if r.get("problem"):
-            rows.append(f"<tr><td></td><td></td><td></td><td class='l FAIL' colspan=9>"
-                        f"{e(r['problem'])}</td></tr>")
-    rows.append("</table>")
-    return "\n".join(rows)
+            rows.append(_fill("problem_row", problem=r["problem"]))
+    return _fill("dimension_table", rows=_lines(rows))
 
 
-def _timings_html(lock: dict | None, manifest: dict | None) -> str:
-    e = html.escape
+def _timings_html(lock: dict | None, manifest: dict | None) -> Html:
     parts = []
     if lock:
-        parts.append("<table><tr><th class=l>stage</th><th>seconds</th><th class=l>finished "
-                     "(UTC)</th><th class=l>warnings</th></tr>")
-        for name, rec in lock.items():
-            if not isinstance(rec, dict):
-                continue
-            warns = "; ".join(rec.get("warnings", []) or [])
-            parts.append(f"<tr><td class=l>{e(name)}</td><td>{_fmt(rec.get('seconds'), 2)}</td>"
-                         f"<td class=l>{e(str(rec.get('finished', '')))}</td>"
-                         f"<td class=l>{e(warns)}</td></tr>")
-        parts.append("</table>")
+        rows = [_fill("stage_row", stage=name, seconds=_fmt(rec.get("seconds"), 2),
+                      finished=str(rec.get("finished", "")),
+                      warnings="; ".join(rec.get("warnings", []) or []))
+                for name, rec in lock.items() if isinstance(rec, dict)]
+        parts.append(_fill("stage_table", rows=_lines(rows)))
     if manifest:
-        parts.append("<p class=muted>Manifest of the previous completed run "
-                     "(<code>work/manifest.json</code>):</p>")
-        parts.append(f"<pre>{e(json.dumps(manifest, indent=1, default=str))}</pre>")
-    return "\n".join(parts) or "<p class=muted>No timings yet (the runner writes them).</p>"
+        parts.append(_fill("manifest", manifest=json.dumps(manifest, indent=1, default=str)))
+    return Html("\n".join(parts)) if parts else _fill("no_timings")
 
 
 def _write_html(out: Path, project, measurements: list, figs: _Figures, views: dict | None,
                 lock, manifest) -> None:
-    e = html.escape
     checked = [r["pass"] for r in measurements if r["pass"] is not None]
     failed = [r["name"] for r in measurements if r["pass"] is False]
     if not measurements:
-        verdict = "<p class=muted>No objects to check (add an <code>objects:</code> list).</p>"
+        verdict = _fill("no_objects")
     elif failed:
-        verdict = (f"<p class='verdict bad'>{len(failed)} of {len(checked)} checked objects out "
-                   f"of tolerance: {e(', '.join(failed))}</p>")
+        verdict = _fill("verdict_failed", failed=len(failed), checked=len(checked),
+                        names=", ".join(failed))
     else:
-        verdict = f"<p class='verdict ok'>All {len(checked)} checked objects within tolerance.</p>"
-    body = [f"<h1>{e(project.name)}</h1>",
-            f"<p class=muted>{e(str(project.path))}</p>", "<h2>Dimensions</h2>", verdict]
+        verdict = _fill("verdict_passed", checked=len(checked))
+    body = [_fill("heading", name=project.name, path=str(project.path)), verdict]
     if measurements:
-        body.append(_table_html(measurements))
-        body.append("<p class=muted>error = measured − true; a quantity passes when |error| ≤ "
-                    "tolerance. Sphere: probing error size (diameter) and form (range of radial "
-                    "residuals); ball bar: sphere-spacing error; plane: flatness (range about the "
-                    "best-fit plane); range statistics leave out the 0.3 % most extreme points. "
-                    "VDI/VDE 2634-style checks, not a certified acceptance test.</p>")
+        body += [_table_html(measurements), _fill("dimension_notes")]
     sections: dict[str, list] = {}
     for sec, cap, rel in figs.items:
         sections.setdefault(sec, []).append((cap, rel))
     for sec, items in sections.items():
-        body.append(f"<h2>{e(sec)}</h2><div class=grid>")
-        for cap, rel in items:
-            body.append(f"<figure><a href='{e(rel)}'><img src='{e(rel)}' alt='{e(cap)}' "
-                        f"loading=lazy></a><figcaption>{e(cap)}</figcaption></figure>")
-        body.append("</div>")
+        body.append(_fill("figure_section", section=sec, figures=_lines(
+            _fill("figure", src=rel, caption=cap) for cap, rel in items)))
     if views:
-        body.append("<h2>Calibration summary</h2>")
-        body.append(f"<pre>{e(json.dumps(views, indent=1, default=str)[:6000])}</pre>")
-    body.append("<h2>Stages and manifest</h2>")
-    body.append(_timings_html(lock, manifest))
-    doc = ("<!DOCTYPE html><html lang=en><head><meta charset=utf-8>"
-           f"<title>{e(project.name)} – report</title><style>{_CSS}</style></head><body>"
-           + "\n".join(body) + "</body></html>\n")
-    atomic_write_text(out / "index.html", doc)
+        body.append(_fill("calibration", views=json.dumps(views, indent=1, default=str)[:6000]))
+    body += [_fill("stages_heading"), _timings_html(lock, manifest)]
+    doc = _fill("page", title=project.name, body=Html("\n".join(body)))
+    atomic_write_text(out / "index.html", doc + "\n")
 
 
 def _write_markdown(out: Path, project, measurements: list, figs: _Figures) -> None:
@@ -425,6 +413,7 @@ SPEC = StageSpec(
     run=run,
     params=ReportParams,
     inputs=("rectify", "measure?", "mesh?", "match?", "planefill?", "calibrate?", "fuse?"),
+    files=lambda project, params: [TEMPLATE],    # hashed: an edited template reruns the report
     libraries=("numpy", "pyvista", "vtk", "matplotlib"),
     output_root="report",
     description="HTML report: dimension table, mesh renders, rectified pair, disparity, "
