@@ -269,19 +269,19 @@ def _calibration_figures(ctx, figs: _Figures) -> dict | None:
 # ----------------------------------------------------------------------------- writers
 
 TEMPLATE = Path(__file__).with_name("templates") / "report.html"
-_MARKER = re.compile(r"^<!-- template (\w+) -->\n", re.M)
+_MARKER = re.compile(r"^<!-- template (\w+) -->\n", re.MULTILINE)
 
 
 class Html(str):
     """Markup rendered from the template: filled in as it is (other values are escaped)."""
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _fragments(path: Path = TEMPLATE) -> dict[str, string.Template]:
     """The named fragments of the report template (see the comment at its top)."""
     text = path.read_text(encoding="utf-8")
     parts = _MARKER.split(text)[1:]
-    return {name: string.Template(body[:-1] if body.endswith("\n") else body)
+    return {name: string.Template(body.removesuffix("\n"))
             for name, body in zip(parts[::2], parts[1::2])}
 
 
