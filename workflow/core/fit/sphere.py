@@ -17,18 +17,20 @@ from .robust import MAD_TO_SIGMA, as_points, ransac, robust_range
 
 #: RANSAC minimal samples of a sphere fit (4 points each)
 SPHERE_ITERATIONS = 500
-#: Least-squares refits of a sphere on its inliers (one more than a plane's: the value the fits
-#: were measured with, docs/measure.md)
+#: Least-squares refits of a sphere on its inliers (one more than a plane's, as the sphere fit
+#: has always done)
 SPHERE_REFITS = 4
 
 #: How far a RANSAC hypothesis's radius may be from the nominal one, as a share of it (see
-#: :func:`radius_range`). The sites differ on purpose:
+#: :func:`radius_range`). The two sites use different values, each the one it has always used,
+#: because either change moves a demo result (measured with the demo's points):
 #:
-#: * one sphere in its region (the measure stage's ``sphere``): +-50 % only rules out
-#:   hypotheses that are not the ball at all; the region holds one ball, and a tighter bound
-#:   would hide a badly wrong scale from the check instead of reporting it;
-#: * the two balls of a ball bar (:func:`fit_ball_bar`): +-15 %, since the region also holds
-#:   the bar and the floor around small balls, whose chance spheres a wide bound lets in.
+#: * one sphere in its region (the measure stage's ``sphere``): +-50 %, a bound that only
+#:   rules out hypotheses that are not the ball at all. Demo sphere (120 mm): 119.773 mm;
+#:   with +-15 % it would read 120.021 mm, a change of output left to a separate decision;
+#: * the two balls of a ball bar (:func:`fit_ball_bar`): +-15 %. The region also holds the bar
+#:   and the floor, whose chance spheres a wide bound lets in: demo bar (300 mm, 40 mm balls)
+#:   300.021 mm; with +-50 % 300.453 mm (ball A 38.75 mm instead of 39.93 mm).
 SPHERE_RADIUS_SLACK = 0.5
 BALL_BAR_RADIUS_SLACK = 0.15
 
