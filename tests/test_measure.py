@@ -213,3 +213,16 @@ def test_empty_region_is_reported_not_crashed(upstream):
                                 "region": {"box_mm": [[1000, 1000, 1000], [1100, 1100, 1100]]}}])
     assert res[0]["pass"] is False and "0 points in the region" in res[0]["problem"]
     assert res[0]["quantities"][0]["measured"] is None and ctx.warnings
+
+
+def test_every_object_type_has_a_measurer_and_fused_types_need_no_image():
+    from workflow.stages.measuring.measurable import ON_FUSED, FusedModel
+    from workflow.stages.measuring.measurers import MEASURERS
+    from workflow.stages.objects import OBJECT_TYPES
+
+    # the registry covers exactly the types project.yaml accepts
+    assert set(MEASURERS) == set(OBJECT_TYPES)
+    assert set(ON_FUSED) <= set(MEASURERS)
+    # image measurements (board corners, picked pixels) never run on the fused model
+    assert not {"checkerboard", "distance"} & set(ON_FUSED)
+    assert FusedModel.closed and FusedModel(None).incidence_limit(70.0) is None
