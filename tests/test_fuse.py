@@ -6,10 +6,12 @@ seen from known poses; no rendering, so the tests are fast.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
-from workflow.core.fuse import (DepthView, clean_volume, edge_use, is_closed, nearest_axes_point,
-    refine_poses, transform, tsdf_volume, zero_surface)
+from workflow.core.fuse import (DepthView, FuseOptions, clean_volume, edge_use, is_closed,
+    nearest_axes_point, refine_poses, transform, tsdf_volume, zero_surface)
 
 F_PX, W, H = 240.0, 320, 240
 SPHERES = [(np.array([-40.0, 0.0, 30.0]), 30.0), (np.array([45.0, 10.0, 25.0]), 25.0)]
@@ -124,14 +126,14 @@ def test_icp_undoes_a_small_pose_error_and_refuses_a_large_one():
     clouds = [cloud(depth_map(T)) for T in poses]
     bad = [p.copy() for p in poses]
     bad[1][:3, 3] += [1.5, -1.0, 1.0]
-    refined, res = refine_poses(clouds, bad, voxel_mm=2.0, max_distance_mm=4.0, rounds=3)
+    icp = FuseOptions(icp_voxel_mm=2.0, icp_max_distance_mm=4.0, icp_rounds=3)
+    refined, res = refine_poses(clouds, bad, icp)
     # the capture's points land where they belong: RMS displacement below 0.3 mm (from 2 mm),
     # limited by the 2 mm thinning and the 1.4 mm pixel footprint of the exact clouds
     moved = transform(clouds[1], refined[1]) - transform(clouds[1], poses[1])
     assert np.sqrt((moved ** 2).sum(axis=1).mean()) < 0.3
     assert res[1].accepted and res[0].correction_mm == 0.0
-    refined, res = refine_poses(clouds, bad, voxel_mm=2.0, max_distance_mm=4.0, rounds=1,
-                                max_correction_mm=0.5)
+    refined, res = refine_poses(clouds, bad, replace(icp, icp_rounds=1, icp_max_correction_mm=0.5))
     # a 2 mm correction is above the 0.5 mm limit: refused, the given pose is kept
     assert not res[1].accepted
     np.testing.assert_array_equal(refined[1], bad[1])

@@ -23,6 +23,59 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .options import param
+
+
+@dataclass(frozen=True)
+class FuseOptions:
+    """Options of the fusion (YAML ``stages.fuse``): ICP (:func:`refine_poses`), the signed
+    distance volume (:func:`tsdf_volume`, :func:`clean_volume`) and the region, point sources,
+    smoothing and decimation the ``fuse`` stage applies around them.
+
+    The ICP and truncation defaults are those the fuse stage used (turntable, docs/multiview.md);
+    the keyword defaults the core functions had of their own (ICP voxel 3 mm, distance 6 mm,
+    2 rounds; truncation 4 mm) were never used by the pipeline and are gone.
+    """
+
+    icp_voxel_mm: float = param(2.0, "ICP thins each capture's points to one per voxel of this "
+                                "side, mm", min=0.1)
+    icp_max_distance_mm: float = param(4.0, "largest point-pair distance ICP uses, mm", min=0.1)
+    icp_max_correction_mm: float = param(20.0, "an ICP correction moving a capture further than "
+                                         "this is refused (the registration stays), mm", min=0.0)
+    icp_rounds: int = param(3, "ICP passes over all captures (0 turns ICP off)", min=0, max=20)
+    voxel_mm: float = param(1.0, "voxel side of the signed distance volume, mm", min=0.1)
+    trunc_mm: float = param(3.0, "truncation distance of the signed distance, mm (>= 2 voxels, "
+                            "above the depth noise)", min=0.2)
+    roi_radius_mm: float | None = param(250.0, "fuse only points within this distance of the "
+                                        "point nearest to all optical axes (the turntable "
+                                        "centre), mm; null: all points", min=1.0, nullable=True)
+    max_voxels: int = param(80_000_000, "refuse volumes with more voxels than this (memory)",
+                            min=1000)
+    sources: tuple[int, ...] = param((1,), "point sources fused: 1 matched, 2 plane-filled, "
+                                     "3 interpolated (filled depth at object outlines carves "
+                                     "into the objects)", min=1, max=3)
+    min_component_share: float = param(0.01, "solid pieces of the volume smaller than this share "
+                                       "of the largest are removed and enclosed voids filled "
+                                       "(matching outliers); 0: keep everything", min=0.0,
+                                       max=1.0)
+    max_faces: int | None = param(400_000, "decimate meshes with more triangles than this "
+                                  "towards this many (quadric error metric); null: keep them "
+                                  "all", min=1000, nullable=True)
+    max_quadric_error_mm2: float = param(50.0, "no decimation step may exceed this quadric "
+                                         "error (sum of squared distances to the merged "
+                                         "triangles' planes, mm^2): rough surfaces keep their "
+                                         "triangles rather than flat ones losing their shape",
+                                         min=0.0)
+    smooth_iterations: int = param(10, "Taubin smoothing passes over the mesh before "
+                                   "decimation (shape-preserving: no shrinkage); 0: none",
+                                   min=0, max=200)
+
+    def check(self):
+        if self.trunc_mm < 2 * self.voxel_mm:
+            return ("trunc_mm", f"must be at least 2 voxels ({2 * self.voxel_mm} mm)",
+                    "raise trunc_mm or lower voxel_mm")
+        return None
+
 
 @dataclass(frozen=True)
 class DepthView:
@@ -67,9 +120,8 @@ def _pcd(points: np.ndarray, voxel_mm: float):
     return pcd
 
 
-def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray], *, voxel_mm: float = 3.0,
-                 max_distance_mm: float = 6.0, max_correction_mm: float = 20.0,
-                 min_fitness: float = 0.2, rounds: int = 2,
+def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray],
+                 options: FuseOptions = FuseOptions(), *, min_fitness: float = 0.2,
                  fixed: int = 0) -> tuple[list[np.ndarray], list[IcpResult]]:
     """Refine capture poses by point-to-plane ICP of each cloud against all the others.
 
@@ -77,12 +129,12 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray], *, voxel_mm:
     ----------
     clouds : per capture, (N_k, 3) float64 points in its own (left rectified) frame, mm.
     poses : per capture, (4, 4) ``common_from_rect`` from the registration.
-    voxel_mm : the clouds are thinned to one point per voxel of this size for ICP.
-    max_distance_mm : largest distance of a point pair ICP uses.
-    max_correction_mm : a correction that moves the capture's points (at their centroid) further
-        than this is refused: the registration is then kept.
+    options : its ``icp_*`` fields: the clouds are thinned to one point per ``icp_voxel_mm``
+        voxel; point pairs up to ``icp_max_distance_mm`` apart are used; a correction that
+        moves the capture's points (at their centroid) further than ``icp_max_correction_mm``
+        is refused (the registration is then kept); ``icp_rounds`` passes over all captures
+        (each pass aligns to the latest poses of the others).
     min_fitness : a result where fewer than this share of the points have a partner is refused.
-    rounds : passes over all captures (each pass aligns to the latest poses of the others).
     fixed : index of the capture that stays put (it anchors the common frame).
 
     Returns
@@ -95,10 +147,11 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray], *, voxel_mm:
     est = o3d.pipelines.registration.TransformationEstimationPointToPlane()
     crit = o3d.pipelines.registration.ICPConvergenceCriteria(relative_fitness=1e-5,
                                                              relative_rmse=1e-5, max_iteration=30)
-    local = [_pcd(c, voxel_mm) for c in clouds]       # thinned, normals in the capture frame
+    max_distance_mm, max_correction_mm = options.icp_max_distance_mm, options.icp_max_correction_mm
+    local = [_pcd(c, options.icp_voxel_mm) for c in clouds]  # thinned, normals in capture frame
     poses = [np.array(p, dtype=np.float64) for p in poses]
     results = [IcpResult(True, 0.0, 0.0, 1.0, 0.0) for _ in clouds]
-    for _ in range(rounds if len(clouds) > 1 else 0):
+    for _ in range(options.icp_rounds if len(clouds) > 1 else 0):
         for k in range(len(clouds)):
             if k == fixed:
                 continue
@@ -155,7 +208,7 @@ def _votes(views: list[DepthView], centres: np.ndarray, trunc_mm: float,
 
 
 def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
-                voxel_mm: float = 1.0, trunc_mm: float = 4.0,
+                voxel_mm: float = FuseOptions.voxel_mm, trunc_mm: float = FuseOptions.trunc_mm,
                 coarse: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """Fuse depth maps into a truncated signed distance grid; space seen only behind surfaces
     is solid.
@@ -223,7 +276,8 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
     return sdf, lo
 
 
-def clean_volume(sdf: np.ndarray, min_share: float = 0.01) -> tuple[np.ndarray, dict]:
+def clean_volume(sdf: np.ndarray, min_share: float = FuseOptions.min_component_share
+                 ) -> tuple[np.ndarray, dict]:
     """Drop small solid islands and fill enclosed voids of a signed distance grid.
 
     Matching outliers leave, around the real surface, thousands of small blobs floating in free

@@ -11,6 +11,15 @@ Units go in the names (``_px``, ``_mm``, ``_deg``). :func:`params_from_mapping` 
 mapping into an instance, rejecting unknown keys (with a did-you-mean), wrong types and
 out-of-range values with one-line :class:`~workflow.core.errors.ConfigError` messages that carry the
 file and line.
+
+One declaration per parameter: the options dataclass of a core algorithm (``FillOptions``,
+``FuseOptions`` ...) *is* the stage's parameter class (or its base, when the stage adds a few keys
+of its own), so defaults, bounds and help live in one place. Fields made with
+``param(..., internal=True)`` are documented tuning constants of the algorithm that projects do not
+set: they are no YAML keys (unknown to :func:`params_from_mapping`, left out of
+:func:`describe_params` and of :func:`params_to_dict`, hence of cache keys).
+:func:`override` declares a nullable stage key that overrides one option of a core dataclass,
+taking its bounds and help from there.
 """
 
 from __future__ import annotations
@@ -26,7 +35,7 @@ from .errors import ConfigError
 
 def param(default: Any, help: str, *, min: float | None = None, max: float | None = None,
           choices: tuple | None = None, odd: bool = False, length: int | None = None,
-          nullable: bool = False) -> Any:
+          nullable: bool = False, internal: bool = False) -> Any:
     """Declare a stage parameter (a dataclass field with validation metadata).
 
     Parameters
@@ -38,12 +47,42 @@ def param(default: Any, help: str, *, min: float | None = None, max: float | Non
     odd : integer must be odd (window sizes).
     length : exact length for sequence parameters.
     nullable : ``None`` (YAML ``null``) is accepted.
+    internal : a documented constant of the algorithm, not a YAML key (see the module docstring).
     """
     meta = dict(help=help, min=min, max=max, choices=choices, odd=odd, length=length,
-                nullable=nullable)
+                nullable=nullable, internal=internal)
     if isinstance(default, list):
         default = tuple(default)
     return field(default=default, metadata=meta)
+
+
+def override(cls, name: str, prefix: str = "") -> Any:
+    """A nullable parameter (default ``None``) overriding option ``name`` of dataclass ``cls``.
+
+    Bounds and choices come from ``cls``'s field; the help is ``prefix`` + its help. ``None``
+    keeps the value chosen elsewhere (e.g. by a named method's preset).
+    """
+    meta = next(f.metadata for f in fields(cls) if f.name == name)
+    return field(default=None, metadata={**meta, "help": prefix + meta["help"], "nullable": True,
+                                         "internal": False})
+
+
+def yaml_fields(cls) -> list:
+    """The fields of a params dataclass that are YAML keys (not ``internal``)."""
+    return [f for f in fields(cls) if not f.metadata.get("internal")]
+
+
+def check_bounds(obj) -> str | None:
+    """``"name: problem (got value)"`` for the first field of ``obj`` outside its declared type,
+    bounds or choices, or None (for options built in code, which skip
+    :func:`params_from_mapping`)."""
+    hints = _resolve_types(type(obj))
+    for f in fields(obj):
+        try:
+            coerce_value(getattr(obj, f.name), hints[f.name], f.metadata, where={})
+        except ConfigError as exc:
+            return f"{f.name} {exc.raw_message}"
+    return None
 
 
 def _did_you_mean(name: str, options) -> str:
@@ -143,7 +182,7 @@ def params_from_mapping(cls, data: Any, *, path: str | None = None, key: str = "
     if not isinstance(data, dict):
         raise ConfigError(f"must be a mapping of parameters (got {data!r})", path=path,
                           line=line_of(key), key=key, fix="write 'name: value' pairs")
-    known = {f.name: f for f in fields(cls)}
+    known = {f.name: f for f in yaml_fields(cls)}
     hints = _resolve_types(cls)
     values = {}
     for name, value in data.items():
@@ -169,21 +208,21 @@ def params_from_mapping(cls, data: Any, *, path: str | None = None, key: str = "
 
 
 def params_to_dict(obj) -> dict:
-    """Plain JSON-able dict of a params dataclass (tuples become lists)."""
+    """Plain JSON-able dict of a params dataclass's YAML keys (tuples become lists)."""
     def conv(v):
         if isinstance(v, tuple):
             return [conv(x) for x in v]
         if dataclasses.is_dataclass(v):
             return params_to_dict(v)
         return v
-    return {f.name: conv(getattr(obj, f.name)) for f in fields(obj)}
+    return {f.name: conv(getattr(obj, f.name)) for f in yaml_fields(obj)}
 
 
 def describe_params(cls) -> list[dict]:
     """Rows (name, type, default, range, help) for the reference docs."""
     rows = []
     hints = _resolve_types(cls)
-    for f in fields(cls):
+    for f in yaml_fields(cls):
         m = f.metadata
         rng = ""
         if m.get("choices"):

@@ -20,42 +20,38 @@ Pixel convention
 ----------------
 OpenCV puts the centre of the top-left pixel at (0, 0), COLMAP at (0.5, 0.5); the only
 conversion is :func:`colmap_pinhole_params`.
+
+This module holds the rig model, the feature masks' pixels and the maths on the reconstructed
+model (poses, errors, checks); the COLMAP workspace (image links, mask files, the database and
+the pycolmap calls that read and write them) is :mod:`workflow.io.colmap_workspace`.
 """
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from .camera import RectifiedGeometry
+from .options import param
 
 LEFT, RIGHT = "left", "right"
 
 
 @dataclass(frozen=True)
-class StereoCapture:
-    """One rectified stereo capture: image files and its ``stereo.yaml`` geometry."""
-
-    name: str
-    left: Path
-    right: Path
-    geometry: RectifiedGeometry
-
-
-@dataclass(frozen=True)
 class RegisterOptions:
-    """Options of :func:`register_captures` (see the ``register`` stage for their meaning)."""
+    """Feature, matching and mapping options of the registration (YAML ``stages.register``)."""
 
-    max_features: int = 8192
-    max_ratio: float = 0.8
-    min_num_matches: int = 15
-    init_min_num_inliers: int = 100
-    abs_pose_min_num_inliers: int = 30
-    seed: int = 0
-    num_threads: int = 1
+    max_features: int = param(8192, "most SIFT features per image", min=100)
+    max_ratio: float = param(0.8, "SIFT ratio test: best / second-best descriptor distance",
+                             min=0.1, max=1.0)
+    min_num_matches: int = param(15, "fewest verified matches for an image pair to count",
+                                 min=5)
+    init_min_num_inliers: int = param(100, "fewest inliers of the initial image pair", min=10)
+    abs_pose_min_num_inliers: int = param(30, "fewest 2-D/3-D inliers to register an image",
+                                          min=6)
+    num_threads: int = param(1, "threads for SIFT, matching and mapping (1 keeps the result "
+                             "deterministic; -1: all cores)", min=-1)
 
 
 @dataclass
@@ -87,7 +83,7 @@ class CaptureRegistration:
 
 @dataclass
 class Registration:
-    """Result of :func:`register_captures`.
+    """Result of :func:`registration_from_model`.
 
     Attributes
     ----------
@@ -123,15 +119,16 @@ def colmap_pinhole_params(f_px: float, cx_px: float, cy_px: float) -> list[float
     return [float(f_px), float(f_px), float(cx_px) + 0.5, float(cy_px) + 0.5]
 
 
-def _image_name(group: int, side: str, capture: str) -> str:
+def image_name(group: int, side: str, capture: str) -> str:
+    """Name of a capture's ``side`` view in the model: ``rig<group>/<side>/<capture>.png`` (the
+    folder prefix puts it into its rig's sensor)."""
     return f"rig{group}/{side}/{capture}.png"
 
 
-def _geometry_groups(captures: list[StereoCapture]) -> list[int]:
+def geometry_groups(geometries: list[RectifiedGeometry]) -> list[int]:
     """Index of the rig of each capture: captures with equal rectified geometry share one."""
     keys, groups = [], []
-    for cap in captures:
-        g = cap.geometry
+    for g in geometries:
         key = tuple(np.round([g.f_px, g.cx_px, g.cy_px, g.cx_right_px, g.baseline_mm], 6)) + \
             tuple(g.image_size)
         if key not in keys:
@@ -140,27 +137,26 @@ def _geometry_groups(captures: list[StereoCapture]) -> list[int]:
     return groups
 
 
-def _write_masks(captures, groups, mask_dir: Path, border_px: int = 6) -> None:
-    """COLMAP feature masks: rectification leaves black, empty borders whose outline would give
-    features at the same pixels in every capture; they are masked out (0 = no features)."""
+def feature_mask(image: np.ndarray, border_px: int = 6) -> np.ndarray:
+    """COLMAP feature mask of a rectified view (uint8, 0 = no features): rectification leaves
+    black, empty borders whose outline would give features at the same pixels in every capture;
+    they are masked out, ``border_px`` beyond the black."""
     import cv2
 
-    from ..io.images import read_image, write_image
-
     kernel = np.ones((2 * border_px + 1, 2 * border_px + 1), np.uint8)
-    for cap, gi in zip(captures, groups):
-        for side, src in ((LEFT, cap.left), (RIGHT, cap.right)):
-            valid = (read_image(src).max(axis=2) > 0).astype(np.uint8) * 255
-            write_image(mask_dir / (_image_name(gi, side, cap.name) + ".png"),
-                        cv2.erode(valid, kernel))
+    valid = (image.max(axis=2) > 0).astype(np.uint8) * 255
+    return cv2.erode(valid, kernel)
 
 
-def _rig_configs(captures, groups):
+def rig_configs(geometries: list[RectifiedGeometry], groups: list[int]):
+    """One pycolmap rig per geometry group: the left rectified camera is the reference sensor,
+    the right one sits at ``[I | (-B, 0, 0)]``; images join a rig by their name's prefix
+    (:func:`image_name`)."""
     import pycolmap
 
     configs = []
     for gi in sorted(set(groups)):
-        g = captures[groups.index(gi)].geometry
+        g = geometries[groups.index(gi)]
         w, h = g.image_size
 
         def camera(cx):
@@ -176,27 +172,6 @@ def _rig_configs(captures, groups):
             pycolmap.RigConfigCamera(image_prefix=f"rig{gi}/{RIGHT}/", camera=camera(g.cx_right_px),
                                      cam_from_rig=right_from_left)]))
     return configs
-
-
-def _pipeline_options(opt: RegisterOptions):
-    import pycolmap
-
-    o = pycolmap.IncrementalPipelineOptions()
-    # Calibrated, ideal pinhole cameras on a calibrated rig: nothing of them is refined, so the
-    # baseline (mm) fixes the scale of the model.
-    o.ba_refine_focal_length = False
-    o.ba_refine_principal_point = False
-    o.ba_refine_extra_params = False
-    o.ba_refine_sensor_from_rig = False
-    o.mapper.abs_pose_refine_focal_length = False
-    o.mapper.abs_pose_refine_extra_params = False
-    o.min_num_matches = opt.min_num_matches
-    o.mapper.init_min_num_inliers = opt.init_min_num_inliers
-    o.mapper.abs_pose_min_num_inliers = opt.abs_pose_min_num_inliers
-    o.min_model_size = 2  # one stereo frame is already a metric model
-    o.random_seed = opt.seed
-    o.num_threads = opt.num_threads
-    return o
 
 
 def _rigid(m34: np.ndarray) -> np.ndarray:
@@ -240,74 +215,31 @@ def _baseline_check(rec, left, right, frame_image_ids: set[int]) -> float | None
     return float(np.linalg.norm(centre - left.projection_center()))
 
 
-def register_captures(captures: list[StereoCapture], workspace: str | os.PathLike,
-                      options: RegisterOptions | None = None) -> Registration:
-    """Register rectified stereo captures into one metric frame.
+def registration_from_model(names: list[str], geometries: list[RectifiedGeometry],
+                            groups: list[int], rec) -> Registration:
+    """Per-capture results in the common frame from a reconstruction.
 
     Parameters
     ----------
-    captures : the captures (at least one); rectified images and their geometry.
-    workspace : an empty folder for the COLMAP database, image links and models (can be removed
-        afterwards).
-    options : feature, matching and mapping options.
+    names, geometries : the captures, in the order given to the mapper.
+    groups : their rigs (:func:`geometry_groups`).
+    rec : the chosen pycolmap.Reconstruction (the largest model), or None when mapping failed.
 
     Returns
     -------
     Registration
-        Poses of the captures that registered (the largest model), ``registered=False`` for the
+        Poses of the captures with both views in the model, ``registered=False`` for the
         others.
     """
-    import pycolmap
-
-    opt = options or RegisterOptions()
-    ws = Path(workspace)
-    image_dir = ws / "images"
-    groups = _geometry_groups(captures)
-    for cap, gi in zip(captures, groups):
-        for side, src in ((LEFT, cap.left), (RIGHT, cap.right)):
-            dst = image_dir / _image_name(gi, side, cap.name)
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            dst.symlink_to(Path(src).resolve())
-    _write_masks(captures, groups, ws / "masks")
-    db_path = ws / "database.db"
-    pycolmap.set_random_seed(opt.seed)
-    extraction = pycolmap.FeatureExtractionOptions()
-    extraction.num_threads = opt.num_threads
-    extraction.sift.max_num_features = opt.max_features
-    reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = "PINHOLE"
-    reader.mask_path = str(ws / "masks")
-    pycolmap.extract_features(db_path, image_dir, camera_mode=pycolmap.CameraMode.PER_FOLDER,
-                              reader_options=reader, extraction_options=extraction,
-                              device=pycolmap.Device.cpu)
-    db = pycolmap.Database.open(db_path)
-    try:
-        pycolmap.apply_rig_config(_rig_configs(captures, groups), db)
-    finally:
-        db.close()
-    matching = pycolmap.FeatureMatchingOptions()
-    matching.num_threads = opt.num_threads
-    matching.sift.max_ratio = opt.max_ratio
-    pycolmap.match_exhaustive(db_path, matching_options=matching, device=pycolmap.Device.cpu)
-    models_dir = ws / "sparse"
-    models_dir.mkdir(exist_ok=True)
-    models = pycolmap.incremental_mapping(db_path, image_dir, models_dir,
-                                          options=_pipeline_options(opt))
-    rec = max(models.values(), key=lambda r: (r.num_reg_frames(), r.num_points3D()), default=None)
-    return _collect(captures, groups, rec)
-
-
-def _collect(captures, groups, rec) -> Registration:
-    """Turn the chosen reconstruction into per-capture results in the common frame."""
     by_name = {}
     if rec is not None:
         by_name = {im.name: im for im in rec.images.values() if im.has_pose}
     results, sfm_from_rect = [], {}
-    for cap, gi in zip(captures, groups):
-        left = by_name.get(_image_name(gi, LEFT, cap.name))
-        right = by_name.get(_image_name(gi, RIGHT, cap.name))
+    for name, gi in zip(names, groups):
+        left = by_name.get(image_name(gi, LEFT, name))
+        right = by_name.get(image_name(gi, RIGHT, name))
         if left is None or right is None:
-            results.append(CaptureRegistration(cap.name, registered=False))
+            results.append(CaptureRegistration(name, registered=False))
             continue
         errs, n_obs = [], 0
         for im in (left, right):
@@ -318,9 +250,9 @@ def _collect(captures, groups, rec) -> Registration:
             n_obs += len(xy)
         err = np.concatenate(errs) if errs else np.zeros(0)
         frame_ids = {left.image_id, right.image_id}
-        sfm_from_rect[cap.name] = np.linalg.inv(_rigid(left.cam_from_world().matrix()))
+        sfm_from_rect[name] = np.linalg.inv(_rigid(left.cam_from_world().matrix()))
         results.append(CaptureRegistration(
-            cap.name, registered=True,
+            name, registered=True,
             reprojection_error_px=float(err.mean()) if err.size else None,
             num_observations=n_obs,
             baseline_model_mm=float(np.linalg.norm(left.projection_center()
@@ -330,15 +262,15 @@ def _collect(captures, groups, rec) -> Registration:
     if not sfm_from_rect:
         return reg
     ref_i = next(i for i, r in enumerate(results) if r.registered)
-    ref = captures[ref_i]
+    ref = names[ref_i]
     # common = original left camera of the reference capture: X_orig = R1.T @ X_rect.
     orig_from_rect = np.eye(4)
-    orig_from_rect[:3, :3] = np.asarray(ref.geometry.R1, dtype=np.float64).T
-    common_from_sfm = orig_from_rect @ np.linalg.inv(sfm_from_rect[ref.name])
+    orig_from_rect[:3, :3] = np.asarray(geometries[ref_i].R1, dtype=np.float64).T
+    common_from_sfm = orig_from_rect @ np.linalg.inv(sfm_from_rect[ref])
     for r in results:
         if r.registered:
             r.common_from_rect = common_from_sfm @ sfm_from_rect[r.name]
-    reg.reference = ref.name
+    reg.reference = ref
     if rec.num_points3D():
         pts = list(rec.points3D.values())
         xyz = np.array([p.xyz for p in pts], dtype=np.float64)

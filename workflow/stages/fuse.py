@@ -31,54 +31,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import ConfigError, InputError
+from ..core.fuse import FuseOptions
 from ..core.options import param
 from .base import StageSpec
 
 
 @dataclass(frozen=True)
-class FuseParams:
-    icp_voxel_mm: float = param(2.0, "ICP thins each capture's points to one per voxel of this "
-                                "side, mm", min=0.1)
-    icp_max_distance_mm: float = param(4.0, "largest point-pair distance ICP uses, mm", min=0.1)
-    icp_max_correction_mm: float = param(20.0, "an ICP correction moving a capture further than "
-                                         "this is refused (the registration stays), mm", min=0.0)
-    icp_rounds: int = param(3, "ICP passes over all captures (0 turns ICP off)", min=0, max=20)
-    voxel_mm: float = param(1.0, "voxel side of the signed distance volume, mm", min=0.1)
-    trunc_mm: float = param(3.0, "truncation distance of the signed distance, mm (>= 2 voxels, "
-                            "above the depth noise)", min=0.2)
-    roi_radius_mm: float | None = param(250.0, "fuse only points within this distance of the "
-                                        "point nearest to all optical axes (the turntable "
-                                        "centre), mm; null: all points", min=1.0, nullable=True)
-    max_voxels: int = param(80_000_000, "refuse volumes with more voxels than this (memory)",
-                            min=1000)
-    sources: tuple[int, ...] = param((1,), "point sources fused: 1 matched, 2 plane-filled, "
-                                     "3 interpolated (filled depth at object outlines carves "
-                                     "into the objects)", min=1, max=3)
-    min_component_share: float = param(0.01, "solid pieces of the volume smaller than this share "
-                                       "of the largest are removed and enclosed voids filled "
-                                       "(matching outliers); 0: keep everything", min=0.0,
-                                       max=1.0)
-    max_faces: int | None = param(400_000, "decimate meshes with more triangles than this "
-                                  "towards this many (quadric error metric); null: keep them "
-                                  "all", min=1000, nullable=True)
-    max_quadric_error_mm2: float = param(50.0, "no decimation step may exceed this quadric "
-                                         "error (sum of squared distances to the merged "
-                                         "triangles' planes, mm^2): rough surfaces keep their "
-                                         "triangles rather than flat ones losing their shape",
-                                         min=0.0)
-    smooth_iterations: int = param(10, "Taubin smoothing passes over the mesh before "
-                                   "decimation (shape-preserving: no shrinkage); 0: none",
-                                   min=0, max=200)
+class FuseParams(FuseOptions):
+    """The fusion options (:class:`workflow.core.fuse.FuseOptions`) and where the depth comes
+    from."""
+
     depth_source: str = param("points", "depth maps fused: the triangulated points ('points'), "
                               "or, for synthetic captures, the exact rendered depth ('truth': "
                               "measures registration and fusion without the matcher's errors)",
                               choices=("points", "truth"))
-
-    def check(self):
-        if self.trunc_mm < 2 * self.voxel_mm:
-            return ("trunc_mm", f"must be at least 2 voxels ({2 * self.voxel_mm} mm)",
-                    "raise trunc_mm or lower voxel_mm")
-        return None
 
 
 def applies(project) -> bool:
@@ -280,9 +246,7 @@ def run(ctx) -> None:
     icp = [None] * len(names)
     if p.icp_rounds > 0:                           # ICP on the fused region only
         roi_clouds = [c[in_roi(c, T)] for c, T in zip(clouds, poses)]
-        poses, icp = refine_poses(roi_clouds, poses, voxel_mm=p.icp_voxel_mm,
-                                  max_distance_mm=p.icp_max_distance_mm,
-                                  max_correction_mm=p.icp_max_correction_mm, rounds=p.icp_rounds)
+        poses, icp = refine_poses(roi_clouds, poses, p)
         refused = [n for n, r in zip(names, icp) if not r.accepted]
         if refused:
             ctx.warn(f"ICP refinement refused for {', '.join(refused)} (too little overlap or a "

@@ -33,21 +33,15 @@ import numpy as np
 
 from ..core.errors import InputError
 from ..core.options import param
+from ..core.register import RegisterOptions
 from .base import StageSpec
 
 
 @dataclass(frozen=True)
-class RegisterParams:
-    max_features: int = param(8192, "most SIFT features per image", min=100)
-    max_ratio: float = param(0.8, "SIFT ratio test: best / second-best descriptor distance",
-                             min=0.1, max=1.0)
-    min_num_matches: int = param(15, "fewest verified matches for an image pair to count",
-                                 min=5)
-    init_min_num_inliers: int = param(100, "fewest inliers of the initial image pair", min=10)
-    abs_pose_min_num_inliers: int = param(30, "fewest 2-D/3-D inliers to register an image",
-                                          min=6)
-    num_threads: int = param(1, "threads for SIFT, matching and mapping (1 keeps the result "
-                             "deterministic; -1: all cores)", min=-1)
+class RegisterParams(RegisterOptions):
+    """The registration options (:class:`workflow.core.register.RegisterOptions`) and what is
+    kept of the COLMAP workspace."""
+
     keep_model: bool = param(True, "keep the COLMAP model in sparse/ beside registration.json")
 
 
@@ -91,8 +85,9 @@ def _truth_check(reg, truth_dir, geometries) -> dict | None:
 
 
 def run(ctx) -> None:
-    from ..core.register import RegisterOptions, StereoCapture, register_captures
+    from ..core.register import geometry_groups, registration_from_model
     from ..io.atomic import atomic_write_json
+    from ..io.colmap_workspace import StereoCapture, reconstruct
     from ..io.mesh_io import write_ply
     from ..io.rectified import read_geometry
 
@@ -108,10 +103,10 @@ def run(ctx) -> None:
     import pycolmap
 
     pycolmap.logging.minloglevel = 2  # COLMAP's INFO stream would flood the run log
-    reg = register_captures(caps, work, RegisterOptions(
-        max_features=p.max_features, max_ratio=p.max_ratio, min_num_matches=p.min_num_matches,
-        init_min_num_inliers=p.init_min_num_inliers,
-        abs_pose_min_num_inliers=p.abs_pose_min_num_inliers, num_threads=p.num_threads))
+    geometries = [c.geometry for c in caps]
+    groups = geometry_groups(geometries)
+    model = reconstruct(caps, groups, work, p)
+    reg = registration_from_model([c.name for c in caps], geometries, groups, model)
     if reg.reference is None:
         raise InputError("no capture could be registered (no two views share enough matched "
                          "features)", path=str(rect),
