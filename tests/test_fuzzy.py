@@ -126,7 +126,7 @@ def test_denoise_stage_writes_filtered_pairs(tmp_path):
 
     from workflow.io.images import read_image, write_image
     from workflow.stages.base import StageContext
-    from workflow.stages.denoise import SPEC, DenoiseParams
+    from workflow.stages.denoise import SPEC
 
     rect = tmp_path / "rectify" / "cap1"
     rect.mkdir(parents=True)
@@ -135,7 +135,7 @@ def test_denoise_stage_writes_filtered_pairs(tmp_path):
     for v, im in imgs.items():
         write_image(rect / f"{v}.png", im)
     project = SimpleNamespace(captures=(SimpleNamespace(name="cap1"),))
-    ctx = StageContext(spec=SPEC, project=project, params=DenoiseParams(), inputs={
+    ctx = StageContext(spec=SPEC, project=project, params=SPEC.params(), inputs={
         "rectify": tmp_path / "rectify"}, out=tmp_path / "out", log=logging.getLogger("t"),
         quiet=True)
     ctx.out.mkdir()

@@ -224,7 +224,7 @@ def demo_capture(tmp_path: Path, cap="cap"):
     write_image(tmp_path / "planefill" / cap / "source.png", src)
     project = SimpleNamespace(captures=(CaptureConfig(name=cap),))
     inputs = {"planefill": tmp_path / "planefill", "rectify": tmp_path / "rectify"}
-    tctx = StageContext(tstage.SPEC, project, tstage.TriangulateParams(statistical_neighbors=0),
+    tctx = StageContext(tstage.SPEC, project, tstage.SPEC.params(statistical_neighbors=0),
                         inputs, tmp_path / "tri", logging.getLogger("t"), quiet=True)
     tstage.SPEC.run(tctx)
     return project, g, z

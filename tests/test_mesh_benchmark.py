@@ -30,7 +30,9 @@ def scene_mesh(scene: Path, matcher=None, jump_k: float = 3.0) -> dict:
     gt = read_pfm(scene / "disp0GT.pfm")
     disp = gt if matcher is None else matcher(left, read_image(scene / "im1.png"), 0,
                                               int(np.ceil(calib.ndisp / 16) * 16))
-    cloud, _ = T.remove_outliers(T.points_from_disparity(disp, g, left_bgr=left))
+    # std ratio 2.0: the tables of docs/mesh.md were measured with it (the stage uses 3.0)
+    cloud, _ = T.remove_outliers(T.points_from_disparity(disp, g, left_bgr=left),
+                                 statistical_std_ratio=2.0)
     t0 = time.perf_counter()
     mesh = M.grid_mesh(cloud, g, jump_k=jump_k)
     t1 = time.perf_counter()

@@ -25,7 +25,7 @@ def _context(tmp_path, left, right, disp, conf):
     write_pfm(match / "cap" / "disparity.pfm", disp)
     write_pfm(match / "cap" / "confidence.pfm", conf)
     project = SimpleNamespace(captures=[SimpleNamespace(name="cap")])
-    return StageContext(spec=planefill.SPEC, project=project, params=planefill.PlanefillParams(),
+    return StageContext(spec=planefill.SPEC, project=project, params=planefill.SPEC.params(),
                         inputs={"match": match, "rectify": rect}, out=out,
                         log=logging.getLogger("test"), quiet=True)
 

@@ -223,7 +223,8 @@ def test_sgbm_plane_at_1m_rms():
     disp = sgbm(left, right, 32, 32)
     # SGBM leaves the left min_disp + num_disp = 64 columns empty by design; the rest is dense.
     assert np.isfinite(disp[:, 64:]).mean() > 0.95
-    cloud, removed = T.remove_outliers(T.points_from_disparity(disp, g))
+    # std ratio 2.0: the threshold this bound was measured with (the stage's default is 3.0)
+    cloud, removed = T.remove_outliers(T.points_from_disparity(disp, g), statistical_std_ratio=2.0)
     # SGBM's garbage in the last image columns (~60 points, 30-600 mm off) goes to the filter.
     assert 0 < removed["statistical"] < 0.002 * len(cloud)
     err = cloud.points_mm @ n - dist
@@ -245,7 +246,7 @@ def stage_context(tmp_path: Path, disp_stage: str = "match", cap: str = "cap", *
     (tmp_path / "out").mkdir(exist_ok=True)
     project = SimpleNamespace(captures=(CaptureConfig(name=cap),))
     return StageContext(spec=stage.SPEC, project=project,
-                        params=stage.TriangulateParams(**params), inputs=inputs,
+                        params=stage.SPEC.params(**params), inputs=inputs,
                         out=tmp_path / "out", log=logging.getLogger("test"), quiet=True)
 
 
@@ -313,13 +314,13 @@ def test_stage_reports_a_missing_stereo_yaml_in_one_line(tmp_path):
 def test_params_reject_an_empty_depth_range():
     from workflow.core.errors import ConfigError
     from workflow.core.options import params_from_mapping
-    from workflow.stages.triangulate import TriangulateParams
+    from workflow.core.triangulate import TriangulateOptions
 
     with pytest.raises(ConfigError, match="max_depth_mm: must be larger than min_depth_mm"):
-        params_from_mapping(TriangulateParams, {"min_depth_mm": 900, "max_depth_mm": 500},
+        params_from_mapping(TriangulateOptions, {"min_depth_mm": 900, "max_depth_mm": 500},
                             key="stages.triangulate")
     with pytest.raises(ConfigError, match="did you mean 'frame'"):
-        params_from_mapping(TriangulateParams, {"frmae": "original"}, key="stages.triangulate")
+        params_from_mapping(TriangulateOptions, {"frmae": "original"}, key="stages.triangulate")
 
 
 def test_stage_takes_a_source_map_from_match_and_requires_one_from_planefill(tmp_path):

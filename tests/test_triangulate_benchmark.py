@@ -25,6 +25,10 @@ from workflow.io.images import read_image, read_pfm
 from workflow.io.middlebury_calib import read_middlebury_calib
 from workflow.core.camera import RectifiedGeometry
 
+#: The statistical filter's threshold the tables of docs/triangulation.md were measured with
+#: (then remove_outliers' own default; the triangulate stage uses 3.0).
+STD_RATIO = 2.0
+
 
 def matchers() -> dict:
     """SGBM (baseline) and engineer C's window matcher, without and with its scanline fill."""
@@ -55,7 +59,7 @@ def middlebury_dz(scene: Path, matcher) -> dict:
         return np.abs(cloud.points_mm[ok, 2] - z_gt[r[ok], c[ok]])
 
     cloud = T.points_from_disparity(disp, g)
-    kept, removed = T.remove_outliers(cloud)
+    kept, removed = T.remove_outliers(cloud, statistical_std_ratio=STD_RATIO)
     gone = np.ones(disp.shape, bool)
     gone[kept.pixel_rc[:, 0], kept.pixel_rc[:, 1]] = False
     dropped = cloud.subset(gone[cloud.pixel_rc[:, 0], cloud.pixel_rc[:, 1]])
@@ -75,7 +79,7 @@ def plane_rms(matcher) -> dict:
     left, right = textured_plane_pair(g, n, dist)
     disp = matcher(left, right, 32, 64)
     cloud = T.points_from_disparity(disp, g)
-    kept, removed = T.remove_outliers(cloud)
+    kept, removed = T.remove_outliers(cloud, statistical_std_ratio=STD_RATIO)
     rms = lambda c: float(np.sqrt(np.mean((c.points_mm @ n - dist) ** 2)))  # noqa: E731
     exact = T.points_from_disparity(plane_disparity(g, n, dist).astype(np.float32), g)
     return {"valid": float(np.isfinite(disp).mean()), "rms_raw_mm": rms(cloud),
@@ -108,7 +112,8 @@ def demo_accuracy(work: Path, capture: str = "objects") -> None:
     runs.update({f"{n} on the rectified pair": m(left, right, 0, 256)
                  for n, m in matchers().items()})
     fb = g.f_px * g.baseline_mm
-    clouds = {name: T.remove_outliers(T.points_from_disparity(disp, g))[0]
+    clouds = {name: T.remove_outliers(T.points_from_disparity(disp, g),
+                                    statistical_std_ratio=STD_RATIO)[0]
               for name, disp in runs.items()}
     v, _, attrs, comments = read_ply(work / "triangulate" / capture / "points.ply")
     ply = T.cloud_from_vertex_attributes(v, attrs, ply_comment_value(comments, "frame"))

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from .camera import RectifyOptions
 from .options import param
 from .rectify import Rectification, rectification
 
@@ -122,7 +123,8 @@ def _stereo(object_points, left, right, image_size, m1: MonoCalibration, m2: Mon
 
 def calibrate_stereo(names: list[str], left: list[np.ndarray], right: list[np.ndarray],
                      board: np.ndarray, image_size: tuple[int, int],
-                     options: CalibrationOptions = CalibrationOptions(), *, alpha: float = 0.0,
+                     options: CalibrationOptions = CalibrationOptions(), *,
+                     alpha: float = RectifyOptions.alpha,
                      ) -> tuple[StereoCalibration, list[RejectedView]]:
     """Calibrate both cameras, then the pair, dropping outlier views one at a time.
 

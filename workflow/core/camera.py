@@ -1,7 +1,8 @@
 """The rectified stereo camera model: one ideal pinhole camera for the left view and a baseline.
 
 The conventions (disparity, depth, frames) are those of ``stereo.yaml``, written and read by
-:mod:`workflow.io.rectified`.
+:mod:`workflow.io.rectified`. :class:`RectifyOptions` choose that camera for a calibrated rig
+(:func:`workflow.core.rectify.rectification`).
 """
 
 from __future__ import annotations
@@ -9,6 +10,17 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from .options import param
+
+
+@dataclass(frozen=True)
+class RectifyOptions:
+    """How cv2.stereoRectify places the rectified cameras (YAML ``stages.rectify``)."""
+
+    alpha: float = param(0.0, "cv2.stereoRectify free scaling: 0 = no black borders (crops), "
+                              "1 = keep all source pixels, -1 = OpenCV default", min=-1.0, max=1.0)
+    zero_disparity: bool = param(True, "make the principal points of both rectified views equal")
 
 
 @dataclass(frozen=True)

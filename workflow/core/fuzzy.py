@@ -15,12 +15,34 @@ its value. Colour images are filtered per channel.
 
 from __future__ import annotations
 
-import cv2
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from .options import param
+
 #: Pixels per processing chunk: bounds the ``chunk x n**2`` float32 working arrays.
 CHUNK_PIXELS = 1 << 18
+
+
+@dataclass(frozen=True)
+class DenoiseOptions:
+    """Options of :func:`denoise` (YAML ``stages.denoise``). OpenCV is imported inside the
+    functions, so the stage can declare these without loading it."""
+
+    method: str = param("fuzzy", "filter: fuzzy (seed 000), median or none",
+                        choices=("fuzzy", "median", "none"))
+    window_px: int = param(3, "window side n (px)", min=3, max=15, odd=True)
+    k: int = param(1, "fuzzy filter: central sorted values kept on each side of the median",
+                   min=0, max=112)
+
+    def check(self):
+        limit = (self.window_px ** 2 - 1) // 2
+        if self.k > limit:
+            return ("k", f"must be at most (window_px^2 - 1) / 2 = {limit} (got {self.k})",
+                    f"use k <= {limit} or a larger window_px")
+        return None
 
 
 def pi_membership(x: np.ndarray, lo: np.ndarray, mid: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -41,6 +63,8 @@ def pi_membership(x: np.ndarray, lo: np.ndarray, mid: np.ndarray, hi: np.ndarray
 
 
 def _fuzzy_channel(img: np.ndarray, window_px: int, k: int) -> np.ndarray:
+    import cv2
+
     h, w = img.shape
     r = window_px // 2
     n2 = window_px * window_px
@@ -62,7 +86,8 @@ def _fuzzy_channel(img: np.ndarray, window_px: int, k: int) -> np.ndarray:
     return out
 
 
-def fuzzy_denoise(image: np.ndarray, window_px: int = 3, k: int = 1) -> np.ndarray:
+def fuzzy_denoise(image: np.ndarray, window_px: int = DenoiseOptions.window_px,
+                  k: int = DenoiseOptions.k) -> np.ndarray:
     """Seed 000's fuzzy filter.
 
     Parameters
@@ -86,14 +111,17 @@ def fuzzy_denoise(image: np.ndarray, window_px: int = 3, k: int = 1) -> np.ndarr
                       for c in range(image.shape[2])])
 
 
-def median_denoise(image: np.ndarray, window_px: int = 3) -> np.ndarray:
+def median_denoise(image: np.ndarray, window_px: int = DenoiseOptions.window_px) -> np.ndarray:
     """Median over a ``window_px`` square (OpenCV; uint8 for windows above 5)."""
     if window_px < 3 or window_px % 2 == 0:
         raise ValueError(f"window_px must be odd and >= 3 (got {window_px})")
+    import cv2
+
     return cv2.medianBlur(image, window_px)
 
 
-def denoise(image: np.ndarray, method: str, window_px: int = 3, k: int = 1) -> np.ndarray:
+def denoise(image: np.ndarray, method: str, window_px: int = DenoiseOptions.window_px,
+            k: int = DenoiseOptions.k) -> np.ndarray:
     """``method`` "fuzzy", "median" or "none" (returns the input unchanged)."""
     if method == "fuzzy":
         return fuzzy_denoise(image, window_px, k)

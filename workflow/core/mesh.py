@@ -23,7 +23,28 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .options import param
 from .triangulate import PointCloud, to_rectified
+
+#: Surface methods of :class:`MeshOptions`: :func:`grid_mesh`, :func:`poisson_mesh`,
+#: :func:`ball_pivoting_mesh`.
+METHODS = ("grid", "poisson", "ball_pivoting")
+
+
+@dataclass(frozen=True)
+class MeshOptions:
+    """Surface method, its settings and the clean-up (YAML ``stages.mesh``; docs/mesh.md)."""
+
+    method: str = param("grid", "surface method: grid (neighbouring pixels), poisson or "
+                        "ball_pivoting (open3d)", choices=METHODS)
+    jump_k: float = param(3.0, "grid: largest continuous depth step between neighbours, in "
+                          "disparity steps (Z^2 / (f B) mm each)", min=0.0)
+    jump_floor_mm: float = param(1.0, "grid: added to the depth-step threshold, in mm", min=0.0)
+    poisson_depth: int = param(9, "poisson: octree depth", min=4, max=12)
+    poisson_density_quantile: float = param(0.05, "poisson: drop vertices below this density "
+                                            "quantile (extrapolated surface)", min=0.0, max=0.5)
+    min_component_faces: int = param(50, "remove connected pieces with fewer faces", min=0)
+    target_faces: int = param(0, "decimate to about this many faces (0: keep all)", min=0)
 
 
 @dataclass(frozen=True)
@@ -62,7 +83,8 @@ def depth_step_mm(z_mm: np.ndarray, f_px: float, baseline_mm: float) -> np.ndarr
 
 
 def grid_faces(depth_mm: np.ndarray, index: np.ndarray, f_px: float, baseline_mm: float, *,
-               jump_k: float = 3.0, jump_floor_mm: float = 1.0) -> np.ndarray:
+               jump_k: float = MeshOptions.jump_k,
+               jump_floor_mm: float = MeshOptions.jump_floor_mm) -> np.ndarray:
     """Triangles over an organised depth grid, broken at depth jumps.
 
     Parameters
@@ -108,8 +130,8 @@ def grid_faces(depth_mm: np.ndarray, index: np.ndarray, f_px: float, baseline_mm
     return np.concatenate(faces).astype(np.int64)
 
 
-def grid_mesh(cloud: PointCloud, geometry, *, jump_k: float = 3.0,
-              jump_floor_mm: float = 1.0) -> Mesh:
+def grid_mesh(cloud: PointCloud, geometry, *, jump_k: float = MeshOptions.jump_k,
+              jump_floor_mm: float = MeshOptions.jump_floor_mm) -> Mesh:
     """Grid mesh connecting the points of neighbouring pixels where depth is continuous.
 
     Parameters
@@ -168,7 +190,8 @@ def _mesh_from_o3d(o3d_mesh, cloud: PointCloud) -> Mesh:
                 cloud.frame)
 
 
-def poisson_mesh(cloud: PointCloud, geometry, *, depth: int = 9, density_quantile: float = 0.05,
+def poisson_mesh(cloud: PointCloud, geometry, *, depth: int = MeshOptions.poisson_depth,
+                 density_quantile: float = MeshOptions.poisson_density_quantile,
                  normal_neighbors: int = 30) -> Mesh:
     """Screened Poisson surface (open3d) of a cloud, trimmed where the support is thin.
 
@@ -266,7 +289,7 @@ def _non_manifold_faces(faces: np.ndarray, area: np.ndarray) -> np.ndarray:
     return bad
 
 
-def clean_mesh(mesh: Mesh, *, min_component_faces: int = 50,
+def clean_mesh(mesh: Mesh, *, min_component_faces: int = MeshOptions.min_component_faces,
                min_area_mm2: float = 1e-9) -> tuple[Mesh, dict[str, int]]:
     """Remove degenerate, duplicate and non-manifold faces, small pieces and unused vertices.
 

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .fill_options import FillOptions
 from .segment import segment_colour, segment_means
 
 NONE, MATCHED, PLANE, INTERPOLATED = 0, 1, 2, 3
@@ -440,46 +441,18 @@ def background_fill(disp: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- the fill
 
-@dataclass(frozen=True)
-class FillOptions:
-    """Options of :func:`fill` and :func:`mondrian_disparity` (units in the names).
-
-    Attributes
-    ----------
-    confidence_min : window matches with a lower confidence are not kept (C's matcher: 1 -
-        best/second cost; below 0.1 more than a third of its matches are off by > 2 px).
-    seg_k : graph-segmentation scale (larger = fewer, bigger segments).
-    seg_min_size_px : smallest segment, pixels.
-    colour_tol : Euclidean BGR distance under which two colours count as the same.
-    plane_tol_px : plane fit tolerance: RANSAC inlier band, largest edge residual.
-    min_support : fewest window matches for a RANSAC plane (also at least 5 % of the segment).
-    min_inliers : smallest inlier share of an accepted RANSAC plane.
-    edge_lambda : DFS energy per row of an excluded edge.
-    texture_min : 7x7 grey standard deviation under which a pixel counts as untextured.
-    textured_share : segments with at least this share of textured pixels keep their RANSAC
-        plane; the others are searched from their edges.
-    override_px : a kept window match farther than this from its segment's plane is replaced.
-    border_px : window matches this close to a segment border do not validate edge planes.
-    fill_margin_px : matches this close to pixels the matcher filled itself (finite with
-        confidence 0, as in the ``window`` method) are not kept: its median filter mixes them.
-    planar_min : a textured segment whose window matches fit its plane less often than this is
-        taken as curved and interpolated instead of plane-filled.
-    """
-
-    confidence_min: float = 0.1
-    seg_k: float = 300.0
-    seg_min_size_px: int = 40
-    colour_tol: float = 45.0
-    plane_tol_px: float = 1.0
-    min_support: int = 20
-    min_inliers: float = 0.5
-    edge_lambda: float = 0.01
-    texture_min: float = 2.0
-    textured_share: float = 0.5
-    override_px: float = 3.0
-    border_px: int = 4
-    fill_margin_px: int = 2
-    planar_min: float = 0.6
+def edge_search_range(disparity: np.ndarray, width: int,
+                      opts: FillOptions = FillOptions()) -> tuple[float, float] | None:
+    """Disparity search range of the edge matching from window disparities: their 0.5 and 99.5
+    percentiles widened by ``opts.range_margin_px`` (the minimum no lower than ``1 - width``);
+    None when no disparity is finite."""
+    finite = disparity[np.isfinite(disparity)]
+    if not finite.size:
+        return None
+    lo, hi = np.percentile(finite, [0.5, 99.5])
+    d_min = max(float(np.floor(lo)) - opts.range_margin_px, -width + 1)
+    d_max = float(np.ceil(hi)) + opts.range_margin_px
+    return d_min, d_max
 
 
 def mondrian_planes(left, right, min_disp, max_disp, opts: FillOptions = FillOptions(), *,
@@ -488,9 +461,9 @@ def mondrian_planes(left, right, min_disp, max_disp, opts: FillOptions = FillOpt
 
     Returns ``(labels, planes, edges)``; ``planes`` is n_seg x 3 with NaN rows where no plane.
     """
-    lf = segment_colour(left, k=opts.seg_k, min_size=opts.seg_min_size_px) if labels is None \
+    lf = segment_colour(left, k=opts.segment_scale, min_size=opts.segment_min_px) if labels is None \
         else labels
-    rt = segment_colour(right, k=opts.seg_k, min_size=opts.seg_min_size_px)
+    rt = segment_colour(right, k=opts.segment_scale, min_size=opts.segment_min_px)
     mL = segment_means(left.astype(np.float32), lf)
     mR = segment_means(right.astype(np.float32), rt)
     Ll = fit_lines(*scan_edgels(left, lf, mL), lf.shape)
@@ -532,7 +505,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
             .astype(bool)
     # on untextured pixels only matches that agree with their neighbours are kept
     reliable &= textured | coherent(disparity, reliable)
-    labels = segment_colour(left, k=opts.seg_k, min_size=opts.seg_min_size_px)
+    labels = segment_colour(left, k=opts.segment_scale, min_size=opts.segment_min_px)
     n = int(labels.max()) + 1
     area = np.bincount(labels.ravel(), minlength=n)
     tex_share = np.bincount(labels.ravel(), textured.ravel(), minlength=n) / np.maximum(area, 1)

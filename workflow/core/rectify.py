@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .camera import RectifiedGeometry
+from .camera import RectifiedGeometry, RectifyOptions
 
 
 @dataclass(frozen=True)
@@ -38,8 +38,9 @@ class Rectification:
                                  image_size=tuple(int(v) for v in self.image_size), R1=self.R1)
 
 
-def rectification(K1, D1, K2, D2, R, T, image_size: tuple[int, int], *, alpha: float = 0.0,
-                  zero_disparity: bool = True) -> Rectification:
+def rectification(K1, D1, K2, D2, R, T, image_size: tuple[int, int], *,
+                  alpha: float = RectifyOptions.alpha,
+                  zero_disparity: bool = RectifyOptions.zero_disparity) -> Rectification:
     """cv2.stereoRectify for a calibrated rig.
 
     Parameters

@@ -17,6 +17,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .options import param
+
 FRAMES = ("rectified", "original")
 
 #: Human-readable frame descriptions, written into file headers and the manifest.
@@ -27,6 +29,37 @@ FRAME_TEXT = {
 
 #: Values of the per-point ``source`` attribute (``planefill``'s source.png).
 SOURCE_NONE, SOURCE_MATCHED, SOURCE_PLANE, SOURCE_INTERPOLATED = 0, 1, 2, 3
+
+
+@dataclass(frozen=True)
+class TriangulateOptions:
+    """Frame, depth cut and outlier filters of :func:`points_from_disparity` and
+    :func:`remove_outliers` (YAML ``stages.triangulate``; docs/triangulation.md).
+
+    ``statistical_std_ratio`` 3.0 is what the triangulate stage used; the 2.0 that
+    :func:`remove_outliers` had as its own default was dead in the pipeline (the benchmark
+    tables of docs/triangulation.md were measured with it and pass it explicitly).
+    """
+
+    frame: str = param("rectified", "frame of the output points: the left rectified camera, or "
+                       "the original left camera (rotated by R1.T; same origin)", choices=FRAMES)
+    min_depth_mm: float = param(0.0, "drop points nearer than this depth Z, in mm", min=0.0)
+    max_depth_mm: float | None = param(None, "drop points farther than this depth Z, in mm "
+                                       "(null: no limit)", min=0.0, nullable=True)
+    statistical_neighbors: int = param(20, "neighbours of the statistical outlier filter "
+                                       "(0 turns it off)", min=0, max=200)
+    statistical_std_ratio: float = param(3.0, "statistical filter: drop points whose mean "
+                                         "neighbour distance exceeds the cloud mean by this many "
+                                         "standard deviations", min=0.1)
+    radius_mm: float = param(0.0, "radius filter sphere radius in mm (0 turns it off)", min=0.0)
+    radius_min_points: int = param(4, "radius filter: fewest neighbours within radius_mm",
+                                   min=1)
+
+    def check(self):
+        if self.max_depth_mm is not None and self.max_depth_mm <= self.min_depth_mm:
+            return ("max_depth_mm", f"must be larger than min_depth_mm ({self.min_depth_mm})",
+                    "raise max_depth_mm or lower min_depth_mm")
+        return None
 
 
 @dataclass(frozen=True)
@@ -131,8 +164,9 @@ def to_rectified(points_mm: np.ndarray, geometry, frame: str) -> np.ndarray:
 def points_from_disparity(disparity: np.ndarray, geometry, *, left_bgr: np.ndarray | None = None,
                           source: np.ndarray | None = None,
                           confidence: np.ndarray | None = None,
-                          min_depth_mm: float | None = None, max_depth_mm: float | None = None,
-                          frame: str = "rectified") -> PointCloud:
+                          min_depth_mm: float | None = TriangulateOptions.min_depth_mm,
+                          max_depth_mm: float | None = TriangulateOptions.max_depth_mm,
+                          frame: str = TriangulateOptions.frame) -> PointCloud:
     """Triangulate a disparity map into a coloured point cloud.
 
     Parameters
@@ -194,9 +228,12 @@ def points_from_disparity(disparity: np.ndarray, geometry, *, left_bgr: np.ndarr
                       pixel_rc=np.stack([rows, cols], axis=1).astype(np.int32), frame=frame)
 
 
-def remove_outliers(cloud: PointCloud, *, statistical_neighbors: int = 20,
-                    statistical_std_ratio: float = 2.0, radius_mm: float = 0.0,
-                    radius_min_points: int = 4) -> tuple[PointCloud, dict[str, int]]:
+def remove_outliers(cloud: PointCloud, *,
+                    statistical_neighbors: int = TriangulateOptions.statistical_neighbors,
+                    statistical_std_ratio: float = TriangulateOptions.statistical_std_ratio,
+                    radius_mm: float = TriangulateOptions.radius_mm,
+                    radius_min_points: int = TriangulateOptions.radius_min_points
+                    ) -> tuple[PointCloud, dict[str, int]]:
     """Drop isolated points with open3d's statistical and radius filters.
 
     Parameters

@@ -13,26 +13,8 @@ k : fuzzy filter: values kept on each side of the median (0 = median; at most (n
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-from ..core.options import param
+from ..core.fuzzy import DenoiseOptions
 from .base import StageSpec
-
-
-@dataclass(frozen=True)
-class DenoiseParams:
-    method: str = param("fuzzy", "filter: fuzzy (seed 000), median or none",
-                        choices=("fuzzy", "median", "none"))
-    window_px: int = param(3, "window side n (px)", min=3, max=15, odd=True)
-    k: int = param(1, "fuzzy filter: central sorted values kept on each side of the median",
-                   min=0, max=112)
-
-    def check(self):
-        limit = (self.window_px ** 2 - 1) // 2
-        if self.k > limit:
-            return ("k", f"must be at most (window_px^2 - 1) / 2 = {limit} (got {self.k})",
-                    f"use k <= {limit} or a larger window_px")
-        return None
 
 
 def run(ctx) -> None:
@@ -54,7 +36,7 @@ SPEC = StageSpec(
     name="denoise",
     version="1",
     run=run,
-    params=DenoiseParams,
+    params=DenoiseOptions,
     inputs=("rectify",),
     libraries=("numpy", "opencv-contrib-python-headless"),
     description="denoise rectified pairs (seed 000 fuzzy filter, median or none)",

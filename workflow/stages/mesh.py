@@ -15,7 +15,8 @@ Outputs
 ``<cap>/mesh.stl``  binary, mm; units/frame in the 80-byte header
 ``<cap>/mesh.glb``  glTF 2.0: metres, y up, (x, -y, -z) of the camera frame; COLOR_0, _SOURCE
 
-Parameters: see :class:`MeshParams` and docs/mesh.md.
+Parameters: see :class:`MeshParams` (:class:`workflow.core.mesh.MeshOptions` and ``formats``)
+and docs/mesh.md.
 """
 
 from __future__ import annotations
@@ -25,25 +26,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import InputError
+from ..core.mesh import MeshOptions
 from ..core.options import param
 from .base import StageSpec
 
-METHODS = ("grid", "poisson", "ball_pivoting")
 FORMATS = ("ply", "obj", "stl", "glb")
 
 
 @dataclass(frozen=True)
-class MeshParams:
-    method: str = param("grid", "surface method: grid (neighbouring pixels), poisson or "
-                        "ball_pivoting (open3d)", choices=METHODS)
-    jump_k: float = param(3.0, "grid: largest continuous depth step between neighbours, in "
-                          "disparity steps (Z^2 / (f B) mm each)", min=0.0)
-    jump_floor_mm: float = param(1.0, "grid: added to the depth-step threshold, in mm", min=0.0)
-    poisson_depth: int = param(9, "poisson: octree depth", min=4, max=12)
-    poisson_density_quantile: float = param(0.05, "poisson: drop vertices below this density "
-                                            "quantile (extrapolated surface)", min=0.0, max=0.5)
-    min_component_faces: int = param(50, "remove connected pieces with fewer faces", min=0)
-    target_faces: int = param(0, "decimate to about this many faces (0: keep all)", min=0)
+class MeshParams(MeshOptions):
+    """The surface options (:class:`workflow.core.mesh.MeshOptions`) and the files written."""
+
     formats: tuple[str, ...] = param(FORMATS, "files to write besides mesh.ply",
                                      choices=FORMATS)
 

@@ -15,35 +15,9 @@ percentiles, widened by ``range_margin_px``), so it needs no extra configuration
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from ..core.errors import InputError
-from ..core.options import param
+from ..core.fill_options import FillOptions
 from .base import StageSpec
-
-
-@dataclass(frozen=True)
-class PlanefillParams:
-    confidence_min: float = param(0.1, "window matches below this confidence are refilled",
-                                  min=0.0, max=1.0)
-    segment_scale: float = param(300.0, "colour segmentation scale (larger = bigger segments)",
-                                 min=1.0)
-    segment_min_px: int = param(40, "smallest colour segment (pixels)", min=1)
-    colour_tol: float = param(45.0, "BGR distance under which two colours are the same "
-                              "(grey levels)", min=1.0, max=442.0)
-    plane_tol_px: float = param(1.0, "plane fit tolerance (px of disparity)", min=0.1, max=10.0)
-    override_px: float = param(3.0, "kept matches farther than this from their segment's plane "
-                               "are replaced by the plane (px)", min=0.5)
-    range_margin_px: int = param(8, "margin added to the window disparity range for edge "
-                                 "matching (px)", min=0, max=256)
-
-
-def _options(p: PlanefillParams):
-    from ..core.mondrian import FillOptions
-
-    return FillOptions(confidence_min=p.confidence_min, seg_k=p.segment_scale,
-                       seg_min_size_px=p.segment_min_px, colour_tol=p.colour_tol,
-                       plane_tol_px=p.plane_tol_px, override_px=p.override_px)
 
 
 def run(ctx) -> None:
@@ -51,11 +25,10 @@ def run(ctx) -> None:
 
     import numpy as np
 
-    from ..core.mondrian import INTERPOLATED, MATCHED, PLANE, fill
+    from ..core.mondrian import INTERPOLATED, MATCHED, PLANE, edge_search_range, fill
     from ..io.images import read_image, read_pfm, write_image, write_pfm
 
     p = ctx.params
-    opts = _options(p)
     for cap in ctx.progress(ctx.project.captures, desc="planefill"):
         mdir, rdir = ctx.input("match") / cap.name, ctx.input("rectify") / cap.name
         left, right = read_image(rdir / "left.png"), read_image(rdir / "right.png")
@@ -75,16 +48,14 @@ def run(ctx) -> None:
             ctx.warn(f"{cap.name}: the match output is already filled ({100 * prefilled:.0f} % of "
                      "pixels finite with confidence 0); the fill works best on holes: set "
                      "stages.match.method: window")
-        finite = disp[np.isfinite(disp)]
-        if finite.size:
-            lo, hi = np.percentile(finite, [0.5, 99.5])
-            d_min = max(float(np.floor(lo)) - p.range_margin_px, -left.shape[1] + 1)
-            d_max = float(np.ceil(hi)) + p.range_margin_px
+        search = edge_search_range(disp, left.shape[1], p)
+        if search is not None:
+            d_min, d_max = search
         else:
             d_min, d_max = 0.0, left.shape[1] / 4.0
             ctx.warn(f"{cap.name}: no window match at all; the fill searches 0-{d_max:.0f} px")
         t0 = time.perf_counter()
-        dense, source = fill(left, right, disp, conf, d_min, d_max, opts)
+        dense, source = fill(left, right, disp, conf, d_min, d_max, p)
         seconds = time.perf_counter() - t0
         out = ctx.out / cap.name
         out.mkdir(parents=True, exist_ok=True)
@@ -104,7 +75,7 @@ SPEC = StageSpec(
     name="planefill",
     version="1",
     run=run,
-    params=PlanefillParams,
+    params=FillOptions,      # the fill's options are the stage's parameters
     inputs=("match", "rectify"),
     libraries=("numpy", "opencv-contrib-python-headless"),
     description="dense disparity: confident window matches + Mondrian plane fill (seed 004)",

@@ -28,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..core.camera import RectifyOptions
 from ..core.errors import InputError
 from ..core.options import param
 from .base import StageSpec
@@ -35,10 +36,10 @@ from .captures import capture_pairs
 
 
 @dataclass(frozen=True)
-class RectifyParams:
-    alpha: float = param(0.0, "cv2.stereoRectify free scaling: 0 = no black borders (crops), "
-                              "1 = keep all source pixels, -1 = OpenCV default", min=-1.0, max=1.0)
-    zero_disparity: bool = param(True, "make the principal points of both rectified views equal")
+class RectifyParams(RectifyOptions):
+    """Where the rectified cameras go (:class:`workflow.core.camera.RectifyOptions`) and the
+    row-alignment warning."""
+
     max_mean_dy_px: float = param(0.5, "warn when the mean |dy| of feature matches between the "
                                        "rectified images exceeds this (px)", min=0.0)
 

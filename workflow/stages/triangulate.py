@@ -14,42 +14,16 @@ Outputs
                       confidence (float), row col (int: the rectified left pixel). Header
                       comments state ``units: mm`` and ``frame: rectified|original``.
 
-Parameters: see :class:`TriangulateParams` and docs/triangulation.md.
+Parameters: :class:`workflow.core.triangulate.TriangulateOptions` and docs/triangulation.md.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from ..core.errors import InputError
-from ..core.options import param
-from ..core.triangulate import FRAME_TEXT, FRAMES
+from ..core.triangulate import FRAME_TEXT, TriangulateOptions
 from .base import StageSpec
-
-
-@dataclass(frozen=True)
-class TriangulateParams:
-    frame: str = param("rectified", "frame of the output points: the left rectified camera, or "
-                       "the original left camera (rotated by R1.T; same origin)", choices=FRAMES)
-    min_depth_mm: float = param(0.0, "drop points nearer than this depth Z, in mm", min=0.0)
-    max_depth_mm: float | None = param(None, "drop points farther than this depth Z, in mm "
-                                       "(null: no limit)", min=0.0, nullable=True)
-    statistical_neighbors: int = param(20, "neighbours of the statistical outlier filter "
-                                       "(0 turns it off)", min=0, max=200)
-    statistical_std_ratio: float = param(3.0, "statistical filter: drop points whose mean "
-                                         "neighbour distance exceeds the cloud mean by this many "
-                                         "standard deviations", min=0.1)
-    radius_mm: float = param(0.0, "radius filter sphere radius in mm (0 turns it off)", min=0.0)
-    radius_min_points: int = param(4, "radius filter: fewest neighbours within radius_mm",
-                                   min=1)
-
-    def check(self):
-        if self.max_depth_mm is not None and self.max_depth_mm <= self.min_depth_mm:
-            return ("max_depth_mm", f"must be larger than min_depth_mm ({self.min_depth_mm})",
-                    "raise max_depth_mm or lower min_depth_mm")
-        return None
 
 
 def ply_comments(frame: str, capture: str) -> tuple[str, ...]:
@@ -137,7 +111,7 @@ SPEC = StageSpec(
     name="triangulate",
     version="1",
     run=run,
-    params=TriangulateParams,
+    params=TriangulateOptions,
     inputs=("planefill|match", "match?", "rectify"),
     libraries=("numpy", "open3d", "opencv-contrib-python-headless"),
     description="disparity -> coloured metric point cloud (PLY, mm, left rectified frame)",

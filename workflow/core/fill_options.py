@@ -1,0 +1,56 @@
+"""Options of the Mondrian plane fill (:mod:`workflow.core.mondrian`), the ``planefill`` stage's
+parameters (YAML ``stages.planefill``).
+
+A module of its own so that the stage module can declare them without importing OpenCV
+(``workflow check`` imports every stage). The ``internal`` fields are tuning constants of the
+method, measured on Middlebury and the synthetic scenes (docs/planefill.md); projects do not set
+them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .options import param
+
+
+@dataclass(frozen=True)
+class FillOptions:
+    """Options of :func:`~workflow.core.mondrian.fill`,
+    :func:`~workflow.core.mondrian.mondrian_disparity` and
+    :func:`~workflow.core.mondrian.edge_search_range` (units in the names)."""
+
+    # for the window matcher's confidence (1 - best/second cost), below 0.1 more than a third of
+    # the matches are off by > 2 px
+    confidence_min: float = param(0.1, "window matches below this confidence are refilled",
+                                  min=0.0, max=1.0)
+    segment_scale: float = param(300.0, "colour segmentation scale (larger = bigger segments)",
+                                 min=1.0)
+    segment_min_px: int = param(40, "smallest colour segment (pixels)", min=1)
+    colour_tol: float = param(45.0, "BGR distance under which two colours are the same "
+                              "(grey levels)", min=1.0, max=442.0)
+    # also the RANSAC inlier band and the largest edge residual
+    plane_tol_px: float = param(1.0, "plane fit tolerance (px of disparity)", min=0.1, max=10.0)
+    override_px: float = param(3.0, "kept matches farther than this from their segment's plane "
+                               "are replaced by the plane (px)", min=0.5)
+    range_margin_px: int = param(8, "margin added to the window disparity range for edge "
+                                 "matching (px)", min=0, max=256)
+    min_support: int = param(20, "fewest window matches for a RANSAC plane (also at least 5 % "
+                             "of the segment's pixels)", min=1, internal=True)
+    min_inliers: float = param(0.5, "smallest inlier share of an accepted RANSAC plane",
+                               min=0.0, max=1.0, internal=True)
+    edge_lambda: float = param(0.01, "edge-plane search: energy per row of an excluded edge (px "
+                               "of disparity residual)", min=0.0, internal=True)
+    texture_min: float = param(2.0, "7x7 grey standard deviation under which a pixel counts as "
+                               "untextured (grey levels)", min=0.0, internal=True)
+    textured_share: float = param(0.5, "segments with at least this share of textured pixels "
+                                  "keep their RANSAC plane; the others are searched from their "
+                                  "edges", min=0.0, max=1.0, internal=True)
+    border_px: int = param(4, "window matches this close to a segment border do not validate "
+                           "edge planes (px)", min=0, internal=True)
+    fill_margin_px: int = param(2, "matches this close to pixels the matcher filled itself "
+                                "(finite, confidence 0) are not kept: its median filter mixes "
+                                "them (px)", min=0, internal=True)
+    planar_min: float = param(0.6, "a textured segment whose window matches fit its plane less "
+                              "often than this share is taken as curved and interpolated "
+                              "instead of plane-filled", min=0.0, max=1.0, internal=True)
