@@ -16,8 +16,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-#: Costs the models below implement.
-COSTS = ("sad", "ssd", "zncc", "census")
+from .match_options import COSTS  # the costs the models below implement
 
 
 def to_grey(image: np.ndarray) -> np.ndarray:

@@ -31,64 +31,8 @@ from functools import partial
 import cv2
 import numpy as np
 
-from .costs import COSTS, SquaredDiff, box, make_cost, pad_for_range, to_grey, valid_columns
-
-AGGREGATIONS = ("box", "shiftable", "adaptive")
-
-
-@dataclass(frozen=True)
-class MatchOptions:
-    """Options of :func:`match` (units in the names; see docs/matching.md).
-
-    Attributes
-    ----------
-    cost : "sad", "ssd", "zncc" or "census".
-    window_px : side of the aggregation window (odd).
-    aggregation : "box", "shiftable" or "adaptive".
-    adaptive_windows_px : window sides tried by the adaptive aggregation.
-    adaptive_bias : relative cost discount of the largest adaptive window (0 = no bias).
-    census_px : side of the census transform window (odd, <= 7).
-    prune_delta : seed 000's intensity threshold (grey levels); None disables pruning.
-    colour : match colour (summed over channels) instead of grey, for SAD/SSD.
-    lr_check_px : largest left-right disparity difference kept; None disables the check.
-    uniqueness : reject when a non-adjacent disparity costs less than ``best / (1 - uniqueness)``.
-    subpixel : parabola refinement of the winning disparity.
-    fill : fill rejected pixels from the lower-disparity valid neighbour on the scanline.
-    median_px : median filter side applied to the result (0, 3 or 5).
-    """
-
-    cost: str = "census"
-    window_px: int = 9
-    aggregation: str = "box"
-    adaptive_windows_px: tuple[int, ...] = (3, 5, 7, 9, 11)
-    adaptive_bias: float = 0.9
-    census_px: int = 5
-    prune_delta: float | None = None
-    colour: bool = False
-    lr_check_px: float | None = 1.0
-    uniqueness: float = 0.0
-    subpixel: bool = True
-    fill: bool = False
-    median_px: int = 3
-
-    def check(self) -> str | None:
-        """A one-line description of the first invalid option, or None."""
-        if self.cost not in COSTS:
-            return f"cost must be one of {', '.join(COSTS)} (got {self.cost!r})"
-        if self.aggregation not in AGGREGATIONS:
-            return (f"aggregation must be one of {', '.join(AGGREGATIONS)} "
-                    f"(got {self.aggregation!r})")
-        if self.window_px < 1 or self.window_px % 2 == 0:
-            return f"window_px must be odd and >= 1 (got {self.window_px})"
-        if self.census_px not in (3, 5, 7):
-            return f"census_px must be 3, 5 or 7 (got {self.census_px})"
-        if self.median_px not in (0, 3, 5):
-            return f"median_px must be 0, 3 or 5 (got {self.median_px})"
-        if not 0 <= self.uniqueness < 1:
-            return f"uniqueness must be in [0, 1) (got {self.uniqueness})"
-        if self.aggregation == "adaptive" and self.cost in ("zncc", "census"):
-            return "adaptive aggregation works on sad or ssd errors"
-        return None
+from .costs import SquaredDiff, box, make_cost, pad_for_range, to_grey, valid_columns
+from .match_options import AGGREGATIONS, MatchOptions  # noqa: F401  (re-exported)
 
 
 @dataclass(frozen=True)

@@ -461,8 +461,8 @@ def mondrian_planes(left, right, min_disp, max_disp, opts: FillOptions = FillOpt
 
     Returns ``(labels, planes, edges)``; ``planes`` is n_seg x 3 with NaN rows where no plane.
     """
-    lf = segment_colour(left, k=opts.segment_scale, min_size=opts.segment_min_px) if labels is None \
-        else labels
+    lf = labels if labels is not None else \
+        segment_colour(left, k=opts.segment_scale, min_size=opts.segment_min_px)
     rt = segment_colour(right, k=opts.segment_scale, min_size=opts.segment_min_px)
     mL = segment_means(left.astype(np.float32), lf)
     mR = segment_means(right.astype(np.float32), rt)

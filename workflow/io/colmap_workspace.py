@@ -19,8 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..core.camera import RectifiedGeometry
-from ..core.register import (LEFT, RIGHT, RegisterOptions, feature_mask, image_name,
-                             rig_configs)
+from ..core.register import LEFT, RIGHT, RegisterOptions, feature_mask, image_name, rig_configs
 from .images import read_image, write_image
 
 

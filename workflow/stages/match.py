@@ -21,35 +21,26 @@ image width.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 from ..core.errors import InputError
-from ..core.options import param
+from ..core.match_options import MatchOptions
+from ..core.options import override, param
 from .base import StageSpec
-
-_OVERRIDES = ("cost", "window_px", "census_px", "colour", "lr_check_px", "uniqueness",
-              "median_px", "fill")
 
 
 @dataclass(frozen=True)
 class MatchParams:
     method: str = param("window", "stereo method (workflow.core.stereo_methods.METHODS)")
-    cost: str | None = param(None, "window methods: matching cost",
-                             choices=("sad", "ssd", "zncc", "census"), nullable=True)
-    window_px: int | None = param(None, "window methods: aggregation window side (px)", min=1,
-                                  max=63, odd=True, nullable=True)
-    census_px: int | None = param(None, "census cost: census window side (px)", min=3, max=7,
-                                  odd=True, nullable=True)
-    colour: bool | None = param(None, "window methods: match colour (sad/ssd) instead of grey",
-                                nullable=True)
-    lr_check_px: float | None = param(None, "window methods: left-right check tolerance (px)",
-                                      min=0.0, nullable=True)
-    uniqueness: float | None = param(None, "window methods: uniqueness ratio", min=0.0, max=0.99,
-                                     nullable=True)
-    median_px: int | None = param(None, "window methods: median post-filter side (0, 3 or 5)",
-                                  choices=(0, 3, 5), nullable=True)
-    fill: bool | None = param(None, "window methods: scanline fill of rejected pixels",
-                              nullable=True)
+    # window-method options: bounds and help from MatchOptions; null keeps the method's value
+    cost: str | None = override(MatchOptions, "cost", "window methods: ")
+    window_px: int | None = override(MatchOptions, "window_px", "window methods: ")
+    census_px: int | None = override(MatchOptions, "census_px", "census cost: ")
+    colour: bool | None = override(MatchOptions, "colour", "window methods: ")
+    lr_check_px: float | None = override(MatchOptions, "lr_check_px", "window methods: ")
+    uniqueness: float | None = override(MatchOptions, "uniqueness", "window methods: ")
+    median_px: int | None = override(MatchOptions, "median_px", "window methods: ")
+    fill: bool | None = override(MatchOptions, "fill", "window methods: ")
     min_disparity_px: int = param(0, "smallest disparity searched (px)", min=-4096, max=4096)
     max_disparity_px: int | None = param(None, "search disparities below this (px)", min=1,
                                          max=8192, nullable=True)
@@ -80,6 +71,11 @@ class MatchParams:
     def overrides(self) -> dict:
         """The window-method options set in the project (not null)."""
         return {k: getattr(self, k) for k in _OVERRIDES if getattr(self, k) is not None}
+
+
+#: The MatchParams keys that override a MatchOptions field of the window methods.
+_OVERRIDES = tuple(f.name for f in fields(MatchParams)
+                   if f.name in {o.name for o in fields(MatchOptions)})
 
 
 def disparity_range(p: MatchParams, geometry, width: int) -> tuple[int, int]:
