@@ -281,20 +281,6 @@ def cloud_vertex_attributes(cloud: PointCloud) -> dict[str, np.ndarray]:
             "row": cloud.pixel_rc[:, 0], "col": cloud.pixel_rc[:, 1]}
 
 
-def read_points(path) -> "PointCloud":
-    """The triangulate stage's ``points.ply`` as a PointCloud (one-line InputError on a file
-    without the ``frame: rectified|original`` header comment)."""
-    from ..io import mesh_io
-    from .errors import InputError
-
-    verts, _, attrs, comments = mesh_io.read_ply(path)
-    frame = mesh_io.ply_comment_value(comments, "frame")
-    if frame not in FRAMES:
-        raise InputError(f"no 'frame: rectified|original' header comment (got {frame!r})",
-                         path=str(path), fix="rerun the triangulate stage")
-    return cloud_from_vertex_attributes(verts, attrs, frame)
-
-
 def cloud_from_vertex_attributes(points_mm: np.ndarray, attrs: dict[str, np.ndarray],
                                  frame: str) -> PointCloud:
     """Inverse of :func:`cloud_vertex_attributes` (missing attributes take their defaults)."""

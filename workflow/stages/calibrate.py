@@ -132,6 +132,7 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
     from ..io.calibration_io import write_calibration
     from ..io.images import write_image
     from ..io.session import wildcard_key
+    from ..render.calibration import coverage_image, reprojection_chart
 
     flat = [p for pair in pairs for p in pair]
     images = _read_grey(flat)
@@ -215,11 +216,10 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
     atomic_write_json(out / "views.json", summary)
     rej = [(r.name, r.rms_px) for r in rejected]
     write_image(out / "reprojection_errors.png",
-                cal.reprojection_chart(list(calib.view_names), calib.per_view_errors, calib.rms,
-                                       rej))
+                reprojection_chart(list(calib.view_names), calib.per_view_errors, calib.rms, rej))
     first = next(i for i, v in enumerate(views) if v["name"] == calib.view_names[0])
-    panel = [cal.coverage_image(images[2 * first + s], [c[s] for c in
-                                zip([left[i] for i in kept], [right[i] for i in kept])])
+    panel = [coverage_image(images[2 * first + s], [c[s] for c in
+                            zip([left[i] for i in kept], [right[i] for i in kept])])
              for s in (0, 1)]
     write_image(out / "coverage.png", np.hstack([panel[0], np.full((size[1], 8, 3), 255, np.uint8),
                                                  panel[1]]))

@@ -53,7 +53,8 @@ def applies(project) -> bool:
 
 def _load_cloud(path, geometry):
     """(points in the left rectified frame, PointCloud) of a triangulate points.ply."""
-    from ..core.triangulate import read_points, to_rectified
+    from ..core.triangulate import to_rectified
+    from ..io.points import read_points
 
     cloud = read_points(path)
     return to_rectified(cloud.points_mm, geometry, cloud.frame), cloud

@@ -109,7 +109,8 @@ class _Capture:
     def cloud(self):
         """(points in the rig frame, PointCloud) of triangulate's points.ply."""
         def load():
-            from ..core.triangulate import read_points, to_frame, to_rectified
+            from ..core.triangulate import to_frame, to_rectified
+            from ..io.points import read_points
             cloud = read_points(self.ctx.input("triangulate") / self.name / "points.ply")
             frame = cloud.frame
             if self.ctx.params.points == "matched":

@@ -43,8 +43,8 @@ class MeshParams(MeshOptions):
 
 def run(ctx) -> None:
     from ..core import mesh as M
-    from ..core.triangulate import read_points
     from ..io import mesh_io
+    from ..io.points import read_points
     from ..io.rectified import read_geometry
     from .triangulate import ply_comments
 
