@@ -46,6 +46,20 @@ class RectifiedGeometry:
                          [0, 0, 0, f],
                          [0, 0, 1.0 / B, self.doffs_px / B]], dtype=np.float64)
 
+    def backproject(self, u, v, z_mm) -> np.ndarray:
+        """Points (..., 3) in mm, in the left rectified camera frame, of left pixels at column
+        ``u``, row ``v`` (OpenCV pixel centres) and depth ``z_mm``::
+
+            X = (u - cx) Z / f,   Y = (v - cy) Z / f,   Z = z
+
+        (evaluated in this order, so every caller gets the same bits). ``u``, ``v`` and
+        ``z_mm`` are arrays or numbers that broadcast; ``z_mm = 1`` gives the ray directions with
+        unit Z.
+        """
+        x = (u - self.cx_px) * z_mm / self.f_px
+        y = (v - self.cy_px) * z_mm / self.f_px
+        return np.stack(np.broadcast_arrays(x, y, z_mm), axis=-1)
+
     def depth_mm(self, disparity: np.ndarray) -> np.ndarray:
         """Z in mm for a disparity map (non-finite where the disparity is unknown)."""
         d = np.asarray(disparity, dtype=np.float64) + self.doffs_px

@@ -139,9 +139,7 @@ def organised_points(disparity: np.ndarray, geometry) -> np.ndarray:
     z = geometry.depth_mm(disparity)  # (H, W), NaN where unknown
     h, w = disparity.shape
     rows, cols = np.mgrid[0:h, 0:w]
-    x = (cols - geometry.cx_px) * z / geometry.f_px
-    y = (rows - geometry.cy_px) * z / geometry.f_px
-    return np.stack([x, y, z], axis=-1)
+    return geometry.backproject(cols, rows, z)
 
 
 def to_frame(points_rect_mm: np.ndarray, geometry, frame: str) -> np.ndarray:

@@ -86,8 +86,8 @@ def _truth_depth(truth_dir, geometry):
     g = geometry
     w, h = g.image_size
     u, v = np.meshgrid(np.arange(w), np.arange(h))
-    ray = np.stack([(u - g.cx_px) / g.f_px, (v - g.cy_px) / g.f_px, np.ones((h, w))],
-                   axis=-1).reshape(-1, 3) @ np.asarray(g.R1)  # original camera, R1.T @ r
+    # rays with unit Z in the original camera (R1.T @ r)
+    ray = g.backproject(u, v, np.ones((h, w))).reshape(-1, 3) @ np.asarray(g.R1)
     px = cv2.projectPoints(ray, np.zeros(3), np.zeros(3), K1, D1)[0].reshape(-1, 2)
     x, y = np.rint(px[:, 0]).astype(int), np.rint(px[:, 1]).astype(int)
     ok = (x >= 0) & (x < raw.shape[1]) & (y >= 0) & (y < raw.shape[0])
@@ -223,8 +223,7 @@ def run(ctx) -> None:
             depth = _truth_depth(ctx.input("synth") / name / "truth", geom)
             rr, cc = np.nonzero(np.isfinite(depth))
             zz = depth[rr, cc].astype(np.float64)
-            pts = np.stack([(cc - geom.cx_px) * zz / geom.f_px,
-                            (rr - geom.cy_px) * zz / geom.f_px, zz], axis=1)
+            pts = geom.backproject(cc, rr, zz)
             cloud = PointCloud(pts, np.full((len(pts), 3), 128, np.uint8),
                                 np.ones(len(pts), np.uint8), np.ones(len(pts), np.float32),
                                 np.stack([rr, cc], axis=1).astype(np.int32), "rectified")
