@@ -383,3 +383,22 @@ def test_calibrate_stage_copies_the_cached_result(opencv_set, tmp_path):
         assert (tmp_path / name).read_bytes() == (result / name).read_bytes()
     assert ctx.metrics["views_used"] == 13 and ctx.metrics["views_rejected"] == {}
     assert not stage.SPEC.applies(SimpleNamespace(calibration=None, rectified=object()))
+
+
+def test_calibration_figures_mark_rejected_views_and_every_corner():
+    from workflow.render.calibration import coverage_image, reprojection_chart
+
+    red = np.array([60, 60, 220], np.uint8)            # the rejected-view bar colour (BGR)
+    per_view = np.array([[0.2, 0.3], [0.25, 0.2]])
+    plain = reprojection_chart(["a", "b"], per_view, 0.25)
+    marked = reprojection_chart(["a", "b"], per_view, 0.25, [("c", 1.5)])
+    assert plain.shape == marked.shape == (360, 640, 3)   # at least 640 px wide
+    is_red = lambda im: (im == red).all(axis=2).sum()  # noqa: E731
+    # the legend swatch is red in both; the 1.5 px bar adds a tall red column in the second
+    assert is_red(marked) > is_red(plain) + 9 * 100
+    bg = np.zeros((100, 120), np.uint8)
+    corners = [np.array([[20.0, 30.0], [60.0, 30.0], [60.0, 70.0], [20.0, 70.0]])]
+    cov = coverage_image(bg, corners)
+    assert cov.shape == (100, 120, 3)
+    # inside the board's hull the dimmed image is tinted green, outside it is not
+    assert cov[50, 40, 1] > cov[50, 40, 2] and cov[5, 5, 1] == cov[5, 5, 2]

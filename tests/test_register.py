@@ -115,6 +115,20 @@ def test_colmap_principal_point_moves_half_a_pixel():
     assert colmap_pinhole_params(500.0, 399.5, 299.5) == [500.0, 500.0, 400.0, 300.0]
 
 
+def test_feature_mask_blanks_the_black_border_and_a_margin_beyond_it():
+    from workflow.core.register import feature_mask
+
+    img = np.full((60, 80, 3), 90, np.uint8)
+    img[:, :10] = 0                                   # rectification's black border
+    img[50:] = 0
+    mask = feature_mask(img, border_px=6)
+    # a pixel keeps features only when every pixel within 6 (Chebyshev distance) is image
+    cols = np.flatnonzero(mask[20] == 255)
+    rows = np.flatnonzero(mask[:, 40] == 255)
+    assert (cols.min(), cols.max()) == (16, 79) and (rows.min(), rows.max()) == (0, 43)
+    assert set(np.unique(mask)) == {0, 255}
+
+
 def test_similarity_fit_recovers_a_known_transform():
     rng = np.random.RandomState(3)
     src = rng.uniform(-100, 100, (20, 3))

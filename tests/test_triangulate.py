@@ -74,6 +74,43 @@ def test_back_projection_formula_and_pixel_order():
     np.testing.assert_array_equal(cloud.points_mm, pts[cloud.pixel_rc[:, 0], cloud.pixel_rc[:, 1]])
 
 
+def test_backproject_inverts_the_pinhole_projection():
+    g = RectifiedGeometry(812.5, 300.25, 211.75, 309.0, 75.0, (640, 480))
+    rng = np.random.RandomState(4)
+    P = rng.uniform([-500, -400, 300], [500, 400, 3000], (50, 3))
+    u = g.f_px * P[:, 0] / P[:, 2] + g.cx_px          # projection: the truth for the inverse
+    v = g.f_px * P[:, 1] / P[:, 2] + g.cy_px
+    # float64 round trip through a division and a multiplication: a few ulps of 3 m
+    np.testing.assert_allclose(g.backproject(u, v, P[:, 2]), P, rtol=1e-12, atol=1e-9)
+    # scalars and unit depth broadcast: the ray through the pixel, Z = 1
+    ray = g.backproject(u[0], v[0], 1.0)
+    assert ray.shape == (3,) and ray[2] == 1.0
+    np.testing.assert_allclose(ray * P[0, 2], P[0], rtol=1e-12)
+
+
+def test_read_points_round_trip_and_a_file_without_frame(tmp_path):
+    from workflow.io.mesh_io import write_ply
+    from workflow.io.points import read_points
+    from workflow.stages.triangulate import ply_comments
+
+    g = RectifiedGeometry(F_PX, W / 2, H / 2, W / 2, B_MM, (W, H))
+    disp = np.full((H, W), 90.0, np.float32)
+    disp[:, :7] = np.inf
+    cloud = T.points_from_disparity(disp, g, frame="original")
+    write_ply(tmp_path / "points.ply", cloud.points_mm.astype(np.float32), None,
+              T.cloud_vertex_attributes(cloud), ply_comments("original", "cap"))
+    back = read_points(tmp_path / "points.ply")
+    assert back.frame == "original" and len(back) == len(cloud) == (W - 7) * H
+    np.testing.assert_array_equal(back.pixel_rc, cloud.pixel_rc)
+    # stored as float32: 1e-7 relative of ~1.1 m
+    np.testing.assert_allclose(back.points_mm, cloud.points_mm, atol=1e-3)
+    write_ply(tmp_path / "bare.ply", cloud.points_mm.astype(np.float32), None, {},
+              ("units: mm",))
+    with pytest.raises(InputError, match="no 'frame: rectified|original' header") as exc:
+        read_points(tmp_path / "bare.ply")
+    assert "\n" not in str(exc.value) and "bare.ply" in str(exc.value)
+
+
 def test_original_frame_is_the_rectified_frame_rotated_by_R1():
     R1 = rotation([0.2, 1, 0.1], 7)
     g = RectifiedGeometry(F_PX, W / 2, H / 2, W / 2, B_MM, (W, H), R1)
