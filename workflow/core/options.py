@@ -78,8 +78,11 @@ def check_bounds(obj) -> str | None:
     :func:`params_from_mapping`)."""
     hints = _resolve_types(type(obj))
     for f in fields(obj):
+        value = getattr(obj, f.name)
+        if type(value).__module__ == "numpy" and getattr(value, "ndim", None) == 0:
+            value = value.item()               # a numpy scalar counts as the Python number
         try:
-            coerce_value(getattr(obj, f.name), hints[f.name], f.metadata, where={})
+            coerce_value(value, hints[f.name], f.metadata, where={})
         except ConfigError as exc:
             return f"{f.name} {exc.raw_message}"
     return None

@@ -5,8 +5,9 @@ rectified left and right images of every capture. Each capture is one *frame* of
 *rig* whose two sensors are the rectified cameras: the left one is the reference sensor, the
 right one sits at ``right_from_left = [I | (-B, 0, 0)]`` (rectified cameras differ only by the
 baseline ``B`` along x). The mapper keeps the rig and the intrinsics fixed
-(``ba_refine_sensor_from_rig = ba_refine_focal_length = ba_refine_principal_point = False``),
-so the baseline in mm fixes the scale and the model comes out metric, in mm.
+(``ba_refine_sensor_from_rig = ba_refine_focal_length = ba_refine_principal_point = False``, set
+by :func:`workflow.io.colmap_workspace.reconstruct`), so the baseline in mm fixes the scale and
+the model comes out metric, in mm.
 
 Frames
 ------
