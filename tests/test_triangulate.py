@@ -91,7 +91,7 @@ def test_backproject_inverts_the_pinhole_projection():
 def test_read_points_round_trip_and_a_file_without_frame(tmp_path):
     from workflow.io.mesh_io import write_ply
     from workflow.io.points_io import read_points
-    from workflow.stages.triangulate import ply_comments
+    from workflow.io.points_io import ply_comments
 
     g = RectifiedGeometry(F_PX, W / 2, H / 2, W / 2, B_MM, (W, H))
     disp = np.full((H, W), 90.0, np.float32)
