@@ -36,8 +36,8 @@ from workflow.cli.eval import evaluate_scene
 from workflow.io.middlebury import find_scenes, load_scene
 from workflow.core.stereo_methods import METHODS
 
-TABLE_METHODS = ("window", "window-scanfill", "seed000-ssd", "seed000-ssd-pruned", "seed001-sad",
-                 "seed001-ssd", "seed001-ncc", "seed001-adaptive", "opencv-bm", "opencv-sgbm",
+TABLE_METHODS = ("window", "window-scanfill", "ssd-wta", "ssd-wta-pruned", "sad-median",
+                 "ssd-median", "zncc-median", "adaptive-window", "opencv-bm", "opencv-sgbm",
                  "opencv-sgbm-wls")
 SWEEP_WINDOWS = (3, 5, 7, 9, 11, 15)
 

@@ -88,19 +88,23 @@ def format_comparison(results: dict[str, list[dict]]) -> str:
 
 def add_arguments(parser) -> None:
     from ..core.stereo_methods import DEFAULT_METHOD
+    from .stereo import method_help
 
     parser.add_argument("root", help="folder holding Middlebury scenes (e.g. ../shared/data)")
     parser.add_argument("--method", default=DEFAULT_METHOD,
-                        help=f"stereo method (default {DEFAULT_METHOD}), or several separated by "
-                             "commas, evaluated in one run; see docs/evaluation.md")
+                        help=method_help(DEFAULT_METHOD, ", or several separated by commas, "
+                                         "evaluated in one run (docs/evaluation.md)"))
 
 
 def run(args) -> int:
+    from ..core.stereo_methods import resolve
     from ..io.middlebury import find_scenes, load_scene
     from .stereo import method_function
 
     names = [m.strip() for m in args.method.split(",") if m.strip()]
     fns = {name: method_function(name) for name in names}  # unknown names fail before any work
+    fns = {resolve(name): fn for name, fn in fns.items()}  # old names print as the new ones
+    names = list(fns)
     scenes = find_scenes(args.root)
     results: dict[str, list[dict]] = {name: [] for name in names}
     for files in scenes:

@@ -20,16 +20,28 @@ HELP = "disparity of a rectified pair (Middlebury PFM, inf = no estimate)"
 
 
 def method_function(name: str):
-    """The stereo method ``name`` from :mod:`workflow.core.stereo_methods` (InputError if unknown)."""
+    """The stereo method ``name`` from :mod:`workflow.core.stereo_methods` (InputError if unknown).
+
+    An old name (:data:`~workflow.core.stereo_methods.ALIASES`) gives the method it now names.
+    """
     import difflib
 
-    from ..core.stereo_methods import METHODS
+    from ..core.stereo_methods import ALIASES, METHODS, resolve
 
-    if name not in METHODS:
-        close = difflib.get_close_matches(name, list(METHODS), n=1)
-        hint = f"did you mean '{close[0]}'?" if close else "choose one of " + ", ".join(METHODS)
+    if resolve(name) not in METHODS:
+        close = difflib.get_close_matches(name, list(METHODS) + list(ALIASES), n=1)
+        hint = f"did you mean '{resolve(close[0])}'?" if close else \
+            "choose one of " + ", ".join(METHODS)
         raise InputError(f"unknown method {name!r}", key="--method", fix=hint)
-    return METHODS[name]
+    return METHODS[resolve(name)]
+
+
+def method_help(default: str, more: str = "") -> str:
+    """``--method`` help: the default, every method, the old names still accepted."""
+    from ..core.stereo_methods import METHODS, aliases_text
+
+    return (f"stereo method (default {default}){more}: {', '.join(METHODS)}; old names still "
+            f"accepted: {aliases_text()}; see docs/matching.md")
 
 
 def add_arguments(parser) -> None:
@@ -41,13 +53,13 @@ def add_arguments(parser) -> None:
                         help="search disparities below N px")
     parser.add_argument("--min-disparity", type=int, default=0, metavar="M",
                         help="smallest disparity searched, px (default 0)")
-    parser.add_argument("--method", default=DEFAULT_METHOD,
-                        help=f"stereo method (default {DEFAULT_METHOD}); see docs/matching.md")
+    parser.add_argument("--method", default=DEFAULT_METHOD, help=method_help(DEFAULT_METHOD))
     parser.add_argument("--out", required=True, metavar="OUT.pfm", help="disparity PFM to write")
     parser.add_argument("--confidence", metavar="CONF.png", help="also write the confidence")
 
 
 def run(args) -> int:
+    from ..core.stereo_methods import resolve
     from ..io.images import read_image, write_image, write_pfm
 
     fn = method_function(args.method)
@@ -64,6 +76,6 @@ def run(args) -> int:
         write_image(args.confidence, np.round(255 * np.clip(conf, 0, 1)).astype(np.uint8))
     density = 100.0 * float(np.isfinite(result.disparity).mean())
     print(f"{Path(args.out)}: {left.shape[1]}x{left.shape[0]}, disparities "
-          f"{args.min_disparity}..{args.max_disparity}, method {args.method}, "
+          f"{args.min_disparity}..{args.max_disparity}, method {resolve(args.method)}, "
           f"density {density:.1f} %, {seconds:.2f} s")
     return 0

@@ -11,15 +11,20 @@ window            best window-matching pipeline, without any fill: census 5x5, 9
                   LR check, uniqueness, sub-pixel, 3x3 median; rejected pixels stay ``inf``
 window-scanfill   the same with a 5x5 median, plus a scanline fill of rejected pixels from the
                   background neighbour (dense; filled pixels have confidence 0)
-seed000-ssd       seed 000: SSD 7x7, winner-take-all (no check, no sub-pixel, no median)
-seed000-ssd-pruned  seed000-ssd with the intensity pruning threshold delta = 30
-seed001-sad / seed001-ssd / seed001-ncc   seed 001's fixed-window costs (9x9, median 3x3)
-seed001-adaptive  seed 001's adaptive window (3..11 px, mean + std of |L - R|, bias to large)
+ssd-wta           SSD 7x7, plain winner-take-all (no check, no sub-pixel, no median); seed 000
+ssd-wta-pruned    ssd-wta with seed 000's intensity pruning threshold delta = 30
+sad-median / ssd-median / zncc-median   fixed 9x9 window, winner-take-all, 3x3 median (seed 001)
+adaptive-window   SAD error over adaptive windows (3..11 px, mean + std of |L - R|, bias to
+                  large), 3x3 median (seed 001)
 opencv-bm         cv2.StereoBM (block 15, OpenCV sample settings)
 opencv-sgbm       cv2.StereoSGBM, MODE_SGBM_3WAY, block 5, P1 = 8*3*5^2, P2 = 32*3*5^2
 opencv-sgbm-wls   SGBM plus the ximgproc weighted-least-squares filter (dense)
 window-planefill  (default) window merged with the Mondrian plane fill (dense; docs/planefill.md)
 mondrian          seed 004 alone: planes from matched segment edges, no window matching (dense)
+
+The names of the first version (``seed000-ssd``, ``seed001-adaptive`` ...) said which paper a
+method came from, not what it does; they stay accepted as :data:`ALIASES` and :func:`resolve`
+turns them into the names above.
 """
 
 from __future__ import annotations
@@ -46,9 +51,31 @@ METHODS: dict[str, Callable[..., StereoResult]] = {}
 DEFAULT_METHOD = "window-planefill"
 
 
+# old name -> current name; still accepted by `workflow stereo/eval --method` and the match
+# stage's `method` (a project file written with an old name keeps working)
+ALIASES: dict[str, str] = {
+    "seed000-ssd": "ssd-wta",
+    "seed000-ssd-pruned": "ssd-wta-pruned",
+    "seed001-sad": "sad-median",
+    "seed001-ssd": "ssd-median",
+    "seed001-ncc": "zncc-median",
+    "seed001-adaptive": "adaptive-window",
+}
+
+
 def register(name: str, fn: Callable[..., StereoResult]) -> None:
     """Add (or replace) the method ``name``."""
     METHODS[name] = fn
+
+
+def resolve(name: str) -> str:
+    """The current name of method ``name`` (an old name from :data:`ALIASES` is translated)."""
+    return ALIASES.get(name, name)
+
+
+def aliases_text() -> str:
+    """``old = new, ...``: the old names, for help texts and error messages."""
+    return ", ".join(f"{old} = {new}" for old, new in ALIASES.items())
 
 
 def _window_method(**base):
@@ -70,15 +97,14 @@ _SEED_PLAIN = dict(lr_check_px=None, subpixel=False, median_px=0)
 register("window", _window_method(cost="census", census_px=5, window_px=9, median_px=3))
 register("window-scanfill", _window_method(cost="census", census_px=5, window_px=9, fill=True,
                                           median_px=5))
-register("seed000-ssd", _window_method(cost="ssd", window_px=7, **_SEED_PLAIN))
-register("seed000-ssd-pruned", _window_method(cost="ssd", window_px=7, prune_delta=30.0,
-                                              **_SEED_PLAIN))
-for _cost, _name in (("sad", "sad"), ("ssd", "ssd"), ("zncc", "ncc")):
-    register(f"seed001-{_name}", _window_method(cost=_cost, window_px=9, lr_check_px=None,
-                                                subpixel=False, median_px=3))
-register("seed001-adaptive", _window_method(cost="sad", aggregation="adaptive", lr_check_px=None,
-                                            subpixel=False, median_px=3))
-
+register("ssd-wta", _window_method(cost="ssd", window_px=7, **_SEED_PLAIN))
+register("ssd-wta-pruned", _window_method(cost="ssd", window_px=7, prune_delta=30.0,
+                                          **_SEED_PLAIN))
+for _cost in ("sad", "ssd", "zncc"):
+    register(f"{_cost}-median", _window_method(cost=_cost, window_px=9, lr_check_px=None,
+                                               subpixel=False, median_px=3))
+register("adaptive-window", _window_method(cost="sad", aggregation="adaptive", lr_check_px=None,
+                                           subpixel=False, median_px=3))
 
 def _num_disp(min_disp: int, max_disp: int) -> int:
     n = max_disp - min_disp

@@ -8,7 +8,9 @@ estimate) and ``confidence.pfm`` (float32 in [0, 1]; 0 where there is no estimat
 Parameters
 ----------
 method : a name of :data:`workflow.core.stereo_methods.METHODS` (``window`` is the best window
-    pipeline; ``seed000-ssd``, ``seed001-adaptive``, ``opencv-sgbm`` ... see docs/matching.md).
+    pipeline; ``ssd-wta``, ``adaptive-window``, ``opencv-sgbm`` ... see docs/matching.md); the
+    old names of :data:`~workflow.core.stereo_methods.ALIASES` (``seed000-ssd`` ...) still work.
+    The name enters the cache key as written, so a project keeps its cached results.
 cost, window_px, census_px, colour, lr_check_px, uniqueness, median_px, fill : overrides of the
     window method's options (null = the method's own value); not accepted by OpenCV methods.
 min_disparity_px, max_disparity_px : search range ``min <= d < max`` (px).
@@ -59,9 +61,9 @@ class MatchParams:
                                        min=0.0, nullable=True)
 
     def check(self):
-        from ..core.stereo_methods import METHODS
+        from ..core.stereo_methods import METHODS, resolve
 
-        if self.method not in METHODS:
+        if resolve(self.method) not in METHODS:
             return ("method", f"unknown method (got {self.method!r})",
                     "choose one of " + ", ".join(METHODS))
         if self.method.startswith("opencv-") and self.overrides():
@@ -99,12 +101,12 @@ def run(ctx) -> None:
 
     import numpy as np
 
-    from ..core.stereo_methods import METHODS
+    from ..core.stereo_methods import METHODS, resolve
     from ..io.images import check_pair, read_image, write_pfm
     from ..io.rectified import read_geometry
 
     p = ctx.params
-    fn = METHODS[p.method]
+    fn = METHODS[resolve(p.method)]
     src = next(ctx.inputs[k] for k in ("denoise", "rectify") if k in ctx.inputs)
     for cap in ctx.progress(ctx.project.captures, desc="match"):
         left_path, right_path = src / cap.name / "left.png", src / cap.name / "right.png"
