@@ -7,6 +7,8 @@ from pathlib import Path
 from ..core.errors import InputError
 from ..io.atomic import atomic_write_text
 
+HELP = "create a new project folder"
+
 TEMPLATE = """\
 # project.yaml: one stereo photogrammetry project (reference: docs/project-yaml.md)
 schema_version: 1
@@ -44,3 +46,13 @@ def init_project(folder: Path) -> Path:
     (folder / "capture").mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, TEMPLATE.format(name=folder.resolve().name))
     return path
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("dir")
+
+
+def run(args) -> int:
+    path = init_project(Path(args.dir))
+    print(f"created {path}; edit it, then: workflow check {path}")
+    return 0
