@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.tolerances import SYNTHETIC_RIG_RMS_PX
 from workflow.core.calibrate import calibrate_stereo, coverage, quality_problems
 from workflow.core.checkerboard import board_points, detect_corners
 from workflow.core.rectify import triangulate_corners
@@ -155,7 +156,7 @@ def test_calibration_recovers_the_synthetic_rig(synthetic_views):
     assert rejected == []
     # corners on 2x2-supersampled renders with 1 grey level of noise: 0.11 px measured; 0.2 px
     # still fails for a wrong corner order or a distortion model that does not fit
-    assert calib.rms < 0.2
+    assert calib.rms < SYNTHETIC_RIG_RMS_PX
     for K, Kt in ((calib.K1, RIG["K1"]), (calib.K2, RIG["K2"])):
         # 12 views at 450-750 mm pin the focal length to ~0.1 %: 0.3 % catches unit or model slips
         np.testing.assert_allclose(np.diag(K)[:2], np.diag(Kt)[:2], rtol=3e-3)
@@ -175,7 +176,7 @@ def test_outlier_view_is_rejected(synthetic_views):
     calib, rejected = calibrate_stereo(names, left, right, board_points(PATTERN, SQUARE),
                                        RIG["size"], CalibrationOptions())
     assert [r.name for r in rejected] == ["v04"] and rejected[0].reason.startswith("outlier")
-    assert "v04" not in calib.view_names and calib.rms < 0.2  # as in the clean calibration
+    assert "v04" not in calib.view_names and calib.rms < SYNTHETIC_RIG_RMS_PX
 
 
 def test_quality_gates_fail_with_the_option_to_change(synthetic_views):

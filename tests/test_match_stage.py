@@ -7,8 +7,9 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from test_match_synthetic import slanted_pair
 
+from tests.synthetic import slanted_pair
+from tests.tolerances import SLANTED_PLANE_MEDIAN_ERROR_PX
 from workflow.core.errors import ConfigError, InputError
 from workflow.io.images import read_pfm, write_image
 from workflow.core.camera import RectifiedGeometry
@@ -55,7 +56,7 @@ def test_stage_writes_disparity_and_confidence(tmp_path):
     # textured plane; where it matched, it is sub-pixel accurate
     ok = np.isfinite(disp[inner])
     assert ok.mean() > 0.9, ok.mean()
-    assert np.median(np.abs(disp[inner][ok] - gt[inner][ok])) < 0.2
+    assert np.median(np.abs(disp[inner][ok] - gt[inner][ok])) < SLANTED_PLANE_MEDIAN_ERROR_PX
     assert conf.dtype == np.float32 and 0 <= conf.min() and conf.max() <= 1
     assert ctx.metrics["cap.disparity_range_px"] == [0, 24]
 

@@ -13,52 +13,11 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.synthetic import slanted_pair, step_pair
+from tests.tolerances import (SLANTED_PLANE_MEDIAN_ERROR_PX, SUBPIXEL_MEDIAN_ERROR_PX,
+                              TEXTURED_INTERIOR_MATCHED_SHARE)
 from workflow.core.matching import MatchOptions, match
 from workflow.core.stereo_methods import METHODS
-
-
-def texture(h: int, w: int, seed: int = 0, blur_px: float = 1.2) -> np.ndarray:
-    """Random texture, Gaussian-blurred so that cubic resampling is accurate, in [20, 235]."""
-    rng = np.random.RandomState(seed)
-    t = cv2.GaussianBlur(rng.uniform(0, 255, (h, w)).astype(np.float32), (0, 0), blur_px)
-    t = (t - t.min()) / (t.max() - t.min())
-    return (20 + 215 * t).astype(np.float32)
-
-
-def slanted_pair(h=120, w=160, a=0.05, b=0.03, c=8.0, seed=0):
-    """Left/right BGR uint8 views of one slanted plane and its exact left disparity."""
-    tex = texture(h, w + 64, seed)  # extra columns: the right view samples x up to w + d
-    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
-    left = tex[:, :w]
-    src_x = (xs + b * ys + c) / (1 - a)
-    right = cv2.remap(tex, src_x, ys, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
-    disp = (a * xs + b * ys + c).astype(np.float32)
-    return _bgr(left), _bgr(right), disp
-
-
-def _bgr(grey: np.ndarray) -> np.ndarray:
-    return cv2.cvtColor(np.clip(np.rint(grey), 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
-
-
-def step_pair(h=100, w=160, d_back=4, d_front=14, x0=70, x1=120, seed=1):
-    """A fronto-parallel foreground strip ``x0 <= x < x1`` (left view) before a background plane.
-
-    Returns left, right (BGR uint8), the exact left disparity and the mask of left pixels that
-    are hidden in the right view (background just left of the strip).
-    """
-    back = texture(h, w + 64, seed)
-    front = texture(h, w + 64, seed + 1)
-    xs = np.arange(w)
-    left = np.where((xs >= x0) & (xs < x1), front[:, :w], back[:, :w])
-    # right view: the strip moves to x0 - d_front .. x1 - d_front, the background by d_back
-    right = back[:, d_back:d_back + w].copy()
-    cols = (xs >= x0 - d_front) & (xs < x1 - d_front)
-    right[:, cols] = front[:, xs[cols] + d_front]
-    disp = np.where((xs >= x0) & (xs < x1), d_front, d_back).astype(np.float32)
-    disp = np.broadcast_to(disp, (h, w)).copy()
-    # background left pixels whose right position x - d_back falls behind the strip
-    hidden = (xs < x0) & (xs - d_back >= x0 - d_front)
-    return _bgr(left), _bgr(right), disp, np.broadcast_to(hidden, (h, w))
 
 
 def _interior(disp, margin):
@@ -74,9 +33,9 @@ def test_slanted_plane_median_error_below_0p2(method):
     m = _interior(gt, 8) & np.isfinite(res.disparity)
     err = np.abs(res.disparity[m] - gt[m])
     # the issue's requirement for synthetic slanted planes: median absolute error < 0.2 px
-    assert np.median(err) < 0.2
+    assert np.median(err) < SLANTED_PLANE_MEDIAN_ERROR_PX
     # and the estimate is dense there (LR check keeps >= 95 % of well-textured interior pixels)
-    assert m.sum() >= 0.95 * _interior(gt, 8).sum()
+    assert m.sum() >= TEXTURED_INTERIOR_MATCHED_SHARE * _interior(gt, 8).sum()
 
 
 @pytest.mark.parametrize("cost", ["sad", "ssd", "zncc", "census"])
@@ -85,7 +44,7 @@ def test_every_cost_finds_the_plane(cost):
     res = match(left, right, 0, 32, MatchOptions(cost=cost, window_px=7, median_px=0))
     m = _interior(gt, 8) & np.isfinite(res.disparity)
     # sub-pixel parabola on any of the costs: median error well under half a pixel (0.25 px)
-    assert np.median(np.abs(res.disparity[m] - gt[m])) < 0.25
+    assert np.median(np.abs(res.disparity[m] - gt[m])) < SUBPIXEL_MEDIAN_ERROR_PX
 
 
 def test_colour_matching_uses_all_channels():
@@ -103,7 +62,8 @@ def test_colour_matching_uses_all_channels():
                                                      median_px=0))
         ok = np.isfinite(res.disparity[m])
         # same sub-pixel bound as the grey costs (0.25 px), on colour sums
-        assert np.median(np.abs(res.disparity[m][ok] - gt[m][ok])) < 0.25 and ok.mean() > 0.95
+        assert np.median(np.abs(res.disparity[m][ok] - gt[m][ok])) < SUBPIXEL_MEDIAN_ERROR_PX
+        assert ok.mean() > TEXTURED_INTERIOR_MATCHED_SHARE
 
 
 def test_subpixel_refinement_reduces_error():
@@ -128,7 +88,8 @@ def test_adaptive_window_and_pruning_run_on_plane():
     for d in (adaptive, pruned):
         ok = np.isfinite(d[m])
         # within 1 px of the plane on at least 95 % of the interior (noise-free texture)
-        assert np.mean(ok & (np.abs(np.where(ok, d[m], 0) - gt[m]) <= 1)) > 0.95
+        assert np.mean(ok & (np.abs(np.where(ok, d[m], 0) - gt[m]) <= 1)) > \
+            TEXTURED_INTERIOR_MATCHED_SHARE
 
 
 def test_pruning_with_zero_threshold_removes_every_candidate():

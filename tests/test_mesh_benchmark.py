@@ -2,20 +2,17 @@
 
 Run as a script for the table in docs/mesh.md::
 
-    .venv/bin/python tests/test_mesh_benchmark.py
+    .venv/bin/python -m tests.test_mesh_benchmark
 """
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from test_triangulate_benchmark import matchers  # noqa: E402
+from tests.synthetic import matchers
 from workflow.core import mesh as M
 from workflow.core import triangulate as T
 from workflow.io.images import read_image, read_pfm

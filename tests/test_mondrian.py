@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.tolerances import MONDRIAN_BAD2_PCT
 from workflow.core import mondrian as M
 from workflow.synth.mondrian_panels import Panel, mondrian_scene, render_pair
 from workflow.core.segment import segment_colour, segment_means
@@ -115,7 +116,7 @@ def test_mondrian_alone_on_synthetic(scene):
     left, right, dl, _ = scene
     dense, source = M.mondrian_disparity(left, right, 0, 63)
     assert np.isfinite(dense).all()
-    assert bad2(dense, dl) <= 3.0
+    assert bad2(dense, dl) <= MONDRIAN_BAD2_PCT
     # the wall seen through the frame's window is joined to the wall (8..12 px), not to the
     # frame around it (36 px)
     win = (slice(135, 165), slice(325, 365))
@@ -129,7 +130,7 @@ def test_window_alone_fails_fill_succeeds(scene, window):
     dense, source = M.fill(left, right, window.disparity, window.confidence, 0, 63)
     assert np.isfinite(dense).all()
     assert set(np.unique(source)) <= {M.MATCHED, M.PLANE, M.INTERPOLATED}
-    assert bad2(dense, dl) <= 3.0
+    assert bad2(dense, dl) <= MONDRIAN_BAD2_PCT
     kept = source == M.MATCHED
     assert np.array_equal(dense[kept], window.disparity[kept])  # matches are kept unchanged
 

@@ -8,6 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from tests.tolerances import MONDRIAN_BAD2_PCT
 from workflow.core.mondrian import INTERPOLATED, MATCHED, PLANE
 from workflow.synth.mondrian_panels import mondrian_scene, render_pair
 from workflow.core.errors import InputError
@@ -42,7 +43,7 @@ def test_stage_writes_dense_disparity_and_sources(tmp_path):
     assert np.isfinite(dense).all()
     assert set(np.unique(source)) <= {MATCHED, PLANE, INTERPOLATED}
     # the bound for synthetic Mondrian scenes (bad-2 <= 3 % of all pixels)
-    assert np.mean(np.abs(dense - truth) > 2) <= 0.03
+    assert 100 * np.mean(np.abs(dense - truth) > 2) <= MONDRIAN_BAD2_PCT
     shares = [ctx.metrics[f"cap.{k}_share"] for k in ("matched", "plane_filled", "interpolated")]
     assert abs(sum(shares) - 1) < 1e-3
     assert ctx.metrics["cap.plane_filled_share"] > 0.3  # the solid panels are plane-filled

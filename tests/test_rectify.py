@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.tolerances import CALIBRATION_ADDED_DY_PX, RECTIFIED_ROW_DY_PX
 from workflow.core.rectify import (rectification, rectified_points, row_alignment,
     triangulate_corners)
 from workflow.core.errors import InputError
@@ -239,7 +240,7 @@ def test_demo_rig_rectified_rows(demo_rig):
     from workflow.core.checkerboard import detect_corners, sector_corners
 
     session, result, t = demo_rig
-    assert summary(result)["rectified_corner_dy_px"]["mean"] < 0.1  # all views; measured 0.043
+    assert summary(result)["rectified_corner_dy_px"]["mean"] < RECTIFIED_ROW_DY_PX  # measured 0.043
     c = read_calibration(result / "calibration.yaml")
     rect_true = rectification(t["K1"], t["D1"], t["K2"], t["D2"], t["R"], t["T"], c.image_size)
     corners = []
@@ -252,7 +253,7 @@ def test_demo_rig_rectified_rows(demo_rig):
         ul, ur = rectified_points(*corners, cal.K1, cal.D1, cal.K2, cal.D2, rect)
         dy.append(np.abs(ul[:, 1] - ur[:, 1]).mean())
     # with the true rig the |dy| is corner noise alone; the estimate may add at most 0.02 px
-    assert dy[0] < 0.1 and dy[0] < dy[1] + 0.02, dy
+    assert dy[0] < RECTIFIED_ROW_DY_PX and dy[0] < dy[1] + CALIBRATION_ADDED_DY_PX, dy
 
 
 def test_demo_capture_rows_after_rectification(demo_rig, repo, tmp_path):
@@ -270,4 +271,5 @@ def test_demo_capture_rows_after_rectification(demo_rig, repo, tmp_path):
     assert est.n_matches > 100
     # measured 0.080 px; the true rig reads 0.078 px (the measure's floor): the calibration may add
     # at most 0.02 px to it
-    assert est.mean_abs_dy_px < 0.1 and est.mean_abs_dy_px < true.mean_abs_dy_px + 0.02
+    assert est.mean_abs_dy_px < RECTIFIED_ROW_DY_PX
+    assert est.mean_abs_dy_px < true.mean_abs_dy_px + CALIBRATION_ADDED_DY_PX

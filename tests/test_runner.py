@@ -16,8 +16,7 @@ from workflow.pipeline.config import load_project
 from workflow.core.errors import ConfigError, LockedError
 from workflow.pipeline.runner import Runner
 
-sys.path.insert(0, str(Path(__file__).parent))
-import toy_stages  # noqa: E402
+from tests import toy_stages
 
 TOY = toy_stages.SPECS
 
@@ -94,9 +93,9 @@ def test_modified_output_is_rebuilt(tmp_path):
 
 def test_sigkill_mid_stage_leaves_nothing_complete_and_next_run_finishes(tmp_path):
     p = make_project(tmp_path, stages="{slow: {seconds: 30}}")
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent) + os.pathsep
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1]) + os.pathsep
            + os.environ.get("PYTHONPATH", "")}
-    proc = subprocess.Popen([sys.executable, "-m", "toy_stages", str(p)], env=env)
+    proc = subprocess.Popen([sys.executable, "-m", "tests.toy_stages", str(p)], env=env)
     tmp_root = tmp_path / "work" / ".tmp"
     deadline = time.monotonic() + 60  # generous: imports on a loaded 2-core machine
     while time.monotonic() < deadline:

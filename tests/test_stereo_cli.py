@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_match_synthetic import slanted_pair
 
+from tests.synthetic import slanted_pair
+from tests.tolerances import SLANTED_PLANE_MEDIAN_ERROR_PX
 from workflow.cli import main
 from workflow.io.images import read_image, read_pfm, write_image
 
@@ -33,7 +34,7 @@ def test_stereo_writes_middlebury_pfm_and_confidence(pair, tmp_path, capsys):
     assert np.isinf(disp).any() and np.isfinite(disp).mean() > 0.8  # inf = no estimate
     m = np.isfinite(disp)
     m[:, :30] = False
-    assert np.median(np.abs(disp[m] - gt[m])) < 0.2          # same bound as the library test
+    assert np.median(np.abs(disp[m] - gt[m])) < SLANTED_PLANE_MEDIAN_ERROR_PX  # as the library
     c = read_image(conf, grey=True)
     assert c.shape == disp.shape and c[~np.isfinite(disp)].max() == 0
     assert "density" in capsys.readouterr().out

@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from tests.synthetic import plane_disparity, rotation, sgbm, textured_plane_pair, tilted_plane
 from workflow.core import triangulate as T
 from workflow.core.errors import InputError
 from workflow.io.images import write_image, write_pfm
@@ -21,26 +22,6 @@ from workflow.stages.base import StageContext
 
 F_PX, B_MM = 1000.0, 100.0
 W, H = 320, 240
-
-
-def rotation(axis, deg):
-    import cv2
-
-    return cv2.Rodrigues(np.asarray(axis, float) / np.linalg.norm(axis) * np.radians(deg))[0]
-
-
-def plane_disparity(g: RectifiedGeometry, normal, dist_mm):
-    """Exact left disparity of the plane n . X = dist_mm (rectified frame) at pixel centres."""
-    rows, cols = np.mgrid[0:g.image_size[1], 0:g.image_size[0]]
-    rays = np.stack([(cols - g.cx_px) / g.f_px, (rows - g.cy_px) / g.f_px,
-                     np.ones(rows.shape)], axis=-1)
-    z = dist_mm / (rays @ normal)  # Z of the ray (x, y, 1) * Z on the plane
-    return g.f_px * g.baseline_mm / z - g.doffs_px
-
-
-def tilted_plane(z_mm=1000.0):
-    n = rotation([1, 0.5, 0], 25) @ np.array([0.0, 0.0, 1.0])
-    return n, z_mm * n[2]  # the plane through (0, 0, z_mm)
 
 
 def test_points_from_exact_disparity_lie_on_the_plane_at_1m():
@@ -173,47 +154,6 @@ def test_middlebury_gt_reproduces_z_equals_fB_over_d_plus_doffs(shared_data):
                                    rtol=1e-12, atol=1e-9)
         np.testing.assert_allclose(cloud.points_mm[:, 1], (r - calib["cam0"][1, 2]) * z / f,
                                    rtol=1e-12, atol=1e-9)
-
-
-def textured_plane_pair(g: RectifiedGeometry, normal, dist_mm, seed=0):
-    """Render a rectified pair of a textured plane (2x2 supersampled), BGR uint8."""
-    import cv2
-
-    rng = np.random.RandomState(seed)
-    tex = cv2.GaussianBlur(rng.rand(1024, 1024).astype(np.float32), (0, 0), 1.5)
-    tex = cv2.normalize(tex, None, 0, 255, cv2.NORM_MINMAX)
-    e1 = np.cross([0.0, 1.0, 0.0], normal)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(normal, e1)
-    w, h = g.image_size
-    views = []
-    for centre_x, cx in ((0.0, g.cx_px), (g.baseline_mm, g.cx_right_px)):
-        acc = np.zeros((h, w), np.float32)
-        for dy in (-0.25, 0.25):
-            for dx in (-0.25, 0.25):
-                rows, cols = np.mgrid[0:h, 0:w]
-                ray = np.stack([(cols + dx - cx) / g.f_px, (rows + dy - g.cy_px) / g.f_px,
-                                np.ones((h, w))], axis=-1)
-                o = np.array([centre_x, 0.0, 0.0])
-                p = o + ray * ((dist_mm - o @ normal) / (ray @ normal))[..., None]
-                u = (p @ e1 + 512).astype(np.float32)  # 1 mm per texel
-                v = (p @ e2 + 512).astype(np.float32)
-                acc += cv2.remap(tex, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP) / 4
-        views.append(cv2.cvtColor(np.clip(acc + 0.5, 0, 255).astype(np.uint8),
-                                  cv2.COLOR_GRAY2BGR))
-    return views
-
-
-def sgbm(left, right, min_disp, num_disp):
-    """OpenCV SGBM (stand-in matcher): float32 disparity, inf where invalid."""
-    import cv2
-
-    m = cv2.StereoSGBM.create(minDisparity=min_disp, numDisparities=num_disp, blockSize=5,
-                              P1=8 * 25, P2=32 * 25, uniquenessRatio=10, disp12MaxDiff=1,
-                              mode=cv2.STEREO_SGBM_MODE_SGBM)
-    d = m.compute(left, right).astype(np.float32) / 16.0
-    d[d < min_disp] = np.inf
-    return d
 
 
 def test_sgbm_plane_at_1m_rms():

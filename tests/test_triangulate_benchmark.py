@@ -2,8 +2,8 @@
 
 Run as a script for the tables in docs/triangulation.md::
 
-    .venv/bin/python tests/test_triangulate_benchmark.py
-    .venv/bin/python tests/test_triangulate_benchmark.py --demo projects/demo/work  # after a run
+    .venv/bin/python -m tests.test_triangulate_benchmark
+    .venv/bin/python -m tests.test_triangulate_benchmark --demo projects/demo/work  # after a run
 
 The test below checks one scene so that the numbers in the docs cannot silently rot.
 """
@@ -16,26 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from test_triangulate import (sgbm, textured_plane_pair, tilted_plane,  # noqa: E402
-                              plane_disparity)
+from tests.synthetic import matchers, plane_disparity, textured_plane_pair, tilted_plane
 from workflow.core import triangulate as T
 from workflow.io.images import read_image, read_pfm
 from workflow.io.middlebury_calib import read_middlebury_calib
 from workflow.core.camera import RectifiedGeometry
-
-
-def matchers() -> dict:
-    """SGBM (baseline) and engineer C's window matcher, without and with its scanline fill."""
-    from workflow.core.stereo_methods import METHODS
-
-    def method(name):
-        return lambda left, right, lo, hi: METHODS[name](left, right, lo, hi).disparity
-
-    out = {"sgbm": lambda left, right, lo, hi: sgbm(left, right, lo, hi - lo)}
-    out.update({name: method(name) for name in ("window", "window-scanfill") if name in METHODS})
-    return out
 
 
 def middlebury_dz(scene: Path, matcher) -> dict:
