@@ -102,8 +102,8 @@ def test_colour_is_filtered_per_channel():
     img = rng.randint(0, 256, (20, 24, 3)).astype(np.uint8)
     out = fuzzy_denoise(img, 3, 1)
     assert out.shape == img.shape and out.dtype == np.uint8
-    green = np.ascontiguousarray(img[:, :, 1])
-    np.testing.assert_array_equal(out[:, :, 1], fuzzy_denoise(green, 3, 1))
+    for c in range(3):  # each channel alone is the seed's filter of that channel
+        np.testing.assert_array_equal(out[:, :, c], reference_fuzzy(np.ascontiguousarray(img[:, :, c]), 3, 1))
 
 
 @pytest.mark.parametrize("n,k", [(4, 1), (1, 0), (3, 5), (3, -1)])
@@ -141,5 +141,8 @@ def test_denoise_stage_writes_filtered_pairs(tmp_path):
     ctx.out.mkdir()
     SPEC.run(ctx)
     for v, im in imgs.items():
-        np.testing.assert_array_equal(read_image(ctx.out / "cap1" / f"{v}.png"),
-                                      fuzzy_denoise(im, 3, 1))
+        out = read_image(ctx.out / "cap1" / f"{v}.png")
+        # the stage's defaults are the seed's 3 x 3 window with k = 1 (docs/denoise.md), per
+        # channel: compare with the per-pixel reference, not with the filter the stage calls
+        for c in range(3):
+            np.testing.assert_array_equal(out[:, :, c], reference_fuzzy(np.ascontiguousarray(im[:, :, c]), 3, 1))

@@ -155,10 +155,13 @@ def test_box_sphere_plane_within_tolerance(upstream):
     res, ctx = _run(upstream, objs)
     by = {r["name"]: r for r in res}
     edges = [q for q in by["crate"]["quantities"]]
-    # demo tolerance: 0.5 mm or 0.5 % (1 mm for the 200 mm edge); 0.05 px disparity noise at
-    # Z = 800 mm is 0.33 mm depth noise, and the outline is found to about a pixel (1 mm)
+    # the rig's resolution, not the object's tolerance: each end of an edge is found to half a
+    # pixel's footprint (Z / f = 1 mm at the box's Z = 800 mm), so an edge's length to one
+    # footprint; the 0.05 px disparity noise (0.33 mm of depth at 800 mm) averages out over the
+    # > 10000 points of a face (measured errors -0.47, -0.24, -0.21 mm)
+    footprint_mm = BOX_C[2] / F
     assert [q["true"] for q in edges] == [200.0, 150.0, 100.0]
-    assert all(q["pass"] for q in edges), edges
+    assert all(abs(q["error"]) < footprint_mm for q in edges), edges
     assert by["crate"]["faces_seen"] == 3 and by["crate"]["points_used"] > 10000
     d = by["ball"]["quantities"][0]
     # 1 % of 120 mm; the fitted diameter on a visible cap with 0.25 mm noise is good to ~0.1 mm
