@@ -230,6 +230,7 @@ def opencv_set(shared_data, tmp_path_factory):
     return src, session, result
 
 
+@pytest.mark.data
 def test_real_session_every_pair_accepted(opencv_set):
     _, _, result = opencv_set
     s = summary(result)
@@ -243,6 +244,7 @@ def test_real_session_every_pair_accepted(opencv_set):
         assert cv2.imread(str(result / name)).shape[0] > 100
 
 
+@pytest.mark.data
 def test_real_cross_validation_corner_spacing(opencv_set):
     """Calibrate on the odd pairs, triangulate the even pairs' corners: spacing = 30 mm."""
     src, _, _ = opencv_set
@@ -266,6 +268,7 @@ def test_real_cross_validation_corner_spacing(opencv_set):
     assert spacing.mean() == pytest.approx(SQUARE, rel=3e-3)
 
 
+@pytest.mark.data
 def test_result_is_cached_in_the_session(opencv_set):
     _, session, result = opencv_set
     stamp = (result / "calibration.yaml").stat().st_mtime_ns
@@ -278,6 +281,7 @@ def _calibrate_in_child(session, queue):
     queue.put(str(calibrate_session(session)))
 
 
+@pytest.mark.data
 def test_two_processes_calibrating_at_once(shared_data, tmp_path):
     src = shared_data / "opencv_stereo_calib"
     files = [f"{s}{n:02d}.jpg" for s in ("left", "right") for n in range(1, 8)]
@@ -317,6 +321,7 @@ def test_no_board_found_names_files(tmp_path):
     assert "\n" not in msg
 
 
+@pytest.mark.data
 def test_images_of_different_sizes(shared_data, tmp_path):
     src = shared_data / "opencv_stereo_calib"
     files = [f"{s}{n:02d}.jpg" for s in ("left", "right") for n in (1, 2, 3)]
@@ -330,6 +335,7 @@ def test_images_of_different_sizes(shared_data, tmp_path):
     assert "\n" not in msg
 
 
+@pytest.mark.data
 def test_missing_right_image(shared_data, tmp_path):
     src = shared_data / "opencv_stereo_calib"
     files = [f"left{n:02d}.jpg" for n in (1, 2, 3)] + [f"right{n:02d}.jpg" for n in (1, 3)]
@@ -338,6 +344,7 @@ def test_missing_right_image(shared_data, tmp_path):
         calibrate_session(_real_session(tmp_path, src, files=files))
 
 
+@pytest.mark.data
 def test_wrong_board_size_suggests_the_right_one(shared_data, tmp_path):
     src = shared_data / "opencv_stereo_calib"
     files = ["left01.jpg", "right01.jpg"]
@@ -349,6 +356,7 @@ def test_wrong_board_size_suggests_the_right_one(shared_data, tmp_path):
     assert "set board.inner_corners: [9, 6]" in msg and "\n" not in msg
 
 
+@pytest.mark.data
 def test_cli_prints_summary_and_rejected_views(shared_data, tmp_path, capsys):
     from workflow.cli import main
 
@@ -366,6 +374,7 @@ def test_cli_prints_summary_and_rejected_views(shared_data, tmp_path, capsys):
     assert read_calibration(tmp_path / "c.yaml").view_names == ("01", "02", "04", "05", "06", "07")
 
 
+@pytest.mark.data
 def test_calibrate_stage_copies_the_cached_result(opencv_set, tmp_path):
     import logging
     from types import SimpleNamespace

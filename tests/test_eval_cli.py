@@ -39,6 +39,7 @@ def _bad2(disp, gt, mask):
     return 100.0 * float(np.mean(~(np.abs(d - g) <= 2.0)))
 
 
+@pytest.mark.data
 def test_several_methods_in_one_run_with_ratios_to_sgbm(shared_data, capsys):
     folder = shared_data / "middlebury_2003" / "teddy"
     left, right, gt, flat, borderline = _teddy_truth(folder)
@@ -72,6 +73,7 @@ def test_several_methods_in_one_run_with_ratios_to_sgbm(shared_data, capsys):
         assert float(row[4]) == pytest.approx(expect, abs=flat_tol), name
 
 
+@pytest.mark.data
 def test_unknown_method_fails_before_any_work(shared_data, capsys):
     rc = main(["eval", str(shared_data / "middlebury_2003"), "--method", "window,nope"])
     assert rc == 2 and "nope" in capsys.readouterr().err

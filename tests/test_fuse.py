@@ -7,6 +7,7 @@ seen from known poses; no rendering, so the tests are fast.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from workflow.core.fuse import (DepthView, clean_volume, edge_use, is_closed, nearest_axes_point,
     refine_poses, transform, tsdf_volume, zero_surface)
@@ -119,6 +120,7 @@ def test_clean_volume_removes_islands_and_fills_voids_only():
     assert is_closed(f)
 
 
+@pytest.mark.slow
 def test_icp_undoes_a_small_pose_error_and_refuses_a_large_one():
     poses = [world_from_cam(a) for a in (0, 120, 240)]
     clouds = [cloud(depth_map(T)) for T in poses]

@@ -9,6 +9,7 @@ from workflow.io.middlebury import find_scenes, load_scene
 from workflow.core.stereo_methods import METHODS
 
 
+@pytest.mark.data
 @pytest.mark.parametrize("scene", ["middlebury_2003/teddy", "middlebury_2005_2006_third/Aloe",
                                    "middlebury_2001/venus"])
 def test_window_beats_the_sgbm_floor(shared_data, scene):
@@ -25,6 +26,7 @@ def test_window_beats_the_sgbm_floor(shared_data, scene):
     assert ours["nonocc_avgerr"] < 1.0      # measured 0.2-0.74 px on these scenes
 
 
+@pytest.mark.data
 def test_confidence_ranks_errors(shared_data):
     import numpy as np
 

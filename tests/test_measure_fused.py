@@ -111,6 +111,7 @@ def test_closed_box_on_a_floor_recovers_the_edges(scene):
     assert np.degrees(np.arccos(abs(fit.axes[up] @ true_up))) < 0.3
 
 
+@pytest.mark.slow
 def test_closed_box_without_a_face_or_a_floor_is_a_problem(tmp_path):
     v, f = _scene(floor=False)
     # remove the bottom face: the model is open there and nothing supports the box
@@ -147,6 +148,7 @@ def _stage(tmp_path, v, f, objects, captures=("cap_a", "cap_b")):
     return json.loads((out / "measurements.json").read_text())
 
 
+@pytest.mark.slow
 def test_stage_measures_box_and_sphere_on_the_fused_model(tmp_path, scene):
     v, f = scene
     sphere_box = [SPHERE_C - SPHERE_D / 2 - 8, SPHERE_C + SPHERE_D / 2 + 8]
@@ -172,6 +174,7 @@ def test_image_region_without_capture_on_a_fused_project_is_a_config_error(tmp_p
                                  "region": {"box_px": [0, 0, 10, 10]}}])
 
 
+@pytest.mark.slow
 def test_decimated_model_stays_closed_and_measures_the_same(scene):
     from workflow.core.fuse import is_closed
     from workflow.stages.fuse import FuseParams, decimate
@@ -191,6 +194,7 @@ def test_decimated_model_stays_closed_and_measures_the_same(scene):
     np.testing.assert_allclose(edges, [np.sort(EDGES)] * 2, atol=0.1)
 
 
+@pytest.mark.slow
 def test_report_renders_the_fused_model_and_lists_its_rows(tmp_path, scene):
     from workflow.io.images import read_image
     from workflow.stages import fuse, report

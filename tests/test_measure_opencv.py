@@ -20,6 +20,7 @@ CAL = ("01", "03", "05", "07", "09", "12", "14")
 HELD_OUT = ("02", "04", "06", "08", "11", "13")
 
 
+@pytest.mark.data
 def test_held_out_board_square_size(shared_data):
     folder = shared_data / "opencv_stereo_calib"
     grey = {(s, n): cv2.imread(str(folder / f"{s}{n}.jpg"), cv2.IMREAD_GRAYSCALE)

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from tests.synthetic import matchers
 from workflow.core import mesh as M
@@ -40,6 +41,8 @@ def scene_mesh(scene: Path, matcher=None, jump_k: float = 3.0) -> dict:
             "bridging": float((np.ptp(gt_at[ok], axis=1) > 3.0).mean())}
 
 
+@pytest.mark.data
+@pytest.mark.slow
 def test_gt_mesh_of_teddy_is_clean_and_breaks_at_depth_jumps(shared_data):
     r = scene_mesh(shared_data / "middlebury_2014_quarter" / "Teddy")
     # A grid mesh is manifold by construction: clean-up finds nothing but tiny pieces.

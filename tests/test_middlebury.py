@@ -39,6 +39,7 @@ def test_no_scene_is_one_line_error(tmp_path):
     assert "no Middlebury scene found" in str(e.value) and "\n" not in str(e.value)
 
 
+@pytest.mark.data
 def test_finds_all_scenes_with_readme_values(shared_data):
     scenes = {s.name: s for s in find_scenes(shared_data)}
     layouts = {}
@@ -64,6 +65,7 @@ def test_finds_all_scenes_with_readme_values(shared_data):
     assert abs(100 * adk.nonocc.mean() - 91) < 1
 
 
+@pytest.mark.data
 def test_derived_occlusion_mask_agrees_with_official(shared_data):
     # Teddy appears twice: 2003 (no mask; derived by the GT left-right check) and MiddEval3
     # (official mask0nocc). Measured agreement 99.0 %; the GT versions differ slightly, so
@@ -73,6 +75,7 @@ def test_derived_occlusion_mask_agrees_with_official(shared_data):
     assert (derived.nonocc == official.nonocc).mean() > 0.98
 
 
+@pytest.mark.data
 def test_root_can_be_a_single_scene_folder(shared_data):
     scenes = find_scenes(shared_data / "middlebury_2001" / "venus")
     assert [s.name for s in scenes] == ["middlebury_2001/venus"]

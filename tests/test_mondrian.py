@@ -173,6 +173,7 @@ def test_background_fill_takes_the_far_side():
     assert out.tolist() == [[5, 5, 5, 20], [7, 7, 7, 7]]
 
 
+@pytest.mark.data
 def test_middlebury_venus_fill_beats_window_and_sgbm(shared_data):
     """Venus (piecewise planar, 27 % untextured): fill vs window alone and OpenCV SGBM."""
     from workflow.io.middlebury import find_scenes, load_scene, untextured_mask

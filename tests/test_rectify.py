@@ -114,6 +114,8 @@ def opencv_calibration(shared_data, repo, tmp_path_factory):
     return src, calibrate_session(session)
 
 
+@pytest.mark.data
+@pytest.mark.slow
 def test_rectify_stage_on_a_real_pair(tmp_path, opencv_calibration):
     src, calib_dir = opencv_calibration
     cap = CaptureConfig("pair12", left=src / "left12.jpg", right=src / "right12.jpg")
@@ -130,6 +132,8 @@ def test_rectify_stage_on_a_real_pair(tmp_path, opencv_calibration):
     assert ctx.warnings == []
 
 
+@pytest.mark.data
+@pytest.mark.slow
 def test_rectify_stage_warns_on_a_wrong_calibration(tmp_path, opencv_calibration):
     src, calib_dir = opencv_calibration
     bad = tmp_path / "bad"
@@ -142,6 +146,8 @@ def test_rectify_stage_warns_on_a_wrong_calibration(tmp_path, opencv_calibration
     assert len(ctx.warnings) == 1 and "rows misaligned after rectification" in ctx.warnings[0]
 
 
+@pytest.mark.data
+@pytest.mark.slow
 def test_rectify_stage_refuses_another_resolution(tmp_path, opencv_calibration):
     src, calib_dir = opencv_calibration
     for s in ("left", "right"):
@@ -154,6 +160,7 @@ def test_rectify_stage_refuses_another_resolution(tmp_path, opencv_calibration):
         rectify_stage.run(ctx)
 
 
+@pytest.mark.data
 def test_already_rectified_input_passes_through(tmp_path, shared_data):
     scene = shared_data / "middlebury_2014_quarter" / "Playroom"
     cap = CaptureConfig("playroom", left=scene / "im0.png", right=scene / "im1.png")
@@ -203,6 +210,7 @@ def test_calib_txt_errors_are_one_line(tmp_path, text, message):
     assert "\n" not in str(e.value)
 
 
+@pytest.mark.data
 def test_every_shared_calib_txt_parses(shared_data):
     files = sorted(shared_data.glob("*/*/calib.txt"))
     assert len(files) >= 8  # 7 Middlebury 2014 scenes + ETH3D
@@ -225,6 +233,7 @@ def demo_rig(repo, tmp_path_factory):
     return session, result, truth
 
 
+@pytest.mark.slow
 def test_demo_rig_recovers_the_true_rig(demo_rig):
     _, result, t = demo_rig
     c = read_calibration(result / "calibration.yaml")
@@ -235,6 +244,7 @@ def test_demo_rig_recovers_the_true_rig(demo_rig):
     assert c.baseline_mm == pytest.approx(np.linalg.norm(t["T"]), rel=2e-3)  # measured 0.012 %
 
 
+@pytest.mark.slow
 def test_demo_rig_rectified_rows(demo_rig):
     """Board corners land on common rows after rectification: mean |dy| < 0.1 px (issue's bar)."""
     from workflow.core.checkerboard import detect_corners, sector_corners
@@ -256,6 +266,7 @@ def test_demo_rig_rectified_rows(demo_rig):
     assert dy[0] < RECTIFIED_ROW_DY_PX and dy[0] < dy[1] + CALIBRATION_ADDED_DY_PX, dy
 
 
+@pytest.mark.slow
 def test_demo_capture_rows_after_rectification(demo_rig, repo, tmp_path):
     """The rectify stage's feature measure on the rendered demo capture: mean |dy| < 0.1 px."""
     from workflow.core.rectify import rectify_pair

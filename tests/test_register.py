@@ -128,6 +128,7 @@ def test_similarity_fit_recovers_a_known_transform():
     np.testing.assert_allclose(t, [5.0, -2.0, 40.0], atol=1e-9)
 
 
+@pytest.mark.slow
 def test_unrelated_capture_fails_in_one_warning_and_the_rest_register(registered):
     result, ctx, _, _, _ = registered
     assert result["failed"] == ["u5"]
@@ -138,6 +139,7 @@ def test_unrelated_capture_fails_in_one_warning_and_the_rest_register(registered
     assert (ctx.out / "sparse.ply").is_file() and not (ctx.out / "_colmap").exists()
 
 
+@pytest.mark.slow
 def test_registration_is_metric_and_matches_the_true_poses(registered):
     result, _, poses, _, _ = registered
     ok = {n: c for n, c in result["captures"].items() if c["registered"]}
@@ -167,6 +169,7 @@ def test_registration_is_metric_and_matches_the_true_poses(registered):
         assert c["reprojection_error_px"] < 0.5
 
 
+@pytest.mark.slow
 def test_fuse_stage_makes_one_closed_mesh_without_the_failed_capture(registered):
     from workflow.core.dimensions import fit_sphere
     from workflow.core.fuse import is_closed

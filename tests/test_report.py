@@ -71,6 +71,7 @@ def built(tmp_path_factory):
     return out, ctx
 
 
+@pytest.mark.slow
 def test_outputs_exist_and_pictures_resolve(built):
     out, ctx = built
     page = (out / "index.html").read_text()
@@ -84,6 +85,7 @@ def test_outputs_exist_and_pictures_resolve(built):
     assert json.loads((out / "measurements.json").read_text())[0]["points_used"] == 1234
 
 
+@pytest.mark.slow
 def test_project_strings_are_escaped(built):
     out, _ = built
     page = (out / "index.html").read_text()
@@ -94,6 +96,7 @@ def test_project_strings_are_escaped(built):
     assert "**FAIL**" in md and row in md
 
 
+@pytest.mark.slow
 def test_error_render_uses_a_diverging_map(built):
     out, _ = built
     err = read_image(next((out / "img").glob("*_mesh_error_*.png")))

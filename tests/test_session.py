@@ -94,6 +94,7 @@ def test_not_a_session(tmp_path):
         load_session(d)
 
 
+@pytest.mark.data
 def test_repository_session_reads_the_shared_images(repo, shared_data):
     if shared_data.resolve() != (repo.parent / "shared" / "data").resolve():
         pytest.skip("calib/opencv-stereo globs ../shared/data beside the repository")

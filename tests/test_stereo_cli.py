@@ -88,6 +88,7 @@ def test_unknown_method_suggests(pair, tmp_path, capsys):
     assert "did you mean 'opencv-sgbm'?" in err
 
 
+@pytest.mark.data
 def test_eval_prints_scene_rows_and_means(shared_data, capsys):
     rc = main(["eval", str(shared_data / "middlebury_2001" / "tsukuba"), "--method", "opencv-sgbm"])
     out = capsys.readouterr().out.splitlines()

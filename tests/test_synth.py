@@ -106,6 +106,7 @@ def _detect(img: np.ndarray, pattern: tuple) -> np.ndarray | None:
     return corners.reshape(-1, 2)
 
 
+@pytest.mark.slow
 def test_board_corners_agree_with_projectpoints(tmp_path, capsys):
     """Must show: corners detected in rendered board views vs cv2.projectPoints of the true
     board corners through the true demo rig (first 4 of the 20 session views, both cameras)."""
@@ -191,6 +192,7 @@ def test_session_images_rendered_once_and_deterministic(tmp_path):
     assert fs.getNode("image_size").mat().ravel().tolist() == [320, 240]
 
 
+@pytest.mark.slow
 def test_capture_is_byte_identical_for_the_same_seed(tmp_path):
     scene = _small_project(tmp_path)
     a = render_capture(scene, tmp_path / "a")

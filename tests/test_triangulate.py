@@ -130,6 +130,7 @@ def read_calib(path: Path) -> dict:
     return out
 
 
+@pytest.mark.data
 def test_middlebury_gt_reproduces_z_equals_fB_over_d_plus_doffs(shared_data):
     from workflow.io.images import read_pfm
 

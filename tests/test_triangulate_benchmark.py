@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from tests.synthetic import matchers, plane_disparity, textured_plane_pair, tilted_plane
 from workflow.core import triangulate as T
@@ -119,6 +120,7 @@ def demo_accuracy(work: Path, capture: str = "objects") -> None:
               f"{np.median(dist):.2f} mm, share < 5 mm {(dist < 5).mean():.2f}")
 
 
+@pytest.mark.data
 def test_sgbm_teddy_median_depth_error(shared_data):
     r = middlebury_dz(shared_data / "middlebury_2014_quarter" / "Teddy", matchers()["sgbm"])
     # Measured 4.4 mm = 0.25 disparity steps of 17.5 mm; half a step means the triangulation or
