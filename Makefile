@@ -23,7 +23,10 @@ $(STAMP): pyproject.toml requirements.lock
 demo: $(STAMP)
 	$(BIN)/workflow run projects/demo/project.yaml
 
+# lint-imports first: the import contracts of pyproject.toml ([tool.importlinter]); --no-cache,
+# since a cache built before a package was added reports stale results
 test: $(STAMP)
+	$(BIN)/lint-imports --no-cache
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
