@@ -50,3 +50,22 @@ def test_version_and_usage_errors():
     assert r.returncode == 0 and r.stdout.startswith("workflow ")
     r = wf("frobnicate")
     assert r.returncode == 2
+
+
+def test_every_subcommand_is_a_module_with_help_arguments_and_run():
+    import argparse
+    import importlib
+
+    from workflow.cli.commands import COMMANDS
+
+    assert list(COMMANDS)[:5] == ["run", "status", "check", "clean", "init"]
+    for name, module in COMMANDS.items():
+        mod = importlib.import_module(module)
+        assert isinstance(mod.HELP, str) and mod.HELP and "\n" not in mod.HELP, name
+        assert callable(mod.run), name
+        mod.add_arguments(argparse.ArgumentParser())  # defines its arguments without clashes
+    r = wf("--help")
+    assert r.returncode == 0
+    for name, module in COMMANDS.items():  # each listed with the module's own HELP line
+        first_words = " ".join(importlib.import_module(module).HELP.split()[:3])
+        assert name in r.stdout and first_words in " ".join(r.stdout.split()), name

@@ -77,3 +77,16 @@ def test_bad_params(data, text):
     with pytest.raises(ConfigError) as e:
         params_from_mapping(MatchParams, data, path="p.yaml", key="stages.match")
     assert text in str(e.value)
+
+
+def test_old_method_name_still_accepted_in_a_project(tmp_path):
+    # project files written before the rename keep working (docs/matching.md lists the aliases)
+    p = params_from_mapping(MatchParams, {"method": "seed001-adaptive"}, path="p.yaml",
+                            key="stages.match")
+    assert p.method == "seed001-adaptive"
+    out = {}
+    for name in ("seed000-ssd", "ssd-wta"):
+        ctx, _ = _ctx(tmp_path / name, MatchParams(method=name, max_disparity_px=24))
+        SPEC.run(ctx)
+        out[name] = (ctx.out / "cap" / "disparity.pfm").read_bytes()
+    assert out["seed000-ssd"] == out["ssd-wta"]

@@ -105,3 +105,21 @@ def test_eval_prints_scene_rows_and_means(shared_data, capsys):
 def test_eval_missing_root_is_one_line(tmp_path, capsys):
     err = _one_line_error(["eval", str(tmp_path / "nowhere")], capsys)
     assert "not a folder" in err
+
+
+def test_old_method_names_are_aliases_of_the_new(pair, tmp_path, capsys):
+    from workflow.core.stereo_methods import ALIASES, METHODS, resolve
+
+    assert set(map(resolve, ALIASES)) <= set(METHODS) and not set(ALIASES) & set(METHODS)
+    lp, rp, _ = pair
+    outs = {}
+    for name in ("seed000-ssd", "ssd-wta"):
+        outs[name] = tmp_path / f"{name}.pfm"
+        assert main(["stereo", str(lp), str(rp), "--max-disparity", "24", "--method", name,
+                     "--out", str(outs[name])]) == 0
+        assert "method ssd-wta," in capsys.readouterr().out   # the old name reports the new one
+    assert outs["seed000-ssd"].read_bytes() == outs["ssd-wta"].read_bytes()
+    with pytest.raises(SystemExit):
+        main(["stereo", "--help"])
+    helptext = " ".join(capsys.readouterr().out.split())
+    assert "seed001-adaptive = adaptive-window" in helptext and "zncc-median" in helptext
