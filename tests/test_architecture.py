@@ -49,6 +49,18 @@ def test_import_contracts_hold():
     assert r.returncode == 0, report + r.stderr
 
 
+def test_independence_contract_lists_every_registered_stage():
+    """The stage list of the contract is written out in pyproject.toml; it must follow REGISTRY."""
+    import tomllib
+
+    from workflow.stages import REGISTRY
+
+    contracts = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["importlinter"][
+        "contracts"]
+    listed = next(c for c in contracts if c["id"] == "stages-independent")["modules"]
+    assert sorted(listed) == sorted(f"workflow.stages.{name}" for name in REGISTRY)
+
+
 def test_no_module_over_700_lines():
     long = {str(p.relative_to(REPO)): n for p in sorted(PACKAGE.rglob("*.py"))
             if (n := len(p.read_text().splitlines())) > MAX_MODULE_LINES}
