@@ -106,6 +106,7 @@ for _cost in ("sad", "ssd", "zncc"):
 register("adaptive-window", _window_method(cost="sad", aggregation="adaptive", lr_check_px=None,
                                            subpixel=False, median_px=3))
 
+
 def _num_disp(min_disp: int, max_disp: int) -> int:
     n = max_disp - min_disp
     return 16 * ((n + 15) // 16)
