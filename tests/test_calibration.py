@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.tolerances import SYNTHETIC_RIG_RMS_PX
 from workflow.core.calibrate import calibrate_stereo, coverage, quality_problems
 from workflow.core.checkerboard import board_points, detect_corners
 from workflow.core.rectify import triangulate_corners
@@ -155,7 +156,7 @@ def test_calibration_recovers_the_synthetic_rig(synthetic_views):
     assert rejected == []
     # corners on 2x2-supersampled renders with 1 grey level of noise: 0.11 px measured; 0.2 px
     # still fails for a wrong corner order or a distortion model that does not fit
-    assert calib.rms < 0.2
+    assert calib.rms < SYNTHETIC_RIG_RMS_PX
     for K, Kt in ((calib.K1, RIG["K1"]), (calib.K2, RIG["K2"])):
         # 12 views at 450-750 mm pin the focal length to ~0.1 %: 0.3 % catches unit or model slips
         np.testing.assert_allclose(np.diag(K)[:2], np.diag(Kt)[:2], rtol=3e-3)
@@ -175,7 +176,7 @@ def test_outlier_view_is_rejected(synthetic_views):
     calib, rejected = calibrate_stereo(names, left, right, board_points(PATTERN, SQUARE),
                                        RIG["size"], CalibrationOptions())
     assert [r.name for r in rejected] == ["v04"] and rejected[0].reason.startswith("outlier")
-    assert "v04" not in calib.view_names and calib.rms < 0.2  # as in the clean calibration
+    assert "v04" not in calib.view_names and calib.rms < SYNTHETIC_RIG_RMS_PX
 
 
 def test_quality_gates_fail_with_the_option_to_change(synthetic_views):
@@ -229,6 +230,7 @@ def opencv_set(shared_data, tmp_path_factory):
     return src, session, result
 
 
+@pytest.mark.data
 def test_real_session_every_pair_accepted(opencv_set):
     _, _, result = opencv_set
     s = summary(result)
@@ -242,6 +244,7 @@ def test_real_session_every_pair_accepted(opencv_set):
         assert cv2.imread(str(result / name)).shape[0] > 100
 
 
+@pytest.mark.data
 def test_real_cross_validation_corner_spacing(opencv_set):
     """Calibrate on the odd pairs, triangulate the even pairs' corners: spacing = 30 mm."""
     src, _, _ = opencv_set
@@ -265,6 +268,7 @@ def test_real_cross_validation_corner_spacing(opencv_set):
     assert spacing.mean() == pytest.approx(SQUARE, rel=3e-3)
 
 
+@pytest.mark.data
 def test_result_is_cached_in_the_session(opencv_set):
     _, session, result = opencv_set
     stamp = (result / "calibration.yaml").stat().st_mtime_ns
@@ -277,6 +281,7 @@ def _calibrate_in_child(session, queue):
     queue.put(str(calibrate_session(session)))
 
 
+@pytest.mark.data
 def test_two_processes_calibrating_at_once(shared_data, tmp_path):
     src = shared_data / "opencv_stereo_calib"
     files = [f"{s}{n:02d}.jpg" for s in ("left", "right") for n in range(1, 8)]
@@ -316,6 +321,7 @@ def test_no_board_found_names_files(tmp_path):
     assert "\n" not in msg
 
 
+@pytest.mark.data
 def test_images_of_different_sizes(shared_data, tmp_path):
     src = shared_data / "opencv_stereo_calib"
     files = [f"{s}{n:02d}.jpg" for s in ("left", "right") for n in (1, 2, 3)]
@@ -329,6 +335,7 @@ def test_images_of_different_sizes(shared_data, tmp_path):
     assert "\n" not in msg
 
 
+@pytest.mark.data
 def test_missing_right_image(shared_data, tmp_path):
     src = shared_data / "opencv_stereo_calib"
     files = [f"left{n:02d}.jpg" for n in (1, 2, 3)] + [f"right{n:02d}.jpg" for n in (1, 3)]
@@ -337,6 +344,7 @@ def test_missing_right_image(shared_data, tmp_path):
         calibrate_session(_real_session(tmp_path, src, files=files))
 
 
+@pytest.mark.data
 def test_wrong_board_size_suggests_the_right_one(shared_data, tmp_path):
     src = shared_data / "opencv_stereo_calib"
     files = ["left01.jpg", "right01.jpg"]
@@ -348,6 +356,7 @@ def test_wrong_board_size_suggests_the_right_one(shared_data, tmp_path):
     assert "set board.inner_corners: [9, 6]" in msg and "\n" not in msg
 
 
+@pytest.mark.data
 def test_cli_prints_summary_and_rejected_views(shared_data, tmp_path, capsys):
     from workflow.cli import main
 
@@ -365,6 +374,7 @@ def test_cli_prints_summary_and_rejected_views(shared_data, tmp_path, capsys):
     assert read_calibration(tmp_path / "c.yaml").view_names == ("01", "02", "04", "05", "06", "07")
 
 
+@pytest.mark.data
 def test_calibrate_stage_copies_the_cached_result(opencv_set, tmp_path):
     import logging
     from types import SimpleNamespace

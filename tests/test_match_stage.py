@@ -7,8 +7,9 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from test_match_synthetic import slanted_pair
 
+from tests.synthetic import slanted_pair
+from tests.tolerances import SLANTED_PLANE_MEDIAN_ERROR_PX
 from workflow.core.errors import ConfigError, InputError
 from workflow.io.images import read_pfm, write_image
 from workflow.core.camera import RectifiedGeometry
@@ -55,7 +56,7 @@ def test_stage_writes_disparity_and_confidence(tmp_path):
     # textured plane; where it matched, it is sub-pixel accurate
     ok = np.isfinite(disp[inner])
     assert ok.mean() > 0.9, ok.mean()
-    assert np.median(np.abs(disp[inner][ok] - gt[inner][ok])) < 0.2
+    assert np.median(np.abs(disp[inner][ok] - gt[inner][ok])) < SLANTED_PLANE_MEDIAN_ERROR_PX
     assert conf.dtype == np.float32 and 0 <= conf.min() and conf.max() <= 1
     assert ctx.metrics["cap.disparity_range_px"] == [0, 24]
 
@@ -76,3 +77,16 @@ def test_bad_params(data, text):
     with pytest.raises(ConfigError) as e:
         params_from_mapping(MatchParams, data, path="p.yaml", key="stages.match")
     assert text in str(e.value)
+
+
+def test_old_method_name_still_accepted_in_a_project(tmp_path):
+    # project files written before the rename keep working (docs/matching.md lists the aliases)
+    p = params_from_mapping(MatchParams, {"method": "seed001-adaptive"}, path="p.yaml",
+                            key="stages.match")
+    assert p.method == "seed001-adaptive"
+    out = {}
+    for name in ("seed000-ssd", "ssd-wta"):
+        ctx, _ = _ctx(tmp_path / name, MatchParams(method=name, max_disparity_px=24))
+        SPEC.run(ctx)
+        out[name] = (ctx.out / "cap" / "disparity.pfm").read_bytes()
+    assert out["seed000-ssd"] == out["ssd-wta"]

@@ -2,20 +2,18 @@
 
 Run as a script for the table in docs/mesh.md::
 
-    .venv/bin/python tests/test_mesh_benchmark.py
+    .venv/bin/python -m tests.test_mesh_benchmark
 """
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from test_triangulate_benchmark import matchers  # noqa: E402
+from tests.synthetic import matchers
 from workflow.core import mesh as M
 from workflow.core import triangulate as T
 from workflow.io.images import read_image, read_pfm
@@ -45,6 +43,8 @@ def scene_mesh(scene: Path, matcher=None, jump_k: float = 3.0) -> dict:
             "bridging": float((np.ptp(gt_at[ok], axis=1) > 3.0).mean())}
 
 
+@pytest.mark.data
+@pytest.mark.slow
 def test_gt_mesh_of_teddy_is_clean_and_breaks_at_depth_jumps(shared_data):
     r = scene_mesh(shared_data / "middlebury_2014_quarter" / "Teddy")
     # A grid mesh is manifold by construction: clean-up finds nothing but tiny pieces.

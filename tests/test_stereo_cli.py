@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_match_synthetic import slanted_pair
 
+from tests.synthetic import slanted_pair
+from tests.tolerances import SLANTED_PLANE_MEDIAN_ERROR_PX
 from workflow.cli import main
 from workflow.io.images import read_image, read_pfm, write_image
 
@@ -33,7 +34,7 @@ def test_stereo_writes_middlebury_pfm_and_confidence(pair, tmp_path, capsys):
     assert np.isinf(disp).any() and np.isfinite(disp).mean() > 0.8  # inf = no estimate
     m = np.isfinite(disp)
     m[:, :30] = False
-    assert np.median(np.abs(disp[m] - gt[m])) < 0.2          # same bound as the library test
+    assert np.median(np.abs(disp[m] - gt[m])) < SLANTED_PLANE_MEDIAN_ERROR_PX  # as the library
     c = read_image(conf, grey=True)
     assert c.shape == disp.shape and c[~np.isfinite(disp)].max() == 0
     assert "density" in capsys.readouterr().out
@@ -87,6 +88,7 @@ def test_unknown_method_suggests(pair, tmp_path, capsys):
     assert "did you mean 'opencv-sgbm'?" in err
 
 
+@pytest.mark.data
 def test_eval_prints_scene_rows_and_means(shared_data, capsys):
     rc = main(["eval", str(shared_data / "middlebury_2001" / "tsukuba"), "--method", "opencv-sgbm"])
     out = capsys.readouterr().out.splitlines()
@@ -103,3 +105,21 @@ def test_eval_prints_scene_rows_and_means(shared_data, capsys):
 def test_eval_missing_root_is_one_line(tmp_path, capsys):
     err = _one_line_error(["eval", str(tmp_path / "nowhere")], capsys)
     assert "not a folder" in err
+
+
+def test_old_method_names_are_aliases_of_the_new(pair, tmp_path, capsys):
+    from workflow.core.stereo_methods import ALIASES, METHODS, resolve
+
+    assert set(map(resolve, ALIASES)) <= set(METHODS) and not set(ALIASES) & set(METHODS)
+    lp, rp, _ = pair
+    outs = {}
+    for name in ("seed000-ssd", "ssd-wta"):
+        outs[name] = tmp_path / f"{name}.pfm"
+        assert main(["stereo", str(lp), str(rp), "--max-disparity", "24", "--method", name,
+                     "--out", str(outs[name])]) == 0
+        assert "method ssd-wta," in capsys.readouterr().out   # the old name reports the new one
+    assert outs["seed000-ssd"].read_bytes() == outs["ssd-wta"].read_bytes()
+    with pytest.raises(SystemExit):
+        main(["stereo", "--help"])
+    helptext = " ".join(capsys.readouterr().out.split())
+    assert "seed001-adaptive = adaptive-window" in helptext and "zncc-median" in helptext

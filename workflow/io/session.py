@@ -56,7 +56,10 @@ class Session:
         return Path(os.path.relpath(p, self.root))
 
     def pairs(self) -> list[tuple[Path, Path]]:
-        """The left/right image pairs, rendering synthetic images first when needed.
+        """The left/right image pairs present now.
+
+        A synthetic session's images are rendered by the calibrate stage before it asks
+        (:mod:`workflow.synth` is a layer above io).
 
         Raises
         ------
@@ -64,10 +67,6 @@ class Session:
             When a glob matches nothing or the two globs match different numbers of files
             (naming the files without a partner).
         """
-        if self.synthetic is not None:
-            from ..synth import ensure_session_images
-
-            ensure_session_images(self.root)
         left = self._glob("left", self.left_glob)
         right = self._glob("right", self.right_glob)
         if len(left) != len(right):

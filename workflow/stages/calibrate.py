@@ -55,6 +55,10 @@ def calibrate_session(session_dir: str | Path, log=None) -> Path:
     from ..io.session import load_session
 
     session = load_session(session_dir)
+    if session.synthetic is not None:  # a virtual rig: render the missing views first
+        from ..synth import ensure_session_images
+
+        ensure_session_images(session.root)
     pairs = session.pairs()
     key = session_key(session, pairs)
     dest = session.work_dir / key
