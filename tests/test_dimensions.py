@@ -6,15 +6,10 @@ import pytest
 
 from workflow.core.camera import RectifiedGeometry
 from workflow.core.checkerboard import board_spacing, pair_board_corners
-from workflow.core.fit import (
-    adaptive_threshold,
-    fit_ball_bar,
-    fit_box,
-    fit_plane,
-    fit_sphere,
-    incidence_deg,
-    match_edges,
-)
+from workflow.core.fit.box import fit_box, match_edges
+from workflow.core.fit.plane import fit_plane
+from workflow.core.fit.robust import adaptive_threshold
+from workflow.core.fit.sphere import fit_ball_bar, fit_sphere, incidence_deg
 from workflow.core.outline import PinholeView, refine_box_outline
 from workflow.core.sampling import signed_distances_to_cloud, signed_distances_to_mesh
 from workflow.core.triangulate import point_at_pixel

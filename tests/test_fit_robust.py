@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from workflow.core.fit import fit_plane, fit_sphere
-from workflow.core.fit.plane import PlaneModel
+from workflow.core.fit.plane import PlaneModel, fit_plane
 from workflow.core.fit.robust import MAD_TO_SIGMA, ransac
+from workflow.core.fit.sphere import fit_sphere
 
 
 def _unit(v):

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from workflow.core.errors import ConfigError
-from workflow.core.fit import fit_closed_box
+from workflow.core.fit.closed_box import fit_closed_box
 from workflow.core.fuse import zero_surface
 from workflow.core.sampling import sample_surface
 from workflow.io.mesh_io import write_ply

@@ -185,7 +185,7 @@ def test_registration_is_metric_and_matches_the_true_poses(registered):
 
 @pytest.mark.slow
 def test_fuse_stage_makes_one_closed_mesh_without_the_failed_capture(registered):
-    from workflow.core.fit import fit_sphere
+    from workflow.core.fit.sphere import fit_sphere
     from workflow.core.fuse import is_closed
     from workflow.core.triangulate import cloud_vertex_attributes, points_from_disparity
     from workflow.io.images import write_pfm

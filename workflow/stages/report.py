@@ -216,7 +216,7 @@ def _turn_about(points: np.ndarray, axis: np.ndarray, centre: np.ndarray, deg: f
 def _fused_figures(ctx, figs: _Figures) -> None:
     """Colour renders of the fused model from around it (it turns about its vertical in front
     of the reference camera, which keeps its elevation)."""
-    from ..core.fit import model_up
+    from ..core.fit.plane import model_up
     from ..io.mesh_io import read_ply
     from ..render.mesh import Colouring, render_mesh
 

@@ -19,27 +19,7 @@ fraction of the residuals, in the spirit of the guideline's allowance for exclud
 share of outliers. Related: :mod:`workflow.core.outline` (a box's outline in the image),
 :mod:`workflow.core.sampling` (surface samples, signed distances), and the board's square size
 in :mod:`workflow.core.checkerboard`.
+
+Import from the submodules (``from workflow.core.fit.sphere import fit_sphere``): this
+package file imports nothing, so a stage's code digest covers only the fits it uses.
 """
-
-from .box import BoxFit, fit_box, match_edges
-from .closed_box import ClosedBoxFit, dominant_axes, fit_closed_box
-from .plane import PlaneFit, fit_plane, model_up, plane_lsq, without_dominant_plane
-from .robust import MAD_TO_SIGMA, RANGE_EXCLUDE, adaptive_threshold, ransac, robust_range
-from .sphere import (
-    BallBarFit,
-    SphereFit,
-    fit_ball_bar,
-    fit_sphere,
-    incidence_deg,
-    radius_range,
-    refine_sphere,
-    sphere_lsq,
-)
-
-__all__ = [
-    "MAD_TO_SIGMA", "RANGE_EXCLUDE", "BallBarFit", "BoxFit", "ClosedBoxFit", "PlaneFit",
-    "SphereFit", "adaptive_threshold", "dominant_axes", "fit_ball_bar", "fit_box",
-    "fit_closed_box", "fit_plane", "fit_sphere", "incidence_deg", "match_edges", "model_up",
-    "plane_lsq", "radius_range", "ransac", "refine_sphere", "robust_range", "sphere_lsq",
-    "without_dominant_plane",
-]

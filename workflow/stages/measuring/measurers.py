@@ -45,7 +45,7 @@ def _edge_names() -> list[str]:
 
 def _box_closed(obj, model, ctx) -> dict:
     """Box on a complete model: every face, or the surface it stands on."""
-    from ...core.fit import fit_closed_box
+    from ...core.fit.closed_box import fit_closed_box
     s = obj.spec
     samples = model.surface(s.region)
     fit = fit_closed_box(samples.points, samples.normals, min_points=s.min_points,
@@ -73,7 +73,7 @@ def _box_closed(obj, model, ctx) -> dict:
 
 def _box_seen(obj, model: CaptureData, ctx) -> dict:
     """Box seen by one camera: its visible faces, then the floor and its outline in the image."""
-    from ...core.fit import fit_box
+    from ...core.fit.box import fit_box
     from ...core.outline import refine_box_outline
     s = obj.spec
     pts = model.points(s.region)
@@ -107,8 +107,7 @@ def measure_box(obj, model: Measurable, ctx) -> dict:
 
 def measure_sphere(obj, model: Measurable, ctx) -> dict:
     """Probing error size (diameter) and form of one sphere."""
-    from ...core.fit import fit_sphere, radius_range, refine_sphere
-    from ...core.fit.sphere import SPHERE_RADIUS_SLACK
+    from ...core.fit.sphere import SPHERE_RADIUS_SLACK, fit_sphere, radius_range, refine_sphere
     s = obj.spec
     pts = model.points(s.region)
     fit = fit_sphere(pts, s.inlier_mm, radius_range=radius_range(s.diameter_mm,
@@ -132,7 +131,8 @@ def measure_sphere(obj, model: Measurable, ctx) -> dict:
 
 def measure_ball_bar(obj, model: Measurable, ctx) -> dict:
     """Sphere-spacing error of a ball bar (the floor under it left out first)."""
-    from ...core.fit import fit_ball_bar, without_dominant_plane
+    from ...core.fit.plane import without_dominant_plane
+    from ...core.fit.sphere import fit_ball_bar
     s = obj.spec
     pts, floor = without_dominant_plane(model.points(s.region), 2 * s.inlier_mm,
                                         seed=ctx.params.seed)
@@ -157,7 +157,7 @@ def measure_ball_bar(obj, model: Measurable, ctx) -> dict:
 
 def measure_plane(obj, model: Measurable, ctx) -> dict:
     """Flatness about the best-fit plane."""
-    from ...core.fit import fit_plane
+    from ...core.fit.plane import fit_plane
     s = obj.spec
     pts = model.points(s.region)
     fit = fit_plane(pts, s.inlier_mm, min_points=s.min_points, seed=ctx.params.seed)
