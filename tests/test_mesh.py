@@ -57,14 +57,24 @@ def components(mesh):
 
 
 @pytest.mark.parametrize("k", [1.0, 3.0])
-def test_depth_jump_threshold_scales_with_the_depth_resolution(k):
+def test_depth_jump_threshold_scales_with_the_depth_uncertainty(k):
     g = geometry()
     z_far = 2000.0
-    threshold = k * z_far ** 2 / (F_PX * B_MM) + 1.0  # k * 40 mm + 1 mm floor
+    # Without per-point uncertainties each point's sigma is one disparity step Z^2 / (f B)
+    # (40 mm at 2 m); the slant allowance is tan(80 deg) Z / f (11.3 mm) for neighbours. The
+    # nearer side's sigma depends on the jump, so the threshold is the fixed point of
+    # jump = allowance + k * hypot(sigma(far), sigma(far - jump)).
+    def sigma(z):
+        return z ** 2 / (F_PX * B_MM)
+
+    threshold = 0.0
+    for _ in range(50):
+        threshold = np.tan(np.radians(80.0)) * z_far / F_PX \
+            + k * np.hypot(sigma(z_far), sigma(z_far - threshold))
     for jump, expect_parts in ((0.97 * threshold, 1), (1.03 * threshold, 2)):
         z = np.full((48, 64), z_far)
         z[:, :32] = z_far - jump  # a step edge between columns 31 and 32
-        mesh = M.grid_mesh(cloud_of_depth(z, g), g, jump_k=k, jump_floor_mm=1.0)
+        mesh = M.grid_mesh(cloud_of_depth(z, g), g, jump_sigma=k, max_slant_deg=80.0)
         assert components(mesh) == expect_parts, (k, jump)
         if expect_parts == 2:
             zf = mesh.vertices_mm[mesh.faces][..., 2]
@@ -155,7 +165,7 @@ def test_open3d_surfaces_lie_on_the_sphere_and_carry_the_source(method):
 
 def test_decimation_reaches_the_target_and_keeps_the_shape():
     cloud, g, centre, radius = hemisphere_cloud()
-    mesh, _ = M.clean_mesh(M.grid_mesh(cloud, g, jump_k=3.0, jump_floor_mm=5.0))
+    mesh, _ = M.clean_mesh(M.grid_mesh(cloud, g))
     small, _ = M.clean_mesh(M.decimate(mesh, 1000), min_component_faces=0)
     assert 900 <= len(small.faces) <= 1000
     dist = np.abs(np.linalg.norm(small.vertices_mm - centre, axis=1) - radius)
@@ -247,7 +257,8 @@ def test_mesh_stage_output_opens_in_open3d_and_pyvista_without_degenerate_faces(
     import pyvista as pv
 
     project, g, z = demo_capture(tmp_path)
-    ctx, out = mesh_stage(tmp_path, project)
+    # every point (the plane-filled half of the box top is untrusted: tests/test_depth_trust.py)
+    ctx, out = mesh_stage(tmp_path, project, trusted_only=False)
     v, f, attrs, comments = mesh_io.read_ply(out / "mesh.ply")
     assert mesh_io.ply_comment_value(comments, "units") == "mm"
     assert set(np.unique(attrs["source"])) == {1, 2}

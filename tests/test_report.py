@@ -76,9 +76,9 @@ def test_outputs_exist_and_pictures_resolve(built):
     out, ctx = built
     page = (out / "index.html").read_text()
     srcs = re.findall(r"<img src='([^']+)'", page)
-    # 2 views + colour + depth + source + error renders, rectified pair, regions, disparity,
-    # confidence
-    assert len(srcs) == 10 == ctx.metrics["figures"]
+    # 2 views + 2 colour (camera, front-left) + depth + depth over the photograph + source +
+    # error renders, rectified pair, regions, disparity, confidence
+    assert len(srcs) == 12 == ctx.metrics["figures"]
     for s in srcs:
         img = read_image(out / s)
         assert img.shape[0] > 100 and img.std() > 5   # a picture, not a blank canvas

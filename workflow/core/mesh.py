@@ -4,17 +4,21 @@ Pure functions over arrays (open3d imported inside the functions that need it).
 
 Grid mesh (default)
 -------------------
-Every 2x2 block of neighbouring pixels whose points survived triangulation becomes two
-triangles (one when a corner is missing), split along the diagonal with the smaller depth
-difference. An edge between neighbours is *continuous* when its depth difference is below::
+Only *trusted* points take part by default (``trusted_only``; the flag and the per-point depth
+uncertainty ``sigma`` come from :mod:`workflow.core.depth_trust`). Every 2x2 block of
+neighbouring pixels whose points take part becomes two triangles (one when a corner is
+missing), split along the diagonal with the smaller depth difference. An edge between
+neighbours p, q is *continuous* when their depth difference is below::
 
-    threshold(Z) = jump_k * Z**2 / (f * B) + jump_floor_mm
+    threshold = L * Z * tan(max_slant_deg) / f + jump_sigma * sqrt(sigma_p**2 + sigma_q**2)
 
-``Z**2 / (f B)`` is the depth change of one disparity step at depth Z (dZ/dd of
-Z = f B / (d + doffs)), i.e. the depth resolution at that range, with Z the larger depth of the
-two ends. A triangle is kept only when all three edges are continuous, so the mesh breaks at
-depth jumps larger than ``jump_k`` disparity steps (plus the floor, which keeps close-range
-slanted surfaces connected). Faces are wound so that their normals point towards the camera.
+The first term is the depth change across ``L`` pixels (1 along a row or column, sqrt 2 on the
+diagonal; ``Z`` the larger depth, ``Z / f`` mm the footprint of a pixel) of a surface inclined by
+up to ``max_slant_deg`` to the image plane; the second is what the depth noise of the two points
+(their ``sigma_noise_z_mm``) explains. A triangle is kept only when all three edges are
+continuous, so the mesh breaks at every depth jump that neither slant nor noise explains. Without
+per-point uncertainties (a points.ply from before they existed) sigma is one disparity step,
+``Z**2 / (f B)``. Faces are wound so that their normals point towards the camera.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .depth_trust import depth_step_mm
 from .options import param
 from .triangulate import PointCloud, to_rectified
 
@@ -37,13 +42,20 @@ class MeshOptions:
 
     method: str = param("grid", "surface method: grid (neighbouring pixels), poisson or "
                         "ball_pivoting (open3d)", choices=METHODS)
-    jump_k: float = param(3.0, "grid: largest continuous depth step between neighbours, in "
-                          "disparity steps (Z^2 / (f B) mm each)", min=0.0)
-    jump_floor_mm: float = param(1.0, "grid: added to the depth-step threshold, in mm", min=0.0)
+    trusted_only: bool = param(True, "mesh only the points flagged trusted in points.ply (depth "
+                               "uncertainty within stages.triangulate.trusted_sigma_pct)")
+    jump_sigma: float = param(3.0, "grid: neighbours are continuous when their depth difference "
+                              "is within the slant allowance plus this many standard deviations "
+                              "of the difference (from the points' depth noise)", min=0.0)
+    max_slant_deg: float = param(80.0, "grid: steepest surface inclination to the image plane "
+                                 "kept connected, degrees", min=0.0, max=89.9)
     poisson_depth: int = param(9, "poisson: octree depth", min=4, max=12)
     poisson_density_quantile: float = param(0.05, "poisson: drop vertices below this density "
                                             "quantile (extrapolated surface)", min=0.0, max=0.5)
-    min_component_faces: int = param(50, "remove connected pieces with fewer faces", min=0)
+    min_component_faces: int = param(300, "remove connected pieces with fewer faces", min=0)
+    min_component_share: float = param(0.01, "also remove connected pieces with fewer faces than "
+                                       "this share of the largest piece's (0: off)", min=0.0,
+                                       max=1.0)
     target_faces: int = param(0, "decimate to about this many faces (0: keep all)", min=0)
 
 
@@ -77,14 +89,10 @@ class Mesh:
         return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
 
 
-def depth_step_mm(z_mm: np.ndarray, f_px: float, baseline_mm: float) -> np.ndarray:
-    """Depth change of one disparity step at depth ``z_mm``: ``Z**2 / (f B)`` in mm."""
-    return np.asarray(z_mm, np.float64) ** 2 / (f_px * baseline_mm)
-
-
-def grid_faces(depth_mm: np.ndarray, index: np.ndarray, f_px: float, baseline_mm: float, *,
-               jump_k: float = MeshOptions.jump_k,
-               jump_floor_mm: float = MeshOptions.jump_floor_mm) -> np.ndarray:
+def grid_faces(depth_mm: np.ndarray, index: np.ndarray, f_px: float, baseline_mm: float,
+               sigma_mm: np.ndarray | None = None, *,
+               jump_sigma: float = MeshOptions.jump_sigma,
+               max_slant_deg: float = MeshOptions.max_slant_deg) -> np.ndarray:
     """Triangles over an organised depth grid, broken at depth jumps.
 
     Parameters
@@ -94,11 +102,11 @@ def grid_faces(depth_mm: np.ndarray, index: np.ndarray, f_px: float, baseline_mm
     index : (H, W) int
         Vertex index of each pixel's point (ignored where ``depth_mm`` is NaN).
     f_px, baseline_mm : float
-        Rectified focal length and baseline (set the depth resolution).
-    jump_k : float
-        Largest continuous depth step, in disparity steps at that depth.
-    jump_floor_mm : float
-        Added to the threshold, in mm.
+        Rectified focal length and baseline.
+    sigma_mm : (H, W) float, optional
+        Depth noise (1 sigma, mm) per pixel; default one disparity step ``Z**2 / (f B)``.
+    jump_sigma, max_slant_deg : float
+        The continuity threshold, see the module notes.
 
     Returns
     -------
@@ -106,15 +114,20 @@ def grid_faces(depth_mm: np.ndarray, index: np.ndarray, f_px: float, baseline_mm
         Vertex indices, counter-clockwise seen from the camera.
     """
     z = np.asarray(depth_mm, np.float64)
+    s = depth_step_mm(z, f_px, baseline_mm) if sigma_mm is None else \
+        np.asarray(sigma_mm, np.float64)
+    slope = np.tan(np.radians(max_slant_deg)) / f_px    # depth change per pixel, per mm of Z
     a, b, c, d = z[:-1, :-1], z[:-1, 1:], z[1:, :-1], z[1:, 1:]  # TL, TR, BL, BR
+    sa, sb, sc, sd = s[:-1, :-1], s[:-1, 1:], s[1:, :-1], s[1:, 1:]
     ia, ib, ic, id_ = index[:-1, :-1], index[:-1, 1:], index[1:, :-1], index[1:, 1:]
 
-    def ok(p, q):  # continuous edge; False where either end is missing (NaN compares False)
+    def ok(p, q, sp, sq, length=1.0):  # continuous edge; False where an end is missing (NaN)
         with np.errstate(invalid="ignore"):
-            return np.abs(p - q) <= jump_k * depth_step_mm(np.fmax(p, q), f_px, baseline_mm) \
-                + jump_floor_mm
+            return np.abs(p - q) <= length * slope * np.fmax(p, q) \
+                + jump_sigma * np.hypot(sp, sq)
 
-    ab, ac, bd, cd, ad, bc = ok(a, b), ok(a, c), ok(b, d), ok(c, d), ok(a, d), ok(b, c)
+    ab, ac, bd, cd = ok(a, b, sa, sb), ok(a, c, sa, sc), ok(b, d, sb, sd), ok(c, d, sc, sd)
+    ad, bc = ok(a, d, sa, sd, np.sqrt(2.0)), ok(b, c, sb, sc, np.sqrt(2.0))
     with np.errstate(invalid="ignore"):
         # Split along a-d unless b-c is the better diagonal (continuous where a-d is not, or a
         # depth difference smaller by more than 1 nm, so that rounding noise cannot flip ties);
@@ -130,18 +143,22 @@ def grid_faces(depth_mm: np.ndarray, index: np.ndarray, f_px: float, baseline_mm
     return np.concatenate(faces).astype(np.int64)
 
 
-def grid_mesh(cloud: PointCloud, geometry, *, jump_k: float = MeshOptions.jump_k,
-              jump_floor_mm: float = MeshOptions.jump_floor_mm) -> Mesh:
+def grid_mesh(cloud: PointCloud, geometry, *, jump_sigma: float = MeshOptions.jump_sigma,
+              max_slant_deg: float = MeshOptions.max_slant_deg,
+              trusted_only: bool = MeshOptions.trusted_only) -> Mesh:
     """Grid mesh connecting the points of neighbouring pixels where depth is continuous.
 
     Parameters
     ----------
     cloud : PointCloud
         From :func:`workflow.core.triangulate.points_from_disparity` (needs ``pixel_rc``);
-        points removed by depth cut or outlier removal simply leave holes.
+        points removed by depth cut or outlier removal simply leave holes. Its
+        ``sigma_noise_z_mm`` (when set) is the depth noise of the jump test.
     geometry : RectifiedGeometry
-    jump_k, jump_floor_mm : float
+    jump_sigma, max_slant_deg : float
         Depth-jump threshold, see :func:`grid_faces` and the module notes.
+    trusted_only : bool
+        Leave out the points whose ``trusted`` flag is 0 (when the cloud has the flag).
 
     Returns
     -------
@@ -153,12 +170,20 @@ def grid_mesh(cloud: PointCloud, geometry, *, jump_k: float = MeshOptions.jump_k
     rc = cloud.pixel_rc
     if len(rc) and (rc.min() < 0 or rc[:, 0].max() >= h or rc[:, 1].max() >= w):
         raise ValueError(f"cloud pixel indices fall outside the {w}x{h} rectified image")
+    use = np.ones(len(rc), bool)
+    if trusted_only and cloud.trusted is not None:
+        use = np.asarray(cloud.trusted) > 0
     depth = np.full((h, w), np.nan)
     index = np.zeros((h, w), np.int64)
-    depth[rc[:, 0], rc[:, 1]] = to_rectified(cloud.points_mm, geometry, cloud.frame)[:, 2]
+    z = to_rectified(cloud.points_mm, geometry, cloud.frame)[:, 2]
+    depth[rc[use, 0], rc[use, 1]] = z[use]
     index[rc[:, 0], rc[:, 1]] = np.arange(len(rc))
-    faces = grid_faces(depth, index, geometry.f_px, geometry.baseline_mm, jump_k=jump_k,
-                       jump_floor_mm=jump_floor_mm)
+    sigma = None
+    if cloud.sigma_noise_z_mm is not None:
+        sigma = np.full((h, w), np.nan)
+        sigma[rc[:, 0], rc[:, 1]] = cloud.sigma_noise_z_mm
+    faces = grid_faces(depth, index, geometry.f_px, geometry.baseline_mm, sigma,
+                       jump_sigma=jump_sigma, max_slant_deg=max_slant_deg)
     return Mesh(cloud.points_mm, faces, cloud.colors, cloud.source, cloud.frame)
 
 
@@ -290,6 +315,7 @@ def _non_manifold_faces(faces: np.ndarray, area: np.ndarray) -> np.ndarray:
 
 
 def clean_mesh(mesh: Mesh, *, min_component_faces: int = MeshOptions.min_component_faces,
+               min_component_share: float = MeshOptions.min_component_share,
                min_area_mm2: float = 1e-9) -> tuple[Mesh, dict[str, int]]:
     """Remove degenerate, duplicate and non-manifold faces, small pieces and unused vertices.
 
@@ -299,6 +325,8 @@ def clean_mesh(mesh: Mesh, *, min_component_faces: int = MeshOptions.min_compone
     min_component_faces : int
         Connected pieces (faces linked through shared vertices) with fewer faces are removed
         (0 keeps all).
+    min_component_share : float
+        Pieces with fewer faces than this share of the largest piece's are removed too (0: off).
     min_area_mm2 : float
         Faces with a smaller area (including repeated vertex indices) are degenerate.
 
@@ -331,12 +359,13 @@ def clean_mesh(mesh: Mesh, *, min_component_faces: int = MeshOptions.min_compone
     removed["non_manifold"] = int(bad.sum())
     f = f[~bad]
     small = np.zeros(len(f), bool)
-    if min_component_faces > 0 and len(f):
+    if (min_component_faces > 0 or min_component_share > 0) and len(f):
         n = len(mesh.vertices_mm)
         e = np.concatenate([f[:, :2], f[:, 1:]])  # two edges per face link its 3 vertices
         g = coo_matrix((np.ones(len(e), np.int8), (e[:, 0], e[:, 1])), shape=(n, n))
         label = connected_components(g, directed=False)[1][f[:, 0]]
-        small = np.bincount(label)[label] < min_component_faces
+        size = np.bincount(label)
+        small = size[label] < max(min_component_faces, min_component_share * size.max())
     removed["small_components"] = int(small.sum())
     f = f[~small]
     out = _drop_vertices(replace(mesh, faces=f), f)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .depth_trust import TrustOptions
 from .options import param
 
 FRAMES = ("rectified", "original")
@@ -32,9 +33,11 @@ SOURCE_NONE, SOURCE_MATCHED, SOURCE_PLANE, SOURCE_INTERPOLATED = 0, 1, 2, 3
 
 
 @dataclass(frozen=True)
-class TriangulateOptions:
+class TriangulateOptions(TrustOptions):
     """Frame, depth cut and outlier filters of :func:`points_from_disparity` and
-    :func:`remove_outliers` (YAML ``stages.triangulate``; docs/triangulation.md).
+    :func:`remove_outliers`, and the depth-uncertainty model and trust bound
+    (:class:`workflow.core.depth_trust.TrustOptions`) (YAML ``stages.triangulate``;
+    docs/triangulation.md).
 
     ``statistical_std_ratio`` 3.0 is what the triangulate stage used; the 2.0 that
     :func:`remove_outliers` had as its own default was dead in the pipeline (the benchmark
@@ -80,6 +83,11 @@ class PointCloud:
         (row, column) of the rectified left pixel each point came from.
     frame : str
         ``"rectified"`` or ``"original"`` (see :data:`FRAME_TEXT`).
+    sigma_z_mm, sigma_noise_z_mm : (N,) float32 or None
+        Depth uncertainty (1 sigma, mm) and its matching-noise part
+        (:mod:`workflow.core.depth_trust`); None where not computed.
+    trusted : (N,) uint8 or None
+        1 where ``sigma_z_mm`` is within the trust bound (the mesh uses only these).
     """
 
     points_mm: np.ndarray
@@ -88,15 +96,32 @@ class PointCloud:
     confidence: np.ndarray
     pixel_rc: np.ndarray
     frame: str = "rectified"
+    sigma_z_mm: np.ndarray | None = None
+    sigma_noise_z_mm: np.ndarray | None = None
+    trusted: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.points_mm)
 
     def subset(self, keep: np.ndarray) -> "PointCloud":
         """The points selected by a boolean mask or an index array (all attributes follow)."""
+        opt = {k: None if getattr(self, k) is None else getattr(self, k)[keep]
+               for k in ("sigma_z_mm", "sigma_noise_z_mm", "trusted")}
         return replace(self, points_mm=self.points_mm[keep], colors=self.colors[keep],
                        source=self.source[keep], confidence=self.confidence[keep],
-                       pixel_rc=self.pixel_rc[keep])
+                       pixel_rc=self.pixel_rc[keep], **opt)
+
+    def with_depth_sigma(self, disparities, geometry,
+                         opts: TrustOptions = TrustOptions()) -> "PointCloud":
+        """The cloud with ``sigma_z_mm``, ``sigma_noise_z_mm`` and ``trusted`` computed from its
+        source, confidence and pixel (:func:`workflow.core.depth_trust.depth_sigma`)."""
+        from .depth_trust import depth_sigma
+
+        z = to_rectified(self.points_mm, geometry, self.frame)[:, 2]
+        s = depth_sigma(z, self.pixel_rc, self.source, self.confidence, disparities, geometry,
+                        opts)
+        return replace(self, sigma_z_mm=s.sigma_z_mm, sigma_noise_z_mm=s.sigma_noise_z_mm,
+                       trusted=s.trusted)
 
 
 def check_disparity(disparity: np.ndarray, geometry) -> None:
@@ -303,10 +328,16 @@ def remove_outliers(cloud: PointCloud, *,
 
 
 def cloud_vertex_attributes(cloud: PointCloud) -> dict[str, np.ndarray]:
-    """PLY vertex properties of a cloud: red/green/blue, source, confidence, row, col."""
-    return {"red": cloud.colors[:, 0], "green": cloud.colors[:, 1], "blue": cloud.colors[:, 2],
-            "source": cloud.source, "confidence": cloud.confidence.astype(np.float32),
-            "row": cloud.pixel_rc[:, 0], "col": cloud.pixel_rc[:, 1]}
+    """PLY vertex properties of a cloud: red/green/blue, source, confidence, row, col, and
+    sigma_z_mm, sigma_noise_z_mm (float), trusted (uchar) where computed."""
+    attrs = {"red": cloud.colors[:, 0], "green": cloud.colors[:, 1], "blue": cloud.colors[:, 2],
+             "source": cloud.source, "confidence": cloud.confidence.astype(np.float32),
+             "row": cloud.pixel_rc[:, 0], "col": cloud.pixel_rc[:, 1]}
+    for name, dtype in (("sigma_z_mm", np.float32), ("sigma_noise_z_mm", np.float32),
+                        ("trusted", np.uint8)):
+        if getattr(cloud, name) is not None:
+            attrs[name] = np.asarray(getattr(cloud, name), dtype)
+    return attrs
 
 
 def cloud_from_vertex_attributes(points_mm: np.ndarray, attrs: dict[str, np.ndarray],
@@ -317,7 +348,10 @@ def cloud_from_vertex_attributes(points_mm: np.ndarray, attrs: dict[str, np.ndar
               if "red" in attrs else np.full((n, 3), 128, np.uint8))
     rc = (np.stack([attrs["row"], attrs["col"]], axis=1).astype(np.int32)
           if "row" in attrs else np.full((n, 2), -1, np.int32))
+    opt = {name: np.asarray(attrs[name], dtype) if name in attrs else None
+           for name, dtype in (("sigma_z_mm", np.float32), ("sigma_noise_z_mm", np.float32),
+                               ("trusted", np.uint8))}
     return PointCloud(points_mm=np.asarray(points_mm, dtype=np.float64), colors=colors,
                       source=np.asarray(attrs.get("source", np.ones(n)), dtype=np.uint8),
                       confidence=np.asarray(attrs.get("confidence", np.ones(n)), np.float32),
-                      pixel_rc=rc, frame=frame)
+                      pixel_rc=rc, frame=frame, **opt)

@@ -6,7 +6,8 @@ Inputs
 ``rectify``      ``<cap>/stereo.yaml`` (focal length and baseline set the depth-jump threshold)
 
 The grid mesh is built from the points' pixel indices, so it needs no disparity: points the
-triangulate stage removed (depth cut, outliers) leave holes.
+triangulate stage removed (depth cut, outliers) leave holes, and so (with ``trusted_only``, the
+default) do the points it flagged untrusted (``trusted`` 0: depth uncertainty beyond the bound).
 
 Outputs
 -------
@@ -49,8 +50,9 @@ def run(ctx) -> None:
 
     p = ctx.params
     tri_dir, rect_dir = ctx.input("triangulate"), ctx.input("rectify")
-    build = {"grid": lambda c, g: M.grid_mesh(c, g, jump_k=p.jump_k,
-                                              jump_floor_mm=p.jump_floor_mm),
+    build = {"grid": lambda c, g: M.grid_mesh(c, g, jump_sigma=p.jump_sigma,
+                                              max_slant_deg=p.max_slant_deg,
+                                              trusted_only=p.trusted_only),
              "poisson": lambda c, g: M.poisson_mesh(c, g, depth=p.poisson_depth,
                                                     density_quantile=p.poisson_density_quantile),
              "ball_pivoting": M.ball_pivoting_mesh}[p.method]
@@ -65,6 +67,12 @@ def run(ctx) -> None:
         if len(cloud) < 3:
             raise InputError(f"only {len(cloud)} points, too few for a mesh", path=str(ply),
                              fix="check the disparity and the triangulate depth range")
+        if p.trusted_only and p.method != "grid" and cloud.trusted is not None:
+            cloud = cloud.subset(cloud.trusted > 0)   # the surface fits see trusted points only
+            if len(cloud) < 3:
+                raise InputError(f"only {len(cloud)} trusted points, too few for a mesh",
+                                 path=str(ply), fix="raise stages.triangulate.trusted_sigma_pct "
+                                 "or set stages.mesh.trusted_only: false")
         try:
             mesh = build(cloud, geom)
         except ValueError as exc:  # pixel indices from another rectification
@@ -72,9 +80,13 @@ def run(ctx) -> None:
                              fix="rerun the stages from triangulate") from None
         if p.target_faces:
             mesh = M.decimate(M.clean_mesh(mesh, min_component_faces=0)[0], p.target_faces)
-        mesh, removed = M.clean_mesh(mesh, min_component_faces=p.min_component_faces)
+        mesh, removed = M.clean_mesh(mesh, min_component_faces=p.min_component_faces,
+                                     min_component_share=p.min_component_share)
         if not len(mesh.faces):
-            ctx.warn(f"{cap}: the mesh is empty after clean-up")
+            ctx.warn(f"{cap}: the mesh is empty after clean-up"
+                     + (" (no trusted points: raise stages.triangulate.trusted_sigma_pct)"
+                        if p.trusted_only and cloud.trusted is not None
+                        and not cloud.trusted.any() else ""))
         out = ctx.out / cap
         frame = cloud.frame
         comments = ply_comments(frame, cap)
@@ -94,6 +106,9 @@ def run(ctx) -> None:
                                                     "camera frame (x right, y down, z forward)"})
         ctx.metric("frame", frame)  # the same for every capture (one triangulate setting)
         summary[cap] = {"vertices": len(mesh.vertices_mm), "faces": len(mesh.faces),
+                        "points": len(cloud),
+                        "trusted_points": None if cloud.trusted is None
+                        else int(cloud.trusted.sum()),
                         "removed": removed, "area_mm2": float(mesh.face_areas_mm2().sum())}
     ctx.metric("units", "mm (glb: m, y up)")
     ctx.metric("method", p.method)

@@ -41,7 +41,7 @@ from ..core.options import param
 from ..io.atomic import atomic_write_text
 from .base import StageSpec
 
-VIEW_NAMES = ("camera", "front-left", "front-right", "top", "side")
+VIEW_NAMES = ("camera", "front", "front-left", "front-right", "top", "side")
 
 
 @dataclass(frozen=True)
@@ -121,13 +121,13 @@ def _project_regions(objects, cap: str, first_cap: str, geom) -> list[tuple[str,
 
 
 def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
-    from ..core.triangulate import SOURCE_MATCHED
+    from ..core.triangulate import SOURCE_MATCHED, to_rectified
     from ..io.atomic import safe_name
     from ..io.images import read_image, read_pfm
-    from ..io.mesh_io import read_ply
+    from ..io.mesh_io import ply_comment_value, read_ply
     from ..io.rectified import read_geometry
     from ..render.images import epipolar_pair, regions_overlay, scalar_map
-    from ..render.mesh import Colouring, render_mesh
+    from ..render.mesh import Colouring, PinholeView, render_mesh
 
     p = ctx.params
     rect = ctx.input("rectify") / cap
@@ -165,30 +165,45 @@ def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
     m_path = (ctx.optional("mesh") or Path("/nonexistent")) / cap / "mesh.ply"
     if not m_path.is_file():
         return
-    v, f, attrs, _ = read_ply(m_path)
+    v, f, attrs, comments = read_ply(m_path)
+    if ply_comment_value(comments, "frame") == "original":
+        v = to_rectified(v, geom, "original")   # render in the rectified left camera's frame
+    pinhole = PinholeView.from_geometry(geom)
     size = tuple(p.render_size_px)
     title = f"{ctx.project.name} / {cap}"
+
+    def render(name, caption, view, colouring=Colouring("shaded"), what="", backdrop=None):
+        r = render_mesh(v, f, figs.path(name), view=view, size=size, camera=pinhole,
+                        colouring=colouring, title=f"{title}: {what or view + ' view'}",
+                        backdrop=backdrop)
+        figs.add(sec, f"{caption} {r.caption[0].upper()}{r.caption[1:]}.", name)
+        return r
+
+    if not len(f):
+        ctx.warn(f"{cap}: the mesh has no faces; no mesh renders")
+        return
     for view in p.views:
-        name = f"{cap_file}_mesh_{view}.png"
-        render_mesh(v, f, figs.path(name), view=view, size=size, title=f"{title}: {view}")
-        figs.add(sec, f"Shaded mesh, {view} view.", name)
+        r = render(f"{cap_file}_mesh_{view}.png", f"Mesh, {view} view"
+                   + (" (compare with the rectified left image above)." if view == "camera"
+                      else "."), view)
+        ctx.metric(f"{cap}: {view} view, share of the model in view", round(r.in_view_share, 4))
     if "red" in attrs:
         rgb = np.stack([attrs["red"], attrs["green"], attrs["blue"]], axis=1)
-        name = f"{cap_file}_mesh_colour.png"
-        render_mesh(v, f, figs.path(name), view="front-left", size=size,
-                    colouring=Colouring("shaded", rgb=rgb), title=f"{title}: image colours")
-        figs.add(sec, "Mesh with the left image's colours, front-left view.", name)
-    name = f"{cap_file}_mesh_depth.png"
-    render_mesh(v, f, figs.path(name), view="front-left", size=size,
-                colouring=Colouring("depth", v[:, 2], "depth Z [mm]"), title=f"{title}: depth")
-    figs.add(sec, "Mesh coloured by depth (distance along the camera axis).", name)
+        render(f"{cap_file}_mesh_colour.png", "Mesh with the left image's colours.", "camera",
+               Colouring("shaded", rgb=rgb), "image colours, camera view")
+        render(f"{cap_file}_mesh_colour_front-left.png", "Mesh with the left image's colours, "
+               "front-left view.", "front-left", Colouring("shaded", rgb=rgb),
+               "image colours, front-left view")
+    render(f"{cap_file}_mesh_depth.png", "Mesh coloured by depth (distance along the camera "
+           "axis).", "front-left", Colouring("depth", v[:, 2], "depth Z [mm]"), "depth")
+    render(f"{cap_file}_mesh_over_photo.png", "Mesh coloured by depth, seen from the left "
+           "camera, over the rectified left image (grey): where the photograph shows through, "
+           "no trusted depth was meshed.", "camera", Colouring("depth", v[:, 2], "depth Z [mm]"),
+           "depth over the photograph, camera view", backdrop=left)
     if "source" in attrs:
-        name = f"{cap_file}_mesh_source.png"
-        render_mesh(v, f, figs.path(name), view="camera", size=size,
-                    colouring=Colouring("source", attrs["source"]),
-                    title=f"{title}: where the depth came from")
-        figs.add(sec, "Mesh coloured by source: matched, or filled (plane fit / interpolation).",
-                 name)
+        render(f"{cap_file}_mesh_source.png", "Mesh coloured by source: matched, or filled "
+               "(plane fit / interpolation).", "camera", Colouring("source", attrs["source"]),
+               "where the depth came from")
         ctx.metric(f"{cap}: matched vertex share",
                    round(float(np.mean(attrs["source"] == SOURCE_MATCHED)), 4))
     for rec in measurements:
@@ -199,12 +214,10 @@ def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
         if len(err) != len(v):
             ctx.warn(f"{rec['name']}: vertex errors do not match the mesh; rerun measure")
             continue
-        name = f"{cap_file}_mesh_error_{len(figs.items)}.png"
-        render_mesh(v, f, figs.path(name), view="front-left", size=size,
-                    colouring=Colouring("error", err, "signed distance [mm]"),
-                    title=f"{title}: error vs {rec['name']}")
-        figs.add(sec, f"Mesh coloured by signed distance to the reference of "
-                 f"'{rec['name']}' (grey: farther than the outlier limit).", name)
+        render(f"{cap_file}_mesh_error_{len(figs.items)}.png", f"Mesh coloured by signed "
+               f"distance to the reference of '{rec['name']}' (grey: farther than the outlier "
+               "limit).", "front-left", Colouring("error", err, "signed distance [mm]"),
+               f"error vs {rec['name']}")
 
 
 def _turn_about(points: np.ndarray, axis: np.ndarray, centre: np.ndarray, deg: float):
@@ -242,16 +255,17 @@ def _fused_figures(ctx, figs: _Figures) -> None:
     for k in range(p.fused_views):
         az = 360.0 * k / p.fused_views
         name = f"fused_{int(round(az)):03d}.png"
-        render_mesh(_turn_about(v, up, centre, az), f, figs.path(name), view="camera", size=size,
-                    colouring=Colouring("shaded", rgb=rgb),
-                    title=f"{ctx.project.name}: fused model, turned {az:.0f} deg")
+        r = render_mesh(_turn_about(v, up, centre, az), f, figs.path(name), view="front",
+                        size=size, colouring=Colouring("shaded", rgb=rgb),
+                        title=f"{ctx.project.name}: fused model, turned {az:.0f} deg")
         figs.add(sec, f"Fused model{seen} with the images' colours, turned by {az:.0f} deg "
-                 "about its vertical, seen from the reference camera.", name)
+                 f"about its vertical, seen from the reference camera's side "
+                 f"({100 * r.in_view_share:.0f} % of the model in view).", name)
     name = "fused_shaded_top.png"
-    render_mesh(v, f, figs.path(name), view="top", size=size,
-                title=f"{ctx.project.name}: fused model, shaded, from above")
+    r = render_mesh(v, f, figs.path(name), view="top", size=size,
+                    title=f"{ctx.project.name}: fused model, shaded, from above")
     figs.add(sec, f"Fused model{seen}, shaded (no colours: the shape alone), from above the "
-             "reference camera.", name)
+             f"reference camera ({100 * r.in_view_share:.0f} % of the model in view).", name)
     ctx.metric("fused_faces", int(len(f)))
 
 

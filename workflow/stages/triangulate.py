@@ -5,14 +5,18 @@ Inputs
 ``disparity=planefill|match``  ``<cap>/disparity.pfm`` (px, inf = none) and ``<cap>/source.png``
                      (0 none, 1 matched, 2 plane-filled, 3 interpolated; required from
                      planefill, used from match when it writes one, else every point is 1)
-``match?``           ``<cap>/confidence.pfm`` (float32 in [0, 1])
+``match?``           ``<cap>/confidence.pfm`` (float32 in [0, 1]); ``<cap>/disparity.pfm``, whose
+                     depth discontinuities count towards the uncertainty too when a fill
+                     replaced it
 ``rectify``          ``<cap>/stereo.yaml`` (workflow/io/rectified.py), ``<cap>/left.png``
 
 Outputs
 -------
 ``<cap>/points.ply``  binary little-endian PLY; x y z float (mm), red green blue, source (uchar),
-                      confidence (float), row col (int: the rectified left pixel). Header
-                      comments state ``units: mm`` and ``frame: rectified|original``.
+                      confidence (float), row col (int: the rectified left pixel),
+                      sigma_z_mm sigma_noise_z_mm (float: depth uncertainty, mm) and trusted
+                      (uchar 0/1: within ``trusted_sigma_pct``; the mesh uses only these).
+                      Header comments state ``units: mm`` and ``frame: rectified|original``.
 
 Parameters: :class:`workflow.core.triangulate.TriangulateOptions` and docs/triangulation.md.
 """
@@ -65,6 +69,12 @@ def run(ctx) -> None:
         except ValueError as exc:  # a source/confidence map of the wrong size
             raise InputError(str(exc), path=str(disp_dir / cap),
                              fix="rerun the stages from match") from None
+        match_disp = None
+        if disp_stage != "match" and match_dir and (match_dir / cap / "disparity.pfm").is_file():
+            match_disp = read_pfm(match_dir / cap / "disparity.pfm")
+            if match_disp.shape != disp.shape:
+                match_disp = None
+        cloud = cloud.with_depth_sigma((disp, match_disp), geom, p)
         n_in = len(cloud)
         cloud, removed = remove_outliers(
             cloud, statistical_neighbors=p.statistical_neighbors,
@@ -72,11 +82,18 @@ def run(ctx) -> None:
             radius_min_points=p.radius_min_points)
         if not len(cloud):
             ctx.warn(f"{cap}: no points left (disparity empty or all outside the depth range)")
+        elif not cloud.trusted.any():
+            ctx.warn(f"{cap}: no point's depth uncertainty is within trusted_sigma_pct "
+                     f"({p.trusted_sigma_pct} %); the mesh will be empty (raise "
+                     "stages.triangulate.trusted_sigma_pct, or bring the scene nearer)")
         write_ply(ctx.out / cap / "points.ply", cloud.points_mm.astype(np.float32), None,
                   cloud_vertex_attributes(cloud), ply_comments(p.frame, cap))
         z = cloud.points_mm[:, 2]
+        n_trusted = int(cloud.trusted.sum())
         summary[cap] = {
             "points": len(cloud), "triangulated": n_in, "removed_outliers": removed,
+            "trusted": n_trusted,
+            "trusted_share": round(n_trusted / len(cloud), 4) if len(cloud) else None,
             "source_counts": {str(k): int(v) for k, v in
                               zip(*np.unique(cloud.source, return_counts=True))},
             "depth_mm": ([float(z.min()), float(np.median(z)), float(z.max())] if len(z)

@@ -1,0 +1,153 @@
+"""Per-point depth uncertainty and the *trusted* flag (docs/triangulation.md, "Trusted depth").
+
+Pure functions over arrays. A point's depth ``Z = f B / (d + doffs)`` changes by
+``dZ/dd = Z**2 / (f B)`` mm per px of disparity, so a disparity uncertainty ``sigma_d`` (px)
+becomes the depth uncertainty::
+
+    sigma_Z = Z**2 / (f B) * sigma_d                                              [mm]
+
+``sigma_d`` is a 1-sigma value in the sense that 95 % of the errors lie within 1.96 sigma_d (the
+Gaussian relation applied to the measured 95th percentile, because the errors have heavier tails
+than a Gaussian). It has two parts, added in quadrature:
+
+noise
+    matched pixels (source 1): ``matched_sigma_px / sqrt(max(c, 0.05))`` for the matching
+    confidence ``c``; plane-filled (2) ``plane_sigma_px``; interpolated (3)
+    ``interpolated_sigma_px``. The constants were measured against Middlebury ground truth
+    (docs/triangulation.md: chosen on four scenes, checked on the other three).
+straddle
+    a window matcher assumes one surface inside its support window; within
+    ``support_radius_px`` of a depth discontinuity (4-neighbours whose disparities differ by
+    more than 1 px, a disparity gradient no surface seen by both cameras reaches short of grazing
+    view) the window covered two surfaces and the estimate can belong to either: half the largest
+    such jump ``J`` nearby (the standard deviation of a value that is one of two ``J`` apart).
+
+A point is *trusted* when ``sigma_Z / Z <= trusted_sigma_pct / 100``; with the 95 % convention
+above, 95 % of the points at the bound lie within 2 x the bound of their true depth, those below it
+closer. The point cloud keeps every point, flagged; the mesh stage leaves the untrusted out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .options import param
+
+#: Confidence below which a match counts as confidence 0.05 (its noise sigma is capped at
+#: ``matched_sigma_px / sqrt(0.05)`` = 4.5 x, instead of growing without bound).
+CONFIDENCE_FLOOR = 0.05
+#: Neighbouring disparities differing by more than this (px) are a depth discontinuity.
+DISCONTINUITY_PX = 1.0
+
+
+@dataclass(frozen=True)
+class TrustOptions:
+    """The disparity uncertainty model and the trust bound (YAML ``stages.triangulate``)."""
+
+    matched_sigma_px: float = param(0.175, "disparity uncertainty of a match of confidence 1, px "
+                                    "(1 sigma, 95 % of errors within 1.96 sigma); a match of "
+                                    "confidence c gets this / sqrt(max(c, 0.05))", min=0.0)
+    plane_sigma_px: float = param(5.0, "disparity uncertainty of a plane-filled pixel, px",
+                                  min=0.0)
+    interpolated_sigma_px: float = param(18.0, "disparity uncertainty of an interpolated "
+                                         "(scanline-filled) pixel, px", min=0.0)
+    support_radius_px: int = param(6, "radius of the matcher's support window, px (window 9 + "
+                                   "census 5 of the default matcher: 4 + 2); within it a depth "
+                                   "discontinuity adds half its jump to the uncertainty",
+                                   min=0, max=64)
+    trusted_sigma_pct: float | None = param(1.0, "a point is trusted when its depth uncertainty "
+                                            "sigma_Z is at most this percentage of its depth Z; "
+                                            "untrusted points stay in points.ply (trusted = 0) "
+                                            "and are left out of the mesh (null: all trusted)",
+                                            min=0.0, nullable=True)
+
+
+def depth_step_mm(z_mm, f_px: float, baseline_mm: float) -> np.ndarray:
+    """Depth change of one disparity step at depth ``z_mm``: ``Z**2 / (f B)`` in mm."""
+    return np.asarray(z_mm, np.float64) ** 2 / (f_px * baseline_mm)
+
+
+def nearby_jump_px(disparity: np.ndarray, radius_px: int) -> np.ndarray:
+    """(H, W) largest depth discontinuity within ``radius_px`` (a disc) of each pixel, px.
+
+    A discontinuity is a pair of 4-neighbours whose finite disparities differ by more than
+    :data:`DISCONTINUITY_PX`; both pixels of the pair carry its size. 0 where none is near.
+    """
+    import cv2
+
+    d = np.asarray(disparity, np.float64)
+    jump = np.zeros(d.shape)
+    with np.errstate(invalid="ignore"):
+        for axis in (0, 1):
+            step = np.abs(np.diff(d, axis=axis))
+            step[~np.isfinite(step)] = 0.0
+            step[step <= DISCONTINUITY_PX] = 0.0
+            lo = [slice(None)] * 2
+            hi = [slice(None)] * 2
+            lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+            jump[tuple(lo)] = np.maximum(jump[tuple(lo)], step)
+            jump[tuple(hi)] = np.maximum(jump[tuple(hi)], step)
+    if radius_px > 0:
+        r = int(radius_px)
+        yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+        disc = (xx ** 2 + yy ** 2 <= r * r + r).astype(np.uint8)
+        jump = cv2.dilate(jump.astype(np.float32), disc, borderType=cv2.BORDER_REPLICATE)
+    return jump
+
+
+def noise_sigma_px(source: np.ndarray, confidence: np.ndarray,
+                   opts: TrustOptions = TrustOptions()) -> np.ndarray:
+    """Per-point disparity noise sigma (px) from the source code and the matching confidence.
+
+    Codes other than 2 (plane) and 3 (interpolated) count as matched.
+    """
+    c = np.maximum(np.nan_to_num(np.asarray(confidence, np.float64), nan=0.0), CONFIDENCE_FLOOR)
+    src = np.asarray(source)
+    return np.where(src == 2, opts.plane_sigma_px,
+                    np.where(src == 3, opts.interpolated_sigma_px,
+                             opts.matched_sigma_px / np.sqrt(c)))
+
+
+@dataclass(frozen=True)
+class DepthSigma:
+    """Per-point depth uncertainty (mm) and trust flag; see the module notes."""
+
+    sigma_z_mm: np.ndarray        # (N,) float32: noise and straddle, in quadrature
+    sigma_noise_z_mm: np.ndarray  # (N,) float32: the noise part alone
+    trusted: np.ndarray           # (N,) uint8: 1 when sigma_z_mm <= bound * Z
+
+
+def depth_sigma(z_mm: np.ndarray, pixel_rc: np.ndarray, source: np.ndarray,
+                confidence: np.ndarray, disparities, geometry,
+                opts: TrustOptions = TrustOptions()) -> DepthSigma:
+    """Depth uncertainty and trust of points at rectified pixels ``pixel_rc`` (row, col).
+
+    Parameters
+    ----------
+    z_mm : (N,) depth Z in the left rectified frame.
+    pixel_rc : (N, 2) int rectified left pixel of each point.
+    source, confidence : (N,) per-point source code and matching confidence.
+    disparities : sequence of (H, W) disparity maps (px, non-finite = none) whose
+        discontinuities count (the map the points came from, and the matcher's own where a
+        fill replaced it: a fill can hide the jump the matcher's window straddled).
+    geometry : RectifiedGeometry (``f_px``, ``baseline_mm``).
+    opts : TrustOptions.
+    """
+    rc = np.asarray(pixel_rc, np.int64).reshape(-1, 2)
+    noise = noise_sigma_px(source, confidence, opts)
+    jump = np.zeros(len(rc))
+    for disp in disparities:
+        if disp is not None and len(rc):
+            jump = np.maximum(jump, nearby_jump_px(disp, opts.support_radius_px)[rc[:, 0],
+                                                                                 rc[:, 1]])
+    step = depth_step_mm(z_mm, geometry.f_px, geometry.baseline_mm)
+    sigma = step * np.hypot(noise, jump / 2.0)
+    if opts.trusted_sigma_pct is None:
+        trusted = np.ones(len(rc), bool)
+    else:
+        with np.errstate(invalid="ignore"):
+            trusted = sigma <= opts.trusted_sigma_pct / 100.0 * np.asarray(z_mm, np.float64)
+    return DepthSigma(sigma.astype(np.float32), (step * noise).astype(np.float32),
+                      trusted.astype(np.uint8))
