@@ -203,3 +203,14 @@ def test_points_ply_round_trips_the_uncertainty_and_flag(tmp_path):
     assert back.trusted.dtype == np.uint8 and back.sigma_z_mm.dtype == np.float32
     sub = back.subset(back.points_mm[:, 0] > 0)
     assert len(sub.trusted) == len(sub) == len(sub.sigma_z_mm)
+
+
+def test_a_user_depth_limit_still_applies_before_the_trust_bound(tmp_path):
+    h, w = 40, 80
+    disp = np.full((h, w), 100.0)           # 1 m
+    disp[:, 40:] = 40.0                     # 2.5 m: trusted (0.16 px is 0.4 % of 40 px) ...
+    project, _, _ = synthetic_capture(tmp_path, disp, max_depth_mm=2000.0)
+    cloud = read_points(tmp_path / "tri" / "cap" / "points.ply")
+    assert cloud.points_mm[:, 2].max() < 1001 and len(cloud) == h * 40   # ... but cut at 2 m
+    (v, _, _, _), _ = run_mesh(tmp_path, project)
+    assert v[:, 2].max() < 1001

@@ -20,8 +20,12 @@ from workflow.io.images import read_image, read_pfm
 from workflow.io.middlebury_calib import read_middlebury_calib
 
 
-def scene_mesh(scene: Path, matcher=None, jump_k: float = 3.0) -> dict:
-    """Mesh one scene (GT disparity when ``matcher`` is None) and measure it against GT."""
+def scene_mesh(scene: Path, matcher=None, jump_sigma: float = 3.0) -> dict:
+    """Mesh one scene (GT disparity when ``matcher`` is None) and measure it against GT.
+
+    Every point takes part (``trusted_only=False``: this measures the jump rule and the
+    clean-up, not the trust bound; bench/bench_mesh_truth.py measures that); the depth noise of
+    the jump test is that of a confidence-1 match (the matchers here give no confidence)."""
     calib = read_middlebury_calib(scene / "calib.txt")
     g = calib.geometry()
     left = read_image(scene / "im0.png")
@@ -31,8 +35,9 @@ def scene_mesh(scene: Path, matcher=None, jump_k: float = 3.0) -> dict:
     # std ratio 2.0: the tables of docs/mesh.md were measured with it (the stage uses 3.0)
     cloud, _ = T.remove_outliers(T.points_from_disparity(disp, g, left_bgr=left),
                                  statistical_std_ratio=2.0)
+    cloud = cloud.with_depth_sigma((disp,), g)
     t0 = time.perf_counter()
-    mesh = M.grid_mesh(cloud, g, jump_k=jump_k)
+    mesh = M.grid_mesh(cloud, g, jump_sigma=jump_sigma, trusted_only=False)
     t1 = time.perf_counter()
     clean, removed = M.clean_mesh(mesh)
     t2 = time.perf_counter()
@@ -49,9 +54,11 @@ def test_gt_mesh_of_teddy_is_clean_and_breaks_at_depth_jumps(shared_data):
     r = scene_mesh(shared_data / "middlebury_2014_quarter" / "Teddy")
     # A grid mesh is manifold by construction: clean-up finds nothing but tiny pieces.
     assert r["removed"]["degenerate"] == r["removed"]["non_manifold"] == 0
-    # Teddy: f B = 1500 * 80, Z <= 1.8 m, so 3 steps + 1 mm < 3.2 px of disparity: no kept face
-    # may span a GT jump of more than 3.2 px; 3 px is the test's measure, so allow 0.5 % (faces
-    # between 3 and 3.2 px on steep slants).
+    # Teddy: d + doffs <= 104.75 px at f = 1500 px, so an edge stays continuous up to
+    # 3 sqrt(2) 0.16 px of noise + 104.75 tan(80 deg) / 1500 px of slant = 1.08 px of disparity
+    # (a diagonal: 1.09 px); a face spans at most two edges, so no kept face may span a GT jump
+    # of more than 2.2 px, below the test's measure of 3 px; allow 0.5 % for the GT's own
+    # outliers.
     assert r["bridging"] < 0.005
     assert r["faces"] > 1.5 * r["points"]  # nearly 2 faces per pixel: the surface is kept
 

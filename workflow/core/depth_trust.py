@@ -46,12 +46,12 @@ DISCONTINUITY_PX = 1.0
 class TrustOptions:
     """The disparity uncertainty model and the trust bound (YAML ``stages.triangulate``)."""
 
-    matched_sigma_px: float = param(0.175, "disparity uncertainty of a match of confidence 1, px "
+    matched_sigma_px: float = param(0.16, "disparity uncertainty of a match of confidence 1, px "
                                     "(1 sigma, 95 % of errors within 1.96 sigma); a match of "
                                     "confidence c gets this / sqrt(max(c, 0.05))", min=0.0)
-    plane_sigma_px: float = param(5.0, "disparity uncertainty of a plane-filled pixel, px",
+    plane_sigma_px: float = param(4.6, "disparity uncertainty of a plane-filled pixel, px",
                                   min=0.0)
-    interpolated_sigma_px: float = param(18.0, "disparity uncertainty of an interpolated "
+    interpolated_sigma_px: float = param(11.0, "disparity uncertainty of an interpolated "
                                          "(scanline-filled) pixel, px", min=0.0)
     support_radius_px: int = param(6, "radius of the matcher's support window, px (window 9 + "
                                    "census 5 of the default matcher: 4 + 2); within it a depth "

@@ -10,8 +10,8 @@ Views are named by where the eye is, as a user standing at the rig sees it:
 ``front``, ``front-left``, ``front-right``, ``top``, ``side``
     orbit views about the robust bulk of the model (centre: the median vertex; size: the 5th to
     95th percentiles of the vertices), from the camera's side, 45 degrees to the left or right
-    (15 up), 60 degrees above and 90 degrees to the right; the model fills about 80 % of the
-    frame height, and what lies more than 4 bulk radii before or behind the bulk is clipped.
+    (15 up), 60 degrees above and 90 degrees to the right; the bulk fills about 80 % of the
+    frame, and what lies more than 4 bulk radii before or behind it is clipped.
 
 Every render is lit by a light kit on a light gradient background, with a title and a line
 saying what it shows (view, colouring, the share of the vertices inside the view) on white boxes
@@ -198,9 +198,11 @@ def view_camera(view: str, points: np.ndarray, camera: PinholeView | None = None
     ``camera`` (the left camera's :class:`PinholeView`): origin, +z forward, y down, the
     vertical view angle ``2 atan(h / 2 f)``, the window centre that puts the optical axis at
     (cx, cy), clipping from half the nearest to 1.05 x the farthest depth. Orbit views: about
-    the :func:`bulk`, at the distance where the 5-95 % extent of the vertices across the line of
-    sight fills ``fill`` of the frame (``aspect`` = width / height), clipped 4 bulk radii
-    before and behind the centre (long spikes of bad depth cannot clutter the frame).
+    the :func:`bulk` (the eye looks along the view's direction through the median vertex),
+    aimed at the middle of the 5-95 % box of the vertices across the line of sight and as far
+    away as makes that box fill ``fill`` of the frame (``aspect`` = width / height), clipped 4
+    bulk radii before and behind the centre (long spikes of bad depth cannot clutter the
+    frame).
     """
     import pyvista as pv
 
@@ -223,14 +225,17 @@ def view_camera(view: str, points: np.ndarray, camera: PinholeView | None = None
     right /= np.linalg.norm(right)
     up = np.cross(right, -eye)
     half = np.tan(np.radians(VIEW_ANGLE_DEG / 2))
-    if len(pts):   # frame the 5-95 % extent of the vertices across and along the line of sight
+    focus = centre
+    if len(pts):   # frame the 5-95 % box of the vertices across and along the line of sight
         rel = pts - centre
-        ext = [np.abs(np.quantile(rel @ axis, [0.05, 0.95])).max() for axis in (right, up, eye)]
-        dist = max(ext[1] / half, ext[0] / (half * aspect)) / fill + ext[2]
+        box = [np.quantile(rel @ axis, [0.05, 0.95]) for axis in (right, up, eye)]
+        focus = centre + right * box[0].mean() + up * box[1].mean()   # the box's middle
+        dist = max(np.ptp(box[1]) / 2 / half, np.ptp(box[0]) / 2 / (half * aspect)) / fill \
+            + box[2][1]
     else:
         dist = radius / half / fill
     dist = max(dist, 1e-3)
-    cam.position, cam.focal_point = tuple(centre + dist * eye), tuple(centre)
+    cam.position, cam.focal_point = tuple(focus + dist * eye), tuple(focus)
     cam.up = tuple(up)
     cam.view_angle = VIEW_ANGLE_DEG
     cam.clipping_range = (max(dist - 4 * radius, 1e-3 * dist), dist + 4 * radius)
