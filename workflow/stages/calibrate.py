@@ -14,31 +14,19 @@ Inactive for projects with already-rectified input (``calibration: {calib_txt: .
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import json
 import os
 import shutil
-from contextlib import contextmanager
 from pathlib import Path
 
 from ..core.errors import CalibrationError, InputError
+from ..io.lockwait import wait_lock
 from .base import StageSpec
 
 #: Part of the session cache key; bump when detection, calibration or the output format changes.
 CALIBRATION_VERSION = "4"
 OUTPUTS = ("calibration.yaml", "views.json", "reprojection_errors.png", "coverage.png")
-
-
-@contextmanager
-def _locked(path: Path):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def session_key(session, pairs) -> str:
@@ -72,7 +60,7 @@ def calibrate_session(session_dir: str | Path, log=None) -> Path:
         if log:
             log.info("calibrate: reusing %s", dest)
         return dest
-    with _locked(session.work_dir / "calibrate.lock"):
+    with wait_lock(session.work_dir / "calibrate.lock", f"calibrating {session.root}"):
         if (dest / "calibration.yaml").is_file():  # another process finished it meanwhile
             return dest
         tmp = session.work_dir / f".tmp-{key}-{os.getpid()}"

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import ConfigError
+from ..io.lockwait import wait_lock
 from . import RENDER_VERSION
 from .primitives import Light, Rect, Scene
 from .render import parallel_map
@@ -117,13 +118,13 @@ def session_scene(board: Board, R: np.ndarray, t: np.ndarray, seed: int) -> Scen
 
 def read_session(session_dir: Path) -> tuple[dict, Board]:
     """``session.yaml`` as a dict, and its board (defaults 9 x 6 inner corners, 25 mm)."""
-    import yaml
+    from ..io.yaml_io import load_yaml
 
     path = session_dir / "session.yaml"
     if not path.is_file():
         raise ConfigError("session.yaml not found", path=str(path),
                           fix="create it with board: {inner_corners: [9, 6], square_mm: 25.0}")
-    data = yaml.safe_load(path.read_text()) or {}
+    data = load_yaml(path)[0] or {}
     b = data.get("board") or {}
     try:
         board = Board(tuple(int(v) for v in b.get("inner_corners", (9, 6))),
@@ -170,15 +171,6 @@ def render_session(rig: Rig, board: Board, out_dir: Path, progress=None,
     return parallel_map(_render_board_view, jobs, workers, progress)
 
 
-def _lock(path: Path):
-    import fcntl
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fh = open(path, "w")
-    fcntl.flock(fh, fcntl.LOCK_EX)
-    return fh
-
-
 def ensure_session_images(session_dir: str | os.PathLike, progress=None) -> None:
     """Render a synthetic session's images if any is missing or stale (no-op otherwise).
 
@@ -209,7 +201,7 @@ def ensure_session_images(session_dir: str | os.PathLike, progress=None) -> None
     if complete() and truth.is_file() and truth.read_text() == text:
         return
     work = session_dir / "work"
-    with _lock(work / "synth.lock"):
+    with wait_lock(work / "synth.lock", f"rendering the images of {session_dir}"):
         if not (truth.is_file() and truth.read_text() == text):
             from ..io.atomic import atomic_write_text
             atomic_write_text(truth, text)

@@ -1,0 +1,227 @@
+"""Faults that really happen: a run killed (SIGKILL, SIGTERM) while its pool workers render, and
+locks left behind or held by another process. Every test starts real processes."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+
+#: a rig small enough to render in seconds, large enough that the pool workers live > 0.5 s
+RIG = """
+image_size: [400, 300]
+left:  {fx: 412.0, fy: 411.4, cx: 201.3, cy: 148.6, dist: [-0.16, 0.09, 0.0006, -0.0004, -0.02]}
+right: {fx: 410.0, fy: 410.5, cx: 198.6, cy: 151.7, dist: [-0.15, 0.08, -0.0003, 0.0005, -0.015]}
+R_rodrigues_deg: [0.35, -1.1, 0.25]
+T_mm: [-110.0, 0.6, -1.2]
+noise_sigma: 1.0
+exposure: [1.0, 0.93]
+seed: 3
+session: {views: 4}
+"""
+
+
+def make_project(root: Path) -> Path:
+    """A project with a synthetic calibration session and one synthetic capture (demo objects)."""
+    (root / "calib").mkdir(parents=True)
+    (root / "calib" / "rig.yaml").write_text(RIG)
+    (root / "calib" / "session.yaml").write_text(
+        "board: {inner_corners: [9, 6], square_mm: 25.0}\nleft: 'images/left_*.png'\n"
+        "right: 'images/right_*.png'\nsynthetic: rig.yaml\n")
+    scene = yaml.safe_load((REPO / "projects" / "demo" / "scene.yaml").read_text())
+    scene["rig"] = "calib/rig.yaml"
+    (root / "scene.yaml").write_text(yaml.safe_dump(scene))
+    (root / "project.yaml").write_text("schema_version: 1\nname: kill\ncalibration: calib\n"
+                                       "captures:\n  - {name: objects, synthetic: scene.yaml}\n")
+    return root / "project.yaml"
+
+
+def workflow(*args, **kw) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.Popen([sys.executable, "-m", "workflow", *args], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def children(pid: int) -> list[int]:
+    """Live (not zombie) processes whose parent is ``pid``."""
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                fields = Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid and fields[0] != "Z":
+                out.append(int(d))
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def kill_while_rendering(args, sig: int) -> list[int]:
+    """Start ``workflow run ARGS``, wait for its pool workers, send ``sig``; the worker pids."""
+    proc = workflow("run", "-q", *args)
+    t0 = time.monotonic()
+    while len(children(proc.pid)) < 2:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - t0 < 120, "no pool workers appeared"
+        time.sleep(0.05)
+    workers = children(proc.pid)
+    time.sleep(0.3)  # well inside the rendering (a view takes > 1 s)
+    os.kill(proc.pid, sig)
+    proc.communicate(timeout=30)
+    return workers
+
+
+def digests(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file() and not p.name.startswith(".")}
+
+
+@pytest.fixture(scope="module")
+def undisturbed(tmp_path_factory) -> dict[str, dict[str, str]]:
+    """Digests of an undisturbed project's synth output and session images (rendered here)."""
+    from workflow.synth import ensure_session_images
+    from workflow.synth.scene import render_capture
+
+    root = tmp_path_factory.mktemp("undisturbed")
+    make_project(root)
+    render_capture(root / "scene.yaml", root / "synth" / "objects")
+    ensure_session_images(root / "calib")
+    return {"synth": digests(root / "synth"), "session": digests(root / "calib" / "images")}
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_killed_during_synth_leaves_no_worker_and_no_lock(tmp_path, sig, undisturbed):
+    project = make_project(tmp_path / "p")
+    workers = kill_while_rendering([str(project), "--only", "synth"], sig)
+    t0 = time.monotonic()
+    while any(alive(w) for w in workers) and time.monotonic() - t0 < 2.0:
+        time.sleep(0.05)
+    # 2 s: the death signal acts at once; the watchdog polls every 0.5 s
+    assert not [w for w in workers if alive(w)], "pool workers outlived the killed run"
+    rerun = workflow("run", "-q", str(project), "--only", "synth")
+    _, err = rerun.communicate(timeout=300)
+    assert rerun.returncode == 0, err
+    assert "another workflow run" not in err
+    # the rerun's result equals an undisturbed run's, byte for byte
+    want = undisturbed["synth"]
+    assert len(want) == 8 and digests(tmp_path / "p" / "work" / "synth") == want
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_killed_while_rendering_a_session_frees_its_lock(tmp_path, undisturbed):
+    from workflow.io.lockwait import try_lock
+
+    project = make_project(tmp_path / "p")
+    workers = kill_while_rendering([str(project), "--only", "calibrate"], signal.SIGKILL)
+    t0 = time.monotonic()
+    while any(alive(w) for w in workers) and time.monotonic() - t0 < 2.0:
+        time.sleep(0.05)
+    assert not [w for w in workers if alive(w)]
+    fh, holder = try_lock(tmp_path / "p" / "calib" / "work" / "synth.lock")
+    assert fh is not None, f"session render lock still held by {holder}"
+    fh.close()
+    # another user of the session renders it, without waiting, identically to an undisturbed one
+    code = "import sys; from workflow.synth import ensure_session_images as e; e(sys.argv[1])"
+    env = dict(os.environ, PYTHONPATH=str(REPO), WORKFLOW_LOCK_WAIT_S="5")
+    subprocess.run([sys.executable, "-c", code, str(tmp_path / "p" / "calib")], env=env,
+                   check=True, timeout=300)
+    want = undisturbed["session"]
+    assert len(want) == 9  # 4 pairs and board_poses.json
+    assert digests(tmp_path / "p" / "calib" / "images") == want
+
+
+HOLD = """
+import fcntl, sys, time
+fh = open(sys.argv[1], "a+")
+fcntl.flock(fh, fcntl.LOCK_EX)
+fh.seek(0); fh.truncate(); fh.write(sys.argv[2]); fh.flush()
+print("held", flush=True)
+time.sleep(60)
+"""
+
+
+def hold_lock(path: Path, text: str) -> subprocess.Popen:
+    """A process holding the lock at ``path`` with ``text`` written in it as the holder."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(path), text], stdout=subprocess.PIPE,
+                            text=True)
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+def dead_pid() -> int:
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def test_lock_of_a_dead_holder_is_taken_over(tmp_path, capsys):
+    """An orphan holds work/.run.lock but the pid recorded in it has ended: the run goes on."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    import toy_stages
+
+    from workflow.pipeline.config import load_project
+    from workflow.pipeline.runner import Runner
+
+    (tmp_path / "l.png").write_bytes(b"l")
+    (tmp_path / "r.png").write_bytes(b"r")
+    (tmp_path / "project.yaml").write_text("schema_version: 1\nname: t\ncaptures:\n"
+                                           "  - {name: c1, left: l.png, right: r.png}\n")
+    orphan = hold_lock(tmp_path / "work" / ".run.lock", f"{dead_pid()} 1")
+    try:
+        project = load_project(tmp_path / "project.yaml", specs=toy_stages.SPECS)
+        items = Runner(project, specs=toy_stages.SPECS, quiet=True).run()
+        assert all(i.status == "run" for i in items)
+        # a live holder is still respected
+        from workflow.core.errors import LockedError
+        live = hold_lock(tmp_path / "work" / ".run.lock", f"{os.getpid()}")
+        try:
+            with pytest.raises(LockedError, match=f"pid {os.getpid()}"):
+                Runner(project, specs=toy_stages.SPECS, quiet=True).run()
+        finally:
+            live.kill()
+            live.wait()
+    finally:
+        orphan.kill()
+        orphan.wait()
+
+
+def test_waiting_on_a_held_lock_says_who_and_gives_up(tmp_path, capfd):
+    from workflow.core.errors import LockedError
+    from workflow.io.lockwait import wait_lock
+
+    lock = tmp_path / "work" / "synth.lock"
+    holder = hold_lock(lock, f"{os.getpid()}")  # a live pid recorded
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(LockedError) as exc, wait_lock(lock, "rendering a session",
+                                                          timeout_s=1.0):
+            pass
+        waited = time.monotonic() - t0
+    finally:
+        holder.kill()
+        holder.wait()
+    assert 1.0 <= waited < 3.0  # the bound, plus one poll interval and process noise
+    msg = str(exc.value)
+    assert f"process {os.getpid()}" in msg and "WORKFLOW_LOCK_WAIT_S" in msg
+    err = capfd.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"waiting for process {os.getpid()}" in err[0]
+    with wait_lock(lock, "rendering a session", timeout_s=1.0):  # free once the holder is gone
+        pass
