@@ -59,3 +59,36 @@ class LockedError(WorkflowError):
     """Another run holds the project's lock."""
 
     exit_code = 2
+
+
+#: what to do about an operating-system error, by errno name
+_OS_FIXES = {
+    "EACCES": "check the permissions (the folder must be writable by you), or copy the project "
+              "to a folder you own",
+    "EPERM": "check the permissions (the folder must be writable by you), or copy the project to "
+             "a folder you own",
+    "EROFS": "the file system is read-only: copy the project to a writable place",
+    "ENOSPC": "free some disk space, then run again (finished stages are kept)",
+    "EDQUOT": "free some space within your disk quota, then run again",
+    "EISDIR": "give a file path, not a folder",
+    "ENOTDIR": "a part of the path is a file, not a folder: check the path",
+    "ENOENT": "check the path",
+    "EEXIST": "choose a path that does not exist yet",
+    "ENAMETOOLONG": "use a shorter path",
+    "EMFILE": "too many open files: raise the limit (ulimit -n) or close other programs",
+}
+
+
+def os_error(exc: OSError, path=None, what: str | None = None,
+             cls: type[WorkflowError] | None = None) -> WorkflowError:
+    """A one-line :class:`InputError` (or ``cls``) for an ``OSError`` (permission denied,
+    read-only file system, disk full, is a folder, ...), naming the path and what to do."""
+    import errno
+
+    name = errno.errorcode.get(exc.errno or 0, "")
+    where = exc.filename if exc.filename is not None else path
+    problem = (exc.strerror or exc.__class__.__name__).lower()
+    if what:
+        problem = f"{what}: {problem}"
+    return (cls or InputError)(problem, path=str(where) if where is not None else None,
+                               fix=_OS_FIXES.get(name, "check the path and its permissions"))

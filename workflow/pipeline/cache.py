@@ -45,9 +45,13 @@ class DigestCache:
         self.dirty = False
         if store is not None and store.is_file():
             try:
-                self.memo = json.loads(store.read_text())
+                memo = json.loads(store.read_text())
             except (ValueError, OSError):
-                self.memo = {}
+                memo = {}
+            # keep only well-formed entries [size, mtime_ns, inode, digest]: a damaged file
+            # costs a rehash, never a crash
+            self.memo = {k: v for k, v in memo.items() if isinstance(v, list) and len(v) == 4
+                         and isinstance(v[3], str)} if isinstance(memo, dict) else {}
 
     def file(self, path: Path) -> str:
         path = Path(path)
@@ -87,8 +91,12 @@ class DigestCache:
         return None
 
     def save(self) -> None:
+        """Persist the memo; a read-only or full disk only loses the speed-up (no error)."""
         if self.store is not None and self.dirty:
-            atomic_write_json(self.store, self.memo)
+            try:
+                atomic_write_json(self.store, self.memo)
+            except OSError:
+                return
             self.dirty = False
 
 

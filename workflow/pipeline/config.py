@@ -11,14 +11,13 @@ from __future__ import annotations
 
 import difflib
 import importlib
+import os
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from ..core.errors import ConfigError
 from ..core.options import params_from_mapping
-from ..io.yaml_io import load_yaml
+from ..io.yaml_io import load_yaml, parse_yaml
 from ..stages.project import CaptureConfig, ProjectConfig, RectifiedInput
 
 SCHEMA_VERSION = 1
@@ -81,7 +80,7 @@ def load_project(path: str | Path, overrides: list[str] | None = None,
     root = path.parent
 
     sv = data.get("schema_version")
-    if sv != SCHEMA_VERSION:
+    if type(sv) is not int or sv != SCHEMA_VERSION:  # true == 1 in Python: a bool is no version
         raise ConfigError(f"unsupported schema version (got {sv!r})", path=str(path),
                           line=lines.get("schema_version", 1), key="schema_version",
                           fix=f"set 'schema_version: {SCHEMA_VERSION}'")
@@ -102,13 +101,17 @@ def load_project(path: str | Path, overrides: list[str] | None = None,
     elif cal is not None:
         calibration = _rel_path(root, cal, path=path, lines=lines, key="calibration",
                                 kind="folder")
-        if not (calibration / "session.yaml").is_file():
+        if not (calibration / "session.yaml").exists():
             raise ConfigError(f"calibration session has no session.yaml (got {cal!r})",
                               path=str(path), line=lines.get("calibration"), key="calibration",
                               fix=f"create {calibration / 'session.yaml'} (see docs/calibration.md)")
         from ..io.session import load_session
 
-        load_session(calibration)  # session.yaml mistakes are reported before anything runs
+        session = load_session(calibration)  # session.yaml mistakes are reported before a run
+        if session.synthetic is not None:
+            from ..synth.rig import load_rig
+
+            load_rig(session.synthetic)  # and so are the rig file's
 
     caps_raw = data.get("captures")
     if not isinstance(caps_raw, list) or not caps_raw:
@@ -155,6 +158,14 @@ def load_project(path: str | Path, overrides: list[str] | None = None,
                 right=_rel_path(root, c["right"], path=path, lines=lines, key=f"{key}.right"),
                 line=lines.get(key)))
 
+    scene_files = []
+    for c in captures:  # scene files (and their bases and rig) are validated now, not at synth
+        if c.synthetic is not None:
+            from ..synth.scene import load_scene
+
+            scene_files += [(f"captures[{captures.index(c)}].synthetic", f)
+                            for f in load_scene(c.synthetic).files]
+
     stage_classes = _stage_param_classes(specs)
     stages_raw = data.get("stages") or {}
     if not isinstance(stages_raw, dict):
@@ -170,8 +181,8 @@ def load_project(path: str | Path, overrides: list[str] | None = None,
         if sname not in stage_classes:
             _unknown_key("--set", {}, "", sname, tuple(stage_classes))
         try:
-            value = yaml.safe_load(rhs)
-        except yaml.YAMLError:
+            value = parse_yaml(rhs, "--set")[0]
+        except ConfigError:  # not YAML (or a bomb): the plain text, which validation judges
             value = rhs
         if isinstance(value, (dict, list)) and not rhs.lstrip().startswith(("{", "[")):
             value = rhs  # e.g. "?" or "a: b" meant as plain text
@@ -204,6 +215,7 @@ def load_project(path: str | Path, overrides: list[str] | None = None,
                                   fix="remove the 'objects' list") from None
         else:
             objects = tuple(parse_objects(objs_raw, path=str(path), lines=lines))
+            _check_object_sources(objects, captures, root, path=path, lines=lines)
 
     foc = data.get("fail_on_check", False)
     if not isinstance(foc, bool):
@@ -211,6 +223,9 @@ def load_project(path: str | Path, overrides: list[str] | None = None,
                           line=lines.get("fail_on_check"), key="fail_on_check",
                           fix="write true or false")
     outputs = _output_dirs(root, data.get("output"), path=path, lines=lines)
+    _check_outputs_hold_no_input(outputs, _project_inputs(path, calibration, rectified, captures,
+                                                          objects) + scene_files,
+                                 path=path, lines=lines)
     return ProjectConfig(path=path, name=name, schema_version=sv, calibration=calibration,
                          rectified=rectified, captures=tuple(captures), stage_params=stage_params,
                          objects=objects, fail_on_check=foc, lines=lines, **outputs)
@@ -228,8 +243,7 @@ def inside(child: Path, parent: Path) -> bool:
 def _output_dirs(root: Path, raw: Any, *, path: Path, lines) -> dict[str, Path]:
     """``output: {work: work, report: report}``: folders inside the project, never outside."""
     out = {"work": root / "work", "report": root / "report"}
-    if raw is None:
-        return out
+    raw = {} if raw is None else raw
     if not isinstance(raw, dict):
         raise ConfigError(f"must be a mapping (got {raw!r})", path=str(path),
                           line=lines.get("output"), key="output", fix="write 'output: {work: work}'")
@@ -242,11 +256,84 @@ def _output_dirs(root: Path, raw: Any, *, path: Path, lines) -> dict[str, Path]:
                               line=lines.get(key), key=key, fix="write a folder inside the project")
         p = (root / v).resolve()
         if not inside(p, root) or p == root.resolve():
-            raise ConfigError(f"output folder escapes the project folder (got {v!r})",
+            via = f", a symlink to {p}" if (root / v).is_symlink() else ""
+            raise ConfigError(f"output folder escapes the project folder (got {v!r}{via})",
                               path=str(path), line=lines.get(key), key=key,
                               fix=f"use a sub-folder of {root}, such as '{k}'")
         out[k] = p
+    for k in OUTPUT_KEYS:  # a default folder (work/, report/) may be a symlink out of the project
+        if not inside(out[k], root) or out[k].resolve() == root.resolve():
+            raise ConfigError(f"output folder {out[k].name}/ is a symlink to {out[k].resolve()}, "
+                              "outside the project", path=str(path),
+                              line=lines.get(f"output.{k}", lines.get("output")), key=f"output.{k}",
+                              fix=f"remove the symlink {out[k]} (outputs stay inside the project)")
     if inside(out["work"], out["report"]) or inside(out["report"], out["work"]):
         raise ConfigError("work and report folders must not contain each other", path=str(path),
                           line=lines.get("output"), key="output", fix="use two separate folders")
     return out
+
+
+def _project_inputs(path: Path, calibration, rectified, captures, objects) -> list[tuple[str, Path]]:
+    """``(key, path)`` of everything the project reads: no output folder may hold one."""
+    inputs = [("project.yaml", path)]
+    if calibration is not None:
+        inputs.append(("calibration", calibration))
+    if rectified is not None:
+        inputs.append(("calibration.calib_txt", rectified.calib_txt))
+    for i, c in enumerate(captures):
+        for side in ("left", "right", "synthetic"):
+            if getattr(c, side) is not None:
+                inputs.append((f"captures[{i}].{side}", getattr(c, side)))
+    for i, o in enumerate(objects):
+        ref = getattr(o.spec, "reference", None)
+        if ref and ref != "truth":
+            inputs.append((f"objects[{i}].reference", (path.parent / ref).resolve()))
+    return inputs
+
+
+def _check_outputs_hold_no_input(outputs: dict[str, Path], inputs, *, path: Path, lines) -> None:
+    """An output folder is replaced on every run: it must not be or hold an input of the project,
+    nor lie inside the calibration session folder (whose globs and cache it would disturb)."""
+    for k, out in outputs.items():
+        o = out.resolve()
+        for key, p in inputs:
+            p = p.resolve()
+            if inside(p, o) or (key == "calibration" and inside(o, p)):
+                what = "holds" if inside(p, o) else "lies inside"
+                rel = os.path.relpath(o, path.parent)
+                fix = (f"give '{k}' a new folder of its own, e.g. output: {{{k}: {k}-out}}"
+                       if f"output.{k}" in lines else
+                       f"move the inputs out of {rel}/ or set output: {{{k}: NEW_FOLDER}}")
+                raise ConfigError(f"output folder {rel}/ {what} an input of the project ({key}: "
+                                  f"{p}), and an output folder is replaced on every run",
+                                  path=str(path), line=lines.get(f"output.{k}", lines.get(key)),
+                                  key=f"output.{k}", fix=fix)
+
+
+def _check_object_sources(objects, captures, root: Path, *, path: Path, lines) -> None:
+    """What the measure stage would find missing 20 s into a run: an object's capture, its
+    reference file, or a synthetic capture for ``reference: truth``."""
+    names = [c.name for c in captures]
+    for i, o in enumerate(objects):
+        key = f"objects[{i}]"
+        cap = getattr(o.spec, "capture", None)
+        if cap is not None and cap not in names:
+            close = difflib.get_close_matches(str(cap), names, n=1, cutoff=0.5)
+            raise ConfigError(f"unknown capture (got {cap!r})", path=str(path),
+                              line=lines.get(f"{key}.capture", o.line), key=f"{key}.capture",
+                              fix=f"did you mean '{close[0]}'?" if close else
+                              "use one of " + ", ".join(names))
+        ref = getattr(o.spec, "reference", None) if o.type == "reference" else None
+        if ref == "truth":
+            chosen = [c for c in captures if c.name == (cap or names[0])]
+            if cap is not None and chosen[0].synthetic is None:
+                raise ConfigError(f"reference 'truth' needs a synthetic capture ({cap!r} is not "
+                                  "one)", path=str(path), line=lines.get(f"{key}.reference",
+                                                                         o.line),
+                                  key=f"{key}.reference", fix="give a reference mesh file")
+            if not any(c.synthetic is not None for c in captures):
+                raise ConfigError("reference 'truth' needs a synthetic capture", path=str(path),
+                                  line=lines.get(f"{key}.reference", o.line),
+                                  key=f"{key}.reference", fix="give a reference mesh file")
+        elif ref:
+            _rel_path(root, ref, path=path, lines=lines, key=f"{key}.reference")

@@ -15,7 +15,6 @@ Decisions (see docs/getting-started.md for the user's view):
 
 from __future__ import annotations
 
-import fcntl
 import importlib
 import logging
 import os
@@ -30,15 +29,20 @@ from pathlib import Path
 from typing import Any
 
 from .. import __version__
-from ..core.errors import ConfigError, LockedError, StageError, WorkflowError
+from ..core.errors import ConfigError, LockedError, StageError, WorkflowError, os_error
 from ..core.options import params_to_dict
 from ..io.atomic import atomic_write_json
+from ..io.lockwait import try_lock
 from ..stages.base import StageContext, StageSpec
 from ..stages.project import ProjectConfig
 from .cache import DigestCache, explain_change, library_version, stage_key
 from .config import inside
 
 log = logging.getLogger("workflow")
+
+#: written into every output folder the runner creates (hidden: not part of the output digest);
+#: the runner replaces or removes only folders that hold it (or that it recorded in lock.json)
+OWNER_MARK = ".workflow-output"
 
 #: distributions recorded in every manifest
 MANIFEST_LIBRARIES = ("numpy", "opencv-contrib-python-headless", "open3d", "pyvista", "vtk",
@@ -164,6 +168,9 @@ class Runner:
             item.selected = (item.spec.name == only) if only else (lo <= k <= hi)
             item.forced = item.selected and (force is True or (isinstance(force, set)
                                                                 and item.spec.name in force))
+        if from_ and until and lo > hi:  # nothing selected: refuse rather than do nothing
+            raise ConfigError(f"--from {from_} comes after --until {until}: no stage selected",
+                              fix="order: " + " > ".join(names))
         self._code: str | None = None
         self.work = project.work_dir
         self.digests = DigestCache(self.work / ".digests.json")
@@ -175,13 +182,21 @@ class Runner:
         import json
 
         try:
-            return json.loads(self.lock_path.read_text())
+            data = json.loads(self.lock_path.read_text())
         except (OSError, ValueError):
             return {}
+        if not isinstance(data, dict):  # damaged: as if nothing had run (every stage reruns)
+            return {}
+        return {k: v for k, v in data.items() if isinstance(v, dict)}
 
     def output_dir(self, spec: StageSpec) -> Path:
         if spec.output_root == "report":
-            return self.project.report_dir
+            out = self.project.report_dir
+            if not inside(out, self.project.root) or out.resolve() == self.project.root.resolve():
+                raise ConfigError(f"report folder {out} resolves to {out.resolve()}, outside the "
+                                  "project", path=str(self.project.path), key="output.report",
+                                  fix=f"remove the symlink {out}")
+            return out
         out = self.work / spec.name
         if not inside(out, self.work):
             raise ConfigError(f"stage output {out} escapes the work folder {self.work}")
@@ -269,22 +284,42 @@ class Runner:
         return self.items
 
     # ----- execution -------------------------------------------------------------------
+    def owned(self, spec: StageSpec, folder: Path) -> bool:
+        """Whether ``folder`` (a stage's output path) is the runner's to replace or remove: it
+        holds :data:`OWNER_MARK`, is empty, or is exactly the output recorded in lock.json (made
+        by a version that wrote no mark). Anything else may be a user's folder."""
+        if folder.is_symlink() or not folder.is_dir():
+            return False
+        if (folder / OWNER_MARK).is_file() or not any(folder.iterdir()):
+            return True
+        rec = self.lock.get(spec.name)
+        return isinstance(rec, dict) and rec.get("output") == self.digests.folder(folder)
+
+    def _refuse_foreign(self, spec: StageSpec, folder: Path) -> None:
+        if (folder.exists() or folder.is_symlink()) and not self.owned(spec, folder):
+            kind = "a symlink" if folder.is_symlink() else (
+                "a folder" if folder.is_dir() else "a file")
+            raise ConfigError(f"output of stage '{spec.name}' would replace {folder}, {kind} "
+                              f"that workflow did not create (no {OWNER_MARK} in it)",
+                              path=str(self.project.path), key=f"output.{spec.output_root}",
+                              fix="move it away (or delete it yourself), or choose another "
+                              "output folder in project.yaml")
+
     def acquire(self):
-        self.work.mkdir(parents=True, exist_ok=True)
-        fh = open(self.work / ".run.lock", "a+")
+        for k, folder in (("work", self.work), ("report", self.project.report_dir)):
+            if not inside(folder, self.project.root):  # a symlink made after the check
+                raise ConfigError(f"{k} folder {folder} resolves to {folder.resolve()}, outside "
+                                  "the project", path=str(self.project.path), key=f"output.{k}",
+                                  fix=f"remove the symlink {folder}")
         try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            fh.seek(0)
-            holder = fh.read().strip() or "?"
-            fh.close()
-            raise LockedError(f"another workflow run (pid {holder}) is working on this project",
-                              path=str(self.project.path),
-                              fix="wait for it to finish, or stop it, then run again") from None
-        fh.seek(0)
-        fh.truncate()
-        fh.write(str(os.getpid()))
-        fh.flush()
+            self.work.mkdir(parents=True, exist_ok=True)
+            fh, holder = try_lock(self.work / ".run.lock", notice=log.warning)
+        except OSError as exc:
+            raise os_error(exc, self.work, "the work folder") from None
+        if fh is None:
+            raise LockedError(f"another workflow run (pid {holder.split()[0]}) is working on this "
+                              "project", path=str(self.project.path),
+                              fix="wait for it to finish, or stop it, then run again")
         return fh
 
     def run(self) -> list[PlanItem]:
@@ -328,6 +363,7 @@ class Runner:
         if not item.ingredients:
             item.ingredients = self.ingredients(item)
             item.key = stage_key(item.ingredients)
+        self._refuse_foreign(spec, self.output_dir(spec))  # before any work is done
         tmp = tmp_root / f"{spec.name}.{os.getpid()}"
         tmp.mkdir(parents=True)
         ctx = StageContext(spec=spec, project=self.project,
@@ -349,8 +385,11 @@ class Runner:
         except Exception as exc:  # a bug or an unexpected failure: log it in full
             shutil.rmtree(tmp, ignore_errors=True)
             log.debug("stage %s failed:\n%s", spec.name, traceback.format_exc())
-            err = StageError(f"stage '{spec.name}' failed: {exc.__class__.__name__}: {exc}",
-                             fix=f"details in {self.work / 'workflow.log'}")
+            if isinstance(exc, OSError) and exc.errno is not None:  # disk full, read-only, ...
+                err = os_error(exc, what=f"stage '{spec.name}' failed", cls=StageError)
+            else:
+                err = StageError(f"stage '{spec.name}' failed: {exc.__class__.__name__}: {exc}",
+                                 fix=f"details in {self.work / 'workflow.log'}")
             err.stage = spec.name
             raise err from None
         item.seconds = time.monotonic() - t0
@@ -365,6 +404,9 @@ class Runner:
             item.key = stage_key(item.ingredients)
         final = self.output_dir(spec)
         old = tmp_root / f"{spec.name}.old.{os.getpid()}"
+        self._refuse_foreign(spec, final)
+        (tmp / OWNER_MARK).write_text("made by 'workflow run': replaced on every run of stage "
+                                      f"'{spec.name}'; do not keep files here\n")
         if final.exists():
             os.replace(final, old)
         final.parent.mkdir(parents=True, exist_ok=True)
@@ -421,9 +463,10 @@ class Runner:
         lock_fh = self.acquire()
         try:
             removed = []
-            for item in self.items:
-                if stage is not None and item.spec.name != stage:
-                    continue
+            chosen = [i for i in self.items if stage is None or i.spec.name == stage]
+            for item in chosen:  # refuse before removing anything
+                self._refuse_foreign(item.spec, self.output_dir(item.spec))
+            for item in chosen:
                 out = self.output_dir(item.spec)
                 if out.exists():
                     shutil.rmtree(out)
