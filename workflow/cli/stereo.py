@@ -47,9 +47,38 @@ def add_arguments(parser) -> None:
     parser.add_argument("--confidence", metavar="CONF.png", help="also write the confidence")
 
 
+#: what ``--confidence`` may be written as (8-bit, lossless)
+CONFIDENCE_SUFFIXES = (".png", ".pgm", ".tif", ".tiff", ".bmp")
+
+
+def check_output(path: str, key: str, suffixes: tuple) -> Path:
+    """Refuse before any work an output path with the wrong suffix, that is a folder, or whose
+    folder cannot be written (one-line :class:`InputError`)."""
+    import os
+
+    out = Path(path)
+    if out.suffix.lower() not in suffixes:
+        raise InputError(f"{key} must end with {' or '.join(suffixes)} (got {out.name!r})",
+                         path=str(out), key=key, fix=f"name the file e.g. {out.stem or 'out'}"
+                         f"{suffixes[0]}")
+    if out.is_dir():
+        raise InputError("is a folder", path=str(out), key=key, fix="give a file path")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError("the folder does not exist", path=str(parent), key=key,
+                         fix="create it first or give another path")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError("cannot write into this folder (permission denied or read-only)",
+                         path=str(parent), key=key, fix="give a path in a folder you can write")
+    return out
+
+
 def run(args) -> int:
     from ..io.images import read_image, write_image, write_pfm
 
+    check_output(args.out, "--out", (".pfm",))
+    if args.confidence:
+        check_output(args.confidence, "--confidence", CONFIDENCE_SUFFIXES)
     fn = method_function(args.method)
     left = read_image(args.left)
     right = read_image(args.right)

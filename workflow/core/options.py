@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 import typing
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any
@@ -106,7 +107,12 @@ def coerce_value(value: Any, tp: Any, meta: dict, *, where: dict) -> Any:
     elif tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             fail("must be a number", "write a number such as 1.5")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            fail("is too large", "write a number such as 1.5")
+        if not math.isfinite(value):  # .nan would pass every range check below
+            fail("must be a finite number", "write a number such as 1.5 (not .nan or .inf)")
     elif tp is str:
         if not isinstance(value, str):
             fail("must be a string", "quote the value")

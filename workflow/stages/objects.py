@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 import re
 from dataclasses import dataclass
 from typing import Any
@@ -240,7 +241,8 @@ def _parse_region(raw: Any, *, path, key: str, line_of) -> Region:
 
     def numbers(seq, n):
         return (isinstance(seq, (list, tuple)) and len(seq) == n
-                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in seq))
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                        and math.isfinite(v) for v in seq))
 
     if kind == "box_px":
         if not numbers(val, 4) or val[2] <= val[0] or val[3] <= val[1]:
@@ -320,6 +322,12 @@ def parse_objects(raw_list: Any, *, path: str | None, lines: dict | None = None,
             if req not in data:
                 raise ConfigError(f"a {typ} needs '{req}'", path=path, line=line_of(k), key=k,
                                   fix=f"add '{req}: ...' ({_field_help(cls, req)})")
+            value = getattr(spec, req)
+            if req.endswith("_mm") and any(v <= 0 for v in
+                                           (value if isinstance(value, tuple) else (value,))):
+                raise ConfigError(f"a true size must be > 0 (got {data[req]!r})", path=path,
+                                  line=line_of(f"{k}.{req}"), key=f"{k}.{req}",
+                                  fix=f"give the measured size in mm ({_field_help(cls, req)})")
         if region_raw is None:
             if typ not in _REGION_OPTIONAL:
                 raise ConfigError(f"a {typ} needs a region", path=path, line=line_of(k), key=k,

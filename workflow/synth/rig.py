@@ -21,6 +21,7 @@ because that is what a person can read; ``rig_true.yaml`` stores R as a 3x3 matr
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -86,13 +87,27 @@ def rodrigues(vec_rad) -> np.ndarray:
     return np.eye(3) + np.sin(theta) * Kx + (1 - np.cos(theta)) * Kx @ Kx
 
 
+def _finite(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
 def _num_list(data, key, n, path):
     val = data.get(key)
-    if not isinstance(val, (list, tuple)) or len(val) != n or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) for x in val):
-        raise ConfigError(f"{key} must be a list of {n} numbers (got {val!r})", path=str(path),
-                          fix=f"write e.g. {key}: [{', '.join(['0'] * n)}]")
+    if not isinstance(val, (list, tuple)) or len(val) != n or not all(map(_finite, val)):
+        raise ConfigError(f"{key} must be a list of {n} numbers (got {val!r}; finite ones)",
+                          path=str(path), fix=f"write e.g. {key}: [{', '.join(['0'] * n)}]")
     return [float(x) for x in val]
+
+
+def _num(data, key, default, path, *, lo: float | None = None, integer: bool = False):
+    """A finite number (``>= lo``; a whole number with ``integer``), or ``default`` if absent."""
+    val = data.get(key, default)
+    ok = _finite(val) and (lo is None or val >= lo) and (not integer or float(val).is_integer())
+    if not ok:
+        what = "a whole number" if integer else "a finite number"
+        raise ConfigError(f"{key} must be {what}" + (f" >= {lo}" if lo is not None else "")
+                          + f" (got {val!r})", path=str(path), fix=f"write e.g. {key}: {default}")
+    return int(val) if integer else float(val)
 
 
 def _camera(data, side, path):
@@ -100,28 +115,24 @@ def _camera(data, side, path):
     if not isinstance(cam, dict):
         raise ConfigError(f"{side}: missing camera block", path=str(path),
                           fix=f"add {side}: {{fx, fy, cx, cy, dist: [k1, k2, p1, p2, k3]}}")
-    try:
-        fx, fy, cx, cy = (float(cam[k]) for k in ("fx", "fy", "cx", "cy"))
-    except (KeyError, TypeError, ValueError):
-        raise ConfigError(f"{side}: needs numbers fx, fy, cx, cy (got {cam!r})", path=str(path),
-                          fix="give focal lengths and principal point in pixels") from None
+    if not all(_finite(cam.get(k)) for k in ("fx", "fy", "cx", "cy")) or min(cam["fx"],
+                                                                              cam["fy"]) <= 0:
+        raise ConfigError(f"{side}: needs finite numbers fx, fy > 0, cx, cy (got {cam!r})",
+                          path=str(path), fix="give focal lengths and principal point in pixels")
+    fx, fy, cx, cy = (float(cam[k]) for k in ("fx", "fy", "cx", "cy"))
     dist = _num_list(cam, "dist", 5, path) if "dist" in cam else [0.0] * 5
     return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]]), np.array(dist)
 
 
 def load_rig(path: str | Path) -> Rig:
     """Read ``rig.yaml`` (see the module docstring); ConfigError on bad content."""
-    import yaml
+    from ..io.yaml_io import load_yaml
 
     path = Path(path)
     if not path.is_file():
         raise ConfigError("rig file not found", path=str(path),
                           fix="check the path (relative to the file that names it)")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"not valid YAML ({str(exc).splitlines()[0]})", path=str(path),
-                          fix="fix the YAML syntax") from None
+    data, _ = load_yaml(path)
     if not isinstance(data, dict):
         raise ConfigError("must be a mapping", path=str(path), fix="see docs/synthetic.md")
     known = {"image_size", "left", "right", "R_rodrigues_deg", "T_mm", "noise_sigma",
@@ -131,6 +142,10 @@ def load_rig(path: str | Path) -> Rig:
         raise ConfigError(f"unknown key {unknown[0]!r}", path=str(path),
                           fix="known keys: " + ", ".join(sorted(known)))
     w, h = _num_list(data, "image_size", 2, path)
+    if min(w, h) < 16 or max(w, h) > 16384 or not (w.is_integer() and h.is_integer()):
+        raise ConfigError(f"image_size must be two whole numbers of pixels, 16 to 16384 (got "
+                          f"{data['image_size']!r})", path=str(path),
+                          fix="write e.g. image_size: [1024, 768]")
     K1, D1 = _camera(data, "left", path)
     K2, D2 = _camera(data, "right", path)
     rvec = np.radians(_num_list(data, "R_rodrigues_deg", 3, path)) if "R_rodrigues_deg" in data \
@@ -142,19 +157,24 @@ def load_rig(path: str | Path) -> Rig:
         raise ConfigError("session must be a mapping", path=str(path),
                           fix="write session: {views: 20}")
     session = SessionViews(
-        views=int(sv.get("views", 20)),
+        views=_num(sv, "views", 20, path, integer=True),
         distance_mm=tuple(_num_list(sv, "distance_mm", 2, path)) if "distance_mm" in sv
         else SessionViews.distance_mm,
-        max_tilt_deg=float(sv.get("max_tilt_deg", SessionViews.max_tilt_deg)),
-        margin_mm=float(sv.get("margin_mm", SessionViews.margin_mm)))
+        max_tilt_deg=_num(sv, "max_tilt_deg", SessionViews.max_tilt_deg, path, lo=0.0),
+        margin_mm=_num(sv, "margin_mm", SessionViews.margin_mm, path, lo=0.0))
+    if not 0 < session.distance_mm[0] <= session.distance_mm[1]:
+        raise ConfigError(f"session.distance_mm must be [near, far] with 0 < near <= far (got "
+                          f"{list(session.distance_mm)})", path=str(path),
+                          fix="write e.g. distance_mm: [480, 750]")
     if session.views < 3:
         raise ConfigError(f"session.views must be >= 3 (got {session.views})", path=str(path),
                           fix="use about 20 views")
     rig = Rig(K1, D1, K2, D2, rodrigues(rvec), T, (int(w), int(h)),
-              noise_sigma=float(data.get("noise_sigma", 1.0)),
-              blur_sigma_px=float(data.get("blur_sigma_px", 0.0)), exposure=exposure,
-              salt_pepper=float(data.get("salt_pepper", 0.0)),
-              supersample=int(data.get("supersample", 4)), seed=int(data.get("seed", 0)),
+              noise_sigma=_num(data, "noise_sigma", 1.0, path, lo=0.0),
+              blur_sigma_px=_num(data, "blur_sigma_px", 0.0, path, lo=0.0), exposure=exposure,
+              salt_pepper=_num(data, "salt_pepper", 0.0, path, lo=0.0),
+              supersample=_num(data, "supersample", 4, path, lo=1, integer=True),
+              seed=_num(data, "seed", 0, path, lo=0, integer=True),
               session=session, path=path)
     if rig.baseline_mm <= 0:
         raise ConfigError("T_mm must not be zero", path=str(path), fix="give the baseline, e.g. "

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -56,17 +57,13 @@ def _merge(base: dict, over: dict) -> dict:
 
 def _read_yaml(path: Path, seen: tuple = ()) -> tuple[dict, list[Path]]:
     """Scene mapping with ``base:`` files merged in (keys here override the base's)."""
-    import yaml
+    from ..io.yaml_io import load_yaml
 
     if not path.is_file():
         raise ConfigError("scene file not found", path=str(path), fix="check the path")
     if path in seen:
         raise ConfigError("base: files include each other", path=str(path), fix="remove the loop")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"not valid YAML ({str(exc).splitlines()[0]})", path=str(path),
-                          fix="fix the YAML syntax") from None
+    data = load_yaml(path)[0] or {}
     if not isinstance(data, dict):
         raise ConfigError("must be a mapping", path=str(path), fix="see docs/synthetic.md")
     files = [path]
@@ -88,23 +85,49 @@ class _Ctx:
     def fail(self, key: str, problem: str, fix: str):
         raise ConfigError(problem, path=str(self.path), key=key, fix=fix)
 
+    def size(self, d: dict, key: str, n: int, where: str, default=None):
+        """A list of ``n`` sizes, each > 0 (mm)."""
+        v = self.vec(d, key, n, where, default)
+        if (v <= 0).any():
+            self.fail(f"{where}.{key}", f"every size must be > 0 (got {d.get(key, default)!r})",
+                      "give positive sizes in mm")
+        return v
+
     def vec(self, d: dict, key: str, n: int, where: str, default=None):
         v = d.get(key, default)
         if v is None:
             self.fail(f"{where}.{key}", "missing", f"give {key}: [{', '.join(['0'] * n)}]")
         if (not isinstance(v, (list, tuple)) or len(v) != n
-                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
-            self.fail(f"{where}.{key}", f"must be a list of {n} numbers (got {v!r})",
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                           and math.isfinite(x) for x in v)):
+            self.fail(f"{where}.{key}", f"must be a list of {n} numbers (got {v!r}; finite ones)",
                       f"write {key}: [{', '.join(['0'] * n)}]")
         return np.array(v, dtype=np.float64)
 
     def num(self, d: dict, key: str, where: str, default=None, positive=False):
         v = d.get(key, default)
-        if v is None or isinstance(v, bool) or not isinstance(v, (int, float)):
-            self.fail(f"{where}.{key}", f"must be a number (got {v!r})", f"write {key}: 100")
+        if (v is None or isinstance(v, bool) or not isinstance(v, (int, float))
+                or not math.isfinite(v)):
+            self.fail(f"{where}.{key}", f"must be a number (got {v!r}; a finite one)",
+                      f"write {key}: 100")
         if positive and v <= 0:
             self.fail(f"{where}.{key}", f"must be > 0 (got {v!r})", "give a positive size in mm")
         return float(v)
+
+    def whole(self, d: dict, key: str, where: str, default: int) -> int:
+        """A whole number >= 0 (seeds)."""
+        v = d.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            self.fail(f"{where}.{key}" if where else key, f"must be a whole number >= 0 (got "
+                      f"{v!r})", f"write {key}: {default}")
+        return v
+
+    def mapping(self, d: Any, where: str) -> dict:
+        if d is None:
+            return {}
+        if not isinstance(d, dict):
+            self.fail(where, f"must be a mapping (got {d!r})", "see docs/synthetic.md")
+        return d
 
 
 def _texture(spec: Any, seed: int, ctx: _Ctx, where: str, default: str):
@@ -116,7 +139,7 @@ def _texture(spec: Any, seed: int, ctx: _Ctx, where: str, default: str):
     if not isinstance(spec, dict) or spec.get("type") not in TEXTURE_NAMES:
         ctx.fail(where, f"unknown texture {spec!r}", "use one of " + ", ".join(TEXTURE_NAMES))
     kind = spec["type"]
-    s = int(spec.get("seed", seed))
+    s = ctx.whole(spec, "seed", where, seed)
     if kind == "wood":
         return tx.Wood(seed=s)
     if kind == "concrete":
@@ -124,16 +147,23 @@ def _texture(spec: Any, seed: int, ctx: _Ctx, where: str, default: str):
     if kind == "cardboard":
         return tx.Cardboard(seed=s)
     if kind == "brushed":
-        return tx.Brushed(tuple(spec.get("colour", (0.55, 0.57, 0.6))), seed=s)
+        return tx.Brushed(_colour(ctx, spec, "colour", where, (0.55, 0.57, 0.6)), seed=s)
     if kind == "speckle":
-        return tx.Speckle3D(tuple(spec.get("colour_lo", (0.15, 0.2, 0.35))),
-                            tuple(spec.get("colour_hi", (0.55, 0.65, 0.8))),
-                            float(spec.get("scale_mm", 12.0)), seed=s)
+        return tx.Speckle3D(_colour(ctx, spec, "colour_lo", where, (0.15, 0.2, 0.35)),
+                            _colour(ctx, spec, "colour_hi", where, (0.55, 0.65, 0.8)),
+                            ctx.num(spec, "scale_mm", where, 12.0, positive=True), seed=s)
     if kind == "noise":
-        return tx.Noise(tuple(spec.get("colour_lo", (0.1, 0.1, 0.1))),
-                        tuple(spec.get("colour_hi", (0.9, 0.9, 0.9))),
-                        float(spec.get("scale_mm", 8.0)), seed=s)
+        return tx.Noise(_colour(ctx, spec, "colour_lo", where, (0.1, 0.1, 0.1)),
+                        _colour(ctx, spec, "colour_hi", where, (0.9, 0.9, 0.9)),
+                        ctx.num(spec, "scale_mm", where, 8.0, positive=True), seed=s)
     return tx.Solid(tuple(ctx.vec(spec, "colour", 3, where, (0.6, 0.6, 0.6))))
+
+
+def _colour(ctx: _Ctx, spec: dict, key: str, where: str, default: tuple) -> tuple:
+    """An RGB colour: three finite numbers (as given; the default when absent)."""
+    if key not in spec:
+        return default
+    return tuple(spec[key]) if ctx.vec(spec, key, 3, where) is not None else default
 
 
 def _object(o: Any, k: int, seed: int, ctx: _Ctx) -> tuple[list, dict]:
@@ -151,7 +181,7 @@ def _object(o: Any, k: int, seed: int, ctx: _Ctx) -> tuple[list, dict]:
     Rz = _rz(yaw)
     s = seed * 1000 + 17 * (k + 1)
     if kind == "box":
-        a, b, c = (float(v) for v in ctx.vec(o, "size_mm", 3, where))
+        a, b, c = (float(v) for v in ctx.size(o, "size_mm", 3, where))
         faces = [_texture(o.get("texture"), s + f, ctx, f"{where}.texture", "cardboard")
                  for f in range(6)]
         center = np.array([x, y, c / 2])
@@ -182,13 +212,13 @@ def _object(o: Any, k: int, seed: int, ctx: _Ctx) -> tuple[list, dict]:
                            ball_diameter_mm=2 * rb, bar_diameter_mm=2 * rbar,
                            centres_mm=[c0, c1])
     if kind == "plate":
-        a, b, c = (float(v) for v in ctx.vec(o, "size_mm", 3, where))
+        a, b, c = (float(v) for v in ctx.size(o, "size_mm", 3, where))
         tex = _texture(o.get("texture"), s, ctx, f"{where}.texture", "brushed")
         center = np.array([x, y, c / 2])
         return ([Box(center, (a, b, c), tex, Rz, name)],
                 dict(name=name, type="plate", size_mm=[a, b, c], center_mm=center, R=Rz))
     # panel: a vertical rectangle standing on the floor (or raised by bottom_mm)
-    w, h = (float(v) for v in ctx.vec(o, "size_mm", 2, where))
+    w, h = (float(v) for v in ctx.size(o, "size_mm", 2, where))
     bottom = ctx.num(o, "bottom_mm", where, 0.0)
     tex = _texture(o.get("texture", {"type": "solid", "colour": o.get("colour", [0.7, 0.1, 0.1])}),
                    s, ctx, f"{where}.texture", "solid")
@@ -238,15 +268,15 @@ def load_scene(path: str | Path) -> SceneSpec:
         ctx.fail("rig", "missing", "name the rig file, e.g. rig: ../../calib/demo-rig/rig.yaml")
     rig_path = (path.parent / str(data["rig"])).resolve()
     rig = load_rig(rig_path)
-    seed = int(data.get("seed", 0))
-    cam = data.get("camera") or {}
+    seed = ctx.whole(data, "seed", "", 0)
+    cam = ctx.mapping(data.get("camera"), "camera")
     R, t = _camera_pose(cam, ctx)
-    li = data.get("light") or {}
+    li = ctx.mapping(data.get("light"), "light")
     light = Light(tuple(ctx.vec(li, "direction", 3, "light", (-0.4, -0.7, 1.0))),
                   ctx.num(li, "ambient", "light", 0.35), ctx.num(li, "diffuse", "light", 0.75),
                   bool(li.get("shadows", True)))
-    fl = data.get("floor") or {}
-    fw, fh = ctx.vec(fl, "size_mm", 2, "floor", (4000.0, 4000.0))
+    fl = ctx.mapping(data.get("floor"), "floor")
+    fw, fh = ctx.size(fl, "size_mm", 2, "floor", (4000.0, 4000.0))
     # grain_deg turns the floor's texture (wood planks run along its u axis) about z; 90 makes
     # the planks run away from a camera on the -y side, across the epipolar lines
     g = np.radians(ctx.num(fl, "grain_deg", "floor", 0.0))
@@ -257,7 +287,7 @@ def load_scene(path: str | Path) -> SceneSpec:
     if bd is not None:  # a vertical wall behind the objects, facing -y, standing on the floor
         if not isinstance(bd, dict):
             ctx.fail("backdrop", "must be a mapping or null", "write backdrop: {y_mm: 700}")
-        bw, bh = ctx.vec(bd, "size_mm", 2, "backdrop", (3000.0, 1200.0))
+        bw, bh = ctx.size(bd, "size_mm", 2, "backdrop", (3000.0, 1200.0))
         by = ctx.num(bd, "y_mm", "backdrop", 700.0)
         prims.append(Rect([0, by, bh / 2], [1, 0, 0], [0, 0, -1.0], (bw, bh),
                           _texture(bd.get("texture"), seed * 1000 + 2, ctx, "backdrop.texture",
