@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from .. import __version__
-from ..core.errors import WorkflowError
+from ..core.errors import WorkflowError, os_error
 
 log = logging.getLogger("workflow")
 
@@ -206,6 +206,14 @@ def main(argv: list[str] | None = None) -> int:
     except WorkflowError as exc:
         print(f"workflow: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except OSError as exc:  # permission denied, read-only or full disk, a folder for a file, ...
+        err = os_error(exc)
+        print(f"workflow: error: {err}", file=sys.stderr)
+        return err.exit_code
     except KeyboardInterrupt:
         print("workflow: interrupted; outputs of unfinished stages were discarded", file=sys.stderr)
         return 130
+    except (MemoryError, RecursionError) as exc:
+        print(f"workflow: error: {exc.__class__.__name__} (the input is too large or too deeply "
+              "nested); give smaller input", file=sys.stderr)
+        return 2

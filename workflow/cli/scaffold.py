@@ -38,6 +38,9 @@ def init_project(folder: Path) -> Path:
     """Create ``folder/project.yaml`` (and ``capture/``); refuse to overwrite an existing one."""
     folder = Path(folder)
     path = folder / "project.yaml"
+    if folder.exists() and not folder.is_dir():
+        raise InputError("is a file, not a folder", path=str(folder),
+                         fix="give the folder to create the project in (it may not exist yet)")
     if path.exists():
         raise InputError("project.yaml already exists", path=str(path),
                          fix="choose a new folder or edit the existing file")

@@ -69,14 +69,21 @@ def read_pfm(path: str | os.PathLike) -> np.ndarray:
     if not m:
         raise InputError("not a PFM file (bad header)", path=str(path),
                          fix="give a float32 PFM written as Middlebury does")
-    kind, w, h, scale = m.group(1), int(m.group(2)), int(m.group(3)), float(m.group(4))
+    try:
+        kind, w, h, scale = m.group(1), int(m.group(2)), int(m.group(3)), float(m.group(4))
+    except ValueError:
+        kind, w, h, scale = None, 0, 0, 0.0
+    if not (w > 0 and h > 0 and np.isfinite(scale) and scale != 0):
+        raise InputError(f"not a PFM file (bad header: {raw[:m.end()].strip()[:40]!r})",
+                         path=str(path), fix="give a float32 PFM written as Middlebury does")
     ch = 3 if kind == b"PF" else 1
     dtype = "<f4" if scale < 0 else ">f4"
     n = w * h * ch
-    arr = np.frombuffer(raw, dtype=dtype, count=n, offset=m.end())
-    if arr.size != n:
-        raise InputError(f"PFM truncated: {arr.size} of {n} values", path=str(path),
+    have = (len(raw) - m.end()) // 4
+    if have < n:  # frombuffer would raise for a short buffer
+        raise InputError(f"PFM truncated: {have} of {n} values ({w}x{h})", path=str(path),
                          fix="re-export the file")
+    arr = np.frombuffer(raw, dtype=dtype, count=n, offset=m.end())
     arr = arr.reshape((h, w, ch) if ch == 3 else (h, w))
     return np.flipud(arr).astype(np.float32)
 

@@ -191,11 +191,17 @@ def load_scene(files: SceneFiles) -> Scene:
                          f"{right.shape[1]}x{right.shape[0]}, GT {gt.shape[1]}x{gt.shape[0]})",
                          path=str(files.folder), fix="check that the scene's files belong together")
     calib = read_middlebury_calib(files.calib) if files.calib else None
+    other = (read_image(files.mask_nonocc, grey=True) if files.mask_nonocc is not None else
+             _read_gt(files.gt_right, files.scale))
+    if other.shape != gt.shape:
+        raise InputError(f"size {other.shape[1]}x{other.shape[0]} differs from the images' "
+                         f"{gt.shape[1]}x{gt.shape[0]}", path=str(files.mask_nonocc or
+                                                               files.gt_right),
+                         fix="check that the scene's files belong together")
     if files.mask_nonocc is not None:
-        mask = read_image(files.mask_nonocc, grey=True)
-        nonocc = (mask == 255) & np.isfinite(gt)
+        nonocc = (other == 255) & np.isfinite(gt)
     else:
-        nonocc = occlusion_free_mask(gt, _read_gt(files.gt_right, files.scale))
+        nonocc = occlusion_free_mask(gt, other)
     if calib is not None and calib.ndisp:
         max_disp = _round16(calib.ndisp)
     else:

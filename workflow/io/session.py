@@ -127,7 +127,7 @@ def load_session(session: str | Path) -> Session:
     """
     session = Path(session)
     path = session / "session.yaml" if session.is_dir() else session
-    if not path.is_file():
+    if not path.exists():  # anything else there (a FIFO, a folder) is refused by load_yaml
         raise ConfigError("calibration session not found", path=str(path),
                           fix="give a folder holding session.yaml (see docs/calibration.md)")
     data, lines = load_yaml(path)
