@@ -550,6 +550,14 @@ def case_synth_scene_nan(root):
     return ["synth", str(root / "scene.yaml"), "--out", str(root / "out")], "diameter_mm"
 
 
+def case_synth_session_over_real_photos(root):
+    s = root / "s"
+    png(s / "images" / "left_01.png")  # real photos where the rendered views would go
+    (s / "rig.yaml").write_text(RIG)
+    (s / "session.yaml").write_text(SESSION + "synthetic: rig.yaml\n")
+    return ["synth", str(s)], "images"
+
+
 def case_synth_rig_bomb(root):
     root.mkdir(parents=True, exist_ok=True)
     (root / "rig.yaml").write_text(RIG + "x0: &l0 [a, a, a, a, a, a, a, a, a]\n" + LAUGHS)

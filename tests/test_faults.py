@@ -145,6 +145,11 @@ def test_killed_while_rendering_a_session_frees_its_lock(tmp_path, undisturbed):
     want = undisturbed["session"]
     assert len(want) == 9  # 4 pairs and board_poses.json
     assert digests(tmp_path / "p" / "calib" / "images") == want
+    # the killed render's temporary folder is gone, and the images are readable by others
+    from workflow.io.atomic import DIR_MODE
+
+    assert not list((tmp_path / "p" / "calib" / "work").glob("synth-*"))
+    assert (tmp_path / "p" / "calib" / "images").stat().st_mode & 0o777 == DIR_MODE
 
 
 HOLD = """

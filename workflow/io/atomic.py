@@ -16,6 +16,7 @@ def _umask() -> int:
 
 
 _MODE = 0o666 & ~_umask()  # what open() would give; mkstemp's 0600 would hide reports
+DIR_MODE = 0o777 & ~_umask()  # what mkdir() would give; for folders made with mkdtemp (0700)
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:

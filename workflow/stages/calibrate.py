@@ -63,8 +63,9 @@ def calibrate_session(session_dir: str | Path, log=None) -> Path:
     with wait_lock(session.work_dir / "calibrate.lock", f"calibrating {session.root}"):
         if (dest / "calibration.yaml").is_file():  # another process finished it meanwhile
             return dest
+        for left in session.work_dir.glob(".tmp-*"):  # of killed calibrations (made under
+            shutil.rmtree(left, ignore_errors=True)     # this lock, so none is in use)
         tmp = session.work_dir / f".tmp-{key}-{os.getpid()}"
-        shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
         try:
             _calibrate_into(session, pairs, tmp, log)

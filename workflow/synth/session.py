@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import ConfigError
+from ..io.atomic import DIR_MODE
 from ..io.lockwait import wait_lock
 from . import RENDER_VERSION
 from .primitives import Light, Rect, Scene
@@ -207,7 +208,16 @@ def ensure_session_images(session_dir: str | os.PathLike, progress=None) -> None
             atomic_write_text(truth, text)
         if complete():
             return
+        if images.exists() and not (images / ".stamp").is_file() and any(images.iterdir()):
+            raise ConfigError(f"{images} holds files that were not rendered here (no .stamp); "
+                              "rendering would replace them", path=str(session_dir /
+                                                                      "session.yaml"),
+                              key="synthetic", fix="move them away, or remove 'synthetic:' "
+                              "for a session of real photos")
+        for left in [*work.glob("synth-images-*"), *work.glob("synth-old-*")]:
+            shutil.rmtree(left, ignore_errors=True)  # of a killed render (made under this lock)
         tmp = Path(tempfile.mkdtemp(prefix="synth-images-", dir=work))
+        os.chmod(tmp, DIR_MODE)  # mkdtemp's 0700 would hide the images from other users
         try:
             views = render_session(rig, board, tmp, progress)
             (tmp / "board_poses.json").write_text(json.dumps(
