@@ -464,6 +464,17 @@ def case_stereo_image_not_an_image(root):
             str(root / "x.pfm")], "l.png"
 
 
+def case_stereo_image_declaring_20000_squared(root):
+    import zlib
+
+    raw = bytearray(png(root / "big.png").read_bytes())  # a valid header declaring 20000 x 20000
+    raw[16:24] = (20000).to_bytes(4, "big") * 2
+    raw[29:33] = zlib.crc32(bytes(raw[12:29])).to_bytes(4, "big")
+    (root / "big.png").write_bytes(bytes(raw))
+    return ["stereo", str(root / "big.png"), str(root / "big.png"), "--max-disparity", "16",
+            "--out", str(root / "x.pfm")], "20000x20000 pixels"
+
+
 def _middlebury(root: Path) -> Path:
     """A 2014-layout scene folder (im0, im1, disp0GT.pfm, mask0nocc) of 64 x 48 pixels."""
     from workflow.io.images import write_image, write_pfm

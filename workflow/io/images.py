@@ -17,13 +17,45 @@ from ..core.errors import InputError
 from .atomic import atomic_write_bytes
 
 
+#: largest image decoded, pixels (250 Mpx: above any camera's frame; 20000 x 20000 would need
+#: 1.2 GB as BGR, and more as the float arrays of the stages)
+MAX_PIXELS = 250_000_000
+
+
+def header_size(path: str | os.PathLike) -> tuple[int, int] | None:
+    """``(width, height)`` from a PNG, JPEG or PNM header, without decoding; ``None`` if the
+    format is another or the header is not understood."""
+    with open(path, "rb") as fh:
+        head = fh.read(1 << 16)
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+        return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    if head[:2] == b"\xff\xd8":  # JPEG: walk the segments to a start-of-frame marker
+        i = 2
+        while i + 9 <= len(head) and head[i] == 0xFF:
+            marker, length = head[i + 1], int.from_bytes(head[i + 2:i + 4], "big")
+            if marker in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD,
+                          0xCE, 0xCF):
+                return int.from_bytes(head[i + 7:i + 9], "big"), int.from_bytes(head[i + 5:i + 7],
+                                                                                 "big")
+            i += 2 + length
+        return None
+    m = re.match(rb"P[1-6]\s+(?:#[^\n]*\n\s*)*(\d+)\s+(?:#[^\n]*\n\s*)*(\d+)", head)
+    return (int(m.group(1)), int(m.group(2))) if m else None
+
+
 def read_image(path: str | os.PathLike, *, grey: bool = False) -> np.ndarray:
-    """Read an image (uint8 BGR, or grey with ``grey=True``); one-line InputError if unreadable."""
+    """Read an image (uint8 BGR, or grey with ``grey=True``); one-line InputError if unreadable
+    or larger than :data:`MAX_PIXELS` (judged from the header, before decoding)."""
     import cv2
 
     path = Path(path)
     if not path.is_file():
         raise InputError("file not found", path=str(path), fix="check the path and the file name")
+    size = header_size(path)
+    if size is not None and size[0] * size[1] > MAX_PIXELS:
+        raise InputError(f"image of {size[0]}x{size[1]} pixels is larger than the limit of "
+                         f"{MAX_PIXELS // 1_000_000} Mpx (nothing decoded)", path=str(path),
+                         fix="give the camera's image, or scale it down")
     data = np.fromfile(str(path), dtype=np.uint8)
     img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_COLOR) if data.size else None
     if img is None:
