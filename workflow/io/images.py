@@ -16,7 +16,6 @@ import numpy as np
 from ..core.errors import InputError
 from .atomic import atomic_write_bytes
 
-
 #: largest image decoded, pixels (250 Mpx: above any camera's frame; 20000 x 20000 would need
 #: 1.2 GB as BGR, and more as the float arrays of the stages)
 MAX_PIXELS = 250_000_000
