@@ -126,7 +126,7 @@ def test_killed_during_synth_leaves_no_worker_and_no_lock(tmp_path, sig, undistu
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
 def test_killed_while_rendering_a_session_frees_its_lock(tmp_path, undisturbed):
-    from workflow.io.lockwait import try_lock
+    from workflow.io.locks import try_lock
 
     project = make_project(tmp_path / "p")
     workers = kill_while_rendering([str(project), "--only", "calibrate"], signal.SIGKILL)
@@ -134,9 +134,7 @@ def test_killed_while_rendering_a_session_frees_its_lock(tmp_path, undisturbed):
     while any(alive(w) for w in workers) and time.monotonic() - t0 < 2.0:
         time.sleep(0.05)
     assert not [w for w in workers if alive(w)]
-    fh, holder = try_lock(tmp_path / "p" / "calib" / "work" / "synth.lock")
-    assert fh is not None, f"session render lock still held by {holder}"
-    fh.close()
+    try_lock(tmp_path / "p" / "calib" / "work" / "synth.lock").close()  # Busy if still held
     # another user of the session renders it, without waiting, identically to an undisturbed one
     code = "import sys; from workflow.synth import ensure_session_images as e; e(sys.argv[1])"
     env = dict(os.environ, PYTHONPATH=str(REPO), WORKFLOW_LOCK_WAIT_S="5")
@@ -171,53 +169,16 @@ def hold_lock(path: Path, text: str) -> subprocess.Popen:
     return proc
 
 
-def dead_pid() -> int:
-    p = subprocess.Popen([sys.executable, "-c", "pass"])
-    p.wait()
-    return p.pid
-
-
-def test_lock_of_a_dead_holder_is_taken_over(tmp_path, capsys):
-    """An orphan holds work/.run.lock but the pid recorded in it has ended: the run goes on."""
-    sys.path.insert(0, str(Path(__file__).parent))
-    import toy_stages
-
-    from workflow.pipeline.config import load_project
-    from workflow.pipeline.runner import Runner
-
-    (tmp_path / "l.png").write_bytes(b"l")
-    (tmp_path / "r.png").write_bytes(b"r")
-    (tmp_path / "project.yaml").write_text("schema_version: 1\nname: t\ncaptures:\n"
-                                           "  - {name: c1, left: l.png, right: r.png}\n")
-    orphan = hold_lock(tmp_path / "work" / ".run.lock", f"{dead_pid()} 1")
-    try:
-        project = load_project(tmp_path / "project.yaml", specs=toy_stages.SPECS)
-        items = Runner(project, specs=toy_stages.SPECS, quiet=True).run()
-        assert all(i.status == "run" for i in items)
-        # a live holder is still respected
-        from workflow.core.errors import LockedError
-        live = hold_lock(tmp_path / "work" / ".run.lock", f"{os.getpid()}")
-        try:
-            with pytest.raises(LockedError, match=f"pid {os.getpid()}"):
-                Runner(project, specs=toy_stages.SPECS, quiet=True).run()
-        finally:
-            live.kill()
-            live.wait()
-    finally:
-        orphan.kill()
-        orphan.wait()
-
-
 def test_waiting_on_a_held_lock_says_who_and_gives_up(tmp_path, capfd):
     from workflow.core.errors import LockedError
-    from workflow.io.lockwait import wait_lock
+    from workflow.io.locks import locked
 
     lock = tmp_path / "work" / "synth.lock"
-    holder = hold_lock(lock, f"{os.getpid()}")  # a live pid recorded
+    holder = hold_lock(lock, "4242")  # the pid the holder recorded
     try:
         t0 = time.monotonic()
-        with pytest.raises(LockedError) as exc, wait_lock(lock, "rendering a session",
-                                                          timeout_s=1.0):
+        with pytest.raises(LockedError) as exc, locked(lock, "rendering a session",
+                                                       timeout_s=1.0):
             pass
         waited = time.monotonic() - t0
     finally:
@@ -225,8 +186,8 @@ def test_waiting_on_a_held_lock_says_who_and_gives_up(tmp_path, capfd):
         holder.wait()
     assert 1.0 <= waited < 3.0  # the bound, plus one poll interval and process noise
     msg = str(exc.value)
-    assert f"process {os.getpid()}" in msg and "WORKFLOW_LOCK_WAIT_S" in msg
+    assert "process 4242 (rendering a session)" in msg and "WORKFLOW_LOCK_WAIT_S" in msg
     err = capfd.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and f"waiting for process {os.getpid()}" in err[0]
-    with wait_lock(lock, "rendering a session", timeout_s=1.0):  # free once the holder is gone
-        pass
+    assert len(err) == 1 and "waiting for process 4242 (rendering a session)" in err[0]
+    with locked(lock, "rendering a session", timeout_s=1.0):  # free once the holder is gone
+        assert lock.read_text() == str(os.getpid())  # and names the new holder

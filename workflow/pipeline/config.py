@@ -9,13 +9,12 @@ This module imports neither cv2 nor open3d nor pyvista: ``workflow check`` must 
 
 from __future__ import annotations
 
-import difflib
 import importlib
 import os
 from pathlib import Path
 from typing import Any
 
-from ..core.errors import ConfigError
+from ..core.errors import ConfigError, did_you_mean
 from ..core.options import params_from_mapping
 from ..io.yaml_io import load_yaml, parse_yaml
 from ..stages.project import CaptureConfig, ProjectConfig, RectifiedInput
@@ -27,11 +26,9 @@ OUTPUT_KEYS = ("work", "report")
 
 
 def _unknown_key(path, lines, key, name, known):
-    close = difflib.get_close_matches(str(name), list(known), n=1, cutoff=0.5)
-    fix = f"did you mean '{close[0]}'?" if close else "known keys: " + ", ".join(known)
     dotted = f"{key}.{name}" if key else str(name)
     raise ConfigError(f"unknown key (got {name!r})", path=str(path), line=lines.get(dotted),
-                      key=dotted, fix=fix)
+                      key=dotted, fix=did_you_mean(name, known))
 
 
 def _stage_param_classes(specs=None) -> dict[str, type]:
@@ -318,11 +315,9 @@ def _check_object_sources(objects, captures, root: Path, *, path: Path, lines) -
         key = f"objects[{i}]"
         cap = getattr(o.spec, "capture", None)
         if cap is not None and cap not in names:
-            close = difflib.get_close_matches(str(cap), names, n=1, cutoff=0.5)
             raise ConfigError(f"unknown capture (got {cap!r})", path=str(path),
                               line=lines.get(f"{key}.capture", o.line), key=f"{key}.capture",
-                              fix=f"did you mean '{close[0]}'?" if close else
-                              "use one of " + ", ".join(names))
+                              fix=did_you_mean(cap, names, "use one of "))
         ref = getattr(o.spec, "reference", None) if o.type == "reference" else None
         if ref == "truth":
             chosen = [c for c in captures if c.name == (cap or names[0])]

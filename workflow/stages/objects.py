@@ -26,13 +26,14 @@ Example::
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
 import re
 from dataclasses import dataclass
 from typing import Any
 
-from ..core.errors import ConfigError
+import numpy as np
+
+from ..core.errors import ConfigError, did_you_mean
 from ..core.options import param, params_from_mapping
 from .project import ObjectConfig
 
@@ -47,6 +48,13 @@ class Region:
     @property
     def in_image(self) -> bool:
         return self.kind != "box_mm"
+
+    def polygon_px(self) -> np.ndarray:
+        """Corners (K, 2) of an image region, in pixels."""
+        if self.kind == "box_px":
+            u0, v0, u1, v1 = self.values
+            return np.array([[u0, v0], [u1, v0], [u1, v1], [u0, v1]], dtype=np.float64)
+        return np.asarray(self.values, dtype=np.float64)
 
 
 def _tol(mm: float | None, pct: float | None):
@@ -309,11 +317,9 @@ def parse_objects(raw_list: Any, *, path: str | None, lines: dict | None = None,
         seen.add(name)
         typ = data.pop("type", None)
         if typ not in OBJECT_TYPES:
-            close = difflib.get_close_matches(str(typ), list(OBJECT_TYPES), n=1, cutoff=0.5)
             raise ConfigError(f"unknown object type (got {typ!r})", path=path,
                               line=line_of(f"{k}.type"), key=f"{k}.type",
-                              fix=f"did you mean '{close[0]}'?" if close else
-                              "use one of " + ", ".join(OBJECT_TYPES))
+                              fix=did_you_mean(typ, OBJECT_TYPES, listing="use one of "))
         cls = OBJECT_TYPES[typ]
         region_raw = data.pop("region", None)
         spec = params_from_mapping(cls, data, path=path, key=k, lines=lines,

@@ -11,19 +11,27 @@ Inputs (all optional except ``rectify``)
 ``fuse?``         ``mesh.ply`` (the fused model of all captures, common frame, vertex colours)
 
 It also reads the runner's ``work/lock.json`` (stage timings of the current outputs) and
-``work/manifest.json`` (tool and library versions; written at the end of each run, so the one
-shown is from the previous run) when they exist.
+``work/manifest.json`` (tool and library versions; the runner writes it before each stage it
+runs and at the end of the run) when they exist. Both are declared in ``SPEC.records``, so the
+report reruns when what they say about the results changes: a stage's key, output or warnings,
+or a library version. Times alone do not rerun it (they change on every run): the report shows
+the times of the run that made it.
 
 Outputs (``report/``): ``index.html`` (self-contained; pictures in ``img/`` beside it),
 ``summary.md``, ``measurements.json`` (a copy of the measure stage's), ``img/*.png``.
-Every string that comes from project.yaml is HTML-escaped.
+The page is rendered from the fragments of ``templates/report.html`` (:func:`_fill`); every
+value filled in that is not itself a rendered fragment, such as any string that comes from
+project.yaml, is HTML-escaped.
 """
 
 from __future__ import annotations
 
+import functools
 import html
 import json
+import re
 import shutil
+import string
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -87,8 +95,6 @@ class _Figures:
 
 def _project_regions(objects, cap: str, first_cap: str, geom) -> list[tuple[str, np.ndarray]]:
     """(name, polygon px) of every object region of ``cap`` in the rectified left image."""
-    from .measure import region_polygon
-
     out = []
     for o in objects:
         if (o.spec.capture or first_cap) != cap:
@@ -98,7 +104,7 @@ def _project_regions(objects, cap: str, first_cap: str, geom) -> list[tuple[str,
         elif o.spec.region is None:
             continue
         elif o.spec.region.in_image:
-            out.append((o.name, region_polygon(o.spec.region)))
+            out.append((o.name, o.spec.region.polygon_px()))
         else:
             import cv2
             lo, hi = (np.asarray(v) for v in o.spec.region.values)
@@ -116,12 +122,12 @@ def _project_regions(objects, cap: str, first_cap: str, geom) -> list[tuple[str,
 
 def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
     from ..core.triangulate import SOURCE_MATCHED
+    from ..io.atomic import safe_name
     from ..io.images import read_image, read_pfm
     from ..io.mesh_io import read_ply
     from ..io.rectified import read_geometry
     from ..render.images import epipolar_pair, regions_overlay, scalar_map
     from ..render.mesh import Colouring, render_mesh
-    from .measure import safe_name
 
     p = ctx.params
     rect = ctx.input("rectify") / cap
@@ -143,20 +149,20 @@ def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
         regions_overlay(left, regions, figs.path(name), title="object regions (rectified left)")
         figs.add(sec, "Where each measured object is looked for.", name)
     for stage, what in (("match", "matched"), ("planefill", "dense (plane-filled)")):
-        d_path = ctx.inputs.get(stage, Path("/nonexistent")) / cap / "disparity.pfm"
+        d_path = (ctx.optional(stage) or Path("/nonexistent")) / cap / "disparity.pfm"
         if d_path.is_file():
             name = f"{cap_file}_disparity_{stage}.png"
             scalar_map(read_pfm(d_path), figs.path(name), title=f"disparity, {what}",
                        label="disparity [px]")
             figs.add(sec, f"Disparity from the {stage} stage (grey: no estimate).", name)
-    c_path = ctx.inputs.get("match", Path("/nonexistent")) / cap / "confidence.pfm"
+    c_path = (ctx.optional("match") or Path("/nonexistent")) / cap / "confidence.pfm"
     if c_path.is_file():
         name = f"{cap_file}_confidence.png"
         scalar_map(read_pfm(c_path), figs.path(name), title="matching confidence",
                    label="confidence [0..1]", cmap="magma", vmin=0.0, vmax=1.0,
                    show_valid=False)
         figs.add(sec, "Matching confidence (1: unambiguous).", name)
-    m_path = ctx.inputs.get("mesh", Path("/nonexistent")) / cap / "mesh.ply"
+    m_path = (ctx.optional("mesh") or Path("/nonexistent")) / cap / "mesh.ply"
     if not m_path.is_file():
         return
     v, f, attrs, _ = read_ply(m_path)
@@ -201,18 +207,6 @@ def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
                  f"'{rec['name']}' (grey: farther than the outlier limit).", name)
 
 
-def _model_up(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Unit vertical of a fused model: the normal of the plane holding most of its surface (the
-    floor or turntable; RANSAC, 4 mm band), turned towards the camera at the origin (the
-    reference camera looks down on it)."""
-    from ..core.dimensions import fit_plane, sample_surface
-
-    pts, _ = sample_surface(vertices, faces, 20000, seed=0)
-    plane = fit_plane(pts, 4.0, seed=0, adapt=False)
-    up = plane.normal if plane is not None else np.array([0.0, -1.0, 0.0])
-    return up if up @ (-np.median(vertices, axis=0)) > 0 else -up
-
-
 def _turn_about(points: np.ndarray, axis: np.ndarray, centre: np.ndarray, deg: float):
     import cv2
     r = cv2.Rodrigues(axis * np.radians(deg))[0]
@@ -222,11 +216,12 @@ def _turn_about(points: np.ndarray, axis: np.ndarray, centre: np.ndarray, deg: f
 def _fused_figures(ctx, figs: _Figures) -> None:
     """Colour renders of the fused model from around it (it turns about its vertical in front
     of the reference camera, which keeps its elevation)."""
+    from ..core.fit import model_up
     from ..io.mesh_io import read_ply
     from ..render.mesh import Colouring, render_mesh
 
     p = ctx.params
-    path = ctx.inputs["fuse"] / "mesh.ply"
+    path = ctx.input("fuse") / "mesh.ply"
     if not path.is_file() or p.fused_views == 0:
         return
     v, f, attrs, _ = read_ply(path)     # one solid piece: fuse cleans its volume
@@ -241,7 +236,7 @@ def _fused_figures(ctx, figs: _Figures) -> None:
     sec = "Fused model"
     rgb = (np.stack([attrs["red"], attrs["green"], attrs["blue"]], axis=1)[used] if "red" in attrs
            else None)
-    up = _model_up(v, f)
+    up = model_up(v, f)
     centre = np.median(v, axis=0)
     size = tuple(p.render_size_px)
     for k in range(p.fused_views):
@@ -261,9 +256,9 @@ def _fused_figures(ctx, figs: _Figures) -> None:
 
 
 def _calibration_figures(ctx, figs: _Figures) -> dict | None:
-    if "calibrate" not in ctx.inputs:
+    if ctx.optional("calibrate") is None:
         return None
-    cal = ctx.inputs["calibrate"]
+    cal = ctx.input("calibrate")
     for fname, caption in (("reprojection_errors.png", "Calibration: reprojection error per "
                             "view (rejected views marked)."),
                            ("coverage.png", "Calibration: where the board corners fell in each "
@@ -276,109 +271,92 @@ def _calibration_figures(ctx, figs: _Figures) -> dict | None:
 
 # ----------------------------------------------------------------------------- writers
 
-_CSS = """
-body{font-family:system-ui,-apple-system,'Segoe UI',sans-serif;margin:2em auto;max-width:1180px;
-color:#1d232a;background:#fff;padding:0 1em}
-h1{font-size:1.7em;margin-bottom:.2em}h2{margin-top:1.6em;border-bottom:1px solid #d5dde5}
-table{border-collapse:collapse;margin:.6em 0;font-size:.93em}
-th,td{padding:.28em .7em;border-bottom:1px solid #e3e8ee;text-align:right}
-th{background:#f1f4f7}td.l,th.l{text-align:left}
-.pass{color:#1b5e20;font-weight:600}.FAIL{color:#b71c1c;font-weight:700}.reported{color:#555}
-.verdict{font-size:1.15em;padding:.5em .8em;border-radius:6px;display:inline-block}
-.ok{background:#e8f5e9}.bad{background:#ffebee}
-figure{margin:1em 0}figure img{max-width:100%;border:1px solid #d5dde5;border-radius:4px}
-figcaption{color:#444;font-size:.92em}.grid{display:grid;grid-template-columns:1fr 1fr;gap:1em}
-pre{background:#f6f8fa;padding:.8em;overflow:auto;font-size:.82em;max-height:30em}
-.muted{color:#666;font-size:.9em}
-"""
+TEMPLATE = Path(__file__).with_name("templates") / "report.html"
+_MARKER = re.compile(r"^<!-- template (\w+) -->\n", re.MULTILINE)
 
 
-def _table_html(measurements: list) -> str:
-    e = html.escape
-    rows = ["<table><tr><th class=l>object</th><th class=l>type</th><th class=l>model</th>"
-            "<th class=l>quantity</th>"
-            "<th>measured</th><th>true</th><th>error</th><th>error %</th><th>tolerance</th>"
-            "<th>unit</th><th class=l>result</th><th>points used</th></tr>"]
+class Html(str):
+    """Markup rendered from the template: filled in as it is (other values are escaped)."""
+
+
+@functools.cache
+def _fragments(path: Path = TEMPLATE) -> dict[str, string.Template]:
+    """The named fragments of the report template (see the comment at its top)."""
+    text = path.read_text(encoding="utf-8")
+    parts = _MARKER.split(text)[1:]
+    return {name: string.Template(body.removesuffix("\n"))
+            for name, body in zip(parts[::2], parts[1::2])}
+
+
+def _fill(fragment: str, /, **values) -> Html:
+    """Fragment ``fragment`` of the template with ``values``: :class:`Html` as it is, anything
+    else as HTML-escaped text."""
+    return Html(_fragments()[fragment].substitute(
+        {k: v if isinstance(v, Html) else html.escape(str(v)) for k, v in values.items()}))
+
+
+def _lines(parts) -> Html:
+    """Fragments one per line, each ending in a newline (the rows of a table, the figures)."""
+    return Html("".join(f"{p}\n" for p in parts))
+
+
+def _table_html(measurements: list) -> Html:
+    rows = []
     for r in measurements:
         for k, q in enumerate(r["quantities"]):
             v = _verdict(q["pass"])
             first = k == 0
-            rows.append(
-                "<tr>" + (f"<td class=l>{e(r['name'])}</td><td class=l>{e(r['type'])}</td>"
-                          f"<td class=l>{e(str(r.get('capture') or ''))}</td>"
-                          if first else "<td></td><td></td><td></td>")
-                + f"<td class=l>{e(q['quantity'])}</td><td>{_fmt(q['measured'])}</td>"
-                f"<td>{_fmt(q['true'])}</td><td>{_fmt(q['error'])}</td>"
-                f"<td>{_fmt(q.get('error_pct'), 2)}</td><td>{_fmt(q['tolerance'])}</td>"
-                f"<td>{e(q['unit'])}</td><td class='l {v}'>{v}</td>"
-                f"<td>{r['points_used'] if first else ''}</td></tr>")
+            cells = (_fill("object_cells", name=r["name"], type=r["type"],
+                           model=str(r.get("capture") or "")) if first
+                     else _fill("no_object_cells"))
+            rows.append(_fill("quantity_row", object=cells, quantity=q["quantity"],
+                              measured=_fmt(q["measured"]), true=_fmt(q["true"]),
+                              error=_fmt(q["error"]), error_pct=_fmt(q.get("error_pct"), 2),
+                              tolerance=_fmt(q["tolerance"]), unit=q["unit"], result=v,
+                              points_used=r["points_used"] if first else ""))
         if r.get("problem"):
-            rows.append(f"<tr><td></td><td></td><td></td><td class='l FAIL' colspan=9>"
-                        f"{e(r['problem'])}</td></tr>")
-    rows.append("</table>")
-    return "\n".join(rows)
+            rows.append(_fill("problem_row", problem=r["problem"]))
+    return _fill("dimension_table", rows=_lines(rows))
 
 
-def _timings_html(lock: dict | None, manifest: dict | None) -> str:
-    e = html.escape
+def _timings_html(lock: dict | None, manifest: dict | None) -> Html:
     parts = []
     if lock:
-        parts.append("<table><tr><th class=l>stage</th><th>seconds</th><th class=l>finished "
-                     "(UTC)</th><th class=l>warnings</th></tr>")
-        for name, rec in lock.items():
-            if not isinstance(rec, dict):
-                continue
-            warns = "; ".join(rec.get("warnings", []) or [])
-            parts.append(f"<tr><td class=l>{e(name)}</td><td>{_fmt(rec.get('seconds'), 2)}</td>"
-                         f"<td class=l>{e(str(rec.get('finished', '')))}</td>"
-                         f"<td class=l>{e(warns)}</td></tr>")
-        parts.append("</table>")
+        rows = [_fill("stage_row", stage=name, seconds=_fmt(rec.get("seconds"), 2),
+                      finished=str(rec.get("finished", "")),
+                      warnings="; ".join(rec.get("warnings", []) or []))
+                for name, rec in lock.items() if isinstance(rec, dict)]
+        parts.append(_fill("stage_table", rows=_lines(rows)))
     if manifest:
-        parts.append("<p class=muted>Manifest of the previous completed run "
-                     "(<code>work/manifest.json</code>):</p>")
-        parts.append(f"<pre>{e(json.dumps(manifest, indent=1, default=str))}</pre>")
-    return "\n".join(parts) or "<p class=muted>No timings yet (the runner writes them).</p>"
+        parts.append(_fill("manifest", manifest=json.dumps(manifest, indent=1, default=str)))
+    return Html("\n".join(parts)) if parts else _fill("no_timings")
 
 
 def _write_html(out: Path, project, measurements: list, figs: _Figures, views: dict | None,
                 lock, manifest) -> None:
-    e = html.escape
     checked = [r["pass"] for r in measurements if r["pass"] is not None]
     failed = [r["name"] for r in measurements if r["pass"] is False]
     if not measurements:
-        verdict = "<p class=muted>No objects to check (add an <code>objects:</code> list).</p>"
+        verdict = _fill("no_objects")
     elif failed:
-        verdict = (f"<p class='verdict bad'>{len(failed)} of {len(checked)} checked objects out "
-                   f"of tolerance: {e(', '.join(failed))}</p>")
+        verdict = _fill("verdict_failed", failed=len(failed), checked=len(checked),
+                        names=", ".join(failed))
     else:
-        verdict = f"<p class='verdict ok'>All {len(checked)} checked objects within tolerance.</p>"
-    body = [f"<h1>{e(project.name)}</h1>",
-            f"<p class=muted>{e(str(project.path))}</p>", "<h2>Dimensions</h2>", verdict]
+        verdict = _fill("verdict_passed", checked=len(checked))
+    body = [_fill("heading", name=project.name, path=str(project.path)), verdict]
     if measurements:
-        body.append(_table_html(measurements))
-        body.append("<p class=muted>error = measured − true; a quantity passes when |error| ≤ "
-                    "tolerance. Sphere: probing error size (diameter) and form (range of radial "
-                    "residuals); ball bar: sphere-spacing error; plane: flatness (range about the "
-                    "best-fit plane); range statistics leave out the 0.3 % most extreme points. "
-                    "VDI/VDE 2634-style checks, not a certified acceptance test.</p>")
+        body += [_table_html(measurements), _fill("dimension_notes")]
     sections: dict[str, list] = {}
     for sec, cap, rel in figs.items:
         sections.setdefault(sec, []).append((cap, rel))
     for sec, items in sections.items():
-        body.append(f"<h2>{e(sec)}</h2><div class=grid>")
-        for cap, rel in items:
-            body.append(f"<figure><a href='{e(rel)}'><img src='{e(rel)}' alt='{e(cap)}' "
-                        f"loading=lazy></a><figcaption>{e(cap)}</figcaption></figure>")
-        body.append("</div>")
+        body.append(_fill("figure_section", section=sec, figures=_lines(
+            _fill("figure", src=rel, caption=cap) for cap, rel in items)))
     if views:
-        body.append("<h2>Calibration summary</h2>")
-        body.append(f"<pre>{e(json.dumps(views, indent=1, default=str)[:6000])}</pre>")
-    body.append("<h2>Stages and manifest</h2>")
-    body.append(_timings_html(lock, manifest))
-    doc = ("<!DOCTYPE html><html lang=en><head><meta charset=utf-8>"
-           f"<title>{e(project.name)} – report</title><style>{_CSS}</style></head><body>"
-           + "\n".join(body) + "</body></html>\n")
-    atomic_write_text(out / "index.html", doc)
+        body.append(_fill("calibration", views=json.dumps(views, indent=1, default=str)[:6000]))
+    body += [_fill("stages_heading"), _timings_html(lock, manifest)]
+    doc = _fill("page", title=project.name, body=Html("\n".join(body)))
+    atomic_write_text(out / "index.html", doc + "\n")
 
 
 def _write_markdown(out: Path, project, measurements: list, figs: _Figures) -> None:
@@ -416,17 +394,15 @@ def run(ctx) -> None:
     out = ctx.out
     figs = _Figures(out)
     measurements = []
-    if "measure" in ctx.inputs:
-        measurements = _read_json(ctx.inputs["measure"] / "measurements.json") or []
+    if ctx.optional("measure") is not None:
+        measurements = _read_json(ctx.input("measure") / "measurements.json") or []
     atomic_write_json(out / "measurements.json", measurements)
     views = _calibration_figures(ctx, figs)
-    if "fuse" in ctx.inputs:
+    if ctx.optional("fuse") is not None:
         _fused_figures(ctx, figs)
     for cap in ctx.progress([c.name for c in ctx.project.captures], desc="report"):
         _capture_figures(ctx, cap, figs, measurements)
-    work = ctx.project.work_dir
-    lock = _read_json(work / "lock.json")
-    manifest = _read_json(work / "manifest.json")
+    lock, manifest = ctx.record("lock.json"), ctx.record("manifest.json")
     _write_html(out, ctx.project, measurements, figs, views, lock, manifest)
     _write_markdown(out, ctx.project, measurements, figs)
     ctx.metric("figures", len(figs.items))
@@ -434,10 +410,13 @@ def run(ctx) -> None:
 
 SPEC = StageSpec(
     name="report",
-    version="3",
     run=run,
     params=ReportParams,
     inputs=("rectify", "measure?", "mesh?", "match?", "planefill?", "calibrate?", "fuse?"),
+    files=lambda project, params: [TEMPLATE],    # hashed: an edited template reruns the report
+    # the runner's files it shows (stage timings and warnings, tool and library versions):
+    # declared, so the runner hashes them into the key (Runner.records)
+    records=("lock.json", "manifest.json"),
     libraries=("numpy", "pyvista", "vtk", "matplotlib"),
     output_root="report",
     description="HTML report: dimension table, mesh renders, rectified pair, disparity, "

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..core.errors import ConfigError
 from ..io.atomic import DIR_MODE
-from ..io.lockwait import wait_lock
+from ..io.locks import locked
 from . import RENDER_VERSION
 from .primitives import Light, Rect, Scene
 from .render import parallel_map
@@ -202,7 +202,8 @@ def ensure_session_images(session_dir: str | os.PathLike, progress=None) -> None
     if complete() and truth.is_file() and truth.read_text() == text:
         return
     work = session_dir / "work"
-    with wait_lock(work / "synth.lock", f"rendering the images of {session_dir}"):
+    # the render pool forks while the lock is held: the workers do not inherit it (io.locks)
+    with locked(work / "synth.lock", f"rendering the images of {session_dir}"):
         if not (truth.is_file() and truth.read_text() == text):
             from ..io.atomic import atomic_write_text
             atomic_write_text(truth, text)
