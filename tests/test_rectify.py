@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.tolerances import CALIBRATION_ADDED_DY_PX, RECTIFIED_ROW_DY_PX
 from workflow.core.rectify import (rectification, rectified_points, row_alignment,
     triangulate_corners)
 from workflow.core.errors import InputError
@@ -113,6 +114,8 @@ def opencv_calibration(shared_data, repo, tmp_path_factory):
     return src, calibrate_session(session)
 
 
+@pytest.mark.data
+@pytest.mark.slow
 def test_rectify_stage_on_a_real_pair(tmp_path, opencv_calibration):
     src, calib_dir = opencv_calibration
     cap = CaptureConfig("pair12", left=src / "left12.jpg", right=src / "right12.jpg")
@@ -129,6 +132,8 @@ def test_rectify_stage_on_a_real_pair(tmp_path, opencv_calibration):
     assert ctx.warnings == []
 
 
+@pytest.mark.data
+@pytest.mark.slow
 def test_rectify_stage_warns_on_a_wrong_calibration(tmp_path, opencv_calibration):
     src, calib_dir = opencv_calibration
     bad = tmp_path / "bad"
@@ -141,6 +146,8 @@ def test_rectify_stage_warns_on_a_wrong_calibration(tmp_path, opencv_calibration
     assert len(ctx.warnings) == 1 and "rows misaligned after rectification" in ctx.warnings[0]
 
 
+@pytest.mark.data
+@pytest.mark.slow
 def test_rectify_stage_refuses_another_resolution(tmp_path, opencv_calibration):
     src, calib_dir = opencv_calibration
     for s in ("left", "right"):
@@ -153,6 +160,7 @@ def test_rectify_stage_refuses_another_resolution(tmp_path, opencv_calibration):
         rectify_stage.run(ctx)
 
 
+@pytest.mark.data
 def test_already_rectified_input_passes_through(tmp_path, shared_data):
     scene = shared_data / "middlebury_2014_quarter" / "Playroom"
     cap = CaptureConfig("playroom", left=scene / "im0.png", right=scene / "im1.png")
@@ -202,6 +210,7 @@ def test_calib_txt_errors_are_one_line(tmp_path, text, message):
     assert "\n" not in str(e.value)
 
 
+@pytest.mark.data
 def test_every_shared_calib_txt_parses(shared_data):
     files = sorted(shared_data.glob("*/*/calib.txt"))
     assert len(files) >= 8  # 7 Middlebury 2014 scenes + ETH3D
@@ -224,6 +233,7 @@ def demo_rig(repo, tmp_path_factory):
     return session, result, truth
 
 
+@pytest.mark.slow
 def test_demo_rig_recovers_the_true_rig(demo_rig):
     _, result, t = demo_rig
     c = read_calibration(result / "calibration.yaml")
@@ -234,12 +244,13 @@ def test_demo_rig_recovers_the_true_rig(demo_rig):
     assert c.baseline_mm == pytest.approx(np.linalg.norm(t["T"]), rel=2e-3)  # measured 0.012 %
 
 
+@pytest.mark.slow
 def test_demo_rig_rectified_rows(demo_rig):
     """Board corners land on common rows after rectification: mean |dy| < 0.1 px (issue's bar)."""
     from workflow.core.checkerboard import detect_corners, sector_corners
 
     session, result, t = demo_rig
-    assert summary(result)["rectified_corner_dy_px"]["mean"] < 0.1  # all views; measured 0.043
+    assert summary(result)["rectified_corner_dy_px"]["mean"] < RECTIFIED_ROW_DY_PX  # measured 0.043
     c = read_calibration(result / "calibration.yaml")
     rect_true = rectification(t["K1"], t["D1"], t["K2"], t["D2"], t["R"], t["T"], c.image_size)
     corners = []
@@ -252,9 +263,10 @@ def test_demo_rig_rectified_rows(demo_rig):
         ul, ur = rectified_points(*corners, cal.K1, cal.D1, cal.K2, cal.D2, rect)
         dy.append(np.abs(ul[:, 1] - ur[:, 1]).mean())
     # with the true rig the |dy| is corner noise alone; the estimate may add at most 0.02 px
-    assert dy[0] < 0.1 and dy[0] < dy[1] + 0.02, dy
+    assert dy[0] < RECTIFIED_ROW_DY_PX and dy[0] < dy[1] + CALIBRATION_ADDED_DY_PX, dy
 
 
+@pytest.mark.slow
 def test_demo_capture_rows_after_rectification(demo_rig, repo, tmp_path):
     """The rectify stage's feature measure on the rendered demo capture: mean |dy| < 0.1 px."""
     from workflow.core.rectify import rectify_pair
@@ -270,4 +282,5 @@ def test_demo_capture_rows_after_rectification(demo_rig, repo, tmp_path):
     assert est.n_matches > 100
     # measured 0.080 px; the true rig reads 0.078 px (the measure's floor): the calibration may add
     # at most 0.02 px to it
-    assert est.mean_abs_dy_px < 0.1 and est.mean_abs_dy_px < true.mean_abs_dy_px + 0.02
+    assert est.mean_abs_dy_px < RECTIFIED_ROW_DY_PX
+    assert est.mean_abs_dy_px < true.mean_abs_dy_px + CALIBRATION_ADDED_DY_PX

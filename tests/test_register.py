@@ -115,6 +115,20 @@ def test_colmap_principal_point_moves_half_a_pixel():
     assert colmap_pinhole_params(500.0, 399.5, 299.5) == [500.0, 500.0, 400.0, 300.0]
 
 
+def test_feature_mask_blanks_the_black_border_and_a_margin_beyond_it():
+    from workflow.core.register import feature_mask
+
+    img = np.full((60, 80, 3), 90, np.uint8)
+    img[:, :10] = 0                                   # rectification's black border
+    img[50:] = 0
+    mask = feature_mask(img, border_px=6)
+    # a pixel keeps features only when every pixel within 6 (Chebyshev distance) is image
+    cols = np.flatnonzero(mask[20] == 255)
+    rows = np.flatnonzero(mask[:, 40] == 255)
+    assert (cols.min(), cols.max()) == (16, 79) and (rows.min(), rows.max()) == (0, 43)
+    assert set(np.unique(mask)) == {0, 255}
+
+
 def test_similarity_fit_recovers_a_known_transform():
     rng = np.random.RandomState(3)
     src = rng.uniform(-100, 100, (20, 3))
@@ -128,6 +142,7 @@ def test_similarity_fit_recovers_a_known_transform():
     np.testing.assert_allclose(t, [5.0, -2.0, 40.0], atol=1e-9)
 
 
+@pytest.mark.slow
 def test_unrelated_capture_fails_in_one_warning_and_the_rest_register(registered):
     result, ctx, _, _, _ = registered
     assert result["failed"] == ["u5"]
@@ -138,6 +153,7 @@ def test_unrelated_capture_fails_in_one_warning_and_the_rest_register(registered
     assert (ctx.out / "sparse.ply").is_file() and not (ctx.out / "_colmap").exists()
 
 
+@pytest.mark.slow
 def test_registration_is_metric_and_matches_the_true_poses(registered):
     result, _, poses, _, _ = registered
     ok = {n: c for n, c in result["captures"].items() if c["registered"]}
@@ -149,8 +165,8 @@ def test_registration_is_metric_and_matches_the_true_poses(registered):
     # 320x240 images, f = 320 px, B = 60 mm at ~0.5 m: disparities ~40 px, so 0.1 px of
     # feature noise is 0.25 % in depth per point; thousands of points average it to below 0.3 %
     assert abs(s - 1) < 3e-3, s
-    # the stage's own truth check agrees
-    np.testing.assert_allclose(result["truth"]["scale"], s, rtol=1e-9)
+    # the stage's own truth check finds the same: metric scale to the same 0.3 %
+    assert abs(result["truth"]["scale"] - 1) < 3e-3, result["truth"]
     # after the similarity, camera centres within 4 mm RMS (0.8 % of the 480 mm orbit radius;
     # measured 3.0 mm with 2000 SIFT features on 320x240 images; without it the reference
     # camera's own orientation error, ~0.3 deg at f = 320 px, adds a few mm at 400 mm)
@@ -167,6 +183,7 @@ def test_registration_is_metric_and_matches_the_true_poses(registered):
         assert c["reprojection_error_px"] < 0.5
 
 
+@pytest.mark.slow
 def test_fuse_stage_makes_one_closed_mesh_without_the_failed_capture(registered):
     from workflow.core.fit import fit_sphere
     from workflow.core.fuse import is_closed

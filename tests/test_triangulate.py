@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from tests.synthetic import plane_disparity, rotation, sgbm, textured_plane_pair, tilted_plane
 from workflow.core import triangulate as T
 from workflow.core.errors import InputError
 from workflow.io.images import write_image, write_pfm
@@ -21,26 +22,6 @@ from workflow.stages.base import StageContext
 
 F_PX, B_MM = 1000.0, 100.0
 W, H = 320, 240
-
-
-def rotation(axis, deg):
-    import cv2
-
-    return cv2.Rodrigues(np.asarray(axis, float) / np.linalg.norm(axis) * np.radians(deg))[0]
-
-
-def plane_disparity(g: RectifiedGeometry, normal, dist_mm):
-    """Exact left disparity of the plane n . X = dist_mm (rectified frame) at pixel centres."""
-    rows, cols = np.mgrid[0:g.image_size[1], 0:g.image_size[0]]
-    rays = np.stack([(cols - g.cx_px) / g.f_px, (rows - g.cy_px) / g.f_px,
-                     np.ones(rows.shape)], axis=-1)
-    z = dist_mm / (rays @ normal)  # Z of the ray (x, y, 1) * Z on the plane
-    return g.f_px * g.baseline_mm / z - g.doffs_px
-
-
-def tilted_plane(z_mm=1000.0):
-    n = rotation([1, 0.5, 0], 25) @ np.array([0.0, 0.0, 1.0])
-    return n, z_mm * n[2]  # the plane through (0, 0, z_mm)
 
 
 def test_points_from_exact_disparity_lie_on_the_plane_at_1m():
@@ -72,6 +53,43 @@ def test_back_projection_formula_and_pixel_order():
     cloud = T.points_from_disparity(disp, g)
     assert len(cloud) == disp.size - 2
     np.testing.assert_array_equal(cloud.points_mm, pts[cloud.pixel_rc[:, 0], cloud.pixel_rc[:, 1]])
+
+
+def test_backproject_inverts_the_pinhole_projection():
+    g = RectifiedGeometry(812.5, 300.25, 211.75, 309.0, 75.0, (640, 480))
+    rng = np.random.RandomState(4)
+    P = rng.uniform([-500, -400, 300], [500, 400, 3000], (50, 3))
+    u = g.f_px * P[:, 0] / P[:, 2] + g.cx_px          # projection: the truth for the inverse
+    v = g.f_px * P[:, 1] / P[:, 2] + g.cy_px
+    # float64 round trip through a division and a multiplication: a few ulps of 3 m
+    np.testing.assert_allclose(g.backproject(u, v, P[:, 2]), P, rtol=1e-12, atol=1e-9)
+    # scalars and unit depth broadcast: the ray through the pixel, Z = 1
+    ray = g.backproject(u[0], v[0], 1.0)
+    assert ray.shape == (3,) and ray[2] == 1.0
+    np.testing.assert_allclose(ray * P[0, 2], P[0], rtol=1e-12)
+
+
+def test_read_points_round_trip_and_a_file_without_frame(tmp_path):
+    from workflow.io.mesh_io import write_ply
+    from workflow.io.points_io import read_points
+    from workflow.io.points_io import ply_comments
+
+    g = RectifiedGeometry(F_PX, W / 2, H / 2, W / 2, B_MM, (W, H))
+    disp = np.full((H, W), 90.0, np.float32)
+    disp[:, :7] = np.inf
+    cloud = T.points_from_disparity(disp, g, frame="original")
+    write_ply(tmp_path / "points.ply", cloud.points_mm.astype(np.float32), None,
+              T.cloud_vertex_attributes(cloud), ply_comments("original", "cap"))
+    back = read_points(tmp_path / "points.ply")
+    assert back.frame == "original" and len(back) == len(cloud) == (W - 7) * H
+    np.testing.assert_array_equal(back.pixel_rc, cloud.pixel_rc)
+    # stored as float32: 1e-7 relative of ~1.1 m
+    np.testing.assert_allclose(back.points_mm, cloud.points_mm, atol=1e-3)
+    write_ply(tmp_path / "bare.ply", cloud.points_mm.astype(np.float32), None, {},
+              ("units: mm",))
+    with pytest.raises(InputError, match="no 'frame: rectified|original' header") as exc:
+        read_points(tmp_path / "bare.ply")
+    assert "\n" not in str(exc.value) and "bare.ply" in str(exc.value)
 
 
 def test_original_frame_is_the_rectified_frame_rotated_by_R1():
@@ -149,6 +167,7 @@ def read_calib(path: Path) -> dict:
     return out
 
 
+@pytest.mark.data
 def test_middlebury_gt_reproduces_z_equals_fB_over_d_plus_doffs(shared_data):
     from workflow.io.images import read_pfm
 
@@ -175,47 +194,6 @@ def test_middlebury_gt_reproduces_z_equals_fB_over_d_plus_doffs(shared_data):
                                    rtol=1e-12, atol=1e-9)
 
 
-def textured_plane_pair(g: RectifiedGeometry, normal, dist_mm, seed=0):
-    """Render a rectified pair of a textured plane (2x2 supersampled), BGR uint8."""
-    import cv2
-
-    rng = np.random.RandomState(seed)
-    tex = cv2.GaussianBlur(rng.rand(1024, 1024).astype(np.float32), (0, 0), 1.5)
-    tex = cv2.normalize(tex, None, 0, 255, cv2.NORM_MINMAX)
-    e1 = np.cross([0.0, 1.0, 0.0], normal)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(normal, e1)
-    w, h = g.image_size
-    views = []
-    for centre_x, cx in ((0.0, g.cx_px), (g.baseline_mm, g.cx_right_px)):
-        acc = np.zeros((h, w), np.float32)
-        for dy in (-0.25, 0.25):
-            for dx in (-0.25, 0.25):
-                rows, cols = np.mgrid[0:h, 0:w]
-                ray = np.stack([(cols + dx - cx) / g.f_px, (rows + dy - g.cy_px) / g.f_px,
-                                np.ones((h, w))], axis=-1)
-                o = np.array([centre_x, 0.0, 0.0])
-                p = o + ray * ((dist_mm - o @ normal) / (ray @ normal))[..., None]
-                u = (p @ e1 + 512).astype(np.float32)  # 1 mm per texel
-                v = (p @ e2 + 512).astype(np.float32)
-                acc += cv2.remap(tex, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP) / 4
-        views.append(cv2.cvtColor(np.clip(acc + 0.5, 0, 255).astype(np.uint8),
-                                  cv2.COLOR_GRAY2BGR))
-    return views
-
-
-def sgbm(left, right, min_disp, num_disp):
-    """OpenCV SGBM (stand-in matcher): float32 disparity, inf where invalid."""
-    import cv2
-
-    m = cv2.StereoSGBM.create(minDisparity=min_disp, numDisparities=num_disp, blockSize=5,
-                              P1=8 * 25, P2=32 * 25, uniquenessRatio=10, disp12MaxDiff=1,
-                              mode=cv2.STEREO_SGBM_MODE_SGBM)
-    d = m.compute(left, right).astype(np.float32) / 16.0
-    d[d < min_disp] = np.inf
-    return d
-
-
 def test_sgbm_plane_at_1m_rms():
     g = RectifiedGeometry(500.0, 160.0, 120.0, 160.0, B_MM, (W, H))
     n, dist = tilted_plane()
@@ -223,7 +201,8 @@ def test_sgbm_plane_at_1m_rms():
     disp = sgbm(left, right, 32, 32)
     # SGBM leaves the left min_disp + num_disp = 64 columns empty by design; the rest is dense.
     assert np.isfinite(disp[:, 64:]).mean() > 0.95
-    cloud, removed = T.remove_outliers(T.points_from_disparity(disp, g))
+    # std ratio 2.0: the threshold this bound was measured with (the stage's default is 3.0)
+    cloud, removed = T.remove_outliers(T.points_from_disparity(disp, g), statistical_std_ratio=2.0)
     # SGBM's garbage in the last image columns (~60 points, 30-600 mm off) goes to the filter.
     assert 0 < removed["statistical"] < 0.002 * len(cloud)
     err = cloud.points_mm @ n - dist
@@ -245,7 +224,7 @@ def stage_context(tmp_path: Path, disp_stage: str = "match", cap: str = "cap", *
     (tmp_path / "out").mkdir(exist_ok=True)
     project = SimpleNamespace(captures=(CaptureConfig(name=cap),))
     return StageContext(spec=stage.SPEC, project=project,
-                        params=stage.TriangulateParams(**params), inputs=inputs,
+                        params=stage.SPEC.params(**params), inputs=inputs,
                         out=tmp_path / "out", log=logging.getLogger("test"), quiet=True)
 
 
@@ -313,13 +292,13 @@ def test_stage_reports_a_missing_stereo_yaml_in_one_line(tmp_path):
 def test_params_reject_an_empty_depth_range():
     from workflow.core.errors import ConfigError
     from workflow.core.options import params_from_mapping
-    from workflow.stages.triangulate import TriangulateParams
+    from workflow.core.triangulate import TriangulateOptions
 
     with pytest.raises(ConfigError, match="max_depth_mm: must be larger than min_depth_mm"):
-        params_from_mapping(TriangulateParams, {"min_depth_mm": 900, "max_depth_mm": 500},
+        params_from_mapping(TriangulateOptions, {"min_depth_mm": 900, "max_depth_mm": 500},
                             key="stages.triangulate")
     with pytest.raises(ConfigError, match="did you mean 'frame'"):
-        params_from_mapping(TriangulateParams, {"frmae": "original"}, key="stages.triangulate")
+        params_from_mapping(TriangulateOptions, {"frmae": "original"}, key="stages.triangulate")
 
 
 def test_stage_takes_a_source_map_from_match_and_requires_one_from_planefill(tmp_path):

@@ -2,8 +2,8 @@
 
 Run as a script for the tables in docs/triangulation.md::
 
-    .venv/bin/python tests/test_triangulate_benchmark.py
-    .venv/bin/python tests/test_triangulate_benchmark.py --demo projects/demo/work  # after a run
+    .venv/bin/python -m tests.test_triangulate_benchmark
+    .venv/bin/python -m tests.test_triangulate_benchmark --demo projects/demo/work  # after a run
 
 The test below checks one scene so that the numbers in the docs cannot silently rot.
 """
@@ -15,27 +15,17 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from test_triangulate import (sgbm, textured_plane_pair, tilted_plane,  # noqa: E402
-                              plane_disparity)
+from tests.synthetic import matchers, plane_disparity, textured_plane_pair, tilted_plane
 from workflow.core import triangulate as T
 from workflow.io.images import read_image, read_pfm
 from workflow.io.middlebury_calib import read_middlebury_calib
 from workflow.core.camera import RectifiedGeometry
 
-
-def matchers() -> dict:
-    """SGBM (baseline) and engineer C's window matcher, without and with its scanline fill."""
-    from workflow.core.stereo_methods import METHODS
-
-    def method(name):
-        return lambda left, right, lo, hi: METHODS[name](left, right, lo, hi).disparity
-
-    out = {"sgbm": lambda left, right, lo, hi: sgbm(left, right, lo, hi - lo)}
-    out.update({name: method(name) for name in ("window", "window-scanfill") if name in METHODS})
-    return out
+#: The statistical filter's threshold the tables of docs/triangulation.md were measured with
+#: (then remove_outliers' own default; the triangulate stage uses 3.0).
+STD_RATIO = 2.0
 
 
 def middlebury_dz(scene: Path, matcher) -> dict:
@@ -55,7 +45,7 @@ def middlebury_dz(scene: Path, matcher) -> dict:
         return np.abs(cloud.points_mm[ok, 2] - z_gt[r[ok], c[ok]])
 
     cloud = T.points_from_disparity(disp, g)
-    kept, removed = T.remove_outliers(cloud)
+    kept, removed = T.remove_outliers(cloud, statistical_std_ratio=STD_RATIO)
     gone = np.ones(disp.shape, bool)
     gone[kept.pixel_rc[:, 0], kept.pixel_rc[:, 1]] = False
     dropped = cloud.subset(gone[cloud.pixel_rc[:, 0], cloud.pixel_rc[:, 1]])
@@ -75,7 +65,7 @@ def plane_rms(matcher) -> dict:
     left, right = textured_plane_pair(g, n, dist)
     disp = matcher(left, right, 32, 64)
     cloud = T.points_from_disparity(disp, g)
-    kept, removed = T.remove_outliers(cloud)
+    kept, removed = T.remove_outliers(cloud, statistical_std_ratio=STD_RATIO)
     rms = lambda c: float(np.sqrt(np.mean((c.points_mm @ n - dist) ** 2)))  # noqa: E731
     exact = T.points_from_disparity(plane_disparity(g, n, dist).astype(np.float32), g)
     return {"valid": float(np.isfinite(disp).mean()), "rms_raw_mm": rms(cloud),
@@ -108,7 +98,8 @@ def demo_accuracy(work: Path, capture: str = "objects") -> None:
     runs.update({f"{n} on the rectified pair": m(left, right, 0, 256)
                  for n, m in matchers().items()})
     fb = g.f_px * g.baseline_mm
-    clouds = {name: T.remove_outliers(T.points_from_disparity(disp, g))[0]
+    clouds = {name: T.remove_outliers(T.points_from_disparity(disp, g),
+                                    statistical_std_ratio=STD_RATIO)[0]
               for name, disp in runs.items()}
     v, _, attrs, comments = read_ply(work / "triangulate" / capture / "points.ply")
     ply = T.cloud_from_vertex_attributes(v, attrs, ply_comment_value(comments, "frame"))
@@ -134,6 +125,7 @@ def demo_accuracy(work: Path, capture: str = "objects") -> None:
               f"{np.median(dist):.2f} mm, share < 5 mm {(dist < 5).mean():.2f}")
 
 
+@pytest.mark.data
 def test_sgbm_teddy_median_depth_error(shared_data):
     r = middlebury_dz(shared_data / "middlebury_2014_quarter" / "Teddy", matchers()["sgbm"])
     # Measured 4.4 mm = 0.25 disparity steps of 17.5 mm; half a step means the triangulation or

@@ -20,13 +20,29 @@ HELP = "disparity of a rectified pair (Middlebury PFM, inf = no estimate)"
 
 
 def method_function(name: str):
-    """The stereo method ``name`` from :mod:`workflow.core.stereo_methods` (InputError if unknown)."""
-    from ..core.stereo_methods import METHODS
+    """The stereo method ``name`` from :mod:`workflow.core.stereo_methods` (InputError if unknown).
 
-    if name not in METHODS:
-        raise InputError(f"unknown method {name!r}", key="--method",
-                         fix=did_you_mean(name, METHODS, listing="choose one of "))
-    return METHODS[name]
+    An old name (:data:`~workflow.core.stereo_methods.ALIASES`) gives the method it now names.
+    """
+    from ..core.stereo_methods import ALIASES, METHODS, resolve
+
+    if resolve(name) not in METHODS:
+        # old names are suggested as the method they now name
+        close = did_you_mean(name, list(METHODS) + list(ALIASES), listing="choose one of ")
+        for old in ALIASES:
+            close = close.replace(f"'{old}'", f"'{resolve(old)}'")
+        if close.startswith("choose one of "):
+            close = "choose one of " + ", ".join(METHODS)
+        raise InputError(f"unknown method {name!r}", key="--method", fix=close)
+    return METHODS[resolve(name)]
+
+
+def method_help(default: str, more: str = "") -> str:
+    """``--method`` help: the default, every method, the old names still accepted."""
+    from ..core.stereo_methods import METHODS, aliases_text
+
+    return (f"stereo method (default {default}){more}: {', '.join(METHODS)}; old names still "
+            f"accepted: {aliases_text()}; see docs/matching.md")
 
 
 def add_arguments(parser) -> None:
@@ -38,8 +54,7 @@ def add_arguments(parser) -> None:
                         help="search disparities below N px")
     parser.add_argument("--min-disparity", type=int, default=0, metavar="M",
                         help="smallest disparity searched, px (default 0)")
-    parser.add_argument("--method", default=DEFAULT_METHOD,
-                        help=f"stereo method (default {DEFAULT_METHOD}); see docs/matching.md")
+    parser.add_argument("--method", default=DEFAULT_METHOD, help=method_help(DEFAULT_METHOD))
     parser.add_argument("--out", required=True, metavar="OUT.pfm", help="disparity PFM to write")
     parser.add_argument("--confidence", metavar="CONF.png", help="also write the confidence")
 
@@ -71,6 +86,7 @@ def check_output(path: str, key: str, suffixes: tuple) -> Path:
 
 
 def run(args) -> int:
+    from ..core.stereo_methods import resolve
     from ..io.images import read_image, write_image, write_pfm
 
     check_output(args.out, "--out", (".pfm",))
@@ -90,6 +106,6 @@ def run(args) -> int:
         write_image(args.confidence, np.round(255 * np.clip(conf, 0, 1)).astype(np.uint8))
     density = 100.0 * float(np.isfinite(result.disparity).mean())
     print(f"{Path(args.out)}: {left.shape[1]}x{left.shape[0]}, disparities "
-          f"{args.min_disparity}..{args.max_disparity}, method {args.method}, "
+          f"{args.min_disparity}..{args.max_disparity}, method {resolve(args.method)}, "
           f"density {density:.1f} %, {seconds:.2f} s")
     return 0

@@ -9,7 +9,9 @@ estimate) and ``confidence.pfm`` (float32 in [0, 1]; 0 where there is no estimat
 Parameters
 ----------
 method : a name of :data:`workflow.core.stereo_methods.METHODS` (``window`` is the best window
-    pipeline; ``seed000-ssd``, ``seed001-adaptive``, ``opencv-sgbm`` ... see docs/matching.md).
+    pipeline; ``ssd-wta``, ``adaptive-window``, ``opencv-sgbm`` ... see docs/matching.md); the
+    old names of :data:`~workflow.core.stereo_methods.ALIASES` (``seed000-ssd`` ...) still work.
+    The name enters the cache key as written, so a project keeps its cached results.
 cost, window_px, census_px, colour, lr_check_px, uniqueness, median_px, fill : overrides of the
     window method's options (null = the method's own value); not accepted by OpenCV methods.
 min_disparity_px, max_disparity_px : search range ``min <= d < max`` (px).
@@ -22,35 +24,26 @@ image width.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 from ..core.errors import InputError
-from ..core.options import param
+from ..core.match_options import MatchOptions
+from ..core.options import override, param
 from .base import StageSpec
-
-_OVERRIDES = ("cost", "window_px", "census_px", "colour", "lr_check_px", "uniqueness",
-              "median_px", "fill")
 
 
 @dataclass(frozen=True)
 class MatchParams:
     method: str = param("window", "stereo method (workflow.core.stereo_methods.METHODS)")
-    cost: str | None = param(None, "window methods: matching cost",
-                             choices=("sad", "ssd", "zncc", "census"), nullable=True)
-    window_px: int | None = param(None, "window methods: aggregation window side (px)", min=1,
-                                  max=63, odd=True, nullable=True)
-    census_px: int | None = param(None, "census cost: census window side (px)", min=3, max=7,
-                                  odd=True, nullable=True)
-    colour: bool | None = param(None, "window methods: match colour (sad/ssd) instead of grey",
-                                nullable=True)
-    lr_check_px: float | None = param(None, "window methods: left-right check tolerance (px)",
-                                      min=0.0, nullable=True)
-    uniqueness: float | None = param(None, "window methods: uniqueness ratio", min=0.0, max=0.99,
-                                     nullable=True)
-    median_px: int | None = param(None, "window methods: median post-filter side (0, 3 or 5)",
-                                  choices=(0, 3, 5), nullable=True)
-    fill: bool | None = param(None, "window methods: scanline fill of rejected pixels",
-                              nullable=True)
+    # window-method options: bounds and help from MatchOptions; null keeps the method's value
+    cost: str | None = override(MatchOptions, "cost", "window methods: ")
+    window_px: int | None = override(MatchOptions, "window_px", "window methods: ")
+    census_px: int | None = override(MatchOptions, "census_px", "census cost: ")
+    colour: bool | None = override(MatchOptions, "colour", "window methods: ")
+    lr_check_px: float | None = override(MatchOptions, "lr_check_px", "window methods: ")
+    uniqueness: float | None = override(MatchOptions, "uniqueness", "window methods: ")
+    median_px: int | None = override(MatchOptions, "median_px", "window methods: ")
+    fill: bool | None = override(MatchOptions, "fill", "window methods: ")
     min_disparity_px: int = param(0, "smallest disparity searched (px)", min=-4096, max=4096)
     max_disparity_px: int | None = param(None, "search disparities below this (px)", min=1,
                                          max=8192, nullable=True)
@@ -60,9 +53,9 @@ class MatchParams:
                                        min=0.0, nullable=True)
 
     def check(self):
-        from ..core.stereo_methods import METHODS
+        from ..core.stereo_methods import METHODS, resolve
 
-        if self.method not in METHODS:
+        if resolve(self.method) not in METHODS:
             return ("method", f"unknown method (got {self.method!r})",
                     "choose one of " + ", ".join(METHODS))
         if self.method.startswith("opencv-") and self.overrides():
@@ -83,6 +76,11 @@ class MatchParams:
         return {k: getattr(self, k) for k in _OVERRIDES if getattr(self, k) is not None}
 
 
+#: The MatchParams keys that override a MatchOptions field of the window methods.
+_OVERRIDES = tuple(f.name for f in fields(MatchParams)
+                   if f.name in {o.name for o in fields(MatchOptions)})
+
+
 def disparity_range(p: MatchParams, geometry, width: int) -> tuple[int, int]:
     """``(min, max)`` search range in px from explicit values or the depth range (mm)."""
     if p.depth_min_mm is not None:
@@ -100,12 +98,12 @@ def run(ctx) -> None:
 
     import numpy as np
 
-    from ..core.stereo_methods import METHODS
+    from ..core.stereo_methods import METHODS, resolve
     from ..io.images import check_pair, read_image, write_pfm
     from ..io.rectified import read_geometry
 
     p = ctx.params
-    fn = METHODS[p.method]
+    fn = METHODS[resolve(p.method)]
     src = ctx.input("images")
     for cap in ctx.progress(ctx.project.captures, desc="match"):
         left_path, right_path = src / cap.name / "left.png", src / cap.name / "right.png"
