@@ -627,9 +627,6 @@ def test_bad_input_is_refused_in_one_line(name, case, tmp_path, capsys, alarm):
 
 
 # ----- faults: folders the runner did not make, read-only and full disks, damaged state -------
-sys.path.insert(0, str(Path(__file__).parent))
-
-
 def _toy(root: Path, extra: str = "") -> Path:
     root.mkdir(parents=True, exist_ok=True)
     (root / "l.png").write_bytes(b"l")
@@ -640,8 +637,7 @@ def _toy(root: Path, extra: str = "") -> Path:
 
 
 def _toy_runner(p: Path):
-    import toy_stages
-
+    from tests import toy_stages
     from workflow.pipeline.config import load_project
     from workflow.pipeline.runner import Runner
 

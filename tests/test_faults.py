@@ -105,6 +105,7 @@ def undisturbed(tmp_path_factory) -> dict[str, dict[str, str]]:
     return {"synth": digests(root / "synth"), "session": digests(root / "calib" / "images")}
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
 def test_killed_during_synth_leaves_no_worker_and_no_lock(tmp_path, sig, undisturbed):
@@ -124,6 +125,7 @@ def test_killed_during_synth_leaves_no_worker_and_no_lock(tmp_path, sig, undistu
     assert len(want) == 8 and digests(tmp_path / "p" / "work" / "synth") == want
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
 def test_killed_while_rendering_a_session_frees_its_lock(tmp_path, undisturbed):
     from workflow.io.locks import try_lock
