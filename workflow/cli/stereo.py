@@ -70,7 +70,7 @@ def check_output(path: str, key: str, suffixes: tuple) -> Path:
 
     out = Path(path)
     if out.suffix.lower() not in suffixes:
-        raise InputError(f"{key} must end with {' or '.join(suffixes)} (got {out.name!r})",
+        raise InputError(f"must end with {' or '.join(suffixes)} (got {out.name!r})",
                          path=str(out), key=key, fix=f"name the file e.g. {out.stem or 'out'}"
                          f"{suffixes[0]}")
     if out.is_dir():
