@@ -1,7 +1,8 @@
 """File locks: the one helper for every lock the package takes, built on ``filelock``.
 
 * :func:`locked` -- wait for an exclusive lock for a ``with`` block (the calibration session
-  cache's ``work/calibrate.lock``, the synthetic session images' ``work/synth.lock``).
+  cache's ``work/calibrate.lock``, the synthetic session images' ``work/synth.lock``), saying
+  once who holds it, and for at most :data:`WAIT_S` seconds.
 * :func:`try_lock` -- take the lock now or raise :class:`Busy` naming the holder's pid, which a
   holder writes into the lock file (the project's ``work/.run.lock``: one run at a time).
 
@@ -23,12 +24,15 @@ it and is free once that process is gone, even while its workers run on
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Self
 
 import filelock
+
+from ..core.errors import LockedError
 
 
 class Busy(Exception):
@@ -64,13 +68,58 @@ def _new(path: Path) -> filelock.BaseFileLock:
     return filelock.FileLock(path, thread_local=False)
 
 
-@contextmanager
-def locked(path: str | os.PathLike) -> Iterator[None]:
-    """Hold an exclusive lock on ``path`` (created if needed) for the ``with`` block, waiting
-    for other holders first."""
-    lock = _new(Path(path))
-    lock.acquire()
+#: how long :func:`locked` waits for another holder, seconds (a full synthetic calibration
+#: session renders in about 2 minutes on two cores); ``WORKFLOW_LOCK_WAIT_S`` overrides it
+WAIT_S = 900.0
+
+
+def wait_s() -> float:
     try:
+        return float(os.environ.get("WORKFLOW_LOCK_WAIT_S", WAIT_S))
+    except ValueError:
+        return WAIT_S
+
+
+def _holder(path: Path) -> str:
+    try:
+        return path.read_text().strip() or "?"
+    except OSError:
+        return "?"
+
+
+def _record_pid(path: Path) -> None:
+    with open(path, "r+") as fh:
+        fh.truncate(0)
+        fh.write(str(os.getpid()))
+
+
+@contextmanager
+def locked(path: str | os.PathLike, what: str = "", *,
+           timeout_s: float | None = None) -> Iterator[None]:
+    """Hold an exclusive lock on ``path`` (created if needed) for the ``with`` block, waiting
+    for other holders first: one line on stderr names the holder's pid and ``what`` the lock
+    guards, and after ``timeout_s`` (default :func:`wait_s`) a one-line
+    :class:`~workflow.core.errors.LockedError` gives up. The holder's pid is written into the
+    lock file."""
+    path = Path(path)
+    lock = _new(path)
+    limit = wait_s() if timeout_s is None else timeout_s
+    try:
+        lock.acquire(blocking=False)
+    except filelock.Timeout:
+        holder = _holder(path)
+        about = f" ({what})" if what else ""
+        print(f"workflow: waiting for process {holder}{about}, lock {path}, at most {limit:.0f} s",
+              file=sys.stderr, flush=True)
+        try:
+            lock.acquire(timeout=limit, poll_interval=0.2)
+        except filelock.Timeout:
+            raise LockedError(f"gave up after {limit:.0f} s waiting for process "
+                              f"{_holder(path)}{about}", path=str(path),
+                              fix="let it finish or stop it, then run again (set "
+                              "WORKFLOW_LOCK_WAIT_S to wait longer)") from None
+    try:
+        _record_pid(path)
         yield
     finally:
         lock.release(force=True)
@@ -87,13 +136,7 @@ def try_lock(path: str | os.PathLike, *, record_pid: bool = True) -> Lock:
     try:
         lock.acquire(blocking=False)
     except filelock.Timeout:
-        try:
-            holder = path.read_text().strip() or "?"
-        except OSError:
-            holder = "?"
-        raise Busy(path, holder) from None
+        raise Busy(path, _holder(path)) from None
     if record_pid:
-        with open(path, "r+") as fh:
-            fh.truncate(0)
-            fh.write(str(os.getpid()))
+        _record_pid(path)
     return Lock(lock)

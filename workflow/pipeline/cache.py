@@ -40,15 +40,21 @@ class DigestCache:
         self.store = store
         self.memo: dict[str, list] = {}
         self.dirty = False
+        memo: object = {}
         if store is not None and store.is_file():
             try:
-                self.memo = json.loads(store.read_text())
+                memo = json.loads(store.read_text())
             except (ValueError, OSError):
-                self.memo = {}
-        if not isinstance(self.memo, dict):
-            self.memo = {}
-        if not isinstance(self.memo.get(_IMPORTS), dict):
-            self.memo[_IMPORTS] = {}
+                memo = {}
+        # keep only well-formed entries (file: [size, mtime_ns, inode, digest]; the import
+        # table: a mapping): a damaged file costs a rehash, never a crash
+        self.memo = {k: v for k, v in memo.items()
+                     if (k == _IMPORTS and isinstance(v, dict))
+                     or (isinstance(v, list) and len(v) == 4 and isinstance(v[3], str))
+                     } if isinstance(memo, dict) else {}
+        imports = self.memo.get(_IMPORTS)
+        self.memo[_IMPORTS] = {k: v for k, v in imports.items() if isinstance(v, list) and all(
+            isinstance(m, str) for m in v)} if isinstance(imports, dict) else {}
         self._used_imports: set[str] = set()
 
     def code(self, modules: tuple[str, ...]) -> dict[str, str]:
@@ -98,6 +104,7 @@ class DigestCache:
         return None
 
     def save(self) -> None:
+        """Persist the memo; a read-only or full disk only loses the speed-up (no error)."""
         imports = self.memo[_IMPORTS]
         if self._used_imports and not self._used_imports.issuperset(imports):
             # entries of edited-away file versions (modules no stage used this time are
@@ -105,7 +112,10 @@ class DigestCache:
             self.memo[_IMPORTS] = {k: v for k, v in imports.items() if k in self._used_imports}
             self.dirty = True
         if self.store is not None and self.dirty:
-            atomic_write_json(self.store, self.memo)
+            try:
+                atomic_write_json(self.store, self.memo)
+            except OSError:
+                return
             self.dirty = False
 
 

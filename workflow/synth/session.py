@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import ConfigError
+from ..io.atomic import DIR_MODE
 from ..io.locks import locked
 from . import RENDER_VERSION
 from .primitives import Light, Rect, Scene
@@ -118,13 +119,13 @@ def session_scene(board: Board, R: np.ndarray, t: np.ndarray, seed: int) -> Scen
 
 def read_session(session_dir: Path) -> tuple[dict, Board]:
     """``session.yaml`` as a dict, and its board (defaults 9 x 6 inner corners, 25 mm)."""
-    import yaml
+    from ..io.yaml_io import load_yaml
 
     path = session_dir / "session.yaml"
     if not path.is_file():
         raise ConfigError("session.yaml not found", path=str(path),
                           fix="create it with board: {inner_corners: [9, 6], square_mm: 25.0}")
-    data = yaml.safe_load(path.read_text()) or {}
+    data = load_yaml(path)[0] or {}
     b = data.get("board") or {}
     try:
         board = Board(tuple(int(v) for v in b.get("inner_corners", (9, 6))),
@@ -202,13 +203,22 @@ def ensure_session_images(session_dir: str | os.PathLike, progress=None) -> None
         return
     work = session_dir / "work"
     # the render pool forks while the lock is held: the workers do not inherit it (io.locks)
-    with locked(work / "synth.lock"):
+    with locked(work / "synth.lock", f"rendering the images of {session_dir}"):
         if not (truth.is_file() and truth.read_text() == text):
             from ..io.atomic import atomic_write_text
             atomic_write_text(truth, text)
         if complete():
             return
+        if images.exists() and not (images / ".stamp").is_file() and any(images.iterdir()):
+            raise ConfigError(f"{images} holds files that were not rendered here (no .stamp); "
+                              "rendering would replace them", path=str(session_dir /
+                                                                      "session.yaml"),
+                              key="synthetic", fix="move them away, or remove 'synthetic:' "
+                              "for a session of real photos")
+        for left in [*work.glob("synth-images-*"), *work.glob("synth-old-*")]:
+            shutil.rmtree(left, ignore_errors=True)  # of a killed render (made under this lock)
         tmp = Path(tempfile.mkdtemp(prefix="synth-images-", dir=work))
+        os.chmod(tmp, DIR_MODE)  # mkdtemp's 0700 would hide the images from other users
         try:
             views = render_session(rig, board, tmp, progress)
             (tmp / "board_poses.json").write_text(json.dumps(
