@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from tests.tolerances import SYNTHETIC_RIG_RMS_PX
-from workflow.core.calibrate import calibrate_stereo, coverage, quality_problems
+from workflow.core.calibrate import calibrate_stereo, coverage, quality_warnings, unusable
 from workflow.core.checkerboard import board_points, detect_corners
 from workflow.core.rectify import triangulate_corners
 from workflow.core.errors import CalibrationError, InputError
@@ -179,16 +179,33 @@ def test_outlier_view_is_rejected(synthetic_views):
     assert "v04" not in calib.view_names and calib.rms < SYNTHETIC_RIG_RMS_PX
 
 
-def test_quality_gates_fail_with_the_option_to_change(synthetic_views):
+def test_recommendations_missed_are_warnings_with_the_option_to_change(synthetic_views):
     left = [detect_corners(v[0][0], PATTERN).corners for v in synthetic_views[0][:6]]
     right = [detect_corners(v[0][1], PATTERN).corners for v in synthetic_views[0][:6]]
     calib, _ = calibrate_stereo([str(k) for k in range(6)], left, right,
                                 board_points(PATTERN, SQUARE), RIG["size"], CalibrationOptions())
     cov = (coverage(left, RIG["size"]), coverage(right, RIG["size"]))
-    assert quality_problems(calib, cov, CalibrationOptions()) == []
+    assert quality_warnings(calib, cov, CalibrationOptions()) == [] and unusable(calib) == []
     strict = CalibrationOptions(max_rms_px=0.01, min_views=8, min_coverage=0.99)
-    keys = [p[0] for p in quality_problems(calib, cov, strict)]
-    assert keys == ["min_views", "max_rms_px", "min_coverage", "min_coverage"]
+    warned = quality_warnings(calib, cov, strict)
+    assert [p[0] for p in warned] == ["min_views", "max_rms_px", "min_coverage", "min_coverage"]
+    assert all(fix for _, _, fix in warned)           # each with its fix
+    assert unusable(calib) == []                      # ... and still used
+
+
+def test_unusable_calibrations_are_refused(synthetic_views):
+    from dataclasses import replace
+
+    left = [detect_corners(v[0][0], PATTERN).corners for v in synthetic_views[0][:6]]
+    right = [detect_corners(v[0][1], PATTERN).corners for v in synthetic_views[0][:6]]
+    calib, _ = calibrate_stereo([str(k) for k in range(6)], left, right,
+                                board_points(PATTERN, SQUARE), RIG["size"], CalibrationOptions())
+    # the hard limits of docs/calibration.md: 3 views, 3 px stereo RMS, finite positive numbers
+    assert [p[0] for p in unusable(replace(calib, view_names=("0", "1")))] == ["min_views"]
+    assert [p[0] for p in unusable(replace(calib, rms=3.5))] == ["max_rms_px"]
+    assert unusable(replace(calib, rms=2.9)) == []
+    assert "degenerate" in unusable(replace(calib, T=calib.T * np.nan))[0][1]
+    assert "degenerate" in unusable(replace(calib, T=calib.T * 0))[0][1]
 
 
 def test_calibration_yaml_round_trip(tmp_path, synthetic_views):
@@ -371,6 +388,8 @@ def test_cli_prints_summary_and_rejected_views(shared_data, tmp_path, capsys):
     assert re.search(r"stereo RMS   0\.\d+ px", out) and re.search(r"baseline     \d+\.\d\d mm", out)
     assert "views        6 used, 1 rejected" in out
     assert re.search(r"rejected   left03.jpg \+ right03.jpg: left: blur: edge width \d+\.\d px", out)
+    # 6 views meet the recommended count: no warning
+    assert "warning" not in out
     assert read_calibration(tmp_path / "c.yaml").view_names == ("01", "02", "04", "05", "06", "07")
 
 
@@ -393,6 +412,49 @@ def test_calibrate_stage_copies_the_cached_result(opencv_set, tmp_path):
         assert (tmp_path / name).read_bytes() == (result / name).read_bytes()
     assert ctx.metrics["views_used"] == 13 and ctx.metrics["views_rejected"] == {}
     assert not stage.SPEC.applies(SimpleNamespace(calibration=None, rectified=object()))
+
+
+@pytest.mark.data
+def test_few_views_are_a_warning_and_two_a_refusal(shared_data, tmp_path):
+    src = shared_data / "opencv_stereo_calib"
+    files = [f"{s}{n:02d}.jpg" for s in ("left", "right") for n in (1, 2, 3, 4)]
+    # 4 good pairs, below the recommended 6: calibrated, with the warning and its fix
+    s = summary(calibrate_session(_real_session(tmp_path / "four", src, files=files)))
+    assert [w["key"] for w in s["warnings"]] == ["options.min_views"]
+    assert "only 4 stereo views used (recommended >= 6)" in s["warnings"][0]["problem"]
+    # 2 pairs: too few for any calibration (Zhang's method needs 3 views), one line
+    files = [f"{s}{n:02d}.jpg" for s in ("left", "right") for n in (1, 2)]
+    with pytest.raises(CalibrationError) as e:
+        calibrate_session(_real_session(tmp_path / "two", src, files=files))
+    assert "only 2 of 2 image pairs usable, a calibration needs 3" in str(e.value)
+    assert "\n" not in str(e.value)
+
+
+@pytest.mark.data
+def test_bumblebee2_calibrates_with_default_options(shared_data, tmp_path):
+    """The real Bumblebee2 session (11 pairs, 4 x 6 inner corners, 30 mm; its boards cover 29 %
+    of the left image) with no options at all, against BoofCV's calibration of the same images
+    (boofcv_stereo.yaml: fx 524.61 px, baseline 120.05 mm)."""
+    import yaml
+
+    src = shared_data / "boofcv_bumblebee2"
+    (tmp_path / "session.yaml").write_text(
+        f"board: {{inner_corners: [4, 6], square_mm: 30}}\n"
+        f"left: \"{src}/calib/left*.jpg\"\nright: \"{src}/calib/right*.jpg\"\n")
+    s = summary(calibrate_session(tmp_path))
+    boof = yaml.safe_load((src / "boofcv_stereo.yaml").read_text())
+    fx = boof["left"]["pinhole"]["fx"]
+    t = boof["rightToLeft"]
+    baseline = float(np.linalg.norm([t["x"], t["y"], t["z"]]))
+    assert (fx, baseline) == pytest.approx((524.61, 120.05), abs=0.01)  # the README's values
+    # issue 15's acceptance bound: fx and baseline within 0.2 % of BoofCV's (a peer's result, not
+    # ground truth; measured +0.13 % baseline, -0.02 % fx)
+    assert s["fx_px"][0] == pytest.approx(fx, rel=2e-3)
+    assert s["baseline_mm"] == pytest.approx(baseline, rel=2e-3)
+    # the weak coverage is a warning with its fix, not a refusal
+    cover = [w for w in s["warnings"] if w["key"] == "options.min_coverage"]
+    assert cover and "of the left image (recommended >= 30 %)" in cover[0]["problem"]
+    assert "near the image corners" in cover[0]["fix"]
 
 
 def test_calibration_figures_mark_rejected_views_and_every_corner():

@@ -6,6 +6,7 @@ project that uses the session); ``--out`` also copies ``calibration.yaml`` to FI
 
 from __future__ import annotations
 
+import math
 import shutil
 from pathlib import Path
 
@@ -15,6 +16,10 @@ HELP = "calibrate a checkerboard session (calib/SESSION) and print RMS, baseline
 def add_arguments(parser) -> None:
     parser.add_argument("session", help="session folder holding session.yaml (e.g. calib/rig1)")
     parser.add_argument("--out", metavar="FILE", help="also write calibration.yaml to FILE")
+
+
+def _pct(share: float) -> str:
+    return f"{math.floor(1000 * share) / 10:.1f}"
 
 
 def format_summary(s: dict, result_dir: Path) -> str:
@@ -35,10 +40,13 @@ def format_summary(s: dict, result_dir: Path) -> str:
         f"(+- {s['std_right']['fx']:.2f}, {s['std_right']['fy']:.2f}) px",
         f"rectified    board corners |dy| mean {s['rectified_corner_dy_px']['mean']:.3f} px, max "
         f"{s['rectified_corner_dy_px']['max']:.3f} px (corner detector: {s['detector']})",
-        f"coverage     left {100 * s['coverage'][0]:.0f} %, right {100 * s['coverage'][1]:.0f} %",
+        # rounded down, as in the warnings: 29.98 % is short of a 30 % recommendation
+        f"coverage     left {_pct(s['coverage'][0])} %, right {_pct(s['coverage'][1])} %",
         f"views        {len(used)} used, {len(rejected)} rejected",
     ]
     lines += [f"  rejected   {v['left']} + {v['right']}: {v['reason']}" for v in rejected]
+    lines += [f"warning      {w['problem']}; {w['fix']}" for w in s.get("warnings", [])
+              if w["key"].startswith("options.")]
     lines.append(f"result       {result_dir}")
     return "\n".join(lines)
 

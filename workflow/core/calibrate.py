@@ -1,4 +1,5 @@
-"""Stereo calibration from checkerboard corners: each camera, then the pair; outlier views; gates.
+"""Stereo calibration from checkerboard corners: each camera, then the pair; outlier views;
+recommendations (warnings) and hard limits (refusals).
 
 Conventions (OpenCV): ``K`` is the 3x3 camera matrix in px, ``D`` the distortion
 ``(k1, k2, p1, p2, k3)``; ``R, T`` map a point from the left camera frame to the right one
@@ -8,6 +9,7 @@ in mm.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -22,11 +24,15 @@ from .rectify import Rectification, rectification
 class CalibrationOptions:
     """Options of a calibration session (``options:`` in session.yaml)."""
 
-    max_rms_px: float = param(1.0, "quality gate: largest acceptable stereo reprojection RMS (px)",
-                              min=0.01)
-    min_views: int = param(6, "quality gate: fewest accepted stereo views", min=3)
-    min_coverage: float = param(0.3, "quality gate: smallest fraction of each image covered by "
-                                     "at least one accepted board", min=0.0, max=1.0)
+    # the three recommendations: short of them the calibration is used with a warning (earlier
+    # versions refused it); the hard limits are REFUSE_VIEWS and REFUSE_RMS_PX below
+    max_rms_px: float = param(1.0, "recommended largest stereo reprojection RMS (px); above it "
+                                   "a warning", min=0.01)
+    min_views: int = param(6, "recommended fewest accepted stereo views; below it a warning "
+                              "(outlier views are dropped only while more remain)", min=3)
+    min_coverage: float = param(0.3, "recommended smallest fraction of each image covered by at "
+                                     "least one accepted board; below it a warning",
+                                min=0.0, max=1.0)
     outlier_factor: float = param(3.0, "a view is an outlier when its RMS exceeds this many "
                                        "times the median view RMS", min=1.0)
     outlier_min_rms_px: float = param(0.5, "views with an RMS below this (px) are never outliers",
@@ -134,7 +140,8 @@ def calibrate_stereo(names: list[str], left: list[np.ndarray], right: list[np.nd
     left, right : per view (N, 2) float32 corners in canonical order.
     board : (N, 3) float32 board points (mm), from :func:`~workflow.core.checkerboard.board_points`.
     image_size : (width, height).
-    options : outlier and model options (the gates are checked by :func:`quality_problems`).
+    options : outlier and model options (the recommendations are checked by
+        :func:`quality_warnings`, the hard limits by :func:`unusable`).
     alpha : free-scaling parameter of the rectification stored with the result.
 
     Returns
@@ -184,21 +191,72 @@ def coverage(corners: list[np.ndarray], image_size: tuple[int, int], cell_px: in
     return float(mask.mean())
 
 
-def quality_problems(calib: StereoCalibration, coverage_lr: tuple[float, float],
+#: Fewest accepted stereo views a calibration is made from at all: Zhang's method needs three
+#: views of a plane for the camera matrix (each view's homography gives two constraints on it).
+REFUSE_VIEWS = 3
+#: Largest stereo RMS (px) a calibration is used with. Correct corners on a flat board fit to
+#: 0.1-0.3 px; an RMS of several px means the model does not describe the rig (a moving or bent
+#: board, wrongly ordered corners), and rows of the rectified pair can then be off by as much,
+#: more than the half side of the matchers' smallest window (the 5 px census: 2 px).
+REFUSE_RMS_PX = 3.0
+
+
+def quality_warnings(calib: StereoCalibration, coverage_lr: tuple[float, float],
                      options: CalibrationOptions) -> list[tuple[str, str, str]]:
-    """Failed quality gates as ``(options key, problem, fix)``; empty when all pass."""
+    """Recommendations the calibration misses, as ``(options key, problem, fix)``; empty when
+    it meets them all. The calibration is still used (:func:`unusable` says when not)."""
     problems = []
     n = len(calib.view_names)
     if n < options.min_views:
-        problems.append(("min_views", f"only {n} usable stereo views, need {options.min_views}",
+        problems.append(("min_views", f"only {n} stereo views used (recommended >= "
+                                      f"{options.min_views})",
                          "add views where the whole board is sharp in both images"))
     if calib.rms > options.max_rms_px:
-        problems.append(("max_rms_px", f"stereo RMS {calib.rms:.2f} px > {options.max_rms_px:g} px",
+        problems.append(("max_rms_px", f"stereo RMS {calib.rms:.2f} px (recommended <= "
+                                       f"{options.max_rms_px:g} px)",
                          "remove blurred or moving-board views, check the board is flat and "
                          "board.inner_corners is right"))
     for side, cov in zip(("left", "right"), coverage_lr):
         if cov < options.min_coverage:
-            problems.append(("min_coverage", f"boards cover {100 * cov:.0f} % of the {side} image, "
-                                             f"need {100 * options.min_coverage:.0f} %",
+            shown = math.floor(1000 * cov) / 10     # rounded down: 29.96 % is not "30.0 %"
+            problems.append(("min_coverage", f"boards cover {shown:.1f} % of the {side} image "
+                                             f"(recommended >= {100 * options.min_coverage:g} %)",
                              "add views with the board near the image corners and edges"))
+    return problems
+
+
+def view_fix(reason: str) -> str:
+    """What to do about a view left out for ``reason`` (a detection verdict or an outlier)."""
+    for cue, fix in (("outlier", "check that the board was still and flat in this view, or "
+                                 "delete the pair"),
+                     ("blur", "retake the view with the board still and in focus"),
+                     ("partial", "keep the whole board inside both images"),
+                     ("not found", "keep the whole board visible and evenly lit in both images, "
+                                   "or delete the pair")):
+        if cue in reason:
+            return fix
+    return "retake or delete the pair"
+
+
+def unusable(calib: StereoCalibration) -> list[tuple[str, str, str]]:
+    """Why the calibration cannot be used, as ``(options key or "", problem, fix)``; empty when
+    it can (the limits :data:`REFUSE_VIEWS`, :data:`REFUSE_RMS_PX`, finite numbers)."""
+    problems = []
+    n = len(calib.view_names)
+    if n < REFUSE_VIEWS:
+        problems.append(("min_views", f"only {n} stereo views used; a calibration needs at least "
+                                      f"{REFUSE_VIEWS}",
+                         "add views where the whole board is sharp in both images"))
+    numbers = [calib.K1, calib.D1, calib.K2, calib.D2, calib.R, calib.T, calib.rect.P1,
+               calib.rect.P2]
+    if not all(np.all(np.isfinite(a)) for a in numbers) or not calib.baseline_mm > 0:
+        problems.append(("", f"the solution is degenerate (baseline {calib.baseline_mm:g} mm, "
+                             f"non-finite or zero values)",
+                         "take views at several distances and tilts, with the board filling "
+                         "more of the images"))
+    elif calib.rms > REFUSE_RMS_PX:
+        problems.append(("max_rms_px", f"stereo RMS {calib.rms:.2f} px; above {REFUSE_RMS_PX:g} "
+                                       f"px a calibration is not used",
+                         "remove blurred or moving-board views, check the board is flat and "
+                         "board.inner_corners is right"))
     return problems

@@ -157,11 +157,13 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
                                path=str(session.path),
                                line=session.lines.get("board.inner_corners"),
                                key="board.inner_corners", fix=_suggest_board(session, images))
-    if len(names) < opts.min_views:
+    if len(names) < cal.REFUSE_VIEWS:
         bad = "; ".join(f"{v['name']}: {v['reason']}" for v in views if not v["used"])[:300]
-        raise CalibrationError(f"only {len(names)} of {len(pairs)} image pairs usable, need "
-                               f"{opts.min_views} ({bad})", path=str(session.path),
-                               fix="retake blurred or partial views, or lower options.min_views")
+        raise CalibrationError(f"only {len(names)} of {len(pairs)} image pairs usable, a "
+                               f"calibration needs {cal.REFUSE_VIEWS} ({bad})",
+                               path=str(session.path),
+                               fix="retake blurred or partial views, keeping the whole board in "
+                                   "both images")
     board = board_points(pattern, session.board.square_mm)
     variants = {}
     if opts.detector in ("auto", "classic"):
@@ -191,11 +193,17 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
     kept = [names.index(n) for n in calib.view_names]
     cov = (cal.coverage([left[i] for i in kept], size),
            cal.coverage([right[i] for i in kept], size))
-    problems = cal.quality_problems(calib, cov, opts)
-    if problems:
-        k, msg, fix = problems[0]
-        raise CalibrationError(msg, path=str(session.path), line=session.lines.get(f"options.{k}"),
-                               key=f"options.{k}", fix=fix)
+    refused = cal.unusable(calib)
+    if refused:
+        k, msg, fix = refused[0]
+        raise CalibrationError(msg, path=str(session.path),
+                               line=session.lines.get(f"options.{k}") if k else None,
+                               key=f"options.{k}" if k else None, fix=fix)
+    warnings = [{"key": f"options.{k}", "problem": msg, "fix": fix}
+                for k, msg, fix in cal.quality_warnings(calib, cov, opts)]
+    warnings += [{"key": f"view {v['name']}", "problem": f"view {v['name']} not used: "
+                  f"{v['reason']}", "fix": cal.view_fix(v["reason"])}
+                 for v in views if not v["used"]]
     write_calibration(out / "calibration.yaml", calib)
     dy = np.concatenate([np.abs(np.subtract(*(p[:, 1] for p in rectified_points(
         left[i], right[i], calib.K1, calib.D1, calib.K2, calib.D2, calib.rect)))) for i in kept])
@@ -207,7 +215,8 @@ def _calibrate_into(session, pairs, out: Path, log) -> None:
                "detector_rms_px": {k: r[0].rms for k, r in results.items()},
                "rectified_corner_dy_px": {"mean": float(dy.mean()), "max": float(dy.max())},
                "inner_corners": list(pattern), "image_size": list(size),
-               "std_left": calib.std1, "std_right": calib.std2, "views": views}
+               "std_left": calib.std1, "std_right": calib.std2, "views": views,
+               "warnings": warnings}
     atomic_write_json(out / "views.json", summary)
     rej = [(r.name, r.rms_px) for r in rejected]
     write_image(out / "reprojection_errors.png",
@@ -246,9 +255,13 @@ def run(ctx) -> None:
     ctx.metric("fx_px", s["fx_px"])
     ctx.metric("views_used", sum(v["used"] for v in s["views"]))
     ctx.metric("views_rejected", {v["name"]: v["reason"] for v in s["views"] if not v["used"]})
-    for v in s["views"]:
-        if not v["used"]:
-            ctx.warn(f"calibration view {v['name']} not used: {v['reason']}")
+    for w in warnings(s):
+        ctx.warn(w)
+
+
+def warnings(s: dict) -> list[str]:
+    """The calibration's warnings, one line each with its fix, from a ``views.json`` summary."""
+    return [f"{w['problem']}; {w['fix']}" for w in s.get("warnings", [])]
 
 
 SPEC = StageSpec(
