@@ -1,7 +1,9 @@
-"""The ``match`` stage: outputs per capture, and the search range from a depth range."""
+"""The ``match`` stage: outputs per capture; the search range from a depth range, from
+project.yaml, or found automatically (and the warning when it cannot be)."""
 
 from __future__ import annotations
 
+import json
 import logging
 from types import SimpleNamespace
 
@@ -22,10 +24,10 @@ GEOM = RectifiedGeometry(f_px=500.0, cx_px=60.0, cy_px=40.0, cx_right_px=60.0, b
                          image_size=(120, 80))
 
 
-def _ctx(tmp_path, params):
+def _ctx(tmp_path, params, pair=None):
     rect = tmp_path / "rectify" / "cap"
     rect.mkdir(parents=True)
-    left, right, gt = slanted_pair(h=80, w=120)
+    left, right, gt = pair if pair is not None else slanted_pair(h=80, w=120)
     write_image(rect / "left.png", left)
     write_image(rect / "right.png", right)
     write_geometry(rect / "stereo.yaml", GEOM)
@@ -90,3 +92,40 @@ def test_old_method_name_still_accepted_in_a_project(tmp_path):
         SPEC.run(ctx)
         out[name] = (ctx.out / "cap" / "disparity.pfm").read_bytes()
     assert out["seed000-ssd"] == out["ssd-wta"]
+
+
+def test_automatic_range_when_none_is_set(tmp_path):
+    ctx, gt = _ctx(tmp_path, MatchParams())
+    SPEC.run(ctx)
+    rec = json.loads((ctx.out / "cap" / "search_range.json").read_text())
+    assert rec["source"] == "automatic" and rec["matches"] >= 30
+    # the exact disparities of the slanted plane (8 .. 14.3 px) lie inside the range searched
+    assert rec["d_min"] <= gt.min() and gt.max() < rec["d_max"]
+    assert ctx.metrics["cap.search_range"] == rec        # in the manifest, through the metrics
+    assert ctx.metrics["cap.disparity_range_px"] == [rec["d_min"], rec["d_max"]]
+    assert ctx.warnings == []
+
+
+def test_an_explicit_range_wins(tmp_path):
+    ctx, _ = _ctx(tmp_path / "a", MatchParams(max_disparity_px=24))
+    SPEC.run(ctx)
+    assert ctx.metrics["cap.search_range"] == {"d_min": 0, "d_max": 24, "source": "project.yaml"}
+    # a minimum alone replaces the automatic range's low end only
+    ctx, _ = _ctx(tmp_path / "b", MatchParams(min_disparity_px=5))
+    SPEC.run(ctx)
+    rec = ctx.metrics["cap.search_range"]
+    assert rec["source"] == "automatic" and rec["d_min"] == 5 and rec["d_max"] > 14
+
+
+def test_textureless_capture_warns_and_searches_a_quarter_width(tmp_path):
+    from tests.synthetic import bgr
+
+    flat = bgr(np.full((80, 120), 128.0))
+    ctx, _ = _ctx(tmp_path, MatchParams(), pair=(flat, flat, None))
+    SPEC.run(ctx)                        # no exception: a warning and the old default range
+    assert len(ctx.warnings) >= 1
+    w = ctx.warnings[0]
+    assert w.startswith("cap: no automatic search range") and "\n" not in w
+    assert "set stages.match.depth_min_mm/depth_max_mm or min/max_disparity_px" in w
+    rec = ctx.metrics["cap.search_range"]
+    assert rec["source"] == "fallback" and [rec["d_min"], rec["d_max"]] == [0, 32]  # 120 / 4

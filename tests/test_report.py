@@ -25,7 +25,7 @@ def built(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("report")
     cap = "cap<1>"
-    for sub in ("rectify", "match", "mesh", "measure"):
+    for sub in ("rectify", "match", "mesh", "measure", "calibrate"):
         (root / sub / cap).mkdir(parents=True)
     geom = RectifiedGeometry(400.0, 160.0, 120.0, 160.0, 100.0, (320, 240))
     write_geometry(root / "rectify" / cap / "stereo.yaml", geom)
@@ -37,6 +37,11 @@ def built(tmp_path_factory):
     disp[:, :10] = np.inf
     write_pfm(root / "match" / cap / "disparity.pfm", disp)
     write_pfm(root / "match" / cap / "confidence.pfm", np.full((240, 320), 0.7, np.float32))
+    (root / "match" / cap / "search_range.json").write_text(json.dumps(
+        {"d_min": 3, "d_max": 41, "source": "automatic", "matches": 321}))
+    (root / "calibrate" / "views.json").write_text(json.dumps({"warnings": [
+        {"key": "options.min_coverage", "problem": "boards cover 28.6 % of the left image "
+         "(recommended >= 30 %)", "fix": "add views with the board near the image corners"}]}))
     m = (pv.Sphere(radius=40, center=(0, 0, 500)) + pv.Cube(center=(90, 0, 520), x_length=60,
                                                              y_length=60, z_length=60)
          ).triangulate().clean()
@@ -65,7 +70,8 @@ def built(tmp_path_factory):
     ctx = StageContext(spec=report.SPEC, project=project,
                        params=report.ReportParams(views=("camera", "top"),
                                                   render_size_px=(320, 240)),
-                       inputs={s: root / s for s in ("rectify", "match", "mesh", "measure")},
+                       inputs={s: root / s for s in ("rectify", "match", "mesh", "measure",
+                                                     "calibrate")},
                        out=out, log=logging.getLogger("test"), quiet=True)
     report.run(ctx)
     return out, ctx
@@ -103,3 +109,25 @@ def test_error_render_uses_a_diverging_map(built):
     b, g, r = (err[..., k].astype(int) for k in range(3))
     # RdBu_r: both strongly red and strongly blue pixels appear on the mesh
     assert ((r - b) > 80).sum() > 200 and ((b - r) > 80).sum() > 200
+
+
+@pytest.mark.slow
+def test_calibration_warnings_and_search_ranges_are_shown(built):
+    out, _ = built
+    page = (out / "index.html").read_text()
+    warning = ("boards cover 28.6 % of the left image (recommended &gt;= 30 %); add views with "
+               "the board near the image corners")
+    # prominent: above the first picture, in its own box
+    assert "Calibration warnings" in page and warning in page
+    assert page.index(warning) < page.index("<img ")
+    line = "search range: 3..41 px (automatic, from 321 feature matches)"
+    assert f"cap&lt;1&gt;: {line}" in page
+    md = (out / "summary.md").read_text()
+    assert "**Calibration warnings**" in md and f"- cap<1>: {line}" in md
+
+
+def test_range_line_says_where_the_range_came_from():
+    assert report.range_line({"d_min": 0, "d_max": 24, "source": "project.yaml"}) == \
+        "search range: 0..24 px (set in project.yaml)"
+    assert "a quarter of the image width: no automatic range from 2 feature matches" in \
+        report.range_line({"d_min": 0, "d_max": 32, "source": "fallback", "matches": 2})

@@ -4,7 +4,8 @@ Inputs: ``images=denoise|rectify`` (``<cap>/left.png``, ``<cap>/right.png``: den
 denoise stage is active, else rectified) and ``rectify``
 (``<cap>/stereo.yaml`` for a search range given as depths).
 Outputs per capture ``<cap>/``: ``disparity.pfm`` (float32, Middlebury convention, ``inf`` = no
-estimate) and ``confidence.pfm`` (float32 in [0, 1]; 0 where there is no estimate).
+estimate), ``confidence.pfm`` (float32 in [0, 1]; 0 where there is no estimate) and
+``search_range.json`` (the range searched, see :func:`capture_range`).
 
 Parameters
 ----------
@@ -17,8 +18,11 @@ cost, window_px, census_px, colour, lr_check_px, uniqueness, median_px, fill : o
 min_disparity_px, max_disparity_px : search range ``min <= d < max`` (px).
 depth_min_mm, depth_max_mm : alternatively the depth range to search; converted with the
     rectified geometry, ``d = f * B / Z - doffs``. Given both ways, the depth range wins.
-When neither a maximum disparity nor a depth range is given, the search covers a quarter of the
-image width.
+When neither a maximum disparity nor a depth range is given, the range of each capture is found
+automatically from feature matches on its rectified pair (:mod:`workflow.core.search_range`;
+a ``min_disparity_px`` given alone replaces its low end). Where none can be found (a view
+without texture) the stage warns, naming the capture, and searches a quarter of the image width.
+Each capture's range and where it came from are in ``<cap>/search_range.json`` and the metrics.
 """
 
 from __future__ import annotations
@@ -44,7 +48,9 @@ class MatchParams:
     uniqueness: float | None = override(MatchOptions, "uniqueness", "window methods: ")
     median_px: int | None = override(MatchOptions, "median_px", "window methods: ")
     fill: bool | None = override(MatchOptions, "fill", "window methods: ")
-    min_disparity_px: int = param(0, "smallest disparity searched (px)", min=-4096, max=4096)
+    min_disparity_px: int | None = param(None, "smallest disparity searched (px); null: 0 with "
+                                         "max_disparity_px, else the automatic range's",
+                                         min=-4096, max=4096, nullable=True)
     max_disparity_px: int | None = param(None, "search disparities below this (px)", min=1,
                                          max=8192, nullable=True)
     depth_min_mm: float | None = param(None, "nearest depth to search (mm)", min=0.0,
@@ -61,15 +67,25 @@ class MatchParams:
         if self.method.startswith("opencv-") and self.overrides():
             return (next(iter(self.overrides())), "only window methods take this option",
                     "remove it or choose a window method")
-        if self.max_disparity_px is not None and self.max_disparity_px <= self.min_disparity_px:
+        if self.max_disparity_px is not None and self.max_disparity_px <= self.low_px:
             return ("max_disparity_px", f"must be above min_disparity_px "
-                    f"({self.min_disparity_px}) (got {self.max_disparity_px})",
+                    f"({self.low_px}) (got {self.max_disparity_px})",
                     "give a larger maximum")
         if (self.depth_max_mm is not None and self.depth_min_mm is not None
                 and self.depth_max_mm <= self.depth_min_mm):
             return ("depth_max_mm", f"must be above depth_min_mm ({self.depth_min_mm}) "
                     f"(got {self.depth_max_mm})", "give a larger maximum depth")
         return None
+
+    @property
+    def low_px(self) -> int:
+        """The low end of an explicit disparity range (0 when not given)."""
+        return 0 if self.min_disparity_px is None else self.min_disparity_px
+
+    @property
+    def automatic(self) -> bool:
+        """No range set in project.yaml: each capture's is found from feature matches."""
+        return self.max_disparity_px is None and self.depth_min_mm is None
 
     def overrides(self) -> dict:
         """The window-method options set in the project (not null)."""
@@ -82,15 +98,44 @@ _OVERRIDES = tuple(f.name for f in fields(MatchParams)
 
 
 def disparity_range(p: MatchParams, geometry, width: int) -> tuple[int, int]:
-    """``(min, max)`` search range in px from explicit values or the depth range (mm)."""
+    """``(min, max)`` search range in px from explicit values or the depth range (mm); without
+    either, the fallback: a quarter of the image width above ``min_disparity_px``."""
     if p.depth_min_mm is not None:
         fb, doffs = geometry.f_px * geometry.baseline_mm, geometry.doffs_px
         d_max = math.ceil(fb / p.depth_min_mm - doffs) + 1
         d_min = 0 if p.depth_max_mm is None else math.floor(fb / p.depth_max_mm - doffs)
         return max(d_min, -width + 1), d_max
     d_max = p.max_disparity_px if p.max_disparity_px is not None else \
-        p.min_disparity_px + 16 * math.ceil(width / 4 / 16)
-    return p.min_disparity_px, d_max
+        p.low_px + 16 * math.ceil(width / 4 / 16)
+    return p.low_px, d_max
+
+
+#: The fix named when no automatic range is found.
+RANGE_FIX = "set stages.match.depth_min_mm/depth_max_mm or min/max_disparity_px"
+
+
+def capture_range(p: MatchParams, geometry, left, right, name: str) -> dict:
+    """The search range of one capture and where it came from: ``d_min``, ``d_max`` (px,
+    ``d_min <= d < d_max``), ``source`` (``project.yaml``, ``automatic`` or ``fallback``),
+    ``matches`` (feature matches of an automatic range) and, for the fallback, ``warning``.
+
+    ``left``, ``right`` are the rectified views (grey or BGR).
+    """
+    width = left.shape[1]
+    if not p.automatic:
+        d_min, d_max = disparity_range(p, geometry, width)
+        return {"d_min": d_min, "d_max": d_max, "source": "project.yaml"}
+    from ..core.search_range import search_range
+
+    r = search_range(left, right, floor_px=-geometry.doffs_px)
+    if r.found:
+        d_min = r.d_min if p.min_disparity_px is None else p.min_disparity_px
+        return {"d_min": d_min, "d_max": max(r.d_max, d_min + 1), "source": "automatic",
+                "matches": r.matches}
+    d_min, d_max = disparity_range(p, geometry, width)
+    return {"d_min": d_min, "d_max": d_max, "source": "fallback", "matches": r.matches,
+            "warning": f"{name}: no automatic search range ({r.reason}); {RANGE_FIX}; searching "
+                       f"a quarter of the image width, {d_min}..{d_max} px"}
 
 
 def run(ctx) -> None:
@@ -99,6 +144,7 @@ def run(ctx) -> None:
     import numpy as np
 
     from ..core.stereo_methods import METHODS, resolve
+    from ..io.atomic import atomic_write_json
     from ..io.images import check_pair, read_image, write_pfm
     from ..io.rectified import read_geometry
 
@@ -108,8 +154,16 @@ def run(ctx) -> None:
     for cap in ctx.progress(ctx.project.captures, desc="match"):
         left_path, right_path = src / cap.name / "left.png", src / cap.name / "right.png"
         left, right = read_image(left_path), read_image(right_path)
-        geometry = read_geometry(ctx.input("rectify") / cap.name / "stereo.yaml")
-        d_min, d_max = disparity_range(p, geometry, left.shape[1])
+        rect = ctx.input("rectify") / cap.name
+        geometry = read_geometry(rect / "stereo.yaml")
+        if p.automatic and src != ctx.input("rectify"):   # the range from the rectified views
+            rng = capture_range(p, geometry, read_image(rect / "left.png", grey=True),
+                                read_image(rect / "right.png", grey=True), cap.name)
+        else:
+            rng = capture_range(p, geometry, left, right, cap.name)
+        d_min, d_max = rng["d_min"], rng["d_max"]
+        if "warning" in rng:
+            ctx.warn(rng["warning"])
         try:
             check_pair(left, right, d_min, d_max, left_path, right_path)
         except InputError as exc:
@@ -121,6 +175,7 @@ def run(ctx) -> None:
         seconds = time.perf_counter() - t0
         out = ctx.out / cap.name
         out.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(out / "search_range.json", rng)
         write_pfm(out / "disparity.pfm", result.disparity)
         conf = result.confidence if result.confidence is not None else \
             np.isfinite(result.disparity).astype(np.float32)
@@ -128,6 +183,7 @@ def run(ctx) -> None:
         density = float(np.isfinite(result.disparity).mean())
         ctx.metric(f"{cap.name}.density", round(density, 4))
         ctx.metric(f"{cap.name}.disparity_range_px", [d_min, d_max])
+        ctx.metric(f"{cap.name}.search_range", {k: v for k, v in rng.items() if k != "warning"})
         ctx.metric(f"{cap.name}.seconds", round(seconds, 3))
         if density < 0.5:
             ctx.warn(f"{cap.name}: only {100 * density:.0f} % of pixels matched")

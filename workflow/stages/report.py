@@ -5,9 +5,10 @@ Inputs (all optional except ``rectify``)
 ``measure?``      ``measurements.json``, ``<cap>/<object>.vertex_error_mm.npy``
 ``mesh?``         ``<cap>/mesh.ply`` (vertex colours and ``source``)
 ``rectify``       ``<cap>/left.png``, ``right.png``, ``stereo.yaml``, ``quality.json``
-``match?``        ``<cap>/disparity.pfm``, ``<cap>/confidence.pfm``
+``match?``        ``<cap>/disparity.pfm``, ``<cap>/confidence.pfm``, ``<cap>/search_range.json``
 ``planefill?``    ``<cap>/disparity.pfm`` (dense), ``<cap>/source.png``
-``calibrate?``    ``reprojection_errors.png``, ``coverage.png``, ``views.json``
+``calibrate?``    ``reprojection_errors.png``, ``coverage.png``, ``views.json`` (its warnings are
+                  shown at the top of the page)
 ``fuse?``         ``mesh.ply`` (the fused model of all captures, common frame, vertex colours)
 
 It also reads the runner's ``work/lock.json`` (stage timings of the current outputs) and
@@ -269,6 +270,27 @@ def _calibration_figures(ctx, figs: _Figures) -> dict | None:
     return _read_json(cal / "views.json")
 
 
+def range_line(rec: dict) -> str:
+    """``search range: a..b px (where it came from)`` of a match stage ``search_range.json``."""
+    where = {"automatic": f"automatic, from {rec.get('matches')} feature matches",
+             "project.yaml": "set in project.yaml",
+             "fallback": f"a quarter of the image width: no automatic range from "
+                         f"{rec.get('matches')} feature matches"}.get(rec.get("source"), "?")
+    return f"search range: {rec['d_min']}..{rec['d_max']} px ({where})"
+
+
+def _notes(ctx, views: dict | None) -> tuple[list[str], list[str]]:
+    """(calibration warnings with their fixes, ``capture: search range`` lines)."""
+    warnings = [f"{w['problem']}; {w['fix']}" for w in (views or {}).get("warnings", [])]
+    ranges = []
+    for cap in ctx.project.captures:
+        rec = _read_json((ctx.optional("match") or Path("/nonexistent")) / cap.name /
+                         "search_range.json")
+        if rec:
+            ranges.append(f"{cap.name}: {range_line(rec)}")
+    return warnings, ranges
+
+
 # ----------------------------------------------------------------------------- writers
 
 TEMPLATE = Path(__file__).with_name("templates") / "report.html"
@@ -333,7 +355,7 @@ def _timings_html(lock: dict | None, manifest: dict | None) -> Html:
 
 
 def _write_html(out: Path, project, measurements: list, figs: _Figures, views: dict | None,
-                lock, manifest) -> None:
+                lock, manifest, notes=((), ())) -> None:
     checked = [r["pass"] for r in measurements if r["pass"] is not None]
     failed = [r["name"] for r in measurements if r["pass"] is False]
     if not measurements:
@@ -346,6 +368,11 @@ def _write_html(out: Path, project, measurements: list, figs: _Figures, views: d
     body = [_fill("heading", name=project.name, path=str(project.path)), verdict]
     if measurements:
         body += [_table_html(measurements), _fill("dimension_notes")]
+    if notes[0]:
+        body.append(_fill("calibration_warnings", items=_lines(_fill("item", text=w)
+                                                               for w in notes[0])))
+    if notes[1]:
+        body.append(_fill("search_ranges", items=_lines(_fill("item", text=r) for r in notes[1])))
     sections: dict[str, list] = {}
     for sec, cap, rel in figs.items:
         sections.setdefault(sec, []).append((cap, rel))
@@ -359,7 +386,8 @@ def _write_html(out: Path, project, measurements: list, figs: _Figures, views: d
     atomic_write_text(out / "index.html", doc + "\n")
 
 
-def _write_markdown(out: Path, project, measurements: list, figs: _Figures) -> None:
+def _write_markdown(out: Path, project, measurements: list, figs: _Figures,
+                    notes=((), ())) -> None:
     def cell(s) -> str:
         return str(s).replace("|", "\\|").replace("\n", " ")
 
@@ -384,6 +412,11 @@ def _write_markdown(out: Path, project, measurements: list, figs: _Figures) -> N
                              "| | | | | | | FAIL | |")
     else:
         lines.append("No objects to check.")
+    if notes[0]:
+        lines += ["", "**Calibration warnings** (the calibration is used):", ""]
+        lines += [f"- {cell(w)}" for w in notes[0]]
+    if notes[1]:
+        lines += ["", "Search ranges:", ""] + [f"- {cell(r)}" for r in notes[1]]
     lines += ["", "Pictures: see index.html (" + str(len(figs.items)) + " figures in img/).", ""]
     atomic_write_text(out / "summary.md", "\n".join(lines))
 
@@ -403,8 +436,9 @@ def run(ctx) -> None:
     for cap in ctx.progress([c.name for c in ctx.project.captures], desc="report"):
         _capture_figures(ctx, cap, figs, measurements)
     lock, manifest = ctx.record("lock.json"), ctx.record("manifest.json")
-    _write_html(out, ctx.project, measurements, figs, views, lock, manifest)
-    _write_markdown(out, ctx.project, measurements, figs)
+    notes = _notes(ctx, views)
+    _write_html(out, ctx.project, measurements, figs, views, lock, manifest, notes)
+    _write_markdown(out, ctx.project, measurements, figs, notes)
     ctx.metric("figures", len(figs.items))
 
 
