@@ -15,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import InputError
 
 MATRICES = ("K1", "D1", "K2", "D2", "R", "T", "E", "F")
 RECT = ("R1", "R2", "P1", "P2", "Q")
@@ -62,24 +61,13 @@ def read_calibration(path: str | os.PathLike):
     InputError
         When the file is missing or lacks a key.
     """
-    import cv2
-
     from ..core.calibrate import StereoCalibration
     from ..core.rectify import Rectification
+    from .filestorage import read_storage
 
-    path = Path(path)
-    if not path.is_file():
-        raise InputError("calibration not found", path=str(path),
-                         fix="run 'workflow calibrate SESSION' or the calibrate stage")
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    try:
-        def node(k):
-            n = fs.getNode(k)
-            if n.empty():
-                raise InputError(f"missing key {k}", path=str(path),
-                                 fix="recalibrate: 'workflow calibrate SESSION'")
-            return n
-
+    with read_storage(path, what="calibration",
+                      fix_missing="run 'workflow calibrate SESSION' or the calibrate stage",
+                      fix_key="recalibrate: 'workflow calibrate SESSION'") as (fs, node):
         mats = {k: node(k).mat() for k in MATRICES + RECT}
         size = node("image_size").mat().reshape(-1)
         image_size = (int(size[0]), int(size[1]))
@@ -97,5 +85,3 @@ def read_calibration(path: str | os.PathLike):
             tuple(names.at(i).string() for i in range(names.size())),
             np.zeros((0, 2)) if per_view is None else per_view, std["std1"], std["std2"],
             fs.getNode("rms1").real(), fs.getNode("rms2").real())
-    finally:
-        fs.release()

@@ -25,7 +25,6 @@ from pathlib import Path
 import numpy as np
 
 from ..core.camera import RectifiedGeometry
-from ..core.errors import InputError
 
 
 def write_geometry(path: str | os.PathLike, g: RectifiedGeometry) -> Path:
@@ -49,23 +48,15 @@ def write_geometry(path: str | os.PathLike, g: RectifiedGeometry) -> Path:
 
 
 def read_geometry(path: str | os.PathLike) -> RectifiedGeometry:
-    import cv2
+    from .filestorage import read_storage
 
-    path = Path(path)
-    if not path.is_file():
-        raise InputError("rectified geometry not found", path=str(path),
-                         fix="run the rectify stage first (workflow run PROJECT.yaml)")
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    try:
+    with read_storage(path, what="rectified geometry",
+                      fix_missing="run the rectify stage first (workflow run PROJECT.yaml)",
+                      fix_key="rerun the rectify stage") as (fs, node):
         def num(k):
-            n = fs.getNode(k)
-            if n.empty():
-                raise InputError(f"missing key {k}", path=str(path), fix="rerun the rectify stage")
-            return float(n.real())
+            return float(node(k).real())
         size = fs.getNode("image_size").mat().reshape(-1)
         R1 = fs.getNode("R1").mat()
         return RectifiedGeometry(num("f_px"), num("cx_px"), num("cy_px"), num("cx_right_px"),
                                  num("baseline_mm"), (int(size[0]), int(size[1])),
                                  np.eye(3) if R1 is None else R1)
-    finally:
-        fs.release()
