@@ -192,4 +192,4 @@ def test_waiting_on_a_held_lock_says_who_and_gives_up(tmp_path, capfd):
     err = capfd.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "waiting for process 4242 (rendering a session)" in err[0]
     with locked(lock, "rendering a session", timeout_s=1.0):  # free once the holder is gone
-        assert lock.read_text() == str(os.getpid())  # and names the new holder
+        assert lock.read_text().split()[0] == str(os.getpid())  # and names the new holder

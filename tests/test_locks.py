@@ -80,3 +80,32 @@ def test_children_of_a_killed_holder_do_not_keep_the_lock(tmp_path):
                 os.kill(pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
+
+
+_HOLD = """
+import sys, time
+from workflow.io.locks import try_lock
+lock = try_lock(sys.argv[1])
+print("held", flush=True)
+time.sleep(60)
+"""
+
+
+def test_a_killed_holder_is_taken_over_with_one_notice_and_a_clean_release_leaves_none(
+        tmp_path, capfd):
+    path = tmp_path / "x.lock"
+    holder = subprocess.Popen([sys.executable, "-c", _HOLD, str(path)], stdout=subprocess.PIPE,
+                              text=True, env={**os.environ, "PYTHONPATH": os.getcwd()})
+    assert holder.stdout.readline().strip() == "held"
+    pid, start = path.read_text().split()
+    assert int(pid) == holder.pid and start.isdigit()
+    holder.send_signal(signal.SIGKILL)
+    holder.wait()
+    with locked(path):
+        assert path.read_text().split()[0] == str(os.getpid())
+    err = capfd.readouterr().err.strip().splitlines()
+    assert err == [f"workflow: process {pid} ended without releasing {path}; taking it over"]
+    assert path.read_text() == ""          # released cleanly: the record is gone
+    with try_lock(path):
+        pass
+    assert capfd.readouterr().err == ""    # nothing to take over after a clean release

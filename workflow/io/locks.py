@@ -10,6 +10,12 @@ The locks are ``flock(2)`` locks on an open file (filelock's Unix lock): the ker
 the holding process exits, however it exits (``kill -9`` included), so there is never a stale lock
 to clean up. The lock file itself stays in place.
 
+The holder record. The holder writes ``PID START`` into the lock file (``START``: the process's
+start time in clock ticks since boot, ``/proc/PID/stat`` field 22, so a reused pid is not taken
+for the holder) and empties the file when it releases the lock. A record found when the lock is
+taken therefore means its holder ended without releasing it (killed); the new holder takes the
+lock over and says so in one line naming the old pid.
+
 Child processes. A program started by ``subprocess`` / ``exec`` never holds the lock: filelock
 opens the descriptor close-on-exec (``os.open`` descriptors are not inheritable, PEP 446). A
 *forked* child (multiprocessing's ``fork`` start, the synthetic renderer's worker pool) gets a
@@ -51,6 +57,7 @@ class Lock:
 
     def close(self) -> None:
         if self._lock.is_locked:
+            _clear_record(Path(self._lock.lock_file))
             self._lock.release(force=True)
 
     def __enter__(self) -> Self:
@@ -80,17 +87,47 @@ def wait_s() -> float:
         return WAIT_S
 
 
-def _holder(path: Path) -> str:
+def _start_ticks(pid: int) -> str:
+    """Start time of process ``pid`` (clock ticks since boot; "" where /proc cannot tell)."""
     try:
-        return path.read_text().strip() or "?"
+        stat = Path(f"/proc/{pid}/stat").read_text()
     except OSError:
-        return "?"
+        return ""
+    return stat.rsplit(")", 1)[-1].split()[19]  # field 22; the name in () may hold spaces
+
+
+def _record(path: Path) -> list[str]:
+    try:
+        return path.read_text().split()
+    except OSError:
+        return []
+
+
+def _holder(path: Path) -> str:
+    rec = _record(path)
+    return rec[0] if rec else "?"
 
 
 def _record_pid(path: Path) -> None:
+    """Write this process's record, first telling in one line of a holder that died holding it."""
+    rec = _record(path)
+    if rec and rec[0].isdigit() and int(rec[0]) != os.getpid():
+        alive = _start_ticks(int(rec[0]))
+        if not alive or (len(rec) > 1 and alive != rec[1]):
+            print(f"workflow: process {rec[0]} ended without releasing {path}; taking it over",
+                  file=sys.stderr, flush=True)
     with open(path, "r+") as fh:
         fh.truncate(0)
-        fh.write(str(os.getpid()))
+        fh.write(f"{os.getpid()} {_start_ticks(os.getpid())}".strip())
+
+
+def _clear_record(path: Path) -> None:
+    """Empty the holder record before releasing (an empty file = released cleanly)."""
+    try:
+        with open(path, "r+") as fh:
+            fh.truncate(0)
+    except OSError:
+        pass
 
 
 @contextmanager
@@ -122,6 +159,7 @@ def locked(path: str | os.PathLike, what: str = "", *,
         _record_pid(path)
         yield
     finally:
+        _clear_record(path)
         lock.release(force=True)
 
 
