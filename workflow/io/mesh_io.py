@@ -8,11 +8,14 @@ frame in the file where the format has room for it:
 format    units / frame recorded as        notes
 ========  ===============================  ================================================
 PLY       ``comment`` header lines          binary little-endian; any numpy-typed properties
-OBJ       ``#`` header lines                vertex colours as ``v x y z r g b`` (0..1)
+OBJ       ``#`` header lines                vertex colours as ``v x y z r g b`` (0..1);
+                                            optional ``vt`` per vertex and a material
+                                            (``mtllib``/``usemtl``; :func:`write_mtl`)
 STL       the 80-byte header text           binary; facet normals computed, no colours
 GLB       ``asset.extras``                  **metres** and y up (glTF convention): written
                                             as (x, -y, -z) / 1000 of the camera frame;
-                                            COLOR_0 and ``_SOURCE`` vertex attributes
+                                            COLOR_0 and ``_SOURCE`` vertex attributes, or
+                                            TEXCOORD_0 and an embedded PNG base colour
 ========  ===============================  ================================================
 
 All writes are atomic (:func:`workflow.io.atomic.atomic_write_bytes`).
@@ -193,7 +196,8 @@ def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray | None, di
 
 
 def write_obj(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray,
-              colors: np.ndarray | None = None, comments: tuple[str, ...] = ()) -> Path:
+              colors: np.ndarray | None = None, comments: tuple[str, ...] = (),
+              uv: np.ndarray | None = None, material: tuple[str, str] | None = None) -> Path:
     """Write a Wavefront OBJ mesh; vertex colours as the common ``v x y z r g b`` extension.
 
     Parameters
@@ -201,16 +205,46 @@ def write_obj(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray,
     vertices : (N, 3) float, faces : (M, 3) int (0-based; written 1-based)
     colors : (N, 3) uint8 RGB, optional
     comments : ``#`` header lines (units, frame).
+    uv : (N, 2) float, optional
+        One texture coordinate per vertex (OBJ convention: v = 0 at the image's bottom row),
+        written as ``vt u v`` in vertex order; faces become ``f a/a b/b c/c``.
+    material : (mtl file name, material name), optional
+        ``mtllib`` (a path relative to the OBJ, e.g. from :func:`write_mtl`) and ``usemtl``.
     """
     v = np.asarray(vertices, dtype=np.float64)
     head = "".join(f"# {c}\n" for c in comments)
+    if material is not None:
+        head += f"mtllib {material[0]}\nusemtl {material[1]}\n"
     if colors is not None:
         table = np.hstack([v, np.asarray(colors, np.float64) / 255.0])
         vtxt = _format_rows("v", table, "%.6f %.6f %.6f %.4f %.4f %.4f")
     else:
         vtxt = _format_rows("v", v, "%.6f %.6f %.6f")
-    ftxt = _format_rows("f", np.asarray(faces, np.int64) + 1, "%d %d %d")
+    f1 = np.asarray(faces, np.int64) + 1
+    if uv is not None:
+        uv = np.asarray(uv, np.float64)
+        if uv.shape != (len(v), 2):
+            raise ValueError(f"uv must be ({len(v)}, 2), got {uv.shape}")
+        # 7 decimals: a texel of a 10 000 px wide image is 1e-4
+        vtxt += _format_rows("vt", uv, "%.7f %.7f")
+        ftxt = _format_rows("f", np.repeat(f1, 2, axis=1), "%d/%d %d/%d %d/%d")
+    else:
+        ftxt = _format_rows("f", f1, "%d %d %d")
     return atomic_write_bytes(path, (head + vtxt + ftxt).encode("ascii"))
+
+
+def write_mtl(path: str | os.PathLike, name: str, texture_file: str) -> Path:
+    """Write a one-material MTL file whose diffuse colour is the image ``texture_file``.
+
+    ``texture_file`` is written as given (``map_Kd``): a path relative to the MTL file, so the
+    OBJ, MTL and image can be moved together. ``Kd 1 1 1`` (the texture is not tinted; viewers
+    multiply the two), no specular, ``illum 1`` (diffuse only: the photograph has its lighting).
+    """
+    if any(c.isspace() for c in name + texture_file):
+        raise ValueError("material and texture names must not contain white space")
+    text = (f"# workflow.io.mesh_io\nnewmtl {name}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\n"
+            f"illum 1\nmap_Kd {texture_file}\n")
+    return atomic_write_bytes(path, text.encode("ascii"))
 
 
 def _format_rows(tag: str, table: np.ndarray, fmt: str) -> str:
@@ -251,7 +285,8 @@ def camera_to_gltf(points_mm: np.ndarray) -> np.ndarray:
 
 def write_glb(path: str | os.PathLike, vertices_mm: np.ndarray, faces: np.ndarray,
               colors: np.ndarray | None = None, source: np.ndarray | None = None,
-              extras: dict | None = None) -> Path:
+              extras: dict | None = None, uv: np.ndarray | None = None,
+              texture_png: bytes | None = None) -> Path:
     """Write a binary glTF 2.0 (GLB) triangle mesh in glTF conventions (metres, y up).
 
     Positions are :func:`camera_to_gltf` of ``vertices_mm`` (a proper rotation, so the face
@@ -259,19 +294,35 @@ def write_glb(path: str | os.PathLike, vertices_mm: np.ndarray, faces: np.ndarra
     (normalised unsigned bytes, VEC4 with alpha 255 for 4-byte alignment); ``source`` (N,)
     uint8 becomes the application attribute ``_SOURCE`` (stored as float32, since glTF
     vertex attributes need 4-byte-aligned elements). ``extras`` go into ``asset.extras``.
+
+    ``uv`` (N, 2) with ``texture_png`` (the bytes of a PNG file) make a textured mesh: the PNG
+    is embedded in the binary chunk as the material's ``pbrMetallicRoughness.baseColorTexture``
+    and ``uv`` becomes ``TEXCOORD_0``. ``uv`` is given in the OBJ convention (v = 0 at the
+    image's bottom row) and written as glTF's (v = 0 at the top row): ``(u, 1 - v)``. The
+    material is non-metallic, fully rough and marked ``KHR_materials_unlit`` (an optional
+    extension: the photograph already holds the scene's lighting; viewers without it shade the
+    texture as a matte surface); the sampler clamps to the edge. glTF multiplies ``COLOR_0``
+    into the base colour, so pass ``colors=None`` with a texture unless a tint is meant.
     """
+    if (uv is None) != (texture_png is None):
+        raise ValueError("uv and texture_png go together")
+    if texture_png is not None and not texture_png.startswith(b"\x89PNG\r\n\x1a\n"):
+        raise ValueError("texture_png is not a PNG file")
     pos = camera_to_gltf(vertices_mm).astype("<f4")
     idx = np.asarray(faces, dtype="<u4").ravel()
     blobs, views, accessors = [], [], []
 
+    def view(data: bytes, target: int | None) -> int:
+        offset = sum(len(b) for b in blobs)
+        blobs.append(data + b"\0" * (-len(data) % 4))
+        views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(data)})
+        if target is not None:
+            views[-1]["target"] = target
+        return len(views) - 1
+
     def add(arr: np.ndarray, comp: int, kind: str, target: int, normalized: bool = False,
             bounds: bool = False) -> int:
-        offset = sum(len(b) for b in blobs)
-        data = arr.tobytes()
-        blobs.append(data + b"\0" * (-len(data) % 4))
-        views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(data),
-                      "target": target})
-        acc = {"bufferView": len(views) - 1, "componentType": comp, "type": kind,
+        acc = {"bufferView": view(arr.tobytes(), target), "componentType": comp, "type": kind,
                "count": len(arr)}
         if normalized:
             acc["normalized"] = True
@@ -286,16 +337,37 @@ def write_glb(path: str | os.PathLike, vertices_mm: np.ndarray, faces: np.ndarra
         rgba = np.full((len(pos), 4), 255, np.uint8)
         rgba[:, :3] = colors
         attrs["COLOR_0"] = add(rgba, 5121, "VEC4", 34962, normalized=True)
+    if uv is not None:
+        uv = np.asarray(uv, np.float64)
+        if uv.shape != (len(pos), 2):
+            raise ValueError(f"uv must be ({len(pos)}, 2), got {uv.shape}")
+        attrs["TEXCOORD_0"] = add((uv * [1.0, -1.0] + [0.0, 1.0]).astype("<f4"), 5126, "VEC2",
+                                  34962)
     if source is not None:
         attrs["_SOURCE"] = add(np.asarray(source, "<f4"), 5126, "SCALAR", 34962)
     ind = add(idx, 5125, "SCALAR", 34963)
-    binary = b"".join(blobs)
+    primitive = {"attributes": attrs, "indices": ind, "mode": 4}
     doc = {"asset": {"version": "2.0", "generator": "workflow.io.mesh_io",
                      "extras": extras or {}},
            "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
-           "meshes": [{"primitives": [{"attributes": attrs, "indices": ind, "mode": 4}]}],
-           "buffers": [{"byteLength": len(binary)}], "bufferViews": views,
-           "accessors": accessors}
+           "meshes": [{"primitives": [primitive]}]}
+    if texture_png is not None:
+        doc["images"] = [{"bufferView": view(texture_png, None), "mimeType": "image/png"}]
+        doc["samplers"] = [{"magFilter": 9729, "minFilter": 9987,  # linear, mipmapped
+                            "wrapS": 33071, "wrapT": 33071}]      # clamp to edge
+        doc["textures"] = [{"sampler": 0, "source": 0}]
+        doc["materials"] = [{"name": "texture",
+                             "pbrMetallicRoughness": {"baseColorTexture": {"index": 0,
+                                                                           "texCoord": 0},
+                                                      "metallicFactor": 0.0,
+                                                      "roughnessFactor": 1.0},
+                             "doubleSided": True,
+                             "extensions": {"KHR_materials_unlit": {}}}]
+        doc["extensionsUsed"] = ["KHR_materials_unlit"]
+        primitive["material"] = 0
+    binary = b"".join(blobs)
+    doc.update({"buffers": [{"byteLength": len(binary)}], "bufferViews": views,
+                "accessors": accessors})
     js = json.dumps(doc, separators=(",", ":")).encode()
     js += b" " * (-len(js) % 4)
     total = 12 + 8 + len(js) + 8 + len(binary)

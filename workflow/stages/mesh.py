@@ -10,10 +10,19 @@ triangulate stage removed (depth cut, outliers) leave holes.
 
 Outputs
 -------
-``<cap>/mesh.ply``  binary PLY, mm, frame as the points; red green blue, ``source`` (uchar)
-``<cap>/mesh.obj``  mm, vertex colours (``v x y z r g b``); units/frame in ``#`` comments
-``<cap>/mesh.stl``  binary, mm; units/frame in the 80-byte header
-``<cap>/mesh.glb``  glTF 2.0: metres, y up, (x, -y, -z) of the camera frame; COLOR_0, _SOURCE
+``<cap>/mesh.ply``      binary PLY, mm, frame as the points; red green blue, ``source`` (uchar)
+``<cap>/mesh.obj``      mm, vertex colours (``v x y z r g b``); units/frame in ``#`` comments;
+                        with ``texture`` (default) also ``vt`` per vertex and ``mtllib mesh.mtl``
+``<cap>/mesh.mtl``      (``texture``) material ``texture``: ``map_Kd texture.png``
+``<cap>/texture.png``   (``texture``) the rectified left image (rectify's ``<cap>/left.png``)
+``<cap>/mesh.stl``      binary, mm; units/frame in the 80-byte header
+``<cap>/mesh.glb``      glTF 2.0: metres, y up, (x, -y, -z) of the camera frame; _SOURCE; with
+                        ``texture`` TEXCOORD_0 and the image embedded as the base-colour
+                        texture, else COLOR_0
+
+Texture coordinates are each vertex's projection into the rectified left image (for the grid
+mesh: the pixel the point was triangulated from), ``u = (x + 0.5) / W``,
+``v = 1 - (y + 0.5) / H`` (:mod:`workflow.core.texture`).
 
 Parameters: see :class:`MeshParams` (:class:`workflow.core.mesh.MeshOptions` and ``formats``)
 and docs/mesh.md.
@@ -39,6 +48,9 @@ class MeshParams(MeshOptions):
 
     formats: tuple[str, ...] = param(FORMATS, "files to write besides mesh.ply",
                                      choices=FORMATS)
+    texture: bool = param(True, "obj and glb carry the rectified left image as a texture "
+                          "(texture.png, mesh.mtl; embedded in the glb) at each vertex's pixel; "
+                          "false: vertex colours only")
 
 
 def run(ctx) -> None:
@@ -80,18 +92,27 @@ def run(ctx) -> None:
         comments = ply_comments(frame, cap)
         mesh_io.write_ply(out / "mesh.ply", mesh.vertices_mm.astype(np.float32), mesh.faces,
                           M.mesh_vertex_attributes(mesh), comments)
+        uv = png = None
+        if p.texture and {"obj", "glb"} & set(p.formats):
+            uv, png = _texture(rect_dir / cap / "left.png", geom, mesh, out)
         if "obj" in p.formats:
+            if uv is not None:
+                mesh_io.write_mtl(out / "mesh.mtl", "texture", "texture.png")
             mesh_io.write_obj(out / "mesh.obj", mesh.vertices_mm, mesh.faces, mesh.colors,
-                              comments)
+                              comments, uv=uv,
+                              material=None if uv is None else ("mesh.mtl", "texture"))
         if "stl" in p.formats:
             mesh_io.write_stl(out / "mesh.stl", mesh.vertices_mm, mesh.faces,
                               f"workflow mesh {cap}; units mm; frame {frame} left camera")
         if "glb" in p.formats:
-            mesh_io.write_glb(out / "mesh.glb", mesh.vertices_mm, mesh.faces, mesh.colors,
+            # with a texture no COLOR_0: glTF would multiply it into the texture's colour
+            mesh_io.write_glb(out / "mesh.glb", mesh.vertices_mm, mesh.faces,
+                              mesh.colors if uv is None else None,
                               mesh.source, {"units": "m", "capture": cap,
                                             "from_frame": f"{frame} left camera",
                                             "axes": "glTF (x, y, z) = (x, -y, -z) / 1000 of the "
-                                                    "camera frame (x right, y down, z forward)"})
+                                                    "camera frame (x right, y down, z forward)"},
+                              uv=uv, texture_png=png)
         ctx.metric("frame", frame)  # the same for every capture (one triangulate setting)
         summary[cap] = {"vertices": len(mesh.vertices_mm), "faces": len(mesh.faces),
                         "removed": removed, "area_mm2": float(mesh.face_areas_mm2().sum())}
@@ -100,11 +121,26 @@ def run(ctx) -> None:
     ctx.metric("captures", summary)
 
 
+def _texture(left_png, geom, mesh, out):
+    """Write ``out/texture.png`` (the rectified left image); the vertices' UVs and its bytes."""
+    from ..core.texture import pixel_uv, vertex_pixels
+    from ..io.images import read_image, write_image
+
+    left = read_image(left_png)
+    w, h = geom.image_size
+    if left.shape[:2] != (h, w):
+        raise InputError(f"rectified left image is {left.shape[1]}x{left.shape[0]} but "
+                         f"stereo.yaml says {w}x{h}", path=str(left_png),
+                         fix="rerun the stages from rectify")
+    tex = write_image(out / "texture.png", left)
+    return pixel_uv(vertex_pixels(mesh.vertices_mm, geom, mesh.frame), (w, h)), tex.read_bytes()
+
+
 SPEC = StageSpec(
     name="mesh",
     run=run,
     params=MeshParams,
     inputs=("triangulate", "rectify"),
     libraries=("numpy", "scipy", "open3d"),
-    description="points -> cleaned coloured triangle mesh (PLY/OBJ/STL/GLB)",
+    description="points -> cleaned coloured triangle mesh (PLY/OBJ/STL/GLB; OBJ/GLB textured)",
 )
