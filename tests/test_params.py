@@ -27,7 +27,7 @@ STAGE_OPTIONS = {
     "denoise": ("workflow.core.fuzzy.DenoiseOptions", set()),
     "fuse": ("workflow.core.fuse.FuseOptions", {"depth_source"}),
     "register": ("workflow.core.register.RegisterOptions", {"keep_model"}),
-    "mesh": ("workflow.core.mesh.MeshOptions", {"formats"}),
+    "mesh": ("workflow.core.mesh.MeshOptions", {"formats", "texture"}),
     "rectify": ("workflow.core.camera.RectifyOptions", {"max_mean_dy_px"}),
 }
 

@@ -141,8 +141,8 @@ def parse_obj(path: Path) -> dict:
                                                                    "usemtl")}
     (mtl_name,), = out["mtllib"]
     mtl = (path.parent / mtl_name).read_text()
-    out["newmtl"] = re.findall(r"^newmtl (\S+)$", mtl, re.M)
-    out["map_Kd"] = re.findall(r"^map_Kd (\S+)$", mtl, re.M)
+    out["newmtl"] = re.findall(r"^newmtl (\S+)$", mtl, re.MULTILINE)
+    out["map_Kd"] = re.findall(r"^map_Kd (\S+)$", mtl, re.MULTILINE)
     out["mtl_path"] = path.parent / mtl_name
     return out
 
@@ -230,7 +230,7 @@ def test_glb_texture_read_by_open3d_samples_each_vertex_pixel(written):
 
 
 def test_glb_and_obj_read_by_trimesh_sample_each_vertex_pixel(written):
-    trimesh = pytest.importorskip("trimesh")
+    import trimesh
 
     for name in ("m.glb", "m.obj"):
         tm = trimesh.load(written.dir / name, process=False, force="mesh")
@@ -311,7 +311,7 @@ def capture(tmp_path, frame="rectified", method="grid", **params):
 @pytest.mark.parametrize("frame", ["rectified", "original"])
 def test_stage_texture_gives_each_vertex_its_pixel_colour(tmp_path, frame):
     out, rgb = capture(tmp_path, frame)
-    v, f, attrs, _ = mesh_io.read_ply(out / "mesh.ply")
+    v, _, attrs, _ = mesh_io.read_ply(out / "mesh.ply")
     ply_rgb = np.stack([attrs["red"], attrs["green"], attrs["blue"]], 1).astype(np.float64)
     # the texture is the rectified left image, unchanged
     np.testing.assert_array_equal(read_image(out / "texture.png"), rgb[..., ::-1])
@@ -325,6 +325,8 @@ def test_stage_texture_gives_each_vertex_its_pixel_colour(tmp_path, frame):
     st = np.array(obj["vt"], np.float64)
     np.testing.assert_allclose(bilinear_v_up(rgb, st), ply_rgb, atol=0.5)  # 7-decimal UVs
     prim = doc["meshes"][0]["primitives"][0]
+    # glTF multiplies COLOR_0 into the base colour: with it the texture would show squared
+    assert "COLOR_0" not in prim["attributes"] and "_SOURCE" in prim["attributes"]
     view = doc["bufferViews"][doc["accessors"][prim["attributes"]["TEXCOORD_0"]]["bufferView"]]
     glb_uv = np.frombuffer(binary, "<f4", count=2 * len(v), offset=view["byteOffset"])
     glb_uv = glb_uv.reshape(-1, 2) * [1.0, -1.0] + [0.0, 1.0]  # glTF v down -> v up
@@ -374,7 +376,7 @@ def test_stage_poisson_mesh_is_textured_where_its_vertices_are_seen(tmp_path):
 
 
 def test_stage_left_image_of_another_size_is_one_line(tmp_path):
-    out, rgb = capture(tmp_path)
+    _, rgb = capture(tmp_path)
     write_image(tmp_path / "rectify" / "cap" / "left.png", rgb[:20, :30, ::-1])
     with pytest.raises(InputError) as exc:
         capture_again = tmp_path / "again"
