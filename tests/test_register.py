@@ -219,3 +219,24 @@ def test_fuse_stage_makes_one_closed_mesh_without_the_failed_capture(registered)
     # within 1 % (0.8 mm), the centre within 2 mm
     np.testing.assert_allclose(2 * fit.radius, 80.0, rtol=0.01)
     np.testing.assert_allclose(fit.centre, centre, atol=2.0)
+
+
+def test_unrelated_captures_opt_out_of_register_and_fuse(tmp_path):
+    """stages.register.multiview: false -> two captures of unrelated scenes, no common model."""
+    from workflow.pipeline.config import load_project
+    from workflow.pipeline.runner import load_specs, resolve_order
+
+    for name in ("a.png", "b.png"):
+        (tmp_path / name).write_bytes(b"x")
+    base = ("schema_version: 1\nname: t\ncaptures:\n  - {name: one, left: a.png, right: b.png}\n"
+            "  - {name: two, left: b.png, right: a.png}\ncalibration: {calib_txt: c.txt}\n")
+    (tmp_path / "c.txt").write_text("cam0=[100 0 50; 0 100 40; 0 0 1]\ncam1=[100 0 50; 0 100 40; "
+                                    "0 0 1]\ndoffs=0\nbaseline=100\nwidth=100\nheight=80\n")
+    names = {}
+    for multiview in (True, False):
+        p = tmp_path / f"p{multiview}.yaml"
+        p.write_text(base + f"stages: {{register: {{multiview: {str(multiview).lower()}}}}}\n")
+        names[multiview] = [i.spec.name for i in resolve_order(load_specs(), load_project(p))]
+    assert "register" in names[True] and "fuse" in names[True]
+    assert "register" not in names[False] and "fuse" not in names[False]
+    assert "mesh" in names[False]  # each capture is still reconstructed on its own

@@ -35,3 +35,10 @@ def capture_pairs(ctx) -> list[CapturePair]:
         else:
             pairs.append(CapturePair(cap.name, cap.left, cap.right))
     return pairs
+
+
+def multiview(project) -> bool:
+    """Two or more captures of one object: register and fuse run (``stages.register.multiview``,
+    default true; false for a project of unrelated scenes)."""
+    params = project.stage_params.get("register")
+    return len(project.captures) >= 2 and getattr(params, "multiview", True)

@@ -38,6 +38,7 @@ from ..core.errors import ConfigError, InputError
 from ..core.fuse import FuseOptions
 from ..core.options import param
 from .base import StageSpec
+from .captures import multiview
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,7 @@ class FuseParams(FuseOptions):
 
 
 def applies(project) -> bool:
-    return len(project.captures) >= 2
+    return multiview(project)
 
 
 def _load_cloud(path, geometry):

@@ -35,6 +35,7 @@ from ..core.errors import InputError
 from ..core.options import param
 from ..core.register import RegisterOptions
 from .base import StageSpec
+from .captures import multiview
 
 
 @dataclass(frozen=True)
@@ -43,10 +44,14 @@ class RegisterParams(RegisterOptions):
     kept of the COLMAP workspace."""
 
     keep_model: bool = param(True, "keep the COLMAP model in sparse/ beside registration.json")
+    multiview: bool = param(True, "the captures are views of one object: register them and fuse "
+                                  "one model (false: unrelated scenes, each capture is "
+                                  "reconstructed and measured on its own; register and fuse "
+                                  "do not run)")
 
 
 def applies(project) -> bool:
-    return len(project.captures) >= 2
+    return multiview(project)
 
 
 def _truth_check(reg, truth_dir, geometries) -> dict | None:
