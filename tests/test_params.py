@@ -26,7 +26,7 @@ STAGE_OPTIONS = {
     "triangulate": ("workflow.core.triangulate.TriangulateOptions", set()),
     "denoise": ("workflow.core.fuzzy.DenoiseOptions", set()),
     "fuse": ("workflow.core.fuse.FuseOptions", {"depth_source"}),
-    "register": ("workflow.core.register.RegisterOptions", {"keep_model"}),
+    "register": ("workflow.core.register.RegisterOptions", {"keep_model", "multiview"}),
     "mesh": ("workflow.core.mesh.MeshOptions", {"formats", "texture"}),
     "rectify": ("workflow.core.camera.RectifyOptions", {"max_mean_dy_px"}),
 }
