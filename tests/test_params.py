@@ -26,8 +26,8 @@ STAGE_OPTIONS = {
     "triangulate": ("workflow.core.triangulate.TriangulateOptions", set()),
     "denoise": ("workflow.core.fuzzy.DenoiseOptions", set()),
     "fuse": ("workflow.core.fuse.FuseOptions", {"depth_source"}),
-    "register": ("workflow.core.register.RegisterOptions", {"keep_model"}),
-    "mesh": ("workflow.core.mesh.MeshOptions", {"formats"}),
+    "register": ("workflow.core.register.RegisterOptions", {"keep_model", "multiview"}),
+    "mesh": ("workflow.core.mesh.MeshOptions", {"formats", "texture"}),
     "rectify": ("workflow.core.camera.RectifyOptions", {"max_mean_dy_px"}),
 }
 

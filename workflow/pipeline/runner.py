@@ -33,7 +33,8 @@ from pathlib import Path
 from typing import Any
 
 from .. import __version__
-from ..core.errors import ConfigError, LockedError, StageError, WorkflowError, did_you_mean
+from ..core.errors import (ConfigError, LockedError, StageError, WorkflowError, did_you_mean,
+                           os_error)
 from ..core.options import params_to_dict
 from ..io.atomic import atomic_write_json
 from ..io.digest import combine
@@ -44,6 +45,10 @@ from .cache import DigestCache, explain_change, library_version, stage_key
 from .config import inside
 
 log = logging.getLogger("workflow")
+
+#: written into every output folder the runner creates (hidden: not part of the output digest);
+#: the runner replaces or removes only folders that hold it (or that it recorded in lock.json)
+OWNER_MARK = ".workflow-output"
 
 #: distributions recorded in every manifest
 MANIFEST_LIBRARIES = ("numpy", "opencv-contrib-python-headless", "open3d", "pyvista", "vtk",
@@ -170,6 +175,9 @@ class Runner:
             item.selected = (item.spec.name == only) if only else (lo <= k <= hi)
             item.forced = item.selected and (force is True or (isinstance(force, set)
                                                                 and item.spec.name in force))
+        if from_ and until and lo > hi:  # nothing selected: refuse rather than do nothing
+            raise ConfigError(f"--from {from_} comes after --until {until}: no stage selected",
+                              fix="order: " + " > ".join(names))
         self._code: dict[str, dict[str, str]] = {}
         self.work = project.work_dir
         self.digests = DigestCache(self.work / ".digests.json")
@@ -181,13 +189,21 @@ class Runner:
         import json
 
         try:
-            return json.loads(self.lock_path.read_text())
+            data = json.loads(self.lock_path.read_text())
         except (OSError, ValueError):
             return {}
+        if not isinstance(data, dict):  # damaged: as if nothing had run (every stage reruns)
+            return {}
+        return {k: v for k, v in data.items() if isinstance(v, dict)}
 
     def output_dir(self, spec: StageSpec) -> Path:
         if spec.output_root == "report":
-            return self.project.report_dir
+            out = self.project.report_dir
+            if not inside(out, self.project.root) or out.resolve() == self.project.root.resolve():
+                raise ConfigError(f"report folder {out} resolves to {out.resolve()}, outside the "
+                                  "project", path=str(self.project.path), key="output.report",
+                                  fix=f"remove the symlink {out}")
+            return out
         out = self.work / spec.name
         if not inside(out, self.work):
             raise ConfigError(f"stage output {out} escapes the work folder {self.work}")
@@ -298,14 +314,44 @@ class Runner:
         return self.items
 
     # ----- execution -------------------------------------------------------------------
+    def owned(self, spec: StageSpec, folder: Path) -> bool:
+        """Whether ``folder`` (a stage's output path) is the runner's to replace or remove: it
+        holds :data:`OWNER_MARK`, is empty, or is exactly the output recorded in lock.json (made
+        by a version that wrote no mark). Anything else may be a user's folder."""
+        if folder.is_symlink() or not folder.is_dir():
+            return False
+        if (folder / OWNER_MARK).is_file() or not any(folder.iterdir()):
+            return True
+        rec = self.lock.get(spec.name)
+        return isinstance(rec, dict) and rec.get("output") == self.digests.folder(folder)
+
+    def _refuse_foreign(self, spec: StageSpec, folder: Path) -> None:
+        if (folder.exists() or folder.is_symlink()) and not self.owned(spec, folder):
+            kind = "a symlink" if folder.is_symlink() else (
+                "a folder" if folder.is_dir() else "a file")
+            raise ConfigError(f"output of stage '{spec.name}' would replace {folder}, {kind} "
+                              f"that workflow did not create (no {OWNER_MARK} in it)",
+                              path=str(self.project.path), key=f"output.{spec.output_root}",
+                              fix="move it away (or delete it yourself), or choose another "
+                              "output folder in project.yaml")
+
     def acquire(self):
-        """The project's run lock (``work/.run.lock``, holding this pid); release with close()."""
+        """The project's run lock (``work/.run.lock``, holding this pid); release with close().
+        Refused (one line) when work/ or report/ became a symlink out of the project after the
+        check, or when the work folder cannot be written."""
+        for k, folder in (("work", self.work), ("report", self.project.report_dir)):
+            if not inside(folder, self.project.root):
+                raise ConfigError(f"{k} folder {folder} resolves to {folder.resolve()}, outside "
+                                  "the project", path=str(self.project.path), key=f"output.{k}",
+                                  fix=f"remove the symlink {folder}")
         try:
             return try_lock(self.work / ".run.lock")
         except Busy as busy:
             raise LockedError(f"another workflow run (pid {busy.holder}) is working on this "
                               "project", path=str(self.project.path),
                               fix="wait for it to finish, or stop it, then run again") from None
+        except OSError as exc:
+            raise os_error(exc, self.work, "the work folder") from None
 
     def run(self) -> list[PlanItem]:
         lock_fh = self.acquire()
@@ -348,6 +394,7 @@ class Runner:
         if not item.ingredients:
             item.ingredients = self.ingredients(item)
             item.key = stage_key(item.ingredients)
+        self._refuse_foreign(spec, self.output_dir(spec))  # before any work is done
         tmp = tmp_root / f"{spec.name}.{os.getpid()}"
         tmp.mkdir(parents=True)
         ctx = StageContext(spec=spec, project=self.project,
@@ -369,8 +416,11 @@ class Runner:
         except Exception as exc:  # a bug or an unexpected failure: log it in full
             shutil.rmtree(tmp, ignore_errors=True)
             log.debug("stage %s failed:\n%s", spec.name, traceback.format_exc())
-            err = StageError(f"stage '{spec.name}' failed: {exc.__class__.__name__}: {exc}",
-                             fix=f"details in {self.work / 'workflow.log'}")
+            if isinstance(exc, OSError) and exc.errno is not None:  # disk full, read-only, ...
+                err = os_error(exc, what=f"stage '{spec.name}' failed", cls=StageError)
+            else:
+                err = StageError(f"stage '{spec.name}' failed: {exc.__class__.__name__}: {exc}",
+                                 fix=f"details in {self.work / 'workflow.log'}")
             err.stage = spec.name
             raise err from None
         item.seconds = time.monotonic() - t0
@@ -385,6 +435,9 @@ class Runner:
             item.key = stage_key(item.ingredients)
         final = self.output_dir(spec)
         old = tmp_root / f"{spec.name}.old.{os.getpid()}"
+        self._refuse_foreign(spec, final)
+        (tmp / OWNER_MARK).write_text("made by 'workflow run': replaced on every run of stage "
+                                      f"'{spec.name}'; do not keep files here\n")
         if final.exists():
             os.replace(final, old)
         final.parent.mkdir(parents=True, exist_ok=True)
@@ -447,9 +500,10 @@ class Runner:
         lock_fh = self.acquire()
         try:
             removed = []
-            for item in self.items:
-                if stage is not None and item.spec.name != stage:
-                    continue
+            chosen = [i for i in self.items if stage is None or i.spec.name == stage]
+            for item in chosen:  # refuse before removing anything
+                self._refuse_foreign(item.spec, self.output_dir(item.spec))
+            for item in chosen:
                 out = self.output_dir(item.spec)
                 if out.exists():
                     shutil.rmtree(out)
