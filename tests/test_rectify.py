@@ -161,6 +161,23 @@ def test_rectify_stage_refuses_another_resolution(tmp_path, opencv_calibration):
 
 
 @pytest.mark.data
+@pytest.mark.slow
+def test_another_resolution_is_refused_from_the_header_before_decoding(tmp_path,
+                                                                        opencv_calibration):
+    src, calib_dir = opencv_calibration
+    for s in ("left", "right"):
+        ok, png = cv2.imencode(".png", cv2.resize(cv2.imread(str(src / f"{s}01.jpg")), (320, 240)))
+        # header and the first bytes only: decoding this file would fail, so the size error
+        # below can only come from the header
+        (tmp_path / f"{s}.png").write_bytes(png.tobytes()[:200])
+    cap = CaptureConfig("cut", left=tmp_path / "left.png", right=tmp_path / "right.png")
+    ctx = _ctx(tmp_path, [cap], calibration=src, inputs={"calibrate": calib_dir})
+    with pytest.raises(InputError, match=r"left.png: image is 320x240 but the calibration is for "
+                                         r"640x480"):
+        rectify_stage.run(ctx)
+
+
+@pytest.mark.data
 def test_already_rectified_input_passes_through(tmp_path, shared_data):
     scene = shared_data / "middlebury_2014_quarter" / "Playroom"
     cap = CaptureConfig("playroom", left=scene / "im0.png", right=scene / "im1.png")

@@ -55,11 +55,26 @@ def _read_pair(pair):
     return left, right
 
 
+def _size_error(path, wh, size, source) -> InputError:
+    return InputError(f"image is {wh[0]}x{wh[1]} but {source} is for {size[0]}x{size[1]}",
+                      path=str(path),
+                      fix="capture with the calibrated resolution (no resizing or cropping)")
+
+
 def _check_size(pair, img, size, source) -> None:
     if tuple(img.shape[1::-1]) != tuple(size):
-        raise InputError(f"image is {img.shape[1]}x{img.shape[0]} but {source} is for "
-                         f"{size[0]}x{size[1]}", path=str(pair.left),
-                         fix="capture with the calibrated resolution (no resizing or cropping)")
+        raise _size_error(pair.left, img.shape[1::-1], size, source)
+
+
+def _check_headers(pair, size, source) -> None:
+    """Refuse a pair whose image headers give another size than ``size``, before any pixel is
+    decoded (formats whose header is not read are checked after decoding by _check_size)."""
+    from ..io.images import header_size
+
+    for path in (pair.left, pair.right):
+        wh = header_size(path)
+        if wh is not None and tuple(wh) != tuple(size):
+            raise _size_error(path, wh, size, source)
 
 
 def run(ctx) -> None:
@@ -91,6 +106,8 @@ def run(ctx) -> None:
         source = "calibration.yaml"
     worst = 0.0
     for pair in ctx.progress(pairs, desc="rectify"):
+        if maps is not None:
+            _check_headers(pair, c.image_size, "the calibration")
         left, right = _read_pair(pair)
         if maps is None:
             geometry = mb.geometry(left.shape[1::-1])
