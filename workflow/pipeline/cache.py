@@ -139,6 +139,18 @@ def _short(v: Any) -> str:
     return s if len(s) <= 40 else s[:37] + "..."
 
 
+def _changed_keys(old: dict, new: dict) -> list[str]:
+    """Sorted keys whose values differ between two ingredient mappings."""
+    return sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+
+
+def _listed(changed: list[str], most: int | None = None) -> str:
+    """``a, b, c (+N more)`` (all of them when ``most`` is None)."""
+    if most is None or len(changed) <= most:
+        return ", ".join(changed)
+    return ", ".join(changed[:most]) + f" (+{len(changed) - most} more)"
+
+
 def explain_change(old: dict[str, Any] | None, new: dict[str, Any]) -> str | None:
     """Why a stage must rerun, comparing stored and current ingredients (``None``: unchanged)."""
     if old is None:
@@ -147,30 +159,19 @@ def explain_change(old: dict[str, Any] | None, new: dict[str, Any]) -> str | Non
     if oc != nc:
         if not isinstance(oc, dict) or not isinstance(nc, dict):
             return "code changed"  # a lock file of a version that kept one digest per package
-        changed = sorted(k for k in set(oc) | set(nc) if oc.get(k) != nc.get(k))
-        more = f" (+{len(changed) - 3} more)" if len(changed) > 3 else ""
-        return "code changed: " + ", ".join(changed[:3]) + more
+        return "code changed: " + _listed(_changed_keys(oc, nc), 3)
     op, np_ = old.get("params", {}), new.get("params", {})
     if op != np_:
         diffs = [f"{k} {_short(op.get(k, '(unset)'))} -> {_short(np_.get(k, '(unset)'))}"
-                 for k in sorted(set(op) | set(np_)) if op.get(k) != np_.get(k)]
+                 for k in _changed_keys(op, np_)]
         return "params changed: " + ", ".join(diffs)
-    oi, ni = old.get("inputs", {}), new.get("inputs", {})
-    if oi != ni:
-        changed = sorted(k for k in set(oi) | set(ni) if oi.get(k) != ni.get(k))
-        return "input changed: " + ", ".join(changed)
-    of, nf = old.get("files", {}), new.get("files", {})
-    if of != nf:
-        changed = sorted(k for k in set(of) | set(nf) if of.get(k) != nf.get(k))
-        more = f" (+{len(changed) - 3} more)" if len(changed) > 3 else ""
-        return "files changed: " + ", ".join(changed[:3]) + more
-    os_, ns = old.get("records", {}), new.get("records", {})
-    if os_ != ns:
-        changed = sorted(k for k in set(os_) | set(ns) if os_.get(k) != ns.get(k))
-        return "runner records changed: " + ", ".join(changed)
+    for key, what, most in (("inputs", "input changed", None), ("files", "files changed", 3),
+                            ("records", "runner records changed", None)):
+        o, n = old.get(key, {}), new.get(key, {})
+        if o != n:
+            return f"{what}: " + _listed(_changed_keys(o, n), most)
     ol, nl = old.get("libraries", {}), new.get("libraries", {})
     if ol != nl:
-        changed = [f"{k} {ol.get(k)} -> {nl.get(k)}" for k in sorted(set(ol) | set(nl))
-                   if ol.get(k) != nl.get(k)]
+        changed = [f"{k} {ol.get(k)} -> {nl.get(k)}" for k in _changed_keys(ol, nl)]
         return "library changed: " + ", ".join(changed)
     return None
