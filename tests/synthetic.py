@@ -139,3 +139,16 @@ def matchers() -> dict:
     out = {"sgbm": lambda left, right, lo, hi: sgbm(left, right, lo, hi - lo)}
     out.update({name: method(name) for name in ("window", "window-scanfill") if name in METHODS})
     return out
+
+
+def small_rig_yaml(width: int, height: int, fx: float, views: int) -> str:
+    """A synthetic rig file (workflow.synth.rig format) small enough to render in seconds: the
+    demo rig's distortion, rotation and baseline, focal length ``fx`` at ``width x height``."""
+    w2, h2 = width / 2, height / 2
+    left = (f"{{fx: {fx}, fy: {fx - 0.5}, cx: {w2 + 1.2}, cy: {h2 - 1.3}, "
+            "dist: [-0.16, 0.09, 0.0006, -0.0004, -0.02]}")
+    right = (f"{{fx: {fx - 2.0}, fy: {fx - 1.6}, cx: {w2 - 1.1}, cy: {h2 + 1.3}, "
+             "dist: [-0.15, 0.08, -0.0003, 0.0005, -0.015]}")
+    return (f"\nimage_size: [{width}, {height}]\nleft:  {left}\nright: {right}\n"
+            "R_rodrigues_deg: [0.35, -1.1, 0.25]\nT_mm: [-110.0, 0.6, -1.2]\nnoise_sigma: 1.0\n"
+            f"exposure: [1.0, 0.93]\nseed: 3\nsession: {{views: {views}}}\n")

@@ -14,20 +14,12 @@ from pathlib import Path
 import pytest
 import yaml
 
+from tests.synthetic import small_rig_yaml
+
 REPO = Path(__file__).resolve().parents[1]
 
 #: a rig small enough to render in seconds, large enough that the pool workers live > 0.5 s
-RIG = """
-image_size: [400, 300]
-left:  {fx: 412.0, fy: 411.4, cx: 201.3, cy: 148.6, dist: [-0.16, 0.09, 0.0006, -0.0004, -0.02]}
-right: {fx: 410.0, fy: 410.5, cx: 198.6, cy: 151.7, dist: [-0.15, 0.08, -0.0003, 0.0005, -0.015]}
-R_rodrigues_deg: [0.35, -1.1, 0.25]
-T_mm: [-110.0, 0.6, -1.2]
-noise_sigma: 1.0
-exposure: [1.0, 0.93]
-seed: 3
-session: {views: 4}
-"""
+RIG = small_rig_yaml(400, 300, 412.0, views=4)
 
 
 def make_project(root: Path) -> Path:

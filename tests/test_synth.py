@@ -14,10 +14,23 @@ import numpy as np
 import pytest
 import yaml
 
+from tests.synthetic import small_rig_yaml
 from workflow.core.errors import ConfigError
 from workflow.io.images import read_pfm
-from workflow.synth import (Camera, GaussianSpot, Rect, Scene, Light, Solid, Board, load_rig,
-    mondrian_scene, render_rectified_pair, render_view, slanted_planes_scene)
+from workflow.synth import (
+    Board,
+    Camera,
+    GaussianSpot,
+    Light,
+    Rect,
+    Scene,
+    Solid,
+    load_rig,
+    mondrian_scene,
+    render_rectified_pair,
+    render_view,
+    slanted_planes_scene,
+)
 from workflow.synth.scene import load_scene, render_capture
 from workflow.synth.session import board_poses, ensure_session_images, render_session
 
@@ -25,17 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 DEMO_RIG = REPO / "calib" / "demo-rig" / "rig.yaml"
 DIST = (-0.16, 0.09, 0.0006, -0.0004, -0.02)
 
-SMALL_RIG = """
-image_size: [320, 240]
-left:  {fx: 330.0, fy: 329.5, cx: 161.2, cy: 118.7, dist: [-0.16, 0.09, 0.0006, -0.0004, -0.02]}
-right: {fx: 328.0, fy: 328.4, cx: 158.9, cy: 121.3, dist: [-0.15, 0.08, -0.0003, 0.0005, -0.015]}
-R_rodrigues_deg: [0.35, -1.1, 0.25]
-T_mm: [-110.0, 0.6, -1.2]
-noise_sigma: 1.0
-exposure: [1.0, 0.93]
-seed: 3
-session: {views: 3}
-"""
+SMALL_RIG = small_rig_yaml(320, 240, 330.0, views=3)
 
 
 def _small_project(tmp_path: Path) -> Path:
@@ -306,8 +309,8 @@ def test_scene_base_file_and_orbit_pose(tmp_path):
 
 
 def test_synth_stage_renders_every_synthetic_capture(tmp_path):
-    from workflow.stages.project import CaptureConfig
     from workflow.stages.base import StageContext
+    from workflow.stages.project import CaptureConfig
     from workflow.stages.synth import SPEC
 
     scene = _small_project(tmp_path)
