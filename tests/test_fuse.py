@@ -11,8 +11,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from workflow.core.fuse import (DepthView, FuseOptions, clean_volume, edge_use, is_closed,
-    nearest_axes_point, refine_poses, transform, tsdf_volume, zero_surface)
+from workflow.core.fuse import (DepthView, FuseOptions, clean_volume, close_solid, edge_use,
+    is_closed, nearest_axes_point, refine_poses, transform, tsdf_volume, zero_surface)
 
 F_PX, W, H = 240.0, 320, 240
 SPHERES = [(np.array([-40.0, 0.0, 30.0]), 30.0), (np.array([45.0, 10.0, 25.0]), 25.0)]
@@ -146,3 +146,45 @@ def test_transform_applies_rotation_then_translation():
     T[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
     T[:3, 3] = [1, 2, 3]
     np.testing.assert_array_equal(transform(np.array([[1.0, 0, 0]]), T), [[1, 3, 3]])
+
+
+def test_fused_surface_is_smoother_than_each_views_depth_noise():
+    # five views with 0.6 mm Gaussian depth noise per pixel and 2 % stray pixels 20-120 mm
+    # behind the true surface (matching outliers): the fused spheres must be no rougher than
+    # one view's noise (the volume averages the views), and the strays must not carve tunnels
+    rng = np.random.default_rng(3)
+    poses = [world_from_cam(a) for a in (0, 72, 144, 216, 288)]
+    views = []
+    for T in poses:
+        d = depth_map(T)
+        d = d + rng.normal(0, 0.6, d.shape).astype(np.float32)
+        stray = rng.random(d.shape) < 0.02
+        d[stray] += rng.uniform(20, 120, stray.sum()).astype(np.float32)
+        views.append(DepthView(d, F_PX, (W - 1) / 2, (H - 1) / 2, T))
+    voxel = 1.0
+    sdf, origin = tsdf_volume(views, [-80, -40, -40], [80, 50, 65], voxel_mm=voxel,
+                              trunc_mm=3.0, min_carving_views=2)
+    sdf, _ = close_solid(sdf, 1)
+    sdf, _ = clean_volume(sdf)
+    v, f = zero_surface(sdf, origin, voxel)
+    assert is_closed(f)
+    up = v[:, 2] > 5.0
+    dist = np.min([np.abs(np.linalg.norm(v[up] - c, axis=1) - r) for c, r in SPHERES], axis=0)
+    near = dist < 3.0                                # the spheres (not the floor's rim)
+    assert near.sum() > 2000
+    assert np.sqrt(np.mean(dist[near] ** 2)) < 0.6   # no rougher than one view's noise
+    # no channels under the floor: nearly every vertex below it is on the volume's border
+    below = v[:, 2] < -4.0
+    inner = np.all((v > np.asarray(origin) + 1.5 * voxel) &
+                   (v < np.asarray(origin) + (np.array(sdf.shape[::-1]) - 2.5) * voxel), axis=1)
+    assert (below & inner).sum() < 0.01 * len(v)
+
+
+def test_close_solid_fills_thin_channels_and_keeps_wide_free_space():
+    sdf = np.full((40, 40, 40), -1.0, np.float32)
+    sdf[20:, :, :] = 1.0                            # free half space above z = 20
+    sdf[5:20, 10, 10] = 0.5                         # a 1-voxel channel from it into the solid
+    sdf[5:12, 25:32, 25:32] = 0.5                   # a wide pocket (enclosed: clean fills it)
+    out, filled = close_solid(sdf, 1)
+    assert filled == 15 and (out[5:20, 10, 10] < 0).all()
+    assert (out[5:12, 25:32, 25:32] > 0).all() and (out[21:] > 0).all()

@@ -49,6 +49,18 @@ class FuseOptions:
     roi_radius_mm: float | None = param(250.0, "fuse only points within this distance of the "
                                         "point nearest to all optical axes (the turntable "
                                         "centre), mm; null: all points", min=1.0, nullable=True)
+    min_carving_views: int = param(2, "a voxel that views see hidden behind their surface is "
+                                   "free only where at least this many views see it clearly "
+                                   "in front of theirs, where views see it just behind their "
+                                   "surface (a stray depth from one view cannot "
+                                   "carve a tunnel); 1: any view carves", min=1, max=8)
+    floor_trim_share: float = param(0.005, "share of the points lowest along the region's up "
+                                    "axis (from the points towards the cameras) left out of "
+                                    "the region's extent (matching outliers under a "
+                                    "supporting floor); 0: none", min=0.0, max=0.2)
+    close_voxels: int = param(2, "free channels inside the solid thinner than about 2 x this "
+                              "+ 1 voxels are filled (stray depth; a morphological opening of "
+                              "the free space); 0: none", min=0, max=10)
     max_voxels: int = param(80_000_000, "refuse volumes with more voxels than this (memory)",
                             min=1000)
     sources: tuple[int, ...] = param((1,), "point sources fused: 1 matched, 2 plane-filled, "
@@ -58,7 +70,7 @@ class FuseOptions:
                                        "of the largest are removed and enclosed voids filled "
                                        "(matching outliers); 0: keep everything", min=0.0,
                                        max=1.0)
-    max_faces: int | None = param(400_000, "decimate meshes with more triangles than this "
+    max_faces: int | None = param(None, "decimate meshes with more triangles than this "
                                   "towards this many (quadric error metric); null: keep them "
                                   "all", min=1000, nullable=True)
     max_quadric_error_mm2: float = param(50.0, "no decimation step may exceed this quadric "
@@ -174,55 +186,106 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray],
     return poses, results
 
 
-def _votes(views: list[DepthView], centres: np.ndarray, trunc_mm: float,
-           chunk: int = 1 << 20) -> np.ndarray:
-    """Fused truncated signed distance at (N, 3) points (common frame), in [-1, 1].
+def _vote_kernel():
+    """The compiled voxel loop of :func:`tsdf_volume` (numba; compiled on first use, cached)."""
+    import numba
 
-    Each view votes ``clip(D(u, v) - z, -trunc, trunc) / trunc`` where the point is in front of
-    its surface or within ``trunc_mm`` behind it; votes are averaged. Without votes a point is
-    solid (-1) if some view sees it hidden behind a surface, else empty (+1).
-    """
-    out = np.empty(len(centres), np.float32)
-    for start in range(0, len(centres), chunk):
-        pts = centres[start:start + chunk]
-        total = np.zeros(len(pts), np.float32)
-        weight = np.zeros(len(pts), np.float32)
-        hidden = np.zeros(len(pts), bool)
-        for v in views:
-            p = transform(pts, np.linalg.inv(v.common_from_rect)).astype(np.float32)
-            h, w = v.depth_mm.shape
-            z = p[:, 2]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                u = np.rint(v.f_px * p[:, 0] / z + v.cx_px)
-                r = np.rint(v.f_px * p[:, 1] / z + v.cy_px)
-            ok = np.flatnonzero((z > 0) & (u >= 0) & (u < w) & (r >= 0) & (r < h))
-            d = v.depth_mm[r[ok].astype(np.intp), u[ok].astype(np.intp)] - z[ok]
-            d[~(d > -1e30)] = np.nan                           # unknown depth (nan, inf, 0)
-            seen = d >= -trunc_mm
-            total[ok[seen]] += np.minimum(d[seen], trunc_mm) / trunc_mm
-            weight[ok[seen]] += 1.0
-            hidden[ok[d < -trunc_mm]] = True
-        out[start:start + chunk] = np.where(weight > 0, total / np.maximum(weight, 1),
-                                            np.where(hidden, -1.0, 1.0))
+    @numba.njit(parallel=True, cache=True)
+    def votes(depth, filled, intr, rect_from_grid, lo, voxel, shape, trunc, min_carve, out):
+        nz, ny, nx = shape[0], shape[1], shape[2]
+        nv, h, w = depth.shape
+        for iz in numba.prange(nz):                 # each voxel on its own: any thread order
+            z0 = lo[2] + iz * voxel
+            for iy in range(ny):
+                y0 = lo[1] + iy * voxel
+                for ix in range(nx):
+                    x0 = lo[0] + ix * voxel
+                    total = 0.0
+                    weight = 0.0
+                    hidden = 0
+                    shell = 0
+                    carve = 0
+                    for k in range(nv):
+                        m = rect_from_grid[k]
+                        z = m[2, 0] * x0 + m[2, 1] * y0 + m[2, 2] * z0 + m[2, 3]
+                        if z <= 0.0:
+                            continue
+                        x = m[0, 0] * x0 + m[0, 1] * y0 + m[0, 2] * z0 + m[0, 3]
+                        y = m[1, 0] * x0 + m[1, 1] * y0 + m[1, 2] * z0 + m[1, 3]
+                        u = np.rint(intr[k, 0] * x / z + intr[k, 1])
+                        r = np.rint(intr[k, 0] * y / z + intr[k, 2])
+                        if u < 0 or u >= w or r < 0 or r >= h:
+                            continue
+                        d = depth[k, int(r), int(u)] - z
+                        if not d > -1e30:           # unknown depth: hidden behind the hole's
+                            if filled[k, int(r), int(u)] - z < -trunc:   # surroundings
+                                hidden += 1
+                            continue
+                        if d > trunc:
+                            carve += 1
+                        if d >= -trunc:
+                            total += min(d, trunc) / trunc
+                            weight += 1.0
+                        else:
+                            hidden += 1
+                            if d >= -3.0 * trunc:
+                                shell += 1          # just behind that view's surface
+                    if weight < min_carve and shell >= min_carve:
+                        out[iz, iy, ix] = -1.0      # too few views see it: stray depth
+                    elif weight > 0:
+                        out[iz, iy, ix] = total / weight
+                    elif hidden > 0:
+                        out[iz, iy, ix] = -1.0
+                    else:
+                        out[iz, iy, ix] = 1.0
+
+    return votes
+
+
+_KERNEL = []
+
+
+def _fill_holes(depth: np.ndarray) -> np.ndarray:
+    """Each depth map's holes (nan) filled with the nearest known depth (all nan: inf). Only
+    the hidden test uses it: space behind a hole's surroundings is taken as hidden, not free
+    (the matcher leaves 40-60 % of a textureless floor unmatched; space under such holes in
+    every view was empty and filled the volume under the floor with channels)."""
+    from scipy import ndimage
+
+    out = np.empty_like(depth)
+    for k, d in enumerate(depth):
+        hole = ~np.isfinite(d)
+        if hole.all():
+            out[k] = np.inf
+            continue
+        idx = ndimage.distance_transform_edt(hole, return_distances=False, return_indices=True)
+        out[k] = d[tuple(idx)]
     return out
 
 
 def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
                 voxel_mm: float = FuseOptions.voxel_mm, trunc_mm: float = FuseOptions.trunc_mm,
-                coarse: int = 4) -> tuple[np.ndarray, np.ndarray]:
+                min_carving_views: int = 1, common_from_grid: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
     """Fuse depth maps into a truncated signed distance grid; space seen only behind surfaces
     is solid.
 
     Each view votes, for every voxel in front of its surface or within ``trunc_mm`` behind it,
     the signed distance along its line of sight ``clip(D(u, v) - z, -trunc, trunc) / trunc``
-    (positive in front of the surface); the votes are averaged. A voxel without votes is solid
-    (-1) when some view sees it hidden behind a surface, else empty (+1): the zero level set
-    closes behind what was seen (the underside of a floor, the inside of an object). The grid's
-    outer layer is empty, so the surface also closes at the border of the region.
+    (positive in front of the surface; ``D`` at the nearest pixel); the votes are averaged. A
+    voxel without votes is solid (-1) when some view sees it hidden behind a surface (or behind
+    the nearest known depth around a hole of its depth map), else empty (+1): the zero level set closes behind what was seen (the underside of a floor, the
+    inside of an object). The grid's outer layer is empty, so the surface also closes at the
+    border of the region. A voxel that only clear free-space votes (more than ``trunc_mm`` in
+    front of the surface) reach, from fewer than ``min_carving_views`` views, while at least
+    that many views see it just behind their surface (``trunc_mm`` to ``3 trunc_mm`` behind),
+    is solid: one view's stray depth (a matching outlier far behind the true surface) then
+    cannot carve a tunnel through the shell below what the others see (the tunnel's rest is
+    an enclosed void that :func:`clean_volume` fills). Space deep behind an object in the
+    other views (beside an object's foot, seen by one camera) is still carved by one view.
 
-    The grid is first evaluated at ``coarse`` times the voxel size; only coarse cells near a
-    surface (within the truncation band, or next to a sign change) are evaluated at full
-    resolution, the others keep their (+1 or -1) coarse value.
+    Every voxel is evaluated (a compiled loop, numba, threads over z slices; each voxel's value
+    depends on nothing but the views, so the result does not depend on the thread count).
 
     Parameters
     ----------
@@ -230,7 +293,9 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
     lo_mm, hi_mm : (3,) corners of the axis-aligned region in the common frame, mm.
     voxel_mm : voxel side, mm.
     trunc_mm : truncation distance, mm (a few voxels, more than the depth noise).
-    coarse : coarse-to-fine factor (1: evaluate every voxel).
+    min_carving_views : see above (1: any view carves).
+    common_from_grid : (4, 4) rigid pose of the grid's axes in the common frame (default:
+        identity); ``lo_mm``, ``hi_mm`` and the returned origin are in the grid's frame.
 
     Returns
     -------
@@ -238,42 +303,57 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
     origin : (3,) float64, the centre of voxel (0, 0, 0).
     """
     lo = np.asarray(lo_mm, dtype=np.float64)
-    views = [DepthView(np.where(np.isfinite(v.depth_mm) & (v.depth_mm > 0), v.depth_mm,
-                                np.nan).astype(np.float32), v.f_px, v.cx_px, v.cy_px,
-                       np.asarray(v.common_from_rect, np.float64)) for v in views]
-    cells = np.maximum(np.ceil((np.asarray(hi_mm, np.float64) - lo) / (voxel_mm * coarse)),
-                       1).astype(int)
-    n = cells * coarse + 1                                   # fine voxels per axis (x, y, z)
-    cz, cy, cx = np.meshgrid(*(np.arange(c) for c in cells[::-1]), indexing="ij")
-    cell_ijk = np.stack([cx.ravel(), cy.ravel(), cz.ravel()], axis=1)  # (C, 3) x, y, z
-    centres = lo + (cell_ijk + 0.5) * coarse * voxel_mm
-    cval = _votes(views, centres, max(trunc_mm, coarse * voxel_mm)).reshape(cells[::-1])
-    near = np.abs(cval) < 1
-    for ax in range(3):                                      # sign changes between neighbours
-        flip = np.diff(np.sign(cval), axis=ax) != 0
-        sl_a = [slice(None)] * 3
-        sl_b = [slice(None)] * 3
-        sl_a[ax], sl_b[ax] = slice(0, -1), slice(1, None)
-        near[tuple(sl_a)] |= flip
-        near[tuple(sl_b)] |= flip
-    grown = near.copy()                                      # one cell of margin
-    for ax in range(3):
-        grown |= np.roll(near, 1, axis=ax) | np.roll(near, -1, axis=ax)
-    # fine grid: coarse values everywhere, then the voxels of the cells near a surface
-    idx = [np.minimum(np.arange(m) // coarse, c - 1) for m, c in zip(n[::-1], cells[::-1])]
-    sdf = cval[np.ix_(*idx)].astype(np.float32)
-    sel = np.argwhere(grown)                                 # (S, 3) z, y, x cells
-    off = np.stack(np.meshgrid(*(np.arange(coarse + 1),) * 3, indexing="ij"),
-                   axis=-1).reshape(-1, 3)
-    fine = np.minimum((sel[:, None, :] * coarse + off[None]).reshape(-1, 3), n[::-1] - 1)
-    lin = np.unique(np.ravel_multi_index(fine.T, tuple(n[::-1])))
-    fine = np.stack(np.unravel_index(lin, tuple(n[::-1])), axis=1)  # (M, 3) z, y, x voxels
-    sdf[fine[:, 0], fine[:, 1], fine[:, 2]] = _votes(views, lo + fine[:, ::-1] * voxel_mm,
-                                                     trunc_mm)
+    n = np.maximum(np.ceil((np.asarray(hi_mm, np.float64) - lo) / voxel_mm), 1).astype(int) + 1
+    shape = np.asarray(n[::-1], np.int64)                  # z, y, x
+    if not views:
+        return np.ones(tuple(shape), np.float32), lo
+    size = np.array([v.depth_mm.shape for v in views])
+    h, w = size.max(axis=0)
+    depth = np.full((len(views), h, w), np.nan, np.float32)
+    for k, v in enumerate(views):
+        d = np.asarray(v.depth_mm, np.float32)
+        depth[k, :d.shape[0], :d.shape[1]] = np.where(np.isfinite(d) & (d > 0), d, np.nan)
+    filled = _fill_holes(depth)
+    intr = np.array([[v.f_px, v.cx_px, v.cy_px] for v in views], np.float64)
+    grid = np.eye(4) if common_from_grid is None else np.asarray(common_from_grid, np.float64)
+    rect = np.stack([(np.linalg.inv(np.asarray(v.common_from_rect, np.float64)) @ grid)[:3]
+                     for v in views])
+    if not _KERNEL:
+        _KERNEL.append(_vote_kernel())
+    sdf = np.empty(tuple(shape), np.float32)
+    _KERNEL[0](depth, filled, intr, rect, lo, float(voxel_mm), shape, float(trunc_mm),
+               int(min_carving_views), sdf)
     sdf[[0, -1], :, :] = 1.0
     sdf[:, [0, -1], :] = 1.0
     sdf[:, :, [0, -1]] = 1.0
     return sdf, lo
+
+
+def close_solid(sdf: np.ndarray, voxels: int) -> tuple[np.ndarray, int]:
+    """Fill free space thinner than about ``2 * voxels + 1`` voxels inside the solid.
+
+    Stray depth (matching outliers behind the true surface, tens of thousands per capture on a
+    hard-to-match floor) leaves a sponge of thin free channels in what every other view sees as
+    solid (the turntable: 7.4 M faces, four fifths of them under the floor). A morphological
+    opening of the free space (``voxels`` erosions then as many dilations by a 3 x 3 x 3 cube) keeps
+    every free region wider than that and fills the rest; the filled voxels become solid (only
+    their sign changes). It rounds the solid's concave corners (the crease where an object
+    stands on the floor) by about ``voxels`` voxels; convex edges are untouched.
+
+    Returns
+    -------
+    sdf : a copy with the filled voxels solid.
+    filled : how many voxels were filled.
+    """
+    from scipy import ndimage
+
+    free = sdf >= 0
+    kept = ndimage.binary_opening(free, ndimage.generate_binary_structure(3, 3),
+                                  iterations=int(voxels), border_value=1)
+    fill = free & ~kept
+    out = sdf.copy()
+    out[fill] = -np.abs(out[fill]) - np.float32(1e-3)
+    return out, int(fill.sum())
 
 
 def clean_volume(sdf: np.ndarray, min_share: float = FuseOptions.min_component_share
@@ -394,6 +474,28 @@ def is_closed(faces: np.ndarray) -> bool:
     manifold there; :func:`edge_use` counts those.)
     """
     return bool(len(faces)) and bool(np.all(edge_use(faces) % 2 == 0))
+
+
+def grid_frame(points: np.ndarray, camera_centres: np.ndarray) -> np.ndarray:
+    """(4, 4) rigid ``common_from_grid``: axes along the principal directions of the points, z
+    the direction of least spread (a floor's normal) turned towards the cameras, origin at the
+    points' mean. A volume on these axes fits a turntable's floor and objects snugly.
+
+    Parameters
+    ----------
+    points : (N, 3) points in the common frame, mm (N >= 3).
+    camera_centres : (K, 3) camera positions in the common frame, mm.
+    """
+    mean = points.mean(axis=0)
+    _, vec = np.linalg.eigh(np.cov((points - mean).T))      # ascending eigenvalues
+    z = vec[:, 0]
+    if (np.asarray(camera_centres) - mean).mean(axis=0) @ z < 0:
+        z = -z
+    x = vec[:, 2] if vec[0, 2] >= 0 else -vec[:, 2]           # a fixed sign: reproducible
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+    T[:3, 3] = mean
+    return T
 
 
 def nearest_axes_point(poses: list[np.ndarray]) -> np.ndarray:

@@ -119,7 +119,7 @@ def _truth_check(vertices, truth_json) -> list[dict]:
             axes, centre = np.array(obj["axes_R"]), np.array(obj["center_mm"])
             half = np.array(obj["edges_mm"]) / 2
             q = (vertices - centre) @ axes                        # box coordinates
-            faces, edges = {}, []
+            faces, edges, rms = {}, [], {}
             for a in range(3):
                 inner = np.all(np.abs(np.delete(q, a, 1)) < np.delete(half, a) - 8, axis=1)
                 off = []
@@ -135,21 +135,32 @@ def _truth_check(vertices, truth_json) -> list[dict]:
                     m = ring & on if standing or (inner & on).sum() <= 50 else inner & on
                     off.append(float(np.median(q[m, a]) - sgn * half[a]) if m.sum() > 50
                                else None)
+                    # flatness against the true plane: the vertices over the face's inner part
+                    # (8 mm in from its edges) within 5 mm of it (bumps up to 5 mm count)
+                    band = inner & (np.abs(q[:, a] - sgn * half[a]) < 5)
+                    if not standing and band.sum() > 50:
+                        rms[f"{'-+'[sgn > 0]}{a}"] = float(
+                            np.sqrt(np.mean((q[band, a] - sgn * half[a]) ** 2)))
                 faces[f"axis{a}"] = off
                 if None not in off:
                     edges.append(2 * half[a] + off[1] - off[0])
                 else:
                     edges.append(None)
             out.append({"name": obj["name"], "type": "box", "true_edges_mm": obj["edges_mm"],
-                        "face_offsets_mm": faces, "edges_mm": edges})
+                        "face_offsets_mm": faces, "edges_mm": edges, "face_rms_mm": rms})
         elif obj["type"] == "sphere":
             c, r = np.array(obj["center_mm"]), obj["diameter_mm"] / 2
-            near = vertices[np.abs(np.linalg.norm(vertices - c, axis=1) - r) < 3]
+            radial = np.linalg.norm(vertices - c, axis=1) - r
+            near = vertices[np.abs(radial) < 3]
+            # the part the cameras (35 deg above the floor) see: up to 20 deg below the equator
+            upper = (np.abs(radial) < 5) & ((vertices - c) @ up > -r * np.sin(np.radians(20)))
             if len(near) > 50:
                 cf, rf = sphere_lsq(near, c, r)
                 out.append({"name": obj["name"], "type": "sphere",
                             "true_diameter_mm": 2 * r, "diameter_mm": 2 * float(rf),
-                            "centre_error_mm": float(np.linalg.norm(cf - c))})
+                            "centre_error_mm": float(np.linalg.norm(cf - c)),
+                            "rms_mm": (float(np.sqrt(np.mean(radial[upper] ** 2)))
+                                       if upper.sum() > 50 else None)})
     return out
 
 
@@ -188,7 +199,9 @@ def run(ctx) -> None:
     from ..core.fuse import (
         DepthView,
         clean_volume,
+        close_solid,
         edge_use,
+        grid_frame,
         is_closed,
         nearest_axes_point,
         nearest_points,
@@ -265,7 +278,15 @@ def run(ctx) -> None:
                          path=str(reg_path), fix="raise stages.fuse.roi_radius_mm")
     world, rgb, src = world[keep], rgb[keep], src[keep]
     margin = 2 * p.trunc_mm
-    lo, hi = world.min(axis=0) - margin, world.max(axis=0) + margin
+    # the volume's axes follow the points (z: the floor's normal, towards the cameras), its
+    # extent their range, less the lowest floor_trim_share (outliers under the floor)
+    common_from_grid = grid_frame(world[::7], np.array([T[:3, 3] for T in poses]))
+    local = transform(world, np.linalg.inv(common_from_grid))
+    lo, hi = local.min(axis=0) - margin, local.max(axis=0) + margin
+    if p.floor_trim_share > 0:     # the floor slab's closing underside: further than the
+        # 2 * trunc_mm within which a vertex takes a dense point's source (unseen: source 0)
+        lo[2] = np.quantile(local[:, 2], p.floor_trim_share) - 2 * margin
+    del local
     n_vox = int(np.prod(np.ceil((hi - lo) / p.voxel_mm) + 1))
     if n_vox > p.max_voxels:
         raise ConfigError(f"the fused region {np.round(hi - lo).tolist()} mm needs {n_vox} voxels "
@@ -273,11 +294,22 @@ def run(ctx) -> None:
                           path=str(ctx.project.path), key="stages.fuse",
                           fix="raise voxel_mm or lower roi_radius_mm")
     dviews = [DepthView(d, g.f_px, g.cx_px, g.cy_px, T) for (d, g), T in zip(views, poses)]
-    sdf, origin = tsdf_volume(dviews, lo, hi, voxel_mm=p.voxel_mm, trunc_mm=p.trunc_mm)
+    sdf, origin = tsdf_volume(dviews, lo, hi, voxel_mm=p.voxel_mm, trunc_mm=p.trunc_mm,
+                              min_carving_views=p.min_carving_views,
+                              common_from_grid=common_from_grid)
     cleaned = None
+    closed_voxels = 0
+    if p.close_voxels > 0:
+        sdf, closed_voxels = close_solid(sdf, p.close_voxels)
     if p.min_component_share > 0:
         sdf, cleaned = clean_volume(sdf, p.min_component_share)
     vertices, faces = zero_surface(sdf, origin, p.voxel_mm)
+    # the walls that close the volume at its border (the floor slab's sides and underside)
+    # are no seen surface, though the floor's edge lies near them: source 0 (measure and
+    # report leave them out)
+    cell = (vertices - origin) / p.voxel_mm
+    on_border = np.any((cell < 1.0) | (cell > np.array(sdf.shape[::-1]) - 2.0), axis=1)
+    vertices = transform(vertices, common_from_grid)
     if not len(faces):
         raise InputError("the fused volume holds no surface", path=str(reg_path),
                          fix="check the depth maps (match stage) and the registration")
@@ -286,7 +318,9 @@ def run(ctx) -> None:
     full = (vertices, faces)
     if p.max_faces is not None and len(faces) > p.max_faces:
         vertices, faces = decimate(vertices, faces, p.max_faces, p.max_quadric_error_mm2)
+        on_border = np.zeros(len(vertices), bool)
     nn = nearest_points(vertices, world, k=4, max_distance_mm=2 * p.trunc_mm)
+    nn[on_border] = -1
     vcol = vertex_colors(rgb, nn)
     vsrc = np.where(nn[:, 0] >= 0, src[np.maximum(nn[:, 0], 0)], 0).astype(np.uint8)
     closed = is_closed(faces)
@@ -300,10 +334,11 @@ def run(ctx) -> None:
     info = {
         "units": "mm", "frame": reg["frame"], "reference": reg["reference"],
         "fused": names, "left_out": reg.get("failed", []),
-        "cleaned": cleaned,
+        "cleaned": cleaned, "channel_voxels_filled": closed_voxels,
         "icp": {n: (None if r is None else r.__dict__) for n, r in zip(names, icp)},
         "common_from_rect_refined": {n: T.tolist() for n, T in zip(names, poses)},
         "centre_mm": centre.tolist(), "region_mm": [lo.tolist(), hi.tolist()],
+        "common_from_region": common_from_grid.tolist(),
         "voxel_mm": p.voxel_mm, "voxels": int(sdf.size),
         "vertices": int(len(vertices)), "faces": int(len(faces)), "closed": closed,
         "faces_before_decimation": int(len(full[1])),

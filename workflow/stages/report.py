@@ -53,6 +53,10 @@ class ReportParams:
                                             "height], pixels", min=64, max=4096, length=2)
     epipolar_lines: int = param(14, "horizontal lines drawn across the rectified pair", min=0,
                                 max=100)
+    detail_captures: int = param(1, "captures (the first ones in project order) that get the "
+                                 "full set of per-capture figures (pair, regions, disparities, "
+                                 "confidence, mesh renders); the others get their matched "
+                                 "disparity only; -1: every capture", min=-1)
     fused_views: int = param(4, "renders of the fused model from around it (equal steps of "
                              "azimuth about its vertical, at the reference camera's elevation)",
                              min=0, max=12)
@@ -119,6 +123,21 @@ def _project_regions(objects, cap: str, first_cap: str, geom) -> list[tuple[str,
             hull = cv2.convexHull(uv.astype(np.float32)).reshape(-1, 2)
             out.append((o.name, hull))
     return out
+
+
+def _disparity_figure(ctx, cap: str, figs: _Figures) -> None:
+    """The one figure of a capture outside ``detail_captures``: its matched disparity."""
+    from ..io.atomic import safe_name
+    from ..io.images import read_pfm
+    from ..render.images import scalar_map
+
+    d_path = (ctx.optional("match") or Path("/nonexistent")) / cap / "disparity.pfm"
+    if d_path.is_file():
+        name = f"{safe_name(cap)}_disparity_match.png"
+        scalar_map(read_pfm(d_path), figs.path(name), title=f"{cap}: disparity, matched",
+                   label="disparity [px]", width_px=380)
+        figs.add("Other captures", f"{cap}: disparity from the match stage (grey: no "
+                 "estimate; detail_captures sets which captures get every figure).", name)
 
 
 def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
@@ -447,8 +466,13 @@ def run(ctx) -> None:
     views = _calibration_figures(ctx, figs)
     if ctx.optional("fuse") is not None:
         _fused_figures(ctx, figs)
-    for cap in ctx.progress([c.name for c in ctx.project.captures], desc="report"):
-        _capture_figures(ctx, cap, figs, measurements)
+    caps = [c.name for c in ctx.project.captures]
+    detail = len(caps) if ctx.params.detail_captures < 0 else ctx.params.detail_captures
+    for k, cap in enumerate(ctx.progress(caps, desc="report")):
+        if k < detail:
+            _capture_figures(ctx, cap, figs, measurements)
+        else:
+            _disparity_figure(ctx, cap, figs)
     lock, manifest = ctx.record("lock.json"), ctx.record("manifest.json")
     notes = _notes(ctx, views)
     _write_html(out, ctx.project, measurements, figs, views, lock, manifest, notes)
