@@ -7,6 +7,12 @@ Reads ``work/fuse/mesh.ply`` of a finished run, decimates it as the fuse stage d
 (``max_faces`` 400 000, each ``--max-error``), writes each version to a temporary folder and
 runs the measure stage's fused-model objects on it once per seed. Prints faces, file size,
 decimation time, the measured quantities (mean and range over the seeds) and closedness.
+
+With synthetic captures (``work/synth/<reference>/truth/objects.json``) it also prints the
+surface against the truth (the fuse stage's truth check): per box face the RMS distance of the
+vertices over its inner part (8 mm in from its edges, within 5 mm of it) to the true plane,
+and the RMS radial distance of the sphere's vertices (within 5 mm, down to 20 deg below its
+equator) to the true sphere, in mm.
 """
 
 from __future__ import annotations
@@ -48,7 +54,7 @@ def measure_all(project, fuse_dir: Path, seeds, samples: int) -> dict[str, list[
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("project", nargs="?", default="projects/turntable/project.yaml")
-    ap.add_argument("--max-error", type=float, nargs="*", default=[10.0, 50.0])
+    ap.add_argument("--max-error", type=float, nargs="*", default=[])
     ap.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2, 3])
     ap.add_argument("--samples", type=int, default=50_000)
     ap.add_argument("--max-faces", type=int, default=400_000)
@@ -71,11 +77,20 @@ def main() -> int:
             closed = is_closed(df) and not (edge_use(df) > 2).any()
             rows.append((f"max error {err:g}", len(df), path.stat().st_size, took, closed,
                          measure_all(project, Path(tmp), args.seeds, args.samples)))
+    truth = project.work_dir / "synth" / project.captures[0].name / "truth" / "objects.json"
     for name, faces, size, took, closed, res in rows:
         cells = "  ".join(f"{k} {np.mean(x):.3f} ({np.min(x):.3f}-{np.max(x):.3f})"
                           for k, x in res.items())
         print(f"{name:>14}: {faces:>9} faces {size / 1e6:6.1f} MB {took:6.1f} s "
               f"closed {closed}  {cells}")
+    if truth.is_file():
+        for t in fuse._truth_check(v, truth):
+            if t["type"] == "box":
+                rms = "  ".join(f"{k} {x:.3f}" for k, x in sorted(t["face_rms_mm"].items()))
+                print(f"truth, {t['name']}: face RMS to the true planes (mm, face = sign and "
+                      f"axis of the true edges {t['true_edges_mm']}): {rms}")
+            else:
+                print(f"truth, {t['name']}: RMS to the true sphere {t['rms_mm']:.3f} mm")
     return 0
 
 

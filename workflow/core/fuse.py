@@ -58,7 +58,7 @@ class FuseOptions:
                                     "axis (from the points towards the cameras) left out of "
                                     "the region's extent (matching outliers under a "
                                     "supporting floor); 0: none", min=0.0, max=0.2)
-    close_voxels: int = param(2, "free channels inside the solid thinner than about 2 x this "
+    close_voxels: int = param(1, "free channels inside the solid thinner than about 2 x this "
                               "+ 1 voxels are filled (stray depth; a morphological opening of "
                               "the free space); 0: none", min=0, max=10)
     max_voxels: int = param(80_000_000, "refuse volumes with more voxels than this (memory)",
@@ -189,6 +189,11 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray],
 def _vote_kernel():
     """The compiled voxel loop of :func:`tsdf_volume` (numba; compiled on first use, cached)."""
     import numba
+
+    # the installed TBB is older than numba supports: skip it (and its warning) for OpenMP,
+    # else numba's own work queue
+    if "tbb" in numba.config.THREADING_LAYER_PRIORITY:
+        numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue"]
 
     @numba.njit(parallel=True, cache=True)
     def votes(depth, filled, intr, rect_from_grid, lo, voxel, shape, trunc, min_carve, out):

@@ -372,7 +372,7 @@ SPEC = StageSpec(
     run=run,
     params=FuseParams,
     inputs=("register", "triangulate", "disparity=match", "rectify", "synth?"),
-    libraries=("numpy", "open3d", "pyvista", "vtk", "scipy"),
+    libraries=("numpy", "numba", "open3d", "pyvista", "vtk", "scipy"),
     applies=applies,
     description="fuse registered captures into one closed coloured mesh (ICP + TSDF)",
 )
