@@ -49,11 +49,11 @@ class FuseOptions:
     roi_radius_mm: float | None = param(250.0, "fuse only points within this distance of the "
                                         "point nearest to all optical axes (the turntable "
                                         "centre), mm; null: all points", min=1.0, nullable=True)
-    min_carving_views: int = param(2, "a voxel that views see hidden behind their surface is "
-                                   "free only where at least this many views see it clearly "
-                                   "in front of theirs, where views see it just behind their "
-                                   "surface (a stray depth from one view cannot "
-                                   "carve a tunnel); 1: any view carves", min=1, max=8)
+    min_carving_views: int = param(2, "a voxel that fewer than this many views see (in front of "
+                                   "or near their surface), while at least as many see it "
+                                   "1 to 3 trunc_mm behind theirs, is solid: one view's stray "
+                                   "depth cannot carve a tunnel; 1: any view carves", min=1,
+                                   max=8)
     floor_trim_share: float = param(0.005, "share of the points lowest along the region's up "
                                     "axis (from the points towards the cameras) left out of "
                                     "the region's extent (matching outliers under a "
@@ -190,10 +190,9 @@ def _vote_kernel():
     """The compiled voxel loop of :func:`tsdf_volume` (numba; compiled on first use, cached)."""
     import numba
 
-    # the installed TBB is older than numba supports: skip it (and its warning) for OpenMP,
-    # else numba's own work queue
-    if "tbb" in numba.config.THREADING_LAYER_PRIORITY:
-        numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue"]
+    # OpenMP, else numba's own work queue, before TBB (an installed TBB older than numba
+    # supports is refused with a warning on every run)
+    numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
     @numba.njit(parallel=True, cache=True)
     def votes(depth, filled, intr, rect_from_grid, lo, voxel, shape, trunc, min_carve, out):
