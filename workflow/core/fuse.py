@@ -340,9 +340,11 @@ def close_solid(sdf: np.ndarray, voxels: int) -> tuple[np.ndarray, int]:
     hard-to-match floor) leaves a sponge of thin free channels in what every other view sees as
     solid (the turntable: 7.4 M faces, four fifths of them under the floor). A morphological
     opening of the free space (``voxels`` erosions then as many dilations by a 3 x 3 x 3 cube) keeps
-    every free region wider than that and fills the rest; the filled voxels become solid (only
-    their sign changes). It rounds the solid's concave corners (the crease where an object
-    stands on the floor) by about ``voxels`` voxels; convex edges are untouched.
+    every free region wider than that; of the rest, what lies more than ``voxels + 1`` voxels
+    from such a region is filled (made solid: only the sign changes). So the dips of a rough
+    surface and the crease where an object stands on the floor stay as they are (filling them
+    raised the turntable's floor by 0.35 mm and widened the box by 0.4 mm); a channel keeps a
+    mouth that deep.
 
     Returns
     -------
@@ -352,9 +354,11 @@ def close_solid(sdf: np.ndarray, voxels: int) -> tuple[np.ndarray, int]:
     from scipy import ndimage
 
     free = sdf >= 0
-    kept = ndimage.binary_opening(free, ndimage.generate_binary_structure(3, 3),
-                                  iterations=int(voxels), border_value=1)
-    fill = free & ~kept
+    cube = ndimage.generate_binary_structure(3, 3)
+    kept = ndimage.binary_opening(free, cube, iterations=int(voxels), border_value=1)
+    # what lies within voxels + 1 of the wide free space stays: the dips of a rough surface
+    near = ndimage.binary_dilation(kept, cube, iterations=int(voxels) + 1)
+    fill = free & ~near
     out = sdf.copy()
     out[fill] = -np.abs(out[fill]) - np.float32(1e-3)
     return out, int(fill.sum())
