@@ -188,5 +188,6 @@ def test_close_solid_fills_thin_channels_and_keeps_wide_free_space():
     sdf[5:20, 10, 10] = 0.5                         # a 1-voxel channel from it into the solid
     sdf[5:12, 25:32, 25:32] = 0.5                   # a wide pocket (enclosed: clean fills it)
     out, filled = close_solid(sdf, 1)
-    assert filled == 15 and (out[5:20, 10, 10] < 0).all()
+    # the channel is filled but for its mouth: the 2 voxels next to the wide free space
+    assert filled == 13 and (out[5:18, 10, 10] < 0).all() and (out[18:20, 10, 10] > 0).all()
     assert (out[5:12, 25:32, 25:32] > 0).all() and (out[21:] > 0).all()
