@@ -182,8 +182,20 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray],
             results[k] = IcpResult(bool(ok), moved, angle, float(reg.fitness),
                                    float(reg.inlier_rmse))
             if ok:
-                poses[k] = delta @ poses[k]
+                poses[k] = _snap(delta @ poses[k])
     return poses, results
+
+
+def _snap(T: np.ndarray) -> np.ndarray:
+    """A pose rounded to 1e-9 (rotation) and 1e-6 mm (translation). open3d's ICP sums over
+    threads in whatever order they finish, so two runs differ by ~1e-15 in the rotation and
+    ~1e-12 mm in the translation (measured: turntable, two folders); rounding makes them
+    byte-identical but for a ~1e-6 chance per entry of a difference straddling a rounding
+    boundary, at no measurable cost (1 nm)."""
+    out = np.array(T, dtype=np.float64)
+    out[:3, :3] = np.round(out[:3, :3], 9)
+    out[:3, 3] = np.round(out[:3, 3], 6)
+    return out
 
 
 def _vote_kernel():
