@@ -131,3 +131,26 @@ def test_range_line_says_where_the_range_came_from():
         "search range: 0..24 px (set in project.yaml)"
     assert "a quarter of the image width: no automatic range from 2 feature matches" in \
         report.range_line({"d_min": 0, "d_max": 32, "source": "fallback", "matches": 2})
+
+
+@pytest.mark.slow
+def test_captures_after_detail_captures_get_one_disparity_figure(built, tmp_path):
+    out, ctx = built
+    root = out.parent
+    for cap in ("b", "c"):                      # only a matched disparity: nothing else is read
+        (root / "match" / cap).mkdir(exist_ok=True)
+        write_pfm(root / "match" / cap / "disparity.pfm", np.full((240, 320), 5.0, np.float32))
+    project = SimpleNamespace(**{**vars(ctx.project), "captures": (
+        *ctx.project.captures, SimpleNamespace(name="b"), SimpleNamespace(name="c"))})
+    ctx2 = StageContext(spec=report.SPEC, project=project, params=ctx.params,
+                        inputs=ctx.inputs, out=tmp_path, log=logging.getLogger("test"), quiet=True)
+    report.run(ctx2)
+    names = sorted(p.name for p in (tmp_path / "img").iterdir())
+    # the first capture's 12 figures as before, then one small figure per other capture
+    assert ctx2.metrics["figures"] == 14
+    assert [n for n in names if n[:2] in ("b_", "c_")] == ["b_disparity_match.png",
+                                                           "c_disparity_match.png"]
+    full = [n for n in names if n.endswith("_disparity_match.png") and n[:2] not in ("b_", "c_")]
+    # half the width of the first capture's disparity figure
+    assert (read_image(tmp_path / "img" / "b_disparity_match.png").shape[1]
+            < 0.6 * read_image(tmp_path / "img" / full[0]).shape[1])
