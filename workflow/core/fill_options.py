@@ -20,6 +20,15 @@ class FillOptions:
     :func:`~workflow.core.mondrian.mondrian_disparity` and
     :func:`~workflow.core.mondrian.edge_search_range` (units in the names)."""
 
+    variant: str = param("trusted", "trusted: confidence-weighted robust planes bounded to their "
+                         "support, texture measured against the camera noise; seed004: the first "
+                         "version (unweighted RANSAC, unbounded planes, scanline fill)",
+                         choices=("trusted", "seed004"))
+    bound_margin_px: float = param(2.0, "trusted: a plane is used only within the disparity span "
+                                   "of its own support plus this margin (px)", min=0.0)
+    noise_factor: float = param(3.0, "trusted: pixels count as textured when their 7x7 grey std "
+                                "exceeds this many times the camera noise sigma (estimated per "
+                                "view)", min=0.0, internal=True)
     # for the window matcher's confidence (1 - best/second cost), below 0.1 more than a third of
     # the matches are off by > 2 px
     confidence_min: float = param(0.1, "window matches below this confidence are refilled",

@@ -476,28 +476,43 @@ def mondrian_planes(left, right, min_disp, max_disp, opts: FillOptions = FillOpt
 
 def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
          confidence: np.ndarray | None, min_disp: float, max_disp: float,
-         opts: FillOptions = FillOptions(), seed: int = 0):
+         opts: FillOptions = FillOptions(), seed: int = 0, *,
+         edge_range: tuple[float, float] | None = None):
     """Merge window matching with plane fill into a 100 % dense disparity.
 
     Parameters
     ----------
     left, right : rectified BGR (or grey) uint8 views.
-    disparity : window-matching disparity of the left view (float32, inf = none).
+    disparity : matcher disparity of the left view (float32, inf = none).
     confidence : [0, 1] per pixel, or None (every finite disparity counts as reliable).
-    min_disp, max_disp : disparity search range, px.
-    opts : :class:`FillOptions`.
+    min_disp, max_disp : disparity search range, px, both ends included: every output value
+        lies in ``[min_disp, max_disp]``.
+    opts : :class:`FillOptions`; ``opts.variant`` picks ``trusted`` (default) or ``seed004``.
     seed : RANSAC seed.
+    edge_range : disparity range of the edge matching (default ``(min_disp, max_disp)``); it
+        is intersected with the search range.
 
     Returns
     -------
-    dense : float32 disparity, finite everywhere.
+    dense : float32 disparity, finite everywhere, within ``[min_disp, max_disp]``.
     source : uint8, 1 matched, 2 plane-filled, 3 interpolated.
     """
+    from . import fill_trust as ft
+
+    trusted = opts.variant == "trusted"
     left, right = _bgr(left), _bgr(right)
-    h, w = disparity.shape
+    e_min, e_max = (min_disp, max_disp) if edge_range is None else \
+        (max(min_disp, edge_range[0]), min(max_disp, edge_range[1]))
     conf = np.ones_like(disparity) if confidence is None else confidence
-    textured = local_std(left) >= opts.texture_min
+    # trusted: texture is what varies more than the camera noise does (a 7x7 std of pure noise
+    # is about sigma, so noise_factor sigma keeps noise from counting as texture)
+    t_min = max(opts.texture_min, opts.noise_factor * ft.noise_sigma(left)) if trusted else \
+        opts.texture_min
+    textured = local_std(left) >= t_min
     reliable = np.isfinite(disparity) & (conf >= opts.confidence_min)
+    if trusted:
+        with np.errstate(invalid="ignore"):
+            reliable &= (disparity >= min_disp) & (disparity <= max_disp)
     filled = np.isfinite(disparity) & (conf <= 0)  # values the matcher filled in itself
     if filled.any() and opts.fill_margin_px > 0:
         side = 2 * opts.fill_margin_px + 1
@@ -510,27 +525,37 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     area = np.bincount(labels.ravel(), minlength=n)
     tex_share = np.bincount(labels.ravel(), textured.ravel(), minlength=n) / np.maximum(area, 1)
     pts, bounds = _points_by_segment(reliable, labels, disparity, n)
+    wts = conf[pts[:, 1].astype(int), pts[:, 0].astype(int)].astype(np.float64)
     rng = np.random.default_rng(seed)
     wplanes = np.full((n, 3), np.nan)
+    lo, hi = np.full(n, np.nan), np.full(n, np.nan)   # span of each plane over its support
+    supported = np.zeros(n, bool)
     for s in range(n):
         P = pts[bounds[s]:bounds[s + 1]]
         if len(P) < max(opts.min_support, 0.05 * area[s]):
             continue
-        c, frac = ransac_plane(P, rng, tol_px=opts.plane_tol_px)
-        if frac >= opts.min_inliers:
-            wplanes[s] = c
+        supported[s] = True
+        if trusted:
+            c, frac, inl = ft.weighted_plane(P, wts[bounds[s]:bounds[s + 1]], rng,
+                                             tol_px=opts.plane_tol_px)
+            if frac >= opts.min_inliers and inl.sum() >= 3:
+                wplanes[s] = c
+                lo[s], hi[s] = ft.support_span(c, P[inl])
+        else:
+            c, frac = ransac_plane(P, rng, tol_px=opts.plane_tol_px)
+            if frac >= opts.min_inliers:
+                wplanes[s] = c
     # textured segments keep their window plane; untextured ones are searched from their edges
     known = np.where((tex_share >= opts.textured_share)[:, None], wplanes, np.nan)
-    _, planes, _ = mondrian_planes(left, right, min_disp, max_disp, opts, labels=labels,
-                                   known=known)
+    _, planes, E = mondrian_planes(left, right, e_min, e_max, opts, labels=labels, known=known)
     # An edge plane must explain the segment's window matches on texture away from its border
     # (where windows straddle two surfaces and fatten the nearer one) as well as their RANSAC
     # plane does, where there are enough of them; otherwise the RANSAC plane (or none) is used.
     clean = reliable & segment_interior(labels, opts.border_px) & coherent(disparity, reliable)
     cpts, cb = _points_by_segment(clean, labels, disparity, n)
-    supported = np.flatnonzero((np.diff(cb) >= np.maximum(opts.min_support, 0.05 * area))
-                               & np.isnan(known[:, 0]))
-    for s in supported:
+    checked = np.flatnonzero((np.diff(cb) >= np.maximum(opts.min_support, 0.05 * area))
+                             & np.isnan(known[:, 0]))
+    for s in checked:
         P = cpts[cb[s]:cb[s + 1]]
         need = opts.min_inliers * len(P)
         if not np.isnan(wplanes[s, 0]):
@@ -546,21 +571,64 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
                 planes[s] = np.nan
     # matches off the plane on untextured pixels of a segment planed from its edges are refilled
     edge_planed = np.isnan(known[:, 0]) & ~np.isnan(planes[:, 0])
-    return _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts,
-                    ~textured & edge_planed[labels])
+    doubtful = ~textured & edge_planed[labels]
+    if not trusted:
+        return _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts, doubtful)
+    lo, hi = _edge_spans(planes, wplanes, lo, hi, E, opts.plane_tol_px)
+    planes[np.isnan(lo)] = np.nan      # a plane nothing supports (no inlier, no owned edge)
+    # What nothing supports (no plane, or beyond a plane's bounds: segments without matches or
+    # edges, curved ones, occlusions) is filled along its row from the background side of the
+    # nearest trusted values (_compose). Measured against giving such segments the plane of their
+    # neighbour furthest back: that was 0.1-1.2 points of bad-2 worse on Art, ArtL and Midd1.
+    pd = ft.bounded_planes(planes, labels, lo, hi, opts.bound_margin_px)
+    dense, source = _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts,
+                             doubtful, pd=pd)
+    return dense, source
+
+
+def _edge_spans(planes, wplanes, lo, hi, E: EdgeMatches, tol_px):
+    """Spans ``lo, hi`` of every plane over its support: the window inliers' span for a window
+    plane, the span over the endpoints of the matched edges on the plane (of any segment with
+    that plane, as joined segments share one) for an edge plane; NaN where none."""
+    lo, hi = lo.copy(), hi.copy()
+    is_window = np.all(planes == wplanes, axis=1)
+    lo[~is_window], hi[~is_window] = np.nan, np.nan
+    todo = np.flatnonzero(~np.isnan(planes[:, 0]) & ~is_window)
+    if not len(todo) or not len(E):
+        return lo, hi
+    ends = np.stack([E.points(i) for i in range(len(E))])          # lines x 3 x (x, y, d)
+    for s in todo:
+        c = planes[s]
+        lines = np.flatnonzero(np.all(planes[E.la] == c, 1) | np.all(planes[E.lb] == c, 1))
+        if not len(lines):
+            continue
+        P = ends[lines].reshape(-1, 3)
+        on = np.abs(plane_at(c, P[:, 0], P[:, 1]) - P[:, 2]) <= tol_px
+        if on.any():
+            v = plane_at(c, P[on, 0], P[on, 1])
+            lo[s], hi[s] = float(v.min()), float(v.max())
+    return lo, hi
 
 
 def _bgr(img: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img
 
 
-def _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts, doubtful=None):
-    """Kept matches, then segment planes, then interpolation: the dense map and its sources."""
+def _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts, doubtful=None,
+             pd=None):
+    """Kept matches, then segment planes, then interpolation: the dense map and its sources.
+
+    ``pd``: the per-pixel plane disparity (bounded planes of the trusted variant), clamped into
+    the range; without it the planes are evaluated unbounded and used where in range +- 1."""
     h, w = labels.shape
-    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    pl = planes[labels]
-    pd = (pl[..., 0] * gx + pl[..., 1] * gy + pl[..., 2]).astype(np.float32)
-    in_range = np.isfinite(pd) & (pd >= min_disp - 1) & (pd <= max_disp + 1)
+    if pd is None:
+        gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+        pl = planes[labels]
+        pd = (pl[..., 0] * gx + pl[..., 1] * gy + pl[..., 2]).astype(np.float32)
+        in_range = np.isfinite(pd) & (pd >= min_disp - 1) & (pd <= max_disp + 1)
+    else:
+        pd = np.clip(pd, min_disp, max_disp)
+        in_range = np.isfinite(pd)
     # A window match far off its segment's plane is a mismatch near a segment border (the
     # window straddled it and took the other surface's disparity: fattening) or where the caller
     # says so (``doubtful``); elsewhere it is kept (the surface may be curved).

@@ -1,0 +1,124 @@
+"""What the plane fill (:func:`workflow.core.mondrian.fill`, variant ``trusted``) trusts.
+
+Pieces used by the default variant of the fill (docs/planefill.md, "Trusted fill"):
+
+* :func:`noise_sigma`: the camera noise of a view (grey levels), so that "textured" means
+  "varies more than the noise does" rather than a fixed grey-level threshold;
+* :func:`weighted_plane`: a plane through matches weighted by the matcher's confidence (RANSAC on
+  triples scored by the summed confidence of the inliers, then iteratively reweighted least
+  squares with Tukey weights);
+* :func:`bounded_planes`: each plane is only valid over the disparities its own support spans
+  (plus a margin), so a plane is never extrapolated beyond the segment that supports it;
+
+All functions are pure (numpy/OpenCV, no files).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+# Immerkaer's noise operator: the difference of two Laplacians; on a smooth image it cancels,
+# on white noise of std sigma its output has std 6 sigma
+_NOISE_KERNEL = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+
+
+def noise_sigma(img: np.ndarray) -> float:
+    """Robust camera-noise estimate (grey levels, std) of a BGR or grey uint8 image.
+
+    The median absolute response of Immerkaer's operator divided by ``0.6745 * 6`` (its response
+    to Gaussian noise is Gaussian with std ``6 sigma``); the median keeps edges and texture, which
+    occupy a minority of pixels in most views, from inflating it. Tested on rendered views with a
+    known sigma (tests/test_fill_trust.py).
+    """
+    g = (cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img).astype(np.float32)
+    r = cv2.filter2D(g, -1, _NOISE_KERNEL, borderType=cv2.BORDER_REFLECT)[1:-1, 1:-1]
+    return float(np.median(np.abs(r)) / (0.6745 * 6.0))
+
+
+def _wls_plane(P: np.ndarray, w: np.ndarray) -> np.ndarray | None:
+    """Weighted least-squares plane ``d = c1 x + c2 y + c3`` (None when degenerate)."""
+    sw = float(w.sum())
+    if sw <= 0:
+        return None
+    m = (P * w[:, None]).sum(0) / sw
+    q = P - m
+    A = np.array([[(w * q[:, 0] ** 2).sum(), (w * q[:, 0] * q[:, 1]).sum()],
+                  [(w * q[:, 0] * q[:, 1]).sum(), (w * q[:, 1] ** 2).sum()]])
+    b = np.array([(w * q[:, 0] * q[:, 2]).sum(), (w * q[:, 1] * q[:, 2]).sum()])
+    # a tiny ridge (relative to the spread) keeps a line of points fronto-parallel across it
+    A += np.eye(2) * 1e-6 * max(np.trace(A), 1e-9)
+    try:
+        c1, c2 = np.linalg.solve(A, b)
+    except np.linalg.LinAlgError:
+        return None
+    return np.array([c1, c2, m[2] - c1 * m[0] - c2 * m[1]])
+
+
+def weighted_plane(P: np.ndarray, w: np.ndarray, rng: np.random.Generator, *,
+                   tol_px: float = 1.0, iters: int = 64, irls: int = 3):
+    """Robust plane through points ``P`` (n x 3: x, y, d) with weights ``w`` (confidence).
+
+    RANSAC on ``iters`` random triples, each scored by the summed weight of the points within
+    ``tol_px``; then ``irls`` rounds of weighted least squares with weight ``w * tukey(r / (2
+    tol_px))`` (points more than twice the tolerance away get weight 0).
+
+    Returns ``(plane, inlier_share, inliers)``: the share is weighted (sum of inlier weights over
+    the sum of all weights), ``inliers`` a bool mask over ``P``.
+    """
+    n = len(P)
+    w = np.asarray(w, np.float64)
+    tri = rng.integers(0, n, size=(iters, 3))
+    p0, p1, p2 = P[tri[:, 0]], P[tri[:, 1]], P[tri[:, 2]]
+    nrm = np.cross(p1 - p0, p2 - p0)
+    good = np.abs(nrm[:, 2]) > 1e-6
+    c = None
+    if good.any():
+        nrm, p0 = nrm[good], p0[good]
+        c1, c2 = -nrm[:, 0] / nrm[:, 2], -nrm[:, 1] / nrm[:, 2]
+        c3 = p0[:, 2] - c1 * p0[:, 0] - c2 * p0[:, 1]
+        sub = np.arange(n) if n <= 1500 else rng.choice(n, 1500, replace=False)
+        S = P[sub]
+        res = np.abs(c1[:, None] * S[:, 0] + c2[:, None] * S[:, 1] + c3[:, None] - S[:, 2])
+        k = int(((res < tol_px) * w[sub]).sum(1).argmax())
+        c = np.array([c1[k], c2[k], c3[k]])
+    if c is None:
+        c = _wls_plane(P, w)
+        if c is None:
+            return np.full(3, np.nan), 0.0, np.zeros(n, bool)
+    for _ in range(irls):
+        r = np.abs(c[0] * P[:, 0] + c[1] * P[:, 1] + c[2] - P[:, 2]) / (2.0 * tol_px)
+        c_new = _wls_plane(P, w * np.where(r < 1, (1 - r * r) ** 2, 0.0))
+        if c_new is None:
+            break
+        c = c_new
+    inl = np.abs(c[0] * P[:, 0] + c[1] * P[:, 1] + c[2] - P[:, 2]) < tol_px
+    share = float(w[inl].sum() / max(w.sum(), 1e-12))
+    return c, share, inl
+
+
+def plane_values(c: np.ndarray, x, y):
+    return c[0] * x + c[1] * y + c[2]
+
+
+def support_span(c: np.ndarray, P: np.ndarray) -> tuple[float, float]:
+    """The disparity range plane ``c`` takes over its support points ``P`` (x, y columns)."""
+    v = plane_values(c, P[:, 0], P[:, 1])
+    return float(v.min()), float(v.max())
+
+
+def bounded_planes(planes: np.ndarray, labels: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                   margin_px: float) -> np.ndarray:
+    """Per-pixel plane disparity of each pixel's segment, clamped to ``[lo - margin, hi +
+    margin]`` of that segment (NaN where the segment has no plane).
+
+    ``lo``, ``hi`` are the per-segment spans of the plane over its support
+    (:func:`support_span`); outside them the plane would be an extrapolation that nothing
+    measured.
+    """
+    h, w = labels.shape
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    pl = planes[labels]
+    pd = pl[..., 0] * gx + pl[..., 1] * gy + pl[..., 2]
+    with np.errstate(invalid="ignore"):
+        return np.clip(pd, lo[labels] - margin_px, hi[labels] + margin_px).astype(np.float32)
