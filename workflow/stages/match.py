@@ -5,7 +5,10 @@ denoise stage is active, else rectified) and ``rectify``
 (``<cap>/stereo.yaml`` for a search range given as depths).
 Outputs per capture ``<cap>/``: ``disparity.pfm`` (float32, Middlebury convention, ``inf`` = no
 estimate), ``confidence.pfm`` (float32 in [0, 1]; 0 where there is no estimate) and
-``search_range.json`` (the range searched, see :func:`capture_range`).
+``search_range.json`` (the range searched, see :func:`capture_range`). With ``synth?`` (a
+synthetic capture) also ``truth_error.pfm`` (estimate - exact rectified truth, NaN without truth,
+inf without an estimate) and the metrics ``truth_bad1``, ``truth_bad2`` (% of pixels with truth,
+missing = bad) and ``truth_matched_bad1``, ``truth_matched_bad2`` (% of matched pixels with truth).
 
 Parameters
 ----------
@@ -147,6 +150,7 @@ def run(ctx) -> None:
     from ..io.atomic import atomic_write_json
     from ..io.images import check_pair, read_image, write_pfm
     from ..io.rectified import read_geometry
+    from ..io.truth import score_capture
 
     p = ctx.params
     fn = METHODS[resolve(p.method)]
@@ -187,13 +191,17 @@ def run(ctx) -> None:
         ctx.metric(f"{cap.name}.seconds", round(seconds, 3))
         if density < 0.5:
             ctx.warn(f"{cap.name}: only {100 * density:.0f} % of pixels matched")
+        scores = score_capture(ctx.optional("synth"), cap.name, geometry, result.disparity, out)
+        for k in ("bad1", "bad2", "matched_bad1", "matched_bad2"):
+            if scores is not None:
+                ctx.metric(f"{cap.name}.truth_{k}", scores[k])
 
 
 SPEC = StageSpec(
     name="match",
     run=run,
     params=MatchParams,
-    inputs=("images=denoise|rectify", "rectify"),
+    inputs=("images=denoise|rectify", "rectify", "synth?"),
     libraries=("numpy", "opencv-contrib-python-headless"),
     description="window stereo matching (census/SAD/SSD/ZNCC, LR check, sub-pixel) or OpenCV",
 )

@@ -4,13 +4,17 @@ Inputs: ``match`` (``<cap>/disparity.pfm``, ``<cap>/confidence.pfm``) and ``rect
 (``<cap>/left.png``, ``<cap>/right.png``: the colour views that are segmented).
 Outputs per capture ``<cap>/``: ``disparity.pfm`` (float32, finite everywhere) and
 ``source.png`` (uint8 per pixel: 1 matched, 2 plane-filled, 3 interpolated; 0 is not used
-because every pixel gets a value). See docs/planefill.md.
+because every pixel gets a value). See docs/planefill.md. For a synthetic capture (``synth?``)
+also ``truth_error.pfm`` (dense - exact rectified truth, NaN without truth) and the metrics
+``truth_bad1``, ``truth_bad2`` (% of pixels with truth off by more than 1 / 2 px).
+
+Every output value lies in the match stage's search range ``[d_min, d_max)`` (its
+``search_range.json``); the edge matching searches the part of it where the window disparities
+are (their 0.5 and 99.5 percentiles, widened by ``range_margin_px``).
 
 Give it the match stage's holes: with ``method: window-scanfill`` (a scanline fill before this
 one) the Middlebury all-pixel bad-2 is 14.8 % instead of 13.2 % with ``window`` (the match
 stage's default, which leaves holes); a warning says so.
-The search range of the edge matching follows from the window disparities (their 0.5 and 99.5
-percentiles, widened by ``range_margin_px``), so it needs no extra configuration.
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ def run(ctx) -> None:
 
     from ..core.mondrian import INTERPOLATED, MATCHED, PLANE, edge_search_range, fill
     from ..io.images import read_image, read_pfm, write_image, write_pfm
+    from ..io.rectified import read_geometry
+    from ..io.truth import score_capture
 
     p = ctx.params
     for cap in ctx.progress(ctx.project.captures, desc="planefill"):
@@ -48,14 +54,14 @@ def run(ctx) -> None:
             ctx.warn(f"{cap.name}: the match output is already filled ({100 * prefilled:.0f} % of "
                      "pixels finite with confidence 0); the fill works best on holes: set "
                      "stages.match.method: window")
-        search = edge_search_range(disp, left.shape[1], p)
-        if search is not None:
-            d_min, d_max = search
-        else:
-            d_min, d_max = 0.0, left.shape[1] / 4.0
-            ctx.warn(f"{cap.name}: no window match at all; the fill searches 0-{d_max:.0f} px")
+        edges = edge_search_range(disp, left.shape[1], p)
+        d_min, d_max = _search_range(mdir / "search_range.json", edges, left.shape[1])
+        if edges is None:
+            ctx.warn(f"{cap.name}: no window match at all; the fill searches "
+                     f"{d_min:g}-{d_max:g} px")
         t0 = time.perf_counter()
-        dense, source = fill(left, right, disp, conf, d_min, d_max, p)
+        # the output range [d_min, d_max - 1]: inside the match's [d_min, d_max)
+        dense, source = fill(left, right, disp, conf, d_min, d_max - 1, p, edge_range=edges)
         seconds = time.perf_counter() - t0
         out = ctx.out / cap.name
         out.mkdir(parents=True, exist_ok=True)
@@ -66,16 +72,38 @@ def run(ctx) -> None:
                            (INTERPOLATED, "interpolated")):
             ctx.metric(f"{cap.name}.{name}_share", round(float((source == code).sum()) / n, 4))
         ctx.metric(f"{cap.name}.seconds", round(seconds, 3))
+        rect_geom = rdir / "stereo.yaml"
+        if rect_geom.is_file():
+            scores = score_capture(ctx.optional("synth"), cap.name, read_geometry(rect_geom),
+                                   dense, out)
+            for k in ("bad1", "bad2"):
+                if scores is not None:
+                    ctx.metric(f"{cap.name}.truth_{k}", scores[k])
         if (source == MATCHED).mean() < 0.2:
             ctx.warn(f"{cap.name}: only {100 * (source == MATCHED).mean():.0f} % of pixels come "
                      "from matching; the rest is filled (check source.png)")
+
+
+def _search_range(path, edges, width: int) -> tuple[float, float]:
+    """``(d_min, d_max)`` searched by the match stage (``search_range.json``); without that file
+    (a match folder from elsewhere) the range of the window disparities ``edges`` (inclusive),
+    else 0 to a quarter of the image width."""
+    import json
+
+    try:
+        rng = json.loads(path.read_text())
+        return float(rng["d_min"]), float(rng["d_max"])
+    except (OSError, ValueError, KeyError, TypeError):
+        if edges is not None:
+            return edges[0], edges[1] + 1
+        return 0.0, float(max(2, width // 4))
 
 
 SPEC = StageSpec(
     name="planefill",
     run=run,
     params=FillOptions,      # the fill's options are the stage's parameters
-    inputs=("match", "rectify"),
+    inputs=("match", "rectify", "synth?"),
     libraries=("numpy", "opencv-contrib-python-headless"),
     description="dense disparity: confident window matches + Mondrian plane fill (seed 004)",
 )

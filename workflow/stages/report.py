@@ -6,7 +6,8 @@ Inputs (all optional except ``rectify``)
 ``mesh?``         ``<cap>/mesh.ply`` (vertex colours and ``source``)
 ``rectify``       ``<cap>/left.png``, ``right.png``, ``stereo.yaml``, ``quality.json``
 ``match?``        ``<cap>/disparity.pfm``, ``<cap>/confidence.pfm``, ``<cap>/search_range.json``
-``planefill?``    ``<cap>/disparity.pfm`` (dense), ``<cap>/source.png``
+``planefill?``    ``<cap>/disparity.pfm`` (dense), ``<cap>/source.png``; ``truth_error.pfm`` of
+                  planefill (else match) for synthetic captures: the error-map figure
 ``calibrate?``    ``reprojection_errors.png``, ``coverage.png``, ``views.json`` (its warnings are
                   shown at the top of the page)
 ``fuse?``         ``mesh.ply`` (the fused model of all captures, common frame, vertex colours)
@@ -156,6 +157,7 @@ def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
             scalar_map(read_pfm(d_path), figs.path(name), title=f"disparity, {what}",
                        label="disparity [px]")
             figs.add(sec, f"Disparity from the {stage} stage (grey: no estimate).", name)
+    _truth_figure(ctx, cap, cap_file, sec, figs)
     c_path = (ctx.optional("match") or Path("/nonexistent")) / cap / "confidence.pfm"
     if c_path.is_file():
         name = f"{cap_file}_confidence.png"
@@ -219,6 +221,28 @@ def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
                f"distance to the reference of '{rec['name']}' (grey: farther than the outlier "
                "limit).", "front-left", Colouring("error", err, "signed distance [mm]"),
                f"error vs {rec['name']}")
+
+
+def _truth_figure(ctx, cap: str, cap_file: str, sec: str, figs: _Figures) -> None:
+    """|disparity - exact truth| of the final disparity (planefill, else match) of a synthetic
+    capture: the stage's ``truth_error.pfm``."""
+    from ..io.images import read_pfm
+    from ..render.images import scalar_map
+
+    for stage in ("planefill", "match"):
+        e_path = (ctx.optional(stage) or Path("/nonexistent")) / cap / "truth_error.pfm"
+        if not e_path.is_file():
+            continue
+        err = read_pfm(e_path)
+        has = ~np.isnan(err)
+        bad2 = 100.0 * float((has & ~(np.abs(err) <= 2)).sum()) / max(int(has.sum()), 1)
+        name = f"{cap_file}_truth_error.png"
+        scalar_map(np.where(np.isinf(err), np.nan, np.abs(err)), figs.path(name),
+                   title=f"|disparity - exact truth|, {stage}: bad-2 {bad2:.2f} %",
+                   label="error [px]", cmap="inferno", vmin=0.0, vmax=4.0)
+        figs.add(sec, f"Error of the {stage} stage's disparity against the exact rendered "
+                 "truth (grey: no truth or no estimate; bad-2 over all pixels with truth).", name)
+        return
 
 
 def _turn_about(points: np.ndarray, axis: np.ndarray, centre: np.ndarray, deg: float):
