@@ -39,9 +39,11 @@ from workflow.io.middlebury import find_scenes, load_scene
 
 FOLDS = {"A": ("middlebury_2014_quarter", "middlebury_2003"),
          "B": ("middlebury_2001", "middlebury_2005_2006_third")}
-#: the grid: match confidence below which matches are refilled, and the margin (px) by which a
-#: plane may go beyond the span of its own support
-GRID = {"confidence_min": (0.05, 0.1, 0.2), "bound_margin_px": (2.0, 8.0, 32.0)}
+#: the grid: match confidence below which matches are refilled (0.2 was worse than 0.1 on 12 of
+#: 13 scenes of a first run), the margin (px) by which a plane may go beyond the span of its own
+#: support, and whether kept matches off their segment's plane are replaced everywhere
+GRID = {"confidence_min": (0.05, 0.1), "bound_margin_px": (2.0, 8.0, 32.0),
+        "override_interior": (False, True)}
 
 
 def score(disp, scene):
@@ -102,7 +104,7 @@ def main(argv=None) -> int:
     for a, b in (("A", "B"), ("B", "A")):
         k = min(range(len(configs)), key=lambda j: mean(a, f"fill{j}"))
         t_ratio = mean(b, f"fill{k}", 2) / mean(b, "opencv-sgbm", 2)
-        chosen = ", ".join(f"{n} = {v:g}" for n, v in configs[k].items())
+        chosen = ", ".join(f"{n} = {v}" for n, v in configs[k].items())
         print(f"| {'+'.join(FOLDS[a])} | {'+'.join(FOLDS[b])} | {chosen} | "
               f"{mean(b, f'fill{k}'):.2f} % | {mean(b, f'fill{k}', 1):.2f} % | "
               f"{mean(b, f'fill{default}'):.2f} % | {mean(b, 'opencv-sgbm'):.2f} % | "

@@ -22,10 +22,13 @@ class FillOptions:
 
     variant: str = param("trusted", "trusted: confidence-weighted robust planes bounded to their "
                          "support, texture measured against the camera noise; seed004: the first "
-                         "version (unweighted RANSAC, unbounded planes, scanline fill)",
+                         "version (unweighted RANSAC, unbounded planes, fixed texture threshold)",
                          choices=("trusted", "seed004"))
     bound_margin_px: float = param(2.0, "trusted: a plane is used only within the disparity span "
                                    "of its own support plus this margin (px)", min=0.0)
+    override_interior: bool = param(False, "trusted: replace kept matches farther than "
+                                    "override_px from their segment's plane everywhere, not only "
+                                    "near segment borders and on untextured pixels")
     noise_factor: float = param(3.0, "trusted: pixels count as textured when their 7x7 grey std "
                                 "exceeds this many times the camera noise sigma (estimated per "
                                 "view)", min=0.0, internal=True)

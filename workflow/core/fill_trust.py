@@ -23,17 +23,29 @@ import numpy as np
 _NOISE_KERNEL = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
 
 
-def noise_sigma(img: np.ndarray) -> float:
+#: the 20 % quantile of the 8x8-block RMS of white Gaussian noise, relative to its RMS (measured
+#: on pure noise of sigma 1, 2 and 5 grey levels: 0.86 each)
+_QUANTILE_BIAS = 0.86
+
+
+def noise_sigma(img: np.ndarray, block_px: int = 8, quantile: float = 0.2) -> float:
     """Robust camera-noise estimate (grey levels, std) of a BGR or grey uint8 image.
 
-    The median absolute response of Immerkaer's operator divided by ``0.6745 * 6`` (its response
-    to Gaussian noise is Gaussian with std ``6 sigma``); the median keeps edges and texture, which
-    occupy a minority of pixels in most views, from inflating it. Tested on rendered views with a
-    known sigma (tests/test_fill_trust.py).
+    Immerkaer's operator cancels smooth shading; on white noise of std sigma its response has std
+    ``6 sigma``. The response's RMS is taken per ``block_px`` square block and the ``quantile``
+    of the blocks divided by 6: edges and texture raise the RMS of the blocks they cross, so a low
+    quantile reads the noise wherever at least that share of the view is smooth (walls, floors,
+    sky), and overestimates it (texture thresholds then err on the safe side) only in views that
+    are textured everywhere. Tested against a known sigma in tests/test_fill_trust.py.
     """
     g = (cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img).astype(np.float32)
     r = cv2.filter2D(g, -1, _NOISE_KERNEL, borderType=cv2.BORDER_REFLECT)[1:-1, 1:-1]
-    return float(np.median(np.abs(r)) / (0.6745 * 6.0))
+    h, w = (r.shape[0] // block_px) * block_px, (r.shape[1] // block_px) * block_px
+    if h == 0 or w == 0:
+        return float(np.sqrt(np.mean(r * r)) / 6.0)
+    blocks = (r[:h, :w] ** 2).reshape(h // block_px, block_px, w // block_px, block_px)
+    rms = np.sqrt(blocks.mean(axis=(1, 3)))
+    return float(np.quantile(rms, quantile) / (6.0 * _QUANTILE_BIAS))
 
 
 def _wls_plane(P: np.ndarray, w: np.ndarray) -> np.ndarray | None:

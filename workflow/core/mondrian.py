@@ -572,6 +572,8 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     # matches off the plane on untextured pixels of a segment planed from its edges are refilled
     edge_planed = np.isnan(known[:, 0]) & ~np.isnan(planes[:, 0])
     doubtful = ~textured & edge_planed[labels]
+    if trusted and opts.override_interior:
+        doubtful = np.ones_like(doubtful)
     if not trusted:
         return _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts, doubtful)
     lo, hi = _edge_spans(planes, wplanes, lo, hi, E, opts.plane_tol_px)
