@@ -20,18 +20,6 @@ class FillOptions:
     :func:`~workflow.core.mondrian.mondrian_disparity` and
     :func:`~workflow.core.mondrian.edge_search_range` (units in the names)."""
 
-    variant: str = param("trusted", "trusted: confidence-weighted robust planes bounded to their "
-                         "support, texture measured against the camera noise; seed004: the first "
-                         "version (unweighted RANSAC, unbounded planes, fixed texture threshold)",
-                         choices=("trusted", "seed004"))
-    bound_margin_px: float = param(2.0, "trusted: a plane is used only within the disparity span "
-                                   "of its own support plus this margin (px)", min=0.0)
-    override_interior: bool = param(False, "trusted: replace kept matches farther than "
-                                    "override_px from their segment's plane everywhere, not only "
-                                    "near segment borders and on untextured pixels")
-    noise_factor: float = param(3.0, "trusted: pixels count as textured when their 7x7 grey std "
-                                "exceeds this many times the camera noise sigma (estimated per "
-                                "view)", min=0.0, internal=True)
     # for the window matcher's confidence (1 - best/second cost), below 0.1 more than a third of
     # the matches are off by > 2 px
     confidence_min: float = param(0.1, "window matches below this confidence are refilled",
@@ -47,6 +35,15 @@ class FillOptions:
                                "are replaced by the plane (px)", min=0.5)
     range_margin_px: int = param(8, "margin added to the window disparity range for edge "
                                  "matching (px)", min=0, max=256)
+    variant: str = param("trusted", "trusted: confidence-weighted robust planes bounded to their "
+                         "support, texture measured against the camera noise; seed004: the first "
+                         "version (unweighted RANSAC, unbounded planes, fixed texture threshold)",
+                         choices=("trusted", "seed004"))
+    bound_margin_px: float = param(2.0, "trusted: a plane is used only within the disparity span "
+                                   "of its own support plus this margin (px)", min=0.0)
+    override_interior: bool = param(False, "trusted: replace kept matches farther than "
+                                    "override_px from their segment's plane everywhere, not only "
+                                    "near segment borders and on untextured pixels")
     min_support: int = param(20, "fewest window matches for a RANSAC plane (also at least 5 % "
                              "of the segment's pixels)", min=1, internal=True)
     min_inliers: float = param(0.5, "smallest inlier share of an accepted RANSAC plane",
@@ -66,3 +63,9 @@ class FillOptions:
     planar_min: float = param(0.6, "a textured segment whose window matches fit its plane less "
                               "often than this share is taken as curved and interpolated "
                               "instead of plane-filled", min=0.0, max=1.0, internal=True)
+    noise_factor: float = param(3.0, "trusted: pixels count as textured when their 7x7 grey std "
+                                "exceeds this many times the camera noise sigma (estimated per "
+                                "view)", min=0.0, internal=True)
+    fill_rows_px: int = param(15, "trusted: the row-wise background fill of unsupported pixels is "
+                              "evened out by a vertical median over this many rows (1 = off)",
+                              min=1, internal=True)

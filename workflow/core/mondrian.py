@@ -641,7 +641,15 @@ def _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts, doub
     reliable = reliable & ~off
     out = np.where(reliable, disparity, np.where(in_range, pd, np.inf)).astype(np.float32)
     source = np.where(reliable, MATCHED, np.where(in_range, PLANE, INTERPOLATED)).astype(np.uint8)
-    out = background_fill(out, np.isfinite(out))
+    holes = ~np.isfinite(out)
+    out = background_fill(out, ~holes)
+    if opts.variant == "trusted" and opts.fill_rows_px > 1 and holes.any():
+        # the row-wise fill decides each row alone, which draws streaks where neighbouring rows
+        # meet different backgrounds: a vertical median over the filled map evens them out
+        from scipy.ndimage import median_filter
+
+        out = np.where(holes, median_filter(out, size=(opts.fill_rows_px, 1), mode="nearest"),
+                       out)
     return np.clip(out, min_disp, max_disp).astype(np.float32), source
 
 
