@@ -39,10 +39,11 @@ from workflow.io.middlebury import find_scenes, load_scene
 
 FOLDS = {"A": ("middlebury_2014_quarter", "middlebury_2003"),
          "B": ("middlebury_2001", "middlebury_2005_2006_third")}
-#: the grid: match confidence below which matches are refilled (0.2 was worse than 0.1 on 12 of
-#: 13 scenes of a first run), the margin (px) by which a plane may go beyond the span of its own
-#: support, and whether kept matches off their segment's plane are replaced everywhere
-GRID = {"confidence_min": (0.05, 0.1), "bound_margin_px": (2.0, 8.0, 32.0),
+#: the grid (confidence_min stays 0.1: 0.2 was worse than 0.1 on 12 of 13 scenes of a first run,
+#: 0.05 within 0.5 points of it): the share of a segment its matches must cover to give it a
+#: plane, the margin (px) by which a plane may go beyond the span of its own support, and whether
+#: kept matches off their segment's plane are replaced everywhere
+GRID = {"coverage_min": (0.05, 0.01, 0.002), "bound_margin_px": (2.0, 8.0),
         "override_interior": (False, True)}
 
 

@@ -44,6 +44,9 @@ class FillOptions:
     override_interior: bool = param(False, "trusted: replace kept matches farther than "
                                     "override_px from their segment's plane everywhere, not only "
                                     "near segment borders and on untextured pixels")
+    coverage_min: float = param(0.01, "trusted: a segment's matches support a plane when they "
+                                 "cover at least this share of it (and min_support pixels)",
+                                 min=0.0, max=1.0)
     min_support: int = param(20, "fewest window matches for a RANSAC plane (also at least 5 % "
                              "of the segment's pixels)", min=1, internal=True)
     min_inliers: float = param(0.5, "smallest inlier share of an accepted RANSAC plane",
@@ -69,3 +72,6 @@ class FillOptions:
     fill_rows_px: int = param(15, "trusted: the row-wise background fill of unsupported pixels is "
                               "evened out by a vertical median over this many rows (1 = off)",
                               min=1, internal=True)
+    sparse_inliers: float = param(0.8, "trusted: smallest inlier share of a plane whose matches "
+                                  "cover less than 5 % of its segment", min=0.0, max=1.0,
+                                  internal=True)

@@ -530,15 +530,18 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     wplanes = np.full((n, 3), np.nan)
     lo, hi = np.full(n, np.nan), np.full(n, np.nan)   # span of each plane over its support
     supported = np.zeros(n, bool)
+    share = opts.coverage_min if trusted else 0.05
     for s in range(n):
         P = pts[bounds[s]:bounds[s + 1]]
-        if len(P) < max(opts.min_support, 0.05 * area[s]):
+        if len(P) < max(opts.min_support, share * area[s]):
             continue
         supported[s] = True
         if trusted:
             c, frac, inl = ft.weighted_plane(P, wts[bounds[s]:bounds[s + 1]], rng,
                                              tol_px=opts.plane_tol_px)
-            if frac >= opts.min_inliers and inl.sum() >= 3:
+            # sparse support (below the 5 % of seed 004) must agree on one plane far more
+            sparse = len(P) < 0.05 * area[s]
+            if frac >= (opts.sparse_inliers if sparse else opts.min_inliers) and inl.sum() >= 3:
                 wplanes[s] = c
                 lo[s], hi[s] = ft.support_span(c, P[inl])
         else:
@@ -553,8 +556,10 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     # plane does, where there are enough of them; otherwise the RANSAC plane (or none) is used.
     clean = reliable & segment_interior(labels, opts.border_px) & coherent(disparity, reliable)
     cpts, cb = _points_by_segment(clean, labels, disparity, n)
-    checked = np.flatnonzero((np.diff(cb) >= np.maximum(opts.min_support, 0.05 * area))
-                             & np.isnan(known[:, 0]))
+    checked = (np.diff(cb) >= np.maximum(opts.min_support, 0.05 * area)) & np.isnan(known[:, 0])
+    if trusted:    # matches that agree on no plane of their own cannot veto an edge plane
+        checked &= ~np.isnan(wplanes[:, 0])
+    checked = np.flatnonzero(checked)
     for s in checked:
         P = cpts[cb[s]:cb[s + 1]]
         need = opts.min_inliers * len(P)
