@@ -1,11 +1,8 @@
 """The trusted plane fill: exact synthetic truth for an untextured noisy wall, bounded planes,
-the search range, and the camera-noise estimate (workflow.core.fill_trust, core.mondrian.fill)."""
+and the camera-noise estimate (workflow.core.fill_trust, core.mondrian.fill)."""
 
 from __future__ import annotations
 
-import json
-import logging
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -14,9 +11,6 @@ from workflow.core.fill_options import FillOptions
 from workflow.core.fill_trust import noise_sigma
 from workflow.core.mondrian import MATCHED, fill
 from workflow.core.stereo_methods import METHODS
-from workflow.io.images import read_pfm, write_image, write_pfm
-from workflow.stages import planefill
-from workflow.stages.base import StageContext
 from workflow.synth.primitives import Rect
 from workflow.synth.rectified import render_rectified_pair
 from workflow.synth.textures import Noise, Solid
@@ -99,29 +93,3 @@ def test_plane_is_not_extrapolated_beyond_its_support():
     # the first version extrapolated the plane and clamped it to the range: it fails this bound
     old, _ = fill(img, img, disp, conf, 0, 63, FillOptions(variant="seed004"))
     assert old.min() < 38 or old.max() > 60
-
-
-def test_stage_output_stays_in_the_match_search_range(tmp_path):
-    """The stage clamps into the match's search_range.json, not the edge-matching range (the
-    window disparities' percentiles widened by 8 px, which leave [d_min, d_max))."""
-    img, disp, conf = _one_segment_ramp()
-    disp = np.where(np.isfinite(disp), disp - 18, np.inf).astype(np.float32)   # 22..40 px
-    match, rect, out = tmp_path / "match", tmp_path / "rectify", tmp_path / "out"
-    for d in (match / "cap", rect / "cap", out):
-        d.mkdir(parents=True)
-    write_image(rect / "cap" / "left.png", img)
-    write_image(rect / "cap" / "right.png", img)
-    write_pfm(match / "cap" / "disparity.pfm", disp)
-    write_pfm(match / "cap" / "confidence.pfm", conf)
-    (match / "cap" / "search_range.json").write_text(json.dumps({"d_min": 20, "d_max": 40}))
-    results = {}
-    for variant in ("trusted", "seed004"):
-        ctx = StageContext(spec=planefill.SPEC, project=SimpleNamespace(
-            captures=[SimpleNamespace(name="cap")]), params=FillOptions(variant=variant),
-            inputs={"match": match, "rectify": rect}, out=out / variant,
-            log=logging.getLogger("test"), quiet=True)
-        (out / variant).mkdir()
-        planefill.SPEC.run(ctx)
-        results[variant] = read_pfm(out / variant / "cap" / "disparity.pfm")
-    for dense in results.values():       # both variants: every value inside [20, 40)
-        assert np.isfinite(dense).all() and dense.min() >= 20 and dense.max() < 40

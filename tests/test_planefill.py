@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 from types import SimpleNamespace
 
@@ -17,7 +18,7 @@ from workflow.stages.base import StageContext
 from workflow.stages import planefill
 
 
-def _context(tmp_path, left, right, disp, conf):
+def _context(tmp_path, left, right, disp, conf, params=None):
     match, rect, out = tmp_path / "match", tmp_path / "rectify", tmp_path / "out"
     for d in (match / "cap", rect / "cap", out):
         d.mkdir(parents=True)
@@ -26,7 +27,8 @@ def _context(tmp_path, left, right, disp, conf):
     write_pfm(match / "cap" / "disparity.pfm", disp)
     write_pfm(match / "cap" / "confidence.pfm", conf)
     project = SimpleNamespace(captures=[SimpleNamespace(name="cap")])
-    return StageContext(spec=planefill.SPEC, project=project, params=planefill.SPEC.params(),
+    params = planefill.SPEC.params() if params is None else params
+    return StageContext(spec=planefill.SPEC, project=project, params=params,
                         inputs={"match": match, "rectify": rect}, out=out,
                         log=logging.getLogger("test"), quiet=True)
 
@@ -56,3 +58,20 @@ def test_stage_rejects_mismatched_sizes(tmp_path):
                    np.zeros((30, 60), np.float32))
     with pytest.raises(InputError, match="differ in size"):
         planefill.SPEC.run(ctx)
+
+
+def test_stage_output_stays_in_the_match_search_range(tmp_path):
+    """The stage clamps into the match's search_range.json, not into the edge-matching range
+    (the window disparities' percentiles widened by 8 px: 14..48 px here, beyond [20, 40))."""
+    from workflow.core.fill_options import FillOptions
+    from tests.test_fill_trust import _one_segment_ramp
+
+    img, disp, conf = _one_segment_ramp()
+    disp = np.where(np.isfinite(disp), disp - 18, np.inf).astype(np.float32)   # 22..40 px
+    for variant in ("trusted", "seed004"):
+        ctx = _context(tmp_path / variant, img, img, disp, conf, FillOptions(variant=variant))
+        (tmp_path / variant / "match" / "cap" / "search_range.json").write_text(
+            json.dumps({"d_min": 20, "d_max": 40}))
+        planefill.SPEC.run(ctx)
+        dense = read_pfm(ctx.out / "cap" / "disparity.pfm")
+        assert np.isfinite(dense).all() and dense.min() >= 20 and dense.max() < 40
