@@ -60,8 +60,10 @@ def run(ctx) -> None:
             ctx.warn(f"{cap.name}: no window match at all; the fill searches "
                      f"{d_min:g}-{d_max:g} px")
         t0 = time.perf_counter()
-        # the output range [d_min, d_max - 1]: inside the match's [d_min, d_max)
-        dense, source = fill(left, right, disp, conf, d_min, d_max - 1, p, edge_range=edges)
+        # the output range [d_min, d_max - 1/1024]: inside the match's [d_min, d_max) and
+        # exact in float32, so that sub-pixel matches just below d_max stay as they are
+        dense, source = fill(left, right, disp, conf, d_min, d_max - 2.0 ** -10, p,
+                             edge_range=edges)
         seconds = time.perf_counter() - t0
         out = ctx.out / cap.name
         out.mkdir(parents=True, exist_ok=True)
