@@ -39,12 +39,11 @@ from workflow.io.middlebury import find_scenes, load_scene
 
 FOLDS = {"A": ("middlebury_2014_quarter", "middlebury_2003"),
          "B": ("middlebury_2001", "middlebury_2005_2006_third")}
-#: the grid (confidence_min stays 0.1: 0.2 was worse than 0.1 on 12 of 13 scenes of a first run,
-#: 0.05 within 0.5 points of it): the share of a segment its matches must cover to give it a
-#: plane, the margin (px) by which a plane may go beyond the span of its own support, and whether
-#: kept matches off their segment's plane are replaced everywhere
-GRID = {"coverage_min": (0.05, 0.01, 0.002), "bound_margin_px": (2.0, 8.0),
-        "override_interior": (False, True)}
+#: the grid: the share of a segment its matches must cover to give it a plane, and whether kept
+#: matches off their segment's plane are replaced everywhere. Fixed: confidence_min 0.1 (0.2 was
+#: worse than 0.1 on 12 of 13 scenes of a first run, 0.05 within 0.5 points of it) and
+#: bound_margin_px 2 (8 was never better on the 10 scenes of a partial run, worse on Art by 2.8)
+GRID = {"coverage_min": (0.05, 0.01), "override_interior": (False, True)}
 
 
 def score(disp, scene):

@@ -557,8 +557,6 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     clean = reliable & segment_interior(labels, opts.border_px) & coherent(disparity, reliable)
     cpts, cb = _points_by_segment(clean, labels, disparity, n)
     checked = (np.diff(cb) >= np.maximum(opts.min_support, 0.05 * area)) & np.isnan(known[:, 0])
-    if trusted:    # matches that agree on no plane of their own cannot veto an edge plane
-        checked &= ~np.isnan(wplanes[:, 0])
     checked = np.flatnonzero(checked)
     for s in checked:
         P = cpts[cb[s]:cb[s + 1]]
