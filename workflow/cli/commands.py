@@ -9,6 +9,7 @@ error's exit code. Every subcommand also takes ``-q/--quiet`` and ``-v/--verbose
 COMMANDS: dict[str, str] = {
     # project commands (workflow.pipeline)
     "run": "workflow.cli.run",
+    "batch": "workflow.cli.batch",
     "status": "workflow.cli.status",
     "check": "workflow.cli.check",
     "clean": "workflow.cli.clean",

@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import threading
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,11 @@ from ..io.digest import code_digests, sha256_file
 
 #: key of the parsed imports of source files in the store (file keys are absolute paths)
 _IMPORTS = "#imports"
+
+#: one thread at a time parses source files: CPython 3.11's ``ast`` is not safe to use from
+#: several threads at once ("AST constructor recursion depth mismatch"; workflow batch runs one
+#: project per thread)
+_PARSE = threading.Lock()
 
 
 class DigestCache:
@@ -61,7 +67,8 @@ class DigestCache:
         """``{module: digest}`` of ``modules`` and everything they import (first 16 digits)."""
         imports = self.memo[_IMPORTS]
         n = len(imports)
-        found = code_digests(modules, memo=imports)
+        with _PARSE:
+            found = code_digests(modules, memo=imports)
         self.dirty |= len(imports) != n
         self._used_imports.update(f"{d}:{m}" for m, d in found.items())
         return {m: d[:16] for m, d in found.items()}

@@ -155,9 +155,14 @@ class Runner:
     def __init__(self, project: ProjectConfig, *, from_: str | None = None,
                  until: str | None = None, only: str | None = None,
                  force: bool | set[str] = False, quiet: bool = False,
-                 specs: list[StageSpec] | None = None):
+                 specs: list[StageSpec] | None = None, executor=None):
         self.project = project
         self.quiet = quiet
+        # None: every stage runs in this process, as ever; else an object whose
+        # run_stage(job) -> (folder, metrics, warnings, workers) runs it elsewhere
+        # (workflow.pipeline.batch.DaskExecutor: per-capture tasks on a Dask cluster)
+        self.executor = executor
+        self.run_id = f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-{os.getpid()}"
         self.items = resolve_order(specs if specs is not None else load_specs(), project)
         names = [i.spec.name for i in self.items]
         for opt, val in (("--from", from_), ("--until", until), ("--only", only)):
@@ -355,12 +360,13 @@ class Runner:
 
     def run(self) -> list[PlanItem]:
         lock_fh = self.acquire()
+        handler = None
         try:
             tmp_root = self.work / ".tmp"
             shutil.rmtree(tmp_root, ignore_errors=True)  # leftovers of interrupted runs
             tmp_root.mkdir(parents=True)
             started = time.time()
-            self._log_file()
+            handler = self._log_file()
             for item in self.items:
                 if not item.selected:
                     item.status, item.reason = "excluded", "not selected"
@@ -388,6 +394,9 @@ class Runner:
         finally:
             self.digests.save()
             lock_fh.close()
+            if handler is not None:  # (several projects run in one process: workflow batch)
+                log.removeHandler(handler)
+                handler.close()
 
     def _execute(self, item: PlanItem, tmp_root: Path) -> None:
         spec = item.spec
@@ -395,36 +404,12 @@ class Runner:
             item.ingredients = self.ingredients(item)
             item.key = stage_key(item.ingredients)
         self._refuse_foreign(spec, self.output_dir(spec))  # before any work is done
-        tmp = tmp_root / f"{spec.name}.{os.getpid()}"
-        tmp.mkdir(parents=True)
-        ctx = StageContext(spec=spec, project=self.project,
-                           params=self.project.stage_params.get(spec.name),
-                           inputs={n: self.output_dir(self._item(n).spec)
-                                   for n in item.deps.values()},
-                           out=tmp, log=log, quiet=self.quiet, resolved=dict(item.deps))
         t0 = time.monotonic()
-        try:
-            with _Spinner(spec.name, not self.quiet):
-                spec.run(ctx)
-        except WorkflowError as exc:
-            shutil.rmtree(tmp, ignore_errors=True)
-            exc.stage = spec.name
-            raise
-        except KeyboardInterrupt:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-        except Exception as exc:  # a bug or an unexpected failure: log it in full
-            shutil.rmtree(tmp, ignore_errors=True)
-            log.debug("stage %s failed:\n%s", spec.name, traceback.format_exc())
-            if isinstance(exc, OSError) and exc.errno is not None:  # disk full, read-only, ...
-                err = os_error(exc, what=f"stage '{spec.name}' failed", cls=StageError)
-            else:
-                err = StageError(f"stage '{spec.name}' failed: {exc.__class__.__name__}: {exc}",
-                                 fix=f"details in {self.work / 'workflow.log'}")
-            err.stage = spec.name
-            raise err from None
+        if self.executor is None:
+            tmp, workers = self._run_here(item, tmp_root), []
+        else:
+            tmp, workers = self._run_elsewhere(item, tmp_root)
         item.seconds = time.monotonic() - t0
-        item.metrics, item.warnings = ctx.metrics, ctx.warnings
         # A stage may create project files it reads (synthetic calibration images rendered on
         # first use): record those as they are now, so the next run does not see them "change".
         before = item.ingredients["files"]
@@ -448,20 +433,80 @@ class Runner:
             "output": self.digests.folder(final), "seconds": round(item.seconds, 3),
             "metrics": item.metrics, "warnings": item.warnings,
             "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "run": self.run_id, **({"workers": workers} if workers else {}),
         }
         atomic_write_json(self.lock_path, self.lock)
         self.digests.save()
         log.info("%s: done in %.1f s", spec.name, item.seconds)
 
-    def _log_file(self) -> None:
+    def _run_here(self, item: PlanItem, tmp_root: Path) -> Path:
+        """Run a stage in this process into a new folder under ``tmp_root``."""
+        spec = item.spec
+        tmp = tmp_root / f"{spec.name}.{os.getpid()}"
+        tmp.mkdir(parents=True)
+        ctx = StageContext(spec=spec, project=self.project,
+                           params=self.project.stage_params.get(spec.name),
+                           inputs={n: self.output_dir(self._item(n).spec)
+                                   for n in item.deps.values()},
+                           out=tmp, log=log, quiet=self.quiet, resolved=dict(item.deps))
+        try:
+            with _Spinner(spec.name, not self.quiet):
+                spec.run(ctx)
+        except WorkflowError as exc:
+            shutil.rmtree(tmp, ignore_errors=True)
+            exc.stage = spec.name
+            raise
+        except KeyboardInterrupt:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        except Exception as exc:  # a bug or an unexpected failure: log it in full
+            shutil.rmtree(tmp, ignore_errors=True)
+            log.debug("stage %s failed:\n%s", spec.name, traceback.format_exc())
+            if isinstance(exc, OSError) and exc.errno is not None:  # disk full, read-only, ...
+                err = os_error(exc, what=f"stage '{spec.name}' failed", cls=StageError)
+            else:
+                err = StageError(f"stage '{spec.name}' failed: {exc.__class__.__name__}: {exc}",
+                                 fix=f"details in {self.work / 'workflow.log'}")
+            err.stage = spec.name
+            raise err from None
+        item.metrics, item.warnings = ctx.metrics, ctx.warnings
+        return tmp
+
+    def _run_elsewhere(self, item: PlanItem, tmp_root: Path) -> tuple[Path, list[str]]:
+        """Run a stage through the executor; its warnings are logged here."""
+        from .tasks import StageJob
+
+        spec = item.spec
+        job = StageJob(stage=spec.name, project=self.project,
+                       params=self.project.stage_params.get(spec.name),
+                       inputs={n: str(self.output_dir(self._item(n).spec))
+                               for n in item.deps.values()},
+                       resolved=dict(item.deps), tmp_root=str(tmp_root))
+        try:
+            tmp, item.metrics, item.warnings, workers = self.executor.run_stage(job)
+        except WorkflowError as exc:
+            if getattr(exc, "details", None):
+                log.debug("stage %s failed:\n%s", spec.name, exc.details)
+            exc.stage = spec.name
+            raise
+        for w in item.warnings:
+            log.warning("%s: %s: %s", self.project.name, spec.name, w)
+        return Path(tmp), workers
+
+    def _log_file(self) -> logging.Handler | None:
+        """Log this run into ``work/workflow.log``: the records of this thread only (the batch
+        runs one project per thread); the new handler, ``None`` when one was there already."""
         path = self.work / "workflow.log"
         for h in log.handlers:
             if isinstance(h, logging.FileHandler) and Path(h.baseFilename) == path:
-                return
+                return None
         fh = logging.FileHandler(path)
         fh.setLevel(logging.DEBUG)
         fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+        thread = threading.get_ident()
+        fh.addFilter(lambda record: record.thread == thread)
         log.addHandler(fh)
+        return fh
 
     def write_manifest(self, started: float) -> Path:
         stages = []
@@ -478,11 +523,12 @@ class Runner:
                 "output": rec.get("output"), "seconds": rec.get("seconds"),
                 "seconds_this_run": round(item.seconds, 3),
                 "metrics": rec.get("metrics", {}), "warnings": rec.get("warnings", []),
+                "run": rec.get("run"), **({"workers": rec["workers"]} if "workers" in rec else {}),
             })
         manifest = {
             **self._environment(),
             "project": {"name": self.project.name, "path": str(self.project.path)},
-            "command": sys.argv,
+            "command": sys.argv, "run": self.run_id,
             "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started)),
             "seconds": round(time.time() - started, 3),
             "stages": stages,

@@ -292,9 +292,11 @@ def parallel_map(fn, jobs: list[tuple], workers: int | None = None, progress=Non
     cancelled."""
     workers = min(2, os.cpu_count() or 1, len(jobs)) if workers is None else workers
     wrap = progress or (lambda items, total=None: items)
-    if workers <= 1 or os.name != "posix":
-        return [fn(*job) for job in wrap(jobs, total=len(jobs))]
     import multiprocessing
+
+    # a daemonic process (a Dask worker: one core of a batch) may not start children
+    if workers <= 1 or os.name != "posix" or multiprocessing.current_process().daemon:
+        return [fn(*job) for job in wrap(jobs, total=len(jobs))]
     from concurrent.futures import ProcessPoolExecutor
 
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
