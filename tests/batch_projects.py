@@ -22,18 +22,26 @@ def _absolute(text: str, key: str, base: Path) -> str:
     return re.sub(rf"^(\s*{key}:\s*)(\S+)\s*$", repl, text, flags=re.M)
 
 
-def demo_copy(dest: Path, name: str | None = None, session: Path | None = None) -> Path:
-    """Write a copy of the demo project into ``dest`` (project.yaml, scene.yaml); return its
-    project.yaml. ``session``: another calibration session folder than the demo's."""
+def project_copy(src: Path, dest: Path, name: str | None = None,
+                 session: Path | None = None) -> Path:
+    """Copy the YAML files of the project folder ``src`` into ``dest``, with ``calibration:``
+    and ``rig:`` paths made absolute; return the copy's project.yaml. ``session``: another
+    calibration session folder than the project's."""
     dest.mkdir(parents=True, exist_ok=True)
-    text = _absolute((DEMO / "project.yaml").read_text(), "calibration", DEMO)
-    if session is not None:
-        text = re.sub(r"^calibration:.*$", f"calibration: {session}", text, flags=re.M)
-    if name:
-        text = re.sub(r"^name:.*$", f"name: {name}", text, flags=re.M)
-    (dest / "project.yaml").write_text(text)
-    (dest / "scene.yaml").write_text(_absolute((DEMO / "scene.yaml").read_text(), "rig", DEMO))
+    for f in sorted(src.glob("*.yaml")):
+        text = _absolute(_absolute(f.read_text(), "calibration", src), "rig", src)
+        if f.name == "project.yaml":
+            if session is not None:
+                text = re.sub(r"^calibration:.*$", f"calibration: {session}", text, flags=re.M)
+            if name:
+                text = re.sub(r"^name:.*$", f"name: {name}", text, flags=re.M)
+        (dest / f.name).write_text(text)
     return dest / "project.yaml"
+
+
+def demo_copy(dest: Path, name: str | None = None, session: Path | None = None) -> Path:
+    """A copy of the demo project in ``dest`` (see :func:`project_copy`)."""
+    return project_copy(DEMO, dest, name, session)
 
 
 def demo_copies(root: Path, n: int) -> list[Path]:

@@ -72,6 +72,9 @@ class DaskExecutor:
             self.client.cancel(futures)
             raise
         workers = sorted({r.worker for r in results})
+        for r in results:  # the stage's own lines, into the project's workflow.log
+            for line in r.log:
+                log.info("%s%s [%s]", f"{r.capture}: " if r.capture else "", line, r.worker)
         if not caps:
             r = results[0]
             return Path(r.out), r.metrics, r.warnings, workers

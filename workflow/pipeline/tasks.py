@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import logging
 import os
 import socket
 import time
@@ -42,7 +43,7 @@ from ..core.errors import StageError, WorkflowError, os_error
 #: stages that handle each capture on its own (outputs ``<stage>/<capture>/...`` only, metrics
 #: per capture): the batch runs them as one task per capture. A stage that needs all captures
 #: (calibrate, register, fuse, measure, report) runs as one task.
-PER_CAPTURE = ("rectify", "denoise", "match", "planefill", "triangulate", "mesh")
+PER_CAPTURE = ("synth", "rectify", "denoise", "match", "planefill", "triangulate", "mesh")
 
 #: environment of a worker process started by ``workflow batch`` (LocalCluster) -- to be set
 #: the same way for ``dask worker`` processes (docs/batch.md)
@@ -70,6 +71,19 @@ class TaskResult:
     warnings: list[str] = field(default_factory=list)
     seconds: float = 0.0
     worker: str = ""             # host:pid that ran it
+    log: list[str] = field(default_factory=list)   # the stage's info lines (for workflow.log)
+
+
+class _Lines(logging.Handler):
+    """Collects a task's info lines (warnings travel as ``TaskResult.warnings``)."""
+
+    def __init__(self):
+        super().__init__(logging.INFO)
+        self.lines: list[str] = []
+
+    def emit(self, record):
+        if record.levelno < logging.WARNING:
+            self.lines.append(record.getMessage())
 
 
 def limit_threads(n: int = 1) -> None:
@@ -93,8 +107,6 @@ def limit_threads(n: int = 1) -> None:
 def run_job(job: StageJob, capture: str | None = None, threads: int | None = 1) -> TaskResult:
     """Run ``job`` (one capture of it when ``capture`` is given) into a new folder under
     ``job.tmp_root``; ``threads=None`` leaves the thread pools as they are."""
-    import logging
-
     from ..stages.base import StageContext
 
     if threads is not None:
@@ -109,6 +121,9 @@ def run_job(job: StageJob, capture: str | None = None, threads: int | None = 1) 
     out = Path(job.tmp_root) / f"{job.stage}.{capture or 'all'}.{uuid.uuid4().hex[:12]}"
     out.mkdir(parents=True)
     log = logging.getLogger("workflow.task")
+    log.setLevel(logging.INFO)
+    lines = _Lines()
+    log.addHandler(lines)
     ctx = StageContext(spec=spec, project=project, params=job.params,
                        inputs={k: Path(v) for k, v in job.inputs.items()}, out=out, log=log,
                        quiet=True, resolved=dict(job.resolved))
@@ -127,8 +142,10 @@ def run_job(job: StageJob, capture: str | None = None, threads: int | None = 1) 
                              fix=f"details in {Path(project.work_dir) / 'workflow.log'}")
         err.details = traceback.format_exc()
         raise err from None
+    finally:
+        log.removeHandler(lines)
     return TaskResult(str(out), capture, ctx.metrics, ctx.warnings, time.monotonic() - t0,
-                      f"{socket.gethostname()}:{os.getpid()}")
+                      f"{socket.gethostname()}:{os.getpid()}", lines.lines)
 
 
 def merge_metrics(results: list[TaskResult]) -> dict[str, Any]:

@@ -1,0 +1,110 @@
+"""``workflow batch`` on a local Dask cluster of real worker processes: a broken project among
+good ones, two projects sharing one calibration session, per-capture tasks merged into the same
+outputs as a serial run, and a rerun that does nothing."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from tests.synthetic import small_rig_yaml
+from workflow.pipeline.tasks import TaskResult, merge_metrics
+
+REPO = Path(__file__).resolve().parents[1]
+
+#: small enough to render and calibrate in seconds on one core
+RIG = small_rig_yaml(320, 240, 330.0, views=8)
+
+
+def session(root: Path) -> Path:
+    (root / "rig.yaml").parent.mkdir(parents=True, exist_ok=True)
+    (root / "rig.yaml").write_text(RIG)
+    (root / "session.yaml").write_text(
+        "board: {inner_corners: [9, 6], square_mm: 25.0}\nleft: 'images/left_*.png'\n"
+        "right: 'images/right_*.png'\nsynthetic: rig.yaml\n")
+    return root
+
+
+def project(root: Path, name: str, calib: Path, captures=("a", "b")) -> Path:
+    """A project of synthetic captures of the demo scene seen by the small rig."""
+    root.mkdir(parents=True)
+    scene = yaml.safe_load((REPO / "projects" / "demo" / "scene.yaml").read_text())
+    scene["rig"] = str(calib / "rig.yaml")
+    (root / "scene.yaml").write_text(yaml.safe_dump(scene))
+    caps = "".join(f"  - {{name: {c}, synthetic: scene.yaml}}\n" for c in captures)
+    (root / "project.yaml").write_text(f"schema_version: 1\nname: {name}\ncalibration: {calib}\n"
+                                       f"captures:\n{caps}")
+    return root / "project.yaml"
+
+
+def workflow(*args) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.run([sys.executable, "-m", "workflow", *args], env=env, cwd=REPO,
+                          capture_output=True, text=True, timeout=600)
+
+
+def tree(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file() and not p.name.startswith(".")}
+
+
+@pytest.mark.slow
+def test_batch_broken_project_shared_session_and_serial_identity(tmp_path):
+    calib = session(tmp_path / "calib")
+    good = [project(tmp_path / n, n, calib) for n in ("p1", "p2")]
+    broken = tmp_path / "broken" / "project.yaml"
+    broken.parent.mkdir()
+    broken.write_text("schema_version: 1\nname: broken\ncaptures: 7\n")
+    r = workflow("batch", str(good[0]), str(broken), str(good[1]), "--workers", "2",
+                 "--until", "match")
+    err = r.stderr
+    assert r.returncode == 2, err          # bad input: the exit code of a ConfigError
+    assert "Traceback" not in err, err
+    failed = [ln for ln in err.splitlines() if ln.startswith("FAILED")]
+    assert len(failed) == 1 and str(broken) in failed[0], err
+    assert f"resume with: workflow batch {broken}" in failed[0], err
+    assert "batch: 2 of 3 project(s) done, 1 failed" in err, err
+    for p in good:
+        lock = json.loads((p.parent / "work" / "lock.json").read_text())
+        assert {"calibrate", "synth", "rectify", "match"} <= set(lock), lock
+        assert lock["match"].get("workers"), "the stage's tasks name the workers that ran them"
+        for cap in ("a", "b"):
+            assert (p.parent / "work" / "match" / cap / "disparity.pfm").is_file()
+    # the shared session was calibrated once: one result folder, and exactly one of the two
+    # projects' logs has the calibration's own line (the other reused it or waited for it)
+    results = [d for d in (calib / "work").iterdir() if d.is_dir() and not d.name.startswith(".")]
+    assert len(results) == 1, results
+    logs = [(p.parent / "work" / "workflow.log").read_text() for p in good]
+    assert sum(log.count("views used") for log in logs) == 1, logs
+    assert tree(good[0].parent / "work" / "calibrate") == tree(good[1].parent / "work" /
+                                                                "calibrate")
+
+    # a serial `workflow run` of the same project makes byte-identical per-capture outputs
+    ref = project(tmp_path / "serial", "p1", calib)
+    r = workflow("run", "-q", str(ref), "--until", "match")
+    assert r.returncode == 0, r.stderr
+    for stage in ("synth", "rectify", "match"):
+        assert tree(ref.parent / "work" / stage) == tree(good[0].parent / "work" / stage), stage
+
+    # a batch rerun with nothing changed runs nothing
+    r = workflow("batch", str(good[0]), str(good[1]), "--workers", "1", "--until", "match")
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.count("0 stage(s) ran") == 2, r.stderr
+
+
+def test_merge_metrics_of_capture_tasks():
+    a = TaskResult("", "a", {"a.density": 0.9, "units": "mm", "captures": {"a": 1},
+                             "worst_mean_abs_dy_px": 0.2, "frame": "left"})
+    b = TaskResult("", "b", {"b.density": 0.8, "units": "mm", "captures": {"b": 2},
+                             "worst_mean_abs_dy_px": 0.3, "frame": "right"})
+    m = merge_metrics([a, b])
+    assert m == {"a.density": 0.9, "units": "mm", "captures": {"a": 1, "b": 2},
+                 "worst_mean_abs_dy_px": 0.3, "b.density": 0.8,
+                 "frame": {"a": "left", "b": "right"}}
