@@ -21,6 +21,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -74,15 +75,25 @@ def main() -> int:
         batch = subprocess.Popen([sys.executable, "-m", "workflow", "batch", *map(str, projects),
                                   "--scheduler", address], env=env, cwd=REPO,
                                  stderr=subprocess.PIPE, text=True)
+        lines = []
+        for line in batch.stderr:   # the clock starts when the batch has connected
+            lines.append(line)
+            if line.startswith("batch:"):
+                break
+        started = time.monotonic()
+        reader = threading.Thread(target=lambda: lines.extend(batch.stderr), daemon=True)
+        reader.start()
         time.sleep(a.kill_after)
         victim = procs["worker-1"]
         killed = victim.poll() is None
         os.kill(victim.pid, signal.SIGKILL)
-        print(f"SIGKILL worker-1 (pid {victim.pid}) at {time.monotonic() - t0:.1f} s "
+        print(f"SIGKILL worker-1 (pid {victim.pid}) {time.monotonic() - started:.1f} s after "
+              f"the batch connected, {time.monotonic() - t0:.1f} s after it started "
               f"(was running: {killed})")
-        _, err = batch.communicate()
+        batch.wait()
+        reader.join()
         seconds = time.monotonic() - t0
-        print(err.rstrip())
+        print("".join(lines).rstrip())
         print(f"workflow batch exit code {batch.returncode} after {seconds:.1f} s")
     finally:
         for p in procs.values():

@@ -108,3 +108,23 @@ def test_merge_metrics_of_capture_tasks():
     assert m == {"a.density": 0.9, "units": "mm", "captures": {"a": 1, "b": 2},
                  "worst_mean_abs_dy_px": 0.3, "b.density": 0.8,
                  "frame": {"a": "left", "b": "right"}}
+
+
+def test_merge_captures_moves_capture_folders_and_refuses_other_files(tmp_path):
+    from workflow.core.errors import StageError
+    from workflow.pipeline.tasks import merge_captures
+
+    results = []
+    for cap in ("a", "b"):
+        out = tmp_path / f"task-{cap}"
+        (out / cap).mkdir(parents=True)
+        (out / cap / "x.txt").write_text(cap)
+        results.append(TaskResult(str(out), cap))
+    merge_captures("match", results, tmp_path / "merged")
+    assert sorted(p.name for p in (tmp_path / "merged").iterdir()) == ["a", "b"]
+    assert (tmp_path / "merged" / "b" / "x.txt").read_text() == "b"
+    bad = tmp_path / "task-c"
+    (bad / "c").mkdir(parents=True)
+    (bad / "summary.json").write_text("{}")   # a file of the whole stage: not per capture
+    with pytest.raises(StageError, match="summary.json"):
+        merge_captures("match", [TaskResult(str(bad), "c")], tmp_path / "merged2")

@@ -9,11 +9,11 @@ error's exit code. Every subcommand also takes ``-q/--quiet`` and ``-v/--verbose
 COMMANDS: dict[str, str] = {
     # project commands (workflow.pipeline)
     "run": "workflow.cli.run",
-    "batch": "workflow.cli.batch",
     "status": "workflow.cli.status",
     "check": "workflow.cli.check",
     "clean": "workflow.cli.clean",
     "init": "workflow.cli.scaffold",
+    "batch": "workflow.cli.batch",
     # single-session / single-pair commands (stages, core)
     "calibrate": "workflow.cli.calibrate",
     "stereo": "workflow.cli.stereo",

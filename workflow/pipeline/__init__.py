@@ -11,6 +11,10 @@ Layer between the command line (:mod:`workflow.cli`, above) and the stages
   are out of date and why, run them into temporary folders and move the results into place, one
   run per project at a time (``work/.run.lock``), and write ``work/lock.json`` and
   ``work/manifest.json``.
+* :mod:`workflow.pipeline.tasks` -- one stage (or one capture of a per-capture stage) of one
+  project as a task any process can run; the merge of per-capture outputs.
+* :mod:`workflow.pipeline.batch` -- ``workflow batch``: many projects on a Dask cluster, one
+  runner per project in a thread, the stages' work as tasks (docs/batch.md).
 * :mod:`workflow.pipeline.cache` -- stage keys from their ingredients (code digests of the stage's
   own modules, parameters, upstream output digests, project files, runner records, library
   versions), file digests memoised by stat signature, and the stated reason for a rerun.

@@ -34,10 +34,10 @@ import logging
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from ..core.errors import ConfigError, StageError, WorkflowError, os_error
 from .tasks import PER_CAPTURE, WORKER_ENV, merge_captures, merge_metrics, run_job
@@ -95,12 +95,14 @@ def code_fingerprint() -> str:
 def check_workers(client) -> int:
     """The number of worker threads; refuses workers that run other code than the driver."""
     mine = code_fingerprint()
-    theirs = client.run(code_fingerprint)
-    other = sorted(w for w, fp in theirs.items() if fp != mine)
+    # a worker that is gone by the time it is asked returns an error: it runs nothing either
+    theirs = client.run(code_fingerprint, on_error="return")
+    other = sorted(w for w, fp in theirs.items() if isinstance(fp, str) and fp != mine)
     if other:
-        raise ConfigError(f"worker {other[0]} (and {len(other) - 1} more) runs other workflow "
-                          "code than this process; its results would be cached under keys of "
-                          "this code", fix="start the workers from the same checkout or version")
+        more = f" (and {len(other) - 1} more)" if len(other) > 1 else ""
+        raise ConfigError(f"worker {other[0]}{more} runs other workflow code than this "
+                          "process; its results would be cached under keys of this code",
+                          fix="start the workers from the same checkout or version")
     info = client.scheduler_info(n_workers=-1)["workers"]
     return sum(w.get("nthreads", 1) for w in info.values())
 
