@@ -31,6 +31,7 @@ Decisions
 from __future__ import annotations
 
 import logging
+import shutil
 import threading
 import time
 import uuid
@@ -64,8 +65,9 @@ class DaskExecutor:
             results = self.client.gather(futures)
         except KilledWorker as exc:
             self.client.cancel(futures)
+            last = getattr(exc.last_worker, "address", exc.last_worker)
             raise StageError(f"stage '{job.stage}': the workers running task {exc.task} died "
-                             f"each time it was tried (last: {exc.last_worker.address})",
+                             f"each time it was tried (last: {last})",
                              fix="look for out-of-memory kills in the workers' logs (dmesg), "
                              "then run the batch again") from None
         except BaseException:
@@ -80,6 +82,8 @@ class DaskExecutor:
             return Path(r.out), r.metrics, r.warnings, workers
         dest = Path(job.tmp_root) / f"{job.stage}.merged.{tag}"
         merge_captures(job.stage, results, dest)
+        for r in results:   # (emptied by the merge)
+            shutil.rmtree(r.out, ignore_errors=True)
         return dest, merge_metrics(results), [w for r in results for w in r.warnings], workers
 
 
@@ -207,18 +211,28 @@ def run_batch(paths: list[str], client, *, overrides: list[str] | None = None,
 
     with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="project") as pool:
         futures = {pool.submit(one, k, p): p for k, p in enumerate(paths)}
-        for fut in as_completed(futures):
-            o = fut.result()
-            outcomes[o.path] = o
-            if o.ok:
-                line = f"done   {o.path}: {o.ran} stage(s) ran, {o.cached} up to date, " \
-                       f"{o.seconds:.1f} s"
-            else:
-                line = f"FAILED {o.path}: {o.message} [resume with: {resume} {o.path}]"
-            with guard:
-                running = state["running"]
-            done = sum(x.ok for x in outcomes.values())
-            failed = len(outcomes) - done
-            report(f"{line}\nbatch: {done} done, {running} running, {failed} failed, "
-                   f"{len(paths) - len(outcomes) - running} waiting")
+        try:
+            _collect(futures, outcomes, state, guard, len(paths), report, resume)
+        except KeyboardInterrupt:  # the projects' threads wait on tasks: end them, then go
+            for f in futures:
+                f.cancel()
+            client.close()
+            raise
     return [outcomes[p] for p in paths]
+
+
+def _collect(futures, outcomes, state, guard, total, report, resume) -> None:
+    for fut in as_completed(futures):
+        o = fut.result()
+        outcomes[o.path] = o
+        if o.ok:
+            line = f"done   {o.path}: {o.ran} stage(s) ran, {o.cached} up to date, " \
+                   f"{o.seconds:.1f} s"
+        else:
+            line = f"FAILED {o.path}: {o.message} [resume with: {resume} {o.path}]"
+        with guard:
+            running = state["running"]
+        done = sum(x.ok for x in outcomes.values())
+        failed = len(outcomes) - done
+        report(f"{line}\nbatch: {done} done, {running} running, {failed} failed, "
+               f"{total - len(outcomes) - running} waiting")
