@@ -128,3 +128,77 @@ def test_merge_captures_moves_capture_folders_and_refuses_other_files(tmp_path):
     (bad / "summary.json").write_text("{}")   # a file of the whole stage: not per capture
     with pytest.raises(StageError, match="summary.json"):
         merge_captures("match", [TaskResult(str(bad), "c")], tmp_path / "merged2")
+
+
+@pytest.mark.slow
+def test_worker_killed_mid_task_outputs_identical(tmp_path):
+    """A real cluster (`dask scheduler`, two `dask worker --nthreads 1 --no-nanny`): the worker
+    running a per-capture task is killed with SIGKILL; the scheduler reruns the task on the
+    other worker and the outputs equal a serial run's, byte for byte."""
+    import json as _json
+    import signal
+    import time
+
+    from distributed import Client
+
+    calib = session(tmp_path / "calib")
+    ref = project(tmp_path / "serial", "k", calib)
+    r = workflow("run", "-q", str(ref), "--until", "rectify")   # also calibrates the session
+    assert r.returncode == 0, r.stderr
+    p = project(tmp_path / "batch", "k", calib)
+    bin_ = Path(sys.executable).parent
+    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
+    sched_file = tmp_path / "scheduler.json"
+    procs = [subprocess.Popen([str(bin_ / "dask"), "scheduler", "--port", "0",
+                               "--dashboard-address", ":0", "--scheduler-file", str(sched_file)],
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        t0 = time.monotonic()
+        while not sched_file.is_file():
+            assert time.monotonic() - t0 < 60, "no scheduler"
+            time.sleep(0.2)
+        address = _json.loads(sched_file.read_text())["address"]
+        workers = {}
+        for name in ("w1", "w2"):
+            w = subprocess.Popen([str(bin_ / "dask"), "worker", address, "--nthreads", "1",
+                                  "--no-nanny", "--name", name], env=env,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            procs.append(w)
+            workers[name] = w
+        with Client(address, timeout="60s") as client:
+            client.wait_for_workers(2, timeout=120)
+            pids = {n: w.pid for n, w in workers.items()}   # (no nanny: the worker itself)
+            batch = subprocess.Popen([sys.executable, "-m", "workflow", "batch", str(p),
+                                      "--scheduler", address, "--until", "rectify"], env=env,
+                                     cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True)
+            victim = None
+            t0 = time.monotonic()
+            while victim is None:   # the first worker seen computing a synth task
+                assert batch.poll() is None, batch.communicate()
+                assert time.monotonic() - t0 < 300, "no synth task seen"
+                for addr, keys in client.processing().items():
+                    if any(str(k).startswith("synth-") for k in keys):
+                        victim = addr
+                        break
+                time.sleep(0.1)
+            name = client.scheduler_info(n_workers=-1)["workers"][victim]["name"]
+            time.sleep(1.0)   # inside the rendering (a capture takes seconds)
+            os.kill(pids[name], signal.SIGKILL)
+            _, err = batch.communicate(timeout=600)
+        assert batch.returncode == 0, err
+        assert "1 done" in err, err
+        lock = _json.loads((p.parent / "work" / "lock.json").read_text())
+        killed = f":{pids[name]}"
+        assert not any(w.endswith(killed) for w in lock["synth"]["workers"]), lock["synth"]
+        for stage in ("synth", "rectify"):
+            assert tree(ref.parent / "work" / stage) == tree(p.parent / "work" / stage), stage
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in procs:
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
