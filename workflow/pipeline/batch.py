@@ -145,8 +145,9 @@ def dashboard_link(client) -> str | None:
         services = client.scheduler_info().get("services", {})
     except Exception:  # an old or odd scheduler: no link, nothing else lost
         return None
-    local = client.cluster is not None   # (a LocalCluster without bokeh lists a dead page)
-    if "dashboard" not in services or (local and not _has_dashboard()):
+    # a scheduler without bokeh lists the service too, serving only a page that asks for it;
+    # the cluster and this process share one environment, so bokeh here tells
+    if "dashboard" not in services or not _has_dashboard():
         return None
     return client.dashboard_link
 
