@@ -17,6 +17,7 @@ REGISTRY: tuple[str, ...] = (
     "mesh",
     "register",
     "fuse",
+    "texture",
     "measure",
     "report",
 )
