@@ -10,6 +10,9 @@ Inputs (all optional except ``rectify``)
 ``calibrate?``    ``reprojection_errors.png``, ``coverage.png``, ``views.json`` (its warnings are
                   shown at the top of the page)
 ``fuse?``         ``mesh.ply`` (the fused model of all captures, common frame, vertex colours)
+``texture?``      ``textured.npz``, ``texture.png``, ``texture.json`` (the texture-mapped fused
+                  model: an interactive WebGL view embedded in the page, and renders from two
+                  capture cameras; :func:`_texture_section`)
 
 It also reads the runner's ``work/lock.json`` (stage timings of the current outputs) and
 ``work/manifest.json`` (tool and library versions; the runner writes it before each stage it
@@ -270,6 +273,58 @@ def _fused_figures(ctx, figs: _Figures) -> None:
     ctx.metric("fused_faces", int(len(f)))
 
 
+def _texture_section(ctx, figs: _Figures) -> str | None:
+    """The textured model: an interactive view (self-written WebGL, mesh and texture embedded
+    as base64: nothing is fetched when the page is viewed) and, as figures, the textured model
+    rendered from the reference capture's camera and the one farthest round from it."""
+    import cv2
+
+    from ..core.fit.plane import model_up
+    from ..io.images import read_image
+    from ..render.mesh import PinholeView
+    from ..render.textured import render_textured
+    from ..render.viewer import viewer_html
+
+    tex_dir = ctx.input("texture")
+    info = _read_json(tex_dir / "texture.json")
+    if not info or not (tex_dir / "textured.npz").is_file():
+        return None
+    data = np.load(tex_dir / "textured.npz")
+    v, f, uv = data["vertices"], data["faces"], data["uv"]
+    bgr = read_image(tex_dir / "texture.png")
+    names = list(info["cameras"])
+    sec = "Textured model: renders"
+    for name in dict.fromkeys([names[0], names[len(names) // 2]]):
+        cam = info["cameras"][name]
+        T = np.asarray(cam["common_from_rect"], np.float64)
+        fname = f"textured_{len(figs.items)}.png"
+        render_textured((v - T[:3, 3]) @ T[:3, :3], f, uv, bgr[..., ::-1], figs.path(fname),
+                        PinholeView(cam["f_px"], cam["cx_px"], cam["cy_px"],
+                                    *cam["image_size"]),
+                        width_px=ctx.params.render_size_px[0],
+                        title=f"{ctx.project.name}: textured model seen from {name}'s camera")
+        figs.add(sec, f"The texture-mapped fused model rendered from the camera of {name} "
+                 f"(unlit; texel {info['texel_mm']:.2f} mm, texture {info['texture_px'][0]} x "
+                 f"{info['texture_px'][1]} px): compare with that capture's rectified left "
+                 "image.", fname)
+    up = model_up(v, f)
+    centre = np.median(v, axis=0)
+    towards = -centre - (-centre @ up) * up        # to the reference camera, level
+    z = towards / max(np.linalg.norm(towards), 1e-9)
+    x = np.cross(up, z)
+    small = bgr if max(bgr.shape[:2]) <= 2048 else cv2.resize(
+        bgr, None, fx=2048 / max(bgr.shape[:2]), fy=2048 / max(bgr.shape[:2]),
+        interpolation=cv2.INTER_AREA)
+    jpeg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
+    view = viewer_html((v - centre) @ np.stack([x, up, z], axis=1), f, uv, jpeg,
+                       caption=f"Drag to turn the textured model, wheel to zoom, double click "
+                               f"for the first view ({len(f)} triangles; texture "
+                               f"{small.shape[1]} x {small.shape[0]} px JPEG; embedded, "
+                               f"works offline).", pitch_deg=25.0)
+    return Html(_fill("model_view", section="Textured model: interactive view",
+                      viewer=Html(view)))
+
+
 def _calibration_figures(ctx, figs: _Figures) -> dict | None:
     if ctx.optional("calibrate") is None:
         return None
@@ -369,7 +424,7 @@ def _timings_html(lock: dict | None, manifest: dict | None) -> Html:
 
 
 def _write_html(out: Path, project, measurements: list, figs: _Figures, views: dict | None,
-                lock, manifest, notes=((), ())) -> None:
+                lock, manifest, notes=((), ()), model_view: Html | None = None) -> None:
     checked = [r["pass"] for r in measurements if r["pass"] is not None]
     failed = [r["name"] for r in measurements if r["pass"] is False]
     if not measurements:
@@ -387,6 +442,8 @@ def _write_html(out: Path, project, measurements: list, figs: _Figures, views: d
                                                                for w in notes[0])))
     if notes[1]:
         body.append(_fill("search_ranges", items=_lines(_fill("item", text=r) for r in notes[1])))
+    if model_view is not None:
+        body.append(model_view)
     sections: dict[str, list] = {}
     for sec, cap, rel in figs.items:
         sections.setdefault(sec, []).append((cap, rel))
@@ -447,11 +504,12 @@ def run(ctx) -> None:
     views = _calibration_figures(ctx, figs)
     if ctx.optional("fuse") is not None:
         _fused_figures(ctx, figs)
+    model_view = _texture_section(ctx, figs) if ctx.optional("texture") is not None else None
     for cap in ctx.progress([c.name for c in ctx.project.captures], desc="report"):
         _capture_figures(ctx, cap, figs, measurements)
     lock, manifest = ctx.record("lock.json"), ctx.record("manifest.json")
     notes = _notes(ctx, views)
-    _write_html(out, ctx.project, measurements, figs, views, lock, manifest, notes)
+    _write_html(out, ctx.project, measurements, figs, views, lock, manifest, notes, model_view)
     _write_markdown(out, ctx.project, measurements, figs, notes)
     ctx.metric("figures", len(figs.items))
 
@@ -460,7 +518,8 @@ SPEC = StageSpec(
     name="report",
     run=run,
     params=ReportParams,
-    inputs=("rectify", "measure?", "mesh?", "match?", "planefill?", "calibrate?", "fuse?"),
+    inputs=("rectify", "measure?", "mesh?", "match?", "planefill?", "calibrate?", "fuse?",
+            "texture?"),
     files=lambda project, params: [TEMPLATE],    # hashed: an edited template reruns the report
     # the runner's files it shows (stage timings and warnings, tool and library versions):
     # declared, so the runner hashes them into the key (Runner.records)

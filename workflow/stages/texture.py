@@ -17,7 +17,9 @@ Outputs
                  seen texel of the atlas)
 ``mesh.glb``     the same mesh, glTF conventions (metres, y up), the texture embedded as the
                  base colour
-``texture.json`` texel size (mm) and how it was chosen, atlas size, faces, the share of chart
+``textured.npz`` ``vertices`` (mm), ``faces``, ``uv`` of the textured mesh (for the report's
+                 views, without an OBJ reader)
+``texture.json`` the cameras used (pose, pinhole), texel size (mm) and how it was chosen, atlas size, faces, the share of chart
                  texels some capture saw, the share each capture was the best view for, times.
 
 The vertex-coloured ``mesh.ply`` of fuse stays as it is. Method and numbers: docs/texture.md.
@@ -25,6 +27,7 @@ The vertex-coloured ``mesh.ply`` of fuse stays as it is. Method and numbers: doc
 
 from __future__ import annotations
 
+import io
 import json
 import time
 
@@ -76,7 +79,7 @@ def _views(ctx):
 def run(ctx) -> None:
     from ..core.atlas import bake_texture, simplify, texel_size_mm
     from ..io import mesh_io
-    from ..io.atomic import atomic_write_json
+    from ..io.atomic import atomic_write_bytes, atomic_write_json
     from ..io.images import write_image
 
     p = ctx.params
@@ -114,11 +117,18 @@ def run(ctx) -> None:
     mesh_io.write_glb(out / "mesh.glb", res["vertices"], res["faces"], uv=res["uv"],
                       texture_png=png, extras={"units": "m (written from mm)", "frame": frame,
                                                "capture": capture})
+    buf = io.BytesIO()
+    np.savez(buf, vertices=res["vertices"], faces=res["faces"], uv=res["uv"])
+    atomic_write_bytes(out / "textured.npz", buf.getvalue())
     times["write_s"] = time.perf_counter() - t
     inside, seen, best = res["inside"], res["seen"], res["best_view"]
     n_in = int(inside.sum())
     info = {
         "units": "mm", "frame": frame, "captures": names,
+        "cameras": {n: {"common_from_rect": np.asarray(vw.common_from_rect).tolist(),
+                        "f_px": vw.f_px, "cx_px": vw.cx_px, "cy_px": vw.cy_px,
+                        "image_size": [int(vw.image.shape[1]), int(vw.image.shape[0])]}
+                    for n, vw in zip(names, views)},
         "texel_mm": res["texel_mm"], "texel_mm_footprint": footprint,
         "texel_source": "texel_mm" if p.texel_mm is not None else "pixel footprint",
         "texture_px": list(res["size"]), "faces": int(len(res["faces"])),
