@@ -16,7 +16,8 @@ Steps (docs/texture.md):
    weight proportional to the image pixels it spends per mm^2 of surface, ``cos(theta) (f/Z)^2``;
    the ``blend_views`` best are blended, each with ``(w / w_best)^sharpness``, which varies
    continuously over the surface, so chart seams and the switch from one view to the next show
-   no step. Colours are sampled bilinearly from the images.
+   no step. Colours are sampled bilinearly from the images. Chart texels no view saw take the
+   colour of a seen texel within 8 texels, else :data:`UNSEEN_RGB`.
 6. :func:`dilate`: texels outside the charts take the colour of their nearest chart texels, for
    ``padding_px`` rings, so bilinear and mip-mapped lookups near a chart edge do not mix in the
    background.
@@ -35,6 +36,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .options import param
+
+
+#: colour of the surface no capture saw (a light neutral grey)
+UNSEEN_RGB = (170.0, 170.0, 170.0)
 
 
 @dataclass(frozen=True)
@@ -324,22 +329,25 @@ def bake_texture(vertices, faces, views, options: TextureOptions, texel_mm: floa
                 size=size)
 
 
-def _fill_unseen(img, seen, inside, padding_px):
-    """Chart texels no view saw get the nearest seen colour (by repeated dilation inside the
-    charts, then a neutral grey where a chart has none); then ``padding_px`` rings outside."""
+def _fill_unseen(img, seen, inside, padding_px, reach_px=8):
+    """Chart texels no view saw: within ``reach_px`` texels of a seen one, its colour (small
+    gaps at occlusion edges and between views); farther, neutral grey (surface no camera saw,
+    such as the part of a closed model underneath it). Then ``padding_px`` rings outside the
+    charts."""
     import cv2
 
     out, have = img.copy(), seen.copy()
     todo = inside & ~have
     if todo.any() and have.any():
-        # nearest seen texel by a distance transform on the texture plane
-        _, labels = cv2.distanceTransformWithLabels((~have).astype(np.uint8), cv2.DIST_L2, 5,
-                                                    labelType=cv2.DIST_LABEL_PIXEL)
+        # the nearest seen texel, by a distance transform on the texture plane
+        dist, labels = cv2.distanceTransformWithLabels((~have).astype(np.uint8), cv2.DIST_L2, 5,
+                                                       labelType=cv2.DIST_LABEL_PIXEL)
         rr, cc = np.nonzero(have)
         lut = np.zeros((labels.max() + 1, 3), np.float32)
         lut[labels[rr, cc]] = out[rr, cc]
-        out[todo] = lut[labels[todo]]
-        have |= todo
-    out[inside & ~have] = 128.0
+        near = todo & (dist <= reach_px)
+        out[near] = lut[labels[near]]
+        have |= near
+    out[inside & ~have] = UNSEEN_RGB
     have |= inside
     return dilate(out, have, padding_px)
