@@ -2,7 +2,7 @@
 
 Steps (docs/texture.md):
 
-1. :func:`simplify` the mesh to at most ``max_faces`` triangles (quadric error decimation: flat
+1. :func:`simplify` the mesh to at most ``max_faces`` triangles (VTK quadric decimation: flat
    faces keep few large triangles; the texture carries the detail the triangles no longer do).
 2. :func:`texel_size_mm`: the texture samples the surface about as finely as the captures do,
    the area-weighted median over faces of the finest pixel footprint ``Z / f`` (mm per pixel)
@@ -17,7 +17,8 @@ Steps (docs/texture.md):
    the ``blend_views`` best are blended, each with ``(w / w_best)^sharpness``, which varies
    continuously over the surface, so chart seams and the switch from one view to the next show
    no step. Colours are sampled bilinearly from the images. Chart texels no view saw take the
-   colour of a seen texel within 8 texels, else :data:`UNSEEN_RGB`.
+   fallback colour (the fused mesh's vertex colour nearby), or that of a seen texel within 2
+   texels, else :data:`UNSEEN_RGB`.
 6. :func:`dilate`: texels outside the charts take the colour of their nearest chart texels, for
    ``padding_px`` rings, so bilinear and mip-mapped lookups near a chart edge do not mix in the
    background.
@@ -50,6 +51,11 @@ class TextureOptions:
                            "to at most this many (quadric error; the texture carries the detail); "
                            "xatlas' time grows faster than linearly with it", min=100,
                            max=5_000_000)
+    charts: str = param("box", "how the mesh is cut into charts: 'box' (faces grouped by the "
+                        "nearest of six principal directions, flattened along it; linear time) "
+                        "or 'xatlas' (xatlas' charts, less stretch and fewer seams, but its "
+                        "chart growth did not finish in 400 s on the 60 000-face turntable "
+                        "mesh)", choices=("box", "xatlas"))
     texel_mm: float | None = param(None, "size of a texel on the surface, mm (null: the captures' "
                                    "pixel footprint, the area-weighted median over faces of the "
                                    "finest Z / f among the views facing it)", min=0.01, max=100.0,
@@ -98,18 +104,24 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, n
     return n / np.maximum(norm, 1e-300)[:, None], norm / 2
 
 
-def simplify(vertices: np.ndarray, faces: np.ndarray, max_faces: int):
-    """The mesh decimated to at most ``max_faces`` triangles (open3d quadric decimation, which
-    collapses the edges whose removal moves the surface least first); unchanged when smaller."""
+def simplify(vertices, faces, max_faces: int):
+    """The mesh decimated to at most ``max_faces`` triangles (VTK's quadric decimation, which
+    collapses the edges whose removal moves the surface least first; volume preserving);
+    unchanged when smaller. (open3d's quadric decimation stopped at 498 000 of the turntable's
+    969 000 faces, asked for 60 000, after 103 s; VTK reached the target in 61 s on the same
+    loaded machine.)"""
     if len(faces) <= max_faces:
         return np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
-    import open3d as o3d
+    import pyvista as pv
 
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(vertices, np.float64)),
-                                     o3d.utility.Vector3iVector(np.asarray(faces, np.int32)))
-    out = mesh.simplify_quadric_decimation(int(max_faces)).remove_unreferenced_vertices()
-    out = out.remove_degenerate_triangles().remove_unreferenced_vertices()
-    return np.asarray(out.vertices, np.float64), np.asarray(out.triangles, np.int64)
+    f = np.asarray(faces, np.int64)
+    mesh = pv.PolyData(np.asarray(vertices, np.float64), np.c_[np.full(len(f), 3), f].ravel())
+    out = mesh.decimate(1.0 - max_faces / len(f), volume_preservation=True)
+    tri = out.faces.reshape(-1, 4)[:, 1:].astype(np.int64)
+    used = np.unique(tri)
+    index = np.zeros(out.n_points, np.int64)
+    index[used] = np.arange(len(used))
+    return np.asarray(out.points, np.float64)[used], index[tri]
 
 
 def texel_size_mm(vertices, faces, views, options: TextureOptions) -> float:
@@ -175,6 +187,120 @@ def uv_atlas(vertices, faces, texel_mm: float, max_px: int, padding_px: int):
     uv = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1)
     return (np.asarray(vmap, np.int64), np.asarray(idx, np.int64), uv, (w, h),
             float(texel_mm))
+
+
+def _face_adjacency(faces: np.ndarray):
+    """(a, b) index pairs of faces sharing an edge (each pair once per shared edge)."""
+    m = len(faces)
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    owner = np.tile(np.arange(m), 3)
+    key = e[:, 0].astype(np.int64) * (int(faces.max()) + 1) + e[:, 1]
+    order = np.argsort(key, kind="stable")
+    key, owner = key[order], owner[order]
+    same = np.nonzero(key[1:] == key[:-1])[0]
+    return owner[same], owner[same + 1]
+
+
+def box_charts(vertices, faces, smooth_passes: int = 3):
+    """Charts by box projection: each face goes to the one of six directions (plus and minus
+    the principal axes of the area-weighted face normals) nearest to its normal; a label that
+    most of a face's edge neighbours disagree with is changed to theirs (``smooth_passes``
+    times, which removes the single-face islands of a rough surface); a chart is a connected
+    set of faces with one label, flattened by projecting it along its direction (a stretch of
+    at most 1 / cos 54.7 deg = 1.73 where the normal is farthest from the direction).
+
+    Returns ``(chart (M,) int64, axis (M,) int64 in 0..5, basis (3, 3): rows are the
+    directions x, y, z)``.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n, area = face_normals(vertices, faces)
+    _, vecs = np.linalg.eigh((n * area[:, None]).T @ n)
+    basis = vecs.T                                      # rows: the principal directions
+    d = n @ basis.T                                     # (M, 3) cosines with the axes
+    label = np.where(d[np.arange(len(d)), np.abs(d).argmax(1)] >= 0, 0, 3) + np.abs(d).argmax(1)
+    a, b = _face_adjacency(np.asarray(faces))
+    m = len(faces)
+    for _ in range(smooth_passes):
+        votes = np.zeros((m, 6))
+        np.add.at(votes, (a, label[b]), 1.0)
+        np.add.at(votes, (b, label[a]), 1.0)
+        best = votes.argmax(1)
+        # change only where the neighbours' label is also acceptable for the face's normal
+        sign = np.where(best < 3, 1.0, -1.0)
+        ok = (votes[np.arange(m), best] > votes[np.arange(m), label]) & (
+            sign * d[np.arange(m), best % 3] > 0.2)
+        label = np.where(ok, best, label)
+    def components(label):
+        keep = label[a] == label[b]
+        graph = coo_matrix((np.ones(keep.sum()), (a[keep], b[keep])), shape=(m, m))
+        return connected_components(graph, directed=False)[1]
+
+    chart = components(label)
+    for _ in range(smooth_passes):
+        # charts of fewer than 20 faces join a neighbouring label within 78 deg of the normal
+        # (each small chart costs its padding on all sides in the atlas; a stretch up to 5)
+        small = np.bincount(chart)[chart] < 20
+        if not small.any():
+            break
+        votes = np.zeros((m, 6))
+        np.add.at(votes, (a, label[b]), (~small[b]).astype(float))
+        np.add.at(votes, (b, label[a]), (~small[a]).astype(float))
+        best = votes.argmax(1)
+        sign = np.where(best < 3, 1.0, -1.0)
+        ok = small & (votes[np.arange(m), best] > 0) & (sign * d[np.arange(m), best % 3] > 0.2)
+        label = np.where(ok, best, label)
+        chart = components(label)
+    return chart.astype(np.int64), label.astype(np.int64), basis
+
+
+def box_atlas(vertices, faces, texel_mm: float, max_px: int, padding_px: int):
+    """UV atlas from :func:`box_charts`, charts packed in rows (tallest first) with
+    ``padding_px`` texels around each: the same return as :func:`uv_atlas`. Linear in the
+    triangle count, for meshes where xatlas' chart growth is too slow."""
+    faces = np.asarray(faces, np.int64)
+    chart, label, basis = box_charts(vertices, faces)
+    # one atlas vertex per (chart, mesh vertex)
+    pair = chart[:, None] * (len(vertices) + 1) + faces
+    uniq, inv = np.unique(pair.ravel(), return_inverse=True)
+    vmap = (uniq % (len(vertices) + 1)).astype(np.int64)
+    vchart = uniq // (len(vertices) + 1)
+    afaces = inv.reshape(-1, 3)
+    fchart_label = np.zeros(chart.max() + 1, np.int64)
+    fchart_label[chart] = label
+    lab = fchart_label[vchart]
+    ax = lab % 3
+    # the two in-plane axes of each direction (right-handed seen from outside: not needed for
+    # correctness, the texture is sampled per texel)
+    e1 = basis[(ax + 1) % 3]
+    e2 = basis[(ax + 2) % 3]
+    p = vertices[vmap]
+    local = np.stack([(p * e1).sum(1), (p * e2).sum(1)], axis=1)     # mm
+    n_ch = int(vchart.max()) + 1
+    lo = np.full((n_ch, 2), np.inf)
+    hi = np.full((n_ch, 2), -np.inf)
+    np.minimum.at(lo, vchart, local)
+    np.maximum.at(hi, vchart, local)
+    for _ in range(12):
+        ext = np.ceil((hi - lo) / texel_mm).astype(np.int64) + 1 + 2 * padding_px  # texels
+        width = int(max(ext[:, 0].max(), np.sqrt((ext[:, 0] * ext[:, 1]).sum() / 0.8)))
+        order = np.lexsort((-ext[:, 0], -ext[:, 1]))
+        origin = np.zeros((n_ch, 2), np.int64)
+        x = y = row_h = 0
+        for c in order:
+            if x + ext[c, 0] > width:
+                x, y, row_h = 0, y + row_h, 0
+            origin[c] = (x, y)
+            x += ext[c, 0]
+            row_h = max(row_h, ext[c, 1])
+        height = y + row_h
+        if max(width, height) <= max_px:
+            break
+        texel_mm *= max(1.05, np.sqrt(max(width, height) / max_px))
+    xy = origin[vchart] + padding_px + (local - lo[vchart]) / texel_mm   # texel coordinates
+    uv = np.stack([(xy[:, 0] + 0.5) / width, 1.0 - (xy[:, 1] + 0.5) / height], axis=1)
+    return vmap, afaces, uv, (int(width), int(height)), float(texel_mm)
 
 
 def texel_surface(vertices, faces, uv, size):
@@ -244,7 +370,6 @@ def bake(vertices, faces, points, face_of_point, views, options: TextureOptions,
     k, m = len(points), len(views)
     weight = np.zeros((m, k), np.float32)
     colour = np.zeros((m, k, 3), np.float32)
-    start = points + options.occlusion_offset_mm * nrm
     for j, view in enumerate(views):
         p = view.to_camera(points)
         h, w = view.image.shape[:2]
@@ -253,15 +378,20 @@ def bake(vertices, faces, points, face_of_point, views, options: TextureOptions,
             y = view.f_px * p[:, 1] / p[:, 2] + view.cy_px
             ray = view.centre - points
             dist = np.linalg.norm(ray, axis=1)
-            cos = np.einsum("ij,ij->i", nrm, ray) / dist
+            signed = np.einsum("ij,ij->i", nrm, ray) / dist
+        # either side of a face: a triangle flipped by the meshing of a rough surface is seen
+        # from its back; the back of a closed surface is hidden by its front (occlusion test)
+        cos = np.abs(signed)
+        side = np.where(signed >= 0, 1.0, -1.0)[:, None] * nrm
         ok = (p[:, 2] > 0) & (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1) & (
             cos >= max(options.min_cos, 1e-6))
         idx = np.nonzero(ok)[0]
         if not len(idx):
             continue
-        to_cam = ray[idx] - options.occlusion_offset_mm * nrm[idx]
+        start = points[idx] + options.occlusion_offset_mm * side[idx]
+        to_cam = ray[idx] - options.occlusion_offset_mm * side[idx]
         length = np.linalg.norm(to_cam, axis=1)
-        rays = np.c_[start[idx], to_cam / length[:, None]].astype(np.float32)
+        rays = np.c_[start, to_cam / length[:, None]].astype(np.float32)
         # a hit before the camera centre: another part of the mesh is in the way
         blocked = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy() < length
         idx = idx[~blocked] if occlusion else idx
@@ -300,36 +430,83 @@ def dilate(image: np.ndarray, mask: np.ndarray, rings: int) -> tuple[np.ndarray,
 
 
 def bake_texture(vertices, faces, views, options: TextureOptions, texel_mm: float,
-                 occlusion: bool = True):
+                 occlusion: bool = True, fallback=None):
     """The textured mesh: ``dict(vertices, faces, uv, source_vertex, image (H, W, 3) uint8,
-    filled (H, W) bool: texels a view saw, views_used (H, W) uint8, best_view (H, W) int16,
-    texel_mm, size)`` of the (already simplified) mesh ``vertices``/``faces``."""
-    vmap, afaces, uv, size, texel = uv_atlas(vertices, faces, texel_mm, options.max_texture_px,
-                                             options.padding_px)
-    fid, pts = texel_surface(vertices[vmap], afaces, uv, size)
+    seen (H, W) bool: texels a view saw, inside: texels on a chart, views_used (H, W) uint8,
+    best_view (H, W) int16, texel_mm, size, unseen_faces)`` of the (already simplified) mesh.
+
+    ``fallback`` = (points (P, 3) mm, rgb (P, 3) uint8), optional: chart texels no view sees
+    take the colour of the nearest of these points within 5 mm (the fused mesh's vertex colours,
+    averaged from the captures' points), else :data:`UNSEEN_RGB`.
+
+    Faces no view sees at their centre (such as what closes a fused model underneath it), and
+    that do not touch one that is seen, get no room in the atlas: they all
+    point at one grey strip below the charts."""
+    vertices = np.asarray(vertices, np.float64)
+    faces = np.asarray(faces, np.int64)
+    centre = vertices[faces].mean(axis=1)
+    col, _, _ = bake(vertices, faces, centre, np.arange(len(faces)), views, options, occlusion)
+    seen_face = np.isfinite(col[:, 0])
+    # and the ring of faces around them: steep or occluded faces among seen ones (bumps of a
+    # rough surface) get texels, coloured from the fallback colours
+    a, b = _face_adjacency(faces)
+    for _ in range(1):
+        grow = seen_face.copy()
+        grow[a[seen_face[b]]] = True
+        grow[b[seen_face[a]]] = True
+        seen_face = grow
+    if not seen_face.any():
+        seen_face[:] = True
+    sub = faces[seen_face]
+    make = uv_atlas if options.charts == "xatlas" else box_atlas
+    vmap, afaces, uv, (w, h0), texel = make(vertices, sub, texel_mm, options.max_texture_px,
+                                            options.padding_px)
+    strip = 2 * options.padding_px + 2            # the grey strip under the charts
+    h = h0 + strip
+    uv = np.stack([uv[:, 0], 1.0 - (1.0 - uv[:, 1]) * h0 / h], axis=1)
+    fid, pts = texel_surface(vertices[vmap], afaces, uv, (w, h))
     inside = fid >= 0
-    colours, used, best = bake(vertices, faces, pts[inside], fid[inside], views, options,
+    colours, used, best = bake(vertices, sub, pts[inside], fid[inside], views, options,
                                occlusion)
-    w, h = size
     img = np.zeros((h, w, 3), np.float32)
     seen = np.zeros((h, w), bool)
     ok = np.isfinite(colours[:, 0])
     rr, cc = np.nonzero(inside)
     img[rr[ok], cc[ok]] = colours[ok]
     seen[rr[ok], cc[ok]] = True
-    # texels inside a chart that no view sees take the colour of the nearest seen texels
-    filled, grown = _fill_unseen(img, seen, inside, options.padding_px)
+    todo = inside & ~seen
+    if fallback is not None and todo.any():
+        from scipy.spatial import cKDTree
+
+        dist, near = cKDTree(np.asarray(fallback[0], np.float64)).query(pts[todo],
+                                                                         distance_upper_bound=5.0)
+        got = np.isfinite(dist)
+        tr, tc = np.nonzero(todo)
+        img[tr[got], tc[got]] = np.asarray(fallback[1], np.float32)[near[got]]
+        seen_or_fb = seen.copy()
+        seen_or_fb[tr[got], tc[got]] = True
+    else:
+        seen_or_fb = seen
+    filled, _ = _fill_unseen(img, seen_or_fb, inside, options.padding_px)
+    filled[h0:] = UNSEEN_RGB
     views_used = np.zeros((h, w), np.uint8)
     views_used[rr, cc] = used
     best_view = np.full((h, w), -1, np.int16)
     best_view[rr, cc] = best
-    return dict(vertices=vertices[vmap], faces=afaces, uv=uv, source_vertex=vmap,
+    # the unseen faces: their own vertices, all at the middle of the grey strip
+    hidden = faces[~seen_face]
+    hv, hinv = np.unique(hidden.ravel(), return_inverse=True)
+    grey_uv = np.array([0.5, 1.0 - (h0 + strip / 2) / h])
+    all_v = np.concatenate([vmap, hv])
+    all_f = np.vstack([afaces, len(vmap) + hinv.reshape(-1, 3)])
+    all_uv = np.vstack([uv, np.tile(grey_uv, (len(hv), 1))])
+    return dict(vertices=vertices[all_v], faces=all_f, uv=all_uv, source_vertex=all_v,
                 image=np.clip(np.rint(filled), 0, 255).astype(np.uint8), seen=seen,
                 inside=inside, views_used=views_used, best_view=best_view, texel_mm=texel,
-                size=size)
+                size=(w, h), unseen_faces=int((~seen_face).sum()))
 
 
-def _fill_unseen(img, seen, inside, padding_px, reach_px=8):
+def _fill_unseen(img, seen, inside, padding_px, reach_px=2):
     """Chart texels no view saw: within ``reach_px`` texels of a seen one, its colour (small
     gaps at occlusion edges and between views); farther, neutral grey (surface no camera saw,
     such as the part of a closed model underneath it). Then ``padding_px`` rings outside the

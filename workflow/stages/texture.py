@@ -86,12 +86,14 @@ def run(ctx) -> None:
     times = {}
     t0 = time.perf_counter()
     mesh_path = ctx.input("fuse") / "mesh.ply"
-    v, f, _, comments = mesh_io.read_ply(mesh_path)
+    v, f, attrs, comments = mesh_io.read_ply(mesh_path)
     if f is None or not len(f):
         raise InputError("the fused mesh has no faces", path=str(mesh_path),
                          fix="rerun the fuse stage; see its warnings")
     names, views = _views(ctx)
     times["load_s"] = time.perf_counter() - t0
+    fallback = ((v, np.stack([attrs["red"], attrs["green"], attrs["blue"]], axis=1))
+                if "red" in attrs else None)
     t = time.perf_counter()
     v, f = simplify(v, f, p.max_faces)
     times["simplify_s"] = time.perf_counter() - t
@@ -101,7 +103,7 @@ def run(ctx) -> None:
         raise InputError("no capture sees the fused mesh", path=str(mesh_path),
                          fix="check the registration (register stage)")
     t = time.perf_counter()
-    res = bake_texture(v, f, views, p, texel)
+    res = bake_texture(v, f, views, p, texel, fallback=fallback)
     times["atlas_and_bake_s"] = time.perf_counter() - t
     t = time.perf_counter()
     out = ctx.out
