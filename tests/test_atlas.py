@@ -149,17 +149,20 @@ def test_baked_texture_matches_the_painted_pattern(baked):
 
 
 def test_the_occlusion_test_keeps_the_small_box_off_the_large_one(baked):
+    from workflow.core.atlas import bake, texel_surface
+
     v, f, views, opts, texel, res = baked
-    pts = texel_points(res)
+    fid, pts = texel_surface(res["vertices"], res["faces"], res["uv"], res["size"])
     seen = res["seen"]
     large = seen & (np.abs(pts[..., 1] - BOXES[0][0][1] + 30) < 1e-3)       # its -y face
     assert large.sum() > 500
-    good = np.abs(res["image"][large].astype(float) - pattern(pts[large])).mean()
-    # without the occlusion test, the views from the front paint the small box (blue) on the
-    # large box's front face, where it hides it
-    blind = bake_texture(v, f, views, opts, texel, occlusion=False)
-    assert res["size"] == blind["size"]
-    bad = np.abs(blind["image"][large].astype(float) - pattern(pts[large])).mean()
+    truth = pattern(pts[large])
+    good = np.abs(res["image"][large].astype(float) - truth).mean()
+    # the same texels baked without the occlusion test: the views from the front paint the
+    # small box (blue) on the large box's front face, where it hides it
+    blind, _, _ = bake(res["vertices"], res["faces"], pts[large], fid[large], views, opts,
+                       occlusion=False)
+    bad = np.abs(blind - truth).mean()
     assert good < 6.0 and bad > 2 * good, (good, bad)
 
 

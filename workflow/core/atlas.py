@@ -7,8 +7,9 @@ Steps (docs/texture.md):
 2. :func:`texel_size_mm`: the texture samples the surface about as finely as the captures do,
    the area-weighted median over faces of the finest pixel footprint ``Z / f`` (mm per pixel)
    among the views that face it, raised where the atlas would exceed ``max_texture_px``.
-3. :func:`uv_atlas`: xatlas cuts the mesh into charts, flattens and packs them with
-   ``padding_px`` texels between charts (vertices on chart seams are duplicated).
+3. :func:`box_atlas` (default; linear time) or :func:`uv_atlas` (xatlas) cuts the mesh into
+   charts, flattens and packs them with ``padding_px`` texels between charts (vertices on chart
+   seams are duplicated). Faces no view sees, away from seen ones, share one grey strip.
 4. :func:`texel_surface`: the 3-D point and face of every texel centre inside a chart (the UV
    triangles ray-cast in the texture plane).
 5. :func:`bake`: for each texel, every view that sees it (in the image, facing it, and not
