@@ -325,11 +325,12 @@ def texel_surface(vertices, faces, uv, size):
     fid = hit["primitive_ids"].numpy().astype(np.int64)
     ok = hit["t_hit"].numpy() < np.inf
     fid[~ok] = -1
-    bc = hit["primitive_uvs"].numpy().astype(np.float64)          # weights of corners 1 and 2
-    tri = np.asarray(vertices, np.float64)[np.asarray(faces)[np.maximum(fid, 0)]]
-    pts = (tri[..., 0, :] * (1 - bc[..., :1] - bc[..., 1:]) + tri[..., 1, :] * bc[..., :1]
-           + tri[..., 2, :] * bc[..., 1:])
-    pts[~ok] = np.nan
+    del rays, hit["t_hit"]
+    bc = hit["primitive_uvs"].numpy()[ok].astype(np.float64)     # weights of corners 1 and 2
+    tri = np.asarray(vertices, np.float64)[np.asarray(faces)[fid[ok]]]   # texels inside only
+    pts = np.full((h, w, 3), np.nan)
+    pts[ok] = (tri[:, 0] * (1 - bc[:, :1] - bc[:, 1:]) + tri[:, 1] * bc[:, :1]
+               + tri[:, 2] * bc[:, 1:])
     return fid, pts
 
 
