@@ -70,17 +70,9 @@ def pattern(p):
 
 
 def world_from_cam(azimuth_deg, distance_mm=380.0, elevation_deg=35.0):
-    az, el = np.radians(azimuth_deg), np.radians(elevation_deg)
-    target = np.array([0.0, 0.0, 20.0])
-    pos = target + distance_mm * np.array([np.cos(el) * np.sin(az), -np.cos(el) * np.cos(az),
-                                           np.sin(el)])
-    z = (target - pos) / np.linalg.norm(target - pos)
-    x = np.cross(z, [0, 0, 1.0])
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
-    T[:3, 3] = pos
-    return T
+    """Camera -> world pose on an orbit about (0, 0, 20) (tests/test_fuse.py's)."""
+    from tests.test_fuse import world_from_cam as orbit
+    return orbit(azimuth_deg, distance_mm, elevation_deg)
 
 
 def photograph(v, f, T):

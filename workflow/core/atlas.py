@@ -96,6 +96,16 @@ class View:
         T = np.asarray(self.common_from_rect, np.float64)
         return (points - T[:3, 3]) @ T[:3, :3]
 
+    def project(self, points: np.ndarray):
+        """``(points in the camera frame, x, y, in_image)``: pixel ``x = f X / Z + cx``,
+        ``y = f Y / Z + cy``; in_image where Z > 0 and the pixel is inside the image."""
+        p = self.to_camera(points)
+        h, w = self.image.shape[:2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = self.f_px * p[:, 0] / p[:, 2] + self.cx_px
+            y = self.f_px * p[:, 1] / p[:, 2] + self.cy_px
+        return p, x, y, (p[:, 2] > 0) & (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
+
 
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(unit normals (M, 3), areas (M,)) of the triangles (right-handed winding)."""
@@ -134,15 +144,10 @@ def texel_size_mm(vertices, faces, views, options: TextureOptions) -> float:
     c = vertices[faces].mean(axis=1)
     best = np.full(len(faces), np.inf)
     for view in views:
-        p = view.to_camera(c)
-        h, w = view.image.shape[:2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x = view.f_px * p[:, 0] / p[:, 2] + view.cx_px
-            y = view.f_px * p[:, 1] / p[:, 2] + view.cy_px
+        p, _, _, ok = view.project(c)
         ray = view.centre - c
-        cos = np.einsum("ij,ij->i", n, ray) / np.linalg.norm(ray, axis=1)
-        ok = (p[:, 2] > 0) & (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1) & (
-            cos >= max(options.min_cos, 1e-3))
+        ok &= np.einsum("ij,ij->i", n, ray) / np.linalg.norm(ray, axis=1) >= max(
+            options.min_cos, 1e-3)
         best[ok] = np.minimum(best[ok], p[ok, 2] / view.f_px)
     seen = np.isfinite(best)
     if not seen.any():
@@ -373,21 +378,14 @@ def bake(vertices, faces, points, face_of_point, views, options: TextureOptions,
     weight = np.zeros((m, k), np.float32)
     colour = np.zeros((m, k, 3), np.float32)
     for j, view in enumerate(views):
-        p = view.to_camera(points)
-        h, w = view.image.shape[:2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x = view.f_px * p[:, 0] / p[:, 2] + view.cx_px
-            y = view.f_px * p[:, 1] / p[:, 2] + view.cy_px
-            ray = view.centre - points
-            dist = np.linalg.norm(ray, axis=1)
-            signed = np.einsum("ij,ij->i", nrm, ray) / dist
+        p, x, y, ok = view.project(points)
+        ray = view.centre - points
+        signed = np.einsum("ij,ij->i", nrm, ray) / np.linalg.norm(ray, axis=1)
         # either side of a face: a triangle flipped by the meshing of a rough surface is seen
         # from its back; the back of a closed surface is hidden by its front (occlusion test)
         cos = np.abs(signed)
         side = np.where(signed >= 0, 1.0, -1.0)[:, None] * nrm
-        ok = (p[:, 2] > 0) & (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1) & (
-            cos >= max(options.min_cos, 1e-6))
-        idx = np.nonzero(ok)[0]
+        idx = np.nonzero(ok & (cos >= max(options.min_cos, 1e-6)))[0]
         if not len(idx):
             continue
         start = points[idx] + options.occlusion_offset_mm * side[idx]
