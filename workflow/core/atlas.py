@@ -9,7 +9,7 @@ Steps (docs/texture.md):
    among the views that face it, raised where the atlas would exceed ``max_texture_px``.
 3. :func:`box_atlas` (default; linear time) or :func:`uv_atlas` (xatlas) cuts the mesh into
    charts, flattens and packs them with ``padding_px`` texels between charts (vertices on chart
-   seams are duplicated). Faces no view sees, away from seen ones, share one grey strip.
+   seams are duplicated). Faces no view sees, away from seen ones, get one texel each.
 4. :func:`texel_surface`: the 3-D point and face of every texel centre inside a chart (the UV
    triangles ray-cast in the texture plane).
 5. :func:`bake`: for each texel, every view that sees it (in the image, facing it, and not
@@ -440,8 +440,8 @@ def bake_texture(vertices, faces, views, options: TextureOptions, texel_mm: floa
     averaged from the captures' points), else :data:`UNSEEN_RGB`.
 
     Faces no view sees at their centre (such as what closes a fused model underneath it), and
-    that do not touch one that is seen, get no room in the atlas: they all
-    point at one grey strip below the charts."""
+    that do not touch one that is seen, get no chart: one texel each in a strip below the
+    charts, of the fallback colour (else grey)."""
     vertices = np.asarray(vertices, np.float64)
     faces = np.asarray(faces, np.int64)
     centre = vertices[faces].mean(axis=1)
@@ -461,7 +461,10 @@ def bake_texture(vertices, faces, views, options: TextureOptions, texel_mm: floa
     make = uv_atlas if options.charts == "xatlas" else box_atlas
     vmap, afaces, uv, (w, h0), texel = make(vertices, sub, texel_mm, options.max_texture_px,
                                             options.padding_px)
-    strip = 2 * options.padding_px + 2            # the grey strip under the charts
+    hidden = faces[~seen_face]
+    # the strip under the charts: one texel per unseen face (rows of w), padded
+    pad = options.padding_px
+    strip = 2 * pad + max(1, -(-len(hidden) // w))
     h = h0 + strip
     uv = np.stack([uv[:, 0], 1.0 - (1.0 - uv[:, 1]) * h0 / h], axis=1)
     fid, pts = texel_surface(vertices[vmap], afaces, uv, (w, h))
@@ -489,17 +492,24 @@ def bake_texture(vertices, faces, views, options: TextureOptions, texel_mm: floa
         seen_or_fb = seen
     filled, _ = _fill_unseen(img, seen_or_fb, inside, options.padding_px)
     filled[h0:] = UNSEEN_RGB
+    k = np.arange(len(hidden))
+    hrow, hcol = h0 + pad + k // w, k % w
+    if fallback is not None and len(hidden):
+        from scipy.spatial import cKDTree
+
+        dist, near = cKDTree(np.asarray(fallback[0], np.float64)).query(
+            vertices[hidden].mean(axis=1), distance_upper_bound=5.0)
+        got = np.isfinite(dist)
+        filled[hrow[got], hcol[got]] = np.asarray(fallback[1], np.float32)[near[got]]
     views_used = np.zeros((h, w), np.uint8)
     views_used[rr, cc] = used
     best_view = np.full((h, w), -1, np.int16)
     best_view[rr, cc] = best
-    # the unseen faces: their own vertices, all at the middle of the grey strip
-    hidden = faces[~seen_face]
-    hv, hinv = np.unique(hidden.ravel(), return_inverse=True)
-    grey_uv = np.array([0.5, 1.0 - (h0 + strip / 2) / h])
-    all_v = np.concatenate([vmap, hv])
-    all_f = np.vstack([afaces, len(vmap) + hinv.reshape(-1, 3)])
-    all_uv = np.vstack([uv, np.tile(grey_uv, (len(hv), 1))])
+    # the unseen faces: their own three vertices each, all at their texel's centre
+    all_v = np.concatenate([vmap, hidden.ravel()])
+    all_f = np.vstack([afaces, len(vmap) + np.arange(3 * len(hidden)).reshape(-1, 3)])
+    huv = np.stack([(hcol + 0.5) / w, 1.0 - (hrow + 0.5) / h], axis=1)
+    all_uv = np.vstack([uv, np.repeat(huv, 3, axis=0)])
     return dict(vertices=vertices[all_v], faces=all_f, uv=all_uv, source_vertex=all_v,
                 image=np.clip(np.rint(filled), 0, 255).astype(np.uint8), seen=seen,
                 inside=inside, views_used=views_used, best_view=best_view, texel_mm=texel,
