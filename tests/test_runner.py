@@ -237,7 +237,7 @@ def test_stage_order(tmp_path, repo):
         "measure", "report"]
     assert _order(None, repo / "projects" / "turntable" / "project.yaml") == [
         "synth", "calibrate", "rectify", "denoise", "match", "planefill", "triangulate", "mesh",
-        "register", "fuse", "measure", "report"]
+        "register", "fuse", "texture", "measure", "report"]
     # registered out of order: inputs first, ties in registry order (x waits for z; y, z are
     # ready from the start and keep their order)
     from workflow.stages.base import StageSpec
