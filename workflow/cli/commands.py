@@ -13,6 +13,7 @@ COMMANDS: dict[str, str] = {
     "check": "workflow.cli.check",
     "clean": "workflow.cli.clean",
     "init": "workflow.cli.scaffold",
+    "batch": "workflow.cli.batch",
     # single-session / single-pair commands (stages, core)
     "calibrate": "workflow.cli.calibrate",
     "stereo": "workflow.cli.stereo",

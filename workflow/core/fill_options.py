@@ -35,6 +35,18 @@ class FillOptions:
                                "are replaced by the plane (px)", min=0.5)
     range_margin_px: int = param(8, "margin added to the window disparity range for edge "
                                  "matching (px)", min=0, max=256)
+    variant: str = param("trusted", "trusted: confidence-weighted robust planes bounded to their "
+                         "support, texture measured against the camera noise; seed004: the first "
+                         "version (unweighted RANSAC, unbounded planes, fixed texture threshold)",
+                         choices=("trusted", "seed004"))
+    bound_margin_px: float = param(2.0, "trusted: a plane is used only within the disparity span "
+                                   "of its own support plus this margin (px)", min=0.0)
+    override_interior: bool = param(False, "trusted: replace kept matches farther than "
+                                    "override_px from their segment's plane everywhere, not only "
+                                    "near segment borders and on untextured pixels")
+    coverage_min: float = param(0.01, "trusted: a segment's matches support a plane when they "
+                                 "cover at least this share of it (and min_support pixels)",
+                                 min=0.0, max=1.0)
     min_support: int = param(20, "fewest window matches for a RANSAC plane (also at least 5 % "
                              "of the segment's pixels)", min=1, internal=True)
     min_inliers: float = param(0.5, "smallest inlier share of an accepted RANSAC plane",
@@ -54,3 +66,12 @@ class FillOptions:
     planar_min: float = param(0.6, "a textured segment whose window matches fit its plane less "
                               "often than this share is taken as curved and interpolated "
                               "instead of plane-filled", min=0.0, max=1.0, internal=True)
+    noise_factor: float = param(3.0, "trusted: pixels count as textured when their 7x7 grey std "
+                                "exceeds this many times the camera noise sigma (estimated per "
+                                "view)", min=0.0, internal=True)
+    fill_rows_px: int = param(15, "trusted: the row-wise background fill of unsupported pixels is "
+                              "evened out by a vertical median over this many rows (1 = off)",
+                              min=1, internal=True)
+    sparse_inliers: float = param(0.8, "trusted: smallest inlier share of a plane whose matches "
+                                  "cover less than 5 % of its segment", min=0.0, max=1.0,
+                                  internal=True)

@@ -6,10 +6,14 @@ Inputs (all optional except ``rectify``)
 ``mesh?``         ``<cap>/mesh.ply`` (vertex colours and ``source``)
 ``rectify``       ``<cap>/left.png``, ``right.png``, ``stereo.yaml``, ``quality.json``
 ``match?``        ``<cap>/disparity.pfm``, ``<cap>/confidence.pfm``, ``<cap>/search_range.json``
-``planefill?``    ``<cap>/disparity.pfm`` (dense), ``<cap>/source.png``
+``planefill?``    ``<cap>/disparity.pfm`` (dense), ``<cap>/source.png``; ``truth_error.pfm`` of
+                  planefill (else match) for synthetic captures: the error-map figure
 ``calibrate?``    ``reprojection_errors.png``, ``coverage.png``, ``views.json`` (its warnings are
                   shown at the top of the page)
 ``fuse?``         ``mesh.ply`` (the fused model of all captures, common frame, vertex colours)
+``texture?``      ``textured.npz``, ``texture.png``, ``texture.json`` (the texture-mapped fused
+                  model: an interactive WebGL view embedded in the page, and renders from two
+                  capture cameras; :func:`_texture_section`)
 
 It also reads the runner's ``work/lock.json`` (stage timings of the current outputs) and
 ``work/manifest.json`` (tool and library versions; the runner writes it before each stage it
@@ -175,6 +179,7 @@ def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
             scalar_map(read_pfm(d_path), figs.path(name), title=f"disparity, {what}",
                        label="disparity [px]")
             figs.add(sec, f"Disparity from the {stage} stage (grey: no estimate).", name)
+    _truth_figure(ctx, cap, cap_file, sec, figs)
     c_path = (ctx.optional("match") or Path("/nonexistent")) / cap / "confidence.pfm"
     if c_path.is_file():
         name = f"{cap_file}_confidence.png"
@@ -240,6 +245,28 @@ def _capture_figures(ctx, cap: str, figs: _Figures, measurements: list) -> None:
                f"error vs {rec['name']}")
 
 
+def _truth_figure(ctx, cap: str, cap_file: str, sec: str, figs: _Figures) -> None:
+    """|disparity - exact truth| of the final disparity (planefill, else match) of a synthetic
+    capture: the stage's ``truth_error.pfm``."""
+    from ..io.images import read_pfm
+    from ..render.images import scalar_map
+
+    for stage in ("planefill", "match"):
+        e_path = (ctx.optional(stage) or Path("/nonexistent")) / cap / "truth_error.pfm"
+        if not e_path.is_file():
+            continue
+        err = read_pfm(e_path)
+        has = ~np.isnan(err)
+        bad2 = 100.0 * float((has & ~(np.abs(err) <= 2)).sum()) / max(int(has.sum()), 1)
+        name = f"{cap_file}_truth_error.png"
+        scalar_map(np.where(np.isinf(err), np.nan, np.abs(err)), figs.path(name),
+                   title=f"|disparity - exact truth|, {stage}: bad-2 {bad2:.2f} %",
+                   label="error [px]", cmap="inferno", vmin=0.0, vmax=4.0)
+        figs.add(sec, f"Error of the {stage} stage's disparity against the exact rendered "
+                 "truth (grey: no truth or no estimate; bad-2 over all pixels with truth).", name)
+        return
+
+
 def _turn_about(points: np.ndarray, axis: np.ndarray, centre: np.ndarray, deg: float):
     import cv2
     r = cv2.Rodrigues(axis * np.radians(deg))[0]
@@ -287,6 +314,58 @@ def _fused_figures(ctx, figs: _Figures) -> None:
     figs.add(sec, f"Fused model{seen}, shaded (no colours: the shape alone), from above the "
              f"reference camera ({100 * r.in_view_share:.0f} % of the model in view).", name)
     ctx.metric("fused_faces", int(len(f)))
+
+
+def _texture_section(ctx, figs: _Figures) -> str | None:
+    """The textured model: an interactive view (self-written WebGL, mesh and texture embedded
+    as base64: nothing is fetched when the page is viewed) and, as figures, the textured model
+    rendered from the reference capture's camera and the one farthest round from it."""
+    import cv2
+
+    from ..core.fit.plane import model_up
+    from ..io.images import read_image
+    from ..render.mesh import PinholeView
+    from ..render.textured import render_textured
+    from ..render.viewer import viewer_html
+
+    tex_dir = ctx.input("texture")
+    info = _read_json(tex_dir / "texture.json")
+    if not info or not (tex_dir / "textured.npz").is_file():
+        return None
+    data = np.load(tex_dir / "textured.npz")
+    v, f, uv = data["vertices"], data["faces"], data["uv"]
+    bgr = read_image(tex_dir / "texture.png")
+    names = list(info["cameras"])
+    sec = "Textured model: renders"
+    for name in dict.fromkeys([names[0], names[len(names) // 2]]):
+        cam = info["cameras"][name]
+        T = np.asarray(cam["common_from_rect"], np.float64)
+        fname = f"textured_{len(figs.items)}.png"
+        render_textured((v - T[:3, 3]) @ T[:3, :3], f, uv, bgr[..., ::-1], figs.path(fname),
+                        PinholeView(cam["f_px"], cam["cx_px"], cam["cy_px"],
+                                    *cam["image_size"]),
+                        width_px=ctx.params.render_size_px[0],
+                        title=f"{ctx.project.name}: textured model seen from {name}'s camera")
+        figs.add(sec, f"The texture-mapped fused model rendered from the camera of {name} "
+                 f"(unlit; texel {info['texel_mm']:.2f} mm, texture {info['texture_px'][0]} x "
+                 f"{info['texture_px'][1]} px): compare with that capture's rectified left "
+                 "image.", fname)
+    up = model_up(v, f)
+    centre = np.median(v, axis=0)
+    towards = -centre - (-centre @ up) * up        # to the reference camera, level
+    z = towards / max(np.linalg.norm(towards), 1e-9)
+    x = np.cross(up, z)
+    small = bgr if max(bgr.shape[:2]) <= 2048 else cv2.resize(
+        bgr, None, fx=2048 / max(bgr.shape[:2]), fy=2048 / max(bgr.shape[:2]),
+        interpolation=cv2.INTER_AREA)
+    jpeg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
+    view = viewer_html((v - centre) @ np.stack([x, up, z], axis=1), f, uv, jpeg,
+                       caption=f"Drag to turn the textured model, wheel to zoom, double click "
+                               f"for the first view ({len(f)} triangles; texture "
+                               f"{small.shape[1]} x {small.shape[0]} px JPEG; embedded, "
+                               f"works offline).", pitch_deg=25.0)
+    return Html(_fill("model_view", section="Textured model: interactive view",
+                      viewer=Html(view)))
 
 
 def _calibration_figures(ctx, figs: _Figures) -> dict | None:
@@ -388,7 +467,7 @@ def _timings_html(lock: dict | None, manifest: dict | None) -> Html:
 
 
 def _write_html(out: Path, project, measurements: list, figs: _Figures, views: dict | None,
-                lock, manifest, notes=((), ())) -> None:
+                lock, manifest, notes=((), ()), model_view: Html | None = None) -> None:
     checked = [r["pass"] for r in measurements if r["pass"] is not None]
     failed = [r["name"] for r in measurements if r["pass"] is False]
     if not measurements:
@@ -406,6 +485,8 @@ def _write_html(out: Path, project, measurements: list, figs: _Figures, views: d
                                                                for w in notes[0])))
     if notes[1]:
         body.append(_fill("search_ranges", items=_lines(_fill("item", text=r) for r in notes[1])))
+    if model_view is not None:
+        body.append(model_view)
     sections: dict[str, list] = {}
     for sec, cap, rel in figs.items:
         sections.setdefault(sec, []).append((cap, rel))
@@ -466,6 +547,7 @@ def run(ctx) -> None:
     views = _calibration_figures(ctx, figs)
     if ctx.optional("fuse") is not None:
         _fused_figures(ctx, figs)
+    model_view = _texture_section(ctx, figs) if ctx.optional("texture") is not None else None
     caps = [c.name for c in ctx.project.captures]
     detail = len(caps) if ctx.params.detail_captures < 0 else ctx.params.detail_captures
     for k, cap in enumerate(ctx.progress(caps, desc="report")):
@@ -475,7 +557,7 @@ def run(ctx) -> None:
             _disparity_figure(ctx, cap, figs)
     lock, manifest = ctx.record("lock.json"), ctx.record("manifest.json")
     notes = _notes(ctx, views)
-    _write_html(out, ctx.project, measurements, figs, views, lock, manifest, notes)
+    _write_html(out, ctx.project, measurements, figs, views, lock, manifest, notes, model_view)
     _write_markdown(out, ctx.project, measurements, figs, notes)
     ctx.metric("figures", len(figs.items))
 
@@ -484,7 +566,8 @@ SPEC = StageSpec(
     name="report",
     run=run,
     params=ReportParams,
-    inputs=("rectify", "measure?", "mesh?", "match?", "planefill?", "calibrate?", "fuse?"),
+    inputs=("rectify", "measure?", "mesh?", "match?", "planefill?", "calibrate?", "fuse?",
+            "texture?"),
     files=lambda project, params: [TEMPLATE],    # hashed: an edited template reruns the report
     # the runner's files it shows (stage timings and warnings, tool and library versions):
     # declared, so the runner hashes them into the key (Runner.records)
