@@ -7,9 +7,14 @@ matches right pixel ``x - d``; float32, ``inf`` where there is no estimate). The
 
 Methods defined here
 --------------------
-window            best window-matching pipeline, without any fill: census 5x5, 9x9 box,
-                  LR check, uniqueness, sub-pixel, 3x3 median; rejected pixels stay ``inf``
-window-scanfill   the same with a 5x5 median, plus a scanline fill of rejected pixels from the
+window            the best matcher without any fill (measured, docs/matching.md): since issue 14
+                  this is ``sgm-census``; rejected pixels stay ``inf``
+sgm-census        semi-global matching on a census 9x7 cost (:mod:`workflow.core.sgm`), five
+                  paths in one pass, peak-ratio / left-right / local-cost rejection, speckle
+                  filter, 3x3 median
+census-box        the window pipeline that was ``window`` before issue 14: census 5x5, 9x9 box,
+                  LR check, sub-pixel, 3x3 median
+window-scanfill   census-box with a 5x5 median, plus a scanline fill of rejected pixels from the
                   background neighbour (dense; filled pixels have confidence 0)
 ssd-wta           SSD 7x7, plain winner-take-all (no check, no sub-pixel, no median); seed 000
 ssd-wta-pruned    ssd-wta with seed 000's intensity pruning threshold delta = 30
@@ -94,7 +99,7 @@ _SEED_PLAIN = dict(lr_check_px=None, subpixel=False, median_px=0)
 # solid colours that the plane fill then trusted (synthetic Mondrian fill bad-2 7.9 % vs 1.1 %;
 # Middlebury, 21 scenes: window 15.82 vs 15.68 % non-occluded bad-2, window-planefill 12.55 vs
 # 12.79 % all-pixel bad-2)
-register("window", _window_method(cost="census", census_px=5, window_px=9, median_px=3))
+register("census-box", _window_method(cost="census", census_px=5, window_px=9, median_px=3))
 register("window-scanfill", _window_method(cost="census", census_px=5, window_px=9, fill=True,
                                           median_px=5))
 register("ssd-wta", _window_method(cost="ssd", window_px=7, **_SEED_PLAIN))
@@ -189,5 +194,43 @@ def mondrian(left, right, min_disp, max_disp):
     return StereoResult(dense, None, source)
 
 
+def _sgm_method(**base):
+    """:func:`workflow.core.sgm.semi_global` with :class:`SgmOptions` ``base``; the keyword
+    options the match stage passes are the :class:`SgmOptions` fields it shares with the window
+    options (``lr_check_px``, ``uniqueness``, ``median_px``)."""
+    def run(left, right, min_disp, max_disp, **opts):
+        from .sgm import semi_global
+        from .sgm_options import SgmOptions
+
+        names = {f for f in SgmOptions.__dataclass_fields__}
+        foreign = sorted(set(opts) - names)
+        if foreign:
+            raise ValueError(f"the semi-global matcher has no option {', '.join(foreign)}; "
+                             f"use method census-box for window options")
+        disp, conf = semi_global(left, right, int(min_disp), int(max_disp),
+                                 replace(SgmOptions(**base), **opts))
+        return StereoResult(disp, conf, np.isfinite(disp).astype(np.uint8))
+    return run
+
+
+#: Methods built on the semi-global matcher: they take only the options of SgmOptions.
+SGM_BASED = ("sgm-census", "window", "window-planefill")
+#: The match stage's window-option keys the semi-global methods accept.
+SGM_KEYS = ("lr_check_px", "uniqueness", "median_px")
+
+
+def option_problem(method: str, keys) -> tuple[str, str] | None:
+    """``(key, one-line message)`` for an option in ``keys`` that ``method`` cannot take, or
+    None."""
+    if resolve(method) in SGM_BASED:
+        foreign = [k for k in keys if k not in SGM_KEYS]
+        if foreign:
+            return foreign[0], (f"method {method} (semi-global matching) has no option {foreign[0]}; "
+                    f"it takes {', '.join(SGM_KEYS)}, or use method census-box")
+    return None
+
+
+register("sgm-census", _sgm_method())
+register("window", METHODS["sgm-census"])
 register("window-planefill", _planefill("window"))
 register("mondrian", mondrian)

@@ -14,7 +14,9 @@ method : a name of :data:`workflow.core.stereo_methods.METHODS` (``window`` is t
     old names of :data:`~workflow.core.stereo_methods.ALIASES` (``seed000-ssd`` ...) still work.
     The name enters the cache key as written, so a project keeps its cached results.
 cost, window_px, census_px, colour, lr_check_px, uniqueness, median_px, fill : overrides of the
-    window method's options (null = the method's own value); not accepted by OpenCV methods.
+    window method's options (null = the method's own value); not accepted by OpenCV methods; the
+    semi-global methods (``window``, ``sgm-census``, ``window-planefill``) take only
+    ``lr_check_px``, ``uniqueness`` and ``median_px``.
 min_disparity_px, max_disparity_px : search range ``min <= d < max`` (px).
 depth_min_mm, depth_max_mm : alternatively the depth range to search; converted with the
     rectified geometry, ``d = f * B / Z - doffs``. Given both ways, the depth range wins.
@@ -59,7 +61,7 @@ class MatchParams:
                                        min=0.0, nullable=True)
 
     def check(self):
-        from ..core.stereo_methods import METHODS, resolve
+        from ..core.stereo_methods import METHODS, option_problem, resolve
 
         if resolve(self.method) not in METHODS:
             return ("method", f"unknown method (got {self.method!r})",
@@ -67,6 +69,9 @@ class MatchParams:
         if self.method.startswith("opencv-") and self.overrides():
             return (next(iter(self.overrides())), "only window methods take this option",
                     "remove it or choose a window method")
+        problem = option_problem(self.method, self.overrides())
+        if problem:
+            return (*problem, "remove it or choose method census-box")
         if self.max_disparity_px is not None and self.max_disparity_px <= self.low_px:
             return ("max_disparity_px", f"must be above min_disparity_px "
                     f"({self.low_px}) (got {self.max_disparity_px})",

@@ -1,0 +1,154 @@
+"""Semi-global matching (workflow.core.sgm) on synthetic pairs with exact truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from workflow.core.sgm import band_edges, semi_global
+from workflow.core.sgm_options import SgmOptions
+from workflow.core.stereo_methods import METHODS
+
+
+def _texture(h, w, seed, sigma=1.0):
+    import cv2
+
+    rng = np.random.RandomState(seed)
+    t = cv2.GaussianBlur(rng.uniform(0, 255, (h, w)).astype(np.float32), (0, 0), sigma)
+    return cv2.normalize(t, None, 0, 255, cv2.NORM_MINMAX)
+
+
+def _render(tex_x, disp):
+    """Left and right views of a smooth surface: left pixel (y, x) shows texture column x, right
+    pixel x - d(y, x) the same point. ``x - d(x)`` increases with x (slopes below 1 px / px), so
+    each right pixel's texture column is found by inverting it with linear interpolation."""
+    h, w = disp.shape
+    cols = np.arange(tex_x.shape[1], dtype=np.float64)
+    right = np.zeros((h, w), np.float64)
+    xs = np.arange(w, dtype=np.float64)
+    for y in range(h):
+        seen_at = np.interp(xs, xs - disp[y], xs)   # left column seen by right column xs
+        right[y] = np.interp(seen_at, cols, tex_x[y])
+    return tex_x[:, :w], right
+
+
+def _layers(tex, h, w, layers):
+    """Views of fronto-parallel layers ``(mask_left, d)``, nearest last: the right pixel ``xr``
+    sees texture column ``xr + d`` of the nearest layer covering it."""
+    left = tex[:, :w].copy()
+    right = tex[:, layers[0][1]:layers[0][1] + w].copy()
+    truth = np.full((h, w), float(layers[0][1]), np.float32)
+    for mask, d in layers[1:]:
+        left[mask] = tex[:, :w][mask]
+        truth[mask] = d
+        shifted = np.zeros_like(mask)
+        shifted[:, :w - d] = mask[:, d:]
+        right[shifted] = tex[:, d:d + w][shifted]
+    return left, right, truth
+
+
+def _pair(disp, seed=0):
+    h, w = disp.shape
+    tex = _texture(h, w + 64, seed)
+    left, right = _render(tex, disp)
+    return np.round(left).astype(np.uint8), np.round(right).astype(np.uint8)
+
+
+def _bad2_matched(d, truth, mask):
+    ok = np.isfinite(d) & mask
+    return 100.0 * float(np.mean(np.abs(d[ok] - truth[ok]) > 2)), 100.0 * float(ok.sum() / mask.sum())
+
+
+@pytest.fixture(scope="module")
+def slanted():
+    h, w = 72, 120
+    xx = np.arange(w, dtype=np.float32)[None, :].repeat(h, 0)
+    truth = 8.0 + 0.05 * xx + 0.03 * np.arange(h, dtype=np.float32)[:, None]
+    return truth, _pair(truth)
+
+
+def test_slanted_plane(slanted):
+    truth, (left, right) = slanted
+    d, conf = semi_global(left, right, 0, 24)
+    mask = np.zeros_like(truth, bool)
+    mask[4:-4, 24:-4] = True          # columns 0..23 may have no partner for d up to 23
+    bad, density = _bad2_matched(d, truth, mask)
+    # a smooth slant (0.05 px / px) costs SGM only its P1 steps: exact to well under 2 px
+    assert bad < 1.0 and density > 90
+    err = np.abs(d - truth)[mask & np.isfinite(d)]
+    assert np.median(err) < 0.3       # sub-pixel: the parabola halves the 0.5 px rounding
+    assert conf.min() >= 0 and conf.max() <= 1
+    assert np.all(conf[~np.isfinite(d)] == 0)
+
+
+def test_fronto_parallel_step():
+    h, w = 64, 120
+    near = np.zeros((h, w), bool)
+    near[:, 60:] = True                   # near surface (d = 18) on the right half
+    left, right, truth = _layers(_texture(h, w + 64, 3), h, w, [(None, 6), (near, 18)])
+    d, _ = semi_global(np.round(left).astype(np.uint8), np.round(right).astype(np.uint8), 0, 24)
+    mask = np.zeros_like(truth, bool)
+    mask[4:-4, 10:-4] = True
+    mask[:, 46:64] = False                # occluded in the right view (48..59) and the edge
+    bad, density = _bad2_matched(d, truth, mask)
+    # SGM keeps the step sharp: the P2 jump is paid once per path at the edge
+    assert bad < 1.0 and density > 85
+
+
+def test_noisy_untextured_wall_never_matches_confidently():
+    """A flat grey wall (d = 10) with camera noise sigma = 2 grey levels behind a textured box
+    (d = 26): every finite (matched) disparity must be right, so noise on the wall must be
+    rejected rather than matched."""
+    rng = np.random.RandomState(7)
+    h, w = 96, 160
+    box = np.zeros((h, w), bool)
+    box[30:70, 70:120] = True
+    tex = _texture(h, w + 64, 11)
+    tex_wall = np.full_like(tex, 128.0)
+    left, right, truth = _layers(tex_wall, h, w, [(None, 10)])
+    bl, br, _ = _layers(tex, h, w, [(None, 10), (box, 26)])
+    shifted = np.zeros_like(box)
+    shifted[:, :w - 26] = box[:, 26:]
+    left[box], right[shifted], truth[box] = bl[box], br[shifted], 26
+    left = np.clip(left + rng.normal(0, 2, left.shape), 0, 255).round().astype(np.uint8)
+    right = np.clip(right + rng.normal(0, 2, right.shape), 0, 255).round().astype(np.uint8)
+    d, conf = semi_global(left, right, 0, 48)
+    valid = np.ones_like(box)
+    valid[:, :48] = False                               # partner may be outside for d < 48
+    ok = np.isfinite(d) & valid
+    # the issue's bar: matched (not filled) pixels have bad-2 <= 1 %
+    assert 100.0 * np.mean(np.abs(d[ok] - truth[ok]) > 2) <= 1.0
+    inner = np.zeros_like(box)
+    inner[34:66, 74:116] = True
+    assert np.isfinite(d[inner]).mean() > 0.8           # the textured box is matched
+    wall = valid & ~box & ~shifted
+    wall[26:74, 40:124] = False                         # away from the box and its occlusion
+    assert np.isfinite(d[wall]).mean() < 0.05           # the wall is left to the fill
+
+
+def test_deterministic_and_thread_independent(slanted):
+    import numba
+
+    _, (left, right) = slanted
+    big_l, big_r = np.tile(left, (3, 1)), np.tile(right, (3, 1))   # > 1 band
+    assert len(band_edges(big_l.shape[0])) > 2
+    a = semi_global(big_l, big_r, 0, 24)
+    b = semi_global(big_l, big_r, 0, 24)
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        c = semi_global(big_l, big_r, 0, 24)
+    finally:
+        numba.set_num_threads(before)
+    for x, y in ((a, b), (a, c)):
+        assert x[0].tobytes() == y[0].tobytes() and x[1].tobytes() == y[1].tobytes()
+
+
+def test_named_methods_and_options():
+    assert METHODS["window"] is METHODS["sgm-census"]
+    assert "census-box" in METHODS
+    left = np.zeros((20, 30), np.uint8)
+    with pytest.raises(ValueError, match="no option window_px"):
+        METHODS["window"](left, left, 0, 8, window_px=5)
+    assert SgmOptions(census_width_px=9, census_height_px=9).check().startswith("census window")
+    assert SgmOptions().check() is None

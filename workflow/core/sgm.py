@@ -1,0 +1,356 @@
+"""Semi-global matching (Hirschmueller 2008) on a census cost, in one top-to-bottom pass.
+
+Memory is O(W x D): the image is swept row by row. For each row the census Hamming cost
+``C(x, d)`` of every left pixel against the right pixel ``x - d`` is computed, then five
+aggregation paths are added into the row's sum ``S(x, d)``: the vertical and the two diagonal
+paths continue from the previous row's path costs (kept for one row only), and the two horizontal
+paths run along the current row. This is the single-pass path set of OpenCV's SGBM (its default
+mode, five directions), not the eight paths of the paper, which would need the whole H x W x D
+cost volume or a second sweep over it.
+
+Each path ``r`` follows the paper's recursion
+
+    L_r(p, d) = C(p, d) + min(L_r(p-r, d), L_r(p-r, d +- 1) + P1, min_k L_r(p-r, k) + P2')
+                - min_k L_r(p-r, k)
+
+with ``P2' = max(P1 + 1, P2 * T / (T + |I(p) - I(p-r)|))``: a smaller jump penalty across an
+intensity edge, where depth edges are likely (``T`` = ``p2_gradient_gl``, 0 = constant P2).
+
+From ``S`` of each row the winner ``d*`` is taken (winner-take-all over the disparities whose
+partner lies inside the right image), with the quantities the confidence measures need:
+
+* the best non-adjacent cost ``c2`` (peak ratio / uniqueness: ``(c2 - c1) / c2``),
+* the curvature ``(S(d*-1) + S(d*+1) - 2 S(d*)) / (S(d*-1) + S(d*+1))`` (also the parabola's
+  sub-pixel offset),
+* the right view's winner from the same sums (the right pixel ``x - d`` sees ``S(x, d)``), for
+  the left-right difference.
+
+The census codes of both images (up to 63 bits: one uint64 per pixel) are the only H x W
+intermediate besides the outputs. The inner loops are compiled with numba (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange, types
+from numba.extending import intrinsic
+
+#: Largest census window bit count (one uint64 per pixel).
+MAX_CENSUS_BITS = 63
+#: Value of a path cost that can never win (int16 storage; see :func:`_check_penalties`).
+_BIG = 30000
+
+
+@intrinsic
+def _popcount(typingctx, x):
+    """Number of set bits of a uint64 (LLVM ``ctpop``: one instruction on current CPUs)."""
+    sig = types.uint64(types.uint64)
+
+    def codegen(context, builder, signature, args):
+        return builder.ctpop(args[0])
+    return sig, codegen
+
+
+@njit(cache=True)
+def census_codes(grey, half_w, half_h):
+    """Census code of each pixel: one bit per window neighbour darker than the centre.
+
+    ``grey`` is (H, W) uint8; the window is ``2 half_w + 1`` wide and ``2 half_h + 1`` high
+    (at most 63 neighbours); borders are replicated. Returns (H, W) uint64.
+    """
+    h, w = grey.shape
+    out = np.zeros((h, w), np.uint64)
+    for y in range(h):
+        for x in range(w):
+            c = grey[y, x]
+            code = np.uint64(0)
+            for dy in range(-half_h, half_h + 1):
+                yy = min(max(y + dy, 0), h - 1)
+                for dx in range(-half_w, half_w + 1):
+                    if dy == 0 and dx == 0:
+                        continue
+                    xx = min(max(x + dx, 0), w - 1)
+                    code = (code << np.uint64(1)) | np.uint64(grey[yy, xx] < c)
+            out[y, x] = code
+    return out
+
+
+@njit(cache=True)
+def _path_step(prev, mprev, cost_row, out, p1, p2):
+    """One step of a path: ``out[1:D+1] = C + min(...) - min(prev)``; returns ``min(out)``.
+
+    ``prev``/``out`` have a sentinel (``_BIG``) at index 0 and D + 1.
+    """
+    n = cost_row.shape[0]
+    jump = mprev + p2
+    m = _BIG
+    for d in range(n):
+        v = min(prev[d + 1], prev[d] + p1, prev[d + 2] + p1, jump)
+        val = cost_row[d] + v - mprev
+        out[d + 1] = val
+        m = min(m, val)
+    return m
+
+
+@njit(cache=True)
+def _adapted_p2(p1, p2, t_gl, g_a, g_b):
+    if t_gl <= 0:
+        return p2
+    grad = abs(np.int64(g_a) - np.int64(g_b))
+    q = (p2 * t_gl) // (t_gl + grad)
+    return max(p1 + 1, q)
+
+
+#: Rows of a band's warm-up above its first row: its vertical and diagonal paths start there.
+WARMUP_ROWS = 16
+
+
+def band_edges(h: int) -> np.ndarray:
+    """Row bands of an image ``h`` rows high: at least 64 rows each, at most 16 bands (fixed by
+    ``h`` alone, so the result does not depend on the thread count)."""
+    n = max(1, min(16, h // 64))
+    return np.linspace(0, h, n + 1).astype(np.int64)
+
+
+@njit(cache=True, parallel=True)
+def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, warmup):
+    """SGM over row bands ``[edges[i], edges[i + 1])`` in parallel (see :func:`_sweep_band`).
+
+    Returns ``(disp_int, disp_sub, peak, curv, lr_diff)`` as (H, W) arrays: the winning
+    disparity index (int16, -1 where no disparity is inside the right image), the sub-pixel
+    disparity (float32, ``d_min`` added; inf where none), the peak ratio ``(c2 - c1) / c2``
+    (float32; 0 where there is no non-adjacent competitor), the curvature of ``S`` at the winner
+    (float32 in [0, 1]) and ``|d_left - d_right|`` (float32, inf where the right partner has
+    no candidate).
+    """
+    h, w = code_l.shape
+    disp_int = np.full((h, w), -1, np.int16)
+    disp_sub = np.full((h, w), np.inf, np.float32)
+    peak = np.zeros((h, w), np.float32)
+    curv = np.zeros((h, w), np.float32)
+    lr_diff = np.full((h, w), np.inf, np.float32)
+    for bu in prange(edges.shape[0] - 1):
+        b = np.int64(bu)
+        _sweep_band(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl,
+                    max(0, edges[b] - warmup), edges[b], edges[b + 1],
+                    disp_int, disp_sub, peak, curv, lr_diff)
+    return disp_int, disp_sub, peak, curv, lr_diff
+
+
+@njit(cache=True)
+def _sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, y0, y1,
+                disp_int, disp_sub, peak, curv, lr_diff):
+    """Rows ``[y_start, y1)`` top to bottom; rows from ``y0`` on are written out."""
+    w = code_l.shape[1]
+    cost = np.empty((w, nd), np.int16)
+    s = np.empty((w, nd), np.int16)
+    # previous / current row of the vertical and the two diagonal paths, x and d padded by one
+    # (x padding: a path entering from outside starts fresh; d padding: a sentinel)
+    lp = np.zeros((3, w + 2, nd + 2), np.int16)
+    lc = np.zeros((3, w + 2, nd + 2), np.int16)
+    mp = np.zeros((3, w + 2), np.int64)
+    mc = np.zeros((3, w + 2), np.int64)
+    for k in range(3):
+        lp[k, :, 0] = _BIG
+        lp[k, :, nd + 1] = _BIG
+        lc[k, :, 0] = _BIG
+        lc[k, :, nd + 1] = _BIG
+    hp = np.zeros(nd + 2, np.int16)
+    hc = np.zeros(nd + 2, np.int16)
+    best_r = np.empty(w, np.int64)
+    idx_r = np.empty(w, np.int64)
+    bad = np.int16(n_bits)
+    never = _BIG * 8
+
+    for y in range(y_start, y1):
+        # census Hamming cost of the row; a partner outside the right image costs all bits
+        for x in range(w):
+            cl = code_l[y, x]
+            for d in range(nd):
+                xr = x - d_min - d
+                if 0 <= xr < w:
+                    cost[x, d] = np.int16(_popcount(cl ^ code_r[y, xr]))
+                else:
+                    cost[x, d] = bad
+        # vertical (k = 0) and diagonal paths from the row above: from x, x - 1, x + 1
+        first = y == y_start
+        for x in range(w):
+            for k in range(3):
+                px = x
+                if k == 1:
+                    px = x - 1
+                elif k == 2:
+                    px = x + 1
+                p2e = p2
+                if not first and 0 <= px < w:
+                    p2e = _adapted_p2(p1, p2, t_gl, grey[y, x], grey[y - 1, px])
+                mc[k, x + 1] = _path_step(lp[k, px + 1], mp[k, px + 1], cost[x],
+                                          lc[k, x + 1], p1, p2e)
+            for d in range(nd):
+                s[x, d] = lc[0, x + 1, d + 1] + lc[1, x + 1, d + 1] + lc[2, x + 1, d + 1]
+        # horizontal paths along the row: left to right, then right to left
+        for k in range(2):
+            hp[:] = 0
+            hp[0] = _BIG
+            hp[nd + 1] = _BIG
+            hc[0] = _BIG
+            hc[nd + 1] = _BIG
+            m = 0
+            for i in range(w):
+                x = i if k == 0 else w - 1 - i
+                px = x - 1 if k == 0 else x + 1
+                p2e = p2
+                if 0 <= px < w:
+                    p2e = _adapted_p2(p1, p2, t_gl, grey[y, x], grey[y, px])
+                m = _path_step(hp, m, cost[x], hc, p1, p2e)
+                for d in range(nd):
+                    s[x, d] += hc[d + 1]
+                hp, hc = hc, hp
+        lp, lc = lc, lp
+        mp, mc = mc, mp
+        if y < y0:
+            continue
+
+        # right view: right pixel xr = x - d_min - d sees S(x, d); smallest d wins ties
+        best_r[:] = never
+        idx_r[:] = -1
+        for x in range(w):
+            for d in range(nd):
+                xr = x - d_min - d
+                if 0 <= xr < w and s[x, d] < best_r[xr]:
+                    best_r[xr] = s[x, d]
+                    idx_r[xr] = d
+        # left view: winner, non-adjacent second, sub-pixel, left-right difference
+        for x in range(w):
+            lo = max(0, x - d_min - w + 1)
+            hi = min(nd - 1, x - d_min)
+            if hi < lo:
+                continue
+            row = s[x]
+            c1 = never
+            for d in range(lo, hi + 1):
+                c1 = min(c1, row[d])
+            bi = lo
+            while row[bi] != c1:
+                bi += 1
+            c2 = never
+            for d in range(lo, bi - 1):
+                c2 = min(c2, row[d])
+            for d in range(bi + 2, hi + 1):
+                c2 = min(c2, row[d])
+            disp_int[y, x] = bi
+            sub = 0.0
+            if lo < bi < hi:
+                cm = np.float32(s[x, bi - 1])
+                cp = np.float32(s[x, bi + 1])
+                den = cm + cp - 2.0 * c1
+                if den > 0:
+                    sub = min(max((cm - cp) / (2.0 * den), -0.5), 0.5)
+                    curv[y, x] = den / max(cm + cp, 1.0)
+            disp_sub[y, x] = np.float32(d_min + bi + sub)
+            if c2 < never:
+                peak[y, x] = (c2 - c1) / max(np.float32(c2), 1.0)
+            xr = x - d_min - bi
+            if idx_r[xr] >= 0:
+                lr_diff[y, x] = abs(idx_r[xr] - bi)
+
+
+@njit(cache=True, parallel=True)
+def match_cost(code_l, code_r, disp_int, d_min, half):
+    """Mean census Hamming cost (bits) of a ``2 half + 1`` square around each pixel, every
+    pixel of the window compared at the centre's disparity (``disp_int`` index, -1 = none: inf).
+
+    A match on pure noise costs about half the bits at every disparity; a true match on texture
+    far less. Pixels of the window whose partner falls outside the right image are skipped.
+    """
+    h, w = code_l.shape
+    out = np.full((h, w), np.inf, np.float32)
+    for yu in prange(h):
+        y = np.int64(yu)
+        for x in range(w):
+            di = disp_int[y, x]
+            if di < 0:
+                continue
+            d = d_min + di
+            total = 0
+            n = 0
+            for yy in range(max(0, y - half), min(h, y + half + 1)):
+                for xx in range(max(0, x - half), min(w, x + half + 1)):
+                    xr = xx - d
+                    if 0 <= xr < w:
+                        total += _popcount(code_l[yy, xx] ^ code_r[yy, xr])
+                        n += 1
+            if n:
+                out[y, x] = total / n
+    return out
+
+
+def row_texture(grey: np.ndarray, half: int = 2) -> np.ndarray:
+    """Largest ``|I(x+1) - I(x-1)|`` within ``half`` columns of each pixel, in its own row
+    (grey levels, float32).
+
+    Only horizontal steps carry disparity information, and a row of its own: a pixel just
+    above a textured object, on a flat wall, sees the object in its census window (and would
+    take its disparity, "fattening") but has no step in its own row.
+    """
+    import cv2
+
+    g = grey.astype(np.float32)
+    step = np.zeros_like(g)
+    step[:, 1:-1] = np.abs(g[:, 2:] - g[:, :-2])
+    return cv2.dilate(step, np.ones((1, 2 * half + 1), np.uint8))
+
+
+def semi_global(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
+                opts=None):
+    """Disparity of the left view of a rectified pair by SGM, searched over ``[min, max)``.
+
+    Returns ``(disparity, confidence)``: float32 (H, W), ``inf`` where rejected; confidence in
+    [0, 1], 0 where rejected. A pixel is kept when its left-right difference, peak ratio and
+    neighbourhood census cost pass :class:`~workflow.core.sgm_options.SgmOptions`, and it
+    survives the speckle filter.
+    """
+    import cv2
+
+    from .costs import to_grey
+    from .matching import valid_median
+    from .sgm_options import SgmOptions
+
+    opts = opts or SgmOptions()
+    problem = opts.check()
+    if problem:
+        raise ValueError(problem)
+    if left.shape != right.shape:
+        raise ValueError(f"left and right differ in shape: {left.shape} vs {right.shape}")
+    if max_disp <= min_disp:
+        raise ValueError(f"max_disp ({max_disp}) must be above min_disp ({min_disp})")
+    grey_l = np.ascontiguousarray(to_grey(left))
+    grey_r = np.ascontiguousarray(to_grey(right))
+    hw, hh = opts.census_width_px // 2, opts.census_height_px // 2
+    code_l = census_codes(grey_l, hw, hh)
+    code_r = census_codes(grey_r, hw, hh)
+    bits = opts.census_bits
+    d_int, disp, peak, curv, lr = sgm_sweep(code_l, code_r, grey_l, int(min_disp),
+                                            int(max_disp - min_disp), bits, opts.p1_penalty,
+                                            opts.p2_penalty, opts.p2_gradient_gl,
+                                            band_edges(grey_l.shape[0]), WARMUP_ROWS)
+    cost = match_cost(code_l, code_r, d_int, int(min_disp), opts.cost_window_px // 2) / np.float32(bits)
+    keep = np.isfinite(disp) & (peak > opts.uniqueness) & (cost <= opts.max_cost_frac)
+    if opts.lr_check_px is not None:
+        keep &= lr <= opts.lr_check_px
+    if opts.min_texture_gl > 0:
+        keep &= row_texture(grey_l) >= opts.min_texture_gl
+    if not opts.subpixel:
+        disp = np.where(np.isfinite(disp), np.float32(min_disp) + d_int, disp).astype(np.float32)
+    if opts.speckle_px:
+        fixed = np.where(keep, np.round((disp - min_disp + 1) * 16), 0).astype(np.int16)
+        cv2.filterSpeckles(fixed, 0, opts.speckle_px, 16)
+        keep &= fixed != 0
+    disp = np.where(keep, disp, np.float32(np.inf)).astype(np.float32)
+    if opts.median_px:
+        disp = valid_median(disp, opts.median_px)
+    # confidence: the peak ratio (how much the runner-up loses) times how far the local census
+    # cost stays from noise's (half the bits); both 1 for an unambiguous, exact match
+    conf = np.clip(peak / 0.5, 0, 1) * np.clip(1 - cost / 0.5, 0, 1)
+    conf = np.where(keep, np.maximum(conf, 1e-3), 0).astype(np.float32)
+    return disp, conf

@@ -1,0 +1,71 @@
+"""Options of semi-global matching (:func:`workflow.core.sgm.semi_global`).
+
+A module of its own, without numba, so that stages and docs can read the bounds and help at
+import time. The penalties are given per census bit: the census cost of a pixel is a Hamming
+distance in bits, so a penalty that scales with the bit count keeps the balance between data
+and smoothness when the census window changes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .options import check_bounds, param
+
+
+@dataclass(frozen=True)
+class SgmOptions:
+    """Options of :func:`~workflow.core.sgm.semi_global` (units in the names; docs/matching.md)."""
+
+    census_width_px: int = param(9, "census window width (px)", min=3, max=15, odd=True)
+    census_height_px: int = param(7, "census window height (px); width x height - 1 <= 63 bits",
+                                  min=3, max=15, odd=True)
+    p1_per_bit: float = param(0.125, "SGM penalty of a 1 px disparity change, as a fraction of "
+                              "the census bit count (bits / bit)", min=0.0, max=4.0)
+    p2_per_bit: float = param(1.5, "SGM penalty of a larger disparity jump, as a fraction of the "
+                              "census bit count (bits / bit)", min=0.0, max=16.0)
+    p2_gradient_gl: int = param(16, "P2 is divided by 1 + |intensity step| / this along a path "
+                                "(grey levels); 0: constant P2", min=0, max=255)
+    lr_check_px: float | None = param(1.0, "left-right check tolerance (px); null: no check",
+                                      min=0.0, nullable=True)
+    uniqueness: float = param(0.05, "reject when the best non-adjacent aggregated cost is within "
+                              "this fraction of the winner's (peak ratio)", min=0.0, max=0.99)
+    max_cost_frac: float = param(0.2, "reject when the mean census cost of the cost_window_px "
+                                 "square at the winning disparity exceeds this fraction of the "
+                                 "bits (pure noise costs 0.5)", min=0.0, max=1.0)
+    cost_window_px: int = param(1, "side of the square whose census cost at the winner is "
+                                "tested (px)", min=1, max=15, odd=True)
+    min_texture_gl: float = param(8.0, "reject a pixel whose row, 2 px either side, has no "
+                                  "horizontal intensity step |I(x+1) - I(x-1)| of at least this "
+                                  "(grey levels; 8 = 3 sigma of the step of sigma 2 camera "
+                                  "noise); 0: off", min=0.0, max=255.0)
+    speckle_px: int = param(100, "connected regions of at most this many pixels that differ "
+                            "from their surroundings by more than 1 px are removed (px); 0: off",
+                            min=0, max=100000)
+    median_px: int = param(3, "median post-filter side over matched pixels (0, 3 or 5)",
+                           choices=(0, 3, 5))
+    subpixel: bool = param(True, "parabola sub-pixel refinement on the aggregated cost")
+
+    @property
+    def census_bits(self) -> int:
+        return self.census_width_px * self.census_height_px - 1
+
+    def check(self) -> str | None:
+        """A one-line description of the first invalid option, or None."""
+        problem = check_bounds(self)
+        if problem:
+            return problem
+        if self.census_bits > 63:
+            return (f"census window {self.census_width_px} x {self.census_height_px} has "
+                    f"{self.census_bits} bits; at most 63 fit")
+        if self.p2_penalty > 6000:
+            return "p2_per_bit x census bits must stay below 6000 (int16 path costs)"
+        return None
+
+    @property
+    def p1_penalty(self) -> int:
+        return int(round(self.p1_per_bit * self.census_bits))
+
+    @property
+    def p2_penalty(self) -> int:
+        return max(self.p1_penalty + 1, int(round(self.p2_per_bit * self.census_bits)))
