@@ -95,10 +95,10 @@ def test_fronto_parallel_step():
     assert bad < 1.0 and density > 85
 
 
-def test_noisy_untextured_wall_never_matches_confidently():
+def noisy_wall_scene():
     """A flat grey wall (d = 10) with camera noise sigma = 2 grey levels behind a textured box
-    (d = 26): every finite (matched) disparity must be right, so noise on the wall must be
-    rejected rather than matched."""
+    (d = 26). Returns left, right (uint8), the exact disparity and the pixels whose partner is
+    inside the right view for every searched d (0..47)."""
     rng = np.random.RandomState(7)
     h, w = 96, 160
     box = np.zeros((h, w), bool)
@@ -112,9 +112,19 @@ def test_noisy_untextured_wall_never_matches_confidently():
     left[box], right[shifted], truth[box] = bl[box], br[shifted], 26
     left = np.clip(left + rng.normal(0, 2, left.shape), 0, 255).round().astype(np.uint8)
     right = np.clip(right + rng.normal(0, 2, right.shape), 0, 255).round().astype(np.uint8)
-    d, conf = semi_global(left, right, 0, 48)
     valid = np.ones_like(box)
-    valid[:, :48] = False                               # partner may be outside for d < 48
+    valid[:, :48] = False
+    return left, right, truth, valid
+
+
+def test_noisy_untextured_wall_never_matches_confidently():
+    """Every finite (matched) disparity must be right: noise on the wall must be rejected
+    rather than matched."""
+    left, right, truth, valid = noisy_wall_scene()
+    box = truth == 26
+    shifted = np.zeros_like(box)
+    shifted[:, :-26] = box[:, 26:]
+    d, conf = semi_global(left, right, 0, 48)
     ok = np.isfinite(d) & valid
     # the issue's bar: matched (not filled) pixels have bad-2 <= 1 %
     assert 100.0 * np.mean(np.abs(d[ok] - truth[ok]) > 2) <= 1.0

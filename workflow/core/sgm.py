@@ -285,7 +285,19 @@ def match_cost(code_l, code_r, disp_int, d_min, half):
     return out
 
 
-def row_texture(grey: np.ndarray, half: int = 2) -> np.ndarray:
+def noise_sigma(grey: np.ndarray) -> float:
+    """Camera noise (grey levels) from the median absolute horizontal second difference.
+
+    ``I(x-1) - 2 I(x) + I(x+1)`` of white noise of deviation sigma has deviation sqrt(6) sigma;
+    the median (x 1.4826 for a normal deviation) ignores the minority of pixels on edges, so
+    on mostly smooth images this is the noise; texture can only make it larger.
+    """
+    g = grey.astype(np.float32)
+    second = np.abs(g[:, :-2] - 2 * g[:, 1:-1] + g[:, 2:])
+    return float(1.4826 * np.median(second) / np.sqrt(6.0))
+
+
+def row_texture(grey: np.ndarray, half: int = 1) -> np.ndarray:
     """Largest ``|I(x+1) - I(x-1)|`` within ``half`` columns of each pixel, in its own row
     (grey levels, float32).
 
@@ -306,14 +318,10 @@ def semi_global(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: in
     """Disparity of the left view of a rectified pair by SGM, searched over ``[min, max)``.
 
     Returns ``(disparity, confidence)``: float32 (H, W), ``inf`` where rejected; confidence in
-    [0, 1], 0 where rejected. A pixel is kept when its left-right difference, peak ratio and
-    neighbourhood census cost pass :class:`~workflow.core.sgm_options.SgmOptions`, and it
+    [0, 1], 0 where rejected. A pixel is kept when its left-right difference, peak ratio,
+    census cost and row texture pass :class:`~workflow.core.sgm_options.SgmOptions`, and it
     survives the speckle filter.
     """
-    import cv2
-
-    from .costs import to_grey
-    from .matching import valid_median
     from .sgm_options import SgmOptions
 
     opts = opts or SgmOptions()
@@ -324,24 +332,53 @@ def semi_global(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: in
         raise ValueError(f"left and right differ in shape: {left.shape} vs {right.shape}")
     if max_disp <= min_disp:
         raise ValueError(f"max_disp ({max_disp}) must be above min_disp ({min_disp})")
+    return finish(aggregate(left, right, min_disp, max_disp, opts), opts)
+
+
+def aggregate(left, right, min_disp, max_disp, opts) -> dict:
+    """The SGM sweep and what the rejection tests need (depends on census size, P1, P2 only)."""
+    from .costs import to_grey
+
     grey_l = np.ascontiguousarray(to_grey(left))
     grey_r = np.ascontiguousarray(to_grey(right))
     hw, hh = opts.census_width_px // 2, opts.census_height_px // 2
     code_l = census_codes(grey_l, hw, hh)
     code_r = census_codes(grey_r, hw, hh)
-    bits = opts.census_bits
     d_int, disp, peak, curv, lr = sgm_sweep(code_l, code_r, grey_l, int(min_disp),
-                                            int(max_disp - min_disp), bits, opts.p1_penalty,
-                                            opts.p2_penalty, opts.p2_gradient_gl,
-                                            band_edges(grey_l.shape[0]), WARMUP_ROWS)
-    cost = match_cost(code_l, code_r, d_int, int(min_disp), opts.cost_window_px // 2) / np.float32(bits)
+                                            int(max_disp - min_disp), opts.census_bits,
+                                            opts.p1_penalty, opts.p2_penalty,
+                                            opts.p2_gradient_gl, band_edges(grey_l.shape[0]),
+                                            WARMUP_ROWS)
+    return dict(grey=grey_l, code_l=code_l, code_r=code_r, d_int=d_int, disp=disp, peak=peak,
+                lr=lr, min_disp=int(min_disp))
+
+
+def finish(raw: dict, opts):
+    """Rejection, speckle and median filters and the confidence from :func:`aggregate`'s output
+    (see :func:`semi_global`)."""
+    import cv2
+
+    from .matching import valid_median
+
+    min_disp, disp, peak = raw["min_disp"], raw["disp"], raw["peak"]
+    cost = match_cost(raw["code_l"], raw["code_r"], raw["d_int"], min_disp,
+                      opts.cost_window_px // 2) / np.float32(opts.census_bits)
     keep = np.isfinite(disp) & (peak > opts.uniqueness) & (cost <= opts.max_cost_frac)
     if opts.lr_check_px is not None:
-        keep &= lr <= opts.lr_check_px
-    if opts.min_texture_gl > 0:
-        keep &= row_texture(grey_l) >= opts.min_texture_gl
-    if not opts.subpixel:
-        disp = np.where(np.isfinite(disp), np.float32(min_disp) + d_int, disp).astype(np.float32)
+        keep &= raw["lr"] <= opts.lr_check_px
+    step_noise = np.sqrt(2.0) * noise_sigma(raw["grey"])
+    flat = row_texture(raw["grey"]) <= opts.texture_sigmas * step_noise
+    # flat pixels whose 5 x 5 neighbourhood costs about what noise costs: an unmatchable
+    # surface where they form a region (an opening drops stray pixels); every pixel whose
+    # census window reaches it is rejected too: much of its cost is noise, and its winner
+    # leans on whatever textured surface the window also sees (silhouettes against a wall)
+    cost5 = match_cost(raw["code_l"], raw["code_r"], raw["d_int"], min_disp, 2) / np.float32(
+        opts.census_bits)
+    unmatchable = (flat & (cost5 > opts.flat_cost_frac)).astype(np.uint8)
+    unmatchable = cv2.morphologyEx(unmatchable, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
+    window = np.ones((opts.census_height_px, opts.census_width_px), np.uint8)
+    unmatchable = cv2.dilate(unmatchable, window).astype(bool)
+    keep &= ~unmatchable
     if opts.speckle_px:
         fixed = np.where(keep, np.round((disp - min_disp + 1) * 16), 0).astype(np.int16)
         cv2.filterSpeckles(fixed, 0, opts.speckle_px, 16)
@@ -349,8 +386,8 @@ def semi_global(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: in
     disp = np.where(keep, disp, np.float32(np.inf)).astype(np.float32)
     if opts.median_px:
         disp = valid_median(disp, opts.median_px)
-    # confidence: the peak ratio (how much the runner-up loses) times how far the local census
-    # cost stays from noise's (half the bits); both 1 for an unambiguous, exact match
+    # confidence: the peak ratio (how much the runner-up loses) times how far the census cost
+    # stays from noise's (half the bits); both 1 for an unambiguous, exact match
     conf = np.clip(peak / 0.5, 0, 1) * np.clip(1 - cost / 0.5, 0, 1)
     conf = np.where(keep, np.maximum(conf, 1e-3), 0).astype(np.float32)
     return disp, conf

@@ -30,15 +30,20 @@ class SgmOptions:
                                       min=0.0, nullable=True)
     uniqueness: float = param(0.05, "reject when the best non-adjacent aggregated cost is within "
                               "this fraction of the winner's (peak ratio)", min=0.0, max=0.99)
-    max_cost_frac: float = param(0.2, "reject when the mean census cost of the cost_window_px "
+    max_cost_frac: float = param(0.35, "reject when the mean census cost of the cost_window_px "
                                  "square at the winning disparity exceeds this fraction of the "
                                  "bits (pure noise costs 0.5)", min=0.0, max=1.0)
     cost_window_px: int = param(1, "side of the square whose census cost at the winner is "
                                 "tested (px)", min=1, max=15, odd=True)
-    min_texture_gl: float = param(8.0, "reject a pixel whose row, 2 px either side, has no "
-                                  "horizontal intensity step |I(x+1) - I(x-1)| of at least this "
-                                  "(grey levels; 8 = 3 sigma of the step of sigma 2 camera "
-                                  "noise); 0: off", min=0.0, max=255.0)
+    texture_sigmas: float = param(3.0, "a pixel is flat when its row, 1 px either side, has no "
+                                  "horizontal step |I(x+1) - I(x-1)| above this many standard "
+                                  "deviations of the camera noise's step (sqrt 2 x the noise, "
+                                  "estimated from the left image)", min=0.0, max=20.0)
+    flat_cost_frac: float = param(0.35, "flat pixels whose 5 x 5 neighbourhood's census cost "
+                                  "at the winner is above this fraction of the bits form an "
+                                  "unmatchable surface where they make a region (noise costs "
+                                  "0.5); it is rejected with every pixel whose census window "
+                                  "reaches it", min=0.0, max=1.0)
     speckle_px: int = param(100, "connected regions of at most this many pixels that differ "
                             "from their surroundings by more than 1 px are removed (px); 0: off",
                             min=0, max=100000)

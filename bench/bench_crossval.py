@@ -1,0 +1,145 @@
+"""Cross-validation of the semi-global matcher's parameters (issue 14, part 4).
+
+The visible Middlebury scenes are split into two folds by collection:
+A = middlebury_2014_quarter + middlebury_2003, B = middlebury_2001 + middlebury_2005_2006_third.
+For each direction, the parameters are chosen on one fold (lowest mean non-occluded bad-2, missing
+= bad) among the settings that pass the noisy-wall test (matched pixels of the synthetic
+untextured wall, camera noise sigma = 2, bad-2 <= 1 %: a hard requirement of the issue), and
+reported on the other fold against OpenCV SGBM (3-way) run in the same loop. The default
+``window-planefill`` (window + plane fill) is reported on each held-out fold too (bad-2 over all
+pixels with ground truth, and density).
+
+Usage::
+
+    nice .venv/bin/python bench/bench_crossval.py [--data ../shared/data] [--quick] [--no-fill]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tests"))
+
+from workflow.core import sgm  # noqa: E402
+from workflow.core.evaluation import disparity_errors  # noqa: E402
+from workflow.core.sgm_options import SgmOptions  # noqa: E402
+from workflow.core.stereo_methods import METHODS  # noqa: E402
+from workflow.io.middlebury import find_scenes, load_scene  # noqa: E402
+
+FOLDS = {"A": ("middlebury_2014_quarter", "middlebury_2003"),
+         "B": ("middlebury_2001", "middlebury_2005_2006_third")}
+# the smoothness penalties, per census bit (the data term's unit)
+PENALTIES = [(0.125, 1.0), (0.125, 2.0), (0.25, 2.0), (0.25, 4.0)]
+# rejection settings: (max_cost_frac, flat_cost_frac, texture_sigmas)
+REJECTIONS = [(c, f, t) for c in (0.35, 0.45, 1.0) for f in (0.3, 0.35, 0.4)
+              for t in (2.0, 3.0)]
+REJ_KEYS = ("max_cost_frac", "flat_cost_frac", "texture_sigmas")
+
+
+def noisy_wall_bad2(opts) -> float:
+    """Matched bad-2 (%) on the synthetic wall of tests/test_sgm.py."""
+    from test_sgm import noisy_wall_scene
+
+    left, right, truth, valid = noisy_wall_scene()
+    d, _ = sgm.semi_global(left, right, 0, 48, opts)
+    ok = np.isfinite(d) & valid
+    return 100.0 * float(np.mean(np.abs(d[ok] - truth[ok]) > 2)) if ok.any() else 0.0
+
+
+def fold_of(name: str) -> str:
+    return next(f for f, cols in FOLDS.items() if name.split("/")[0] in cols)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", default=str(REPO.parent / "shared" / "data"))
+    ap.add_argument("--quick", action="store_true", help="two penalty settings only")
+    ap.add_argument("--no-fill", action="store_true", help="skip window-planefill")
+    a = ap.parse_args()
+    scenes = [load_scene(f) for f in find_scenes(a.data)
+              if f.name.split("/")[0] in sum(FOLDS.values(), ())]
+    print(f"# bench_crossval: {len(scenes)} scenes, {time.strftime('%Y-%m-%d %H:%M')}\n")
+    penalties = PENALTIES[1:3] if a.quick else PENALTIES
+    wall_ok = {}
+    for (p1, p2), rej in itertools.product(penalties, REJECTIONS):
+        o = replace(SgmOptions(), p1_per_bit=p1, p2_per_bit=p2, **dict(zip(REJ_KEYS, rej)))
+        wall_ok[(p1, p2, rej)] = noisy_wall_bad2(o)
+    # per scene: bad-2 of every setting; SGBM once
+    score = {}
+    sgbm = {}
+    for s in scenes:
+        t0 = time.perf_counter()
+        r = METHODS["opencv-sgbm"](s.left, s.right, s.min_disp, s.max_disp)
+        t_sgbm = time.perf_counter() - t0
+        e = disparity_errors(r.disparity, s.gt, s.nonocc)
+        sgbm[s.name] = (e["bad2"], e["density"], t_sgbm)
+        for p1, p2 in penalties:
+            base = replace(SgmOptions(), p1_per_bit=p1, p2_per_bit=p2)
+            raw = sgm.aggregate(s.left, s.right, s.min_disp, s.max_disp, base)
+            for rej in REJECTIONS:
+                o = replace(base, **dict(zip(REJ_KEYS, rej)))
+                d, _ = sgm.finish(raw, o)
+                e = disparity_errors(d, s.gt, s.nonocc)
+                score[(p1, p2, rej, s.name)] = (e["bad2"], e["density"])
+        print(f"  {s.name}", file=sys.stderr, flush=True)
+    passing = [k for k, v in wall_ok.items() if v <= 1.0]
+    print(f"Noisy wall: {len(passing)} of {len(wall_ok)} settings keep matched bad-2 <= 1 %; "
+          "candidates are those.\n")
+    chosen = {}
+    for train, test in (("A", "B"), ("B", "A")):
+        tr = [s.name for s in scenes if fold_of(s.name) == train]
+        best = min((k for k in wall_ok if wall_ok[k] <= 1.0),
+                   key=lambda k: np.mean([score[(*k, n)][0] for n in tr]))
+        chosen[test] = best
+        te = [s.name for s in scenes if fold_of(s.name) == test]
+        b2 = np.mean([score[(*best, n)][0] for n in te])
+        dens = np.mean([score[(*best, n)][1] for n in te])
+        sb2 = np.mean([sgbm[n][0] for n in te])
+        sdens = np.mean([sgbm[n][1] for n in te])
+        print(f"## choose on {train}, report on {test} ({len(te)} scenes)\n")
+        rej = ", ".join(f"{k} {v}" for k, v in zip(REJ_KEYS, best[2]))
+        print(f"- chosen: p1_per_bit {best[0]}, p2_per_bit {best[1]}, {rej} "
+              f"(noisy wall matched bad-2 {wall_ok[best]:.2f} %)")
+        print(f"- held-out non-occluded bad-2: window {b2:.2f} % (density {dens:.1f} %), SGBM "
+              f"{sb2:.2f} % (density {sdens:.1f} %): ratio {b2 / sb2:.3f}\n")
+    # the shipped defaults on both halves, timed, with the fill
+    print("## shipped defaults (SgmOptions()), per held-out fold\n")
+    print("| fold | window bad-2 | window density | SGBM bad-2 | SGBM density | ratio | "
+          "time window / SGBM | planefill bad-2 all | planefill density all | "
+          "time window-planefill / SGBM |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for fold in FOLDS:
+        rows = []
+        for s in (x for x in scenes if fold_of(x.name) == fold):
+            t0 = time.perf_counter()
+            r = METHODS["window"](s.left, s.right, s.min_disp, s.max_disp)
+            tw = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            METHODS["opencv-sgbm"](s.left, s.right, s.min_disp, s.max_disp)
+            tb = time.perf_counter() - t0
+            e = disparity_errors(r.disparity, s.gt, s.nonocc)
+            pf, tf = (float("nan"), float("nan")), float("nan")
+            if not a.no_fill:
+                t0 = time.perf_counter()
+                f = METHODS["window-planefill"](s.left, s.right, s.min_disp, s.max_disp)
+                tf = time.perf_counter() - t0
+                ef = disparity_errors(f.disparity, s.gt, np.isfinite(s.gt))
+                pf = (ef["bad2"], ef["density"])
+            rows.append((e["bad2"], e["density"], sgbm[s.name][0], sgbm[s.name][1], tw / tb,
+                         pf[0], pf[1], tf / tb))
+        m = np.mean(rows, axis=0)
+        print(f"| {fold} | {m[0]:.2f} | {m[1]:.1f} | {m[2]:.2f} | {m[3]:.1f} | "
+              f"{m[0] / m[2]:.3f} | {m[4]:.2f} | {m[5]:.2f} | {m[6]:.2f} | {m[7]:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
