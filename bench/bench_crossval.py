@@ -29,20 +29,22 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
 
-from workflow.core import sgm  # noqa: E402
-from workflow.core.evaluation import disparity_errors  # noqa: E402
-from workflow.core.sgm_options import SgmOptions  # noqa: E402
-from workflow.core.stereo_methods import METHODS  # noqa: E402
-from workflow.io.middlebury import find_scenes, load_scene  # noqa: E402
+from workflow.core import sgm
+from workflow.core.evaluation import disparity_errors
+from workflow.core.sgm_options import SgmOptions
+from workflow.core.stereo_methods import METHODS
+from workflow.io.middlebury import find_scenes, load_scene
 
 FOLDS = {"A": ("middlebury_2014_quarter", "middlebury_2003"),
          "B": ("middlebury_2001", "middlebury_2005_2006_third")}
 # the smoothness penalties, per census bit (the data term's unit)
 PENALTIES = [(0.125, 1.0), (0.125, 2.0), (0.25, 2.0), (0.25, 4.0)]
-# rejection settings: (max_cost_frac, flat_cost_frac, texture_sigmas)
-REJECTIONS = [(c, f, t) for c in (0.35, 0.45, 1.0) for f in (0.3, 0.35, 0.4)
-              for t in (2.0, 3.0)]
-REJ_KEYS = ("max_cost_frac", "flat_cost_frac", "texture_sigmas")
+QUICK = [(0.125, 2.0), (0.25, 2.0)]
+# rejection settings: (flat_cost_frac, texture_sigmas, speckle_px, uniqueness); the census
+# cost test alone (max_cost_frac) was never chosen in a first run (0.35, 0.45 and off: off won)
+REJECTIONS = [(f, t, sp, u) for f in (0.3, 0.35) for t in (2.0, 3.0) for sp in (0, 100)
+              for u in (0.0, 0.05)]
+REJ_KEYS = ("flat_cost_frac", "texture_sigmas", "speckle_px", "uniqueness")
 
 
 def noisy_wall_bad2(opts) -> float:
@@ -64,11 +66,20 @@ def main():
     ap.add_argument("--data", default=str(REPO.parent / "shared" / "data"))
     ap.add_argument("--quick", action="store_true", help="two penalty settings only")
     ap.add_argument("--no-fill", action="store_true", help="skip window-planefill")
+    ap.add_argument("--defaults-only", action="store_true",
+                    help="only the table of the shipped defaults")
     a = ap.parse_args()
     scenes = [load_scene(f) for f in find_scenes(a.data)
               if f.name.split("/")[0] in sum(FOLDS.values(), ())]
     print(f"# bench_crossval: {len(scenes)} scenes, {time.strftime('%Y-%m-%d %H:%M')}\n")
-    penalties = PENALTIES[1:3] if a.quick else PENALTIES
+    penalties = QUICK if a.quick else PENALTIES
+    if not a.defaults_only:
+        choose(scenes, penalties)
+    defaults_table(scenes, a.no_fill)
+
+
+def choose(scenes, penalties):
+    """Both directions of the cross-validation (module text)."""
     wall_ok = {}
     for (p1, p2), rej in itertools.product(penalties, REJECTIONS):
         o = replace(SgmOptions(), p1_per_bit=p1, p2_per_bit=p2, **dict(zip(REJ_KEYS, rej)))
@@ -111,7 +122,10 @@ def main():
               f"(noisy wall matched bad-2 {wall_ok[best]:.2f} %)")
         print(f"- held-out non-occluded bad-2: window {b2:.2f} % (density {dens:.1f} %), SGBM "
               f"{sb2:.2f} % (density {sdens:.1f} %): ratio {b2 / sb2:.3f}\n")
-    # the shipped defaults on both halves, timed, with the fill
+
+
+def defaults_table(scenes, no_fill):
+    """The shipped defaults on both halves, timed against SGBM, with the fill."""
     print("## shipped defaults (SgmOptions()), per held-out fold\n")
     print("| fold | window bad-2 | window density | SGBM bad-2 | SGBM density | ratio | "
           "time window / SGBM | planefill bad-2 all | planefill density all | "
@@ -124,17 +138,18 @@ def main():
             r = METHODS["window"](s.left, s.right, s.min_disp, s.max_disp)
             tw = time.perf_counter() - t0
             t0 = time.perf_counter()
-            METHODS["opencv-sgbm"](s.left, s.right, s.min_disp, s.max_disp)
+            r_sgbm = METHODS["opencv-sgbm"](s.left, s.right, s.min_disp, s.max_disp)
             tb = time.perf_counter() - t0
             e = disparity_errors(r.disparity, s.gt, s.nonocc)
+            es = disparity_errors(r_sgbm.disparity, s.gt, s.nonocc)
             pf, tf = (float("nan"), float("nan")), float("nan")
-            if not a.no_fill:
+            if not no_fill:
                 t0 = time.perf_counter()
                 f = METHODS["window-planefill"](s.left, s.right, s.min_disp, s.max_disp)
                 tf = time.perf_counter() - t0
                 ef = disparity_errors(f.disparity, s.gt, np.isfinite(s.gt))
                 pf = (ef["bad2"], ef["density"])
-            rows.append((e["bad2"], e["density"], sgbm[s.name][0], sgbm[s.name][1], tw / tb,
+            rows.append((e["bad2"], e["density"], es["bad2"], es["density"], tw / tb,
                          pf[0], pf[1], tf / tb))
         m = np.mean(rows, axis=0)
         print(f"| {fold} | {m[0]:.2f} | {m[1]:.1f} | {m[2]:.2f} | {m[3]:.1f} | "

@@ -36,7 +36,7 @@ from workflow.cli.eval import evaluate_scene
 from workflow.io.middlebury import find_scenes, load_scene
 from workflow.core.stereo_methods import METHODS
 
-TABLE_METHODS = ("window", "window-scanfill", "ssd-wta", "ssd-wta-pruned", "sad-median",
+TABLE_METHODS = ("window", "census-box", "window-scanfill", "ssd-wta", "ssd-wta-pruned", "sad-median",
                  "ssd-median", "zncc-median", "adaptive-window", "opencv-bm", "opencv-sgbm",
                  "opencv-sgbm-wls")
 SWEEP_WINDOWS = (3, 5, 7, 9, 11, 15)
@@ -207,7 +207,7 @@ print(sec, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, base / 102
 """
 
 
-def large_pair(methods=("window", "opencv-sgbm")):
+def large_pair(methods=("window", "census-box", "opencv-sgbm")):
     out = {}
     for m in methods:
         code = LARGE_SNIPPET.format(repo=str(REPO), method=m)

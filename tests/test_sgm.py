@@ -124,7 +124,7 @@ def test_noisy_untextured_wall_never_matches_confidently():
     box = truth == 26
     shifted = np.zeros_like(box)
     shifted[:, :-26] = box[:, 26:]
-    d, conf = semi_global(left, right, 0, 48)
+    d, _ = semi_global(left, right, 0, 48)
     ok = np.isfinite(d) & valid
     # the bar: matched (not filled) pixels have bad-2 <= 1 %
     assert 100.0 * np.mean(np.abs(d[ok] - truth[ok]) > 2) <= 1.0

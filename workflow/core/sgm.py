@@ -27,6 +27,12 @@ partner lies inside the right image), with the quantities the confidence measure
 
 The census codes of both images (up to 63 bits: one uint64 per pixel) are the only H x W
 intermediate besides the outputs. The inner loops are compiled with numba (``cache=True``).
+
+:func:`finish` then rejects (``inf``) what cannot be trusted: a left-right difference above
+``lr_check_px``, a peak ratio at most ``uniqueness``, a census cost above ``max_cost_frac`` of the
+bits, and unmatchable flat surfaces (no intensity step in the pixel's row above a few noise
+deviations, 5 x 5 census cost near noise's) together with every pixel whose census window
+reaches them; then a speckle filter and a median over the matched pixels (docs/matching.md).
 """
 
 from __future__ import annotations
@@ -344,13 +350,13 @@ def aggregate(left, right, min_disp, max_disp, opts) -> dict:
     hw, hh = opts.census_width_px // 2, opts.census_height_px // 2
     code_l = census_codes(grey_l, hw, hh)
     code_r = census_codes(grey_r, hw, hh)
-    d_int, disp, peak, curv, lr = sgm_sweep(code_l, code_r, grey_l, int(min_disp),
+    d_int, disp, peak, _, lr = sgm_sweep(code_l, code_r, grey_l, int(min_disp),
                                             int(max_disp - min_disp), opts.census_bits,
                                             opts.p1_penalty, opts.p2_penalty,
                                             opts.p2_gradient_gl, band_edges(grey_l.shape[0]),
                                             WARMUP_ROWS)
-    return dict(grey=grey_l, code_l=code_l, code_r=code_r, d_int=d_int, disp=disp, peak=peak,
-                lr=lr, min_disp=int(min_disp))
+    return {"grey": grey_l, "code_l": code_l, "code_r": code_r, "d_int": d_int, "disp": disp,
+            "peak": peak, "lr": lr, "min_disp": int(min_disp)}
 
 
 def finish(raw: dict, opts):

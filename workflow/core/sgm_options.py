@@ -20,22 +20,22 @@ class SgmOptions:
     census_width_px: int = param(9, "census window width (px)", min=3, max=15, odd=True)
     census_height_px: int = param(7, "census window height (px); width x height - 1 <= 63 bits",
                                   min=3, max=15, odd=True)
-    p1_per_bit: float = param(0.125, "SGM penalty of a 1 px disparity change, as a fraction of "
+    p1_per_bit: float = param(0.25, "SGM penalty of a 1 px disparity change, as a fraction of "
                               "the census bit count (bits / bit)", min=0.0, max=4.0)
-    p2_per_bit: float = param(1.5, "SGM penalty of a larger disparity jump, as a fraction of the "
+    p2_per_bit: float = param(2.0, "SGM penalty of a larger disparity jump, as a fraction of the "
                               "census bit count (bits / bit)", min=0.0, max=16.0)
     p2_gradient_gl: int = param(16, "P2 is divided by 1 + |intensity step| / this along a path "
                                 "(grey levels); 0: constant P2", min=0, max=255)
     lr_check_px: float | None = param(1.0, "left-right check tolerance (px); null: no check",
                                       min=0.0, nullable=True)
-    uniqueness: float = param(0.05, "reject when the best non-adjacent aggregated cost is within "
+    uniqueness: float = param(0.0, "reject when the best non-adjacent aggregated cost is within "
                               "this fraction of the winner's (peak ratio)", min=0.0, max=0.99)
-    max_cost_frac: float = param(0.35, "reject when the mean census cost of the cost_window_px "
+    max_cost_frac: float = param(1.0, "reject when the mean census cost of the cost_window_px "
                                  "square at the winning disparity exceeds this fraction of the "
                                  "bits (pure noise costs 0.5)", min=0.0, max=1.0)
     cost_window_px: int = param(1, "side of the square whose census cost at the winner is "
                                 "tested (px)", min=1, max=15, odd=True)
-    texture_sigmas: float = param(3.0, "a pixel is flat when its row, 1 px either side, has no "
+    texture_sigmas: float = param(2.0, "a pixel is flat when its row, 1 px either side, has no "
                                   "horizontal step |I(x+1) - I(x-1)| above this many standard "
                                   "deviations of the camera noise's step (sqrt 2 x the noise, "
                                   "estimated from the left image)", min=0.0, max=20.0)
@@ -44,7 +44,7 @@ class SgmOptions:
                                   "unmatchable surface where they make a region (noise costs "
                                   "0.5); it is rejected with every pixel whose census window "
                                   "reaches it", min=0.0, max=1.0)
-    speckle_px: int = param(100, "connected regions of at most this many pixels that differ "
+    speckle_px: int = param(0, "connected regions of at most this many pixels that differ "
                             "from their surroundings by more than 1 px are removed (px); 0: off",
                             min=0, max=100000)
     median_px: int = param(3, "median post-filter side over matched pixels (0, 3 or 5)",
@@ -69,8 +69,8 @@ class SgmOptions:
 
     @property
     def p1_penalty(self) -> int:
-        return int(round(self.p1_per_bit * self.census_bits))
+        return round(self.p1_per_bit * self.census_bits)
 
     @property
     def p2_penalty(self) -> int:
-        return max(self.p1_penalty + 1, int(round(self.p2_per_bit * self.census_bits)))
+        return max(self.p1_penalty + 1, round(self.p2_per_bit * self.census_bits))

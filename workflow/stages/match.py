@@ -200,5 +200,5 @@ SPEC = StageSpec(
     params=MatchParams,
     inputs=("images=denoise|rectify", "rectify"),
     libraries=("numpy", "opencv-contrib-python-headless"),
-    description="window stereo matching (census/SAD/SSD/ZNCC, LR check, sub-pixel) or OpenCV",
+    description="stereo matching (semi-global on census, window census/SAD/SSD/ZNCC) or OpenCV",
 )
