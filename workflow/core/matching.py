@@ -275,6 +275,18 @@ def valid_median(disp: np.ndarray, k: int) -> np.ndarray:
     return out.astype(np.float32, copy=False)
 
 
+def check_inputs(opts, left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int):
+    """ValueError (one line) for invalid options, a pair of different shapes or an empty range;
+    ``opts`` has a ``check()`` returning a problem or None."""
+    problem = opts.check()
+    if problem:
+        raise ValueError(problem)
+    if left.shape != right.shape:
+        raise ValueError(f"left and right differ in shape: {left.shape} vs {right.shape}")
+    if max_disp <= min_disp:
+        raise ValueError(f"max_disp ({max_disp}) must be above min_disp ({min_disp})")
+
+
 def match(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
           opts: MatchOptions = MatchOptions(), threads: int | None = None) -> MatchResult:
     """Disparity of the left view of a rectified pair, searched over ``min_disp <= d < max_disp``.
@@ -291,13 +303,7 @@ def match(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
     -------
     MatchResult
     """
-    problem = opts.check()
-    if problem:
-        raise ValueError(problem)
-    if left.shape != right.shape:
-        raise ValueError(f"left and right differ in shape: {left.shape} vs {right.shape}")
-    if max_disp <= min_disp:
-        raise ValueError(f"max_disp ({max_disp}) must be above min_disp ({min_disp})")
+    check_inputs(opts, left, right, min_disp, max_disp)
     h, w = left.shape[:2]
     threads = threads or max(1, cv2.getNumThreads())
     grey_l, grey_r = to_grey(left), to_grey(right)

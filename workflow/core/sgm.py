@@ -325,19 +325,14 @@ def semi_global(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: in
 
     Returns ``(disparity, confidence)``: float32 (H, W), ``inf`` where rejected; confidence in
     [0, 1], 0 where rejected. A pixel is kept when its left-right difference, peak ratio,
-    census cost and row texture pass :class:`~workflow.core.sgm_options.SgmOptions`, and it
-    survives the speckle filter.
+    census cost and flat-surface tests pass :class:`~workflow.core.sgm_options.SgmOptions`, and
+    it survives the optional speckle filter.
     """
+    from .matching import check_inputs
     from .sgm_options import SgmOptions
 
     opts = opts or SgmOptions()
-    problem = opts.check()
-    if problem:
-        raise ValueError(problem)
-    if left.shape != right.shape:
-        raise ValueError(f"left and right differ in shape: {left.shape} vs {right.shape}")
-    if max_disp <= min_disp:
-        raise ValueError(f"max_disp ({max_disp}) must be above min_disp ({min_disp})")
+    check_inputs(opts, left, right, min_disp, max_disp)
     return finish(aggregate(left, right, min_disp, max_disp, opts), opts)
 
 
