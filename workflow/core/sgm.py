@@ -57,27 +57,33 @@ def _popcount(typingctx, x):
     return sig, codegen
 
 
-@njit(cache=True)
-def census_codes(grey, half_w, half_h):
+def census_codes(grey: np.ndarray, half_w: int, half_h: int) -> np.ndarray:
     """Census code of each pixel: one bit per window neighbour darker than the centre.
 
     ``grey`` is (H, W) uint8; the window is ``2 half_w + 1`` wide and ``2 half_h + 1`` high
     (at most 63 neighbours); borders are replicated. Returns (H, W) uint64.
     """
+    import cv2
+
+    pad = cv2.copyMakeBorder(grey, half_h, half_h, half_w, half_w, cv2.BORDER_REPLICATE)
+    return _census(np.ascontiguousarray(grey), pad, half_w, half_h)
+
+
+@njit(cache=True, parallel=True)
+def _census(grey, pad, half_w, half_h):
     h, w = grey.shape
     out = np.zeros((h, w), np.uint64)
-    for y in range(h):
-        for x in range(w):
-            c = grey[y, x]
-            code = np.uint64(0)
-            for dy in range(-half_h, half_h + 1):
-                yy = min(max(y + dy, 0), h - 1)
-                for dx in range(-half_w, half_w + 1):
-                    if dy == 0 and dx == 0:
-                        continue
-                    xx = min(max(x + dx, 0), w - 1)
-                    code = (code << np.uint64(1)) | np.uint64(grey[yy, xx] < c)
-            out[y, x] = code
+    for yu in prange(h):
+        y = np.int64(yu)
+        row = out[y]
+        centre = grey[y]
+        for dy in range(2 * half_h + 1):
+            for dx in range(2 * half_w + 1):
+                if dy == half_h and dx == half_w:
+                    continue
+                src = pad[y + dy, dx:dx + w]
+                for x in range(w):
+                    row[x] = (row[x] << np.uint64(1)) | np.uint64(src[x] < centre[x])
     return out
 
 
@@ -362,8 +368,10 @@ def finish(raw: dict, opts):
     from .matching import valid_median
 
     min_disp, disp, peak = raw["min_disp"], raw["disp"], raw["peak"]
-    cost = match_cost(raw["code_l"], raw["code_r"], raw["d_int"], min_disp,
-                      opts.cost_window_px // 2) / np.float32(opts.census_bits)
+    bits = np.float32(opts.census_bits)
+    cost5 = match_cost(raw["code_l"], raw["code_r"], raw["d_int"], min_disp, 2) / bits
+    cost = cost5 if opts.cost_window_px == 5 else match_cost(
+        raw["code_l"], raw["code_r"], raw["d_int"], min_disp, opts.cost_window_px // 2) / bits
     keep = np.isfinite(disp) & (peak > opts.uniqueness) & (cost <= opts.max_cost_frac)
     if opts.lr_check_px is not None:
         keep &= raw["lr"] <= opts.lr_check_px
@@ -373,8 +381,6 @@ def finish(raw: dict, opts):
     # surface where they form a region (an opening drops stray pixels); every pixel whose
     # census window reaches it is rejected too: much of its cost is noise, and its winner
     # leans on whatever textured surface the window also sees (silhouettes against a wall)
-    cost5 = match_cost(raw["code_l"], raw["code_r"], raw["d_int"], min_disp, 2) / np.float32(
-        opts.census_bits)
     unmatchable = (flat & (cost5 > opts.flat_cost_frac)).astype(np.uint8)
     unmatchable = cv2.morphologyEx(unmatchable, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
     window = np.ones((opts.census_height_px, opts.census_width_px), np.uint8)
