@@ -162,3 +162,12 @@ def test_named_methods_and_options():
         METHODS["window"](left, left, 0, 8, window_px=5)
     assert SgmOptions(census_width_px=9, census_height_px=9).check().startswith("census window")
     assert SgmOptions().check() is None
+
+
+def test_match_stage_refuses_window_options_for_the_semi_global_method():
+    from workflow.stages.match import MatchParams
+
+    key, msg, _ = MatchParams(method="window", window_px=5).check()
+    assert key == "window_px" and "census-box" in msg
+    assert MatchParams(method="window", fill=False, median_px=5).check() is None
+    assert MatchParams(method="census-box", window_px=5).check() is None

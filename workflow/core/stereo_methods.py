@@ -202,7 +202,9 @@ def _sgm_method(**base):
         from .sgm import semi_global
         from .sgm_options import SgmOptions
 
-        names = {f for f in SgmOptions.__dataclass_fields__}
+        if opts.get("fill") is False:   # the semi-global matcher never fills
+            opts = {k: v for k, v in opts.items() if k != "fill"}
+        names = set(SgmOptions.__dataclass_fields__)
         foreign = sorted(set(opts) - names)
         if foreign:
             raise ValueError(f"the semi-global matcher has no option {', '.join(foreign)}; "
@@ -219,14 +221,16 @@ SGM_BASED = ("sgm-census", "window", "window-planefill")
 SGM_KEYS = ("lr_check_px", "uniqueness", "median_px")
 
 
-def option_problem(method: str, keys) -> tuple[str, str] | None:
-    """``(key, one-line message)`` for an option in ``keys`` that ``method`` cannot take, or
-    None."""
+def option_problem(method: str, options: dict) -> tuple[str, str] | None:
+    """``(key, one-line message)`` for an option in ``options`` that ``method`` cannot take, or
+    None. ``fill: false`` is accepted everywhere: the semi-global methods never fill."""
     if resolve(method) in SGM_BASED:
-        foreign = [k for k in keys if k not in SGM_KEYS]
+        foreign = [k for k, v in options.items()
+                   if k not in SGM_KEYS and not (k == "fill" and v is False)]
         if foreign:
-            return foreign[0], (f"method {method} (semi-global matching) has no option {foreign[0]}; "
-                    f"it takes {', '.join(SGM_KEYS)}, or use method census-box")
+            return foreign[0], (f"method {method} (semi-global matching) has no option "
+                                f"{foreign[0]}; it takes {', '.join(SGM_KEYS)}, or use method "
+                                f"census-box")
     return None
 
 
