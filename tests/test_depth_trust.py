@@ -75,9 +75,7 @@ def textured_step(back_mm=2000.0, front_mm=1000.0, h=100, w=200):
     d_back, d_front = F_PX * B_MM / back_mm, F_PX * B_MM / front_mm   # 50 and 100 px
     left, right, truth, _ = step_pair(h=h, w=w, d_back=int(d_back), d_front=int(d_front),
                                       x0=110, x1=180)
-    # census-box: the window matcher these mesh tolerances were measured with (with the
-    # semi-global `window` one face of the untrusted mesh bridges the step; issue 14 report)
-    res = METHODS["census-box"](left, right, 0, 128)
+    res = METHODS["window"](left, right, 0, 128)
     return g, left, res, truth
 
 

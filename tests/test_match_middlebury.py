@@ -17,15 +17,13 @@ def test_window_beats_the_sgbm_floor(shared_data, scene):
     s = load_scene(files)
     ours = evaluate_scene(s, METHODS["window"])
     sgbm = evaluate_scene(s, METHODS["opencv-sgbm"])
-    # `window` is the semi-global matcher since issue 14 (no fill, holes count as bad):
-    # 0.44x SGBM on Teddy, 0.21x on Aloe, but 0.94x on Venus (6.34 vs 6.77 %; its weakly
-    # textured slanted posters lose pixels to the flat-surface rejection; census-box: 3.67 %).
-    # Per scene it must not be worse than SGBM; over the three, 0.85x (measured 0.53x) still
-    # fails a plain SSD 7x7 WTA (1.13x on Teddy, 1.17x on Venus)
-    ratio = ours["nonocc_bad2"] / sgbm["nonocc_bad2"]
-    assert ratio <= 1.0 and ratio <= {"middlebury_2001/venus": 1.0}.get(scene, 0.85)
-    assert ours["nonocc_density"] >= 90.0  # measured 93.9-96.2 %
-    assert ours["nonocc_avgerr"] < 1.0      # measured 0.19-0.45 px on these scenes
+    # the issue's floor is mean bad-2 <= 1.1x SGBM over all scenes; on these three scenes
+    # `window` (no fill, holes count as bad) measures 0.65x (Teddy), 0.27x (Aloe), 0.54x (Venus).
+    # 0.85x leaves ~30 % margin over the worst and still fails a plain SSD 7x7 WTA (1.13x on
+    # Teddy, 1.17x on Venus)
+    assert ours["nonocc_bad2"] <= 0.85 * sgbm["nonocc_bad2"]
+    assert ours["nonocc_density"] >= 90.0  # measured 94.6-97.5 %: the LR check rejects a few %
+    assert ours["nonocc_avgerr"] < 1.0      # measured 0.2-0.74 px on these scenes
 
 
 @pytest.mark.data

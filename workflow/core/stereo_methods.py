@@ -7,8 +7,9 @@ matches right pixel ``x - d``; float32, ``inf`` where there is no estimate). The
 
 Methods defined here
 --------------------
-window            the best matcher without any fill (measured, docs/matching.md): since issue 14
-                  this is ``sgm-census``; rejected pixels stay ``inf``
+window            the matcher without any fill that the match stage uses by default: census-box
+                  (``sgm-census`` is more accurate on Middlebury but biases the demo's
+                  dimensions, docs/matching.md "Why window is still census-box")
 sgm-census        semi-global matching on a census 9x7 cost (:mod:`workflow.core.sgm`), five
                   paths in one pass, peak-ratio / left-right / local-cost rejection, speckle
                   filter, 3x3 median
@@ -24,6 +25,7 @@ adaptive-window   SAD error over adaptive windows (3..11 px, mean + std of |L - 
 opencv-bm         cv2.StereoBM (block 15, OpenCV sample settings)
 opencv-sgbm       cv2.StereoSGBM, MODE_SGBM_3WAY, block 5, P1 = 8*3*5^2, P2 = 32*3*5^2
 opencv-sgbm-wls   SGBM plus the ximgproc weighted-least-squares filter (dense)
+sgm-planefill     sgm-census merged with the Mondrian plane fill (dense)
 window-planefill  (default) window merged with the Mondrian plane fill (dense; docs/planefill.md)
 mondrian          seed 004 alone: planes from matched segment edges, no window matching (dense)
 
@@ -216,7 +218,7 @@ def _sgm_method(**base):
 
 
 #: Methods built on the semi-global matcher: they take only the options of SgmOptions.
-SGM_BASED = ("sgm-census", "window", "window-planefill")
+SGM_BASED = ("sgm-census", "sgm-planefill")
 #: The match stage's window-option keys the semi-global methods accept.
 SGM_KEYS = ("lr_check_px", "uniqueness", "median_px")
 
@@ -235,6 +237,7 @@ def option_problem(method: str, options: dict) -> tuple[str, str] | None:
 
 
 register("sgm-census", _sgm_method())
-register("window", METHODS["sgm-census"])
+register("window", METHODS["census-box"])
 register("window-planefill", _planefill("window"))
+register("sgm-planefill", _planefill("sgm-census"))
 register("mondrian", mondrian)
