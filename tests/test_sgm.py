@@ -155,11 +155,12 @@ def test_deterministic_and_thread_independent(slanted):
 
 
 def test_named_methods_and_options():
-    assert METHODS["window"] is METHODS["sgm-census"]
-    assert "census-box" in METHODS
+    # `window` stays census-box until the demo bias of sgm-census is solved (docs/matching.md)
+    assert METHODS["window"] is METHODS["census-box"]
+    assert "sgm-census" in METHODS and "sgm-planefill" in METHODS
     left = np.zeros((20, 30), np.uint8)
     with pytest.raises(ValueError, match="no option window_px"):
-        METHODS["window"](left, left, 0, 8, window_px=5)
+        METHODS["sgm-census"](left, left, 0, 8, window_px=5)
     assert SgmOptions(census_width_px=9, census_height_px=9).check().startswith("census window")
     assert SgmOptions().check() is None
 
@@ -167,7 +168,8 @@ def test_named_methods_and_options():
 def test_match_stage_refuses_window_options_for_the_semi_global_method():
     from workflow.stages.match import MatchParams
 
-    key, msg, _ = MatchParams(method="window", window_px=5).check()
+    key, msg, _ = MatchParams(method="sgm-census", window_px=5).check()
     assert key == "window_px" and "census-box" in msg
-    assert MatchParams(method="window", fill=False, median_px=5).check() is None
+    assert MatchParams(method="sgm-census", fill=False, median_px=5).check() is None
+    assert MatchParams(method="window", window_px=5).check() is None
     assert MatchParams(method="census-box", window_px=5).check() is None
