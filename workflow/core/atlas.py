@@ -2,8 +2,8 @@
 
 Steps (docs/texture.md):
 
-1. :func:`simplify` the mesh to at most ``max_faces`` triangles (VTK quadric decimation: flat
-   faces keep few large triangles; the texture carries the detail the triangles no longer do).
+1. :func:`simplify` the mesh to at most ``max_faces`` triangles (VTK quadric clustering: flat
+   faces stay flat, edges sharp; the texture carries the detail the triangles no longer do).
 2. :func:`texel_size_mm`: the texture samples the surface about as finely as the captures do,
    the area-weighted median over faces of the finest pixel footprint ``Z / f`` (mm per pixel)
    among the views that face it, raised where the atlas would exceed ``max_texture_px``.
@@ -49,7 +49,7 @@ class TextureOptions:
     """How the fused mesh is texture-mapped (``stages.texture``)."""
 
     max_faces: int = param(60000, "triangles of the textured mesh: the fused mesh is decimated "
-                           "to at most this many (quadric error; the texture carries the detail); "
+                           "to at most this many (quadric clustering; the texture carries the detail); "
                            "xatlas' time grows faster than linearly with it", min=100,
                            max=5_000_000)
     charts: str = param("box", "how the mesh is cut into charts: 'box' (faces grouped by the "
@@ -116,23 +116,49 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, n
 
 
 def simplify(vertices, faces, max_faces: int):
-    """The mesh decimated to at most ``max_faces`` triangles (VTK's quadric decimation, which
-    collapses the edges whose removal moves the surface least first; volume preserving);
-    unchanged when smaller. (open3d's quadric decimation stopped at 498 000 of the turntable's
-    969 000 faces, asked for 60 000, after 103 s; VTK reached the target in 61 s on the same
-    loaded machine.)"""
-    if len(faces) <= max_faces:
-        return np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
-    import pyvista as pv
-
+    """The mesh simplified to at most ``max_faces`` triangles by quadric clustering (VTK's
+    vtkQuadricClustering, Lindstrom 2000): the vertices in each cell of a cubic grid merge into
+    one, placed where it minimises the summed squared distances to the planes of their
+    triangles, so flat faces stay flat and the box's edges and corners stay sharp (the point
+    lies on the planes' intersection). Linear in the triangles: 1-2 s for the 3.7 M faces of the
+    fused turntable, where VTK's edge-collapse decimation took 68 s on a quarter as many (and
+    8 GB in open3d's). The cell side starts at ``sqrt(3 A / max_faces)`` (A: the surface area;
+    a closed surface makes about 3 triangles per cell squared it crosses) and is widened or
+    narrowed, at most 6 times, from the count it gave; the finest that fits is kept. Unchanged
+    when the mesh is small enough."""
+    v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
-    mesh = pv.PolyData(np.asarray(vertices, np.float64), np.c_[np.full(len(f), 3), f].ravel())
-    out = mesh.decimate(1.0 - max_faces / len(f), volume_preservation=True)
-    tri = out.faces.reshape(-1, 4)[:, 1:].astype(np.int64)
+    if len(f) <= max_faces:
+        return v, f
+    import pyvista as pv
+    import vtk
+
+    mesh = pv.PolyData(v, np.c_[np.full(len(f), 3), f].ravel())
+    _, area = face_normals(v, f)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    side = float(np.sqrt(3.0 * area.sum() / max_faces))
+    best = None
+    for _ in range(6):
+        q = vtk.vtkQuadricClustering()
+        q.SetInputData(mesh)
+        q.SetAutoAdjustNumberOfDivisions(False)
+        n = np.maximum(np.ceil((hi - lo) / side), 1).astype(int) + 1
+        q.SetNumberOfDivisions(*(int(k) for k in n))
+        q.Update()
+        out = pv.wrap(q.GetOutput())
+        tri = np.asarray(out.faces).reshape(-1, 4)[:, 1:].astype(np.int64)
+        if len(tri) <= max_faces and (best is None or len(tri) > len(best[1])):
+            best = (np.asarray(out.points, np.float64), tri)
+        if max_faces * 0.9 <= len(tri) <= max_faces:
+            break
+        side *= float(np.sqrt(len(tri) / (0.95 * max_faces)))
+    if best is None:
+        raise RuntimeError("quadric clustering did not reach the face budget")
+    pts, tri = best
     used = np.unique(tri)
-    index = np.zeros(out.n_points, np.int64)
+    index = np.zeros(len(pts), np.int64)
     index[used] = np.arange(len(used))
-    return np.asarray(out.points, np.float64)[used], index[tri]
+    return pts[used], index[tri]
 
 
 def texel_size_mm(vertices, faces, views, options: TextureOptions) -> float:

@@ -54,10 +54,13 @@ class FuseOptions:
                                    "1 to 3 trunc_mm behind theirs, is solid: one view's stray "
                                    "depth cannot carve a tunnel; 1: any view carves", min=1,
                                    max=8)
-    floor_trim_share: float = param(0.005, "share of the points lowest along the region's up "
-                                    "axis (from the points towards the cameras) left out of "
-                                    "the region's extent (matching outliers under a "
-                                    "supporting floor); 0: none", min=0.0, max=0.2)
+    support_share: float = param(0.005, "the region's extent along its up axis (from the "
+                                 "points towards the cameras): from the lowest to the highest "
+                                 "slab, one voxel thick, whose voxels holding points of at "
+                                 "least two captures number at least this share of the "
+                                 "fullest slab's (one capture's stray depth under a floor or "
+                                 "above the objects is left out); 0: all points", min=0.0,
+                                 max=1.0)
     close_voxels: int = param(1, "free channels inside the solid thinner than about 2 x this "
                               "+ 1 voxels are filled (stray depth; a morphological opening of "
                               "the free space); 0: none", min=0, max=10)
@@ -494,6 +497,35 @@ def is_closed(faces: np.ndarray) -> bool:
     manifold there; :func:`edge_use` counts those.)
     """
     return bool(len(faces)) and bool(np.all(edge_use(faces) % 2 == 0))
+
+
+def supported_extent(local: np.ndarray, capture: np.ndarray, voxel_mm: float,
+                     share: float) -> tuple[float, float]:
+    """(lowest, highest) z of the points that at least two captures agree on, mm.
+
+    The points (in the region's frame, z up) are binned into voxels of ``voxel_mm``; a voxel
+    holding points of two or more captures is *supported* (one capture's stray depth rarely
+    falls in the same voxel as another's: on the turntable, 240 000 stray points under the
+    floor and above the objects, against a floor and box top that every capture sees). The
+    extent runs from the lowest to the highest slab (one voxel thick along z) with at least
+    ``share`` of the supported voxels of the fullest slab. ``share`` 0, or fewer than two
+    captures: the points' whole range.
+    """
+    z = local[:, 2]
+    if share <= 0 or len(np.unique(capture)) < 2:
+        return float(z.min()), float(z.max())
+    cell = np.floor(local / voxel_mm).astype(np.int64)
+    cmin = cell.min(axis=0)
+    cell -= cmin
+    dims = cell.max(axis=0) + 1
+    n_cap = int(capture.max()) + 1
+    key = (cell[:, 2] * dims[1] + cell[:, 1]) * dims[0] + cell[:, 0]
+    vox, count = np.unique(np.unique(key * n_cap + capture) // n_cap, return_counts=True)
+    slab = np.bincount(vox[count >= 2] // (dims[0] * dims[1]), minlength=int(dims[2]))
+    if not slab.any():
+        return float(z.min()), float(z.max())
+    ok = np.nonzero(slab >= share * slab.max())[0]
+    return float((ok[0] + cmin[2]) * voxel_mm), float((ok[-1] + 1 + cmin[2]) * voxel_mm)
 
 
 def grid_frame(points: np.ndarray, camera_centres: np.ndarray) -> np.ndarray:

@@ -206,6 +206,7 @@ def run(ctx) -> None:
         nearest_axes_point,
         nearest_points,
         refine_poses,
+        supported_extent,
         transform,
         tsdf_volume,
         vertex_colors,
@@ -271,21 +272,26 @@ def run(ctx) -> None:
     world = np.concatenate([transform(c, T) for c, T in zip(clouds, poses)])
     rgb = np.concatenate(colours)
     src = np.concatenate(sources)
+    cap = np.concatenate([np.full(len(c), k, np.int64) for k, c in enumerate(clouds)])
     keep = np.concatenate([in_roi(c, T) for c, T in zip(clouds, poses)])
     if keep.sum() < 100:
         raise InputError(f"only {int(keep.sum())} points within roi_radius_mm="
                          f"{p.roi_radius_mm} of the common centre {np.round(centre, 1).tolist()}",
                          path=str(reg_path), fix="raise stages.fuse.roi_radius_mm")
-    world, rgb, src = world[keep], rgb[keep], src[keep]
+    world, rgb, src, cap = world[keep], rgb[keep], src[keep], cap[keep]
     margin = 2 * p.trunc_mm
     # the volume's axes follow the points (z: the floor's normal, towards the cameras), its
-    # extent their range, less the lowest floor_trim_share (outliers under the floor)
+    # extent their range; along z only the slabs at least two captures agree on
+    # (supported_extent): one capture's stray depth far under the floor made the volume reach
+    # 117 mm below it, and the unseen pockets there 1.5 M of the mesh's 1.84 M vertices
     common_from_grid = grid_frame(world[::7], np.array([T[:3, 3] for T in poses]))
     local = transform(world, np.linalg.inv(common_from_grid))
     lo, hi = local.min(axis=0) - margin, local.max(axis=0) + margin
-    if p.floor_trim_share > 0:     # the floor slab's closing underside: further than the
-        # 2 * trunc_mm within which a vertex takes a dense point's source (unseen: source 0)
-        lo[2] = np.quantile(local[:, 2], p.floor_trim_share) - 2 * margin
+    z_lo, z_hi = supported_extent(local, cap, p.voxel_mm, p.support_share)
+    # the floor slab's closing underside: further than the 2 * trunc_mm within which a vertex
+    # takes a dense point's source (unseen: source 0), and two voxels for the border layer
+    lo[2] = max(lo[2], z_lo - margin - 2 * p.voxel_mm)
+    hi[2] = min(hi[2], z_hi + margin)
     del local
     n_vox = int(np.prod(np.ceil((hi - lo) / p.voxel_mm) + 1))
     if n_vox > p.max_voxels:
