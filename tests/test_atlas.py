@@ -165,3 +165,29 @@ def test_charts_are_padded_so_bilinear_lookups_stay_on_the_chart(baked):
     import cv2
     ring = cv2.dilate(inside.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & ~inside
     assert ring.any() and img[ring].max(axis=1).min() > 0
+
+
+def test_simplify_keeps_a_box_flat_and_its_corners_sharp():
+    """Quadric clustering of a finely triangulated 160 x 110 x 80 mm box to 2 000 faces: the
+    budget is kept, every vertex stays on the box's surface and the corners stay where they are
+    (the merged vertex is placed where its triangles' planes meet)."""
+    import pyvista as pv
+
+    from workflow.core.atlas import simplify
+
+    half = np.array([80.0, 55.0, 40.0])
+    box = pv.Box(bounds=(-80, 80, -55, 55, -40, 40), level=60, quads=False).clean()
+    v = np.asarray(box.points, np.float64)
+    f = np.asarray(box.faces).reshape(-1, 4)[:, 1:]
+    assert len(f) > 20000
+    v2, f2 = simplify(v, f, 2000)
+    assert 1000 <= len(f2) <= 2000
+    # distance of each vertex to the box surface (inside: to the nearest face plane)
+    q = np.abs(v2) - half
+    dist = np.where(np.all(q <= 0, axis=1), -q.max(axis=1),
+                    np.linalg.norm(np.maximum(q, 0), axis=1))
+    # 1e-3 mm: float round-off of the clustering's quadric solve, far below the texel (0.6 mm)
+    assert np.abs(dist).max() < 1e-3
+    # the corners: the mesh's extent is the box's
+    np.testing.assert_allclose(v2.max(axis=0), half, atol=1e-3)
+    np.testing.assert_allclose(v2.min(axis=0), -half, atol=1e-3)

@@ -191,3 +191,31 @@ def test_close_solid_fills_thin_channels_and_keeps_wide_free_space():
     # the channel is filled but for its mouth: the 2 voxels next to the wide free space
     assert filled == 13 and (out[5:18, 10, 10] < 0).all() and (out[18:20, 10, 10] > 0).all()
     assert (out[5:12, 25:32, 25:32] > 0).all() and (out[21:] > 0).all()
+
+
+def test_supported_extent_leaves_out_one_captures_stray_depth():
+    """A floor (z = 0) and a dome (radius 30 mm, top at z = 30) seen by four captures, each
+    with 20 % stray points of its own spread from 100 mm under the floor to 120 mm above it:
+    the extent is the floor to the dome's top, within a voxel; share 0 keeps every point."""
+    from workflow.core.fuse import supported_extent
+
+    rng = np.random.default_rng(3)
+    pts, cap = [], []
+    for k in range(4):
+        xy = rng.uniform(-100, 100, (40000, 2))
+        floor = np.c_[xy, rng.normal(0, 0.2, len(xy))]
+        d = rng.normal(size=(8000, 3))
+        d[:, 2] = np.abs(d[:, 2])
+        dome = 30 * d / np.linalg.norm(d, axis=1, keepdims=True)
+        stray = np.c_[rng.uniform(-150, 150, (12000, 2)), rng.uniform(-100, 120, 12000)]
+        p = np.vstack([floor, dome, stray])
+        pts.append(p)
+        cap.append(np.full(len(p), k))
+    pts, cap = np.vstack(pts), np.concatenate(cap)
+    lo, hi = supported_extent(pts, cap, 1.5, 0.005)
+    # floor noise 0.2 mm: its lowest slab starts at most a voxel (1.5 mm) under it
+    assert -1.5 - 1.0 <= lo <= 0.0
+    # the dome's top slab (a cap of few voxels) is kept: hi within a voxel above 30 mm
+    assert 30.0 - 1.5 <= hi <= 30.0 + 1.5
+    lo0, hi0 = supported_extent(pts, cap, 1.5, 0.0)
+    assert lo0 < -90 and hi0 > 110
