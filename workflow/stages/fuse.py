@@ -303,6 +303,16 @@ def run(ctx) -> None:
     sdf, origin = tsdf_volume(dviews, lo, hi, voxel_mm=p.voxel_mm, trunc_mm=p.trunc_mm,
                               min_carving_views=p.min_carving_views,
                               common_from_grid=common_from_grid)
+    # under the lowest slab two captures agree on, free space is one capture's stray depth:
+    # solid (but for the empty border layer that closes the mesh), so a channel carved down
+    # through the floor ends in a shallow pocket instead of a hole through the floor slab
+    below = int(np.ceil((z_lo - p.trunc_mm - lo[2]) / p.voxel_mm))
+    under_floor = 0
+    if below > 1:
+        under = sdf[1:below, 1:-1, 1:-1]
+        free = under >= 0
+        under_floor = int(free.sum())
+        under[free] = -np.abs(under[free]) - np.float32(1e-3)
     cleaned = None
     closed_voxels = 0
     if p.close_voxels > 0:
@@ -341,6 +351,7 @@ def run(ctx) -> None:
         "units": "mm", "frame": reg["frame"], "reference": reg["reference"],
         "fused": names, "left_out": reg.get("failed", []),
         "cleaned": cleaned, "channel_voxels_filled": closed_voxels,
+        "under_floor_voxels_filled": under_floor,
         "icp": {n: (None if r is None else r.__dict__) for n, r in zip(names, icp)},
         "common_from_rect_refined": {n: T.tolist() for n, T in zip(names, poses)},
         "centre_mm": centre.tolist(), "region_mm": [lo.tolist(), hi.tolist()],
