@@ -145,28 +145,66 @@ def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, 
         b = np.int64(bu)
         _sweep_band(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl,
                     max(0, edges[b] - warmup), edges[b], edges[b + 1],
-                    disp_int, disp_sub, peak, curv, lr_diff)
+                    min(h, edges[b + 1] + warmup), disp_int, disp_sub, peak, curv, lr_diff)
     return disp_int, disp_sub, peak, curv, lr_diff
 
 
 @njit(cache=True)
-def _sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, y0, y1,
-                disp_int, disp_sub, peak, curv, lr_diff):
-    """Rows ``[y_start, y1)`` top to bottom; rows from ``y0`` on are written out."""
+def _row_cost(code_l, code_r, y, d_min, nd, bad, cost):
+    """Census Hamming cost of row ``y``; a partner outside the right image costs all bits."""
     w = code_l.shape[1]
-    cost = np.empty((w, nd), np.int16)
-    s = np.empty((w, nd), np.int16)
-    # previous / current row of the vertical and the two diagonal paths, x and d padded by one
-    # (x padding: a path entering from outside starts fresh; d padding: a sentinel)
+    for x in range(w):
+        cl = code_l[y, x]
+        for d in range(nd):
+            xr = x - d_min - d
+            if 0 <= xr < w:
+                cost[x, d] = np.int16(_popcount(cl ^ code_r[y, xr]))
+            else:
+                cost[x, d] = bad
+
+
+@njit(cache=True)
+def _vertical_paths(cost, grey, y, dy, first, p1, p2, t_gl, lp, lc, mp, mc):
+    """The vertical (k = 0) and two diagonal paths of row ``y`` from row ``y - dy`` (from x,
+    x - 1, x + 1); ``lp``/``mp`` hold that row's path costs and minima, ``lc``/``mc`` get
+    this row's."""
+    w = cost.shape[0]
+    for x in range(w):
+        for k in range(3):
+            px = x
+            if k == 1:
+                px = x - 1
+            elif k == 2:
+                px = x + 1
+            p2e = p2
+            if not first and 0 <= px < w:
+                p2e = _adapted_p2(p1, p2, t_gl, grey[y, x], grey[y - dy, px])
+            mc[k, x + 1] = _path_step(lp[k, px + 1], mp[k, px + 1], cost[x],
+                                      lc[k, x + 1], p1, p2e)
+
+
+@njit(cache=True)
+def _path_state(w, nd):
     lp = np.zeros((3, w + 2, nd + 2), np.int16)
     lc = np.zeros((3, w + 2, nd + 2), np.int16)
-    mp = np.zeros((3, w + 2), np.int64)
-    mc = np.zeros((3, w + 2), np.int64)
     for k in range(3):
         lp[k, :, 0] = _BIG
         lp[k, :, nd + 1] = _BIG
         lc[k, :, 0] = _BIG
         lc[k, :, nd + 1] = _BIG
+    return lp, lc, np.zeros((3, w + 2), np.int64), np.zeros((3, w + 2), np.int64)
+
+
+@njit(cache=True)
+def _sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, y0, y1, y_end,
+                disp_int, disp_sub, peak, curv, lr_diff):
+    """Rows ``[y0, y1)`` of the output: a top-down sweep from ``y_start`` keeps the three
+    downward paths of the band's rows, then a bottom-up sweep from ``y_end - 1`` adds the
+    three upward paths and the two horizontal ones (eight paths in all)."""
+    w = code_l.shape[1]
+    cost = np.empty((w, nd), np.int16)
+    s = np.empty((w, nd), np.int16)
+    down = np.empty((y1 - y0, w, nd), np.int16)
     hp = np.zeros(nd + 2, np.int16)
     hc = np.zeros(nd + 2, np.int16)
     best_r = np.empty(w, np.int64)
@@ -174,32 +212,31 @@ def _sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, 
     bad = np.int16(n_bits)
     never = _BIG * 8
 
+    # x padding of the path state: a path entering from outside starts fresh; d padding: a
+    # sentinel
+    lp, lc, mp, mc = _path_state(w, nd)
     for y in range(y_start, y1):
-        # census Hamming cost of the row; a partner outside the right image costs all bits
+        _row_cost(code_l, code_r, y, d_min, nd, bad, cost)
+        _vertical_paths(cost, grey, y, 1, y == y_start, p1, p2, t_gl, lp, lc, mp, mc)
+        if y >= y0:
+            for x in range(w):
+                for d in range(nd):
+                    down[y - y0, x, d] = (lc[0, x + 1, d + 1] + lc[1, x + 1, d + 1]
+                                          + lc[2, x + 1, d + 1])
+        lp, lc = lc, lp
+        mp, mc = mc, mp
+    lp, lc, mp, mc = _path_state(w, nd)
+    for y in range(y_end - 1, y0 - 1, -1):
+        _row_cost(code_l, code_r, y, d_min, nd, bad, cost)
+        _vertical_paths(cost, grey, y, -1, y == y_end - 1, p1, p2, t_gl, lp, lc, mp, mc)
+        lp, lc = lc, lp
+        mp, mc = mc, mp
+        if y >= y1:
+            continue
         for x in range(w):
-            cl = code_l[y, x]
             for d in range(nd):
-                xr = x - d_min - d
-                if 0 <= xr < w:
-                    cost[x, d] = np.int16(_popcount(cl ^ code_r[y, xr]))
-                else:
-                    cost[x, d] = bad
-        # vertical (k = 0) and diagonal paths from the row above: from x, x - 1, x + 1
-        first = y == y_start
-        for x in range(w):
-            for k in range(3):
-                px = x
-                if k == 1:
-                    px = x - 1
-                elif k == 2:
-                    px = x + 1
-                p2e = p2
-                if not first and 0 <= px < w:
-                    p2e = _adapted_p2(p1, p2, t_gl, grey[y, x], grey[y - 1, px])
-                mc[k, x + 1] = _path_step(lp[k, px + 1], mp[k, px + 1], cost[x],
-                                          lc[k, x + 1], p1, p2e)
-            for d in range(nd):
-                s[x, d] = lc[0, x + 1, d + 1] + lc[1, x + 1, d + 1] + lc[2, x + 1, d + 1]
+                s[x, d] = (down[y - y0, x, d] + lp[0, x + 1, d + 1] + lp[1, x + 1, d + 1]
+                           + lp[2, x + 1, d + 1])
         # horizontal paths along the row: left to right, then right to left
         for k in range(2):
             hp[:] = 0
@@ -218,10 +255,6 @@ def _sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, 
                 for d in range(nd):
                     s[x, d] += hc[d + 1]
                 hp, hc = hc, hp
-        lp, lc = lc, lp
-        mp, mc = mc, mp
-        if y < y0:
-            continue
 
         # right view: right pixel xr = x - d_min - d sees S(x, d); smallest d wins ties
         best_r[:] = never
