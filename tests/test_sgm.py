@@ -81,6 +81,24 @@ def test_slanted_plane(slanted):
     assert np.all(conf[~np.isfinite(d)] == 0)
 
 
+@pytest.mark.parametrize("slope", [0.12, -0.12])
+def test_slant_in_y_is_unbiased(slope):
+    # a floor seen from above: the disparity grows 0.12 px per row (the demo's floor: 0.11).
+    # Paths from one vertical side only (the former single top-down sweep) lag behind the slant
+    # and pulled the winner towards the rows above: median signed error -0.12 px for +0.12,
+    # +0.11 for -0.12 (seeds 0-2), which scaled the demo's objects by ~1 %. With paths from
+    # both sides the lag cancels: |median| <= 0.01 px measured; 0.04 leaves room for texture
+    h, w = 96, 120
+    truth = (14.0 + slope * (np.arange(h, dtype=np.float32)[:, None] - h / 2)).repeat(w, 1)
+    left, right = _pair(truth, seed=1)
+    d, _ = semi_global(left, right, 0, 28)
+    mask = np.zeros_like(truth, bool)
+    mask[4:-4, 28:-4] = True
+    ok = mask & np.isfinite(d)
+    assert ok.sum() > 0.9 * mask.sum()
+    assert abs(np.median((d - truth)[ok])) < 0.04
+
+
 def test_fronto_parallel_step():
     h, w = 64, 120
     near = np.zeros((h, w), bool)

@@ -45,6 +45,8 @@ from numba.extending import intrinsic
 MAX_CENSUS_BITS = 63
 #: Value of a path cost that can never win (int16 storage; see :func:`_check_penalties`).
 _BIG = 30000
+#: Side of the opening that drops stray unmatchable pixels (:func:`finish`).
+_OPEN_PX = 5
 
 
 @intrinsic
@@ -414,8 +416,15 @@ def finish(raw: dict, opts):
     # surface where they form a region (an opening drops stray pixels); every pixel whose
     # census window reaches it is rejected too: much of its cost is noise, and its winner
     # leans on whatever textured surface the window also sees (silhouettes against a wall)
-    unmatchable = (flat & (cost5 > opts.flat_cost_frac)).astype(np.uint8)
-    unmatchable = cv2.morphologyEx(unmatchable, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
+    # in the first and last rows half of the paths start afresh: the winner there fits the
+    # noise and its cost stays below noise's, so flat pixels in the rows within the opening's
+    # half size of the top and bottom count as suspect too; the opening keeps them only where
+    # they join an unmatchable region below (above), which then reaches the border
+    suspect = cost5 > opts.flat_cost_frac
+    suspect[:_OPEN_PX // 2] = suspect[-(_OPEN_PX // 2):] = True
+    unmatchable = (flat & suspect).astype(np.uint8)
+    unmatchable = cv2.morphologyEx(unmatchable, cv2.MORPH_OPEN,
+                                   np.ones((_OPEN_PX, _OPEN_PX), np.uint8))
     window = np.ones((opts.census_height_px, opts.census_width_px), np.uint8)
     unmatchable = cv2.dilate(unmatchable, window).astype(bool)
     keep &= ~unmatchable
