@@ -395,6 +395,32 @@ def aggregate(left, right, min_disp, max_disp, opts) -> dict:
             "peak": peak, "lr": lr, "min_disp": int(min_disp)}
 
 
+def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True) -> np.ndarray:
+    """Disparity from the SGM winner with a parabola through the census cost of the 5 x 5
+    square (``cost5``: its value at the winner, a fraction of the ``bits``) at the winner and its two neighbours.
+
+    Not the aggregated sum: next to its minimum that sum is the winner's plus at most P1 per
+    path (the neighbours inherit it through the P1 term), so its parabola is flattened and
+    pulled towards what the paths bring in; on a small curved object (the demo's 40 mm spheres,
+    2 px of relief) that smooths the bump into the floor. Where a neighbour has no partner, or
+    the three costs are not convex, the integer winner stays (the data give no sub-pixel
+    minimum there). ``refine`` False: the integer winner everywhere.
+    """
+    d_int, d_min = raw["d_int"], raw["min_disp"]
+    whole = np.where(d_int >= 0, np.float32(d_min) + d_int, np.float32(np.inf))
+    if not refine:
+        return whole.astype(np.float32)
+    c = [match_cost(raw["code_l"], raw["code_r"],
+                    np.where(d_int >= 0, d_int + k, -1).astype(np.int16), d_min, 2)
+         for k in (-1, 1)]
+    cm, cp = c[0] / bits, c[1] / bits
+    den = cm + cp - 2 * cost5
+    ok = np.isfinite(cm) & np.isfinite(cp) & np.isfinite(cost5) & (den > 0) & (d_int > 0)
+    with np.errstate(invalid="ignore"):
+        off = np.clip(np.where(ok, (cm - cp) / (2 * np.where(ok, den, 1)), 0), -0.5, 0.5)
+    return np.where(ok, whole + off, whole).astype(np.float32)
+
+
 def finish(raw: dict, opts):
     """Rejection, speckle and median filters and the confidence from :func:`aggregate`'s output
     (see :func:`semi_global`)."""
@@ -402,11 +428,12 @@ def finish(raw: dict, opts):
 
     from .matching import valid_median
 
-    min_disp, disp, peak = raw["min_disp"], raw["disp"], raw["peak"]
+    min_disp, peak = raw["min_disp"], raw["peak"]
     bits = np.float32(opts.census_bits)
     cost5 = match_cost(raw["code_l"], raw["code_r"], raw["d_int"], min_disp, 2) / bits
     cost = cost5 if opts.cost_window_px == 5 else match_cost(
         raw["code_l"], raw["code_r"], raw["d_int"], min_disp, opts.cost_window_px // 2) / bits
+    disp = subpixel(raw, cost5, bits, opts.subpixel)
     keep = np.isfinite(disp) & (peak > opts.uniqueness) & (cost <= opts.max_cost_frac)
     if opts.lr_check_px is not None:
         keep &= raw["lr"] <= opts.lr_check_px

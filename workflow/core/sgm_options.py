@@ -49,7 +49,8 @@ class SgmOptions:
                             min=0, max=100000)
     median_px: int = param(3, "median post-filter side over matched pixels (0, 3 or 5)",
                            choices=(0, 3, 5))
-    subpixel: bool = param(True, "parabola sub-pixel refinement on the aggregated cost")
+    subpixel: bool = param(True, "parabola sub-pixel refinement on the census cost of the 5 x 5 "
+                           "square at the winner and its neighbours")
 
     @property
     def census_bits(self) -> int:
