@@ -1,12 +1,12 @@
-"""Semi-global matching (Hirschmueller 2008) on a census cost, in one top-to-bottom pass.
+"""Semi-global matching (Hirschmueller 2008) on a census cost, in two sweeps per row band.
 
-Memory is O(W x D): the image is swept row by row. For each row the census Hamming cost
-``C(x, d)`` of every left pixel against the right pixel ``x - d`` is computed, then five
-aggregation paths are added into the row's sum ``S(x, d)``: the vertical and the two diagonal
-paths continue from the previous row's path costs (kept for one row only), and the two horizontal
-paths run along the current row. This is the single-pass path set of OpenCV's SGBM (its default
-mode, five directions), not the eight paths of the paper, which would need the whole H x W x D
-cost volume or a second sweep over it.
+The image is cut into row bands; each band is swept twice. For each row the census Hamming
+cost ``C(x, d)`` of every left pixel against the right pixel ``x - d`` is computed; the top-down
+sweep runs the vertical and the two downward diagonal paths (from the previous row's path costs,
+kept for one row) and keeps their sum for the band's rows (band rows x W x D int16); the
+bottom-up sweep adds the three upward paths and the two horizontal paths along the row: the
+eight paths of the paper. Paths from above only (OpenCV SGBM's single-pass five) lag behind a
+surface slanted in y and bias its disparity towards the rows above (docs/matching.md).
 
 Each path ``r`` follows the paper's recursion
 
@@ -20,13 +20,13 @@ From ``S`` of each row the winner ``d*`` is taken (winner-take-all over the disp
 partner lies inside the right image), with the quantities the confidence measures need:
 
 * the best non-adjacent cost ``c2`` (peak ratio / uniqueness: ``(c2 - c1) / c2``),
-* the curvature ``(S(d*-1) + S(d*+1) - 2 S(d*)) / (S(d*-1) + S(d*+1))`` (also the parabola's
-  sub-pixel offset),
+* the curvature ``(S(d*-1) + S(d*+1) - 2 S(d*)) / (S(d*-1) + S(d*+1))`` (the sweep's ``disp_sub``
+  is its parabola; :func:`finish` uses :func:`subpixel`, a parabola on the census cost),
 * the right view's winner from the same sums (the right pixel ``x - d`` sees ``S(x, d)``), for
   the left-right difference.
 
 The census codes of both images (up to 63 bits: one uint64 per pixel) are the only H x W
-intermediate besides the outputs. The inner loops are compiled with numba (``cache=True``).
+intermediate besides the outputs and the bands' downward sums. The inner loops are compiled with numba (``cache=True``).
 
 :func:`finish` then rejects (``inf``) what cannot be trusted: a left-right difference above
 ``lr_check_px``, a peak ratio at most ``uniqueness``, a census cost above ``max_cost_frac`` of the

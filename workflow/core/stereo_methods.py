@@ -10,8 +10,8 @@ Methods defined here
 window            the matcher without any fill that the match stage uses by default: census-box
                   (``sgm-census`` is more accurate on Middlebury but biases the demo's
                   dimensions, docs/matching.md "Why window is still census-box")
-sgm-census        semi-global matching on a census 9x7 cost (:mod:`workflow.core.sgm`), five
-                  paths in one pass, peak-ratio / left-right / local-cost rejection, speckle
+sgm-census        semi-global matching on a census 9x7 cost (:mod:`workflow.core.sgm`), eight
+                  paths (two sweeps), peak-ratio / left-right / local-cost rejection, speckle
                   filter, 3x3 median
 census-box        the window pipeline that was ``window`` before issue 14: census 5x5, 9x9 box,
                   LR check, sub-pixel, 3x3 median
