@@ -414,9 +414,9 @@ def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True) -> 
                     np.where(d_int >= 0, d_int + k, -1).astype(np.int16), d_min, 2)
          for k in (-1, 1)]
     cm, cp = c[0] / bits, c[1] / bits
-    den = cm + cp - 2 * cost5
-    ok = np.isfinite(cm) & np.isfinite(cp) & np.isfinite(cost5) & (den > 0) & (d_int > 0)
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore"):       # inf - inf where a cost has no partner
+        den = cm + cp - 2 * cost5
+        ok = np.isfinite(cm) & np.isfinite(cp) & np.isfinite(cost5) & (den > 0) & (d_int > 0)
         off = np.clip(np.where(ok, (cm - cp) / (2 * np.where(ok, den, 1)), 0), -0.5, 0.5)
     return np.where(ok, whole + off, whole).astype(np.float32)
 
