@@ -1,12 +1,12 @@
-"""Semi-global matching (Hirschmueller 2008) on a census cost, in one top-to-bottom pass.
+"""Semi-global matching (Hirschmueller 2008) on a census cost, in two sweeps per row band.
 
-Memory is O(W x D): the image is swept row by row. For each row the census Hamming cost
-``C(x, d)`` of every left pixel against the right pixel ``x - d`` is computed, then five
-aggregation paths are added into the row's sum ``S(x, d)``: the vertical and the two diagonal
-paths continue from the previous row's path costs (kept for one row only), and the two horizontal
-paths run along the current row. This is the single-pass path set of OpenCV's SGBM (its default
-mode, five directions), not the eight paths of the paper, which would need the whole H x W x D
-cost volume or a second sweep over it.
+The image is cut into row bands; each band is swept twice. For each row the census Hamming
+cost ``C(x, d)`` of every left pixel against the right pixel ``x - d`` is computed; the top-down
+sweep runs the vertical and the two downward diagonal paths (from the previous row's path costs,
+kept for one row) and keeps their sum for the band's rows (band rows x W x D int16); the
+bottom-up sweep adds the three upward paths and the two horizontal paths along the row: the
+eight paths of the paper. Paths from above only (OpenCV SGBM's single-pass five) lag behind a
+surface slanted in y and bias its disparity towards the rows above (docs/matching.md).
 
 Each path ``r`` follows the paper's recursion
 
@@ -20,13 +20,13 @@ From ``S`` of each row the winner ``d*`` is taken (winner-take-all over the disp
 partner lies inside the right image), with the quantities the confidence measures need:
 
 * the best non-adjacent cost ``c2`` (peak ratio / uniqueness: ``(c2 - c1) / c2``),
-* the curvature ``(S(d*-1) + S(d*+1) - 2 S(d*)) / (S(d*-1) + S(d*+1))`` (also the parabola's
-  sub-pixel offset),
+* the curvature ``(S(d*-1) + S(d*+1) - 2 S(d*)) / (S(d*-1) + S(d*+1))`` (the sweep's ``disp_sub``
+  is its parabola; :func:`finish` uses :func:`subpixel`, a parabola on the census cost),
 * the right view's winner from the same sums (the right pixel ``x - d`` sees ``S(x, d)``), for
   the left-right difference.
 
 The census codes of both images (up to 63 bits: one uint64 per pixel) are the only H x W
-intermediate besides the outputs. The inner loops are compiled with numba (``cache=True``).
+intermediate besides the outputs and the bands' downward sums. The inner loops are compiled with numba (``cache=True``).
 
 :func:`finish` then rejects (``inf``) what cannot be trusted: a left-right difference above
 ``lr_check_px``, a peak ratio at most ``uniqueness``, a census cost above ``max_cost_frac`` of the
@@ -45,6 +45,8 @@ from numba.extending import intrinsic
 MAX_CENSUS_BITS = 63
 #: Value of a path cost that can never win (int16 storage; see :func:`_check_penalties`).
 _BIG = 30000
+#: Side of the opening that drops stray unmatchable pixels (:func:`finish`).
+_OPEN_PX = 5
 
 
 @intrinsic
@@ -145,28 +147,66 @@ def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, 
         b = np.int64(bu)
         _sweep_band(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl,
                     max(0, edges[b] - warmup), edges[b], edges[b + 1],
-                    disp_int, disp_sub, peak, curv, lr_diff)
+                    min(h, edges[b + 1] + warmup), disp_int, disp_sub, peak, curv, lr_diff)
     return disp_int, disp_sub, peak, curv, lr_diff
 
 
 @njit(cache=True)
-def _sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, y0, y1,
-                disp_int, disp_sub, peak, curv, lr_diff):
-    """Rows ``[y_start, y1)`` top to bottom; rows from ``y0`` on are written out."""
+def _row_cost(code_l, code_r, y, d_min, nd, bad, cost):
+    """Census Hamming cost of row ``y``; a partner outside the right image costs all bits."""
     w = code_l.shape[1]
-    cost = np.empty((w, nd), np.int16)
-    s = np.empty((w, nd), np.int16)
-    # previous / current row of the vertical and the two diagonal paths, x and d padded by one
-    # (x padding: a path entering from outside starts fresh; d padding: a sentinel)
+    for x in range(w):
+        cl = code_l[y, x]
+        for d in range(nd):
+            xr = x - d_min - d
+            if 0 <= xr < w:
+                cost[x, d] = np.int16(_popcount(cl ^ code_r[y, xr]))
+            else:
+                cost[x, d] = bad
+
+
+@njit(cache=True)
+def _vertical_paths(cost, grey, y, dy, first, p1, p2, t_gl, lp, lc, mp, mc):
+    """The vertical (k = 0) and two diagonal paths of row ``y`` from row ``y - dy`` (from x,
+    x - 1, x + 1); ``lp``/``mp`` hold that row's path costs and minima, ``lc``/``mc`` get
+    this row's."""
+    w = cost.shape[0]
+    for x in range(w):
+        for k in range(3):
+            px = x
+            if k == 1:
+                px = x - 1
+            elif k == 2:
+                px = x + 1
+            p2e = p2
+            if not first and 0 <= px < w:
+                p2e = _adapted_p2(p1, p2, t_gl, grey[y, x], grey[y - dy, px])
+            mc[k, x + 1] = _path_step(lp[k, px + 1], mp[k, px + 1], cost[x],
+                                      lc[k, x + 1], p1, p2e)
+
+
+@njit(cache=True)
+def _path_state(w, nd):
     lp = np.zeros((3, w + 2, nd + 2), np.int16)
     lc = np.zeros((3, w + 2, nd + 2), np.int16)
-    mp = np.zeros((3, w + 2), np.int64)
-    mc = np.zeros((3, w + 2), np.int64)
     for k in range(3):
         lp[k, :, 0] = _BIG
         lp[k, :, nd + 1] = _BIG
         lc[k, :, 0] = _BIG
         lc[k, :, nd + 1] = _BIG
+    return lp, lc, np.zeros((3, w + 2), np.int64), np.zeros((3, w + 2), np.int64)
+
+
+@njit(cache=True)
+def _sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, y0, y1, y_end,
+                disp_int, disp_sub, peak, curv, lr_diff):
+    """Rows ``[y0, y1)`` of the output: a top-down sweep from ``y_start`` keeps the three
+    downward paths of the band's rows, then a bottom-up sweep from ``y_end - 1`` adds the
+    three upward paths and the two horizontal ones (eight paths in all)."""
+    w = code_l.shape[1]
+    cost = np.empty((w, nd), np.int16)
+    s = np.empty((w, nd), np.int16)
+    down = np.empty((y1 - y0, w, nd), np.int16)
     hp = np.zeros(nd + 2, np.int16)
     hc = np.zeros(nd + 2, np.int16)
     best_r = np.empty(w, np.int64)
@@ -174,32 +214,31 @@ def _sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, 
     bad = np.int16(n_bits)
     never = _BIG * 8
 
+    # x padding of the path state: a path entering from outside starts fresh; d padding: a
+    # sentinel
+    lp, lc, mp, mc = _path_state(w, nd)
     for y in range(y_start, y1):
-        # census Hamming cost of the row; a partner outside the right image costs all bits
+        _row_cost(code_l, code_r, y, d_min, nd, bad, cost)
+        _vertical_paths(cost, grey, y, 1, y == y_start, p1, p2, t_gl, lp, lc, mp, mc)
+        if y >= y0:
+            for x in range(w):
+                for d in range(nd):
+                    down[y - y0, x, d] = (lc[0, x + 1, d + 1] + lc[1, x + 1, d + 1]
+                                          + lc[2, x + 1, d + 1])
+        lp, lc = lc, lp
+        mp, mc = mc, mp
+    lp, lc, mp, mc = _path_state(w, nd)
+    for y in range(y_end - 1, y0 - 1, -1):
+        _row_cost(code_l, code_r, y, d_min, nd, bad, cost)
+        _vertical_paths(cost, grey, y, -1, y == y_end - 1, p1, p2, t_gl, lp, lc, mp, mc)
+        lp, lc = lc, lp
+        mp, mc = mc, mp
+        if y >= y1:
+            continue
         for x in range(w):
-            cl = code_l[y, x]
             for d in range(nd):
-                xr = x - d_min - d
-                if 0 <= xr < w:
-                    cost[x, d] = np.int16(_popcount(cl ^ code_r[y, xr]))
-                else:
-                    cost[x, d] = bad
-        # vertical (k = 0) and diagonal paths from the row above: from x, x - 1, x + 1
-        first = y == y_start
-        for x in range(w):
-            for k in range(3):
-                px = x
-                if k == 1:
-                    px = x - 1
-                elif k == 2:
-                    px = x + 1
-                p2e = p2
-                if not first and 0 <= px < w:
-                    p2e = _adapted_p2(p1, p2, t_gl, grey[y, x], grey[y - 1, px])
-                mc[k, x + 1] = _path_step(lp[k, px + 1], mp[k, px + 1], cost[x],
-                                          lc[k, x + 1], p1, p2e)
-            for d in range(nd):
-                s[x, d] = lc[0, x + 1, d + 1] + lc[1, x + 1, d + 1] + lc[2, x + 1, d + 1]
+                s[x, d] = (down[y - y0, x, d] + lp[0, x + 1, d + 1] + lp[1, x + 1, d + 1]
+                           + lp[2, x + 1, d + 1])
         # horizontal paths along the row: left to right, then right to left
         for k in range(2):
             hp[:] = 0
@@ -218,10 +257,6 @@ def _sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, 
                 for d in range(nd):
                     s[x, d] += hc[d + 1]
                 hp, hc = hc, hp
-        lp, lc = lc, lp
-        mp, mc = mc, mp
-        if y < y0:
-            continue
 
         # right view: right pixel xr = x - d_min - d sees S(x, d); smallest d wins ties
         best_r[:] = never
@@ -360,6 +395,32 @@ def aggregate(left, right, min_disp, max_disp, opts) -> dict:
             "peak": peak, "lr": lr, "min_disp": int(min_disp)}
 
 
+def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True) -> np.ndarray:
+    """Disparity from the SGM winner with a parabola through the census cost of the 5 x 5
+    square (``cost5``: its value at the winner, a fraction of the ``bits``) at the winner and its two neighbours.
+
+    Not the aggregated sum: next to its minimum that sum is the winner's plus at most P1 per
+    path (the neighbours inherit it through the P1 term), so its parabola is flattened and
+    pulled towards what the paths bring in; on a small curved object (the demo's 40 mm spheres,
+    2 px of relief) that smooths the bump into the floor. Where a neighbour has no partner, or
+    the three costs are not convex, the integer winner stays (the data give no sub-pixel
+    minimum there). ``refine`` False: the integer winner everywhere.
+    """
+    d_int, d_min = raw["d_int"], raw["min_disp"]
+    whole = np.where(d_int >= 0, np.float32(d_min) + d_int, np.float32(np.inf))
+    if not refine:
+        return whole.astype(np.float32)
+    c = [match_cost(raw["code_l"], raw["code_r"],
+                    np.where(d_int >= 0, d_int + k, -1).astype(np.int16), d_min, 2)
+         for k in (-1, 1)]
+    cm, cp = c[0] / bits, c[1] / bits
+    with np.errstate(invalid="ignore"):       # inf - inf where a cost has no partner
+        den = cm + cp - 2 * cost5
+        ok = np.isfinite(cm) & np.isfinite(cp) & np.isfinite(cost5) & (den > 0) & (d_int > 0)
+        off = np.clip(np.where(ok, (cm - cp) / (2 * np.where(ok, den, 1)), 0), -0.5, 0.5)
+    return np.where(ok, whole + off, whole).astype(np.float32)
+
+
 def finish(raw: dict, opts):
     """Rejection, speckle and median filters and the confidence from :func:`aggregate`'s output
     (see :func:`semi_global`)."""
@@ -367,11 +428,12 @@ def finish(raw: dict, opts):
 
     from .matching import valid_median
 
-    min_disp, disp, peak = raw["min_disp"], raw["disp"], raw["peak"]
+    min_disp, peak = raw["min_disp"], raw["peak"]
     bits = np.float32(opts.census_bits)
     cost5 = match_cost(raw["code_l"], raw["code_r"], raw["d_int"], min_disp, 2) / bits
     cost = cost5 if opts.cost_window_px == 5 else match_cost(
         raw["code_l"], raw["code_r"], raw["d_int"], min_disp, opts.cost_window_px // 2) / bits
+    disp = subpixel(raw, cost5, bits, opts.subpixel)
     keep = np.isfinite(disp) & (peak > opts.uniqueness) & (cost <= opts.max_cost_frac)
     if opts.lr_check_px is not None:
         keep &= raw["lr"] <= opts.lr_check_px
@@ -381,8 +443,15 @@ def finish(raw: dict, opts):
     # surface where they form a region (an opening drops stray pixels); every pixel whose
     # census window reaches it is rejected too: much of its cost is noise, and its winner
     # leans on whatever textured surface the window also sees (silhouettes against a wall)
-    unmatchable = (flat & (cost5 > opts.flat_cost_frac)).astype(np.uint8)
-    unmatchable = cv2.morphologyEx(unmatchable, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
+    # in the first and last rows half of the paths start afresh: the winner there fits the
+    # noise and its cost stays below noise's, so flat pixels in the rows within the opening's
+    # half size of the top and bottom count as suspect too; the opening keeps them only where
+    # they join an unmatchable region below (above), which then reaches the border
+    suspect = cost5 > opts.flat_cost_frac
+    suspect[:_OPEN_PX // 2] = suspect[-(_OPEN_PX // 2):] = True
+    unmatchable = (flat & suspect).astype(np.uint8)
+    unmatchable = cv2.morphologyEx(unmatchable, cv2.MORPH_OPEN,
+                                   np.ones((_OPEN_PX, _OPEN_PX), np.uint8))
     window = np.ones((opts.census_height_px, opts.census_width_px), np.uint8)
     unmatchable = cv2.dilate(unmatchable, window).astype(bool)
     keep &= ~unmatchable
