@@ -68,6 +68,10 @@ def main():
     ap.add_argument("--no-fill", action="store_true", help="skip window-planefill")
     ap.add_argument("--defaults-only", action="store_true",
                     help="only the table of the shipped defaults")
+    ap.add_argument("--method", default="window",
+                    help="matcher of the defaults table (e.g. sgm-census)")
+    ap.add_argument("--fill-method", default="window-planefill",
+                    help="full pipeline of the defaults table (e.g. sgm-planefill)")
     a = ap.parse_args()
     scenes = [load_scene(f) for f in find_scenes(a.data)
               if f.name.split("/")[0] in sum(FOLDS.values(), ())]
@@ -75,7 +79,7 @@ def main():
     penalties = QUICK if a.quick else PENALTIES
     if not a.defaults_only:
         choose(scenes, penalties)
-    defaults_table(scenes, a.no_fill)
+    defaults_table(scenes, a.no_fill, a.method, a.fill_method)
 
 
 def choose(scenes, penalties):
@@ -124,18 +128,19 @@ def choose(scenes, penalties):
               f"{sb2:.2f} % (density {sdens:.1f} %): ratio {b2 / sb2:.3f}\n")
 
 
-def defaults_table(scenes, no_fill):
-    """The shipped defaults on both halves, timed against SGBM, with the fill."""
-    print("## shipped defaults (SgmOptions()), per held-out fold\n")
-    print("| fold | window bad-2 | window density | SGBM bad-2 | SGBM density | ratio | "
-          "time window / SGBM | planefill bad-2 all | planefill density all | "
-          "time window-planefill / SGBM |")
+def defaults_table(scenes, no_fill, method="window", fill_method="window-planefill"):
+    """The shipped defaults of ``method`` and ``fill_method`` on both halves, timed against
+    SGBM in the same loop."""
+    print(f"## shipped defaults: {method} and {fill_method}, per held-out fold\n")
+    print(f"| fold | {method} bad-2 | density | SGBM bad-2 | SGBM density | ratio | "
+          f"time {method} / SGBM | {fill_method} bad-2 all | density all | "
+          f"time {fill_method} / SGBM |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for fold in FOLDS:
         rows = []
         for s in (x for x in scenes if fold_of(x.name) == fold):
             t0 = time.perf_counter()
-            r = METHODS["window"](s.left, s.right, s.min_disp, s.max_disp)
+            r = METHODS[method](s.left, s.right, s.min_disp, s.max_disp)
             tw = time.perf_counter() - t0
             t0 = time.perf_counter()
             r_sgbm = METHODS["opencv-sgbm"](s.left, s.right, s.min_disp, s.max_disp)
@@ -145,7 +150,7 @@ def defaults_table(scenes, no_fill):
             pf, tf = (float("nan"), float("nan")), float("nan")
             if not no_fill:
                 t0 = time.perf_counter()
-                f = METHODS["window-planefill"](s.left, s.right, s.min_disp, s.max_disp)
+                f = METHODS[fill_method](s.left, s.right, s.min_disp, s.max_disp)
                 tf = time.perf_counter() - t0
                 ef = disparity_errors(f.disparity, s.gt, np.isfinite(s.gt))
                 pf = (ef["bad2"], ef["density"])
