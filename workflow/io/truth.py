@@ -1,7 +1,7 @@
 """The exact rectified disparity of a synthetic capture, from the synth stage's ``truth/``.
 
-:func:`read_truth_disparity` reads ``<synth>/<cap>/truth/depth_left.pfm`` and
-``rig_true.yaml`` (K1, D1) and converts them with :mod:`workflow.core.truth` into the rectified
+:func:`read_truth_disparity` and :func:`read_truth_depth` (fuse's ``depth_source: truth``)
+read ``<synth>/<cap>/truth/depth_left.pfm`` and ``rig_true.yaml`` (K1, D1) and convert them with :mod:`workflow.core.truth` into the rectified
 left frame of ``stereo.yaml``'s geometry.
 """
 
@@ -14,21 +14,37 @@ import numpy as np
 from ..core.camera import RectifiedGeometry
 
 
-def read_truth_disparity(truth_dir: Path, geometry: RectifiedGeometry) -> np.ndarray | None:
-    """Exact disparity (float32, inf = none) in the rectified left view; None when
-    ``truth_dir`` holds no rendered depth (not a synthetic capture)."""
-    import cv2
-
-    from ..core.truth import rectified_truth_disparity
+def _read_truth(truth_dir: Path):
+    """``(raw depth, K1, D1)`` of ``truth_dir`` (depth_left.pfm, rig_true.yaml), or None when
+    it holds no rendered depth (not a synthetic capture)."""
+    from .filestorage import read_storage
     from .images import read_pfm
 
     depth, rig = Path(truth_dir) / "depth_left.pfm", Path(truth_dir) / "rig_true.yaml"
     if not depth.is_file() or not rig.is_file():
         return None
-    fs = cv2.FileStorage(str(rig), cv2.FILE_STORAGE_READ)
-    K1, D1 = fs.getNode("K1").mat(), fs.getNode("D1").mat()
-    fs.release()
-    return rectified_truth_disparity(read_pfm(depth), K1, D1, geometry)
+    with read_storage(rig, what="true rig", fix_missing="rerun the synth stage",
+                      fix_key="rerun the synth stage") as (_, node):
+        K1, D1 = node("K1").mat(), node("D1").mat()
+    return read_pfm(depth), K1, D1
+
+
+def read_truth_depth(truth_dir: Path, geometry: RectifiedGeometry) -> np.ndarray | None:
+    """Exact Z (mm, NaN = no surface) in the rectified left view; None when ``truth_dir`` holds
+    no rendered depth (not a synthetic capture)."""
+    from ..core.truth import rectified_truth_depth
+
+    truth = _read_truth(truth_dir)
+    return None if truth is None else rectified_truth_depth(*truth, geometry)
+
+
+def read_truth_disparity(truth_dir: Path, geometry: RectifiedGeometry) -> np.ndarray | None:
+    """Exact disparity (float32, inf = none) in the rectified left view; None when
+    ``truth_dir`` holds no rendered depth (not a synthetic capture)."""
+    from ..core.truth import rectified_truth_disparity
+
+    truth = _read_truth(truth_dir)
+    return None if truth is None else rectified_truth_disparity(*truth, geometry)
 
 
 def score_capture(synth: Path | None, cap: str, geometry: RectifiedGeometry,

@@ -78,30 +78,6 @@ def _depth_map(points_rect, cloud, geometry, disparity_path):
     return geometry.depth_mm(read_pfm(disparity_path)).astype(np.float32)
 
 
-def _truth_depth(truth_dir, geometry):
-    """The rendered depth (raw, distorted left view) resampled into the rectified left view."""
-    import cv2
-
-    from ..io.images import read_pfm
-
-    raw = read_pfm(truth_dir / "depth_left.pfm")
-    fs = cv2.FileStorage(str(truth_dir / "rig_true.yaml"), cv2.FILE_STORAGE_READ)
-    K1, D1 = fs.getNode("K1").mat(), fs.getNode("D1").mat()
-    fs.release()
-    g = geometry
-    w, h = g.image_size
-    u, v = np.meshgrid(np.arange(w), np.arange(h))
-    # rays with unit Z in the original camera (R1.T @ r)
-    ray = g.backproject(u, v, np.ones((h, w))).reshape(-1, 3) @ np.asarray(g.R1)
-    px = cv2.projectPoints(ray, np.zeros(3), np.zeros(3), K1, D1)[0].reshape(-1, 2)
-    x, y = np.rint(px[:, 0]).astype(int), np.rint(px[:, 1]).astype(int)
-    ok = (x >= 0) & (x < raw.shape[1]) & (y >= 0) & (y < raw.shape[0])
-    z = np.full(len(ray), np.nan)
-    z[ok] = raw[y[ok], x[ok]]
-    z_rect = ((ray * (z / ray[:, 2])[:, None]) @ np.asarray(g.R1).T)[:, 2]
-    return np.where(np.isfinite(z_rect), z_rect, np.nan).reshape(h, w).astype(np.float32)
-
-
 def _truth_check(vertices, truth_json) -> list[dict]:
     """Fused surface against the true objects of the reference capture (its camera frame).
 
@@ -216,6 +192,7 @@ def run(ctx) -> None:
     from ..io.atomic import atomic_write_json
     from ..io.mesh_io import write_ply
     from ..io.rectified import read_geometry
+    from ..io.truth import read_truth_depth
 
     p = ctx.params
     reg_path = ctx.input("register") / "registration.json"
@@ -238,7 +215,11 @@ def run(ctx) -> None:
                 raise ConfigError("depth_source: truth needs synthetic captures",
                                   path=str(ctx.project.path), key="stages.fuse.depth_source",
                                   fix="use depth_source: points")
-            depth = _truth_depth(ctx.input("synth") / name / "truth", geom)
+            depth = read_truth_depth(ctx.input("synth") / name / "truth", geom)
+            if depth is None:
+                raise ConfigError(f"capture {name} has no rendered depth",
+                                  path=str(ctx.project.path), key="stages.fuse.depth_source",
+                                  fix="use depth_source: points")
             rr, cc = np.nonzero(np.isfinite(depth))
             zz = depth[rr, cc].astype(np.float64)
             pts = geom.backproject(cc, rr, zz)
