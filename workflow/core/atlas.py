@@ -476,11 +476,10 @@ def bake_texture(vertices, faces, views, options: TextureOptions, texel_mm: floa
     # and the ring of faces around them: steep or occluded faces among seen ones (bumps of a
     # rough surface) get texels, coloured from the fallback colours
     a, b = _face_adjacency(faces)
-    for _ in range(1):
-        grow = seen_face.copy()
-        grow[a[seen_face[b]]] = True
-        grow[b[seen_face[a]]] = True
-        seen_face = grow
+    grow = seen_face.copy()
+    grow[a[seen_face[b]]] = True
+    grow[b[seen_face[a]]] = True
+    seen_face = grow
     if not seen_face.any():
         seen_face[:] = True
     sub = faces[seen_face]
