@@ -474,6 +474,13 @@ def mondrian_planes(left, right, min_disp, max_disp, opts: FillOptions = FillOpt
     return lf, planes, E
 
 
+def range_top(d_max: float) -> float:
+    """The largest value :func:`fill` may output for the half-open search range ``[., d_max)``:
+    ``d_max - 1/1024``, below ``d_max`` and exact in float32, so that sub-pixel matches just
+    below ``d_max`` stay as they are (``d_max - 1`` would clamp them)."""
+    return float(d_max) - 2.0 ** -10
+
+
 def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
          confidence: np.ndarray | None, min_disp: float, max_disp: float,
          opts: FillOptions = FillOptions(), seed: int = 0, *,

@@ -180,10 +180,11 @@ register("opencv-sgbm-wls", opencv_sgbm_wls)
 def _planefill(window: str):
     """A window method merged with the plane fill (:func:`workflow.core.mondrian.fill`)."""
     def run(left, right, min_disp, max_disp, **opts):
-        from .mondrian import fill
+        from .mondrian import fill, range_top
 
         base = METHODS[window](left, right, min_disp, max_disp, **opts)
-        dense, source = fill(left, right, base.disparity, base.confidence, min_disp, max_disp - 1)
+        dense, source = fill(left, right, base.disparity, base.confidence, min_disp,
+                            range_top(max_disp))
         return StereoResult(dense, base.confidence, source)
     return run
 

@@ -29,7 +29,7 @@ def run(ctx) -> None:
 
     import numpy as np
 
-    from ..core.mondrian import INTERPOLATED, MATCHED, PLANE, edge_search_range, fill
+    from ..core.mondrian import INTERPOLATED, MATCHED, PLANE, edge_search_range, fill, range_top
     from ..io.images import read_image, read_pfm, write_image, write_pfm
     from ..io.rectified import read_geometry
     from ..io.truth import score_capture
@@ -60,9 +60,8 @@ def run(ctx) -> None:
             ctx.warn(f"{cap.name}: no window match at all; the fill searches "
                      f"{d_min:g}-{d_max:g} px")
         t0 = time.perf_counter()
-        # the output range [d_min, d_max - 1/1024]: inside the match's [d_min, d_max) and
-        # exact in float32, so that sub-pixel matches just below d_max stay as they are
-        dense, source = fill(left, right, disp, conf, d_min, d_max - 2.0 ** -10, p,
+        # inside the match's [d_min, d_max) (core.mondrian.range_top)
+        dense, source = fill(left, right, disp, conf, d_min, range_top(d_max), p,
                              edge_range=edges)
         seconds = time.perf_counter() - t0
         out = ctx.out / cap.name
