@@ -4,7 +4,8 @@ The visible Middlebury scenes are split into two folds by collection:
 A = middlebury_2014_quarter + middlebury_2003, B = middlebury_2001 + middlebury_2005_2006_third.
 For each direction, the parameters are chosen on one fold (lowest mean non-occluded bad-2, missing
 = bad) among the settings that pass the noisy-wall test (matched pixels of the synthetic
-untextured wall, camera noise sigma = 2, bad-2 <= 1 %: a hard requirement of the issue), and
+untextured walls, camera noise sigma = 0.5, 1, 2 and 4 grey levels, bad-2 <= 1 % on each: a hard
+requirement of the issue, at sigma = 2, held at every noise level a camera may have), and
 reported on the other fold against OpenCV SGBM (3-way) run in the same loop. The default
 ``window-planefill`` (window + plane fill) is reported on each held-out fold too (bad-2 over all
 pixels with ground truth, and density).
@@ -40,21 +41,30 @@ FOLDS = {"A": ("middlebury_2014_quarter", "middlebury_2003"),
 # the smoothness penalties, per census bit (the data term's unit)
 PENALTIES = [(0.125, 1.0), (0.125, 2.0), (0.25, 2.0), (0.25, 4.0)]
 QUICK = [(0.125, 2.0), (0.25, 2.0)]
-# rejection settings: (flat_cost_frac, texture_sigmas, speckle_px, uniqueness); the census
-# cost test alone (max_cost_frac) was never chosen in a first run (0.35, 0.45 and off: off won)
-REJECTIONS = [(f, t, sp, u) for f in (0.3, 0.35) for t in (2.0, 3.0) for sp in (0, 100)
-              for u in (0.0, 0.05)]
-REJ_KEYS = ("flat_cost_frac", "texture_sigmas", "speckle_px", "uniqueness")
+# rejection settings: (texture_sigmas, region_peak_frac, cost_by_density, lr_check_px); the
+# speckle filter (100 px) and the peak-ratio test (uniqueness 0.05) were dropped by both folds
+# in the earlier runs, and the census cost test alone (max_cost_frac 0.35, 0.45) was never
+# chosen: they stay off here
+REJECTIONS = list(itertools.product((2.0, 3.0), (0.2, 0.3, 0.4, 1.0), (False, True), (1.0, 2.0)))
+REJ_KEYS = ("texture_sigmas", "region_peak_frac", "cost_by_density", "lr_check_px")
+#: camera noise of the synthetic walls (grey levels): from a clean sensor, whose noise is below
+#: the grey step, to a noisy one; every candidate must keep all of them clean
+WALL_SIGMAS = (0.5, 1.0, 2.0, 4.0)
 
 
 def noisy_wall_bad2(opts) -> float:
-    """Matched bad-2 (%) on the synthetic wall of tests/test_sgm.py."""
+    """Worst matched bad-2 (%) over the synthetic walls of tests/test_sgm.py (one per noise
+    level of :data:`WALL_SIGMAS`)."""
     from test_sgm import noisy_wall_scene
 
-    left, right, truth, valid = noisy_wall_scene()
-    d, _ = sgm.semi_global(left, right, 0, 48, opts)
-    ok = np.isfinite(d) & valid
-    return 100.0 * float(np.mean(np.abs(d[ok] - truth[ok]) > 2)) if ok.any() else 0.0
+    worst = 0.0
+    for sigma in WALL_SIGMAS:
+        left, right, truth, valid = noisy_wall_scene(sigma)
+        d, _ = sgm.semi_global(left, right, 0, 48, opts)
+        ok = np.isfinite(d) & valid
+        if ok.any():
+            worst = max(worst, 100.0 * float(np.mean(np.abs(d[ok] - truth[ok]) > 2)))
+    return worst
 
 
 def fold_of(name: str) -> str:
@@ -107,8 +117,8 @@ def choose(scenes, penalties):
                 score[(p1, p2, rej, s.name)] = (e["bad2"], e["density"])
         print(f"  {s.name}", file=sys.stderr, flush=True)
     passing = [k for k, v in wall_ok.items() if v <= 1.0]
-    print(f"Noisy wall: {len(passing)} of {len(wall_ok)} settings keep matched bad-2 <= 1 %; "
-          "candidates are those.\n")
+    print(f"Noisy walls (sigma {', '.join(map(str, WALL_SIGMAS))}): {len(passing)} of "
+          f"{len(wall_ok)} settings keep matched bad-2 <= 1 % on all; candidates are those.\n")
     chosen = {}
     for train, test in (("A", "B"), ("B", "A")):
         tr = [s.name for s in scenes if fold_of(s.name) == train]

@@ -113,8 +113,8 @@ def test_fronto_parallel_step():
     assert bad < 1.0 and density > 85
 
 
-def noisy_wall_scene():
-    """A flat grey wall (d = 10) with camera noise sigma = 2 grey levels behind a textured box
+def noisy_wall_scene(sigma=2.0):
+    """A flat grey wall (d = 10) with camera noise ``sigma`` grey levels behind a textured box
     (d = 26). Returns left, right (uint8), the exact disparity and the pixels whose partner is
     inside the right view for every searched d (0..47)."""
     rng = np.random.RandomState(7)
@@ -128,8 +128,8 @@ def noisy_wall_scene():
     shifted = np.zeros_like(box)
     shifted[:, :w - 26] = box[:, 26:]
     left[box], right[shifted], truth[box] = bl[box], br[shifted], 26
-    left = np.clip(left + rng.normal(0, 2, left.shape), 0, 255).round().astype(np.uint8)
-    right = np.clip(right + rng.normal(0, 2, right.shape), 0, 255).round().astype(np.uint8)
+    left = np.clip(left + rng.normal(0, sigma, left.shape), 0, 255).round().astype(np.uint8)
+    right = np.clip(right + rng.normal(0, sigma, right.shape), 0, 255).round().astype(np.uint8)
     valid = np.ones_like(box)
     valid[:, :48] = False
     return left, right, truth, valid

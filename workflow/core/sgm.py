@@ -421,6 +421,34 @@ def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True) -> 
     return np.where(ok, whole + off, whole).astype(np.float32)
 
 
+def unrelated_cost(code_l, code_r, d_int, d_min: int, bits: float) -> np.ndarray:
+    """Census cost (fraction of the bits) of two unrelated codes with the bit densities of the
+    5 x 5 windows at each left pixel and at its partner at the winner: ``p_l (1 - p_r) +
+    p_r (1 - p_l)``, half the bits for half-set codes (noise well above a grey level); lower
+    where ties leave the codes nearly empty (flat surfaces, camera noise below a grey level)."""
+    import cv2
+
+    p_l = cv2.blur(np.bitwise_count(code_l).astype(np.float32) / bits, (5, 5))
+    p_r = cv2.blur(np.bitwise_count(code_r).astype(np.float32) / bits, (5, 5))
+    w = code_l.shape[1]
+    xr = np.clip(np.arange(w)[None, :] - d_min - d_int.astype(np.int64), 0, w - 1)
+    p_r = np.take_along_axis(p_r, xr, axis=1)
+    return (p_l * (1 - p_r) + p_r * (1 - p_l)).astype(np.float32)
+
+
+def flat_mean(values: np.ndarray, flat: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Mean of ``values`` over the ``flat`` pixels of the ``shape`` (rows, columns) window
+    around each pixel (0 where the window holds none)."""
+    import cv2
+
+    f = flat.astype(np.float32)
+    k = (shape[1], shape[0])
+    num = cv2.blur(np.where(flat, values, 0).astype(np.float32), k,
+                   borderType=cv2.BORDER_REPLICATE)
+    den = cv2.blur(f, k, borderType=cv2.BORDER_REPLICATE)
+    return np.where(den > 0, num / np.maximum(den, 1e-6), 0).astype(np.float32)
+
+
 def finish(raw: dict, opts):
     """Rejection, speckle and median filters and the confidence from :func:`aggregate`'s output
     (see :func:`semi_global`)."""
@@ -447,13 +475,25 @@ def finish(raw: dict, opts):
     # noise and its cost stays below noise's, so flat pixels in the rows within the opening's
     # half size of the top and bottom count as suspect too; the opening keeps them only where
     # they join an unmatchable region below (above), which then reaches the border
-    suspect = cost5 > opts.flat_cost_frac
+    unrelated = 0.5
+    if opts.cost_by_density:
+        unrelated = unrelated_cost(raw["code_l"], raw["code_r"], raw["d_int"], min_disp, bits)
+    with np.errstate(invalid="ignore"):
+        suspect = cost5 > opts.flat_cost_frac * unrelated / 0.5
     suspect[:_OPEN_PX // 2] = suspect[-(_OPEN_PX // 2):] = True
     unmatchable = (flat & suspect).astype(np.uint8)
     unmatchable = cv2.morphologyEx(unmatchable, cv2.MORPH_OPEN,
                                    np.ones((_OPEN_PX, _OPEN_PX), np.uint8))
     window = np.ones((opts.census_height_px, opts.census_width_px), np.uint8)
-    unmatchable = cv2.dilate(unmatchable, window).astype(bool)
+    if opts.region_peak_frac < 1:
+        # a region is unmatchable only where the aggregated cost curve is not distinctive
+        # either: on noise the winner barely beats the runner-up (peak ratio about 0.1 on the
+        # noisy wall, 0.07 on the demo's solid panels), while on a weakly textured surface that
+        # SGM matches from its paths the ratio stays high (0.4 to 0.6 on venus's dark painting)
+        # although its census cost there comes close to noise's; averaged over the flat pixels
+        # of the census window, so that single low-ratio pixels do not count
+        unmatchable &= flat_mean(peak, flat, window.shape) < opts.region_peak_frac
+    unmatchable = cv2.dilate(unmatchable.astype(np.uint8), window).astype(bool)
     keep &= ~unmatchable
     if opts.speckle_px:
         fixed = np.where(keep, np.round((disp - min_disp + 1) * 16), 0).astype(np.int16)

@@ -35,15 +35,25 @@ class SgmOptions:
                                  "bits (pure noise costs 0.5)", min=0.0, max=1.0)
     cost_window_px: int = param(1, "side of the square whose census cost at the winner is "
                                 "tested (px)", min=1, max=15, odd=True)
-    texture_sigmas: float = param(2.0, "a pixel is flat when its row, 1 px either side, has no "
+    texture_sigmas: float = param(3.0, "a pixel is flat when its row, 1 px either side, has no "
                                   "horizontal step |I(x+1) - I(x-1)| above this many standard "
                                   "deviations of the camera noise's step (sqrt 2 x the noise, "
                                   "estimated from the left image)", min=0.0, max=20.0)
     flat_cost_frac: float = param(0.35, "flat pixels whose 5 x 5 neighbourhood's census cost "
-                                  "at the winner is above this fraction of the bits form an "
-                                  "unmatchable surface where they make a region (noise costs "
-                                  "0.5); it is rejected with every pixel whose census window "
+                                  "at the winner is above this fraction of what two unrelated "
+                                  "codes cost (half the bits for codes with half their bits set, "
+                                  "as on noise) form an unmatchable surface where they make a "
+                                  "region; it is rejected with every pixel whose census window "
                                   "reaches it", min=0.0, max=1.0)
+    cost_by_density: bool = param(True, "what two unrelated codes cost is taken from the bit "
+                                  "densities p of the two 5 x 5 windows, p_l (1 - p_r) + p_r (1 - "
+                                  "p_l), instead of half the bits: below about 1 grey level of "
+                                  "noise most census comparisons are ties, the codes nearly empty "
+                                  "and their cost low at every disparity")
+    region_peak_frac: float = param(0.3, "an unmatchable region is kept only where the mean peak "
+                                    "ratio of the flat pixels in the census window is below "
+                                    "this (noise gives about 0.1, a weakly textured surface that "
+                                    "SGM matches 0.4 to 0.6); 1: off", min=0.0, max=1.0)
     speckle_px: int = param(0, "connected regions of at most this many pixels that differ "
                             "from their surroundings by more than 1 px are removed (px); 0: off",
                             min=0, max=100000)
