@@ -135,10 +135,16 @@ def noisy_wall_scene(sigma=2.0):
     return left, right, truth, valid
 
 
-def test_noisy_untextured_wall_never_matches_confidently():
+# sigma 2 is the issue's wall; 0.5 (below the grey step: most census comparisons are ties, the
+# codes nearly empty and cheap at every disparity), 1 and 4 are other cameras. Before the
+# unmatchable test judged the census cost against unrelated codes of the window's bit density
+# and counted texture from 3 noise deviations, 0.5, 1 and 4 kept 61 %, 2.9 % and 5.8 % wrong
+# matches
+@pytest.mark.parametrize("sigma", [2.0, 0.5, 1.0, 4.0])
+def test_noisy_untextured_wall_never_matches_confidently(sigma):
     """Every finite (matched) disparity must be right: noise on the wall must be rejected
-    rather than matched."""
-    left, right, truth, valid = noisy_wall_scene()
+    rather than matched, whatever the camera's noise."""
+    left, right, truth, valid = noisy_wall_scene(sigma)
     box = truth == 26
     shifted = np.zeros_like(box)
     shifted[:, :-26] = box[:, 26:]
