@@ -12,7 +12,8 @@ pixels with ground truth, and density).
 
 Usage::
 
-    nice .venv/bin/python bench/bench_crossval.py [--data ../shared/data] [--quick] [--no-fill]
+    nice .venv/bin/python bench/bench_crossval.py [--data ../shared/data] [--quick]
+        [--shipped-penalties] [--no-fill] [--method sgm-census --fill-method sgm-planefill]
 """
 
 from __future__ import annotations
@@ -75,6 +76,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", default=str(REPO.parent / "shared" / "data"))
     ap.add_argument("--quick", action="store_true", help="two penalty settings only")
+    ap.add_argument("--shipped-penalties", action="store_true",
+                    help="the shipped P1, P2 only (chosen by both folds in the runs before)")
     ap.add_argument("--no-fill", action="store_true", help="skip window-planefill")
     ap.add_argument("--defaults-only", action="store_true",
                     help="only the table of the shipped defaults")
@@ -87,6 +90,8 @@ def main():
               if f.name.split("/")[0] in sum(FOLDS.values(), ())]
     print(f"# bench_crossval: {len(scenes)} scenes, {time.strftime('%Y-%m-%d %H:%M')}\n")
     penalties = QUICK if a.quick else PENALTIES
+    if a.shipped_penalties:
+        penalties = [(SgmOptions().p1_per_bit, SgmOptions().p2_per_bit)]
     if not a.defaults_only:
         choose(scenes, penalties)
     defaults_table(scenes, a.no_fill, a.method, a.fill_method)

@@ -31,8 +31,9 @@ intermediate besides the outputs and the bands' downward sums. The inner loops a
 :func:`finish` then rejects (``inf``) what cannot be trusted: a left-right difference above
 ``lr_check_px``, a peak ratio at most ``uniqueness``, a census cost above ``max_cost_frac`` of the
 bits, and unmatchable flat surfaces (no intensity step in the pixel's row above a few noise
-deviations, 5 x 5 census cost near noise's) together with every pixel whose census window
-reaches them; then a speckle filter and a median over the matched pixels (docs/matching.md).
+deviations, 5 x 5 census cost near what unrelated codes of the window's bit density cost, and a
+low mean peak ratio over the region) together with every pixel whose census window reaches
+them; then a speckle filter and a median over the matched pixels (docs/matching.md).
 """
 
 from __future__ import annotations
@@ -467,8 +468,10 @@ def finish(raw: dict, opts):
         keep &= raw["lr"] <= opts.lr_check_px
     step_noise = np.sqrt(2.0) * noise_sigma(raw["grey"])
     flat = row_texture(raw["grey"]) <= opts.texture_sigmas * step_noise
-    # flat pixels whose 5 x 5 neighbourhood costs about what noise costs: an unmatchable
-    # surface where they form a region (an opening drops stray pixels); every pixel whose
+    # flat pixels whose 5 x 5 neighbourhood costs about what unrelated codes cost (half the
+    # bits on noise; less where ties leave the codes nearly empty, with noise below a grey
+    # level): an unmatchable surface where they form a region (an opening drops stray pixels,
+    # the peak ratio confirms it below); every pixel whose
     # census window reaches it is rejected too: much of its cost is noise, and its winner
     # leans on whatever textured surface the window also sees (silhouettes against a wall)
     # in the first and last rows half of the paths start afresh: the winner there fits the
