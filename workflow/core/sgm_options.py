@@ -26,8 +26,9 @@ class SgmOptions:
                               "census bit count (bits / bit)", min=0.0, max=16.0)
     p2_gradient_gl: int = param(16, "P2 is divided by 1 + |intensity step| / this along a path "
                                 "(grey levels); 0: constant P2", min=0, max=255)
-    lr_check_px: float | None = param(1.0, "left-right check tolerance (px); null: no check",
-                                      min=0.0, nullable=True)
+    lr_check_px: float | None = param(2.0, "left-right check tolerance (px): the bad-2 bound "
+                                      "(chosen by both cross-validation folds over 1 px); null: "
+                                      "no check", min=0.0, nullable=True)
     uniqueness: float = param(0.0, "reject when the best non-adjacent aggregated cost is within "
                               "this fraction of the winner's (peak ratio)", min=0.0, max=0.99)
     max_cost_frac: float = param(1.0, "reject when the mean census cost of the cost_window_px "
