@@ -139,7 +139,7 @@ def choose(scenes, penalties):
         rej = ", ".join(f"{k} {v}" for k, v in zip(REJ_KEYS, best[2]))
         print(f"- chosen: p1_per_bit {best[0]}, p2_per_bit {best[1]}, {rej} "
               f"(noisy wall matched bad-2 {wall_ok[best]:.2f} %)")
-        print(f"- held-out non-occluded bad-2: window {b2:.2f} % (density {dens:.1f} %), SGBM "
+        print(f"- held-out non-occluded bad-2: sgm-census {b2:.2f} % (density {dens:.1f} %), SGBM "
               f"{sb2:.2f} % (density {sdens:.1f} %): ratio {b2 / sb2:.3f}\n")
 
 
