@@ -67,15 +67,18 @@ def test_a_discontinuity_adds_half_its_jump_within_the_support_radius():
 
 
 def textured_step(back_mm=2000.0, front_mm=1000.0, h=100, w=200):
-    """A textured fronto-parallel strip before a textured background, matched by the window
-    matcher; the exact depth of both surfaces is known."""
+    """A textured fronto-parallel strip before a textured background, matched by census-box
+    (the mesh's handling of a step is tested here on that matcher's output, whose matching
+    noise is well under 1 %; ``window`` = sgm-census fattens the strip into the occlusion left of
+    it: bad-2 3.6 % against 1.3 %, 12 faces bridge without trust); the exact depth of both
+    surfaces is known."""
     from workflow.core.stereo_methods import METHODS
 
     g = geometry(w, h)
     d_back, d_front = F_PX * B_MM / back_mm, F_PX * B_MM / front_mm   # 50 and 100 px
     left, right, truth, _ = step_pair(h=h, w=w, d_back=int(d_back), d_front=int(d_front),
                                       x0=110, x1=180)
-    res = METHODS["window"](left, right, 0, 128)
+    res = METHODS["census-box"](left, right, 0, 128)
     return g, left, res, truth
 
 

@@ -179,8 +179,9 @@ def test_deterministic_and_thread_independent(slanted):
 
 
 def test_named_methods_and_options():
-    # `window` stays census-box until the demo bias of sgm-census is solved (docs/matching.md)
-    assert METHODS["window"] is METHODS["census-box"]
+    # `window` is sgm-census (docs/matching.md "window is sgm-census"); census-box stays named
+    assert METHODS["window"] is METHODS["sgm-census"]
+    assert "census-box" in METHODS
     assert "sgm-census" in METHODS and "sgm-planefill" in METHODS
     left = np.zeros((20, 30), np.uint8)
     with pytest.raises(ValueError, match="no option window_px"):
@@ -195,5 +196,7 @@ def test_match_stage_refuses_window_options_for_the_semi_global_method():
     key, msg, _ = MatchParams(method="sgm-census", window_px=5).check()
     assert key == "window_px" and "census-box" in msg
     assert MatchParams(method="sgm-census", fill=False, median_px=5).check() is None
-    assert MatchParams(method="window", window_px=5).check() is None
+    # `window` is the semi-global matcher: its window keys are refused the same way
+    key, msg, _ = MatchParams(method="window", window_px=5).check()
+    assert key == "window_px" and "census-box" in msg
     assert MatchParams(method="census-box", window_px=5).check() is None

@@ -7,9 +7,8 @@ matches right pixel ``x - d``; float32, ``inf`` where there is no estimate). The
 
 Methods defined here
 --------------------
-window            the matcher without any fill that the match stage uses by default: census-box
-                  (``sgm-census`` is more accurate on Middlebury but biases the demo's
-                  dimensions, docs/matching.md "Why window is still census-box")
+window            the matcher without any fill that the match stage uses by default:
+                  ``sgm-census`` (docs/matching.md "window is sgm-census")
 sgm-census        semi-global matching on a census 9x7 cost (:mod:`workflow.core.sgm`), eight
                   paths (two sweeps), peak-ratio / left-right / local-cost rejection, speckle
                   filter, 3x3 median
@@ -26,7 +25,8 @@ opencv-bm         cv2.StereoBM (block 15, OpenCV sample settings)
 opencv-sgbm       cv2.StereoSGBM, MODE_SGBM_3WAY, block 5, P1 = 8*3*5^2, P2 = 32*3*5^2
 opencv-sgbm-wls   SGBM plus the ximgproc weighted-least-squares filter (dense)
 sgm-planefill     sgm-census merged with the Mondrian plane fill (dense)
-window-planefill  (default) window merged with the Mondrian plane fill (dense; docs/planefill.md)
+window-planefill  (default) window (sgm-census) merged with the Mondrian plane fill (dense;
+                  docs/planefill.md); the same as sgm-planefill
 mondrian          seed 004 alone: planes from matched segment edges, no window matching (dense)
 
 The names of the first version (``seed000-ssd``, ``seed001-adaptive`` ...) said which paper a
@@ -219,7 +219,7 @@ def _sgm_method(**base):
 
 
 #: Methods built on the semi-global matcher: they take only the options of SgmOptions.
-SGM_BASED = ("sgm-census", "sgm-planefill")
+SGM_BASED = ("sgm-census", "sgm-planefill", "window", "window-planefill")
 #: The match stage's window-option keys the semi-global methods accept.
 SGM_KEYS = ("lr_check_px", "uniqueness", "median_px")
 
@@ -238,7 +238,7 @@ def option_problem(method: str, options: dict) -> tuple[str, str] | None:
 
 
 register("sgm-census", _sgm_method())
-register("window", METHODS["census-box"])
+register("window", METHODS["sgm-census"])
 register("window-planefill", _planefill("window"))
 register("sgm-planefill", _planefill("sgm-census"))
 register("mondrian", mondrian)
