@@ -656,10 +656,9 @@ def _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts, doub
     if opts.variant == "trusted" and opts.fill_rows_px > 1 and holes.any():
         # the row-wise fill decides each row alone, which draws streaks where neighbouring rows
         # meet different backgrounds: a vertical median over the filled map evens them out
-        from scipy.ndimage import median_filter
+        from .fill_kernels import column_median_at
 
-        out = np.where(holes, median_filter(out, size=(opts.fill_rows_px, 1), mode="nearest"),
-                       out)
+        out = column_median_at(out, holes, opts.fill_rows_px)
     return np.clip(out, min_disp, max_disp).astype(np.float32), source
 
 
