@@ -26,3 +26,385 @@ def column_median_at(img: np.ndarray, mask: np.ndarray, size: int) -> np.ndarray
     vals = img[rows, xs[:, None]]
     out[ys, xs] = np.partition(vals, size // 2, axis=1)[:, size // 2]
     return out
+
+
+# ----------------------------------------------------------------------------- compiled kernels
+#
+# numba (compiled on first use, cached next to the module). Byte-identical results need the
+# float operations in numpy's order: a contiguous ``sum`` is numpy's pairwise summation
+# (:func:`_psum`), a ``sum(0)`` over the rows of an n x 3 array adds the rows one after the
+# other, and ``np.linalg.solve`` on 2 x 2 is LAPACK's LU with partial pivoting that scales by
+# the reciprocal of the pivot (:func:`_solve2`). tests/test_fill_kernels.py checks each against
+# the numpy expression it stands for.
+
+import numba  # noqa: E402
+
+_jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def _psum_block(a, lo, n):
+    """numpy's pairwise sum of ``a[lo:lo + n]`` for ``n <= 128``: in order below 8, else 8
+    accumulators over the multiple of 8, combined pairwise, then the rest in order."""
+    if n < 8:
+        r = 0.0
+        for i in range(lo, lo + n):
+            r += a[i]
+        return r
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    m = n - n % 8
+    while i < m:
+        j = lo + i
+        r0 += a[j]
+        r1 += a[j + 1]
+        r2 += a[j + 2]
+        r3 += a[j + 3]
+        r4 += a[j + 4]
+        r5 += a[j + 5]
+        r6 += a[j + 6]
+        r7 += a[j + 7]
+        i += 8
+    r = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        r += a[lo + i]
+        i += 1
+    return r
+
+
+@_jit
+def _psum(a, lo, n):
+    """numpy's pairwise sum of ``a[lo:lo + n]``: above 128 values the sum of the two halves
+    (the first a multiple of 8 long), walked with an explicit stack (a recursive numba
+    function does not load from numba's cache)."""
+    if n <= 128:
+        return _psum_block(a, lo, n)
+    los = np.empty(64, np.int64)
+    ns = np.empty(64, np.int64)
+    state = np.zeros(64, np.int64)
+    vals = np.empty(64)
+    sp, vp = 1, 0
+    los[0], ns[0] = lo, n
+    while sp:
+        t = sp - 1
+        m = ns[t]
+        if m <= 128:
+            vals[vp] = _psum_block(a, los[t], m)
+            vp += 1
+            sp -= 1
+            continue
+        n2 = m // 2
+        n2 -= n2 % 8
+        if state[t] == 0:
+            state[t] = 1
+            los[sp], ns[sp], state[sp] = los[t], n2, 0
+            sp += 1
+        elif state[t] == 1:
+            state[t] = 2
+            los[sp], ns[sp], state[sp] = los[t] + n2, m - n2, 0
+            sp += 1
+        else:
+            vals[vp - 2] = vals[vp - 2] + vals[vp - 1]
+            vp -= 1
+            sp -= 1
+    return vals[0]
+
+
+@_jit
+def _solve2(a, b, c, d, u, v):
+    """``np.linalg.solve([[a, b], [c, d]], [u, v])``: ``(ok, x1, x2)``, ok False where LAPACK
+    finds an exactly zero pivot (numpy raises LinAlgError)."""
+    if abs(c) > abs(a):
+        a, b, c, d = c, d, a, b
+        u, v = v, u
+    if a == 0.0:
+        return False, 0.0, 0.0
+    el = c * (1.0 / a)
+    d2 = d - el * b
+    if d2 == 0.0:
+        return False, 0.0, 0.0
+    x2 = (v - el * u) / d2
+    return True, (u - b * x2) / a, x2
+
+
+@_jit
+def _wls_plane(P, w, buf, out):
+    """:func:`workflow.core.fill_trust._wls_plane` into ``out`` (3,); False when degenerate.
+    ``buf``: scratch of len(P)."""
+    n = P.shape[0]
+    sw = _psum(w, 0, n)
+    if sw <= 0:
+        return False
+    m0 = m1 = m2 = 0.0
+    for i in range(n):
+        m0 += P[i, 0] * w[i]
+        m1 += P[i, 1] * w[i]
+        m2 += P[i, 2] * w[i]
+    m0, m1, m2 = m0 / sw, m1 / sw, m2 / sw
+    s = np.empty(5)
+    for k in range(5):
+        for i in range(n):
+            q0, q1, q2 = P[i, 0] - m0, P[i, 1] - m1, P[i, 2] - m2
+            if k == 0:
+                buf[i] = w[i] * (q0 * q0)
+            elif k == 1:
+                buf[i] = w[i] * q0 * q1
+            elif k == 2:
+                buf[i] = w[i] * (q1 * q1)
+            elif k == 3:
+                buf[i] = w[i] * q0 * q2
+            else:
+                buf[i] = w[i] * q1 * q2
+        s[k] = _psum(buf, 0, n)
+    a00, a01, a11 = s[0], s[1], s[2]
+    tr = 0.0 + a00 + a11
+    t = 1e-9 if 1e-9 > tr else tr
+    reg = 1e-6 * t
+    ok, c1, c2 = _solve2(a00 + reg, a01 + 0.0, a01 + 0.0, a11 + reg, s[3], s[4])
+    if not ok:
+        return False
+    out[0], out[1], out[2] = c1, c2, m2 - c1 * m0 - c2 * m1
+    return True
+
+
+@_jit
+def ransac_candidates(P, tri):
+    """Planes through the triples ``tri`` of points ``P`` whose normal is not vertical (as
+    :func:`workflow.core.fill_trust.weighted_plane` computes them): k x 3."""
+    out = np.empty((tri.shape[0], 3))
+    k = 0
+    for t in range(tri.shape[0]):
+        i0, i1, i2 = tri[t, 0], tri[t, 1], tri[t, 2]
+        a0, a1, a2 = P[i1, 0] - P[i0, 0], P[i1, 1] - P[i0, 1], P[i1, 2] - P[i0, 2]
+        b0, b1, b2 = P[i2, 0] - P[i0, 0], P[i2, 1] - P[i0, 1], P[i2, 2] - P[i0, 2]
+        n0 = a1 * b2 - a2 * b1
+        n1 = a2 * b0 - a0 * b2
+        n2 = a0 * b1 - a1 * b0
+        if abs(n2) > 1e-6:
+            c1 = -n0 / n2
+            c2 = -n1 / n2
+            out[k, 0] = c1
+            out[k, 1] = c2
+            out[k, 2] = P[i0, 2] - c1 * P[i0, 0] - c2 * P[i0, 1]
+            k += 1
+    return out[:k]
+
+
+@_jit
+def weighted_plane_fit(P, w, cand, sub, tol_px, irls):
+    """The scoring and reweighting of :func:`workflow.core.fill_trust.weighted_plane` after its
+    random draws: the best of the candidate planes ``cand`` on the points ``sub`` (or the WLS
+    plane when there is no candidate), then ``irls`` Tukey rounds. Returns ``(ok, plane,
+    share, inliers)``."""
+    n = P.shape[0]
+    c = np.empty(3)
+    buf = np.empty(max(n, sub.shape[0]))
+    if cand.shape[0]:
+        best_k, best = 0, -np.inf
+        m = sub.shape[0]
+        for k in range(cand.shape[0]):
+            c1, c2, c3 = cand[k, 0], cand[k, 1], cand[k, 2]
+            for j in range(m):
+                i = sub[j]
+                r = abs(c1 * P[i, 0] + c2 * P[i, 1] + c3 - P[i, 2])
+                buf[j] = w[i] if r < tol_px else 0.0
+            sc = _psum(buf, 0, m)
+            if sc > best:
+                best, best_k = sc, k
+        c[:] = cand[best_k]
+    elif not _wls_plane(P, w, buf, c):
+        return False, c, 0.0, np.zeros(n, np.bool_)
+    wt = np.empty(n)
+    c_new = np.empty(3)
+    for _ in range(irls):
+        two = 2.0 * tol_px
+        for i in range(n):
+            r = abs(c[0] * P[i, 0] + c[1] * P[i, 1] + c[2] - P[i, 2]) / two
+            if r < 1:
+                t = 1 - r * r
+                wt[i] = w[i] * (t * t)
+            else:
+                wt[i] = w[i] * 0.0
+        if not _wls_plane(P, wt, buf, c_new):
+            break
+        c[:] = c_new
+    inl = np.empty(n, np.bool_)
+    k = 0
+    for i in range(n):
+        inl[i] = abs(c[0] * P[i, 0] + c[1] * P[i, 1] + c[2] - P[i, 2]) < tol_px
+        if inl[i]:
+            buf[k] = w[i]
+            k += 1
+    s_in = _psum(buf, 0, k)
+    s_all = _psum(w, 0, n)
+    return True, c, s_in / (1e-12 if 1e-12 > s_all else s_all), inl
+
+
+@_jit
+def fit_chains(y_of, xm, la_of, lb_of, starts, tol_px, min_rows):
+    """The line splitting of :func:`workflow.core.mondrian.fit_lines`: each chain
+    ``starts[c]:starts[c + 1]`` of (row ``y_of``, mean x ``xm``) edgels is split at row gaps
+    and at its largest residual until every piece is straight, in the same order (a LIFO of
+    pieces). Returns ``lines x 6``: la, lb, first row, last row, a, b of ``x = a y + b``."""
+    out = np.empty((len(y_of) // max(min_rows, 1) + 1, 6))
+    n_out = 0
+    st_i = np.empty(len(y_of) + 2, np.int64)
+    st_j = np.empty(len(y_of) + 2, np.int64)
+    buf = np.empty(len(y_of))
+    for c in range(len(starts) - 1):
+        s, e = starts[c], starts[c + 1]
+        if e - s < min_rows:
+            continue
+        sp = 1
+        st_i[0], st_j[0] = s, e
+        while sp:
+            sp -= 1
+            i, j = st_i[sp], st_j[sp]
+            n = j - i
+            if n < min_rows:
+                continue
+            g = -1
+            for k in range(i, j - 1):
+                if float(y_of[k + 1]) - float(y_of[k]) != 1.0:
+                    g = k + 1
+                    break
+            if g >= 0:                       # a gap in rows: split there
+                st_i[sp], st_j[sp] = i, g
+                st_i[sp + 1], st_j[sp + 1] = g, j
+                sp += 2
+                continue
+            for k in range(n):
+                buf[k] = float(y_of[i + k])
+            ym = _psum(buf, 0, n) / n
+            xmean = _psum(xm, i, n) / n
+            for k in range(n):
+                buf[k] = (float(y_of[i + k]) - ym) * (xm[i + k] - xmean)
+            num = _psum(buf, 0, n)
+            for k in range(n):
+                yc = float(y_of[i + k]) - ym
+                buf[k] = yc * yc
+            den = _psum(buf, 0, n)
+            a = num / (1e-9 if 1e-9 > den else den)
+            b = xmean - a * ym
+            kmax, rmax = 0, -1.0
+            for k in range(n):
+                r = abs(a * float(y_of[i + k]) + b - xm[i + k])
+                if r > rmax or k == 0:
+                    kmax, rmax = k, r
+            if rmax > tol_px and n >= 2 * min_rows:
+                k = min(max(kmax, min_rows), n - min_rows)
+                st_i[sp], st_j[sp] = i, i + k
+                st_i[sp + 1], st_j[sp + 1] = i + k, j
+                sp += 2
+            elif rmax <= 2 * tol_px:
+                out[n_out, 0], out[n_out, 1] = la_of[i], lb_of[i]
+                out[n_out, 2], out[n_out, 3] = float(y_of[i]), float(y_of[j - 1])
+                out[n_out, 4], out[n_out, 5] = a, b
+                n_out += 1
+    return out[:n_out]
+
+
+@_jit
+def _fit_plane_pts(P, n, ridge, out):
+    """:func:`workflow.core.mondrian.fit_plane` of the first ``n`` rows of ``P`` into ``out``."""
+    m0 = m1 = m2 = 0.0
+    for i in range(n):
+        m0 += P[i, 0]
+        m1 += P[i, 1]
+        m2 += P[i, 2]
+    m0, m1, m2 = m0 / n, m1 / n, m2 / n
+    buf = np.empty(n)
+    s = np.empty(5)
+    for k in range(5):
+        for i in range(n):
+            q0, q1, q2 = P[i, 0] - m0, P[i, 1] - m1, P[i, 2] - m2
+            if k == 0:
+                buf[i] = q0 * q0
+            elif k == 1:
+                buf[i] = q0 * q1
+            elif k == 2:
+                buf[i] = q1 * q1
+            elif k == 3:
+                buf[i] = q0 * q2
+            else:
+                buf[i] = q1 * q2
+        s[k] = _psum(buf, 0, n)
+    reg = ridge * 100.0 * n
+    a, b, e = s[0] + reg, s[1], s[2] + reg
+    u, v = s[3], s[4]
+    det = a * e - b * b
+    c1, c2 = (e * u - b * v) / det, (a * v - b * u) / det
+    out[0], out[1], out[2] = c1, c2, m2 - c1 * m0 - c2 * m1
+
+
+@_jit
+def dfs_plane(pts, lens, tol_px, lam):
+    """The search of :func:`workflow.core.mondrian._dfs_plane` over lines ``pts`` (L x 3 x 3:
+    (x, y, d) at both ends and the middle, longest first) of lengths ``lens``: include-first
+    depth-first search with the same pruning, on an explicit stack. Returns ``(found, plane,
+    used mask, energy)``."""
+    L = pts.shape[0]
+    st_k = np.empty(2 * L + 2, np.int64)
+    st_used = np.empty(2 * L + 2, np.int64)
+    st_ex = np.empty(2 * L + 2)
+    st_c = np.empty((2 * L + 2, 3))
+    P = np.empty((3 * L, 3))
+    res = np.empty(3 * L)
+    c_new = np.empty(3)
+    best_e, best_c, best_used, found = np.inf, np.zeros(3), 0, False
+    sp = 1
+    st_k[0], st_used[0], st_ex[0] = 0, 0, 0.0
+    st_c[0, :] = np.nan
+    while sp:
+        sp -= 1
+        k, used, ex = st_k[sp], st_used[sp], st_ex[sp]
+        c0, c1, c2 = st_c[sp, 0], st_c[sp, 1], st_c[sp, 2]
+        if lam * ex >= best_e:
+            continue
+        if k == L:
+            if used == 0:
+                continue
+            bad = False
+            for e in range(L):
+                if not (used >> e) & 1:
+                    for r in range(3):
+                        if c0 * pts[e, r, 0] + c1 * pts[e, r, 1] + c2 > pts[e, r, 2] + tol_px:
+                            bad = True
+                    if bad:
+                        break
+            if bad:
+                continue
+            n = 0
+            for u in range(L):
+                if (used >> u) & 1:
+                    for r in range(3):
+                        v = abs(c0 * pts[u, r, 0] + c1 * pts[u, r, 1] + c2 - pts[u, r, 2])
+                        res[n] = v * v
+                        n += 1
+            energy = _psum(res, 0, n) / n + lam * ex
+            if energy < best_e:
+                best_e, best_used, found = energy, used, True
+                best_c[0], best_c[1], best_c[2] = c0, c1, c2
+            continue
+        n = 0
+        for u in range(k + 1):
+            if u == k or (used >> u) & 1:
+                for r in range(3):
+                    P[n, 0], P[n, 1], P[n, 2] = pts[u, r, 0], pts[u, r, 1], pts[u, r, 2]
+                    n += 1
+        _fit_plane_pts(P, n, 1e-3, c_new)
+        rmax = -np.inf
+        for i in range(n):
+            v = abs(c_new[0] * P[i, 0] + c_new[1] * P[i, 1] + c_new[2] - P[i, 2])
+            if v > rmax or np.isnan(v):
+                rmax = v
+        # the exclude branch first onto the stack, so that the include branch runs first
+        st_k[sp], st_used[sp], st_ex[sp] = k + 1, used, ex + lens[k]
+        st_c[sp, 0], st_c[sp, 1], st_c[sp, 2] = c0, c1, c2
+        sp += 1
+        if rmax <= tol_px:
+            st_k[sp], st_used[sp], st_ex[sp] = k + 1, used | (1 << k), ex
+            st_c[sp, 0], st_c[sp, 1], st_c[sp, 2] = c_new[0], c_new[1], c_new[2]
+            sp += 1
+    return found, best_c, best_used, best_e

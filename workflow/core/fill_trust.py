@@ -48,25 +48,6 @@ def noise_sigma(img: np.ndarray, block_px: int = 8, quantile: float = 0.2) -> fl
     return float(np.quantile(rms, quantile) / (6.0 * _QUANTILE_BIAS))
 
 
-def _wls_plane(P: np.ndarray, w: np.ndarray) -> np.ndarray | None:
-    """Weighted least-squares plane ``d = c1 x + c2 y + c3`` (None when degenerate)."""
-    sw = float(w.sum())
-    if sw <= 0:
-        return None
-    m = (P * w[:, None]).sum(0) / sw
-    q = P - m
-    A = np.array([[(w * q[:, 0] ** 2).sum(), (w * q[:, 0] * q[:, 1]).sum()],
-                  [(w * q[:, 0] * q[:, 1]).sum(), (w * q[:, 1] ** 2).sum()]])
-    b = np.array([(w * q[:, 0] * q[:, 2]).sum(), (w * q[:, 1] * q[:, 2]).sum()])
-    # a tiny ridge (relative to the spread) keeps a line of points fronto-parallel across it
-    A += np.eye(2) * 1e-6 * max(np.trace(A), 1e-9)
-    try:
-        c1, c2 = np.linalg.solve(A, b)
-    except np.linalg.LinAlgError:
-        return None
-    return np.array([c1, c2, m[2] - c1 * m[0] - c2 * m[1]])
-
-
 def weighted_plane(P: np.ndarray, w: np.ndarray, rng: np.random.Generator, *,
                    tol_px: float = 1.0, iters: int = 64, irls: int = 3):
     """Robust plane through points ``P`` (n x 3: x, y, d) with weights ``w`` (confidence).
@@ -78,35 +59,17 @@ def weighted_plane(P: np.ndarray, w: np.ndarray, rng: np.random.Generator, *,
     Returns ``(plane, inlier_share, inliers)``: the share is weighted (sum of inlier weights over
     the sum of all weights), ``inliers`` a bool mask over ``P``.
     """
+    from .fill_kernels import ransac_candidates, weighted_plane_fit
+
     n = len(P)
-    w = np.asarray(w, np.float64)
-    tri = rng.integers(0, n, size=(iters, 3))
-    p0, p1, p2 = P[tri[:, 0]], P[tri[:, 1]], P[tri[:, 2]]
-    nrm = np.cross(p1 - p0, p2 - p0)
-    good = np.abs(nrm[:, 2]) > 1e-6
-    c = None
-    if good.any():
-        nrm, p0 = nrm[good], p0[good]
-        c1, c2 = -nrm[:, 0] / nrm[:, 2], -nrm[:, 1] / nrm[:, 2]
-        c3 = p0[:, 2] - c1 * p0[:, 0] - c2 * p0[:, 1]
-        sub = np.arange(n) if n <= 1500 else rng.choice(n, 1500, replace=False)
-        S = P[sub]
-        res = np.abs(c1[:, None] * S[:, 0] + c2[:, None] * S[:, 1] + c3[:, None] - S[:, 2])
-        k = int(((res < tol_px) * w[sub]).sum(1).argmax())
-        c = np.array([c1[k], c2[k], c3[k]])
-    if c is None:
-        c = _wls_plane(P, w)
-        if c is None:
-            return np.full(3, np.nan), 0.0, np.zeros(n, bool)
-    for _ in range(irls):
-        r = np.abs(c[0] * P[:, 0] + c[1] * P[:, 1] + c[2] - P[:, 2]) / (2.0 * tol_px)
-        c_new = _wls_plane(P, w * np.where(r < 1, (1 - r * r) ** 2, 0.0))
-        if c_new is None:
-            break
-        c = c_new
-    inl = np.abs(c[0] * P[:, 0] + c[1] * P[:, 1] + c[2] - P[:, 2]) < tol_px
-    share = float(w[inl].sum() / max(w.sum(), 1e-12))
-    return c, share, inl
+    P = np.ascontiguousarray(P, np.float64)
+    w = np.ascontiguousarray(w, np.float64)
+    cand = ransac_candidates(P, rng.integers(0, n, size=(iters, 3)))
+    sub = np.arange(n) if not len(cand) or n <= 1500 else rng.choice(n, 1500, replace=False)
+    ok, c, share, inl = weighted_plane_fit(P, w, cand, sub, float(tol_px), int(irls))
+    if not ok:
+        return np.full(3, np.nan), 0.0, np.zeros(n, bool)
+    return c, float(share), inl
 
 
 def plane_values(c: np.ndarray, x, y):

@@ -95,34 +95,14 @@ def fit_lines(ys, xs, la, lb, shape, *, tol_px: float = 0.75, min_rows: int = 5)
     lb_of = np.zeros(len(cr), int)
     la_of[inv], lb_of[inv] = la, lb
     starts = np.r_[0, np.flatnonzero(np.diff(c_of)) + 1, len(c_of)]
-    out = []
-    for s, e in zip(starts[:-1], starts[1:]):
-        if e - s < min_rows:
-            continue
-        stack = [(s, e)]
-        while stack:
-            i, j = stack.pop()
-            if j - i < min_rows:
-                continue
-            y, x = y_of[i:j].astype(float), xm[i:j]
-            if np.any(np.diff(y) != 1):  # a gap in rows: split there
-                g = i + 1 + int(np.flatnonzero(np.diff(y) != 1)[0])
-                stack += [(i, g), (g, j)]
-                continue
-            yc = y - y.mean()
-            a = float((yc * (x - x.mean())).sum() / max((yc * yc).sum(), 1e-9))
-            b = float(x.mean() - a * y.mean())
-            res = np.abs(a * y + b - x)
-            k = int(res.argmax())
-            if res[k] > tol_px and j - i >= 2 * min_rows:
-                k = min(max(k, min_rows), j - i - min_rows)
-                stack += [(i, i + k), (i + k, j)]
-            elif res[k] <= 2 * tol_px:
-                out.append((la_of[i], lb_of[i], y[0], y[-1], a, b))
-    if not out:
+    from .fill_kernels import fit_chains
+
+    arr = fit_chains(np.ascontiguousarray(y_of, np.int64), np.ascontiguousarray(xm, np.float64),
+                     la_of, lb_of, np.ascontiguousarray(starts, np.int64), float(tol_px),
+                     int(min_rows))
+    if not len(arr):
         z = np.zeros(0)
         return Lines(z.astype(int), z.astype(int), z, z, z, z)
-    arr = np.array(out, dtype=float)
     return Lines(arr[:, 0].astype(int), arr[:, 1].astype(int), arr[:, 2], arr[:, 3], arr[:, 4],
                  arr[:, 5])
 
@@ -214,39 +194,17 @@ def _dfs_plane(lines: list[int], E: EdgeMatches, *, tol_px: float, lam: float,
     an occluding edge of a neighbour, so the neighbour must be nearer). Energy: mean squared
     residual (px^2) + ``lam`` per row of excluded edge.
     """
+    from .fill_kernels import dfs_plane
+
     lines = sorted(lines, key=lambda i: -E.length(i))[:max_lines]
     if not lines:
         return None
-    pts = [E.points(i) for i in lines]
-    lens = [E.length(i) for i in lines]
-    best = [np.inf, None, None]
-
-    def visit(k, used, excluded_len, c, res):
-        if lam * excluded_len >= best[0]:
-            return
-        if k == len(lines):
-            if not used:
-                return
-            for e in range(len(lines)):
-                if e not in used:
-                    P = pts[e]
-                    if np.any(plane_at(c, P[:, 0], P[:, 1]) > P[:, 2] + tol_px):
-                        return
-            energy = float(np.mean(res ** 2)) + lam * excluded_len
-            if energy < best[0]:
-                best[:] = [energy, c, [lines[u] for u in used]]
-            return
-        P = np.concatenate([pts[u] for u in used + [k]])
-        c_new = fit_plane(P)
-        r_new = np.abs(plane_at(c_new, P[:, 0], P[:, 1]) - P[:, 2])
-        if r_new.max() <= tol_px:
-            visit(k + 1, used + [k], excluded_len, c_new, r_new)
-        visit(k + 1, used, excluded_len + lens[k], c, res)
-
-    visit(0, [], 0.0, None, None)
-    if best[1] is None:
+    pts = np.stack([E.points(i) for i in lines])
+    lens = np.array([E.length(i) for i in lines], np.float64)
+    found, c, used, energy = dfs_plane(pts, lens, float(tol_px), float(lam))
+    if not found:
         return None
-    return best[1], best[2], best[0]
+    return c, [line for u, line in enumerate(lines) if (used >> u) & 1], float(energy)
 
 
 def _on_plane(E: EdgeMatches, i: int, c: np.ndarray, tol_px: float) -> bool:

@@ -1,0 +1,107 @@
+"""The compiled kernels of the plane fill (workflow.core.fill_kernels) give bit for bit what the
+numpy code they replaced gave: each is run against that code (kept here as the reference) on
+small random inputs, and the results must have the same bytes (no tolerance: the fill's output
+is meant to be byte-identical)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from workflow.core import fill_kernels as fk
+from workflow.core.fill_trust import weighted_plane
+
+
+# ----------------------------------------------------------------------------- references
+
+def _ref_wls_plane(P, w):
+    sw = float(w.sum())
+    if sw <= 0:
+        return None
+    m = (P * w[:, None]).sum(0) / sw
+    q = P - m
+    A = np.array([[(w * q[:, 0] ** 2).sum(), (w * q[:, 0] * q[:, 1]).sum()],
+                  [(w * q[:, 0] * q[:, 1]).sum(), (w * q[:, 1] ** 2).sum()]])
+    b = np.array([(w * q[:, 0] * q[:, 2]).sum(), (w * q[:, 1] * q[:, 2]).sum()])
+    A += np.eye(2) * 1e-6 * max(np.trace(A), 1e-9)
+    try:
+        c1, c2 = np.linalg.solve(A, b)
+    except np.linalg.LinAlgError:
+        return None
+    return np.array([c1, c2, m[2] - c1 * m[0] - c2 * m[1]])
+
+
+def _ref_weighted_plane(P, w, rng, *, tol_px=1.0, iters=64, irls=3):
+    n = len(P)
+    w = np.asarray(w, np.float64)
+    tri = rng.integers(0, n, size=(iters, 3))
+    p0, p1, p2 = P[tri[:, 0]], P[tri[:, 1]], P[tri[:, 2]]
+    nrm = np.cross(p1 - p0, p2 - p0)
+    good = np.abs(nrm[:, 2]) > 1e-6
+    c = None
+    if good.any():
+        nrm, p0 = nrm[good], p0[good]
+        c1, c2 = -nrm[:, 0] / nrm[:, 2], -nrm[:, 1] / nrm[:, 2]
+        c3 = p0[:, 2] - c1 * p0[:, 0] - c2 * p0[:, 1]
+        sub = np.arange(n) if n <= 1500 else rng.choice(n, 1500, replace=False)
+        S = P[sub]
+        res = np.abs(c1[:, None] * S[:, 0] + c2[:, None] * S[:, 1] + c3[:, None] - S[:, 2])
+        k = int(((res < tol_px) * w[sub]).sum(1).argmax())
+        c = np.array([c1[k], c2[k], c3[k]])
+    if c is None:
+        c = _ref_wls_plane(P, w)
+        if c is None:
+            return np.full(3, np.nan), 0.0, np.zeros(n, bool)
+    for _ in range(irls):
+        r = np.abs(c[0] * P[:, 0] + c[1] * P[:, 1] + c[2] - P[:, 2]) / (2.0 * tol_px)
+        c_new = _ref_wls_plane(P, w * np.where(r < 1, (1 - r * r) ** 2, 0.0))
+        if c_new is None:
+            break
+        c = c_new
+    inl = np.abs(c[0] * P[:, 0] + c[1] * P[:, 1] + c[2] - P[:, 2]) < tol_px
+    share = float(w[inl].sum() / max(w.sum(), 1e-12))
+    return c, share, inl
+
+
+# ----------------------------------------------------------------------------- tests
+
+def test_pairwise_sum_is_numpys():
+    rng = np.random.default_rng(3)
+    # every size up to 300 crosses the 8-accumulator, 128-block and halving branches
+    for n in list(range(0, 300)) + [1000, 4099]:
+        a = rng.standard_normal(n) * 10.0 ** rng.uniform(-3, 5, n)
+        assert np.float64(fk._psum(a, 0, n)).tobytes() == np.sum(a).tobytes(), n
+
+
+def test_solve2_is_lapacks():
+    rng = np.random.default_rng(4)
+    for _ in range(3000):
+        M = rng.standard_normal((2, 2)) * 10.0 ** rng.uniform(-3, 4)
+        b = rng.standard_normal(2)
+        ok, x1, x2 = fk._solve2(M[0, 0], M[0, 1], M[1, 0], M[1, 1], b[0], b[1])
+        assert ok
+        assert np.array([x1, x2]).tobytes() == np.linalg.solve(M, b).tobytes()
+    ok, _, _ = fk._solve2(1.0, 2.0, 2.0, 4.0, 1.0, 1.0)      # singular: numpy raises
+    assert not ok
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.solve([[1.0, 2.0], [2.0, 4.0]], [1.0, 1.0])
+
+
+@pytest.mark.parametrize("n", [3, 7, 20, 150, 1600])
+def test_weighted_plane_is_the_numpy_one(n):
+    """Noisy planes with outliers, a degenerate (collinear) support and zero weights."""
+    rng = np.random.default_rng(n)
+    for trial in range(4):
+        x, y = rng.uniform(0, 300, n), rng.uniform(0, 200, n)
+        if trial == 3:
+            x = np.full(n, 5.0)                                  # collinear: no RANSAC triple
+        d = 0.05 * x - 0.02 * y + 30 + rng.normal(0, 0.3, n)
+        d[rng.random(n) < 0.3] += rng.uniform(-20, 20)
+        P = np.stack([x, y, d], 1)
+        w = rng.uniform(0, 1, n) * (trial != 2 or rng.random(n) < 0.5)
+        seed = 10 * n + trial
+        got = weighted_plane(P, w, np.random.default_rng(seed))
+        ref = _ref_weighted_plane(P, w, np.random.default_rng(seed))
+        assert got[0].tobytes() == ref[0].tobytes()
+        assert np.float64(got[1]).tobytes() == np.float64(ref[1]).tobytes()
+        assert got[2].tobytes() == ref[2].tobytes()
