@@ -24,6 +24,7 @@ Pipeline (``docs/planefill.md`` has the details and measured numbers):
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -413,19 +414,26 @@ def edge_search_range(disparity: np.ndarray, width: int,
     return d_min, d_max
 
 
+def view_lines(img, opts: FillOptions = FillOptions(), labels=None):
+    """Segments (``labels``, or segmented here), their mean colours and the fitted edge lines of
+    one view: ``(labels, means, lines)``. The views are independent, so :func:`fill` runs the
+    right one in a thread of its own (OpenCV and the compiled kernels release the GIL)."""
+    lab = labels if labels is not None else \
+        segment_colour(img, k=opts.segment_scale, min_size=opts.segment_min_px)
+    means = segment_means(img.astype(np.float32), lab)
+    return lab, means, fit_lines(*scan_edgels(img, lab, means), lab.shape)
+
+
 def mondrian_planes(left, right, min_disp, max_disp, opts: FillOptions = FillOptions(), *,
-                    labels=None, known=None):
+                    labels=None, known=None, views=None):
     """Seed 004 alone: segments, matched edges and the edge planes of the left view.
 
-    Returns ``(labels, planes, edges)``; ``planes`` is n_seg x 3 with NaN rows where no plane.
+    ``views``: the :func:`view_lines` of the left and the right view when already computed
+    (``labels`` is then ignored). Returns ``(labels, planes, edges)``; ``planes`` is n_seg x 3
+    with NaN rows where no plane.
     """
-    lf = labels if labels is not None else \
-        segment_colour(left, k=opts.segment_scale, min_size=opts.segment_min_px)
-    rt = segment_colour(right, k=opts.segment_scale, min_size=opts.segment_min_px)
-    mL = segment_means(left.astype(np.float32), lf)
-    mR = segment_means(right.astype(np.float32), rt)
-    Ll = fit_lines(*scan_edgels(left, lf, mL), lf.shape)
-    Rl = fit_lines(*scan_edgels(right, rt, mR), rt.shape)
+    (lf, mL, Ll), (rt, mR, Rl) = views if views is not None else \
+        (view_lines(left, opts, labels), view_lines(right, opts))
     E = match_lines(Ll, mL, Rl, mR, min_disp, max_disp, colour_tol=opts.colour_tol)
     planes, _ = edge_planes(len(mL), mL, E, known=known, tol_px=opts.plane_tol_px,
                             lam=opts.edge_lambda, colour_tol=opts.colour_tol)
@@ -466,6 +474,12 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
 
     trusted = opts.variant == "trusted"
     left, right = _bgr(left), _bgr(right)
+    # the edge lines of both views (segmentation, edgels, line fits; view_lines) are found in two
+    # threads while this one fits the window planes
+    pool = ThreadPoolExecutor(2)
+    right_view = pool.submit(view_lines, right, opts)
+    left_labels = pool.submit(segment_colour, left, k=opts.segment_scale,
+                              min_size=opts.segment_min_px)
     e_min, e_max = (min_disp, max_disp) if edge_range is None else \
         (max(min_disp, edge_range[0]), min(max_disp, edge_range[1]))
     conf = np.ones_like(disparity) if confidence is None else confidence
@@ -485,7 +499,9 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
             .astype(bool)
     # on untextured pixels only matches that agree with their neighbours are kept
     reliable &= textured | coherent(disparity, reliable)
-    labels = segment_colour(left, k=opts.segment_scale, min_size=opts.segment_min_px)
+    labels = left_labels.result()
+    left_view = pool.submit(view_lines, left, opts, labels)
+    pool.shutdown(wait=False)          # no more tasks; the two above run to their end
     n = int(labels.max()) + 1
     area = np.bincount(labels.ravel(), minlength=n)
     tex_share = np.bincount(labels.ravel(), textured.ravel(), minlength=n) / np.maximum(area, 1)
@@ -515,7 +531,8 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
                 wplanes[s] = c
     # textured segments keep their window plane; untextured ones are searched from their edges
     known = np.where((tex_share >= opts.textured_share)[:, None], wplanes, np.nan)
-    _, planes, E = mondrian_planes(left, right, e_min, e_max, opts, labels=labels, known=known)
+    _, planes, E = mondrian_planes(left, right, e_min, e_max, opts, known=known,
+                                   views=(left_view.result(), right_view.result()))
     # An edge plane must explain the segment's window matches on texture away from its border
     # (where windows straddle two surfaces and fatten the nearer one) as well as their RANSAC
     # plane does, where there are enough of them; otherwise the RANSAC plane (or none) is used.
