@@ -408,3 +408,64 @@ def dfs_plane(pts, lens, tol_px, lam):
             st_c[sp, 0], st_c[sp, 1], st_c[sp, 2] = c_new[0], c_new[1], c_new[2]
             sp += 1
     return found, best_c, best_used, best_e
+
+
+@_jit
+def _colour_dist(ma, mb):
+    """``np.linalg.norm(ma - mb)`` of two float32 BGR triples, in float32 as numpy does."""
+    d0, d1, d2 = ma[0] - mb[0], ma[1] - mb[1], ma[2] - mb[2]
+    return np.sqrt(np.float32(0.0) + d0 * d0 + d1 * d1 + d2 * d2)
+
+
+@_jit
+def best_line_pairs(mLa, mLb, Ly0, Ly1, La, Lb, mRa, mRb, Ry0, Ry1, Ra, Rb, min_disp, max_disp,
+                    colour_tol, min_rows):
+    """The candidate test and cost of :func:`workflow.core.mondrian.match_lines` for every left x
+    right pair, without the nL x nR matrices: each left line's best right line and each right
+    line's best left line (first index among equal costs, as ``argmin``), and whether the left
+    line's best cost is finite. ``mLa`` .. : the float32 mean colours of the lines' sides."""
+    nL, nR = len(Ly0), len(Ry0)
+    bi = np.zeros(nL, np.int64)
+    row_best = np.full(nL, np.inf)
+    bj = np.zeros(nR, np.int64)
+    col_best = np.full(nR, np.inf)
+    tol32 = np.float32(colour_tol)
+    den32 = np.float32(2 * colour_tol)
+    one32 = np.float32(1.0)
+    for i in range(nL):
+        lenL = Ly1[i] - Ly0[i] + 1
+        for j in range(nR):
+            ca = _colour_dist(mLa[i], mRa[j])
+            cb = _colour_dist(mLb[i], mRb[j])
+            oy0 = max(Ly0[i], Ry0[j])
+            oy1 = min(Ly1[i], Ry1[j])
+            ov = oy1 - oy0 + 1
+            lenR = Ry1[j] - Ry0[j] + 1
+            union = max(Ly1[i], Ry1[j]) - min(Ly0[i], Ry0[j]) + 1
+            d0 = (La[i] * oy0 + Lb[i]) - (Ra[j] * oy0 + Rb[j])
+            d1 = (La[i] * oy1 + Lb[i]) - (Ra[j] * oy1 + Rb[j])
+            ok = (ca < tol32 and cb < tol32 and ov >= min_rows and ov >= 0.5 * min(lenL, lenR)
+                  and min(d0, d1) >= min_disp - 1 and max(d0, d1) <= max_disp + 1)
+            if ok:
+                cost = np.float64((ca + cb) / den32 + one32) - ov / union
+            else:
+                cost = np.inf
+            if cost < row_best[i]:
+                row_best[i], bi[i] = cost, j
+            if cost < col_best[j]:
+                col_best[j], bj[j] = cost, i
+    return bi, bj, np.isfinite(row_best)
+
+
+@_jit
+def label_sums(lab, flat, n):
+    """Per-label pixel counts and float64 channel sums, added in pixel order (what
+    ``np.bincount(lab, flat[:, c])`` adds): ``(counts n, sums n x channels)``."""
+    cnt = np.zeros(n, np.int64)
+    sums = np.zeros((n, flat.shape[1]))
+    for i in range(len(lab)):
+        k = lab[i]
+        cnt[k] += 1
+        for c in range(flat.shape[1]):
+            sums[k, c] += np.float64(flat[i, c])
+    return cnt, sums

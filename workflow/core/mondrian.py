@@ -139,24 +139,15 @@ def match_lines(L: Lines, meansL, R: Lines, meansR, min_disp: float, max_disp: f
     if len(L.la) == 0 or len(R.la) == 0:
         z = np.zeros(0)
         return EdgeMatches(z.astype(int), z.astype(int), z, z, z, z, z, z)
-    ca = np.linalg.norm(meansL[L.la][:, None] - meansR[R.la][None], axis=2)
-    cb = np.linalg.norm(meansL[L.lb][:, None] - meansR[R.lb][None], axis=2)
-    oy0 = np.maximum(L.y0[:, None], R.y0[None])
-    oy1 = np.minimum(L.y1[:, None], R.y1[None])
-    ov = oy1 - oy0 + 1
-    lenL, lenR = L.y1 - L.y0 + 1, R.y1 - R.y0 + 1
-    union = np.maximum(L.y1[:, None], R.y1[None]) - np.minimum(L.y0[:, None], R.y0[None]) + 1
-    d0 = (L.a[:, None] * oy0 + L.b[:, None]) - (R.a[None] * oy0 + R.b[None])
-    d1 = (L.a[:, None] * oy1 + L.b[:, None]) - (R.a[None] * oy1 + R.b[None])
-    ok = ((ca < colour_tol) & (cb < colour_tol) & (ov >= min_rows)
-          & (ov >= 0.5 * np.minimum(lenL[:, None], lenR[None]))
-          & (np.minimum(d0, d1) >= min_disp - 1) & (np.maximum(d0, d1) <= max_disp + 1))
-    cost = np.where(ok, (ca + cb) / (2 * colour_tol) + 1.0 - ov / union, np.inf)
-    bi = cost.argmin(1)
-    bj = cost.argmin(0)
-    i = np.flatnonzero(np.isfinite(cost[np.arange(len(bi)), bi]) & (bj[bi] == np.arange(len(bi))))
+    from .fill_kernels import best_line_pairs
+
+    mL, mR = np.asarray(meansL, np.float32), np.asarray(meansR, np.float32)
+    bi, bj, found = best_line_pairs(mL[L.la], mL[L.lb], L.y0, L.y1, L.a, L.b, mR[R.la], mR[R.lb],
+                                    R.y0, R.y1, R.a, R.b, float(min_disp), float(max_disp),
+                                    float(colour_tol), int(min_rows))
+    i = np.flatnonzero(found & (bj[bi] == np.arange(len(bi))))
     j = bi[i]
-    y0, y1 = oy0[i, j], oy1[i, j]
+    y0, y1 = np.maximum(L.y0[i], R.y0[j]), np.minimum(L.y1[i], R.y1[j])
     p = L.a[i] - R.a[j]
     q = L.b[i] - R.b[j]
     return EdgeMatches(L.la[i], L.lb[i], y0, y1, L.a[i], L.b[i], p, q)

@@ -61,16 +61,17 @@ def segment_colour(img: np.ndarray, *, k: float = 300.0, min_size: int = 40, sig
         k_best = cost.argmin(1)
         ok = np.isfinite(cost[np.arange(len(ys)), k_best])
         labels[ys[ok], xs[ok]] = nbs[ok, k_best[ok]]
-    _, labels = np.unique(labels, return_inverse=True)
-    labels = labels.reshape(h, w).astype(np.int32)
-    return labels
+    # consecutive labels in the order of their values (np.unique's inverse, without the sort)
+    present = np.bincount(labels.ravel()) > 0
+    return (np.cumsum(present) - 1).astype(np.int32)[labels]
 
 
 def segment_means(imgf: np.ndarray, labels: np.ndarray, n: int | None = None) -> np.ndarray:
     """Mean colour (n x 3 float32) of each label."""
-    n = int(labels.max()) + 1 if n is None else n
+    from .fill_kernels import label_sums
+
     lab = labels.ravel()
-    cnt = np.maximum(np.bincount(lab, minlength=n), 1)
-    flat = imgf.reshape(-1, imgf.shape[-1])
-    return np.stack([np.bincount(lab, flat[:, c], minlength=n) / cnt
-                     for c in range(flat.shape[1])], axis=1).astype(np.float32)
+    top = int(lab.max()) + 1 if lab.size else 0
+    n = top if n is None else max(n, top)
+    cnt, sums = label_sums(lab, imgf.reshape(-1, imgf.shape[-1]), n)
+    return (sums / np.maximum(cnt, 1)[:, None]).astype(np.float32)
