@@ -469,3 +469,22 @@ def label_sums(lab, flat, n):
         for c in range(flat.shape[1]):
             sums[k, c] += np.float64(flat[i, c])
     return cnt, sums
+
+
+@_jit
+def stable_label_order(lab, n):
+    """``np.argsort(lab, kind="stable")`` for labels in ``[0, n)`` by counting, and the start of
+    each label's run in that order (n + 1 bounds, what ``np.searchsorted`` of the sorted labels
+    at ``0..n`` gives)."""
+    start = np.zeros(n + 1, np.int64)
+    for i in range(len(lab)):
+        start[lab[i] + 1] += 1
+    for k in range(n):
+        start[k + 1] += start[k]
+    pos = start[:-1].copy()
+    order = np.empty(len(lab), np.int64)
+    for i in range(len(lab)):
+        k = lab[i]
+        order[pos[k]] = i
+        pos[k] += 1
+    return order, start

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -120,8 +121,14 @@ class EdgeMatches(Lines):
 
     def points(self, idx):
         """(x, y, d) at both endpoints and the middle of line ``idx`` (3 x 3 array)."""
-        y = np.array([self.y0[idx], 0.5 * (self.y0[idx] + self.y1[idx]), self.y1[idx]])
-        return np.stack([self.x_at(idx, y), y, self.p[idx] * y + self.q[idx]], 1)
+        return self.ends[idx]
+
+    @cached_property
+    def ends(self):
+        """:meth:`points` of every line (lines x 3 x 3), computed once."""
+        y = np.stack([self.y0, 0.5 * (self.y0 + self.y1), self.y1], 1)
+        return np.stack([self.a[:, None] * y + self.b[:, None], y,
+                         self.p[:, None] * y + self.q[:, None]], 2)
 
     def length(self, idx):
         return self.y1[idx] - self.y0[idx] + 1
@@ -191,7 +198,7 @@ def _dfs_plane(lines: list[int], E: EdgeMatches, *, tol_px: float, lam: float,
     lines = sorted(lines, key=lambda i: -E.length(i))[:max_lines]
     if not lines:
         return None
-    pts = np.stack([E.points(i) for i in lines])
+    pts = E.ends[lines]
     lens = np.array([E.length(i) for i in lines], np.float64)
     found, c, used, energy = dfs_plane(pts, lens, float(tol_px), float(lam))
     if not found:
@@ -358,11 +365,12 @@ def coherent(disp: np.ndarray, valid: np.ndarray, window_px: int = 5,
 
 def _points_by_segment(mask, labels, disparity, n):
     """(x, y, d) of the pixels in ``mask`` sorted by segment, and each segment's slice bounds."""
+    from .fill_kernels import stable_label_order
+
     ys, xs = np.nonzero(mask)
-    lab = labels[ys, xs]
-    order = np.argsort(lab, kind="stable")
+    order, bounds = stable_label_order(labels[ys, xs], n)
     pts = np.stack([xs, ys, disparity[ys, xs]], 1).astype(np.float64)[order]
-    return pts, np.searchsorted(lab[order], np.arange(n + 1))
+    return pts, bounds
 
 
 def _inliers(c, P, tol_px):
@@ -574,7 +582,7 @@ def _edge_spans(planes, wplanes, lo, hi, E: EdgeMatches, tol_px):
     todo = np.flatnonzero(~np.isnan(planes[:, 0]) & ~is_window)
     if not len(todo) or not len(E):
         return lo, hi
-    ends = np.stack([E.points(i) for i in range(len(E))])          # lines x 3 x (x, y, d)
+    ends = E.ends                                                   # lines x 3 x (x, y, d)
     for s in todo:
         c = planes[s]
         lines = np.flatnonzero(np.all(planes[E.la] == c, 1) | np.all(planes[E.lb] == c, 1))
