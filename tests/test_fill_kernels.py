@@ -105,3 +105,34 @@ def test_weighted_plane_is_the_numpy_one(n):
         assert got[0].tobytes() == ref[0].tobytes()
         assert np.float64(got[1]).tobytes() == np.float64(ref[1]).tobytes()
         assert got[2].tobytes() == ref[2].tobytes()
+
+
+def test_points_by_label_is_the_sorted_nonzero_order():
+    rng = np.random.default_rng(5)
+    labels = rng.integers(0, 7, (23, 31)).astype(np.int32)
+    mask = rng.random((23, 31)) < 0.6
+    disp = rng.uniform(-5, 40, (23, 31)).astype(np.float32)
+    ys, xs = np.nonzero(mask)
+    lab = labels[ys, xs]
+    order = np.argsort(lab, kind="stable")
+    ref = np.stack([xs, ys, disp[ys, xs]], 1).astype(np.float64)[order]
+    bounds = np.searchsorted(lab[order], np.arange(9))
+    pts, start = fk.points_by_label(mask, labels, disp, 8)      # label 7 of 8 unused
+    assert pts.tobytes() == ref.tobytes()
+    assert start.tolist() == bounds.tolist()
+
+
+def test_plane_image_is_the_clipped_numpy_planes():
+    rng = np.random.default_rng(6)
+    n, h, w = 9, 17, 25
+    planes = rng.normal(0, 1, (n, 3)) * [0.1, 0.1, 20]
+    planes[2] = np.nan                                          # a segment without a plane
+    lo, hi = rng.uniform(0, 10, n), rng.uniform(10, 30, n)
+    lo[4] = hi[5] = np.nan                                      # a plane without a span
+    labels = rng.integers(0, n, (h, w)).astype(np.int32)
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    pl = planes[labels]
+    pd = pl[..., 0] * gx + pl[..., 1] * gy + pl[..., 2]
+    with np.errstate(invalid="ignore"):
+        ref = np.clip(pd, lo[labels] - 2.0, hi[labels] + 2.0).astype(np.float32)
+    assert fk.plane_image(planes, labels, lo, hi, 2.0).tobytes() == ref.tobytes()

@@ -472,19 +472,45 @@ def label_sums(lab, flat, n):
 
 
 @_jit
-def stable_label_order(lab, n):
-    """``np.argsort(lab, kind="stable")`` for labels in ``[0, n)`` by counting, and the start of
-    each label's run in that order (n + 1 bounds, what ``np.searchsorted`` of the sorted labels
-    at ``0..n`` gives)."""
+def points_by_label(mask, labels, disparity, n):
+    """``(x, y, d)`` (float64) of the pixels in ``mask``, grouped by label in raster order within
+    each label, and each label's start (n + 1 bounds): the ``np.nonzero`` order stably sorted
+    by label, without the sort."""
+    h, w = mask.shape
     start = np.zeros(n + 1, np.int64)
-    for i in range(len(lab)):
-        start[lab[i] + 1] += 1
+    for y in range(h):
+        for x in range(w):
+            if mask[y, x]:
+                start[labels[y, x] + 1] += 1
     for k in range(n):
         start[k + 1] += start[k]
     pos = start[:-1].copy()
-    order = np.empty(len(lab), np.int64)
-    for i in range(len(lab)):
-        k = lab[i]
-        order[pos[k]] = i
-        pos[k] += 1
-    return order, start
+    pts = np.empty((start[n], 3))
+    for y in range(h):
+        for x in range(w):
+            if mask[y, x]:
+                k = labels[y, x]
+                i = pos[k]
+                pts[i, 0], pts[i, 1], pts[i, 2] = float(x), float(y), np.float64(disparity[y, x])
+                pos[k] = i + 1
+    return pts, start
+
+
+@_jit
+def plane_image(planes, labels, lo, hi, margin_px):
+    """:func:`workflow.core.fill_trust.bounded_planes`: each pixel's segment plane in float64,
+    clipped to ``[lo - margin, hi + margin]`` of the segment (NaN where any of them is NaN, as
+    ``np.clip`` gives it), as float32."""
+    h, w = labels.shape
+    out = np.empty((h, w), np.float32)
+    for y in range(h):
+        fy = np.float64(np.float32(y))
+        for x in range(w):
+            k = labels[y, x]
+            v = planes[k, 0] * np.float64(np.float32(x)) + planes[k, 1] * fy + planes[k, 2]
+            a, b = lo[k] - margin_px, hi[k] + margin_px
+            if np.isnan(v) or np.isnan(a) or np.isnan(b):
+                out[y, x] = np.nan
+            else:
+                out[y, x] = np.float32(min(max(v, a), b))
+    return out

@@ -91,9 +91,7 @@ def bounded_planes(planes: np.ndarray, labels: np.ndarray, lo: np.ndarray, hi: n
     (:func:`support_span`); outside them the plane would be an extrapolation that nothing
     measured.
     """
-    h, w = labels.shape
-    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    pl = planes[labels]
-    pd = pl[..., 0] * gx + pl[..., 1] * gy + pl[..., 2]
-    with np.errstate(invalid="ignore"):
-        return np.clip(pd, lo[labels] - margin_px, hi[labels] + margin_px).astype(np.float32)
+    from .fill_kernels import plane_image
+
+    return plane_image(np.ascontiguousarray(planes, np.float64), np.ascontiguousarray(labels),
+                       np.asarray(lo, np.float64), np.asarray(hi, np.float64), float(margin_px))

@@ -365,12 +365,10 @@ def coherent(disp: np.ndarray, valid: np.ndarray, window_px: int = 5,
 
 def _points_by_segment(mask, labels, disparity, n):
     """(x, y, d) of the pixels in ``mask`` sorted by segment, and each segment's slice bounds."""
-    from .fill_kernels import stable_label_order
+    from .fill_kernels import points_by_label
 
-    ys, xs = np.nonzero(mask)
-    order, bounds = stable_label_order(labels[ys, xs], n)
-    pts = np.stack([xs, ys, disparity[ys, xs]], 1).astype(np.float64)[order]
-    return pts, bounds
+    return points_by_label(np.ascontiguousarray(mask), np.ascontiguousarray(labels),
+                           np.ascontiguousarray(disparity), int(n))
 
 
 def _inliers(c, P, tol_px):
