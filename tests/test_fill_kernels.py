@@ -136,3 +136,55 @@ def test_plane_image_is_the_clipped_numpy_planes():
     with np.errstate(invalid="ignore"):
         ref = np.clip(pd, lo[labels] - 2.0, hi[labels] + 2.0).astype(np.float32)
     assert fk.plane_image(planes, labels, lo, hi, 2.0).tobytes() == ref.tobytes()
+
+
+def _ref_segment_colour(img, *, k=300.0, min_size=40, sigma=0.5, absorb_passes=3):
+    """segment_colour as it was in numpy (full-size branch)."""
+    import cv2
+
+    seg = cv2.ximgproc.segmentation.createGraphSegmentation(sigma, k, min_size)
+    labels = seg.processImage(img).astype(np.int32)
+    imgf = img.astype(np.float32)
+    pad = np.pad(labels, 1, mode="edge")
+    for _ in range(absorb_passes):
+        n = int(labels.max()) + 1
+        pad[1:-1, 1:-1] = labels
+        interior = ((pad[:-2, 1:-1] == labels) & (pad[2:, 1:-1] == labels)
+                    & (pad[1:-1, :-2] == labels) & (pad[1:-1, 2:] == labels))
+        n_interior = np.bincount(labels[interior], minlength=n)
+        area = np.bincount(labels.ravel(), minlength=n)
+        thin = n_interior < np.maximum(3, 0.1 * area)
+        ys, xs = np.nonzero(thin[labels])
+        if len(ys) == 0:
+            break
+        cnt = np.maximum(area, 1)
+        flat = imgf.reshape(-1, 3)
+        mean = np.stack([np.bincount(labels.ravel(), flat[:, c], minlength=n) / cnt
+                         for c in range(3)], axis=1).astype(np.float32)
+        pix = imgf[ys, xs]
+        nbs = np.stack([pad[ys + 1 + dy, xs + 1 + dx] for dy, dx in
+                        ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1))], 1)
+        cost = np.linalg.norm(pix[:, None, :] - mean[nbs], axis=2)
+        cost[thin[nbs]] = np.inf
+        k_best = cost.argmin(1)
+        ok = np.isfinite(cost[np.arange(len(ys)), k_best])
+        labels[ys[ok], xs[ok]] = nbs[ok, k_best[ok]]
+    _, labels = np.unique(labels, return_inverse=True)
+    return labels.reshape(img.shape[:2]).astype(np.int32)
+
+
+def test_segment_colour_is_the_numpy_one():
+    """Blocks of colour with anti-aliased (blended) borders and noise: thin strips to absorb."""
+    from workflow.core.segment import segment_colour
+
+    rng = np.random.default_rng(7)
+    img = np.zeros((60, 80, 3), np.float32)
+    for _ in range(12):
+        y, x = rng.integers(0, 50), rng.integers(0, 70)
+        img[y:y + rng.integers(5, 30), x:x + rng.integers(5, 40)] = rng.uniform(0, 255, 3)
+    img = (0.5 * img + 0.25 * np.roll(img, 1, 1) + 0.25 * np.roll(img, 1, 0)
+           + rng.normal(0, 2, img.shape))
+    img = img.clip(0, 255).astype(np.uint8)
+    for min_size in (5, 40):
+        got = segment_colour(img, min_size=min_size)
+        assert got.tobytes() == _ref_segment_colour(img, min_size=min_size).tobytes()

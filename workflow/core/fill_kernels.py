@@ -514,3 +514,59 @@ def plane_image(planes, labels, lo, hi, margin_px):
             else:
                 out[y, x] = np.float32(min(max(v, a), b))
     return out
+
+
+_NB8 = np.array([[-1, 0], [1, 0], [0, -1], [0, 1], [-1, -1], [-1, 1], [1, -1], [1, 1]])
+
+
+@_jit
+def absorb_thin(labels, pad, imgf, n, nb8):
+    """One pass of the thin-segment absorption of :func:`workflow.core.segment.segment_colour`,
+    in place: every pixel of a thin segment (fewer than max(3, 10 % of its area) pixels whose
+    four neighbours share its label) takes the label of the neighbour (``nb8`` order, labels
+    read from ``pad``) whose segment's float32 mean colour is nearest to its colour, among the
+    neighbours in segments that are not thin. Returns the number of pixels in thin segments
+    (0: nothing to do)."""
+    h, w = labels.shape
+    nc = imgf.shape[2]
+    n_int = np.zeros(n, np.int64)
+    cnt = np.zeros(n, np.int64)
+    sums = np.zeros((n, nc))
+    for y in range(h):
+        for x in range(w):
+            lab = labels[y, x]
+            cnt[lab] += 1
+            for c in range(nc):
+                sums[lab, c] += np.float64(imgf[y, x, c])
+            if pad[y, x + 1] == lab and pad[y + 2, x + 1] == lab and pad[y + 1, x] == lab \
+                    and pad[y + 1, x + 2] == lab:
+                n_int[lab] += 1
+    thin = np.empty(n, np.bool_)
+    for k in range(n):
+        t = 0.1 * cnt[k]
+        thin[k] = n_int[k] < (t if t > 3.0 else 3.0)
+    mean = np.empty((n, nc), np.float32)
+    for k in range(n):
+        for c in range(nc):
+            mean[k, c] = np.float32(sums[k, c] / max(cnt[k], 1))
+    n_thin = 0
+    for y in range(h):
+        for x in range(w):
+            if not thin[labels[y, x]]:
+                continue
+            n_thin += 1
+            best, best_lab = np.float32(np.inf), -1
+            for q in range(8):
+                nb = pad[y + 1 + nb8[q, 0], x + 1 + nb8[q, 1]]
+                if thin[nb]:
+                    continue
+                s = np.float32(0.0)
+                for c in range(nc):
+                    d = imgf[y, x, c] - mean[nb, c]
+                    s += d * d
+                s = np.sqrt(s)
+                if s < best:
+                    best, best_lab = s, nb
+            if best_lab >= 0 and np.isfinite(best):
+                labels[y, x] = best_lab
+    return n_thin

@@ -39,28 +39,15 @@ def segment_colour(img: np.ndarray, *, k: float = 300.0, min_size: int = 40, sig
     else:
         seg = cv2.ximgproc.segmentation.createGraphSegmentation(sigma, k, min_size)
         labels = seg.processImage(img).astype(np.int32)
-    imgf = img.astype(np.float32)
-    pad = np.pad(labels, 1, mode="edge")
+    from .fill_kernels import _NB8, absorb_thin
+
+    imgf = np.ascontiguousarray(img.astype(np.float32).reshape(h, w, -1))
+    labels = np.ascontiguousarray(labels, np.int32)
+    pad = np.pad(labels, 1, mode="edge")     # its outer ring keeps the first labels
     for _ in range(absorb_passes):
-        n = int(labels.max()) + 1
         pad[1:-1, 1:-1] = labels
-        interior = ((pad[:-2, 1:-1] == labels) & (pad[2:, 1:-1] == labels)
-                    & (pad[1:-1, :-2] == labels) & (pad[1:-1, 2:] == labels))
-        n_interior = np.bincount(labels[interior], minlength=n)
-        area = np.bincount(labels.ravel(), minlength=n)
-        thin = n_interior < np.maximum(3, 0.1 * area)
-        ys, xs = np.nonzero(thin[labels])
-        if len(ys) == 0:
+        if not absorb_thin(labels, pad, imgf, int(labels.max()) + 1, _NB8):
             break
-        mean = segment_means(imgf, labels, n)
-        pix = imgf[ys, xs]
-        nbs = np.stack([pad[ys + 1 + dy, xs + 1 + dx] for dy, dx in
-                        ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1))], 1)
-        cost = np.linalg.norm(pix[:, None, :] - mean[nbs], axis=2)
-        cost[thin[nbs]] = np.inf
-        k_best = cost.argmin(1)
-        ok = np.isfinite(cost[np.arange(len(ys)), k_best])
-        labels[ys[ok], xs[ok]] = nbs[ok, k_best[ok]]
     # consecutive labels in the order of their values (np.unique's inverse, without the sort)
     present = np.bincount(labels.ravel()) > 0
     return (np.cumsum(present) - 1).astype(np.int32)[labels]
