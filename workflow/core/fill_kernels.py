@@ -203,12 +203,14 @@ def weighted_plane_fit(P, w, cand, sub, tol_px, irls):
     if cand.shape[0]:
         best_k, best = 0, -np.inf
         m = sub.shape[0]
+        sx, sy, sd, sw = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+        for j in range(m):
+            sx[j], sy[j], sd[j], sw[j] = P[sub[j], 0], P[sub[j], 1], P[sub[j], 2], w[sub[j]]
         for k in range(cand.shape[0]):
             c1, c2, c3 = cand[k, 0], cand[k, 1], cand[k, 2]
             for j in range(m):
-                i = sub[j]
-                r = abs(c1 * P[i, 0] + c2 * P[i, 1] + c3 - P[i, 2])
-                buf[j] = w[i] if r < tol_px else 0.0
+                r = abs(c1 * sx[j] + c2 * sy[j] + c3 - sd[j])
+                buf[j] = sw[j] * (1.0 if r < tol_px else 0.0)     # (res < tol) * w
             sc = _psum(buf, 0, m)
             if sc > best:
                 best, best_k = sc, k
