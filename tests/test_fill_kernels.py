@@ -11,7 +11,6 @@ import pytest
 from workflow.core import fill_kernels as fk
 from workflow.core.fill_trust import weighted_plane
 
-
 # ----------------------------------------------------------------------------- references
 
 def _ref_wls_plane(P, w):
@@ -68,7 +67,7 @@ def _ref_weighted_plane(P, w, rng, *, tol_px=1.0, iters=64, irls=3):
 def test_pairwise_sum_is_numpys():
     rng = np.random.default_rng(3)
     # every size up to 300 crosses the 8-accumulator, 128-block and halving branches
-    for n in list(range(0, 300)) + [1000, 4099]:
+    for n in list(range(300)) + [1000, 4099]:
         a = rng.standard_normal(n) * 10.0 ** rng.uniform(-3, 5, n)
         assert np.float64(fk._psum(a, 0, n)).tobytes() == np.sum(a).tobytes(), n
 

@@ -6,6 +6,7 @@ All functions are pure (numpy, no files).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 
@@ -35,9 +36,8 @@ def column_median_at(img: np.ndarray, mask: np.ndarray, size: int) -> np.ndarray
 # (:func:`_psum`), a ``sum(0)`` over the rows of an n x 3 array adds the rows one after the
 # other, and ``np.linalg.solve`` on 2 x 2 is LAPACK's LU with partial pivoting that scales by
 # the reciprocal of the pivot (:func:`_solve2`). tests/test_fill_kernels.py checks each against
-# the numpy expression it stands for.
-
-import numba  # noqa: E402
+# the numpy expression it stands for. ``c if c > x else x`` is Python's ``max(x, c)`` of the code
+# replaced (the first argument wins a tie or a NaN), spelled out so that the kernels do the same.
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -159,7 +159,7 @@ def _wls_plane(P, w, buf, out):
         s[k] = _psum(buf, 0, n)
     a00, a01, a11 = s[0], s[1], s[2]
     tr = 0.0 + a00 + a11
-    t = 1e-9 if 1e-9 > tr else tr
+    t = 1e-9 if 1e-9 > tr else tr  # noqa: FURB136
     reg = 1e-6 * t
     ok, c1, c2 = _solve2(a00 + reg, a01 + 0.0, a01 + 0.0, a11 + reg, s[3], s[4])
     if not ok:
@@ -240,7 +240,7 @@ def weighted_plane_fit(P, w, cand, sub, tol_px, irls):
             k += 1
     s_in = _psum(buf, 0, k)
     s_all = _psum(w, 0, n)
-    return True, c, s_in / (1e-12 if 1e-12 > s_all else s_all), inl
+    return True, c, s_in / (1e-12 if 1e-12 > s_all else s_all), inl  # noqa: FURB136
 
 
 @_jit
@@ -287,7 +287,7 @@ def fit_chains(y_of, xm, la_of, lb_of, starts, tol_px, min_rows):
                 yc = float(y_of[i + k]) - ym
                 buf[k] = yc * yc
             den = _psum(buf, 0, n)
-            a = num / (1e-9 if 1e-9 > den else den)
+            a = num / (1e-9 if 1e-9 > den else den)  # noqa: FURB136
             b = xmean - a * ym
             kmax, rmax = 0, -1.0
             for k in range(n):
@@ -546,7 +546,7 @@ def absorb_thin(labels, pad, imgf, n, nb8):
     thin = np.empty(n, np.bool_)
     for k in range(n):
         t = 0.1 * cnt[k]
-        thin[k] = n_int[k] < (t if t > 3.0 else 3.0)
+        thin[k] = n_int[k] < (t if t > 3.0 else 3.0)  # noqa: FURB136
     mean = np.empty((n, nc), np.float32)
     for k in range(n):
         for c in range(nc):

@@ -429,7 +429,7 @@ def mondrian_planes(left, right, min_disp, max_disp, opts: FillOptions = FillOpt
     (``labels`` is then ignored). Returns ``(labels, planes, edges)``; ``planes`` is n_seg x 3
     with NaN rows where no plane.
     """
-    (lf, mL, Ll), (rt, mR, Rl) = views if views is not None else \
+    (lf, mL, Ll), (_, mR, Rl) = views if views is not None else \
         (view_lines(left, opts, labels), view_lines(right, opts))
     E = match_lines(Ll, mL, Rl, mR, min_disp, max_disp, colour_tol=opts.colour_tol)
     planes, _ = edge_planes(len(mL), mL, E, known=known, tol_px=opts.plane_tol_px,
