@@ -24,7 +24,9 @@ Pipeline (``docs/planefill.md`` has the details and measured numbers):
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -95,34 +97,14 @@ def fit_lines(ys, xs, la, lb, shape, *, tol_px: float = 0.75, min_rows: int = 5)
     lb_of = np.zeros(len(cr), int)
     la_of[inv], lb_of[inv] = la, lb
     starts = np.r_[0, np.flatnonzero(np.diff(c_of)) + 1, len(c_of)]
-    out = []
-    for s, e in zip(starts[:-1], starts[1:]):
-        if e - s < min_rows:
-            continue
-        stack = [(s, e)]
-        while stack:
-            i, j = stack.pop()
-            if j - i < min_rows:
-                continue
-            y, x = y_of[i:j].astype(float), xm[i:j]
-            if np.any(np.diff(y) != 1):  # a gap in rows: split there
-                g = i + 1 + int(np.flatnonzero(np.diff(y) != 1)[0])
-                stack += [(i, g), (g, j)]
-                continue
-            yc = y - y.mean()
-            a = float((yc * (x - x.mean())).sum() / max((yc * yc).sum(), 1e-9))
-            b = float(x.mean() - a * y.mean())
-            res = np.abs(a * y + b - x)
-            k = int(res.argmax())
-            if res[k] > tol_px and j - i >= 2 * min_rows:
-                k = min(max(k, min_rows), j - i - min_rows)
-                stack += [(i, i + k), (i + k, j)]
-            elif res[k] <= 2 * tol_px:
-                out.append((la_of[i], lb_of[i], y[0], y[-1], a, b))
-    if not out:
+    from .fill_kernels import fit_chains
+
+    arr = fit_chains(np.ascontiguousarray(y_of, np.int64), np.ascontiguousarray(xm, np.float64),
+                     la_of, lb_of, np.ascontiguousarray(starts, np.int64), float(tol_px),
+                     int(min_rows))
+    if not len(arr):
         z = np.zeros(0)
         return Lines(z.astype(int), z.astype(int), z, z, z, z)
-    arr = np.array(out, dtype=float)
     return Lines(arr[:, 0].astype(int), arr[:, 1].astype(int), arr[:, 2], arr[:, 3], arr[:, 4],
                  arr[:, 5])
 
@@ -139,8 +121,14 @@ class EdgeMatches(Lines):
 
     def points(self, idx):
         """(x, y, d) at both endpoints and the middle of line ``idx`` (3 x 3 array)."""
-        y = np.array([self.y0[idx], 0.5 * (self.y0[idx] + self.y1[idx]), self.y1[idx]])
-        return np.stack([self.x_at(idx, y), y, self.p[idx] * y + self.q[idx]], 1)
+        return self.ends[idx]
+
+    @cached_property
+    def ends(self):
+        """:meth:`points` of every line (lines x 3 x 3), computed once."""
+        y = np.stack([self.y0, 0.5 * (self.y0 + self.y1), self.y1], 1)
+        return np.stack([self.a[:, None] * y + self.b[:, None], y,
+                         self.p[:, None] * y + self.q[:, None]], 2)
 
     def length(self, idx):
         return self.y1[idx] - self.y0[idx] + 1
@@ -158,24 +146,15 @@ def match_lines(L: Lines, meansL, R: Lines, meansR, min_disp: float, max_disp: f
     if len(L.la) == 0 or len(R.la) == 0:
         z = np.zeros(0)
         return EdgeMatches(z.astype(int), z.astype(int), z, z, z, z, z, z)
-    ca = np.linalg.norm(meansL[L.la][:, None] - meansR[R.la][None], axis=2)
-    cb = np.linalg.norm(meansL[L.lb][:, None] - meansR[R.lb][None], axis=2)
-    oy0 = np.maximum(L.y0[:, None], R.y0[None])
-    oy1 = np.minimum(L.y1[:, None], R.y1[None])
-    ov = oy1 - oy0 + 1
-    lenL, lenR = L.y1 - L.y0 + 1, R.y1 - R.y0 + 1
-    union = np.maximum(L.y1[:, None], R.y1[None]) - np.minimum(L.y0[:, None], R.y0[None]) + 1
-    d0 = (L.a[:, None] * oy0 + L.b[:, None]) - (R.a[None] * oy0 + R.b[None])
-    d1 = (L.a[:, None] * oy1 + L.b[:, None]) - (R.a[None] * oy1 + R.b[None])
-    ok = ((ca < colour_tol) & (cb < colour_tol) & (ov >= min_rows)
-          & (ov >= 0.5 * np.minimum(lenL[:, None], lenR[None]))
-          & (np.minimum(d0, d1) >= min_disp - 1) & (np.maximum(d0, d1) <= max_disp + 1))
-    cost = np.where(ok, (ca + cb) / (2 * colour_tol) + 1.0 - ov / union, np.inf)
-    bi = cost.argmin(1)
-    bj = cost.argmin(0)
-    i = np.flatnonzero(np.isfinite(cost[np.arange(len(bi)), bi]) & (bj[bi] == np.arange(len(bi))))
+    from .fill_kernels import best_line_pairs
+
+    mL, mR = np.asarray(meansL, np.float32), np.asarray(meansR, np.float32)
+    bi, bj, found = best_line_pairs(mL[L.la], mL[L.lb], L.y0, L.y1, L.a, L.b, mR[R.la], mR[R.lb],
+                                    R.y0, R.y1, R.a, R.b, float(min_disp), float(max_disp),
+                                    float(colour_tol), int(min_rows))
+    i = np.flatnonzero(found & (bj[bi] == np.arange(len(bi))))
     j = bi[i]
-    y0, y1 = oy0[i, j], oy1[i, j]
+    y0, y1 = np.maximum(L.y0[i], R.y0[j]), np.minimum(L.y1[i], R.y1[j])
     p = L.a[i] - R.a[j]
     q = L.b[i] - R.b[j]
     return EdgeMatches(L.la[i], L.lb[i], y0, y1, L.a[i], L.b[i], p, q)
@@ -214,39 +193,17 @@ def _dfs_plane(lines: list[int], E: EdgeMatches, *, tol_px: float, lam: float,
     an occluding edge of a neighbour, so the neighbour must be nearer). Energy: mean squared
     residual (px^2) + ``lam`` per row of excluded edge.
     """
+    from .fill_kernels import dfs_plane
+
     lines = sorted(lines, key=lambda i: -E.length(i))[:max_lines]
     if not lines:
         return None
-    pts = [E.points(i) for i in lines]
-    lens = [E.length(i) for i in lines]
-    best = [np.inf, None, None]
-
-    def visit(k, used, excluded_len, c, res):
-        if lam * excluded_len >= best[0]:
-            return
-        if k == len(lines):
-            if not used:
-                return
-            for e in range(len(lines)):
-                if e not in used:
-                    P = pts[e]
-                    if np.any(plane_at(c, P[:, 0], P[:, 1]) > P[:, 2] + tol_px):
-                        return
-            energy = float(np.mean(res ** 2)) + lam * excluded_len
-            if energy < best[0]:
-                best[:] = [energy, c, [lines[u] for u in used]]
-            return
-        P = np.concatenate([pts[u] for u in used + [k]])
-        c_new = fit_plane(P)
-        r_new = np.abs(plane_at(c_new, P[:, 0], P[:, 1]) - P[:, 2])
-        if r_new.max() <= tol_px:
-            visit(k + 1, used + [k], excluded_len, c_new, r_new)
-        visit(k + 1, used, excluded_len + lens[k], c, res)
-
-    visit(0, [], 0.0, None, None)
-    if best[1] is None:
+    pts = E.ends[lines]
+    lens = np.array([E.length(i) for i in lines], np.float64)
+    found, c, used, energy = dfs_plane(pts, lens, float(tol_px), float(lam))
+    if not found:
         return None
-    return best[1], best[2], best[0]
+    return c, [line for u, line in enumerate(lines) if (used >> u) & 1], float(energy)
 
 
 def _on_plane(E: EdgeMatches, i: int, c: np.ndarray, tol_px: float) -> bool:
@@ -408,11 +365,10 @@ def coherent(disp: np.ndarray, valid: np.ndarray, window_px: int = 5,
 
 def _points_by_segment(mask, labels, disparity, n):
     """(x, y, d) of the pixels in ``mask`` sorted by segment, and each segment's slice bounds."""
-    ys, xs = np.nonzero(mask)
-    lab = labels[ys, xs]
-    order = np.argsort(lab, kind="stable")
-    pts = np.stack([xs, ys, disparity[ys, xs]], 1).astype(np.float64)[order]
-    return pts, np.searchsorted(lab[order], np.arange(n + 1))
+    from .fill_kernels import points_by_label
+
+    return points_by_label(np.ascontiguousarray(mask), np.ascontiguousarray(labels),
+                           np.ascontiguousarray(disparity), int(n))
 
 
 def _inliers(c, P, tol_px):
@@ -455,19 +411,26 @@ def edge_search_range(disparity: np.ndarray, width: int,
     return d_min, d_max
 
 
+def view_lines(img, opts: FillOptions = FillOptions(), labels=None):
+    """Segments (``labels``, or segmented here), their mean colours and the fitted edge lines of
+    one view: ``(labels, means, lines)``. The views are independent, so :func:`fill` runs the
+    right one in a thread of its own (OpenCV and the compiled kernels release the GIL)."""
+    lab = labels if labels is not None else \
+        segment_colour(img, k=opts.segment_scale, min_size=opts.segment_min_px)
+    means = segment_means(img.astype(np.float32), lab)
+    return lab, means, fit_lines(*scan_edgels(img, lab, means), lab.shape)
+
+
 def mondrian_planes(left, right, min_disp, max_disp, opts: FillOptions = FillOptions(), *,
-                    labels=None, known=None):
+                    labels=None, known=None, views=None):
     """Seed 004 alone: segments, matched edges and the edge planes of the left view.
 
-    Returns ``(labels, planes, edges)``; ``planes`` is n_seg x 3 with NaN rows where no plane.
+    ``views``: the :func:`view_lines` of the left and the right view when already computed
+    (``labels`` is then ignored). Returns ``(labels, planes, edges)``; ``planes`` is n_seg x 3
+    with NaN rows where no plane.
     """
-    lf = labels if labels is not None else \
-        segment_colour(left, k=opts.segment_scale, min_size=opts.segment_min_px)
-    rt = segment_colour(right, k=opts.segment_scale, min_size=opts.segment_min_px)
-    mL = segment_means(left.astype(np.float32), lf)
-    mR = segment_means(right.astype(np.float32), rt)
-    Ll = fit_lines(*scan_edgels(left, lf, mL), lf.shape)
-    Rl = fit_lines(*scan_edgels(right, rt, mR), rt.shape)
+    (lf, mL, Ll), (_, mR, Rl) = views if views is not None else \
+        (view_lines(left, opts, labels), view_lines(right, opts))
     E = match_lines(Ll, mL, Rl, mR, min_disp, max_disp, colour_tol=opts.colour_tol)
     planes, _ = edge_planes(len(mL), mL, E, known=known, tol_px=opts.plane_tol_px,
                             lam=opts.edge_lambda, colour_tol=opts.colour_tol)
@@ -508,6 +471,12 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
 
     trusted = opts.variant == "trusted"
     left, right = _bgr(left), _bgr(right)
+    # the edge lines of both views (segmentation, edgels, line fits; view_lines) are found in two
+    # threads while this one fits the window planes
+    pool = ThreadPoolExecutor(2)
+    right_view = pool.submit(view_lines, right, opts)
+    left_labels = pool.submit(segment_colour, left, k=opts.segment_scale,
+                              min_size=opts.segment_min_px)
     e_min, e_max = (min_disp, max_disp) if edge_range is None else \
         (max(min_disp, edge_range[0]), min(max_disp, edge_range[1]))
     conf = np.ones_like(disparity) if confidence is None else confidence
@@ -527,7 +496,9 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
             .astype(bool)
     # on untextured pixels only matches that agree with their neighbours are kept
     reliable &= textured | coherent(disparity, reliable)
-    labels = segment_colour(left, k=opts.segment_scale, min_size=opts.segment_min_px)
+    labels = left_labels.result()
+    left_view = pool.submit(view_lines, left, opts, labels)
+    pool.shutdown(wait=False)          # no more tasks; the two above run to their end
     n = int(labels.max()) + 1
     area = np.bincount(labels.ravel(), minlength=n)
     tex_share = np.bincount(labels.ravel(), textured.ravel(), minlength=n) / np.maximum(area, 1)
@@ -557,7 +528,8 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
                 wplanes[s] = c
     # textured segments keep their window plane; untextured ones are searched from their edges
     known = np.where((tex_share >= opts.textured_share)[:, None], wplanes, np.nan)
-    _, planes, E = mondrian_planes(left, right, e_min, e_max, opts, labels=labels, known=known)
+    _, planes, E = mondrian_planes(left, right, e_min, e_max, opts, known=known,
+                                   views=(left_view.result(), right_view.result()))
     # An edge plane must explain the segment's window matches on texture away from its border
     # (where windows straddle two surfaces and fatten the nearer one) as well as their RANSAC
     # plane does, where there are enough of them; otherwise the RANSAC plane (or none) is used.
@@ -608,7 +580,7 @@ def _edge_spans(planes, wplanes, lo, hi, E: EdgeMatches, tol_px):
     todo = np.flatnonzero(~np.isnan(planes[:, 0]) & ~is_window)
     if not len(todo) or not len(E):
         return lo, hi
-    ends = np.stack([E.points(i) for i in range(len(E))])          # lines x 3 x (x, y, d)
+    ends = E.ends                                                   # lines x 3 x (x, y, d)
     for s in todo:
         c = planes[s]
         lines = np.flatnonzero(np.all(planes[E.la] == c, 1) | np.all(planes[E.lb] == c, 1))
@@ -656,10 +628,9 @@ def _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts, doub
     if opts.variant == "trusted" and opts.fill_rows_px > 1 and holes.any():
         # the row-wise fill decides each row alone, which draws streaks where neighbouring rows
         # meet different backgrounds: a vertical median over the filled map evens them out
-        from scipy.ndimage import median_filter
+        from .fill_kernels import column_median_at
 
-        out = np.where(holes, median_filter(out, size=(opts.fill_rows_px, 1), mode="nearest"),
-                       out)
+        out = column_median_at(out, holes, opts.fill_rows_px)
     return np.clip(out, min_disp, max_disp).astype(np.float32), source
 
 
