@@ -1,0 +1,102 @@
+"""The fill where no match can exist (workflow.core.fill_border): the left-border zone and the
+occluded band beside a depth edge get the background plane, against exact synthetic truth."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from workflow.core.fill_border import fill_unmatchable
+from workflow.core.fill_options import FillOptions
+from workflow.core.mondrian import fill
+from workflow.core.stereo_methods import METHODS
+from workflow.synth.primitives import Rect
+from workflow.synth.rectified import render_rectified_pair
+from workflow.synth.textures import Noise
+
+
+def unmatchable(truth: np.ndarray):
+    """Border zone (partner left of the right image) and occluded pixels (a nearer pixel to the
+    right lands at or left of this one's right-view position) of an exact disparity map."""
+    h, w = truth.shape
+    x = np.arange(w)[None]
+    r = x - truth
+    nxt = np.concatenate([np.minimum.accumulate(r[:, ::-1], 1)[:, ::-1][:, 1:],
+                          np.full((h, 1), np.inf)], 1)
+    zone = x < truth
+    return zone, (r > nxt + 0.5) & ~zone
+
+
+def layered(h=60, w=200):
+    """Exact disparity of a slanted background (d = 30 - 0.08 x + 0.02 y, so 30 px at the left
+    border) with a box at 60 px over columns 120-159."""
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    truth = 30.0 - 0.08 * x + 0.02 * y
+    truth[:, 120:160] = 60.0
+    return truth.astype(np.float32)
+
+
+def test_zone_and_band_take_the_background_plane():
+    truth = layered()
+    zone, occ = unmatchable(truth)
+    assert zone.sum() > 0 and occ.sum() > 0
+    kept = ~zone & ~occ
+    rng = np.random.default_rng(0)
+    dense = truth + rng.normal(0, 0.1, truth.shape).astype(np.float32)   # sub-pixel matches
+    dense[zone] = 5.0                      # a wrong plane at the border
+    dense[occ] = 60.0                      # the box's disparity run into the band it occludes
+    out, changed = fill_unmatchable(dense, kept, 0, 63)
+    assert np.isfinite(out).all() and out.min() >= 0 and out.max() <= 63
+    # every zone pixel; in the band all but the column next to the box, whose value 60 reads
+    # as the box one pixel wider (nothing contradicts it: its right-view position 59 lies left
+    # of the box's 60 by less than cross_px)
+    assert changed[zone].all() and changed[occ].mean() > 0.95
+    # the background plane continued along the rows: exact up to the matches' 0.1 px noise,
+    # extrapolated over at most 40 px from a 31 x 7 px fit (slope error ~0.001 px/px): 0.5 px
+    assert np.abs(out - truth)[changed].max() < 0.5
+    # kept matches change only at the zone's edge (partner within edge_px = 5 of the right
+    # image's border, where a matcher's window is cut): none of them contradicts another
+    x = np.broadcast_to(np.arange(truth.shape[1])[None], truth.shape)
+    assert np.all((x - truth)[changed & kept] < 5)
+    # a constant (the value of the nearest match) would be off by 0.08 px per px, over 2 px at
+    # the far end of the zone: the value is a plane, not a constant
+    const_err = 0.08 * np.where(zone)[1].max()
+    assert const_err > 2
+
+
+@pytest.fixture(scope="module")
+def box_pair():
+    """A textured wall 2 m away slanted about the vertical (disparity 40 px at the left border
+    falling to 10 px at the right), a textured box 1 m away (50 px) in front of it;
+    f = 500 px, B = 100 mm, 400 x 300, sensor noise 1 grey level."""
+    prims = [Rect.facing([0, 0, 2000], [1.5, 0, -1], (20000, 12000),
+                         Noise((0.1, 0.1, 0.1), (0.9, 0.9, 0.9), 40.0, 4, 3), name="wall"),
+             Rect.facing([100, 0, 1000], [0, 0, -1], (160, 200),
+                         Noise((0.1, 0.05, 0.0), (0.95, 0.8, 0.6), 8.0, 4, 7), name="box")]
+    return render_rectified_pair(prims, 500.0, 100.0, (400, 300), noise_sigma=1.0, seed=1)
+
+
+@pytest.mark.slow
+def test_rendered_border_and_occlusion(box_pair):
+    p = box_pair
+    zone, occ = unmatchable(p.disparity)
+    assert zone.mean() > 0.05 and occ.mean() > 0.01        # a 38 px zone, a 26 px band
+    win = METHODS["window"](p.left, p.right, 0, 64)
+    res = {}
+    for mode in ("off", "occlusion"):
+        dense, _ = fill(p.left, p.right, win.disparity, win.confidence, 0, 63,
+                        replace(FillOptions(), border_fill=mode))
+        assert np.isfinite(dense).all() and dense.min() >= 0 and dense.max() <= 63
+        res[mode] = np.abs(dense - p.disparity)
+    # bad-1 bound: the wall is a plane in disparity (exact), the anchor planes come from 31 x 7
+    # windows of sub-pixel matches and are continued by at most 40 px, so what stays over 1 px
+    # is the matches' own outliers, well under 1 %; the fill without this step (off) is over it
+    # in both regions (2.5 % and 1.5 %: segment planes clamped to their support, constants)
+    for region in (zone, occ):
+        assert 100 * np.mean(res["occlusion"][region] > 1) <= 1.0
+        assert 100 * np.mean(res["off"][region] > 1) > 1.0
+    # and nothing else gets worse (0.1 points: a few pixels along the box's edges)
+    rest = ~zone & ~occ
+    assert np.mean(res["occlusion"][rest] > 2) <= np.mean(res["off"][rest] > 2) + 0.001
