@@ -36,29 +36,22 @@ All functions are pure (numpy/scipy, no files).
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
+
+
+def _run_ids(mask: np.ndarray) -> np.ndarray:
+    """A number per horizontal run of ``mask`` (1, 2, ... in reading order; meaningless outside
+    the mask)."""
+    h = mask.shape[0]
+    starts = mask & ~np.concatenate([np.zeros((h, 1), bool), mask[:, :-1]], 1)
+    return np.cumsum(starts.ravel()).reshape(mask.shape)
 
 
 def _runs(mask: np.ndarray, run_px: int) -> np.ndarray:
     """Pixels of ``mask`` lying in a horizontal run of at least ``run_px`` set pixels."""
-    if run_px <= 1:
-        return mask.copy()
-    h, w = mask.shape
-    m = mask.astype(np.int32)
-    # run length ending at x (left to right) and starting at x (right to left)
-    fwd = np.zeros((h, w), np.int32)
-    bwd = np.zeros((h, w), np.int32)
-    acc = np.zeros(h, np.int32)
-    for x in range(w):
-        acc = (acc + 1) * m[:, x]
-        fwd[:, x] = acc
-    acc = np.zeros(h, np.int32)
-    for x in range(w - 1, -1, -1):
-        acc = (acc + 1) * m[:, x]
-        bwd[:, x] = acc
-    return mask & (fwd + bwd - 1 >= run_px)
+    rid = _run_ids(mask)
+    length = np.bincount(rid[mask], minlength=int(rid.max()) + 1)
+    return mask & (length[rid] >= run_px)
 
 
 def _local_planes(d: np.ndarray, anchors: np.ndarray, ys: np.ndarray, xs: np.ndarray,
@@ -113,28 +106,41 @@ def _wls(px, py, pd, m):
     return np.stack([c0, c1, md - c0 * mx - c1 * my], 1)
 
 
-def anchor_planes(dense: np.ndarray, anchors: np.ndarray, *, reach_px: int = 15,
-                  rows_px: int = 7, tol_px: float = 1.0) -> np.ndarray:
-    """H x W x 3 plane ``d = c0 x + c1 y + c2`` at the ends of the anchor runs (NaN elsewhere):
-    at a run's left end the plane of the anchors right of it, at its right end the plane of
-    those left of it (:func:`_local_planes`); these are the nearest anchors of any pixel that is
-    not one."""
-    h, w = dense.shape
-    c = np.full((h, w, 3), np.nan, np.float32)
-    pad = np.zeros((h, 1), bool)
-    starts = anchors & ~np.concatenate([pad, anchors[:, :-1]], 1)
-    ends = anchors & ~np.concatenate([anchors[:, 1:], pad], 1)
-    for mask, side in ((starts, 1), (ends, -1)):
-        ys, xs = np.nonzero(mask)
-        c[ys, xs] = _local_planes(dense, anchors, ys, xs, side, reach_px, rows_px, tol_px)
-    return c
+class AnchorPlanes:
+    """Planes ``d = c0 x + c1 y + c2`` at the ends of the anchor runs, computed when first asked
+    for: at a run's left end the plane of the anchors right of it, at its right end that of the
+    anchors left of it (:func:`_local_planes`); these ends are the nearest anchors of any pixel
+    that is not one."""
+
+    def __init__(self, dense, anchors, *, reach_px: int, rows_px: int, tol_px: float):
+        h, w = dense.shape
+        pad = np.zeros((h, 1), bool)
+        self.starts = anchors & ~np.concatenate([pad, anchors[:, :-1]], 1)
+        self.ends = anchors & ~np.concatenate([anchors[:, 1:], pad], 1)
+        self.c = np.full((h, w, 3), np.nan, np.float32)
+        self.args = (dense, anchors, reach_px, rows_px, tol_px)
+
+    def at(self, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
+        """The planes (N x 3) at the run ends ``(ys, xs)``."""
+        dense, anchors, reach_px, rows_px, tol_px = self.args
+        todo = np.isnan(self.c[ys, xs, 0])
+        if todo.any():
+            w = dense.shape[1]
+            key = np.unique(ys[todo].astype(np.int64) * w + xs[todo])
+            ty, tx = key // w, key % w
+            step = 8192                # anchors per block: keeps the windows' memory small
+            for side, mask in ((1, self.starts[ty, tx]), (-1, ~self.starts[ty, tx])):
+                sy, sx = ty[mask], tx[mask]
+                for i in range(0, len(sy), step):
+                    self.c[sy[i:i + step], sx[i:i + step]] = _local_planes(
+                        dense, anchors, sy[i:i + step], sx[i:i + step], side, reach_px,
+                        rows_px, tol_px)
+        return self.c[ys, xs]
 
 
 def _whole_runs(mask: np.ndarray, hit: np.ndarray) -> np.ndarray:
     """The horizontal runs of ``mask`` that contain a pixel of ``hit``."""
-    h, w = mask.shape
-    starts = mask & ~np.concatenate([np.zeros((h, 1), bool), mask[:, :-1]], 1)
-    rid = np.cumsum(starts.ravel()).reshape(h, w)
+    rid = _run_ids(mask)
     bad = np.zeros(int(rid.max()) + 1, bool)
     bad[rid[hit & mask]] = True
     return mask & bad[rid]
@@ -149,39 +155,43 @@ def _next_min(r: np.ndarray) -> np.ndarray:
 
 def _nearest(anchors: np.ndarray):
     """Column of the nearest anchor at or left of / at or right of every pixel (-1 / w: none)."""
-    h, w = anchors.shape
+    w = anchors.shape[1]
     cols = np.arange(w)[None]
     left = np.maximum.accumulate(np.where(anchors, cols, -1), axis=1)
     right = np.minimum.accumulate(np.where(anchors, cols, w)[:, ::-1], axis=1)[:, ::-1]
     return left, right
 
 
-def _eval(c: np.ndarray, cols: np.ndarray, rows_px: int = 1) -> np.ndarray:
-    """Planes ``c`` of the anchors at ``cols`` (per row) evaluated at every pixel, as the median
-    over the anchors of the ``rows_px`` rows centred on the pixel's (one anchor's plane may be
-    a small segment's wrong one; inf where no row has an anchor: column -1 or w)."""
+def _eval(c: AnchorPlanes, cols: np.ndarray, ys: np.ndarray, xs: np.ndarray,
+          rows_px: int = 1, reach_px: int = 0) -> np.ndarray:
+    """At the pixels ``(ys, xs)``, the planes ``c`` of their anchors (column ``cols[y, x]`` of
+    the row) evaluated there, as the median over the anchors of the ``rows_px`` rows centred on
+    the pixel's (one anchor's plane may be wrong); inf where no row has an anchor (-1 or w).
+
+    With ``reach_px`` a plane is followed at most that far from its anchor along the row (as
+    far as the window it was fitted to is wide) and held constant beyond: its slope is only
+    known to the precision of that window, and further out the error would grow with the
+    distance."""
     h, w = cols.shape
-    gx = np.arange(w, dtype=np.float32)[None]
-    gy = np.arange(h, dtype=np.float32)[:, None]
     half = max(rows_px, 1) // 2
-    vals = []
-    for o in range(-half, half + 1):
-        rows = np.clip(np.arange(h) + o, 0, h - 1)[:, None]
-        cl = cols[rows[:, 0]]
+    vals = np.full((2 * half + 1, len(ys)), np.nan, np.float32)
+    for k, o in enumerate(range(-half, half + 1)):
+        yo = np.clip(ys + o, 0, h - 1)
+        cl = cols[yo, xs]
         ok = (cl >= 0) & (cl < w)
-        cc = c[rows, cl.clip(0, w - 1)]
-        v = cc[..., 0] * gx + cc[..., 1] * gy + cc[..., 2]
-        vals.append(np.where(ok, v, np.nan).astype(np.float32))
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)     # all-NaN columns: no anchor
-        med = np.nanmedian(np.stack(vals), axis=0)
-    return np.where(np.isfinite(med), med, np.inf)
+        cc = c.at(yo[ok], cl[ok])
+        xe = xs[ok] if reach_px <= 0 else np.clip(xs[ok], cl[ok] - reach_px, cl[ok] + reach_px)
+        vals[k, ok] = cc[:, 0] * xe + cc[:, 1] * ys[ok] + cc[:, 2]
+    vals.sort(axis=0)                                  # NaN (no anchor) last
+    n = np.isfinite(vals).sum(0)
+    med = np.take_along_axis(vals, np.maximum(n - 1, 0)[None] // 2, 0)[0]
+    return np.where(n > 0, med, np.inf)
 
 
 def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_disp: float, *,
                      occlusion: bool = True, tol_px: float = 1.0, run_px: int = 5,
                      cross_px: float = 1.0, rows_px: int = 7, reach_px: int = 31,
-                     edge_px: float = 5.0):
+                     edge_px: float = 5.0, planed: np.ndarray | None = None):
     """Give the border zone and occluded pixels the plane of the background next to them.
 
     Parameters
@@ -199,6 +209,9 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
         no anchors: a matcher clamps ``d <= x``, so a pixel without a partner gets ``d`` near
         ``x``, and its window is cut by the image border (px).
 
+    planed : H x W bool, pixels filled with their segment's plane (optional; they may reveal a
+        false match in the border strip, below).
+
     Returns
     -------
     out : float32 disparity, finite, in ``[min_disp, max_disp]``.
@@ -212,23 +225,37 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
     # (a run is one surface: when part of it is hidden the whole run goes)
     runs = _runs(kept, run_px)
     hidden = kept & (x - d >= _next_min(np.where(runs, x - d, np.inf)) + cross_px)
+    if planed is not None:
+        # where the partner may lie left of the right image (x < max_disp), a matcher that
+        # searches d <= x only finds a wrong farther match and takes the right view's columns
+        # from the true surface, which then fails its left-right check: those unmatched pixels
+        # carry their segment's plane, and it hides the wrong match
+        hidden |= kept & (x < max_disp) & \
+            (x - d >= _next_min(np.where(runs | planed, x - d, np.inf)) + cross_px)
     kept = kept & ~_whole_runs(kept, hidden)
     anchors = _runs(kept & (x - d >= edge_px), run_px)
-    c = anchor_planes(d, anchors, reach_px=reach_px, rows_px=rows_px, tol_px=tol_px)
-    ends = ~np.isnan(c[..., 0])        # the ends of the anchor runs: nearest anchors
-    left, right = _nearest(ends)
-    d_left, d_right = _eval(c, left, rows_px), _eval(c, right, rows_px)
+    c = AnchorPlanes(d, anchors, reach_px=reach_px, rows_px=rows_px, tol_px=tol_px)
     changed = np.zeros((h, w), bool)
-    # left border zone: left of the first anchor that sees a partner
-    starts = anchors & ~np.concatenate([np.zeros((h, 1), bool), anchors[:, :-1]], 1)
-    sees = starts
-    first = np.where(sees.any(1), sees.argmax(1), -1)
-    has = first >= 0
-    ext = _eval(c, np.where(has, first, w)[:, None].repeat(w, 1), rows_px)
-    before = has[:, None] & (x < first[:, None])
-    zone = before & ((x < ext) | (x < d))
-    changed |= zone
-    value = np.where(zone, ext, d)
+    value = d.copy()
+    # left border zone: left of the row's first anchor (and of max_disp, beyond which every
+    # partner lies inside the right image); there the background plane ext continues leftwards
+    planed = np.zeros((h, w), bool) if planed is None else planed
+    first = np.where(c.starts.any(1), c.starts.argmax(1), -1)
+    ys, xs = np.nonzero((x < first[:, None]) & (x < max_disp) & ~kept)
+    ext = _eval(c, np.broadcast_to(first[:, None], (h, w)), ys, xs, rows_px, reach_px)
+    # a segment's plane (its support lies elsewhere on the segment) stays where it is farther
+    # than ext: the zone belongs to the surface behind; it goes where a plane-filled or kept
+    # pixel to its right hides it from the right camera (it cannot be that far)
+    r = x - d
+    blocked = planed & (r >= _next_min(np.where(anchors | planed, r, np.inf)) + cross_px)
+    zone = (xs < ext) | (xs < d[ys, xs])              # no partner under either value
+    ys, xs, ext = ys[zone], xs[zone], ext[zone]
+    keep_own = planed[ys, xs] & ~blocked[ys, xs]
+    new = np.where(keep_own, d[ys, xs], ext)
+    ok = np.isfinite(new) & (new != d[ys, xs])
+    ys, xs = ys[ok], xs[ok]
+    value[ys, xs] = new[ok]
+    changed[ys, xs] = True
     if occlusion:
         r = x - value
         # hides a kept match to its left: a kept pixel left of x lands right of x's position
@@ -237,10 +264,13 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
                                    np.maximum.accumulate(rk, axis=1)[:, :-1]], 1)
         # hidden by a kept match to its right
         next_min = _next_min(np.where(kept, r, np.inf))
-        occ = ~kept & ~zone & ((prev_max >= r + cross_px) | (r >= next_min + cross_px))
-        bg = np.minimum(d_left, d_right)
-        occ &= np.isfinite(bg)
-        value = np.where(occ, bg, value)
-        changed |= occ
+        occ = ~kept & ~changed & ((prev_max >= r + cross_px) | (r >= next_min + cross_px))
+        ys, xs = np.nonzero(occ)
+        left, right = _nearest(c.starts | c.ends)
+        bg = np.minimum(_eval(c, left, ys, xs, rows_px, reach_px),
+                        _eval(c, right, ys, xs, rows_px, reach_px))
+        ok = np.isfinite(bg)
+        value[ys[ok], xs[ok]] = bg[ok]
+        changed[ys[ok], xs[ok]] = True
     out = np.clip(value, min_disp, max_disp).astype(np.float32)
     return out, changed

@@ -599,7 +599,8 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         from .fill_border import fill_unmatchable
 
         dense, changed = fill_unmatchable(dense, source == MATCHED, min_disp, max_disp,
-                                          occlusion=opts.border_fill == "occlusion")
+                                          occlusion=opts.border_fill == "occlusion",
+                                          planed=source == PLANE)
         source[changed] = INTERPOLATED
     return dense, source
 
