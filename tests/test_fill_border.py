@@ -85,18 +85,18 @@ def test_rendered_border_and_occlusion(box_pair):
     assert zone.mean() > 0.05 and occ.mean() > 0.01        # a 38 px zone, a 26 px band
     win = METHODS["window"](p.left, p.right, 0, 64)
     res = {}
-    for mode in ("off", "occlusion"):
+    for mode in ("none", "occlusion"):
         dense, _ = fill(p.left, p.right, win.disparity, win.confidence, 0, 63,
                         replace(FillOptions(), border_fill=mode))
         assert np.isfinite(dense).all() and dense.min() >= 0 and dense.max() <= 63
         res[mode] = np.abs(dense - p.disparity)
     # bad-1 bound: the wall is a plane in disparity (exact), the anchor planes come from 31 x 7
     # windows of sub-pixel matches and are continued by at most 40 px, so what stays over 1 px
-    # is the matches' own outliers, well under 1 %; the fill without this step (off) is over it
+    # is the matches' own outliers, well under 1 %; the fill without this step (none) is over it
     # in both regions (2.5 % and 1.5 %: segment planes clamped to their support, constants)
     for region in (zone, occ):
         assert 100 * np.mean(res["occlusion"][region] > 1) <= 1.0
-        assert 100 * np.mean(res["off"][region] > 1) > 1.0
+        assert 100 * np.mean(res["none"][region] > 1) > 1.0
     # and nothing else gets worse (0.1 points: a few pixels along the box's edges)
     rest = ~zone & ~occ
-    assert np.mean(res["occlusion"][rest] > 2) <= np.mean(res["off"][rest] > 2) + 0.001
+    assert np.mean(res["occlusion"][rest] > 2) <= np.mean(res["none"][rest] > 2) + 0.001

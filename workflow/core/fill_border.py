@@ -264,7 +264,10 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
                                    np.maximum.accumulate(rk, axis=1)[:, :-1]], 1)
         # hidden by a kept match to its right
         next_min = _next_min(np.where(kept, r, np.inf))
-        occ = ~kept & ~changed & ((prev_max >= r + cross_px) | (r >= next_min + cross_px))
+        # a segment's plane stays where it is only hidden (an occluded background plane is
+        # consistent); where it hides a kept match it cannot be right
+        occ = ~kept & ~changed & ((prev_max >= r + cross_px) |
+                                  (~planed & (r >= next_min + cross_px)))
         ys, xs = np.nonzero(occ)
         left, right = _nearest(c.starts | c.ends)
         bg = np.minimum(_eval(c, left, ys, xs, rows_px, reach_px),

@@ -75,8 +75,8 @@ class FillOptions:
     sparse_inliers: float = param(0.8, "trusted: smallest inlier share of a plane whose matches "
                                   "cover less than 5 % of its segment", min=0.0, max=1.0,
                                   internal=True)
-    border_fill: str = param("off", "trusted: pixels no match can exist for get the plane "
-                             "of the background next to them along the row: off; border (the "
+    border_fill: str = param("occlusion", "trusted: pixels no match can exist for get the plane "
+                             "of the background next to them along the row: none; border (the "
                              "left-border zone whose partner lies left of the right image); "
                              "occlusion (that zone and pixels occluded next to a depth edge)",
-                             choices=("off", "border", "occlusion"))
+                             choices=("none", "border", "occlusion"))

@@ -595,7 +595,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     pd = ft.bounded_planes(planes, labels, lo, hi, opts.bound_margin_px)
     dense, source = _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts,
                              doubtful, pd=pd)
-    if opts.border_fill != "off":   # no-partner zone and occlusions: workflow/core/fill_border.py
+    if opts.border_fill != "none":   # no-partner zone and occlusions: workflow/core/fill_border.py
         from .fill_border import fill_unmatchable
 
         dense, changed = fill_unmatchable(dense, source == MATCHED, min_disp, max_disp,
