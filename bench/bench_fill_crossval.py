@@ -39,11 +39,13 @@ from workflow.io.middlebury import find_scenes, load_scene
 
 FOLDS = {"A": ("middlebury_2014_quarter", "middlebury_2003"),
          "B": ("middlebury_2001", "middlebury_2005_2006_third")}
-#: the grid: the share of a segment its matches must cover to give it a plane, and whether kept
-#: matches off their segment's plane are replaced everywhere. Fixed: confidence_min 0.1 (0.2 was
-#: worse than 0.1 on 12 of 13 scenes of a first run, 0.05 within 0.5 points of it) and
-#: bound_margin_px 2 (8 was never better on the 10 scenes of a partial run, worse on Art by 2.8)
-GRID = {"coverage_min": (0.05, 0.01), "override_interior": (False, True)}
+#: the grid: what the fill does where no match can exist (core/fill_border.py: nothing, the
+#: left-border zone, or that zone and the occlusions). Fixed at the values an earlier grid of this
+#: bench chose in both directions (docs/planefill.md): coverage_min 0.01 (over 0.05) and
+#: override_interior false; confidence_min 0.1 (0.2 was worse than 0.1 on 12 of 13 scenes of a
+#: first run, 0.05 within 0.5 points of it) and bound_margin_px 2 (8 was never better on the 10
+#: scenes of a partial run, worse on Art by 2.8)
+GRID = {"border_fill": ("none", "border", "occlusion")}
 
 
 def score(disp, scene):
