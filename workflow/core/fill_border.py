@@ -191,7 +191,8 @@ def _eval(c: AnchorPlanes, cols: np.ndarray, ys: np.ndarray, xs: np.ndarray,
 def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_disp: float, *,
                      occlusion: bool = True, tol_px: float = 1.0, run_px: int = 5,
                      cross_px: float = 1.0, rows_px: int = 7, reach_px: int = 31,
-                     edge_px: float = 5.0, planed: np.ndarray | None = None):
+                     edge_px: float = 5.0, planed: np.ndarray | None = None,
+                     smooth_rows_px: int = 15):
     """Give the border zone and occluded pixels the plane of the background next to them.
 
     Parameters
@@ -209,6 +210,8 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
         no anchors: a matcher clamps ``d <= x``, so a pixel without a partner gets ``d`` near
         ``x``, and its window is cut by the image border (px).
 
+    smooth_rows_px : the replaced pixels are evened out by a vertical median over this many
+        rows (1 = off).
     planed : H x W bool, pixels filled with their segment's plane (optional; they may reveal a
         false match in the border strip, below).
 
@@ -275,5 +278,12 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
         ok = np.isfinite(bg)
         value[ys[ok], xs[ok]] = bg[ok]
         changed[ys[ok], xs[ok]] = True
+    if smooth_rows_px > 1 and changed.any():
+        # each row decides alone, which draws streaks where neighbouring rows meet different
+        # anchors: a vertical median over the replaced pixels evens them out (as in mondrian)
+        from scipy.ndimage import median_filter
+
+        smooth = median_filter(value, size=(smooth_rows_px, 1), mode="nearest")
+        value = np.where(changed, smooth, value)
     out = np.clip(value, min_disp, max_disp).astype(np.float32)
     return out, changed
