@@ -192,7 +192,7 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
                      occlusion: bool = True, tol_px: float = 1.0, run_px: int = 5,
                      cross_px: float = 1.0, rows_px: int = 7, reach_px: int = 31,
                      edge_px: float = 5.0, planed: np.ndarray | None = None,
-                     smooth_rows_px: int = 15):
+                     smooth_rows_px: int = 15, labels: np.ndarray | None = None):
     """Give the border zone and occluded pixels the plane of the background next to them.
 
     Parameters
@@ -212,6 +212,8 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
 
     smooth_rows_px : the replaced pixels are evened out by a vertical median over this many
         rows (1 = off).
+    labels : H x W int, the fill's segments (optional; a segment plane in the border zone
+        stays only where its segment has anchors).
     planed : H x W bool, pixels filled with their segment's plane (optional; they may reveal a
         false match in the border strip, below).
 
@@ -254,6 +256,11 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
     zone = (xs < ext) | (xs < d[ys, xs])              # no partner under either value
     ys, xs, ext = ys[zone], xs[zone], ext[zone]
     keep_own = planed[ys, xs] & ~blocked[ys, xs]
+    if labels is not None:
+        # ... and only where its segment has anchors: a segment inside the strip has no support
+        # that could be matched, its plane came from false matches or edges
+        anchored = np.bincount(labels[anchors], minlength=int(labels.max()) + 1) > 0
+        keep_own &= anchored[labels[ys, xs]]
     new = np.where(keep_own, d[ys, xs], ext)
     ok = np.isfinite(new) & (new != d[ys, xs])
     ys, xs = ys[ok], xs[ok]

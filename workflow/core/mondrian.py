@@ -600,7 +600,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
 
         dense, changed = fill_unmatchable(dense, source == MATCHED, min_disp, max_disp,
                                           occlusion=opts.border_fill == "occlusion",
-                                          planed=source == PLANE)
+                                          planed=source == PLANE, labels=labels)
         source[changed] = INTERPOLATED
     return dense, source
 
