@@ -51,11 +51,13 @@ def test_zone_and_band_take_the_background_plane():
     assert np.isfinite(out).all() and out.min() >= 0 and out.max() <= 63
     # every zone pixel; in the band all but the column next to the box, whose value 60 reads
     # as the box one pixel wider (nothing contradicts it: its right-view position 59 lies left
-    # of the box's 60 by less than cross_px)
+    # of the box's 60 by less than cross_px), and the vertical median over the replaced pixels
+    # follows that column's majority
     assert changed[zone].all() and changed[occ].mean() > 0.95
     # the background plane continued along the rows: exact up to the matches' 0.1 px noise,
     # extrapolated over at most 40 px from a 31 x 7 px fit (slope error ~0.001 px/px): 0.5 px
-    assert np.abs(out - truth)[changed].max() < 0.5
+    band = occ & (np.arange(truth.shape[1])[None] < 119)
+    assert np.abs(out - truth)[zone | band].max() < 0.5
     # kept matches change only at the zone's edge (partner within edge_px = 5 of the right
     # image's border, where a matcher's window is cut): none of them contradicts another
     x = np.broadcast_to(np.arange(truth.shape[1])[None], truth.shape)
