@@ -17,19 +17,24 @@ at the left border only the right one exists. That is the only place where a pla
 the segment that supports it, and only along the epipolar line into pixels that nothing measured.
 
 The trusted pixels (anchors) are kept matches in runs of at least ``run_px`` along the row (an
-isolated surviving match is not evidence of a surface). An anchor's plane is its segment's plane
-where its matched value lies on it (within ``tol_px``), else the fronto-parallel plane through its
-value.
+isolated surviving match is not evidence of a surface) whose partner lies ``edge_px`` inside the
+right image. Kept runs that a nearer run (or, in the strip ``x < max_disp``, a plane-filled
+pixel) to their right hides from the right camera are dropped first: an occluded pixel has no
+true match. An anchor's plane is fitted to the anchors of a one-sided window beside it
+(:func:`_local_planes`), followed at most ``reach_px`` along the row, and read as the median over
+the anchors of ``rows_px`` rows.
 
-Which pixels are replaced (none of them a kept match):
+Which pixels are replaced:
 
-* border zone: left of the row's first anchor ``x_a`` that sees a partner, the pixels where the
-  anchor's plane extended leftwards has no partner (``x < d_ext(x)``) or the current value claims
-  none (``x < d(x)``);
-* occlusions (``occlusion=True``): pixels whose value hides a kept match to their left from the
-  right camera (their right-view position lies left of that match's by a pixel or more: a value
-  too near, e.g. the foreground's plane run into the band it occludes), and pixels hidden by a kept
-  match to their right (classic occlusion).
+* border zone: left of the row's first anchor (and of ``max_disp``), the pixels that have no
+  partner under their own value or under the first anchor's plane extended leftwards; a
+  segment's plane stays there where its segment has anchors and nothing to its right hides it;
+* occlusions (``occlusion=True``): pixels that are no kept match and whose value hides a kept
+  match to their left from the right camera (their right-view position lies left of that
+  match's by a pixel or more: a value too near, e.g. the foreground's plane run into the band
+  it occludes), and pixels without a segment plane hidden by a kept match to their right
+  (classic occlusion);
+* then a vertical median over the replaced pixels evens out the rows' separate decisions.
 
 All functions are pure (numpy/scipy, no files).
 """
@@ -198,7 +203,7 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
     Parameters
     ----------
     dense : H x W float32 disparity, finite (the fill's map before this step).
-    kept : H x W bool, the kept matches (never changed).
+    kept : H x W bool, the kept matches (changed only where they are dropped as hidden).
     min_disp, max_disp : every output value lies in ``[min_disp, max_disp]``.
     occlusion : also replace occluded pixels (else only the left border zone).
     tol_px : the anchor planes' inlier band (px).
@@ -209,7 +214,6 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
     edge_px : matches whose partner lies closer than this to the right image's left edge are
         no anchors: a matcher clamps ``d <= x``, so a pixel without a partner gets ``d`` near
         ``x``, and its window is cut by the image border (px).
-
     smooth_rows_px : the replaced pixels are evened out by a vertical median over this many
         rows (1 = off).
     labels : H x W int, the fill's segments (optional; a segment plane in the border zone
