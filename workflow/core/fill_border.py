@@ -1,0 +1,300 @@
+"""Disparity where no match can exist: the left border zone and occlusions (plane fill, last step).
+
+A left pixel ``x`` with disparity ``d`` is seen by the right camera at ``x - d``. Two kinds of
+pixels have no partner there, so no matcher can measure them and whatever the fill put there was
+guessed:
+
+* **the left border zone**: ``x - d < 0``, the point lies left of the right image;
+* **occlusions**: a nearer surface to the right of the pixel covers ``x - d`` in the right view
+  (the band left of a foreground object's left edge).
+
+Both belong to the surface *behind*: at the left border the background continues leftwards out of
+the right camera's view, and an occluded band is background that the foreground hides from the
+right camera. So (the classic occlusion filling of seed 004's scanline fallback, with planes
+instead of constants) each such pixel takes the plane of the nearest trusted pixel on its row, the
+lower (farther) of the one to its left and the one to its right, evaluated at the pixel as a plane;
+at the left border only the right one exists. That is the only place where a plane is used beyond
+the segment that supports it, and only along the epipolar line into pixels that nothing measured.
+
+The trusted pixels (anchors) are kept matches in runs of at least ``run_px`` along the row (an
+isolated surviving match is not evidence of a surface) whose partner lies ``edge_px`` inside the
+right image. Kept runs that a nearer run (or, in the strip ``x < max_disp``, a plane-filled
+pixel) to their right hides from the right camera are dropped first: an occluded pixel has no
+true match. An anchor's plane is fitted to the anchors of a one-sided window beside it
+(:func:`_local_planes`), followed at most ``reach_px`` along the row, and read as the median over
+the anchors of ``rows_px`` rows.
+
+Which pixels are replaced:
+
+* border zone: left of the row's first anchor (and of ``max_disp``), the pixels that have no
+  partner under their own value or under the first anchor's plane extended leftwards; a
+  segment's plane stays there where its segment has anchors and nothing to its right hides it;
+* occlusions (``occlusion=True``): pixels that are no kept match and whose value hides a kept
+  match to their left from the right camera (their right-view position lies left of that
+  match's by a pixel or more: a value too near, e.g. the foreground's plane run into the band
+  it occludes), and pixels without a segment plane hidden by a kept match to their right
+  (classic occlusion);
+* then a vertical median over the replaced pixels evens out the rows' separate decisions.
+
+All functions are pure (numpy/scipy, no files).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _run_ids(mask: np.ndarray) -> np.ndarray:
+    """A number per horizontal run of ``mask`` (1, 2, ... in reading order; meaningless outside
+    the mask)."""
+    h = mask.shape[0]
+    starts = mask & ~np.concatenate([np.zeros((h, 1), bool), mask[:, :-1]], 1)
+    return np.cumsum(starts.ravel()).reshape(mask.shape)
+
+
+def _runs(mask: np.ndarray, run_px: int) -> np.ndarray:
+    """Pixels of ``mask`` lying in a horizontal run of at least ``run_px`` set pixels."""
+    rid = _run_ids(mask)
+    length = np.bincount(rid[mask], minlength=int(rid.max()) + 1)
+    return mask & (length[rid] >= run_px)
+
+
+def _local_planes(d: np.ndarray, anchors: np.ndarray, ys: np.ndarray, xs: np.ndarray,
+                  side: int, reach_px: int, rows_px: int, tol_px: float) -> np.ndarray:
+    """Planes (N x 3) fitted to the anchor pixels of a window beside each of the anchors
+    ``(ys, xs)``: columns ``x .. x + side * (reach_px - 1)`` (``side`` +1: the window lies right
+    of the anchor, -1: left of it), ``rows_px`` rows centred on ``y``; least squares, then again
+    on the points within ``tol_px`` of the first fit. Where fewer than a third of the window's
+    pixels are anchors the plane is the fronto-parallel one through the anchor's value.
+
+    One-sided, so that a window beside a band of unmatched pixels never reaches across it."""
+    h, w = d.shape
+    n = len(ys)
+    out = np.zeros((n, 3))
+    out[:, 2] = d[ys, xs]
+    if n == 0:
+        return out
+    half = rows_px // 2
+    oy, ox = np.mgrid[-half:half + 1, 0:reach_px]
+    oy, ox = oy.ravel(), side * ox.ravel()
+    yy, xx = ys[:, None] + oy[None], xs[:, None] + ox[None]
+    inside = (yy >= 0) & (yy < h) & (xx >= 0) & (xx < w)
+    yy, xx = yy.clip(0, h - 1), xx.clip(0, w - 1)
+    m = (inside & anchors[yy, xx]).astype(np.float64)
+    px, py = (xx - xs[:, None]).astype(np.float64), (yy - ys[:, None]).astype(np.float64)
+    pd = d[yy, xx].astype(np.float64)
+    for _ in range(2):
+        c = _wls(px, py, pd, m)
+        res = np.abs(c[:, :1] * px + c[:, 1:2] * py + c[:, 2:] - pd)
+        m = m * (res <= tol_px)
+    c = _wls(px, py, pd, m)
+    good = (m.sum(1) >= oy.size / 3) & np.all(np.isfinite(c), 1)
+    # back from coordinates relative to the anchor to image coordinates
+    c[:, 2] -= c[:, 0] * xs + c[:, 1] * ys
+    out[good] = c[good]
+    return out
+
+
+def _wls(px, py, pd, m):
+    """Row-wise weighted least-squares plane ``d = c0 px + c1 py + c2`` (N x 3, NaN where
+    singular): a small ridge keeps a single row of points fronto-parallel across the rows."""
+    sw = np.maximum(m.sum(1), 1e-9)
+    mx, my, md = ((m * v).sum(1) / sw for v in (px, py, pd))
+    qx, qy, qd = px - mx[:, None], py - my[:, None], pd - md[:, None]
+    a = (m * qx * qx).sum(1) + 1e-3 * sw
+    b = (m * qx * qy).sum(1)
+    e = (m * qy * qy).sum(1) + 1e-3 * sw
+    u, v = (m * qx * qd).sum(1), (m * qy * qd).sum(1)
+    det = a * e - b * b
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c0, c1 = (e * u - b * v) / det, (a * v - b * u) / det
+    return np.stack([c0, c1, md - c0 * mx - c1 * my], 1)
+
+
+class AnchorPlanes:
+    """Planes ``d = c0 x + c1 y + c2`` at the ends of the anchor runs, computed when first asked
+    for: at a run's left end the plane of the anchors right of it, at its right end that of the
+    anchors left of it (:func:`_local_planes`); these ends are the nearest anchors of any pixel
+    that is not one."""
+
+    def __init__(self, dense, anchors, *, reach_px: int, rows_px: int, tol_px: float):
+        h, w = dense.shape
+        pad = np.zeros((h, 1), bool)
+        self.starts = anchors & ~np.concatenate([pad, anchors[:, :-1]], 1)
+        self.ends = anchors & ~np.concatenate([anchors[:, 1:], pad], 1)
+        self.c = np.full((h, w, 3), np.nan, np.float32)
+        self.args = (dense, anchors, reach_px, rows_px, tol_px)
+
+    def at(self, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
+        """The planes (N x 3) at the run ends ``(ys, xs)``."""
+        dense, anchors, reach_px, rows_px, tol_px = self.args
+        todo = np.isnan(self.c[ys, xs, 0])
+        if todo.any():
+            w = dense.shape[1]
+            key = np.unique(ys[todo].astype(np.int64) * w + xs[todo])
+            ty, tx = key // w, key % w
+            step = 8192                # anchors per block: keeps the windows' memory small
+            for side, mask in ((1, self.starts[ty, tx]), (-1, ~self.starts[ty, tx])):
+                sy, sx = ty[mask], tx[mask]
+                for i in range(0, len(sy), step):
+                    self.c[sy[i:i + step], sx[i:i + step]] = _local_planes(
+                        dense, anchors, sy[i:i + step], sx[i:i + step], side, reach_px,
+                        rows_px, tol_px)
+        return self.c[ys, xs]
+
+
+def _whole_runs(mask: np.ndarray, hit: np.ndarray) -> np.ndarray:
+    """The horizontal runs of ``mask`` that contain a pixel of ``hit``."""
+    rid = _run_ids(mask)
+    bad = np.zeros(int(rid.max()) + 1, bool)
+    bad[rid[hit & mask]] = True
+    return mask & bad[rid]
+
+
+def _next_min(r: np.ndarray) -> np.ndarray:
+    """Per row, the minimum of ``r`` over the columns strictly right of each pixel."""
+    h = r.shape[0]
+    return np.concatenate([np.minimum.accumulate(r[:, ::-1], axis=1)[:, ::-1][:, 1:],
+                           np.full((h, 1), np.inf)], 1)
+
+
+def _nearest(anchors: np.ndarray):
+    """Column of the nearest anchor at or left of / at or right of every pixel (-1 / w: none)."""
+    w = anchors.shape[1]
+    cols = np.arange(w)[None]
+    left = np.maximum.accumulate(np.where(anchors, cols, -1), axis=1)
+    right = np.minimum.accumulate(np.where(anchors, cols, w)[:, ::-1], axis=1)[:, ::-1]
+    return left, right
+
+
+def _eval(c: AnchorPlanes, cols: np.ndarray, ys: np.ndarray, xs: np.ndarray,
+          rows_px: int = 1, reach_px: int = 0) -> np.ndarray:
+    """At the pixels ``(ys, xs)``, the planes ``c`` of their anchors (column ``cols[y, x]`` of
+    the row) evaluated there, as the median over the anchors of the ``rows_px`` rows centred on
+    the pixel's (one anchor's plane may be wrong); inf where no row has an anchor (-1 or w).
+
+    With ``reach_px`` a plane is followed at most that far from its anchor along the row (as
+    far as the window it was fitted to is wide) and held constant beyond: its slope is only
+    known to the precision of that window, and further out the error would grow with the
+    distance."""
+    h, w = cols.shape
+    half = max(rows_px, 1) // 2
+    vals = np.full((2 * half + 1, len(ys)), np.nan, np.float32)
+    for k, o in enumerate(range(-half, half + 1)):
+        yo = np.clip(ys + o, 0, h - 1)
+        cl = cols[yo, xs]
+        ok = (cl >= 0) & (cl < w)
+        cc = c.at(yo[ok], cl[ok])
+        xe = xs[ok] if reach_px <= 0 else np.clip(xs[ok], cl[ok] - reach_px, cl[ok] + reach_px)
+        vals[k, ok] = cc[:, 0] * xe + cc[:, 1] * ys[ok] + cc[:, 2]
+    vals.sort(axis=0)                                  # NaN (no anchor) last
+    n = np.isfinite(vals).sum(0)
+    med = np.take_along_axis(vals, np.maximum(n - 1, 0)[None] // 2, 0)[0]
+    return np.where(n > 0, med, np.inf)
+
+
+def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_disp: float, *,
+                     occlusion: bool = True, tol_px: float = 1.0, run_px: int = 5,
+                     cross_px: float = 1.0, rows_px: int = 7, reach_px: int = 31,
+                     edge_px: float = 5.0, planed: np.ndarray | None = None,
+                     smooth_rows_px: int = 15, labels: np.ndarray | None = None):
+    """Give the border zone and occluded pixels the plane of the background next to them.
+
+    Parameters
+    ----------
+    dense : H x W float32 disparity, finite (the fill's map before this step).
+    kept : H x W bool, the kept matches (changed only where they are dropped as hidden).
+    min_disp, max_disp : every output value lies in ``[min_disp, max_disp]``.
+    occlusion : also replace occluded pixels (else only the left border zone).
+    tol_px : the anchor planes' inlier band (px).
+    run_px : kept matches count as anchors in horizontal runs of at least this many pixels.
+    cross_px : a right-view position behind another by at least this much counts as hidden (px).
+    rows_px : the background value is the median of the anchor planes of this many rows.
+    reach_px : width of the window of anchors an anchor plane is fitted to (px).
+    edge_px : matches whose partner lies closer than this to the right image's left edge are
+        no anchors: a matcher clamps ``d <= x``, so a pixel without a partner gets ``d`` near
+        ``x``, and its window is cut by the image border (px).
+    smooth_rows_px : the replaced pixels are evened out by a vertical median over this many
+        rows (1 = off).
+    labels : H x W int, the fill's segments (optional; a segment plane in the border zone
+        stays only where its segment has anchors).
+    planed : H x W bool, pixels filled with their segment's plane (optional; they may reveal a
+        false match in the border strip, below).
+
+    Returns
+    -------
+    out : float32 disparity, finite, in ``[min_disp, max_disp]``.
+    changed : bool mask of the replaced pixels.
+    """
+    h, w = dense.shape
+    d = dense.astype(np.float64)
+    x = np.arange(w, dtype=np.float64)[None]
+    # a kept match that a run of kept matches to its right hides from the right camera (its
+    # right-view position lies behind theirs) is false: an occluded pixel has no partner
+    # (a run is one surface: when part of it is hidden the whole run goes)
+    runs = _runs(kept, run_px)
+    hidden = kept & (x - d >= _next_min(np.where(runs, x - d, np.inf)) + cross_px)
+    if planed is not None:
+        # where the partner may lie left of the right image (x < max_disp), a matcher that
+        # searches d <= x only finds a wrong farther match and takes the right view's columns
+        # from the true surface, which then fails its left-right check: those unmatched pixels
+        # carry their segment's plane, and it hides the wrong match
+        hidden |= kept & (x < max_disp) & \
+            (x - d >= _next_min(np.where(runs | planed, x - d, np.inf)) + cross_px)
+    kept = kept & ~_whole_runs(kept, hidden)
+    anchors = _runs(kept & (x - d >= edge_px), run_px)
+    c = AnchorPlanes(d, anchors, reach_px=reach_px, rows_px=rows_px, tol_px=tol_px)
+    changed = np.zeros((h, w), bool)
+    value = d.copy()
+    # left border zone: left of the row's first anchor (and of max_disp, beyond which every
+    # partner lies inside the right image); there the background plane ext continues leftwards
+    planed = np.zeros((h, w), bool) if planed is None else planed
+    first = np.where(c.starts.any(1), c.starts.argmax(1), -1)
+    ys, xs = np.nonzero((x < first[:, None]) & (x < max_disp) & ~kept)
+    ext = _eval(c, np.broadcast_to(first[:, None], (h, w)), ys, xs, rows_px, reach_px)
+    # a segment's plane (its support lies elsewhere on the segment) stays where it is farther
+    # than ext: the zone belongs to the surface behind; it goes where a plane-filled or kept
+    # pixel to its right hides it from the right camera (it cannot be that far)
+    r = x - d
+    blocked = planed & (r >= _next_min(np.where(anchors | planed, r, np.inf)) + cross_px)
+    zone = (xs < ext) | (xs < d[ys, xs])              # no partner under either value
+    ys, xs, ext = ys[zone], xs[zone], ext[zone]
+    keep_own = planed[ys, xs] & ~blocked[ys, xs]
+    if labels is not None:
+        # ... and only where its segment has anchors: a segment inside the strip has no support
+        # that could be matched, its plane came from false matches or edges
+        anchored = np.bincount(labels[anchors], minlength=int(labels.max()) + 1) > 0
+        keep_own &= anchored[labels[ys, xs]]
+    new = np.where(keep_own, d[ys, xs], ext)
+    ok = np.isfinite(new) & (new != d[ys, xs])
+    ys, xs = ys[ok], xs[ok]
+    value[ys, xs] = new[ok]
+    changed[ys, xs] = True
+    if occlusion:
+        r = x - value
+        # hides a kept match to its left: a kept pixel left of x lands right of x's position
+        rk = np.where(kept, r, -np.inf)
+        prev_max = np.concatenate([np.full((h, 1), -np.inf),
+                                   np.maximum.accumulate(rk, axis=1)[:, :-1]], 1)
+        # hidden by a kept match to its right
+        next_min = _next_min(np.where(kept, r, np.inf))
+        # a segment's plane stays where it is only hidden (an occluded background plane is
+        # consistent); where it hides a kept match it cannot be right
+        occ = ~kept & ~changed & ((prev_max >= r + cross_px) |
+                                  (~planed & (r >= next_min + cross_px)))
+        ys, xs = np.nonzero(occ)
+        left, right = _nearest(c.starts | c.ends)
+        bg = np.minimum(_eval(c, left, ys, xs, rows_px, reach_px),
+                        _eval(c, right, ys, xs, rows_px, reach_px))
+        ok = np.isfinite(bg)
+        value[ys[ok], xs[ok]] = bg[ok]
+        changed[ys[ok], xs[ok]] = True
+    if smooth_rows_px > 1 and changed.any():
+        # each row decides alone, which draws streaks where neighbouring rows meet different
+        # anchors: a vertical median over the replaced pixels evens them out (as in mondrian)
+        from scipy.ndimage import median_filter
+
+        smooth = median_filter(value, size=(smooth_rows_px, 1), mode="nearest")
+        value = np.where(changed, smooth, value)
+    out = np.clip(value, min_disp, max_disp).astype(np.float32)
+    return out, changed
