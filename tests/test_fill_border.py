@@ -85,7 +85,10 @@ def test_rendered_border_and_occlusion(box_pair):
     p = box_pair
     zone, occ = unmatchable(p.disparity)
     assert zone.mean() > 0.05 and occ.mean() > 0.01        # a 38 px zone, a 26 px band
-    win = METHODS["window"](p.left, p.right, 0, 64)
+    # census-box: its left-right check leaves the occluded band unmatched, which is what this
+    # step fills; sgm-census (now `window`) fattens the box into part of the band (its kept
+    # matches there are the box's, 3.7 % bad-1 in the band, a limit in docs/planefill.md)
+    win = METHODS["census-box"](p.left, p.right, 0, 64)
     res = {}
     for mode in ("none", "occlusion"):
         dense, _ = fill(p.left, p.right, win.disparity, win.confidence, 0, 63,
