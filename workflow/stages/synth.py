@@ -48,7 +48,7 @@ SPEC = StageSpec(
     run=run,
     inputs=(),
     files=files,
-    libraries=("numpy", "opencv-contrib-python-headless"),
+    libraries=("numpy", "numba", "opencv-contrib-python-headless"),
     applies=lambda project: bool(_synthetic(project)),
     description="render synthetic captures (virtual rig) with exact ground truth",
 )

@@ -285,6 +285,17 @@ def _pool_worker_init(parent: int) -> None:
     _drop_inherited_locks()
 
 
+def prepare(cameras) -> None:
+    """Work every view of these cameras shares, done once before :func:`parallel_map` forks
+    (the workers inherit it instead of each redoing it): the undistorted pixel grids and the
+    compiled noise kernel of the procedural textures."""
+    from .textures import value_noise
+
+    for cam in cameras:
+        pixel_grid(cam)
+    value_noise(np.zeros((1, 2)))
+
+
 def parallel_map(fn, jobs: list[tuple], workers: int | None = None, progress=None) -> list:
     """``[fn(*job) for job in jobs]`` in ``workers`` forked processes (default: one per core, at
     most 2); results in job order, so outputs never depend on ``workers``. Workers die with the
@@ -312,4 +323,4 @@ def parallel_map(fn, jobs: list[tuple], workers: int | None = None, progress=Non
 
 
 __all__ = ["View", "cast", "shade", "encode", "render_view", "to_image", "write_png",
-           "parallel_map"]
+           "prepare", "parallel_map"]

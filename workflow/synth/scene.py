@@ -367,7 +367,7 @@ def render_capture(scene_path: str | Path, out_dir: str | Path) -> dict:
     ``rig_true.yaml``. Returns the objects.json content.
     """
     from ..io.atomic import atomic_write_json, atomic_write_text
-    from .render import parallel_map, write_png
+    from .render import parallel_map, prepare, write_png
 
     spec = load_scene(scene_path)
     out = Path(out_dir)
@@ -377,6 +377,7 @@ def render_capture(scene_path: str | Path, out_dir: str | Path) -> dict:
     jobs = [(spec.world, cam, rig, rig.exposure[k], [rig.seed, spec.seed, 1000 + k],
              out / f"{side}.png", truth_dir / f"depth_{side}.pfm")
             for k, (side, cam) in enumerate(zip(("left", "right"), cams))]
+    prepare(cams)
     prim = parallel_map(_render_side, jobs)[0]
     # labels: primitive index -> object label (floor = 1, objects from 2, background = 0)
     names = ["floor", "backdrop"] + [o["name"] for o in spec.objects]

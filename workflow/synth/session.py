@@ -26,7 +26,7 @@ from ..io.atomic import DIR_MODE
 from ..io.locks import locked
 from . import RENDER_VERSION
 from .primitives import Light, Rect, Scene
-from .render import parallel_map
+from .render import parallel_map, prepare
 from .rig import Rig, load_rig, rig_true_text
 from .textures import Checkerboard, Noise
 
@@ -169,6 +169,7 @@ def render_session(rig: Rig, board: Board, out_dir: Path, progress=None,
     ``workers``: every view has its own noise seed."""
     poses = board_poses(rig, board)
     jobs = [(rig, board, k, R, t, out_dir) for k, (R, t) in enumerate(poses, start=1)]
+    prepare(rig.cameras())
     return parallel_map(_render_board_view, jobs, workers, progress)
 
 

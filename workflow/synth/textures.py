@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
 _PRIMES = (np.uint32(0x8DA6B343), np.uint32(0xD8163841), np.uint32(0xCB1AB31F))
 
@@ -39,6 +40,60 @@ def _table(dim: int, seed: int) -> np.ndarray:
     return np.random.default_rng([dim, seed]).random(n ** dim, dtype=np.float32)
 
 
+@njit(cache=True)
+def _noise_sum(p, tables, n, scales, offsets, amps):
+    """sum_k amps[k] * noise_k(p * scales[k] + offsets[k]) per row of ``p`` (N, d), noise_k
+    interpolating ``tables[k]``; the arithmetic (float64 weights, float32 table differences) and
+    its order are those of the array formulation this loop replaced, so values are unchanged."""
+    npts, d = p.shape
+    out = np.zeros(npts)
+    mask = n - 1
+    for j in range(npts):
+        total = 0.0
+        for k in range(len(scales)):
+            tab = tables[k]
+            if d == 2:
+                q0 = p[j, 0] * scales[k] + offsets[k]
+                q1 = p[j, 1] * scales[k] + offsets[k]
+                f0, f1 = np.floor(q0), np.floor(q1)
+                w0 = (q0 - f0) * (q0 - f0) * (3.0 - 2.0 * (q0 - f0))
+                w1 = (q1 - f1) * (q1 - f1) * (3.0 - 2.0 * (q1 - f1))
+                i0, i1 = np.int64(f0) & mask, np.int64(f1) & mask
+                j0, j1 = (i0 + 1) & mask, (i1 + 1) & mask
+                r0, r1 = i1 * n, j1 * n
+                a = tab[r0 + i0] + w0 * (tab[r0 + j0] - tab[r0 + i0])
+                b = tab[r1 + i0] + w0 * (tab[r1 + j0] - tab[r1 + i0])
+                v = a + w1 * (b - a)
+            else:
+                q = np.empty(3)
+                w = np.empty(3)
+                lo = np.empty(3, np.int64)
+                hi = np.empty(3, np.int64)
+                for c in range(3):
+                    q[c] = p[j, c] * scales[k] + offsets[k]
+                    fl = np.floor(q[c])
+                    f = q[c] - fl
+                    w[c] = f * f * (3.0 - 2.0 * f)
+                    lo[c] = np.int64(fl) & mask
+                    hi[c] = (lo[c] + 1) & mask
+                v = 0.0
+                for corner in range(8):
+                    bx, by, bz = corner & 1, (corner >> 1) & 1, (corner >> 2) & 1
+                    flat = (((hi[2] if bz else lo[2]) * n + (hi[1] if by else lo[1])) * n
+                            + (hi[0] if bx else lo[0]))
+                    weight = ((w[0] if bx else 1 - w[0]) * (w[1] if by else 1 - w[1])
+                              * (w[2] if bz else 1 - w[2]))
+                    v += weight * tab[flat]
+            total += amps[k] * v
+        out[j] = total
+    return out
+
+
+@lru_cache(maxsize=64)
+def _tables(dim: int, seeds: tuple) -> np.ndarray:
+    return np.stack([_table(dim, s) for s in seeds])
+
+
 def value_noise(p: np.ndarray, seed: int = 0) -> np.ndarray:
     """Smooth value noise in [0, 1] on a unit lattice; ``p`` is (N, d), d = 2 or 3.
 
@@ -46,39 +101,26 @@ def value_noise(p: np.ndarray, seed: int = 0) -> np.ndarray:
     octave of :func:`fbm` uses its own table, so the repetition is not visible),
     blended with the smoothstep weight ``3f^2 - 2f^3``.
     """
-    p = np.asarray(p, dtype=np.float64)
+    p = np.ascontiguousarray(p, dtype=np.float64)
     d = p.shape[1]
-    table = _table(d, seed)
-    n = _PERIOD[d]
-    i = np.floor(p)
-    f = p - i
-    w = f * f * (3.0 - 2.0 * f)
-    i = i.astype(np.int64) & (n - 1)
-    i1 = (i + 1) & (n - 1)
-    if d == 2:
-        r0, r1 = i[:, 1] * n, i1[:, 1] * n
-        a = table[r0 + i[:, 0]] + w[:, 0] * (table[r0 + i1[:, 0]] - table[r0 + i[:, 0]])
-        b = table[r1 + i[:, 0]] + w[:, 0] * (table[r1 + i1[:, 0]] - table[r1 + i[:, 0]])
-        return a + w[:, 1] * (b - a)
-    out = np.zeros(len(p))
-    for corner in range(8):
-        bx, by, bz = corner & 1, (corner >> 1) & 1, (corner >> 2) & 1
-        flat = (((i1 if bz else i)[:, 2] * n + (i1 if by else i)[:, 1]) * n
-                + (i1 if bx else i)[:, 0])
-        weight = ((w[:, 0] if bx else 1 - w[:, 0]) * (w[:, 1] if by else 1 - w[:, 1])
-                  * (w[:, 2] if bz else 1 - w[:, 2]))
-        out += weight * table[flat]
-    return out
+    one = np.ones(1)
+    return _noise_sum(p, _tables(d, (seed,)), _PERIOD[d], one, np.zeros(1), one)
 
 
 def fbm(p: np.ndarray, octaves: int = 4, seed: int = 0, gain: float = 0.5) -> np.ndarray:
-    """Fractal sum of value noise, normalised to [0, 1]; lattice unit = coarsest feature size."""
-    total = np.zeros(len(p))
+    """Fractal sum of value noise, normalised to [0, 1]; lattice unit = coarsest feature size.
+    Octave k is ``value_noise(p * 2^k + 17.31 k, seed + 101 k)`` with weight ``gain^k``."""
+    p = np.ascontiguousarray(p, dtype=np.float64)
+    d = p.shape[1]
+    amps = np.empty(octaves)
     amp, norm = 1.0, 0.0
     for k in range(octaves):
-        total += amp * value_noise(p * (2.0 ** k) + 17.31 * k, seed=seed + 101 * k)
+        amps[k] = amp
         norm += amp
         amp *= gain
+    ks = np.arange(octaves)
+    total = _noise_sum(p, _tables(d, tuple(seed + 101 * k for k in range(octaves))), _PERIOD[d],
+                       2.0 ** ks.astype(np.float64), 17.31 * ks, amps)
     return total / norm
 
 
