@@ -62,11 +62,68 @@ def pi_membership(x: np.ndarray, lo: np.ndarray, mid: np.ndarray, hi: np.ndarray
     return np.where(c > a, m, np.float32(1)).astype(np.float32)
 
 
+def _fuzzy_u8(pad: np.ndarray, n: int, k: int) -> np.ndarray:
+    """The filter on one uint8 channel padded by ``n // 2``, one pixel at a time (compiled):
+    insertion sort of the window, then :func:`pi_membership`'s float32 arithmetic in the same
+    order, so the result equals the array version's bit for bit. Compiled on first use."""
+    global _FUZZY_U8
+    if _FUZZY_U8 is None:
+        from numba import njit
+
+        _FUZZY_U8 = njit(cache=True)(_fuzzy_u8_loop)
+    return _FUZZY_U8(pad, n, k)
+
+
+_FUZZY_U8 = None
+
+
+def _fuzzy_u8_loop(pad, n, k):
+    h, w = pad.shape[0] - (n - 1), pad.shape[1] - (n - 1)
+    n2 = n * n
+    med = n2 // 2
+    out = np.empty((h, w), np.uint8)
+    vals = np.empty(n2, np.int32)
+    one, two, tiny = np.float32(1.0), np.float32(2.0), np.float32(1e-12)
+    for y in range(h):
+        for x in range(w):
+            m = 0
+            total = 0
+            for dy in range(n):
+                for dx in range(n):
+                    v = np.int32(pad[y + dy, x + dx])
+                    total += v
+                    j = m
+                    while j > 0 and vals[j - 1] > v:
+                        vals[j] = vals[j - 1]
+                        j -= 1
+                    vals[j] = v
+                    m += 1
+            lo, hi = np.float32(vals[0]), np.float32(vals[n2 - 1])
+            mid = np.float32(np.float64(total) / n2)
+            best, pick = np.float32(-1.0), 0
+            for j in range(med - k, med + k + 1):
+                xv = np.float32(vals[j])
+                rising = xv <= mid
+                a = lo if rising else mid
+                c = mid if rising else hi
+                span = max(c - a, tiny)
+                t = min(max((xv - a) / span, np.float32(0.0)), one)
+                sv = two * t * t if t <= 0.5 else one - two * (one - t) * (one - t)
+                mv = (sv if rising else one - sv) if c > a else one
+                if mv > best:
+                    best, pick = mv, vals[j]
+            out[y, x] = pick
+    return out
+
+
 def _fuzzy_channel(img: np.ndarray, window_px: int, k: int) -> np.ndarray:
     import cv2
 
     h, w = img.shape
     r = window_px // 2
+    if img.dtype == np.uint8:
+        return _fuzzy_u8(cv2.copyMakeBorder(img, r, r, r, r, cv2.BORDER_REFLECT_101),
+                         window_px, k)
     n2 = window_px * window_px
     med = n2 // 2
     kth = np.arange(med - k, med + k + 1)

@@ -37,6 +37,6 @@ SPEC = StageSpec(
     run=run,
     params=DenoiseOptions,
     inputs=("rectify",),
-    libraries=("numpy", "opencv-contrib-python-headless"),
+    libraries=("numpy", "numba", "opencv-contrib-python-headless"),
     description="denoise rectified pairs (seed 000 fuzzy filter, median or none)",
 )
