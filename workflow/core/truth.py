@@ -27,31 +27,59 @@ from .camera import RectifiedGeometry
 SURFACE_JUMP = 0.02
 
 
-def rectified_truth_depth(depth_raw: np.ndarray, K: np.ndarray, D: np.ndarray,
-                          geometry: RectifiedGeometry) -> np.ndarray:
-    """Z (mm) in the rectified left frame at every rectified pixel; NaN without a surface."""
+_LOOKUP: dict = {}
+
+
+def _raw_lookup(K: np.ndarray, D: np.ndarray, geometry: RectifiedGeometry, raw_shape):
+    """Steps 1 and 2's geometry, which holds no depth: the rectified rays, the raw pixel each
+    one falls on, and which rays fall inside the raw image, with the bilinear indices and
+    weights. One rig gives every capture the same, so it is computed once per geometry and raw
+    image size (the last few are kept) instead of once per capture."""
     import cv2
 
     g = geometry
+    K = np.asarray(K, np.float64)
+    D = np.asarray(D, np.float64).ravel()
+    R1 = np.asarray(g.R1, np.float64)
+    key = (g.f_px, g.cx_px, g.cy_px, tuple(g.image_size), R1.tobytes(), K.tobytes(),
+           D.tobytes(), tuple(raw_shape))
+    hit = _LOOKUP.get(key)
+    if hit is not None:
+        return hit
     w, h = g.image_size
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    ray = g.backproject(u, v, np.ones((h, w))).reshape(-1, 3) @ np.asarray(g.R1, np.float64)
+    ray = g.backproject(u, v, np.ones((h, w))).reshape(-1, 3) @ R1
     ok = ray[:, 2] > 1e-9
     px = np.full((len(ray), 2), -1e9)
-    px[ok] = cv2.projectPoints(ray[ok], np.zeros(3), np.zeros(3), np.asarray(K, np.float64),
-                               np.asarray(D, np.float64).ravel())[0].reshape(-1, 2)
-    H, W = depth_raw.shape
+    px[ok] = cv2.projectPoints(ray[ok], np.zeros(3), np.zeros(3), K, D)[0].reshape(-1, 2)
+    H, W = raw_shape
     x0, y0 = np.floor(px[:, 0]), np.floor(px[:, 1])
     inside = ok & (x0 >= 0) & (y0 >= 0) & (x0 < W - 1) & (y0 < H - 1)
     xi, yi = x0[inside].astype(int), y0[inside].astype(int)
     fx, fy = px[inside, 0] - xi, px[inside, 1] - yi
+    near = (np.clip(np.rint(px[inside, 1]).astype(int), 0, H - 1),
+            np.clip(np.rint(px[inside, 0]).astype(int), 0, W - 1))
+    hit = (ray, inside, xi, yi, fx, fy, near)
+    for a in (ray, inside, xi, yi, fx, fy) + near:
+        a.setflags(write=False)
+    if len(_LOOKUP) >= 4:
+        _LOOKUP.pop(next(iter(_LOOKUP)))
+    _LOOKUP[key] = hit
+    return hit
+
+
+def rectified_truth_depth(depth_raw: np.ndarray, K: np.ndarray, D: np.ndarray,
+                          geometry: RectifiedGeometry) -> np.ndarray:
+    """Z (mm) in the rectified left frame at every rectified pixel; NaN without a surface."""
+    g = geometry
+    w, h = g.image_size
+    ray, inside, xi, yi, fx, fy, near_rc = _raw_lookup(K, D, g, depth_raw.shape)
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / depth_raw.astype(np.float64)          # 0 where no surface (inf)
     corners = np.stack([inv[yi, xi], inv[yi, xi + 1], inv[yi + 1, xi], inv[yi + 1, xi + 1]])
     bil = ((1 - fx) * (1 - fy) * corners[0] + fx * (1 - fy) * corners[1]
            + (1 - fx) * fy * corners[2] + fx * fy * corners[3])
-    near = inv[np.clip(np.rint(px[inside, 1]).astype(int), 0, H - 1),
-               np.clip(np.rint(px[inside, 0]).astype(int), 0, W - 1)]
+    near = inv[near_rc]
     lo, hi = corners.min(0), corners.max(0)
     one_surface = (lo > 0) & (hi - lo <= SURFACE_JUMP * hi)
     inv_z = np.where(one_surface, bil, near)
