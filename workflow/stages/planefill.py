@@ -25,6 +25,23 @@ from .base import StageSpec
 
 
 def run(ctx) -> None:
+    from ..io.workers import parallel_map
+
+    synth = ctx.optional("synth")
+    jobs = [(cap.name, ctx.input("match") / cap.name, ctx.input("rectify") / cap.name,
+             ctx.out / cap.name, synth, ctx.params) for cap in ctx.project.captures]
+    # the captures are independent: two worker processes (results in capture order)
+    for metrics, warnings in parallel_map(_fill_capture, jobs,
+                                          progress=lambda it, total=None: ctx.progress(
+                                              it, desc="planefill", total=total)):
+        for k, v in metrics:
+            ctx.metric(k, v)
+        for w in warnings:
+            ctx.warn(w)
+
+
+def _fill_capture(name, mdir, rdir, out, synth, p):
+    """One capture's fill: writes ``out``; returns its metrics (name, value) and warnings."""
     import time
 
     import numpy as np
@@ -34,55 +51,51 @@ def run(ctx) -> None:
     from ..io.rectified import read_geometry
     from ..io.truth import score_capture
 
-    p = ctx.params
-    for cap in ctx.progress(ctx.project.captures, desc="planefill"):
-        mdir, rdir = ctx.input("match") / cap.name, ctx.input("rectify") / cap.name
-        left, right = read_image(rdir / "left.png"), read_image(rdir / "right.png")
-        disp = read_pfm(mdir / "disparity.pfm")
-        conf = read_pfm(mdir / "confidence.pfm")
-        if disp.shape != left.shape[:2] or conf.shape != disp.shape or right.shape != left.shape:
-            raise InputError(f"{cap.name}: disparity {disp.shape[1]}x{disp.shape[0]}, confidence "
-                             f"{conf.shape[1]}x{conf.shape[0]} and images "
-                             f"{left.shape[1]}x{left.shape[0]} differ in size",
-                             path=str(mdir / "disparity.pfm"),
-                             fix="rerun the match stage on the current rectified images")
-        prefilled = float((np.isfinite(disp) & (conf <= 0)).mean())
-        # unfilled window matching already leaves 0.9-1.4 % of its pixels finite with zero
-        # confidence (a flat or concave cost curve at the winner; the 8 turntable captures),
-        # a scanline-filled one tens of percent: 5 % separates them
-        if prefilled > 0.05:
-            ctx.warn(f"{cap.name}: the match output is already filled ({100 * prefilled:.0f} % of "
-                     "pixels finite with confidence 0); the fill works best on holes: set "
-                     "stages.match.method: window")
-        edges = edge_search_range(disp, left.shape[1], p)
-        d_min, d_max = _search_range(mdir / "search_range.json", edges, left.shape[1])
-        if edges is None:
-            ctx.warn(f"{cap.name}: no window match at all; the fill searches "
-                     f"{d_min:g}-{d_max:g} px")
-        t0 = time.perf_counter()
-        # inside the match's [d_min, d_max) (core.mondrian.range_top)
-        dense, source = fill(left, right, disp, conf, d_min, range_top(d_max), p,
-                             edge_range=edges)
-        seconds = time.perf_counter() - t0
-        out = ctx.out / cap.name
-        out.mkdir(parents=True, exist_ok=True)
-        write_pfm(out / "disparity.pfm", dense)
-        write_image(out / "source.png", source)
-        n = source.size
-        for code, name in ((MATCHED, "matched"), (PLANE, "plane_filled"),
-                           (INTERPOLATED, "interpolated")):
-            ctx.metric(f"{cap.name}.{name}_share", round(float((source == code).sum()) / n, 4))
-        ctx.metric(f"{cap.name}.seconds", round(seconds, 3))
-        rect_geom = rdir / "stereo.yaml"
-        if rect_geom.is_file():
-            scores = score_capture(ctx.optional("synth"), cap.name, read_geometry(rect_geom),
-                                   dense, out)
-            for k in ("bad1", "bad2"):
-                if scores is not None:
-                    ctx.metric(f"{cap.name}.truth_{k}", scores[k])
-        if (source == MATCHED).mean() < 0.2:
-            ctx.warn(f"{cap.name}: only {100 * (source == MATCHED).mean():.0f} % of pixels come "
-                     "from matching; the rest is filled (check source.png)")
+    metrics, warnings = [], []
+    left, right = read_image(rdir / "left.png"), read_image(rdir / "right.png")
+    disp = read_pfm(mdir / "disparity.pfm")
+    conf = read_pfm(mdir / "confidence.pfm")
+    if disp.shape != left.shape[:2] or conf.shape != disp.shape or right.shape != left.shape:
+        raise InputError(f"{name}: disparity {disp.shape[1]}x{disp.shape[0]}, confidence "
+                         f"{conf.shape[1]}x{conf.shape[0]} and images "
+                         f"{left.shape[1]}x{left.shape[0]} differ in size",
+                         path=str(mdir / "disparity.pfm"),
+                         fix="rerun the match stage on the current rectified images")
+    prefilled = float((np.isfinite(disp) & (conf <= 0)).mean())
+    # unfilled window matching already leaves 0.9-1.4 % of its pixels finite with zero
+    # confidence (a flat or concave cost curve at the winner; the 8 turntable captures),
+    # a scanline-filled one tens of percent: 5 % separates them
+    if prefilled > 0.05:
+        warnings.append(f"{name}: the match output is already filled ({100 * prefilled:.0f} % "
+                        "of pixels finite with confidence 0); the fill works best on holes: set "
+                        "stages.match.method: window")
+    edges = edge_search_range(disp, left.shape[1], p)
+    d_min, d_max = _search_range(mdir / "search_range.json", edges, left.shape[1])
+    if edges is None:
+        warnings.append(f"{name}: no window match at all; the fill searches "
+                        f"{d_min:g}-{d_max:g} px")
+    t0 = time.perf_counter()
+    # inside the match's [d_min, d_max) (core.mondrian.range_top)
+    dense, source = fill(left, right, disp, conf, d_min, range_top(d_max), p, edge_range=edges)
+    seconds = time.perf_counter() - t0
+    out.mkdir(parents=True, exist_ok=True)
+    write_pfm(out / "disparity.pfm", dense)
+    write_image(out / "source.png", source)
+    n = source.size
+    for code, label in ((MATCHED, "matched"), (PLANE, "plane_filled"),
+                        (INTERPOLATED, "interpolated")):
+        metrics.append((f"{name}.{label}_share", round(float((source == code).sum()) / n, 4)))
+    metrics.append((f"{name}.seconds", round(seconds, 3)))
+    rect_geom = rdir / "stereo.yaml"
+    if rect_geom.is_file():
+        scores = score_capture(synth, name, read_geometry(rect_geom), dense, out)
+        for k in ("bad1", "bad2"):
+            if scores is not None:
+                metrics.append((f"{name}.truth_{k}", scores[k]))
+    if (source == MATCHED).mean() < 0.2:
+        warnings.append(f"{name}: only {100 * (source == MATCHED).mean():.0f} % of pixels come "
+                        "from matching; the rest is filled (check source.png)")
+    return metrics, warnings
 
 
 def _search_range(path, edges, width: int) -> tuple[float, float]:

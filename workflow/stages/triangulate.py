@@ -31,77 +31,93 @@ from .base import StageSpec
 
 
 def run(ctx) -> None:
+    from ..io.workers import parallel_map
+
+    p = ctx.params
+    disp_stage = ctx.resolved["disparity"]
+    disp_dir, rect_dir = ctx.input("disparity"), ctx.input("rectify")
+    match_dir = ctx.optional("match")
+    caps = [c.name for c in ctx.project.captures]
+    jobs = [(cap, disp_stage, disp_dir, rect_dir, match_dir, ctx.out, p) for cap in caps]
+    summary = {}
+    # the captures are independent: two worker processes (results in capture order)
+    for cap, (record, warnings) in zip(caps, parallel_map(
+            _triangulate_capture, jobs,
+            progress=lambda it, total=None: ctx.progress(it, desc="triangulate", total=total))):
+        for w in warnings:
+            ctx.warn(w)
+        summary[cap] = record
+    ctx.metric("units", "mm")
+    ctx.metric("frame", p.frame)
+    ctx.metric("captures", summary)
+
+
+def _triangulate_capture(cap, disp_stage, disp_dir, rect_dir, match_dir, out, p):
+    """One capture: writes ``out/<cap>/points.ply``; returns its summary and warnings."""
     from ..core.triangulate import cloud_vertex_attributes, points_from_disparity, remove_outliers
     from ..io.images import load_disparity, read_image, read_pfm
     from ..io.mesh_io import write_ply
     from ..io.points_io import ply_comments
     from ..io.rectified import read_geometry
 
-    p = ctx.params
-    disp_stage = ctx.resolved["disparity"]
-    disp_dir, rect_dir = ctx.input("disparity"), ctx.input("rectify")
-    match_dir = ctx.optional("match")
-    summary = {}
-    for cap in ctx.progress([c.name for c in ctx.project.captures], desc="triangulate"):
-        geom = read_geometry(rect_dir / cap / "stereo.yaml")
-        disp = load_disparity(disp_dir / cap / "disparity.pfm", geom)
-        left = read_image(rect_dir / cap / "left.png")
-        if left.shape[:2] != disp.shape:
-            raise InputError(f"rectified left image is {left.shape[1]}x{left.shape[0]} but the "
-                             f"disparity is {disp.shape[1]}x{disp.shape[0]}",
-                             path=str(rect_dir / cap / "left.png"),
-                             fix="rerun the stages from rectify")
-        src_path = disp_dir / cap / "source.png"
-        if disp_stage == "planefill" and not src_path.is_file():
-            raise InputError("planefill wrote no source.png", path=str(src_path),
-                             fix="rerun the stages from planefill")
-        source = read_image(src_path, grey=True) if src_path.is_file() else None
-        conf_path = match_dir / cap / "confidence.pfm" if match_dir else None
-        confidence = None
-        if conf_path is not None and conf_path.is_file():
-            confidence = read_pfm(conf_path)
-        else:
-            ctx.warn(f"{cap}: no confidence.pfm from match; point confidence set to 1")
-        try:
-            cloud = points_from_disparity(disp, geom, left_bgr=left, source=source,
-                                          confidence=confidence, min_depth_mm=p.min_depth_mm,
-                                          max_depth_mm=p.max_depth_mm, frame=p.frame)
-        except ValueError as exc:  # a source/confidence map of the wrong size
-            raise InputError(str(exc), path=str(disp_dir / cap),
-                             fix="rerun the stages from match") from None
-        match_disp = None
-        if disp_stage != "match" and match_dir and (match_dir / cap / "disparity.pfm").is_file():
-            match_disp = read_pfm(match_dir / cap / "disparity.pfm")
-            if match_disp.shape != disp.shape:
-                match_disp = None
-        cloud = cloud.with_depth_sigma((disp, match_disp), geom, p)
-        n_in = len(cloud)
-        cloud, removed = remove_outliers(
-            cloud, statistical_neighbors=p.statistical_neighbors,
-            statistical_std_ratio=p.statistical_std_ratio, radius_mm=p.radius_mm,
-            radius_min_points=p.radius_min_points)
-        if not len(cloud):
-            ctx.warn(f"{cap}: no points left (disparity empty or all outside the depth range)")
-        elif not cloud.trusted.any():
-            ctx.warn(f"{cap}: no point's depth uncertainty is within trusted_sigma_pct "
-                     f"({p.trusted_sigma_pct} %); the mesh will be empty (raise "
-                     "stages.triangulate.trusted_sigma_pct, or bring the scene nearer)")
-        write_ply(ctx.out / cap / "points.ply", cloud.points_mm.astype(np.float32), None,
-                  cloud_vertex_attributes(cloud), ply_comments(p.frame, cap))
-        z = cloud.points_mm[:, 2]
-        n_trusted = int(cloud.trusted.sum())
-        summary[cap] = {
-            "points": len(cloud), "triangulated": n_in, "removed_outliers": removed,
-            "trusted": n_trusted,
-            "trusted_share": round(n_trusted / len(cloud), 4) if len(cloud) else None,
-            "source_counts": {str(k): int(v) for k, v in
-                              zip(*np.unique(cloud.source, return_counts=True))},
-            "depth_mm": ([float(z.min()), float(np.median(z)), float(z.max())] if len(z)
-                         else None),
-        }
-    ctx.metric("units", "mm")
-    ctx.metric("frame", p.frame)
-    ctx.metric("captures", summary)
+    warnings = []
+    geom = read_geometry(rect_dir / cap / "stereo.yaml")
+    disp = load_disparity(disp_dir / cap / "disparity.pfm", geom)
+    left = read_image(rect_dir / cap / "left.png")
+    if left.shape[:2] != disp.shape:
+        raise InputError(f"rectified left image is {left.shape[1]}x{left.shape[0]} but the "
+                         f"disparity is {disp.shape[1]}x{disp.shape[0]}",
+                         path=str(rect_dir / cap / "left.png"),
+                         fix="rerun the stages from rectify")
+    src_path = disp_dir / cap / "source.png"
+    if disp_stage == "planefill" and not src_path.is_file():
+        raise InputError("planefill wrote no source.png", path=str(src_path),
+                         fix="rerun the stages from planefill")
+    source = read_image(src_path, grey=True) if src_path.is_file() else None
+    conf_path = match_dir / cap / "confidence.pfm" if match_dir else None
+    confidence = None
+    if conf_path is not None and conf_path.is_file():
+        confidence = read_pfm(conf_path)
+    else:
+        warnings.append(f"{cap}: no confidence.pfm from match; point confidence set to 1")
+    try:
+        cloud = points_from_disparity(disp, geom, left_bgr=left, source=source,
+                                      confidence=confidence, min_depth_mm=p.min_depth_mm,
+                                      max_depth_mm=p.max_depth_mm, frame=p.frame)
+    except ValueError as exc:  # a source/confidence map of the wrong size
+        raise InputError(str(exc), path=str(disp_dir / cap),
+                         fix="rerun the stages from match") from None
+    match_disp = None
+    if disp_stage != "match" and match_dir and (match_dir / cap / "disparity.pfm").is_file():
+        match_disp = read_pfm(match_dir / cap / "disparity.pfm")
+        if match_disp.shape != disp.shape:
+            match_disp = None
+    cloud = cloud.with_depth_sigma((disp, match_disp), geom, p)
+    n_in = len(cloud)
+    cloud, removed = remove_outliers(
+        cloud, statistical_neighbors=p.statistical_neighbors,
+        statistical_std_ratio=p.statistical_std_ratio, radius_mm=p.radius_mm,
+        radius_min_points=p.radius_min_points)
+    if not len(cloud):
+        warnings.append(f"{cap}: no points left (disparity empty or all outside the depth range)")
+    elif not cloud.trusted.any():
+        warnings.append(f"{cap}: no point's depth uncertainty is within trusted_sigma_pct "
+                        f"({p.trusted_sigma_pct} %); the mesh will be empty (raise "
+                        "stages.triangulate.trusted_sigma_pct, or bring the scene nearer)")
+    write_ply(out / cap / "points.ply", cloud.points_mm.astype(np.float32), None,
+              cloud_vertex_attributes(cloud), ply_comments(p.frame, cap))
+    z = cloud.points_mm[:, 2]
+    n_trusted = int(cloud.trusted.sum())
+    record = {
+        "points": len(cloud), "triangulated": n_in, "removed_outliers": removed,
+        "trusted": n_trusted,
+        "trusted_share": round(n_trusted / len(cloud), 4) if len(cloud) else None,
+        "source_counts": {str(k): int(v) for k, v in
+                          zip(*np.unique(cloud.source, return_counts=True))},
+        "depth_mm": ([float(z.min()), float(np.median(z)), float(z.max())] if len(z)
+                     else None),
+    }
+    return record, warnings
 
 
 SPEC = StageSpec(
