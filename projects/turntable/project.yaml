@@ -16,12 +16,13 @@ captures:
   - {name: cap_06, synthetic: cap_06.yaml}
   - {name: cap_07, synthetic: cap_07.yaml}
 stages:
-  # match: the default census-box window matcher. sgm-census was measured on these captures
-  # (docs/multiview.md, "Matcher for the turntable"): side-face RMS 1.06-1.33 mm instead of
-  # 1.49-1.92 mm, but the largest edge error stays 0.32 % (edge 3 went from +0.04 to +0.32 %),
-  # the per-capture meshes grow from 57-180 k to 0.1-1.07 M faces, and match + mesh took about
-  # 70 s more at load 5-7 (plus ~48 s compiling core/sgm.py on a cold numba cache): not kept.
-  match: {depth_min_mm: 450, depth_max_mm: 1400, fill: false}
+  # match: census-box, named (main's `window` became sgm-census). sgm-census was measured on
+  # these captures (docs/multiview.md, "Matcher and vote weights for the turntable"): side-face
+  # RMS 1.06-1.33 mm instead of 1.49-1.92 mm, but the largest edge error stays 0.32 % (edge 3
+  # +0.04 -> +0.32 %), the per-capture meshes grow from 57-180 k to 0.1-1.07 M faces, and match +
+  # mesh took about 70 s more at load 5-7 (plus ~48 s compiling core/sgm.py on a cold numba
+  # cache), a third of the 3-minute budget for no gain in the dimensions.
+  match: {method: census-box, depth_min_mm: 450, depth_max_mm: 1400, fill: false}
   fuse: {roi_radius_mm: 200, voxel_mm: 1.5, trunc_mm: 6.0}
 objects:
   - {name: box, type: box, edges_mm: [160, 110, 80], tolerance_pct: 0.5, tolerance_mm: null,
