@@ -38,25 +38,14 @@ reaches them; then a speckle filter and a median over the matched pixels (docs/m
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange, types
-from numba.extending import intrinsic
+from numba import njit, prange
+
+from .sgm_kernels import _popcount
 
 #: Largest census window bit count (one uint64 per pixel).
 MAX_CENSUS_BITS = 63
-#: Value of a path cost that can never win (int16 storage; see :func:`_check_penalties`).
-_BIG = 30000
 #: Side of the opening that drops stray unmatchable pixels (:func:`finish`).
 _OPEN_PX = 5
-
-
-@intrinsic
-def _popcount(typingctx, x):
-    """Number of set bits of a uint64 (LLVM ``ctpop``: one instruction on current CPUs)."""
-    sig = types.uint64(types.uint64)
-
-    def codegen(context, builder, signature, args):
-        return builder.ctpop(args[0])
-    return sig, codegen
 
 
 def census_codes(grey: np.ndarray, half_w: int, half_h: int) -> np.ndarray:
@@ -89,32 +78,6 @@ def _census(grey, pad, half_w, half_h):
     return out
 
 
-@njit(cache=True)
-def _path_step(prev, mprev, cost_row, out, p1, p2):
-    """One step of a path: ``out[1:D+1] = C + min(...) - min(prev)``; returns ``min(out)``.
-
-    ``prev``/``out`` have a sentinel (``_BIG``) at index 0 and D + 1.
-    """
-    n = cost_row.shape[0]
-    jump = mprev + p2
-    m = _BIG
-    for d in range(n):
-        v = min(prev[d + 1], prev[d] + p1, prev[d + 2] + p1, jump)
-        val = cost_row[d] + v - mprev
-        out[d + 1] = val
-        m = min(m, val)
-    return m
-
-
-@njit(cache=True)
-def _adapted_p2(p1, p2, t_gl, g_a, g_b):
-    if t_gl <= 0:
-        return p2
-    grad = abs(np.int64(g_a) - np.int64(g_b))
-    q = (p2 * t_gl) // (t_gl + grad)
-    return max(p1 + 1, q)
-
-
 #: Rows of a band's warm-up above its first row: its vertical and diagonal paths start there.
 WARMUP_ROWS = 16
 
@@ -126,180 +89,40 @@ def band_edges(h: int) -> np.ndarray:
     return np.linspace(0, h, n + 1).astype(np.int64)
 
 
-@njit(cache=True, parallel=True)
-def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, warmup):
-    """SGM over row bands ``[edges[i], edges[i + 1])`` in parallel (see :func:`_sweep_band`).
+#: Bytes of the bands' buffers of downward sums that may be held at once (a band's buffer is
+#: its rows x W x D int16); beyond it bands run one at a time, each split among the threads.
+SWEEP_BUDGET_BYTES = 256 * 2**20
+
+
+def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, warmup,
+              budget_bytes=SWEEP_BUDGET_BYTES):
+    """SGM over row bands ``[edges[i], edges[i + 1])`` (see :mod:`workflow.core.sgm_kernels`).
 
     Returns ``(disp_int, disp_sub, peak, curv, lr_diff)`` as (H, W) arrays: the winning
     disparity index (int16, -1 where no disparity is inside the right image), the sub-pixel
     disparity (float32, ``d_min`` added; inf where none), the peak ratio ``(c2 - c1) / c2``
     (float32; 0 where there is no non-adjacent competitor), the curvature of ``S`` at the winner
     (float32 in [0, 1]) and ``|d_left - d_right|`` (float32, inf where the right partner has
-    no candidate).
+    no candidate). The bands run in parallel in groups whose buffers of downward sums stay
+    within ``budget_bytes``; the result does not depend on the grouping or the thread count.
     """
+    from .sgm_kernels import sweep_bands
+
     h, w = code_l.shape
     disp_int = np.full((h, w), -1, np.int16)
     disp_sub = np.full((h, w), np.inf, np.float32)
     peak = np.zeros((h, w), np.float32)
     curv = np.zeros((h, w), np.float32)
     lr_diff = np.full((h, w), np.inf, np.float32)
-    for bu in prange(edges.shape[0] - 1):
-        b = np.int64(bu)
-        _sweep_band(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl,
-                    max(0, edges[b] - warmup), edges[b], edges[b + 1],
-                    min(h, edges[b + 1] + warmup), disp_int, disp_sub, peak, curv, lr_diff)
+    edges = np.asarray(edges, np.int64)
+    n_bands = len(edges) - 1
+    band_bytes = 2 * w * n_disp * int(np.max(np.diff(edges)))
+    group = max(1, min(n_bands, budget_bytes // max(band_bytes, 1)))
+    for first in range(0, n_bands, group):
+        sweep_bands(code_l, code_r, grey, int(d_min), int(n_disp), int(n_bits), int(p1),
+                    int(p2), int(t_gl), edges, int(warmup), first, min(n_bands, first + group),
+                    disp_int, disp_sub, peak, curv, lr_diff)
     return disp_int, disp_sub, peak, curv, lr_diff
-
-
-@njit(cache=True)
-def _row_cost(code_l, code_r, y, d_min, nd, bad, cost):
-    """Census Hamming cost of row ``y``; a partner outside the right image costs all bits."""
-    w = code_l.shape[1]
-    for x in range(w):
-        cl = code_l[y, x]
-        for d in range(nd):
-            xr = x - d_min - d
-            if 0 <= xr < w:
-                cost[x, d] = np.int16(_popcount(cl ^ code_r[y, xr]))
-            else:
-                cost[x, d] = bad
-
-
-@njit(cache=True)
-def _vertical_paths(cost, grey, y, dy, first, p1, p2, t_gl, lp, lc, mp, mc):
-    """The vertical (k = 0) and two diagonal paths of row ``y`` from row ``y - dy`` (from x,
-    x - 1, x + 1); ``lp``/``mp`` hold that row's path costs and minima, ``lc``/``mc`` get
-    this row's."""
-    w = cost.shape[0]
-    for x in range(w):
-        for k in range(3):
-            px = x
-            if k == 1:
-                px = x - 1
-            elif k == 2:
-                px = x + 1
-            p2e = p2
-            if not first and 0 <= px < w:
-                p2e = _adapted_p2(p1, p2, t_gl, grey[y, x], grey[y - dy, px])
-            mc[k, x + 1] = _path_step(lp[k, px + 1], mp[k, px + 1], cost[x],
-                                      lc[k, x + 1], p1, p2e)
-
-
-@njit(cache=True)
-def _path_state(w, nd):
-    lp = np.zeros((3, w + 2, nd + 2), np.int16)
-    lc = np.zeros((3, w + 2, nd + 2), np.int16)
-    for k in range(3):
-        lp[k, :, 0] = _BIG
-        lp[k, :, nd + 1] = _BIG
-        lc[k, :, 0] = _BIG
-        lc[k, :, nd + 1] = _BIG
-    return lp, lc, np.zeros((3, w + 2), np.int64), np.zeros((3, w + 2), np.int64)
-
-
-@njit(cache=True)
-def _sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, y0, y1, y_end,
-                disp_int, disp_sub, peak, curv, lr_diff):
-    """Rows ``[y0, y1)`` of the output: a top-down sweep from ``y_start`` keeps the three
-    downward paths of the band's rows, then a bottom-up sweep from ``y_end - 1`` adds the
-    three upward paths and the two horizontal ones (eight paths in all)."""
-    w = code_l.shape[1]
-    cost = np.empty((w, nd), np.int16)
-    s = np.empty((w, nd), np.int16)
-    down = np.empty((y1 - y0, w, nd), np.int16)
-    hp = np.zeros(nd + 2, np.int16)
-    hc = np.zeros(nd + 2, np.int16)
-    best_r = np.empty(w, np.int64)
-    idx_r = np.empty(w, np.int64)
-    bad = np.int16(n_bits)
-    never = _BIG * 8
-
-    # x padding of the path state: a path entering from outside starts fresh; d padding: a
-    # sentinel
-    lp, lc, mp, mc = _path_state(w, nd)
-    for y in range(y_start, y1):
-        _row_cost(code_l, code_r, y, d_min, nd, bad, cost)
-        _vertical_paths(cost, grey, y, 1, y == y_start, p1, p2, t_gl, lp, lc, mp, mc)
-        if y >= y0:
-            for x in range(w):
-                for d in range(nd):
-                    down[y - y0, x, d] = (lc[0, x + 1, d + 1] + lc[1, x + 1, d + 1]
-                                          + lc[2, x + 1, d + 1])
-        lp, lc = lc, lp
-        mp, mc = mc, mp
-    lp, lc, mp, mc = _path_state(w, nd)
-    for y in range(y_end - 1, y0 - 1, -1):
-        _row_cost(code_l, code_r, y, d_min, nd, bad, cost)
-        _vertical_paths(cost, grey, y, -1, y == y_end - 1, p1, p2, t_gl, lp, lc, mp, mc)
-        lp, lc = lc, lp
-        mp, mc = mc, mp
-        if y >= y1:
-            continue
-        for x in range(w):
-            for d in range(nd):
-                s[x, d] = (down[y - y0, x, d] + lp[0, x + 1, d + 1] + lp[1, x + 1, d + 1]
-                           + lp[2, x + 1, d + 1])
-        # horizontal paths along the row: left to right, then right to left
-        for k in range(2):
-            hp[:] = 0
-            hp[0] = _BIG
-            hp[nd + 1] = _BIG
-            hc[0] = _BIG
-            hc[nd + 1] = _BIG
-            m = 0
-            for i in range(w):
-                x = i if k == 0 else w - 1 - i
-                px = x - 1 if k == 0 else x + 1
-                p2e = p2
-                if 0 <= px < w:
-                    p2e = _adapted_p2(p1, p2, t_gl, grey[y, x], grey[y, px])
-                m = _path_step(hp, m, cost[x], hc, p1, p2e)
-                for d in range(nd):
-                    s[x, d] += hc[d + 1]
-                hp, hc = hc, hp
-
-        # right view: right pixel xr = x - d_min - d sees S(x, d); smallest d wins ties
-        best_r[:] = never
-        idx_r[:] = -1
-        for x in range(w):
-            for d in range(nd):
-                xr = x - d_min - d
-                if 0 <= xr < w and s[x, d] < best_r[xr]:
-                    best_r[xr] = s[x, d]
-                    idx_r[xr] = d
-        # left view: winner, non-adjacent second, sub-pixel, left-right difference
-        for x in range(w):
-            lo = max(0, x - d_min - w + 1)
-            hi = min(nd - 1, x - d_min)
-            if hi < lo:
-                continue
-            row = s[x]
-            c1 = never
-            for d in range(lo, hi + 1):
-                c1 = min(c1, row[d])
-            bi = lo
-            while row[bi] != c1:
-                bi += 1
-            c2 = never
-            for d in range(lo, bi - 1):
-                c2 = min(c2, row[d])
-            for d in range(bi + 2, hi + 1):
-                c2 = min(c2, row[d])
-            disp_int[y, x] = bi
-            sub = 0.0
-            if lo < bi < hi:
-                cm = np.float32(s[x, bi - 1])
-                cp = np.float32(s[x, bi + 1])
-                den = cm + cp - 2.0 * c1
-                if den > 0:
-                    sub = min(max((cm - cp) / (2.0 * den), -0.5), 0.5)
-                    curv[y, x] = den / max(cm + cp, 1.0)
-            disp_sub[y, x] = np.float32(d_min + bi + sub)
-            if c2 < never:
-                peak[y, x] = (c2 - c1) / max(np.float32(c2), 1.0)
-            xr = x - d_min - bi
-            if idx_r[xr] >= 0:
-                lr_diff[y, x] = abs(idx_r[xr] - bi)
 
 
 @njit(cache=True, parallel=True)

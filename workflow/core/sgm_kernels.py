@@ -1,0 +1,314 @@
+"""Compiled inner loops of semi-global matching (:mod:`workflow.core.sgm`).
+
+The arithmetic of a path step is done in int16 and wraps (:func:`_add16`, :func:`_sub16`), so
+LLVM vectorises the loops over the disparities 16 lanes wide (AVX2); numba's own integer
+arithmetic widens to int64, four lanes. Wrapping changes nothing: every path cost and its
+operands stay below 32767 (``_BIG`` + P1 <= 30252, ``min + P2 <= 2 x 6063``; :mod:`sgm_options`
+bounds P2 to 6000 and P1 to 4 x 63), and the sums over paths are stored in int16 as before
+(where they would exceed it they wrapped in the former int64 code's stores just the same).
+
+Two schedules give the same numbers (each output cell is computed by the same operations in
+the same order, whatever thread does it):
+
+* bands in parallel (:func:`sweep_bands`): each band is one task with its own buffers;
+* one band at a time, its rows split among the threads (:func:`sweep_band_rows`): for a large
+  image, where the bands' buffers of downward sums together would exceed the memory budget.
+  The horizontal paths of every band row are added to those sums in a row-parallel pass
+  between the two sweeps; the vertical and diagonal paths of a row are split into column
+  chunks, and the winners are taken per column chunk.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange, types
+from numba.extending import intrinsic
+
+#: Value of a path cost that can never win (int16 storage; see the module docstring).
+BIG = 30000
+#: Never reached by a sum of eight int16 path costs (the former int64 "no candidate" value).
+_NEVER = BIG * 8
+
+
+@intrinsic
+def _popcount(typingctx, x):
+    """Number of set bits of a uint64 (LLVM ``ctpop``: one instruction on current CPUs)."""
+    sig = types.uint64(types.uint64)
+
+    def codegen(context, builder, signature, args):
+        return builder.ctpop(args[0])
+    return sig, codegen
+
+
+@intrinsic
+def _add16(typingctx, a, b):
+    """``a + b`` in int16, wrapping (numba's ``+`` widens to int64 and stops 16-lane SIMD)."""
+    sig = types.int16(types.int16, types.int16)
+
+    def codegen(context, builder, signature, args):
+        return builder.add(args[0], args[1])
+    return sig, codegen
+
+
+@intrinsic
+def _sub16(typingctx, a, b):
+    """``a - b`` in int16, wrapping."""
+    sig = types.int16(types.int16, types.int16)
+
+    def codegen(context, builder, signature, args):
+        return builder.sub(args[0], args[1])
+    return sig, codegen
+
+
+@njit(cache=True)
+def adapted_p2(p1, p2, t_gl, g_a, g_b):
+    """P2 across an intensity step ``|g_a - g_b|``: ``max(P1 + 1, P2 T / (T + step))``."""
+    if t_gl <= 0:
+        return p2
+    grad = abs(np.int64(g_a) - np.int64(g_b))
+    q = (p2 * t_gl) // (t_gl + grad)
+    return max(p1 + 1, q)
+
+
+@njit(cache=True)
+def _step(prev, pr, mprev, cost, cx, out, orow, p1, jump):
+    """One path step: ``out[orow, 1:D+1] = C + min(...) - mprev`` from ``prev[pr]`` (both
+    padded with a ``BIG`` sentinel at 0 and D + 1); returns the new minimum. int16 throughout."""
+    nd = cost.shape[1]
+    m = np.int16(BIG)
+    for d in range(nd):
+        v = min(min(prev[pr, d + 1], jump),
+                min(_add16(prev[pr, d], p1), _add16(prev[pr, d + 2], p1)))
+        val = _sub16(_add16(cost[cx, d], v), mprev)
+        out[orow, d + 1] = val
+        m = min(m, val)
+    return m
+
+
+@njit(cache=True)
+def row_cost(code_l, code_r, y, d_min, bad, cost, x0, x1):
+    """Census Hamming cost of row ``y``, columns ``[x0, x1)``, into ``cost`` (W x D int16); a
+    partner outside the right image costs all bits (``bad``)."""
+    w = code_l.shape[1]
+    nd = cost.shape[1]
+    for x in range(x0, x1):
+        cl = code_l[y, x]
+        xd = x - d_min
+        lo = min(nd, max(0, xd - w + 1))          # d below lo: partner right of the image
+        hi = max(lo, min(nd, xd + 1))             # d from hi: partner left of the image
+        for d in range(lo):
+            cost[x, d] = bad
+        # unsigned indices: numba adds no negative-index wraparound, so the reversed read of
+        # the right codes stays affine and vectorises
+        base = np.uint64(xd - lo)
+        c0 = np.uint64(lo)
+        for t in range(np.uint64(hi - lo)):
+            cost[x, c0 + t] = np.int16(_popcount(cl ^ code_r[y, base - t]))
+        for d in range(hi, nd):
+            cost[x, d] = bad
+
+
+@njit(cache=True)
+def path_state(w, nd):
+    """Path costs of the previous and current row (3 paths x (W + 2) x (D + 2) int16, padded:
+    a path entering from outside the image starts afresh, a disparity outside has ``BIG``)
+    and their minima (int16)."""
+    lp = np.zeros((3 * (w + 2), nd + 2), np.int16)
+    lc = np.zeros((3 * (w + 2), nd + 2), np.int16)
+    lp[:, 0] = BIG
+    lp[:, nd + 1] = BIG
+    lc[:, 0] = BIG
+    lc[:, nd + 1] = BIG
+    return lp, lc, np.zeros(3 * (w + 2), np.int16), np.zeros(3 * (w + 2), np.int16)
+
+
+@njit(cache=True)
+def vertical_paths(cost, grey, y, dy, first, p1, p2, t_gl, lp, lc, mp, mc, acc, arow, add_acc,
+                   x0, x1):
+    """The vertical and two diagonal paths of row ``y`` from row ``y - dy`` (from x, x - 1,
+    x + 1), columns ``[x0, x1)``: ``lp``/``mp`` hold that row's path costs and minima (path k
+    of column x at row ``k (W + 2) + x + 1``), ``lc``/``mc`` get this row's. The three paths'
+    sum goes to ``acc[arow + x]`` (plus what it held if ``add_acc``)."""
+    w = cost.shape[0]
+    nd = cost.shape[1]
+    p1s = np.int16(p1)
+    for x in range(x0, x1):
+        for k in range(3):
+            px = x
+            if k == 1:
+                px = x - 1
+            elif k == 2:
+                px = x + 1
+            p2e = p2
+            if not first and 0 <= px < w:
+                p2e = adapted_p2(p1, p2, t_gl, grey[y, x], grey[y - dy, px])
+            pr = k * (w + 2) + px + 1
+            orow = k * (w + 2) + x + 1
+            mpr = mp[pr]
+            mc[orow] = _step(lp, pr, mpr, cost, x, lc, orow, p1s, np.int16(mpr + p2e))
+        ra = x + 1
+        rb = (w + 2) + x + 1
+        rc = 2 * (w + 2) + x + 1
+        ar = arow + x
+        if add_acc:
+            for d in range(nd):
+                acc[ar, d] = _add16(acc[ar, d], _add16(lc[ra, d + 1],
+                                                       _add16(lc[rb, d + 1], lc[rc, d + 1])))
+        else:
+            for d in range(nd):
+                acc[ar, d] = _add16(lc[ra, d + 1], _add16(lc[rb, d + 1], lc[rc, d + 1]))
+
+
+@njit(cache=True)
+def horizontal_paths(cost, grey, y, p1, p2, t_gl, acc, arow, hp, hc):
+    """Add the left-to-right and right-to-left paths of row ``y`` to ``acc[arow + x]``;
+    ``hp``/``hc`` are 2 x (D + 2) int16 scratch rows."""
+    w = cost.shape[0]
+    nd = cost.shape[1]
+    p1s = np.int16(p1)
+    for k in range(2):
+        hp[:, :] = 0
+        hp[:, 0] = BIG
+        hp[:, nd + 1] = BIG
+        hc[:, 0] = BIG
+        hc[:, nd + 1] = BIG
+        m = np.int16(0)
+        for i in range(w):
+            x = i if k == 0 else w - 1 - i
+            px = x - 1 if k == 0 else x + 1
+            p2e = p2
+            if 0 <= px < w:
+                p2e = adapted_p2(p1, p2, t_gl, grey[y, x], grey[y, px])
+            m = _step(hp, 0, m, cost, x, hc, 0, p1s, np.int16(m + p2e))
+            ar = arow + x
+            for d in range(nd):
+                acc[ar, d] = _add16(acc[ar, d], hc[0, d + 1])
+            hp, hc = hc, hp
+
+
+@njit(cache=True)
+def right_winner(s, d_min, best_r, idx_r, x0, x1):
+    """Right view's winner: right pixel ``xr = x - d_min - d`` sees ``S(x, d)``; smallest d
+    wins ties. Scans the left columns ``[x0, x1)`` in order; ``idx_r`` -1 = no candidate yet."""
+    w = s.shape[0]
+    nd = s.shape[1]
+    for x in range(x0, x1):
+        xd = x - d_min
+        lo = min(nd, max(0, xd - w + 1))
+        hi = max(lo, min(nd, xd + 1))
+        base = np.uint64(xd - lo)
+        c0 = np.uint64(lo)
+        for t in range(np.uint64(hi - lo)):      # unsigned: see row_cost
+            j = base - t
+            val = s[x, c0 + t]
+            b = best_r[j]
+            i = idx_r[j]
+            take = (val < b) | (i < 0)
+            best_r[j] = val if take else b
+            idx_r[j] = np.int16(c0 + t) if take else i
+
+
+@njit(cache=True)
+def _min16(row, a, b, m):
+    """``min(m, row[a:b])`` of an int16 row (``m`` if empty)."""
+    if b > a:
+        c0 = np.uint64(a)
+        for t in range(np.uint64(b - a)):
+            m = min(m, row[c0 + t])
+    return m
+
+
+@njit(cache=True)
+def left_winner(s, y, d_min, idx_r, x0, x1, disp_int, disp_sub, peak, curv, lr_diff):
+    """Left view's winner of row ``y``, columns ``[x0, x1)``: the winner, the best
+    non-adjacent cost, sub-pixel parabola, curvature, left-right difference."""
+    w = s.shape[0]
+    nd = s.shape[1]
+    for x in range(x0, x1):
+        lo = max(0, x - d_min - w + 1)
+        hi = min(nd - 1, x - d_min)
+        if hi < lo:
+            continue
+        # unsigned indices (see row_cost): the min loops vectorise
+        row = s[x]
+        c16 = _min16(row, lo, hi + 1, np.int16(32767))
+        bi = lo
+        while row[bi] != c16:
+            bi += 1
+        # best non-adjacent cost: every d but bi - 1 .. bi + 1
+        m16 = _min16(row, lo, bi - 1, np.int16(32767))
+        m16 = _min16(row, bi + 2, hi + 1, m16)
+        c1 = np.int64(c16)
+        c2 = np.int64(m16) if (bi - 1 > lo or bi + 2 <= hi) else _NEVER
+        disp_int[y, x] = bi
+        sub = 0.0
+        if lo < bi < hi:
+            cm = np.float32(s[x, bi - 1])
+            cp = np.float32(s[x, bi + 1])
+            den = cm + cp - 2.0 * c1
+            if den > 0:
+                sub = min(max((cm - cp) / (2.0 * den), -0.5), 0.5)
+                curv[y, x] = den / max(cm + cp, 1.0)
+        disp_sub[y, x] = np.float32(d_min + bi + sub)
+        if c2 < _NEVER:
+            peak[y, x] = (c2 - c1) / max(np.float32(c2), 1.0)
+        xr = x - d_min - bi
+        if idx_r[xr] >= 0:
+            lr_diff[y, x] = abs(np.int64(idx_r[xr]) - bi)
+
+
+@njit(cache=True)
+def sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, y0, y1, y_end,
+               disp_int, disp_sub, peak, curv, lr_diff):
+    """Rows ``[y0, y1)`` of the output, single-threaded: a top-down sweep from ``y_start``
+    keeps the three downward paths of the band's rows, then a bottom-up sweep from
+    ``y_end - 1`` adds the three upward paths and the two horizontal ones (eight paths)."""
+    w = code_l.shape[1]
+    cost = np.empty((w, nd), np.int16)
+    s = np.empty((w, nd), np.int16)
+    down = np.empty(((y1 - y0) * w, nd), np.int16)
+    hp = np.zeros((1, nd + 2), np.int16)
+    hc = np.zeros((1, nd + 2), np.int16)
+    best_r = np.empty(w, np.int16)
+    idx_r = np.empty(w, np.int16)
+    bad = np.int16(n_bits)
+    lp, lc, mp, mc = path_state(w, nd)
+    for y in range(y_start, y1):
+        row_cost(code_l, code_r, y, d_min, bad, cost, 0, w)
+        # rows of the warm-up go to s, which is overwritten later
+        if y >= y0:
+            vertical_paths(cost, grey, y, 1, y == y_start, p1, p2, t_gl, lp, lc, mp, mc,
+                           down, (y - y0) * w, False, 0, w)
+        else:
+            vertical_paths(cost, grey, y, 1, y == y_start, p1, p2, t_gl, lp, lc, mp, mc,
+                           s, 0, False, 0, w)
+        lp, lc = lc, lp
+        mp, mc = mc, mp
+    lp, lc, mp, mc = path_state(w, nd)
+    for y in range(y_end - 1, y0 - 1, -1):
+        row_cost(code_l, code_r, y, d_min, bad, cost, 0, w)
+        if y < y1:
+            s[:, :] = down[(y - y0) * w:(y - y0 + 1) * w]
+        vertical_paths(cost, grey, y, -1, y == y_end - 1, p1, p2, t_gl, lp, lc, mp, mc,
+                       s, 0, y < y1, 0, w)
+        lp, lc = lc, lp
+        mp, mc = mc, mp
+        if y >= y1:
+            continue
+        horizontal_paths(cost, grey, y, p1, p2, t_gl, s, 0, hp, hc)
+        best_r[:] = BIG
+        idx_r[:] = -1
+        right_winner(s, d_min, best_r, idx_r, 0, w)
+        left_winner(s, y, d_min, idx_r, 0, w, disp_int, disp_sub, peak, curv, lr_diff)
+
+
+@njit(cache=True, parallel=True)
+def sweep_bands(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, edges, warmup, first,
+                last, disp_int, disp_sub, peak, curv, lr_diff):
+    """Bands ``first .. last - 1`` of ``edges``, one task each (see :func:`sweep_band`)."""
+    h = code_l.shape[0]
+    for bu in prange(last - first):
+        b = np.int64(bu) + first
+        sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl,
+                   max(0, edges[b] - warmup), edges[b], edges[b + 1],
+                   min(h, edges[b + 1] + warmup), disp_int, disp_sub, peak, curv, lr_diff)
