@@ -92,10 +92,12 @@ def band_edges(h: int) -> np.ndarray:
 #: Bytes of the bands' buffers of downward sums that may be held at once (a band's buffer is
 #: its rows x W x D int16); beyond it bands run one at a time, each split among the threads.
 SWEEP_BUDGET_BYTES = 256 * 2**20
+#: Rows per block (and columns of overlap) of a band split among the threads.
+GHOST_COLUMNS = 8
 
 
 def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, warmup,
-              budget_bytes=SWEEP_BUDGET_BYTES):
+              budget_bytes=None):
     """SGM over row bands ``[edges[i], edges[i + 1])`` (see :mod:`workflow.core.sgm_kernels`).
 
     Returns ``(disp_int, disp_sub, peak, curv, lr_diff)`` as (H, W) arrays: the winning
@@ -104,9 +106,12 @@ def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, 
     (float32; 0 where there is no non-adjacent competitor), the curvature of ``S`` at the winner
     (float32 in [0, 1]) and ``|d_left - d_right|`` (float32, inf where the right partner has
     no candidate). The bands run in parallel in groups whose buffers of downward sums stay
-    within ``budget_bytes``; the result does not depend on the grouping or the thread count.
+    within ``budget_bytes`` (None: :data:`SWEEP_BUDGET_BYTES`); the result does not depend on
+    the grouping or the thread count.
     """
-    from .sgm_kernels import sweep_bands
+    import numba
+
+    from .sgm_kernels import sweep_band_rows, sweep_bands
 
     h, w = code_l.shape
     disp_int = np.full((h, w), -1, np.int16)
@@ -116,12 +121,23 @@ def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, 
     lr_diff = np.full((h, w), np.inf, np.float32)
     edges = np.asarray(edges, np.int64)
     n_bands = len(edges) - 1
+    outs = (disp_int, disp_sub, peak, curv, lr_diff)
+    scalars = (int(d_min), int(n_disp), int(n_bits), int(p1), int(p2), int(t_gl))
+    budget_bytes = SWEEP_BUDGET_BYTES if budget_bytes is None else budget_bytes
     band_bytes = 2 * w * n_disp * int(np.max(np.diff(edges)))
     group = max(1, min(n_bands, budget_bytes // max(band_bytes, 1)))
-    for first in range(0, n_bands, group):
-        sweep_bands(code_l, code_r, grey, int(d_min), int(n_disp), int(n_bits), int(p1),
-                    int(p2), int(t_gl), edges, int(warmup), first, min(n_bands, first + group),
-                    disp_int, disp_sub, peak, curv, lr_diff)
+    threads = numba.get_num_threads()
+    if group >= min(n_bands, threads):
+        for first in range(0, n_bands, group):
+            sweep_bands(code_l, code_r, grey, *scalars, edges, int(warmup), first,
+                        min(n_bands, first + group), *outs)
+    else:
+        # fewer bands fit than there are threads: one band at a time, split among them
+        x_edges = np.linspace(0, w, max(1, min(w // 64, threads)) + 1).astype(np.int64)
+        for b in range(n_bands):
+            sweep_band_rows(code_l, code_r, grey, *scalars, max(0, edges[b] - warmup),
+                            edges[b], edges[b + 1], min(h, edges[b + 1] + warmup), x_edges,
+                            GHOST_COLUMNS, *outs)
     return disp_int, disp_sub, peak, curv, lr_diff
 
 

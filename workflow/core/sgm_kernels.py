@@ -70,7 +70,7 @@ def adapted_p2(p1, p2, t_gl, g_a, g_b):
     return max(p1 + 1, q)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _step(prev, pr, mprev, cost, cx, out, orow, p1, jump):
     """One path step: ``out[orow, 1:D+1] = C + min(...) - mprev`` from ``prev[pr]`` (both
     padded with a ``BIG`` sentinel at 0 and D + 1); returns the new minimum. int16 throughout."""
@@ -86,9 +86,9 @@ def _step(prev, pr, mprev, cost, cx, out, orow, p1, jump):
 
 
 @njit(cache=True)
-def row_cost(code_l, code_r, y, d_min, bad, cost, x0, x1):
-    """Census Hamming cost of row ``y``, columns ``[x0, x1)``, into ``cost`` (W x D int16); a
-    partner outside the right image costs all bits (``bad``)."""
+def row_cost(code_l, code_r, y, d_min, bad, cost, x0, x1, xo):
+    """Census Hamming cost of row ``y``, columns ``[x0, x1)``, into ``cost[x - xo]`` (int16);
+    a partner outside the right image costs all bits (``bad``)."""
     w = code_l.shape[1]
     nd = cost.shape[1]
     for x in range(x0, x1):
@@ -96,16 +96,17 @@ def row_cost(code_l, code_r, y, d_min, bad, cost, x0, x1):
         xd = x - d_min
         lo = min(nd, max(0, xd - w + 1))          # d below lo: partner right of the image
         hi = max(lo, min(nd, xd + 1))             # d from hi: partner left of the image
+        xc = x - xo
         for d in range(lo):
-            cost[x, d] = bad
+            cost[xc, d] = bad
         # unsigned indices: numba adds no negative-index wraparound, so the reversed read of
         # the right codes stays affine and vectorises
         base = np.uint64(xd - lo)
         c0 = np.uint64(lo)
         for t in range(np.uint64(hi - lo)):
-            cost[x, c0 + t] = np.int16(_popcount(cl ^ code_r[y, base - t]))
+            cost[xc, c0 + t] = np.int16(_popcount(cl ^ code_r[y, base - t]))
         for d in range(hi, nd):
-            cost[x, d] = bad
+            cost[xc, d] = bad
 
 
 @njit(cache=True)
@@ -123,32 +124,44 @@ def path_state(w, nd):
 
 
 @njit(cache=True)
-def vertical_paths(cost, grey, y, dy, first, p1, p2, t_gl, lp, lc, mp, mc, acc, arow, add_acc,
-                   x0, x1):
+def p2_table(p1, p2, t_gl):
+    """:func:`adapted_p2` for every intensity step 0..255 (int64), computed once."""
+    out = np.empty(256, np.int64)
+    for g in range(256):
+        out[g] = adapted_p2(p1, p2, t_gl, g, 0)
+    return out
+
+
+@njit(cache=True)
+def vertical_paths(cost, grey, y, dy, first, p1, p2, p2t, lp, lc, mp, mc, acc, arow, add_acc,
+                   x0, x1, xo):
     """The vertical and two diagonal paths of row ``y`` from row ``y - dy`` (from x, x - 1,
     x + 1), columns ``[x0, x1)``: ``lp``/``mp`` hold that row's path costs and minima (path k
     of column x at row ``k (W + 2) + x + 1``), ``lc``/``mc`` get this row's. The three paths'
-    sum goes to ``acc[arow + x]`` (plus what it held if ``add_acc``)."""
+    sum goes to ``acc[arow + x]`` (plus what it held if ``add_acc``). ``p2t``: :func:`p2_table`.
+    The arrays may hold a column window of the image: their column x is the image's
+    ``x + xo``."""
     w = cost.shape[0]
+    gw = grey.shape[1]
     nd = cost.shape[1]
     p1s = np.int16(p1)
     for x in range(x0, x1):
-        for k in range(3):
-            px = x
-            if k == 1:
-                px = x - 1
-            elif k == 2:
-                px = x + 1
-            p2e = p2
-            if not first and 0 <= px < w:
-                p2e = adapted_p2(p1, p2, t_gl, grey[y, x], grey[y - dy, px])
-            pr = k * (w + 2) + px + 1
-            orow = k * (w + 2) + x + 1
-            mpr = mp[pr]
-            mc[orow] = _step(lp, pr, mpr, cost, x, lc, orow, p1s, np.int16(mpr + p2e))
-        ra = x + 1
+        xg = x + xo
+        g = np.int64(grey[y, xg])
+        ja = jb = jc = p2
+        if not first:
+            ja = p2t[abs(g - np.int64(grey[y - dy, xg]))]
+            if xg > 0:
+                jb = p2t[abs(g - np.int64(grey[y - dy, xg - 1]))]
+            if xg + 1 < gw:
+                jc = p2t[abs(g - np.int64(grey[y - dy, xg + 1]))]
+        ra = x + 1                      # path k's row of column x; its source: x, x - 1, x + 1
         rb = (w + 2) + x + 1
         rc = 2 * (w + 2) + x + 1
+        ma, mb, mcc = mp[ra], mp[rb - 1], mp[rc + 1]
+        mc[ra] = _step(lp, ra, ma, cost, x, lc, ra, p1s, np.int16(ma + ja))
+        mc[rb] = _step(lp, rb - 1, mb, cost, x, lc, rb, p1s, np.int16(mb + jb))
+        mc[rc] = _step(lp, rc + 1, mcc, cost, x, lc, rc, p1s, np.int16(mcc + jc))
         ar = arow + x
         if add_acc:
             for d in range(nd):
@@ -160,7 +173,7 @@ def vertical_paths(cost, grey, y, dy, first, p1, p2, t_gl, lp, lc, mp, mc, acc, 
 
 
 @njit(cache=True)
-def horizontal_paths(cost, grey, y, p1, p2, t_gl, acc, arow, hp, hc):
+def horizontal_paths(cost, grey, y, p1, p2, p2t, acc, arow, hp, hc):
     """Add the left-to-right and right-to-left paths of row ``y`` to ``acc[arow + x]``;
     ``hp``/``hc`` are 2 x (D + 2) int16 scratch rows."""
     w = cost.shape[0]
@@ -178,7 +191,7 @@ def horizontal_paths(cost, grey, y, p1, p2, t_gl, acc, arow, hp, hc):
             px = x - 1 if k == 0 else x + 1
             p2e = p2
             if 0 <= px < w:
-                p2e = adapted_p2(p1, p2, t_gl, grey[y, x], grey[y, px])
+                p2e = p2t[abs(np.int64(grey[y, x]) - np.int64(grey[y, px]))]
             m = _step(hp, 0, m, cost, x, hc, 0, p1s, np.int16(m + p2e))
             ar = arow + x
             for d in range(nd):
@@ -272,30 +285,31 @@ def sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, y
     best_r = np.empty(w, np.int16)
     idx_r = np.empty(w, np.int16)
     bad = np.int16(n_bits)
+    p2t = p2_table(p1, p2, t_gl)
     lp, lc, mp, mc = path_state(w, nd)
     for y in range(y_start, y1):
-        row_cost(code_l, code_r, y, d_min, bad, cost, 0, w)
+        row_cost(code_l, code_r, y, d_min, bad, cost, 0, w, 0)
         # rows of the warm-up go to s, which is overwritten later
         if y >= y0:
-            vertical_paths(cost, grey, y, 1, y == y_start, p1, p2, t_gl, lp, lc, mp, mc,
-                           down, (y - y0) * w, False, 0, w)
+            vertical_paths(cost, grey, y, 1, y == y_start, p1, p2, p2t, lp, lc, mp, mc,
+                           down, (y - y0) * w, False, 0, w, 0)
         else:
-            vertical_paths(cost, grey, y, 1, y == y_start, p1, p2, t_gl, lp, lc, mp, mc,
-                           s, 0, False, 0, w)
+            vertical_paths(cost, grey, y, 1, y == y_start, p1, p2, p2t, lp, lc, mp, mc,
+                           s, 0, False, 0, w, 0)
         lp, lc = lc, lp
         mp, mc = mc, mp
     lp, lc, mp, mc = path_state(w, nd)
     for y in range(y_end - 1, y0 - 1, -1):
-        row_cost(code_l, code_r, y, d_min, bad, cost, 0, w)
+        row_cost(code_l, code_r, y, d_min, bad, cost, 0, w, 0)
         if y < y1:
             s[:, :] = down[(y - y0) * w:(y - y0 + 1) * w]
-        vertical_paths(cost, grey, y, -1, y == y_end - 1, p1, p2, t_gl, lp, lc, mp, mc,
-                       s, 0, y < y1, 0, w)
+        vertical_paths(cost, grey, y, -1, y == y_end - 1, p1, p2, p2t, lp, lc, mp, mc,
+                       s, 0, y < y1, 0, w, 0)
         lp, lc = lc, lp
         mp, mc = mc, mp
         if y >= y1:
             continue
-        horizontal_paths(cost, grey, y, p1, p2, t_gl, s, 0, hp, hc)
+        horizontal_paths(cost, grey, y, p1, p2, p2t, s, 0, hp, hc)
         best_r[:] = BIG
         idx_r[:] = -1
         right_winner(s, d_min, best_r, idx_r, 0, w)
@@ -312,3 +326,97 @@ def sweep_bands(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, edges, wa
         sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl,
                    max(0, edges[b] - warmup), edges[b], edges[b + 1],
                    min(h, edges[b + 1] + warmup), disp_int, disp_sub, peak, curv, lr_diff)
+
+
+@njit(cache=True)
+def _chunk_block(code_l, code_r, grey, d_min, bad, p1, p2, p2t, ys, n, dy, y_first, y0, y1,
+                 x0, x1, ghost, glp, gmp, nlp, nmp, down, add):
+    """``n`` rows ``ys, ys + dy, ...`` of a sweep's three paths for the columns ``[x0, x1)``
+    alone, from the path state ``glp``/``gmp`` of the row before (image layout of
+    :func:`path_state`; ignored at the sweep's first row ``y_first``); the state after the
+    last row goes to ``nlp``/``nmp`` (these columns only). The sums of the band's rows
+    ``[y0, y1)`` are stored in (``add``: added to) ``down``.
+
+    The chunk computes ``ghost`` more columns either side itself (at most ``ghost`` rows):
+    a diagonal path carries an error from the window's edge one column per row, so the
+    window's own columns stay exact, and no chunk waits for another within the block."""
+    w = code_l.shape[1]
+    nd = down.shape[1]
+    ea = max(0, x0 - ghost)
+    eb = min(w, x1 + ghost)
+    lw = eb - ea
+    lp, lc, mp, mc = path_state(lw, nd)
+    if ys != y_first:
+        for k in range(3):
+            for x in range(ea, eb):
+                lp[k * (lw + 2) + x - ea + 1] = glp[k * (w + 2) + x + 1]
+                mp[k * (lw + 2) + x - ea + 1] = gmp[k * (w + 2) + x + 1]
+    cost = np.empty((lw, nd), np.int16)
+    acc = np.empty((lw, nd), np.int16)
+    for i in range(n):
+        y = ys + i * dy
+        row_cost(code_l, code_r, y, d_min, bad, cost, ea, eb, ea)
+        vertical_paths(cost, grey, y, dy, y == y_first, p1, p2, p2t, lp, lc, mp, mc, acc, 0,
+                       False, 0, lw, ea)
+        lp, lc = lc, lp
+        mp, mc = mc, mp
+        if y0 <= y < y1:
+            r = (y - y0) * w
+            for x in range(x0, x1):
+                if add:
+                    for d in range(nd):
+                        down[r + x, d] = _add16(down[r + x, d], acc[x - ea, d])
+                else:
+                    for d in range(nd):
+                        down[r + x, d] = acc[x - ea, d]
+    for k in range(3):
+        for x in range(x0, x1):
+            nlp[k * (w + 2) + x + 1] = lp[k * (lw + 2) + x - ea + 1]
+            nmp[k * (w + 2) + x + 1] = mp[k * (lw + 2) + x - ea + 1]
+
+
+@njit(cache=True, parallel=True)
+def sweep_band_rows(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, y0, y1,
+                    y_end, x_edges, ghost, disp_int, disp_sub, peak, curv, lr_diff):
+    """:func:`sweep_band` with the band split among the threads: column chunks ``x_edges``
+    for blocks of ``ghost`` rows of the vertical and diagonal paths (:func:`_chunk_block`),
+    the horizontal paths and the winners row by row in parallel."""
+    w = code_l.shape[1]
+    nc = x_edges.shape[0] - 1
+    down = np.empty(((y1 - y0) * w, nd), np.int16)
+    bad = np.int16(n_bits)
+    p2t = p2_table(p1, p2, t_gl)
+    glp, nlp, gmp, nmp = path_state(w, nd)
+    for ys in range(y_start, y1, ghost):
+        n = min(ghost, y1 - ys)
+        for c in prange(nc):
+            _chunk_block(code_l, code_r, grey, d_min, bad, p1, p2, p2t, ys, n, 1, y_start,
+                         y0, y1, x_edges[c], x_edges[c + 1], ghost, glp, gmp, nlp, nmp, down,
+                         False)
+        glp, nlp = nlp, glp
+        gmp, nmp = nmp, gmp
+    for yi in prange(y1 - y0):
+        row = np.empty((w, nd), np.int16)
+        hp = np.zeros((1, nd + 2), np.int16)
+        hc = np.zeros((1, nd + 2), np.int16)
+        row_cost(code_l, code_r, y0 + yi, d_min, bad, row, 0, w, 0)
+        horizontal_paths(row, grey, y0 + yi, p1, p2, p2t, down[yi * w:(yi + 1) * w], 0, hp, hc)
+    glp, nlp, gmp, nmp = path_state(w, nd)
+    for ye in range(y_end - 1, y0 - 1, -ghost):
+        n = min(ghost, ye - y0 + 1)
+        for c in prange(nc):
+            _chunk_block(code_l, code_r, grey, d_min, bad, p1, p2, p2t, ye, n, -1, y_end - 1,
+                         y0, y1, x_edges[c], x_edges[c + 1], ghost, glp, gmp, nlp, nmp, down,
+                         True)
+        glp, nlp = nlp, glp
+        gmp, nmp = nmp, gmp
+        # the block's band rows have their eight paths now
+        lo_y = ye - n + 1
+        hi_y = min(ye + 1, y1)
+        for yu in prange(max(0, hi_y - lo_y)):
+            y = lo_y + yu
+            s = down[(y - y0) * w:(y - y0 + 1) * w]
+            best_r = np.full(w, BIG, np.int16)
+            idx_r = np.full(w, -1, np.int16)
+            right_winner(s, d_min, best_r, idx_r, 0, w)
+            left_winner(s, y, d_min, idx_r, 0, w, disp_int, disp_sub, peak, curv, lr_diff)
