@@ -91,9 +91,16 @@ def band_edges(h: int) -> np.ndarray:
 
 #: Bytes of the bands' buffers of downward sums that may be held at once (a band's buffer is
 #: its rows x W x D int16); beyond it bands run one at a time, each split among the threads.
-SWEEP_BUDGET_BYTES = 256 * 2**20
-#: Rows per block (and columns of overlap) of a band split among the threads.
-GHOST_COLUMNS = 8
+SWEEP_BUDGET_BYTES = 384 * 2**20
+
+
+def _usable_threads(threads: int) -> int:
+    """numba's thread count, at most the CPUs this process may run on: a band split among
+    more threads than cores waits for descheduled threads at every block."""
+    import os
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(threads, cores or 1))
 
 
 def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, warmup,
@@ -126,18 +133,27 @@ def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, 
     budget_bytes = SWEEP_BUDGET_BYTES if budget_bytes is None else budget_bytes
     band_bytes = 2 * w * n_disp * int(np.max(np.diff(edges)))
     group = max(1, min(n_bands, budget_bytes // max(band_bytes, 1)))
-    threads = numba.get_num_threads()
+    threads = _usable_threads(numba.get_num_threads())
     if group >= min(n_bands, threads):
         for first in range(0, n_bands, group):
             sweep_bands(code_l, code_r, grey, *scalars, edges, int(warmup), first,
                         min(n_bands, first + group), *outs)
     else:
         # fewer bands fit than there are threads: one band at a time, split among them
-        x_edges = np.linspace(0, w, max(1, min(w // 64, threads)) + 1).astype(np.int64)
-        for b in range(n_bands):
-            sweep_band_rows(code_l, code_r, grey, *scalars, max(0, edges[b] - warmup),
-                            edges[b], edges[b + 1], min(h, edges[b + 1] + warmup), x_edges,
-                            GHOST_COLUMNS, *outs)
+        # each thread a column chunk; it recomputes ``ghost`` columns either side and so runs
+        # ``ghost`` rows without waiting for the others (fewer waits: the chunk's width / 8)
+        n_chunks = max(1, min(w // 64, threads))
+        x_edges = np.linspace(0, w, n_chunks + 1).astype(np.int64)
+        ghost = int(np.clip(w // n_chunks // 8, 8, 64))
+        before = numba.get_num_threads()
+        numba.set_num_threads(min(before, n_chunks))      # no thread without a chunk
+        try:
+            for b in range(n_bands):
+                sweep_band_rows(code_l, code_r, grey, *scalars, max(0, edges[b] - warmup),
+                                edges[b], edges[b + 1], min(h, edges[b + 1] + warmup),
+                                x_edges, ghost, *outs)
+        finally:
+            numba.set_num_threads(before)
     return disp_int, disp_sub, peak, curv, lr_diff
 
 

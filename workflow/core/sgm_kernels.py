@@ -402,21 +402,34 @@ def sweep_band_rows(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_sta
         row_cost(code_l, code_r, y0 + yi, d_min, bad, row, 0, w, 0)
         horizontal_paths(row, grey, y0 + yi, p1, p2, p2t, down[yi * w:(yi + 1) * w], 0, hp, hc)
     glp, nlp, gmp, nmp = path_state(w, nd)
-    for ye in range(y_end - 1, y0 - 1, -ghost):
-        n = min(ghost, ye - y0 + 1)
-        for c in prange(nc):
-            _chunk_block(code_l, code_r, grey, d_min, bad, p1, p2, p2t, ye, n, -1, y_end - 1,
-                         y0, y1, x_edges[c], x_edges[c + 1], ghost, glp, gmp, nlp, nmp, down,
-                         True)
+    # the winners of a block's band rows run alongside the next block (other rows of down)
+    wa = wb = 0
+    n_blocks = (y_end - y0 + ghost - 1) // ghost
+    for i in range(n_blocks + 1):
+        ye = y_end - 1 - i * ghost
+        n = min(ghost, ye - y0 + 1) if i < n_blocks else 0
+        nt = nc if n > 0 else 0
+        for t in prange(nt + wb - wa):
+            if t < nt:
+                _chunk_block(code_l, code_r, grey, d_min, bad, p1, p2, p2t, ye, n, -1,
+                             y_end - 1, y0, y1, x_edges[t], x_edges[t + 1], ghost, glp, gmp,
+                             nlp, nmp, down, True)
+            else:
+                _winners(down, wa + t - nt, y0, d_min, disp_int, disp_sub, peak, curv,
+                         lr_diff)
         glp, nlp = nlp, glp
         gmp, nmp = nmp, gmp
-        # the block's band rows have their eight paths now
-        lo_y = ye - n + 1
-        hi_y = min(ye + 1, y1)
-        for yu in prange(max(0, hi_y - lo_y)):
-            y = lo_y + yu
-            s = down[(y - y0) * w:(y - y0 + 1) * w]
-            best_r = np.full(w, BIG, np.int16)
-            idx_r = np.full(w, -1, np.int16)
-            right_winner(s, d_min, best_r, idx_r, 0, w)
-            left_winner(s, y, d_min, idx_r, 0, w, disp_int, disp_sub, peak, curv, lr_diff)
+        if n > 0:
+            wa = max(ye - n + 1, y0)            # this block's band rows
+            wb = max(wa, min(ye + 1, y1))
+
+
+@njit(cache=True)
+def _winners(down, y, y0, d_min, disp_int, disp_sub, peak, curv, lr_diff):
+    """Both views' winners of band row ``y`` from its eight-path sums in ``down``."""
+    w = disp_int.shape[1]
+    s = down[(y - y0) * w:(y - y0 + 1) * w]
+    best_r = np.full(w, BIG, np.int16)
+    idx_r = np.full(w, -1, np.int16)
+    right_winner(s, d_min, best_r, idx_r, 0, w)
+    left_winner(s, y, d_min, idx_r, 0, w, disp_int, disp_sub, peak, curv, lr_diff)
