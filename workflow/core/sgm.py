@@ -38,9 +38,9 @@ reaches them; then a speckle filter and a median over the matched pixels (docs/m
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
 
-from .sgm_kernels import _popcount
+from .sgm_kernels import _popcount  # first: it imports numba without scipy
+from numba import njit, prange  # noqa: E402, I001
 
 #: Largest census window bit count (one uint64 per pixel).
 MAX_CENSUS_BITS = 63

@@ -20,9 +20,34 @@ the same order, whatever thread does it):
 
 from __future__ import annotations
 
+import sys
+import threading
+
 import numpy as np
-from numba import njit, prange, types
-from numba.extending import intrinsic
+
+
+def _import_numba_without_scipy():
+    """Import numba without the scipy.linalg it imports to probe for BLAS (a fixed start-up
+    cost of every matching command: ~0.16 s idle, more than numba's own import). numba then
+    uses its own inner product in np.correlate / np.convolve; np.dot and np.linalg in jitted
+    code still import scipy when they are compiled. Only in a process with one thread (the
+    block is process-wide) and where nothing has imported either yet."""
+    if ("numba" in sys.modules or "scipy.linalg" in sys.modules
+            or threading.active_count() > 1):
+        return
+    sys.modules["scipy.linalg"] = None          # "import scipy.linalg" raises ImportError
+    try:
+        import numba  # noqa: F401
+        import numba.np.arraymath  # noqa: F401  (the probe; else run at the first compile)
+    finally:
+        if sys.modules.get("scipy.linalg", 0) is None:
+            del sys.modules["scipy.linalg"]
+
+
+_import_numba_without_scipy()
+
+from numba import njit, prange, types  # noqa: E402
+from numba.extending import intrinsic  # noqa: E402
 
 #: Value of a path cost that can never win (int16 storage; see the module docstring).
 BIG = 30000
