@@ -39,8 +39,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .sgm_kernels import _popcount  # first: it imports numba without scipy
-from numba import njit, prange  # noqa: E402, I001
+# numba through sgm_kernels, which imports it without scipy.linalg
+from .sgm_kernels import _popcount, njit, prange
 
 #: Largest census window bit count (one uint64 per pixel).
 MAX_CENSUS_BITS = 63

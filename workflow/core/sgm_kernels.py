@@ -37,7 +37,7 @@ def _import_numba_without_scipy():
         return
     sys.modules["scipy.linalg"] = None          # "import scipy.linalg" raises ImportError
     try:
-        import numba  # noqa: F401
+        import numba
         import numba.np.arraymath  # noqa: F401  (the probe; else run at the first compile)
     finally:
         if sys.modules.get("scipy.linalg", 0) is None:
@@ -46,8 +46,8 @@ def _import_numba_without_scipy():
 
 _import_numba_without_scipy()
 
-from numba import njit, prange, types  # noqa: E402
-from numba.extending import intrinsic  # noqa: E402
+from numba import njit, prange, types
+from numba.extending import intrinsic
 
 #: Value of a path cost that can never win (int16 storage; see the module docstring).
 BIG = 30000
