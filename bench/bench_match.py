@@ -207,7 +207,7 @@ print(sec, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, base / 102
 """
 
 
-def large_pair(methods=("window", "census-box", "opencv-sgbm")):
+def large_pair(methods=("window", "census-box", "sgm-census", "opencv-sgbm")):
     out = {}
     for m in methods:
         code = LARGE_SNIPPET.format(repo=str(REPO), method=m)
