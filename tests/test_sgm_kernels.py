@@ -153,8 +153,19 @@ def reference_sweep(cl, cr, grey, d_min, nd, bits, p1, p2, t_gl, edges, warmup):
 
 
 def _pair(h, w, shift, seed):
-    """A random-dot-like textured pair with a step in disparity, some flat rows."""
+    """A random-dot-like textured pair with a step in disparity, some flat rows; seed < 0: a
+    flat pair (grey 128) with one textured square, where the sums tie between disparities
+    and only the tie rules decide (smallest d, in both views)."""
     import cv2
+
+    if seed < 0:
+        left, right = _pair(h, w, shift, -seed)
+        flat_l = np.full_like(left, 128)
+        flat_r = flat_l.copy()
+        flat_l[h // 3:2 * h // 3, w // 3:2 * w // 3] = left[h // 3:2 * h // 3, w // 3:2 * w // 3]
+        flat_r[h // 3:2 * h // 3, w // 3 - shift:2 * w // 3 - shift] = \
+            left[h // 3:2 * h // 3, w // 3:2 * w // 3]
+        return flat_l, flat_r
 
     rng = np.random.RandomState(seed)
     tex = cv2.GaussianBlur(rng.uniform(0, 255, (h, w + 32)).astype(np.float32), (0, 0), 1.0)
@@ -186,10 +197,11 @@ def _check(case, budget):
         assert np.array_equal(a, b), f"{name}: {int((a != b).sum())} pixels differ"
 
 
+@pytest.mark.parametrize("seed", [0, -2])
 @pytest.mark.parametrize("budget", [sgm.SWEEP_BUDGET_BYTES, 1])
-def test_sweep_equals_reference_one_band(budget):
+def test_sweep_equals_reference_one_band(budget, seed):
     # 64 x 48, 16 disparities: one band; budget 1 forces the row-split schedule
-    _check((48, 64, 0, 16, 0), budget)
+    _check((48, 64, 0, 16, seed), budget)
 
 
 @pytest.mark.slow

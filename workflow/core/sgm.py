@@ -95,12 +95,12 @@ SWEEP_BUDGET_BYTES = 384 * 2**20
 
 
 def _usable_threads(threads: int) -> int:
-    """numba's thread count, at most the CPUs this process may run on: a band split among
-    more threads than cores waits for descheduled threads at every block."""
-    import os
+    """numba's thread count, at most the CPUs this process may run on (numba's default
+    count): a band split among more threads than cores waits for descheduled threads at
+    every block."""
+    import numba
 
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return max(1, min(threads, cores or 1))
+    return max(1, min(threads, numba.config.NUMBA_DEFAULT_NUM_THREADS))
 
 
 def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, warmup,
