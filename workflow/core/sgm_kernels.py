@@ -1,0 +1,460 @@
+"""Compiled inner loops of semi-global matching (:mod:`workflow.core.sgm`).
+
+The arithmetic of a path step is done in int16 and wraps (:func:`_add16`, :func:`_sub16`), so
+LLVM vectorises the loops over the disparities 16 lanes wide (AVX2); numba's own integer
+arithmetic widens to int64, four lanes. Wrapping changes nothing: every path cost and its
+operands stay below 32767 (``_BIG`` + P1 <= 30252, ``min + P2 <= 2 x 6063``; :mod:`sgm_options`
+bounds P2 to 6000 and P1 to 4 x 63), and the sums over paths are stored in int16 as before
+(where they would exceed it they wrapped in the former int64 code's stores just the same).
+
+Two schedules give the same numbers (each output cell is computed by the same operations in
+the same order, whatever thread does it):
+
+* bands in parallel (:func:`sweep_bands`): each band is one task with its own buffers;
+* one band at a time, its rows split among the threads (:func:`sweep_band_rows`): for a large
+  image, where the bands' buffers of downward sums together would exceed the memory budget.
+  The horizontal paths of every band row are added to those sums in a row-parallel pass
+  between the two sweeps; the vertical and diagonal paths of a row are split into column
+  chunks, and the winners are taken per column chunk.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+
+import numpy as np
+
+
+def _import_numba_without_scipy():
+    """Import numba without the scipy.linalg it imports to probe for BLAS (a fixed start-up
+    cost of every matching command: ~0.16 s idle, more than numba's own import). numba then
+    uses its own inner product in np.correlate / np.convolve; np.dot and np.linalg in jitted
+    code still import scipy when they are compiled. Only in a process with one thread (the
+    block is process-wide) and where nothing has imported either yet."""
+    if ("numba" in sys.modules or "scipy.linalg" in sys.modules
+            or threading.active_count() > 1):
+        return
+    sys.modules["scipy.linalg"] = None          # "import scipy.linalg" raises ImportError
+    try:
+        import numba
+        import numba.np.arraymath  # noqa: F401  (the probe; else run at the first compile)
+    finally:
+        if sys.modules.get("scipy.linalg", 0) is None:
+            del sys.modules["scipy.linalg"]
+
+
+_import_numba_without_scipy()
+
+from numba import njit, prange, types
+from numba.extending import intrinsic
+
+#: Value of a path cost that can never win (int16 storage; see the module docstring).
+BIG = 30000
+#: Never reached by a sum of eight int16 path costs (the former int64 "no candidate" value).
+_NEVER = BIG * 8
+
+
+@intrinsic
+def _popcount(typingctx, x):
+    """Number of set bits of a uint64 (LLVM ``ctpop``: one instruction on current CPUs)."""
+    sig = types.uint64(types.uint64)
+
+    def codegen(context, builder, signature, args):
+        return builder.ctpop(args[0])
+    return sig, codegen
+
+
+@intrinsic
+def _add16(typingctx, a, b):
+    """``a + b`` in int16, wrapping (numba's ``+`` widens to int64 and stops 16-lane SIMD)."""
+    sig = types.int16(types.int16, types.int16)
+
+    def codegen(context, builder, signature, args):
+        return builder.add(args[0], args[1])
+    return sig, codegen
+
+
+@intrinsic
+def _sub16(typingctx, a, b):
+    """``a - b`` in int16, wrapping."""
+    sig = types.int16(types.int16, types.int16)
+
+    def codegen(context, builder, signature, args):
+        return builder.sub(args[0], args[1])
+    return sig, codegen
+
+
+@njit(cache=True)
+def adapted_p2(p1, p2, t_gl, g_a, g_b):
+    """P2 across an intensity step ``|g_a - g_b|``: ``max(P1 + 1, P2 T / (T + step))``."""
+    if t_gl <= 0:
+        return p2
+    grad = abs(np.int64(g_a) - np.int64(g_b))
+    q = (p2 * t_gl) // (t_gl + grad)
+    return max(p1 + 1, q)
+
+
+@njit(cache=True, inline="always")
+def _step(prev, pr, mprev, cost, cx, out, orow, p1, jump):
+    """One path step: ``out[orow, 1:D+1] = C + min(...) - mprev`` from ``prev[pr]`` (both
+    padded with a ``BIG`` sentinel at 0 and D + 1); returns the new minimum. int16 throughout."""
+    nd = cost.shape[1]
+    m = np.int16(BIG)
+    for d in range(nd):
+        v = min(min(prev[pr, d + 1], jump),
+                min(_add16(prev[pr, d], p1), _add16(prev[pr, d + 2], p1)))
+        val = _sub16(_add16(cost[cx, d], v), mprev)
+        out[orow, d + 1] = val
+        m = min(m, val)
+    return m
+
+
+@njit(cache=True)
+def row_cost(code_l, code_r, y, d_min, bad, cost, x0, x1, xo):
+    """Census Hamming cost of row ``y``, columns ``[x0, x1)``, into ``cost[x - xo]`` (int16);
+    a partner outside the right image costs all bits (``bad``)."""
+    w = code_l.shape[1]
+    nd = cost.shape[1]
+    for x in range(x0, x1):
+        cl = code_l[y, x]
+        xd = x - d_min
+        lo = min(nd, max(0, xd - w + 1))          # d below lo: partner right of the image
+        hi = max(lo, min(nd, xd + 1))             # d from hi: partner left of the image
+        xc = x - xo
+        for d in range(lo):
+            cost[xc, d] = bad
+        # unsigned indices: numba adds no negative-index wraparound, so the reversed read of
+        # the right codes stays affine and vectorises
+        base = np.uint64(xd - lo)
+        c0 = np.uint64(lo)
+        for t in range(np.uint64(hi - lo)):
+            cost[xc, c0 + t] = np.int16(_popcount(cl ^ code_r[y, base - t]))
+        for d in range(hi, nd):
+            cost[xc, d] = bad
+
+
+@njit(cache=True)
+def path_state(w, nd):
+    """Path costs of the previous and current row (3 paths x (W + 2) x (D + 2) int16, padded:
+    a path entering from outside the image starts afresh, a disparity outside has ``BIG``)
+    and their minima (int16)."""
+    lp = np.zeros((3 * (w + 2), nd + 2), np.int16)
+    lc = np.zeros((3 * (w + 2), nd + 2), np.int16)
+    lp[:, 0] = BIG
+    lp[:, nd + 1] = BIG
+    lc[:, 0] = BIG
+    lc[:, nd + 1] = BIG
+    return lp, lc, np.zeros(3 * (w + 2), np.int16), np.zeros(3 * (w + 2), np.int16)
+
+
+@njit(cache=True)
+def p2_table(p1, p2, t_gl):
+    """:func:`adapted_p2` for every intensity step 0..255 (int64), computed once."""
+    out = np.empty(256, np.int64)
+    for g in range(256):
+        out[g] = adapted_p2(p1, p2, t_gl, g, 0)
+    return out
+
+
+@njit(cache=True)
+def vertical_paths(cost, grey, y, dy, first, p1, p2, p2t, lp, lc, mp, mc, acc, arow, add_acc,
+                   x0, x1, xo):
+    """The vertical and two diagonal paths of row ``y`` from row ``y - dy`` (from x, x - 1,
+    x + 1), columns ``[x0, x1)``: ``lp``/``mp`` hold that row's path costs and minima (path k
+    of column x at row ``k (W + 2) + x + 1``), ``lc``/``mc`` get this row's. The three paths'
+    sum goes to ``acc[arow + x]`` (plus what it held if ``add_acc``). ``p2t``: :func:`p2_table`.
+    The arrays may hold a column window of the image: their column x is the image's
+    ``x + xo``."""
+    w = cost.shape[0]
+    gw = grey.shape[1]
+    nd = cost.shape[1]
+    p1s = np.int16(p1)
+    for x in range(x0, x1):
+        xg = x + xo
+        g = np.int64(grey[y, xg])
+        ja = jb = jc = p2
+        if not first:
+            ja = p2t[abs(g - np.int64(grey[y - dy, xg]))]
+            if xg > 0:
+                jb = p2t[abs(g - np.int64(grey[y - dy, xg - 1]))]
+            if xg + 1 < gw:
+                jc = p2t[abs(g - np.int64(grey[y - dy, xg + 1]))]
+        ra = x + 1                      # path k's row of column x; its source: x, x - 1, x + 1
+        rb = (w + 2) + x + 1
+        rc = 2 * (w + 2) + x + 1
+        ma, mb, mcc = mp[ra], mp[rb - 1], mp[rc + 1]
+        mc[ra] = _step(lp, ra, ma, cost, x, lc, ra, p1s, np.int16(ma + ja))
+        mc[rb] = _step(lp, rb - 1, mb, cost, x, lc, rb, p1s, np.int16(mb + jb))
+        mc[rc] = _step(lp, rc + 1, mcc, cost, x, lc, rc, p1s, np.int16(mcc + jc))
+        ar = arow + x
+        if add_acc:
+            for d in range(nd):
+                acc[ar, d] = _add16(acc[ar, d], _add16(lc[ra, d + 1],
+                                                       _add16(lc[rb, d + 1], lc[rc, d + 1])))
+        else:
+            for d in range(nd):
+                acc[ar, d] = _add16(lc[ra, d + 1], _add16(lc[rb, d + 1], lc[rc, d + 1]))
+
+
+@njit(cache=True)
+def horizontal_paths(cost, grey, y, p1, p2, p2t, acc, arow, hp, hc):
+    """Add the left-to-right and right-to-left paths of row ``y`` to ``acc[arow + x]``;
+    ``hp``/``hc`` are 2 x (D + 2) int16 scratch rows."""
+    w = cost.shape[0]
+    nd = cost.shape[1]
+    p1s = np.int16(p1)
+    for k in range(2):
+        hp[:, :] = 0
+        hp[:, 0] = BIG
+        hp[:, nd + 1] = BIG
+        hc[:, 0] = BIG
+        hc[:, nd + 1] = BIG
+        m = np.int16(0)
+        for i in range(w):
+            x = i if k == 0 else w - 1 - i
+            px = x - 1 if k == 0 else x + 1
+            p2e = p2
+            if 0 <= px < w:
+                p2e = p2t[abs(np.int64(grey[y, x]) - np.int64(grey[y, px]))]
+            m = _step(hp, 0, m, cost, x, hc, 0, p1s, np.int16(m + p2e))
+            ar = arow + x
+            for d in range(nd):
+                acc[ar, d] = _add16(acc[ar, d], hc[0, d + 1])
+            hp, hc = hc, hp
+
+
+@njit(cache=True)
+def right_winner(s, d_min, best_r, idx_r, x0, x1):
+    """Right view's winner: right pixel ``xr = x - d_min - d`` sees ``S(x, d)``; smallest d
+    wins ties. Scans the left columns ``[x0, x1)`` in order; ``idx_r`` -1 = no candidate yet."""
+    w = s.shape[0]
+    nd = s.shape[1]
+    for x in range(x0, x1):
+        xd = x - d_min
+        lo = min(nd, max(0, xd - w + 1))
+        hi = max(lo, min(nd, xd + 1))
+        base = np.uint64(xd - lo)
+        c0 = np.uint64(lo)
+        for t in range(np.uint64(hi - lo)):      # unsigned: see row_cost
+            j = base - t
+            val = s[x, c0 + t]
+            b = best_r[j]
+            i = idx_r[j]
+            take = (val < b) | (i < 0)
+            best_r[j] = val if take else b
+            idx_r[j] = np.int16(c0 + t) if take else i
+
+
+@njit(cache=True)
+def _min16(row, a, b, m):
+    """``min(m, row[a:b])`` of an int16 row (``m`` if empty)."""
+    if b > a:
+        c0 = np.uint64(a)
+        for t in range(np.uint64(b - a)):
+            m = min(m, row[c0 + t])
+    return m
+
+
+@njit(cache=True)
+def left_winner(s, y, d_min, idx_r, x0, x1, disp_int, disp_sub, peak, curv, lr_diff):
+    """Left view's winner of row ``y``, columns ``[x0, x1)``: the winner, the best
+    non-adjacent cost, sub-pixel parabola, curvature, left-right difference."""
+    w = s.shape[0]
+    nd = s.shape[1]
+    for x in range(x0, x1):
+        lo = max(0, x - d_min - w + 1)
+        hi = min(nd - 1, x - d_min)
+        if hi < lo:
+            continue
+        # unsigned indices (see row_cost): the min loops vectorise
+        row = s[x]
+        c16 = _min16(row, lo, hi + 1, np.int16(32767))
+        bi = lo
+        while row[bi] != c16:
+            bi += 1
+        # best non-adjacent cost: every d but bi - 1 .. bi + 1
+        m16 = _min16(row, lo, bi - 1, np.int16(32767))
+        m16 = _min16(row, bi + 2, hi + 1, m16)
+        c1 = np.int64(c16)
+        c2 = np.int64(m16) if (bi - 1 > lo or bi + 2 <= hi) else _NEVER
+        disp_int[y, x] = bi
+        sub = 0.0
+        if lo < bi < hi:
+            cm = np.float32(s[x, bi - 1])
+            cp = np.float32(s[x, bi + 1])
+            den = cm + cp - 2.0 * c1
+            if den > 0:
+                sub = min(max((cm - cp) / (2.0 * den), -0.5), 0.5)
+                curv[y, x] = den / max(cm + cp, 1.0)
+        disp_sub[y, x] = np.float32(d_min + bi + sub)
+        if c2 < _NEVER:
+            peak[y, x] = (c2 - c1) / max(np.float32(c2), 1.0)
+        xr = x - d_min - bi
+        if idx_r[xr] >= 0:
+            lr_diff[y, x] = abs(np.int64(idx_r[xr]) - bi)
+
+
+@njit(cache=True)
+def sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, y0, y1, y_end,
+               disp_int, disp_sub, peak, curv, lr_diff):
+    """Rows ``[y0, y1)`` of the output, single-threaded: a top-down sweep from ``y_start``
+    keeps the three downward paths of the band's rows, then a bottom-up sweep from
+    ``y_end - 1`` adds the three upward paths and the two horizontal ones (eight paths)."""
+    w = code_l.shape[1]
+    cost = np.empty((w, nd), np.int16)
+    s = np.empty((w, nd), np.int16)
+    down = np.empty(((y1 - y0) * w, nd), np.int16)
+    hp = np.zeros((1, nd + 2), np.int16)
+    hc = np.zeros((1, nd + 2), np.int16)
+    best_r = np.empty(w, np.int16)
+    idx_r = np.empty(w, np.int16)
+    bad = np.int16(n_bits)
+    p2t = p2_table(p1, p2, t_gl)
+    lp, lc, mp, mc = path_state(w, nd)
+    for y in range(y_start, y1):
+        row_cost(code_l, code_r, y, d_min, bad, cost, 0, w, 0)
+        # rows of the warm-up go to s, which is overwritten later
+        if y >= y0:
+            vertical_paths(cost, grey, y, 1, y == y_start, p1, p2, p2t, lp, lc, mp, mc,
+                           down, (y - y0) * w, False, 0, w, 0)
+        else:
+            vertical_paths(cost, grey, y, 1, y == y_start, p1, p2, p2t, lp, lc, mp, mc,
+                           s, 0, False, 0, w, 0)
+        lp, lc = lc, lp
+        mp, mc = mc, mp
+    lp, lc, mp, mc = path_state(w, nd)
+    for y in range(y_end - 1, y0 - 1, -1):
+        row_cost(code_l, code_r, y, d_min, bad, cost, 0, w, 0)
+        if y < y1:
+            s[:, :] = down[(y - y0) * w:(y - y0 + 1) * w]
+        vertical_paths(cost, grey, y, -1, y == y_end - 1, p1, p2, p2t, lp, lc, mp, mc,
+                       s, 0, y < y1, 0, w, 0)
+        lp, lc = lc, lp
+        mp, mc = mc, mp
+        if y >= y1:
+            continue
+        horizontal_paths(cost, grey, y, p1, p2, p2t, s, 0, hp, hc)
+        best_r[:] = BIG
+        idx_r[:] = -1
+        right_winner(s, d_min, best_r, idx_r, 0, w)
+        left_winner(s, y, d_min, idx_r, 0, w, disp_int, disp_sub, peak, curv, lr_diff)
+
+
+@njit(cache=True, parallel=True)
+def sweep_bands(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, edges, warmup, first,
+                last, disp_int, disp_sub, peak, curv, lr_diff):
+    """Bands ``first .. last - 1`` of ``edges``, one task each (see :func:`sweep_band`)."""
+    h = code_l.shape[0]
+    for bu in prange(last - first):
+        b = np.int64(bu) + first
+        sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl,
+                   max(0, edges[b] - warmup), edges[b], edges[b + 1],
+                   min(h, edges[b + 1] + warmup), disp_int, disp_sub, peak, curv, lr_diff)
+
+
+@njit(cache=True)
+def _chunk_block(code_l, code_r, grey, d_min, bad, p1, p2, p2t, ys, n, dy, y_first, y0, y1,
+                 x0, x1, ghost, glp, gmp, nlp, nmp, down, add):
+    """``n`` rows ``ys, ys + dy, ...`` of a sweep's three paths for the columns ``[x0, x1)``
+    alone, from the path state ``glp``/``gmp`` of the row before (image layout of
+    :func:`path_state`; ignored at the sweep's first row ``y_first``); the state after the
+    last row goes to ``nlp``/``nmp`` (these columns only). The sums of the band's rows
+    ``[y0, y1)`` are stored in (``add``: added to) ``down``.
+
+    The chunk computes ``ghost`` more columns either side itself (at most ``ghost`` rows):
+    a diagonal path carries an error from the window's edge one column per row, so the
+    window's own columns stay exact, and no chunk waits for another within the block."""
+    w = code_l.shape[1]
+    nd = down.shape[1]
+    ea = max(0, x0 - ghost)
+    eb = min(w, x1 + ghost)
+    lw = eb - ea
+    lp, lc, mp, mc = path_state(lw, nd)
+    if ys != y_first:
+        for k in range(3):
+            for x in range(ea, eb):
+                lp[k * (lw + 2) + x - ea + 1] = glp[k * (w + 2) + x + 1]
+                mp[k * (lw + 2) + x - ea + 1] = gmp[k * (w + 2) + x + 1]
+    cost = np.empty((lw, nd), np.int16)
+    acc = np.empty((lw, nd), np.int16)
+    for i in range(n):
+        y = ys + i * dy
+        row_cost(code_l, code_r, y, d_min, bad, cost, ea, eb, ea)
+        vertical_paths(cost, grey, y, dy, y == y_first, p1, p2, p2t, lp, lc, mp, mc, acc, 0,
+                       False, 0, lw, ea)
+        lp, lc = lc, lp
+        mp, mc = mc, mp
+        if y0 <= y < y1:
+            r = (y - y0) * w
+            for x in range(x0, x1):
+                if add:
+                    for d in range(nd):
+                        down[r + x, d] = _add16(down[r + x, d], acc[x - ea, d])
+                else:
+                    for d in range(nd):
+                        down[r + x, d] = acc[x - ea, d]
+    for k in range(3):
+        for x in range(x0, x1):
+            nlp[k * (w + 2) + x + 1] = lp[k * (lw + 2) + x - ea + 1]
+            nmp[k * (w + 2) + x + 1] = mp[k * (lw + 2) + x - ea + 1]
+
+
+@njit(cache=True, parallel=True)
+def sweep_band_rows(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, y0, y1,
+                    y_end, x_edges, ghost, disp_int, disp_sub, peak, curv, lr_diff):
+    """:func:`sweep_band` with the band split among the threads: column chunks ``x_edges``
+    for blocks of ``ghost`` rows of the vertical and diagonal paths (:func:`_chunk_block`),
+    the horizontal paths and the winners row by row in parallel."""
+    w = code_l.shape[1]
+    nc = x_edges.shape[0] - 1
+    down = np.empty(((y1 - y0) * w, nd), np.int16)
+    bad = np.int16(n_bits)
+    p2t = p2_table(p1, p2, t_gl)
+    glp, nlp, gmp, nmp = path_state(w, nd)
+    for ys in range(y_start, y1, ghost):
+        n = min(ghost, y1 - ys)
+        for c in prange(nc):
+            _chunk_block(code_l, code_r, grey, d_min, bad, p1, p2, p2t, ys, n, 1, y_start,
+                         y0, y1, x_edges[c], x_edges[c + 1], ghost, glp, gmp, nlp, nmp, down,
+                         False)
+        glp, nlp = nlp, glp
+        gmp, nmp = nmp, gmp
+    for yi in prange(y1 - y0):
+        row = np.empty((w, nd), np.int16)
+        hp = np.zeros((1, nd + 2), np.int16)
+        hc = np.zeros((1, nd + 2), np.int16)
+        row_cost(code_l, code_r, y0 + yi, d_min, bad, row, 0, w, 0)
+        horizontal_paths(row, grey, y0 + yi, p1, p2, p2t, down[yi * w:(yi + 1) * w], 0, hp, hc)
+    glp, nlp, gmp, nmp = path_state(w, nd)
+    # the winners of a block's band rows run alongside the next block (other rows of down)
+    wa = wb = 0
+    n_blocks = (y_end - y0 + ghost - 1) // ghost
+    for i in range(n_blocks + 1):
+        ye = y_end - 1 - i * ghost
+        n = min(ghost, ye - y0 + 1) if i < n_blocks else 0
+        nt = nc if n > 0 else 0
+        for t in prange(nt + wb - wa):
+            if t < nt:
+                _chunk_block(code_l, code_r, grey, d_min, bad, p1, p2, p2t, ye, n, -1,
+                             y_end - 1, y0, y1, x_edges[t], x_edges[t + 1], ghost, glp, gmp,
+                             nlp, nmp, down, True)
+            else:
+                _winners(down, wa + t - nt, y0, d_min, disp_int, disp_sub, peak, curv,
+                         lr_diff)
+        glp, nlp = nlp, glp
+        gmp, nmp = nmp, gmp
+        if n > 0:
+            wa = max(ye - n + 1, y0)            # this block's band rows
+            wb = max(wa, min(ye + 1, y1))
+
+
+@njit(cache=True)
+def _winners(down, y, y0, d_min, disp_int, disp_sub, peak, curv, lr_diff):
+    """Both views' winners of band row ``y`` from its eight-path sums in ``down``."""
+    w = disp_int.shape[1]
+    s = down[(y - y0) * w:(y - y0 + 1) * w]
+    best_r = np.full(w, BIG, np.int16)
+    idx_r = np.full(w, -1, np.int16)
+    right_winner(s, d_min, best_r, idx_r, 0, w)
+    left_winner(s, y, d_min, idx_r, 0, w, disp_int, disp_sub, peak, curv, lr_diff)
