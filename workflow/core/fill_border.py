@@ -36,7 +36,7 @@ Which pixels are replaced:
   (classic occlusion);
 * then a vertical median over the replaced pixels evens out the rows' separate decisions.
 
-All functions are pure (numpy/scipy, no files).
+All functions are pure (numpy, no files).
 """
 
 from __future__ import annotations
@@ -292,9 +292,10 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
     if smooth_rows_px > 1 and changed.any():
         # each row decides alone, which draws streaks where neighbouring rows meet different
         # anchors: a vertical median over the replaced pixels evens them out (as in mondrian)
-        from scipy.ndimage import median_filter
+        # (fill_kernels.column_median_at: scipy's median_filter at the changed pixels only,
+        # without importing scipy, a fixed start-up cost of every matching command)
+        from .fill_kernels import column_median_at
 
-        smooth = median_filter(value, size=(smooth_rows_px, 1), mode="nearest")
-        value = np.where(changed, smooth, value)
+        value = column_median_at(value, changed, smooth_rows_px)
     out = np.clip(value, min_disp, max_disp).astype(np.float32)
     return out, changed
