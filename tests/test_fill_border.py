@@ -105,3 +105,24 @@ def test_rendered_border_and_occlusion(box_pair):
     # and nothing else gets worse (0.1 points: a few pixels along the box's edges)
     rest = ~zone & ~occ
     assert np.mean(res["occlusion"][rest] > 2) <= np.mean(res["none"][rest] > 2) + 0.001
+
+
+def test_drop_speckles_removes_islands_keeps_surfaces():
+    """Small islands of a different disparity go (random matches on a wall), a large region
+    whose neighbours change by under 1 px stays, whatever its slant."""
+    from workflow.core.mondrian import drop_speckles
+
+    h, w = 60, 80
+    x = np.arange(w, dtype=np.float32)[None].repeat(h, 0)
+    disp = 20.0 + 0.05 * x                      # a slanted plane: 0.05 px per px, one region
+    disp[10:14, 10:14] = 40.0                   # a 16 px island 19 px off the plane
+    disp[30:50, 40:70] = 35.0                   # a 600 px block: a real surface in front
+    disp[0, :5] = np.inf                        # unmatched pixels stay unmatched
+    conf = np.ones_like(disp)
+    out, c = drop_speckles(disp, conf, 0, 50)
+    assert np.isinf(out[10:14, 10:14]).all() and (c[10:14, 10:14] == 0).all()
+    assert np.isinf(out[0, :5]).all()
+    keep = np.ones_like(disp, bool)
+    keep[10:14, 10:14] = False
+    keep[0, :5] = False
+    assert np.array_equal(out[keep], disp[keep]) and (c[keep] == 1).all()

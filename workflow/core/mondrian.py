@@ -444,6 +444,31 @@ def range_top(d_max: float) -> float:
     return float(d_max) - 2.0 ** -10
 
 
+def drop_speckles(disparity: np.ndarray, confidence: np.ndarray | None, min_disp: float,
+                  max_px: int):
+    """``disparity`` (and ``confidence``, 0 there) without the matched regions of at most
+    ``max_px`` pixels that differ from all their neighbours by more than 1 px
+    (``cv2.filterSpeckles`` on 1/16 px fixed point; inf = unmatched).
+
+    Random matches on an untextured wall form such islands (each a few pixels of one disparity
+    among neighbours of others); a real surface forms large regions whose neighbours change by
+    under 1 px. Regions of ``max_px`` and fewer are taken as noise (docs/planefill.md).
+    """
+    import cv2
+
+    ok = np.isfinite(disparity)
+    fixed = np.where(ok, np.round((disparity - min_disp + 1) * 16), 0)
+    fixed = np.clip(fixed, 0, np.iinfo(np.int16).max).astype(np.int16)
+    cv2.filterSpeckles(fixed, 0, int(max_px), 16)
+    drop = ok & (fixed == 0)
+    if not drop.any():
+        return disparity, confidence
+    disparity = np.where(drop, np.float32(np.inf), disparity).astype(np.float32)
+    if confidence is not None:
+        confidence = np.where(drop, np.float32(0), confidence).astype(np.float32)
+    return disparity, confidence
+
+
 def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
          confidence: np.ndarray | None, min_disp: float, max_disp: float,
          opts: FillOptions = FillOptions(), seed: int = 0, *,
@@ -471,6 +496,8 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
 
     trusted = opts.variant == "trusted"
     left, right = _bgr(left), _bgr(right)
+    if trusted and opts.speckle_px:
+        disparity, confidence = drop_speckles(disparity, confidence, min_disp, opts.speckle_px)
     # the edge lines of both views (segmentation, edgels, line fits; view_lines) are found in two
     # threads while this one fits the window planes
     pool = ThreadPoolExecutor(2)
