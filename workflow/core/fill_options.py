@@ -75,7 +75,7 @@ class FillOptions:
     sparse_inliers: float = param(0.8, "trusted: smallest inlier share of a plane whose matches "
                                   "cover less than 5 % of its segment", min=0.0, max=1.0,
                                   internal=True)
-    speckle_px: int = param(50, "trusted: matched regions of at most this many pixels whose "
+    speckle_px: int = param(0, "trusted: matched regions of at most this many pixels whose "
                             "disparity differs from every neighbour by more than 1 px are not "
                             "trusted (removed before the fill; px; 0: keep all)", min=0,
                             max=100000)
