@@ -255,6 +255,16 @@ def _refine(idx, best, c_minus, c_plus, second, idx_r, *, opts, min_disp, worst)
     return disp, conf, matched, filled
 
 
+def speckles(disp: np.ndarray, valid: np.ndarray, min_disp: float, max_px: int) -> np.ndarray:
+    """Pixels of ``valid`` in connected regions of at most ``max_px`` pixels whose disparity
+    differs from every neighbour outside the region by more than 1 px (``cv2.filterSpeckles``
+    on 1/16 px fixed point; invalid pixels are no region)."""
+    fixed = np.where(valid, np.round((disp - min_disp + 1) * 16), 0)
+    fixed = np.clip(fixed, 0, np.iinfo(np.int16).max).astype(np.int16)
+    cv2.filterSpeckles(fixed, 0, int(max_px), 16)
+    return valid & (fixed == 0)
+
+
 def valid_median(disp: np.ndarray, k: int) -> np.ndarray:
     """k x k median of the finite disparities around each finite pixel; holes stay holes.
 

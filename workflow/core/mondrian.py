@@ -448,19 +448,15 @@ def drop_speckles(disparity: np.ndarray, confidence: np.ndarray | None, min_disp
                   max_px: int):
     """``disparity`` (and ``confidence``, 0 there) without the matched regions of at most
     ``max_px`` pixels that differ from all their neighbours by more than 1 px
-    (``cv2.filterSpeckles`` on 1/16 px fixed point; inf = unmatched).
+    (:func:`workflow.core.matching.speckles`; inf = unmatched).
 
     Random matches on an untextured wall form such islands (each a few pixels of one disparity
     among neighbours of others); a real surface forms large regions whose neighbours change by
     under 1 px. Regions of ``max_px`` and fewer are taken as noise (docs/planefill.md).
     """
-    import cv2
+    from .matching import speckles
 
-    ok = np.isfinite(disparity)
-    fixed = np.where(ok, np.round((disparity - min_disp + 1) * 16), 0)
-    fixed = np.clip(fixed, 0, np.iinfo(np.int16).max).astype(np.int16)
-    cv2.filterSpeckles(fixed, 0, int(max_px), 16)
-    drop = ok & (fixed == 0)
+    drop = speckles(disparity, np.isfinite(disparity), min_disp, max_px)
     if not drop.any():
         return disparity, confidence
     disparity = np.where(drop, np.float32(np.inf), disparity).astype(np.float32)

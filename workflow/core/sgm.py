@@ -310,7 +310,7 @@ def finish(raw: dict, opts):
     (see :func:`semi_global`)."""
     import cv2
 
-    from .matching import valid_median
+    from .matching import speckles, valid_median
 
     min_disp, peak = raw["min_disp"], raw["peak"]
     bits = np.float32(opts.census_bits)
@@ -354,9 +354,7 @@ def finish(raw: dict, opts):
     unmatchable = cv2.dilate(unmatchable.astype(np.uint8), window).astype(bool)
     keep &= ~unmatchable
     if opts.speckle_px:
-        fixed = np.where(keep, np.round((disp - min_disp + 1) * 16), 0).astype(np.int16)
-        cv2.filterSpeckles(fixed, 0, opts.speckle_px, 16)
-        keep &= fixed != 0
+        keep &= ~speckles(disp, keep, min_disp, opts.speckle_px)
     disp = np.where(keep, disp, np.float32(np.inf)).astype(np.float32)
     if opts.median_px:
         disp = valid_median(disp, opts.median_px)
