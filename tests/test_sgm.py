@@ -113,16 +113,18 @@ def test_fronto_parallel_step():
     assert bad < 1.0 and density > 85
 
 
-def noisy_wall_scene(sigma=2.0):
+def noisy_wall_scene(sigma=2.0, gradient=(0.0, 0.0)):
     """A flat grey wall (d = 10) with camera noise ``sigma`` grey levels behind a textured box
-    (d = 26). Returns left, right (uint8), the exact disparity and the pixels whose partner is
-    inside the right view for every searched d (0..47)."""
+    (d = 26); ``gradient`` (grey levels per px in x, y) lights the wall unevenly (128 at the
+    centre of the wall's texture). Returns left, right (uint8), the exact disparity and the
+    pixels whose partner is inside the right view for every searched d (0..47)."""
     rng = np.random.RandomState(7)
     h, w = 96, 160
     box = np.zeros((h, w), bool)
     box[30:70, 70:120] = True
     tex = _texture(h, w + 64, 11)
-    tex_wall = np.full_like(tex, 128.0)
+    yy, xx = np.mgrid[0:h, 0:w + 64].astype(np.float32)
+    tex_wall = 128.0 + gradient[0] * (xx - (w + 64) / 2) + gradient[1] * (yy - h / 2)
     left, right, truth = _layers(tex_wall, h, w, [(None, 10)])
     bl, br, _ = _layers(tex, h, w, [(None, 10), (box, 26)])
     shifted = np.zeros_like(box)
@@ -140,11 +142,19 @@ def noisy_wall_scene(sigma=2.0):
 # unmatchable test judged the census cost against unrelated codes of the window's bit density
 # and counted texture from 3 noise deviations, 0.5, 1 and 4 kept 61 %, 2.9 % and 5.8 % wrong
 # matches
+# a lighting gradient (0.5 grey levels per row; per row and column) sets the census bits that
+# compare rows (and columns) the same way at every disparity: the winner's census cost stays at
+# 0.1 to 0.3 of the bits, far below unrelated codes', as on the white wall behind the
+# Bumblebee2's chair02. Before the blank test (docs/matching.md "Real walls") the walls kept
+# 71, 65, 0.7 and 0 % (vertical) and 73, 69, 46 and 0 % (diagonal) wrong matches at sigma 0.5,
+# 1, 2 and 4
+@pytest.mark.parametrize("gradient", [(0.0, 0.0), (0.0, 0.5), (0.5, 0.5)],
+                         ids=["even", "vertical", "diagonal"])
 @pytest.mark.parametrize("sigma", [2.0, 0.5, 1.0, 4.0])
-def test_noisy_untextured_wall_never_matches_confidently(sigma):
+def test_noisy_untextured_wall_never_matches_confidently(sigma, gradient):
     """Every finite (matched) disparity must be right: noise on the wall must be rejected
-    rather than matched, whatever the camera's noise."""
-    left, right, truth, valid = noisy_wall_scene(sigma)
+    rather than matched, whatever the camera's noise and the wall's lighting."""
+    left, right, truth, valid = noisy_wall_scene(sigma, gradient)
     box = truth == 26
     shifted = np.zeros_like(box)
     shifted[:, :-26] = box[:, 26:]
@@ -158,6 +168,29 @@ def test_noisy_untextured_wall_never_matches_confidently(sigma):
     wall = valid & ~box & ~shifted
     wall[26:74, 40:124] = False                         # away from the box and its occlusion
     assert np.isfinite(d[wall]).mean() < 0.05           # the wall is left to the fill
+
+
+@pytest.mark.parametrize("sigma", [0.6, 2.0, 5.0])
+def test_horizontal_snr_is_one_on_noise_whatever_the_camera(sigma):
+    """The noise is estimated from the image itself: windows of noise alone read about 1,
+    whether or not the noise rides on a lighting ramp, and clipped pixels (no noise) do not
+    pull the estimate down; texture reads far above."""
+    from workflow.core.sgm import horizontal_snr
+
+    rng = np.random.RandomState(3)
+    h, w = 120, 200
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    ramp = 100 + 0.3 * xx + 0.2 * yy
+    grey = np.clip(ramp + rng.normal(0, sigma, (h, w)), 0, 255).round()
+    grey[:, :30] = 255                                   # a saturated band
+    grey[:, 150:] = _texture(h, 50, 5)                   # a textured band
+    snr = horizontal_snr(grey.astype(np.uint8), (7, 9))
+    noise = snr[10:-10, 40:140]
+    # mean 1 by construction of the estimate (the quietest 1 % over their white-noise ratio);
+    # 0.15: rounding to integers at sigma 0.6 and the estimate's own scatter
+    assert abs(float(np.median(noise)) - 1.0) < 0.15
+    assert np.mean(noise <= 2.0) > 0.99                  # noise is blank at the default
+    assert np.mean(snr[10:-10, 160:-5] > 2.0) > 0.9      # texture is not, even at sigma 5
 
 
 def test_deterministic_and_thread_independent(slanted):

@@ -200,6 +200,40 @@ def noise_sigma(grey: np.ndarray) -> float:
     return float(1.4826 * np.median(second) / np.sqrt(6.0))
 
 
+#: Quietest fraction of an image's windows taken for its camera noise (:func:`horizontal_snr`)
+#: and that quantile's ratio to the mean for windows of white noise (9 x 7 windows of Gaussian
+#: noise of 0.6 to 4 grey levels, rounded to integers: 0.53 to 0.54).
+NOISE_QUANTILE, NOISE_QUANTILE_RATIO = 0.01, 0.535
+
+
+def horizontal_snr(grey: np.ndarray, window: tuple[int, int]) -> np.ndarray:
+    """Horizontal signal of each pixel's ``window`` (rows, columns) against the camera noise:
+    the mean ``E`` of ``(I(x-1) - 2 I(x) + I(x+1))^2`` over the window, divided by what noise
+    alone gives. That is estimated from the image's quietest windows: their ``E`` at the
+    :data:`NOISE_QUANTILE` over :data:`NOISE_QUANTILE_RATIO` (at least 0.5 grey level^2, the
+    rounding to integers), so about 1 where a window holds noise alone, whatever the camera
+    and its JPEG, wherever at least a few percent of the image is untextured; on an image
+    textured everywhere the estimate is too high, and such an image's weakest texture reads
+    as noise.
+
+    Only horizontal structure fixes a disparity, and a second difference ignores intensity that
+    changes linearly, in x as in y (a lighting gradient), which no census comparison can place.
+    """
+    import cv2
+
+    g = grey.astype(np.float32)
+    second = np.zeros_like(g)
+    second[:, 1:-1] = g[:, :-2] - 2 * g[:, 1:-1] + g[:, 2:]
+    k = (window[1], window[0])
+    energy = cv2.blur(second * second, k, borderType=cv2.BORDER_REPLICATE)
+    # windows with a saturated pixel (0 or 255: clipped, without noise) do not measure it
+    clipped = cv2.blur(((grey == 0) | (grey == 255)).astype(np.float32), k,
+                       borderType=cv2.BORDER_REPLICATE) > 0
+    sample = energy[~clipped] if (~clipped).any() else energy
+    quiet = float(np.quantile(sample, NOISE_QUANTILE))
+    return (energy / max(quiet / NOISE_QUANTILE_RATIO, 0.5)).astype(np.float32)
+
+
 def row_texture(grey: np.ndarray, half: int = 1) -> np.ndarray:
     """Largest ``|I(x+1) - I(x-1)|`` within ``half`` columns of each pixel, in its own row
     (grey levels, float32).
@@ -305,6 +339,20 @@ def flat_mean(values: np.ndarray, flat: np.ndarray, shape: tuple[int, int]) -> n
     return np.where(den > 0, num / np.maximum(den, 1e-6), 0).astype(np.float32)
 
 
+def low_peak_regions(mask: np.ndarray, peak: np.ndarray, limit: float) -> np.ndarray:
+    """The connected regions (8-connected) of ``mask`` whose pixels' mean peak ratio is below
+    ``limit``: judged as a whole, so that the band next to a textured object, where the paths
+    bring in the object's disparity and agree, falls with the rest of the wall."""
+    import cv2
+
+    n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    total = np.bincount(labels.ravel(), weights=peak.ravel().astype(np.float64), minlength=n)
+    count = np.bincount(labels.ravel(), minlength=n)
+    low = total < limit * np.maximum(count, 1)
+    low[0] = False                                  # label 0: outside the mask
+    return low[labels]
+
+
 def finish(raw: dict, opts):
     """Rejection, speckle and median filters and the confidence from :func:`aggregate`'s output
     (see :func:`semi_global`)."""
@@ -339,10 +387,11 @@ def finish(raw: dict, opts):
     with np.errstate(invalid="ignore"):
         suspect = cost5 > opts.flat_cost_frac * unrelated / 0.5
     suspect[:_OPEN_PX // 2] = suspect[-(_OPEN_PX // 2):] = True
-    unmatchable = (flat & suspect).astype(np.uint8)
+    unmatchable = flat & suspect
+    window = np.ones((opts.census_height_px, opts.census_width_px), np.uint8)
+    unmatchable = unmatchable.astype(np.uint8)
     unmatchable = cv2.morphologyEx(unmatchable, cv2.MORPH_OPEN,
                                    np.ones((_OPEN_PX, _OPEN_PX), np.uint8))
-    window = np.ones((opts.census_height_px, opts.census_width_px), np.uint8)
     if opts.region_peak_frac < 1:
         # a region is unmatchable only where the aggregated cost curve is not distinctive
         # either: on noise the winner barely beats the runner-up (peak ratio about 0.1 on the
@@ -351,6 +400,23 @@ def finish(raw: dict, opts):
         # although its census cost there comes close to noise's; averaged over the flat pixels
         # of the census window, so that single low-ratio pixels do not count
         unmatchable &= flat_mean(peak, flat, window.shape) < opts.region_peak_frac
+    if opts.blank_snr > 0:
+        # blank: no horizontal signal above the noise in the census window; its codes then
+        # carry noise and bits that agree at every disparity (a lighting gradient across the
+        # rows makes the neighbours above darker wherever they are compared), so the winner's
+        # cost can stay far below unrelated codes' and only its lack of signal tells. SGM's
+        # paths carry a disparity into a blank region from its edges, often rightly (the
+        # paths then agree: a distinctive curve); a blank region is unmatchable where they do
+        # not: the mean peak ratio of its pixels over the census window is below
+        # blank_peak_frac
+        blank = horizontal_snr(raw["grey"], window.shape) <= opts.blank_snr
+        blank = cv2.morphologyEx(blank.astype(np.uint8), cv2.MORPH_OPEN,
+                                 np.ones((_OPEN_PX, _OPEN_PX), np.uint8))
+        # blank pixels are those whose whole window is without signal: the surface without
+        # signal reaches half a window further (a dilation by the window), and the common
+        # dilation below then rejects every pixel whose census window reaches it
+        unmatchable |= cv2.dilate(low_peak_regions(blank, peak, opts.blank_peak_frac)
+                                  .astype(np.uint8), window)
     unmatchable = cv2.dilate(unmatchable.astype(np.uint8), window).astype(bool)
     keep &= ~unmatchable
     if opts.speckle_px:
