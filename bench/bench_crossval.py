@@ -51,16 +51,22 @@ REJ_KEYS = ("texture_sigmas", "region_peak_frac", "cost_by_density", "lr_check_p
 #: camera noise of the synthetic walls (grey levels): from a clean sensor, whose noise is below
 #: the grey step, to a noisy one; every candidate must keep all of them clean
 WALL_SIGMAS = (0.5, 1.0, 2.0, 4.0)
+#: lighting of the synthetic walls (grey levels per px in x, y): even, a vertical and a
+#: diagonal gradient (tests/test_sgm.py)
+WALL_GRADIENTS = ((0.0, 0.0), (0.0, 0.5), (0.5, 0.5))
+#: the blank test's settings (blank_snr, blank_peak_frac), the others at their defaults; 0: off
+BLANKS = [(0.0, 0.15)] + list(itertools.product((1.66, 2.0), (0.1, 0.15, 0.2)))
+BLANK_KEYS = ("blank_snr", "blank_peak_frac")
 
 
 def noisy_wall_bad2(opts) -> float:
     """Worst matched bad-2 (%) over the synthetic walls of tests/test_sgm.py (one per noise
-    level of :data:`WALL_SIGMAS`)."""
+    level of :data:`WALL_SIGMAS` and lighting of :data:`WALL_GRADIENTS`)."""
     from test_sgm import noisy_wall_scene
 
     worst = 0.0
-    for sigma in WALL_SIGMAS:
-        left, right, truth, valid = noisy_wall_scene(sigma)
+    for sigma, gradient in itertools.product(WALL_SIGMAS, WALL_GRADIENTS):
+        left, right, truth, valid = noisy_wall_scene(sigma, gradient)
         d, _ = sgm.semi_global(left, right, 0, 48, opts)
         ok = np.isfinite(d) & valid
         if ok.any():
@@ -81,6 +87,8 @@ def main():
     ap.add_argument("--no-fill", action="store_true", help="skip window-planefill")
     ap.add_argument("--defaults-only", action="store_true",
                     help="only the table of the shipped defaults")
+    ap.add_argument("--blank", action="store_true",
+                    help="cross-validate the blank test's settings (BLANKS) only")
     ap.add_argument("--method", default="window",
                     help="matcher of the defaults table (e.g. sgm-census)")
     ap.add_argument("--fill-method", default="window-planefill",
@@ -92,6 +100,9 @@ def main():
     penalties = QUICK if a.quick else PENALTIES
     if a.shipped_penalties:
         penalties = [(SgmOptions().p1_per_bit, SgmOptions().p2_per_bit)]
+    if a.blank:
+        choose_blank(scenes)
+        return
     if not a.defaults_only:
         choose(scenes, penalties)
     defaults_table(scenes, a.no_fill, a.method, a.fill_method)
@@ -141,6 +152,43 @@ def choose(scenes, penalties):
               f"(noisy wall matched bad-2 {wall_ok[best]:.2f} %)")
         print(f"- held-out non-occluded bad-2: sgm-census {b2:.2f} % (density {dens:.1f} %), SGBM "
               f"{sb2:.2f} % (density {sdens:.1f} %): ratio {b2 / sb2:.3f}\n")
+
+
+def choose_blank(scenes):
+    """Both directions of the cross-validation over :data:`BLANKS` (the other options at their
+    defaults): candidates keep every synthetic wall clean; the held-out fold's non-occluded
+    bad-2 (missing = bad) is reported against SGBM and the test switched off."""
+    grid = [dict(zip(BLANK_KEYS, b)) for b in BLANKS]
+    wall = [noisy_wall_bad2(replace(SgmOptions(), **g)) for g in grid]
+    score, sgbm = {}, {}
+    for s in scenes:
+        r = METHODS["opencv-sgbm"](s.left, s.right, s.min_disp, s.max_disp)
+        sgbm[s.name] = disparity_errors(r.disparity, s.gt, s.nonocc)["bad2"]
+        raw = sgm.aggregate(s.left, s.right, s.min_disp, s.max_disp, SgmOptions())
+        for i, g in enumerate(grid):
+            e = disparity_errors(sgm.finish(raw, replace(SgmOptions(), **g))[0], s.gt, s.nonocc)
+            score[(i, s.name)] = (e["bad2"], e["density"])
+        print(f"  {s.name}", file=sys.stderr, flush=True)
+    print("| blank_snr | blank_peak_frac | walls: worst matched bad-2 | A bad-2 (density) | "
+          "B bad-2 (density) |\n|---|---|---|---|---|")
+    mean = {}
+    for i, g in enumerate(grid):
+        for f in FOLDS:
+            names = [s.name for s in scenes if fold_of(s.name) == f]
+            mean[(i, f)] = [np.mean([score[(i, n)][k] for n in names]) for k in (0, 1)]
+        print(f"| {g['blank_snr']} | {g['blank_peak_frac']} | {wall[i]:.2f} % | "
+              f"{mean[(i, 'A')][0]:.2f} % ({mean[(i, 'A')][1]:.1f} %) | "
+              f"{mean[(i, 'B')][0]:.2f} % ({mean[(i, 'B')][1]:.1f} %) |")
+    for train, test in (("A", "B"), ("B", "A")):
+        ok = [i for i in range(len(grid)) if wall[i] <= 1.0]
+        if not ok:
+            print(f"\nchoose on {train}: no setting keeps the walls clean")
+            continue
+        best = min(ok, key=lambda i: mean[(i, train)][0])
+        sb = np.mean([sgbm[s.name] for s in scenes if fold_of(s.name) == test])
+        print(f"\nchoose on {train}, report on {test}: {grid[best]}: bad-2 "
+              f"{mean[(best, test)][0]:.2f} % (density {mean[(best, test)][1]:.1f} %; off: "
+              f"{mean[(0, test)][0]:.2f} %), SGBM {sb:.2f} %, ratio {mean[(best, test)][0] / sb:.3f}")
 
 
 def defaults_table(scenes, no_fill, method="window", fill_method="window-planefill"):
