@@ -189,7 +189,9 @@ def test_horizontal_snr_is_one_on_noise_whatever_the_camera(sigma):
     # mean 1 by construction of the estimate (the quietest 1 % over their white-noise ratio);
     # 0.15: rounding to integers at sigma 0.6 and the estimate's own scatter
     assert abs(float(np.median(noise)) - 1.0) < 0.15
-    assert np.mean(noise <= 2.0) > 0.99                  # noise is blank at the default
+    # blank at the default 1.66 (the 99th percentile of white noise's windows); 0.97: the
+    # estimate's own scatter
+    assert np.mean(noise <= SgmOptions().blank_snr) > 0.97
     assert np.mean(snr[10:-10, 160:-5] > 2.0) > 0.9      # texture is not, even at sigma 5
 
 

@@ -51,12 +51,11 @@ class SgmOptions:
                                   "p_l), instead of half the bits: below about 1 grey level of "
                                   "noise most census comparisons are ties, the codes nearly empty "
                                   "and their cost low at every disparity")
-    blank_snr: float = param(2.0, "a pixel is blank when the mean square of the horizontal "
+    blank_snr: float = param(1.66, "a pixel is blank when the mean square of the horizontal "
                              "second difference I(x-1) - 2 I(x) + I(x+1) over its census window "
                              "is at most this many times what camera noise alone gives "
-                             "(estimated from the image's quietest windows; 2: the window's "
-                             "signal carries no more energy than its noise); 0: off",
-                             min=0.0, max=100.0)
+                             "(estimated from the image's quietest windows; 1.66: 99 % of "
+                             "windows of noise alone are blank); 0: off", min=0.0, max=100.0)
     blank_peak_frac: float = param(0.15, "a region of blank pixels is unmatchable where the "
                                    "mean peak ratio of its pixels over the census window is "
                                    "below this (the paths disagree)", min=0.0, max=1.0)
