@@ -32,8 +32,10 @@ intermediate besides the outputs and the bands' downward sums. The inner loops a
 ``lr_check_px``, a peak ratio at most ``uniqueness``, a census cost above ``max_cost_frac`` of the
 bits, and unmatchable flat surfaces (no intensity step in the pixel's row above a few noise
 deviations, 5 x 5 census cost near what unrelated codes of the window's bit density cost, and a
-low mean peak ratio over the region) together with every pixel whose census window reaches
-them; then a speckle filter and a median over the matched pixels (docs/matching.md).
+low mean peak ratio over the region) and blank regions (no horizontal signal above the
+image's own noise in the census window, :func:`horizontal_snr`, and a low mean peak ratio over
+the connected region) together with every pixel whose census window reaches them; then a
+speckle filter and a median over the matched pixels (docs/matching.md).
 """
 
 from __future__ import annotations
@@ -256,7 +258,8 @@ def semi_global(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: in
 
     Returns ``(disparity, confidence)``: float32 (H, W), ``inf`` where rejected; confidence in
     [0, 1], 0 where rejected. A pixel is kept when its left-right difference, peak ratio,
-    census cost and flat-surface tests pass :class:`~workflow.core.sgm_options.SgmOptions`, and
+    census cost, flat-surface and blank-surface tests pass
+    :class:`~workflow.core.sgm_options.SgmOptions`, and
     it survives the optional speckle filter.
     """
     from .matching import check_inputs
@@ -387,11 +390,10 @@ def finish(raw: dict, opts):
     with np.errstate(invalid="ignore"):
         suspect = cost5 > opts.flat_cost_frac * unrelated / 0.5
     suspect[:_OPEN_PX // 2] = suspect[-(_OPEN_PX // 2):] = True
-    unmatchable = flat & suspect
-    window = np.ones((opts.census_height_px, opts.census_width_px), np.uint8)
-    unmatchable = unmatchable.astype(np.uint8)
+    unmatchable = (flat & suspect).astype(np.uint8)
     unmatchable = cv2.morphologyEx(unmatchable, cv2.MORPH_OPEN,
                                    np.ones((_OPEN_PX, _OPEN_PX), np.uint8))
+    window = np.ones((opts.census_height_px, opts.census_width_px), np.uint8)
     if opts.region_peak_frac < 1:
         # a region is unmatchable only where the aggregated cost curve is not distinctive
         # either: on noise the winner barely beats the runner-up (peak ratio about 0.1 on the
@@ -406,9 +408,9 @@ def finish(raw: dict, opts):
         # rows makes the neighbours above darker wherever they are compared), so the winner's
         # cost can stay far below unrelated codes' and only its lack of signal tells. SGM's
         # paths carry a disparity into a blank region from its edges, often rightly (the
-        # paths then agree: a distinctive curve); a blank region is unmatchable where they do
-        # not: the mean peak ratio of its pixels over the census window is below
-        # blank_peak_frac
+        # paths then agree: a distinctive curve); a blank region (5 x 5 opening, connected
+        # components) is unmatchable where they do not: the mean peak ratio of its pixels is
+        # below blank_peak_frac
         blank = horizontal_snr(raw["grey"], window.shape) <= opts.blank_snr
         blank = cv2.morphologyEx(blank.astype(np.uint8), cv2.MORPH_OPEN,
                                  np.ones((_OPEN_PX, _OPEN_PX), np.uint8))
