@@ -4,8 +4,9 @@ The visible Middlebury scenes are split into two folds by collection:
 A = middlebury_2014_quarter + middlebury_2003, B = middlebury_2001 + middlebury_2005_2006_third.
 For each direction, the parameters are chosen on one fold (lowest mean non-occluded bad-2, missing
 = bad) among the settings that pass the noisy-wall test (matched pixels of the synthetic
-untextured walls, camera noise sigma = 0.5, 1, 2 and 4 grey levels, bad-2 <= 1 % on each: a hard
-requirement of the issue, at sigma = 2, held at every noise level a camera may have), and
+untextured walls, camera noise sigma = 0.5, 1, 2 and 4 grey levels, evenly lit and under a
+vertical and a diagonal lighting gradient, bad-2 <= 1 % on each: a hard requirement of the issue,
+at sigma = 2, held at every noise level a camera may have), and
 reported on the other fold against OpenCV SGBM (3-way) run in the same loop. The default
 ``window-planefill`` (window + plane fill) is reported on each held-out fold too (bad-2 over all
 pixels with ground truth, and density).
@@ -14,6 +15,7 @@ Usage::
 
     nice .venv/bin/python bench/bench_crossval.py [--data ../shared/data] [--quick]
         [--shipped-penalties] [--no-fill] [--method sgm-census --fill-method sgm-planefill]
+    nice .venv/bin/python bench/bench_crossval.py --blank     # the blank test's settings only
 """
 
 from __future__ import annotations
