@@ -567,9 +567,11 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
             need = max(need, 0.9 * _inliers(wplanes[s], P, opts.plane_tol_px))
         if np.isnan(planes[s, 0]) or _inliers(planes[s], P, opts.plane_tol_px) < need:
             planes[s] = wplanes[s]
-    # segments whose window matches mostly miss their plane are curved: interpolate them instead
+    # segments whose window matches mostly miss their plane are curved: interpolate them instead;
+    # trusted: also untextured ones, whose edge plane then contradicts their own matches
     if opts.planar_min > 0:
-        for s in np.flatnonzero(~np.isnan(planes[:, 0]) & (tex_share >= opts.textured_share)):
+        tested = (tex_share >= opts.textured_share) | trusted
+        for s in np.flatnonzero(~np.isnan(planes[:, 0]) & tested):
             P = pts[bounds[s]:bounds[s + 1]]
             if len(P) >= max(opts.min_support, 0.05 * area[s]) and \
                     _inliers(planes[s], P, opts.plane_tol_px) < opts.planar_min * len(P):
