@@ -575,7 +575,11 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
             P = pts[bounds[s]:bounds[s + 1]]
             if len(P) >= max(opts.min_support, 0.05 * area[s]) and \
                     _inliers(planes[s], P, opts.plane_tol_px) < opts.planar_min * len(P):
-                planes[s] = np.nan
+                # trusted: an edge plane its matches contradict gives way to their own plane
+                own = wplanes[s]
+                keep = trusted and not np.isnan(own[0]) and \
+                    _inliers(own, P, opts.plane_tol_px) >= opts.planar_min * len(P)
+                planes[s] = own if keep else np.nan
     # matches off the plane on untextured pixels of a segment planed from its edges are refilled
     edge_planed = np.isnan(known[:, 0]) & ~np.isnan(planes[:, 0])
     doubtful = ~textured & edge_planed[labels]
