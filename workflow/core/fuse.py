@@ -81,6 +81,13 @@ class FuseOptions:
                                          "triangles' planes, mm^2): rough surfaces keep their "
                                          "triangles rather than flat ones losing their shape",
                                          min=0.0)
+    weight_depth_error: bool = param(True, "weigh each pixel's vote by its inverse squared "
+                                     "depth error per pixel of disparity error, (f B / Z^2)^2: "
+                                     "a nearer or wider-baseline view counts more")
+    incidence_power: float = param(1.0, "weigh each pixel's vote by cos(theta) to this power, "
+                                   "theta the angle between its viewing ray and the surface "
+                                   "normal of its depth map (grazing views are the noisiest); "
+                                   "0: off", min=0.0, max=8.0)
     smooth_iterations: int = param(10, "Taubin smoothing passes over the mesh before "
                                    "decimation (shape-preserving: no shrinkage); 0: none",
                                    min=0, max=200)
@@ -101,6 +108,8 @@ class DepthView:
     depth_mm : (H, W) float32, Z in mm, non-finite or 0 where unknown.
     f_px, cx_px, cy_px : pinhole intrinsics (OpenCV pixel centres).
     common_from_rect : (4, 4) float64 pose of the camera in the common frame.
+    weight : (H, W) float32 weight of each pixel's vote (:func:`~workflow.core.fuse_weights.
+        view_weights`); ``None``: 1 everywhere.
     """
 
     depth_mm: np.ndarray
@@ -108,6 +117,7 @@ class DepthView:
     cx_px: float
     cy_px: float
     common_from_rect: np.ndarray
+    weight: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -210,7 +220,7 @@ def _vote_kernel():
     numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
     @numba.njit(parallel=True, cache=True)
-    def votes(depth, filled, intr, rect_from_grid, lo, voxel, shape, trunc, min_carve, out):
+    def votes(depth, wts, filled, intr, rect_from_grid, lo, voxel, shape, trunc, min_carve, out):
         nz, ny, nx = shape[0], shape[1], shape[2]
         nv, h, w = depth.shape
         for iz in numba.prange(nz):                 # each voxel on its own: any thread order
@@ -221,6 +231,8 @@ def _vote_kernel():
                     x0 = lo[0] + ix * voxel
                     total = 0.0
                     weight = 0.0
+                    plain = 0.0
+                    n = 0
                     hidden = 0
                     shell = 0
                     carve = 0
@@ -243,16 +255,22 @@ def _vote_kernel():
                         if d > trunc:
                             carve += 1
                         if d >= -trunc:
-                            total += min(d, trunc) / trunc
-                            weight += 1.0
+                            vote = min(d, trunc) / trunc
+                            wk = wts[k, int(r), int(u)]
+                            total += wk * vote
+                            weight += wk
+                            plain += vote
+                            n += 1
                         else:
                             hidden += 1
                             if d >= -3.0 * trunc:
                                 shell += 1          # just behind that view's surface
-                    if weight < min_carve and shell >= min_carve:
+                    if n < min_carve and shell >= min_carve:
                         out[iz, iy, ix] = -1.0      # too few views see it: stray depth
-                    elif weight > 0:
+                    elif n > 0 and weight > 0:
                         out[iz, iy, ix] = total / weight
+                    elif n > 0:                     # seen, by weight-0 pixels only
+                        out[iz, iy, ix] = plain / n
                     elif hidden > 0:
                         out[iz, iy, ix] = -1.0
                     else:
@@ -291,7 +309,9 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
 
     Each view votes, for every voxel in front of its surface or within ``trunc_mm`` behind it,
     the signed distance along its line of sight ``clip(D(u, v) - z, -trunc, trunc) / trunc``
-    (positive in front of the surface; ``D`` at the nearest pixel); the votes are averaged. A
+    (positive in front of the surface; ``D`` at the nearest pixel); the votes are averaged,
+    each with its pixel's ``DepthView.weight`` (:mod:`workflow.core.fuse_weights`; views
+    without weights: 1 per pixel, the plain mean). A
     voxel without votes is solid (-1) when some view sees it hidden behind a surface (or behind
     the nearest known depth around a hole of its depth map), else empty (+1): the zero level set closes behind what was seen (the underside of a floor, the
     inside of an object). The grid's outer layer is empty, so the surface also closes at the
@@ -329,9 +349,11 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
     size = np.array([v.depth_mm.shape for v in views])
     h, w = size.max(axis=0)
     depth = np.full((len(views), h, w), np.nan, np.float32)
+    wts = np.zeros((len(views), h, w), np.float32)
     for k, v in enumerate(views):
         d = np.asarray(v.depth_mm, np.float32)
         depth[k, :d.shape[0], :d.shape[1]] = np.where(np.isfinite(d) & (d > 0), d, np.nan)
+        wts[k, :d.shape[0], :d.shape[1]] = 1.0 if v.weight is None else v.weight
     filled = _fill_holes(depth)
     intr = np.array([[v.f_px, v.cx_px, v.cy_px] for v in views], np.float64)
     grid = np.eye(4) if common_from_grid is None else np.asarray(common_from_grid, np.float64)
@@ -340,7 +362,7 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
     if not _KERNEL:
         _KERNEL.append(_vote_kernel())
     sdf = np.empty(tuple(shape), np.float32)
-    _KERNEL[0](depth, filled, intr, rect, lo, float(voxel_mm), shape, float(trunc_mm),
+    _KERNEL[0](depth, wts, filled, intr, rect, lo, float(voxel_mm), shape, float(trunc_mm),
                int(min_carving_views), sdf)
     sdf[[0, -1], :, :] = 1.0
     sdf[:, [0, -1], :] = 1.0

@@ -188,6 +188,7 @@ def run(ctx) -> None:
         vertex_colors,
         zero_surface,
     )
+    from ..core.fuse_weights import view_weights
     from ..core.triangulate import FRAME_TEXT, PointCloud
     from ..io.atomic import atomic_write_json
     from ..io.mesh_io import write_ply
@@ -280,7 +281,11 @@ def run(ctx) -> None:
                           f"of {p.voxel_mm} mm (max_voxels {p.max_voxels})",
                           path=str(ctx.project.path), key="stages.fuse",
                           fix="raise voxel_mm or lower roi_radius_mm")
-    dviews = [DepthView(d, g.f_px, g.cx_px, g.cy_px, T) for (d, g), T in zip(views, poses)]
+    dviews = [DepthView(d, g.f_px, g.cx_px, g.cy_px, T,
+                        view_weights(d, g.f_px, g.cx_px, g.cy_px, g.baseline_mm,
+                                     incidence_power=p.incidence_power,
+                                     depth_error=p.weight_depth_error))
+              for (d, g), T in zip(views, poses)]
     sdf, origin = tsdf_volume(dviews, lo, hi, voxel_mm=p.voxel_mm, trunc_mm=p.trunc_mm,
                               min_carving_views=p.min_carving_views,
                               common_from_grid=common_from_grid)
