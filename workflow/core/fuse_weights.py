@@ -19,16 +19,16 @@ MIN_COS = 0.1
 
 
 def _smooth(values: np.ndarray, valid: np.ndarray, radius: int) -> np.ndarray:
-    """Normalized box filter of ``values`` over ``valid`` pixels (side ``2 radius + 1``); NaN
-    where the window holds no valid pixel."""
-    from scipy import ndimage
+    """Normalized box filter of ``values`` over ``valid`` pixels (side ``2 radius + 1``, float32);
+    NaN where the window holds no valid pixel."""
+    import cv2
 
-    size = 2 * int(radius) + 1
-    v = np.where(valid, values, 0.0).astype(np.float64)
-    n = ndimage.uniform_filter(valid.astype(np.float64), size, mode="constant")
-    s = ndimage.uniform_filter(v, size, mode="constant")
+    size = (2 * int(radius) + 1,) * 2
+    v = np.where(valid, values, 0.0).astype(np.float32)
+    n = cv2.boxFilter(valid.astype(np.float32), -1, size, borderType=cv2.BORDER_CONSTANT)
+    s = cv2.boxFilter(v, -1, size, borderType=cv2.BORDER_CONSTANT)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(n > 0.5 / size ** 2, s / n, np.nan)
+        return np.where(n > 0.5 / size[0] ** 2, s / n, np.float32(np.nan))
 
 
 def incidence_cosine(depth_mm: np.ndarray, f_px: float, cx_px: float, cy_px: float, *,
@@ -39,26 +39,21 @@ def incidence_cosine(depth_mm: np.ndarray, f_px: float, cx_px: float, cy_px: flo
     The depth is smoothed over a ``2 radius_px + 1`` window of its known pixels (a normalized
     box filter: single-pixel noise does not tilt the normal), then differentiated: the surface
     point is ``X = Z (u', v', 1)`` with ``u' = (c - cx) / f``, ``v' = (r - cy) / f``, its
-    tangents ``dX/dc = Z_c (u', v', 1) + (Z / f, 0, 0)`` and ``dX/dr = Z_r (u', v', 1) +
-    (0, Z / f, 0)``, the normal their cross product.
+    tangents ``dX/dc = Z_c (u', v', 1) + (a, 0, 0)`` and ``dX/dr = Z_r (u', v', 1) + (0, a, 0)``
+    with ``a = Z / f``; their cross product is ``a (-Z_c, -Z_r, Z_c u' + Z_r v' + a)``, whose dot
+    product with the ray ``(u', v', 1)`` is ``a^2``.
     """
-    z = np.asarray(depth_mm, np.float64)
+    z = np.asarray(depth_mm, np.float32)
     valid = np.isfinite(z) & (z > 0)
     zs = _smooth(z, valid, radius_px)
     zr, zc = np.gradient(zs)
     h, w = z.shape
-    u = (np.arange(w, dtype=np.float64)[None, :] - cx_px) / f_px
-    v = (np.arange(h, dtype=np.float64)[:, None] - cy_px) / f_px
-    u, v = np.broadcast_to(u, z.shape), np.broadcast_to(v, z.shape)
-    ray = np.stack([u, v, np.ones_like(u)], axis=-1)
-    tc = zc[..., None] * ray
-    tc[..., 0] += zs / f_px
-    tr = zr[..., None] * ray
-    tr[..., 1] += zs / f_px
-    n = np.cross(tc, tr)
+    u = ((np.arange(w) - cx_px) / f_px).astype(np.float32)[None, :]
+    v = ((np.arange(h) - cy_px) / f_px).astype(np.float32)[:, None]
+    a = zs / f_px
     with np.errstate(invalid="ignore", divide="ignore"):
-        cos = np.abs(np.einsum("ijk,ijk->ij", n, ray)) / (
-            np.linalg.norm(n, axis=-1) * np.linalg.norm(ray, axis=-1))
+        n = np.sqrt(zc * zc + zr * zr + (zc * u + zr * v + a) ** 2)
+        cos = a / (n * np.sqrt(u * u + v * v + np.float32(1.0)))
     return np.where(valid, cos, np.nan).astype(np.float32)
 
 
@@ -69,15 +64,16 @@ def view_weights(depth_mm: np.ndarray, f_px: float, cx_px: float, cy_px: float,
     inverse squared depth error per pixel of disparity error, 1/mm^2) times
     ``max(cos theta, MIN_COS) ^ incidence_power`` (:func:`incidence_cosine`); 0 where the
     depth is unknown. ``depth_error`` False and ``incidence_power`` 0: all ones."""
-    z = np.asarray(depth_mm, np.float64)
+    z = np.asarray(depth_mm, np.float32)
     valid = np.isfinite(z) & (z > 0)
-    w = np.ones(z.shape, np.float64)
+    w = np.ones(z.shape, np.float32)
     if depth_error:
         with np.errstate(invalid="ignore", divide="ignore"):
-            w = np.where(valid, (f_px * baseline_mm / z ** 2) ** 2, 0.0)
+            w = np.where(valid, np.float32(f_px * baseline_mm) ** 2 / z ** 4, np.float32(0))
     if incidence_power:
         cos = incidence_cosine(z, f_px, cx_px, cy_px, radius_px=radius_px)
-        cos = np.where(np.isfinite(cos), np.maximum(cos, MIN_COS), MIN_COS)
-        w = w * cos ** float(incidence_power)
-    return np.where(valid, w, 0.0).astype(np.float32)
+        cos = np.where(np.isfinite(cos), np.maximum(cos, np.float32(MIN_COS)),
+                       np.float32(MIN_COS))
+        w = w * (cos if incidence_power == 1 else cos ** np.float32(incidence_power))
+    return np.where(valid, w, np.float32(0)).astype(np.float32)
 
