@@ -1,6 +1,7 @@
 """How the matched depth's error grows with the viewing angle, on a finished synthetic project.
 
     .venv/bin/python bench/fuse_error_law.py [projects/turntable/project.yaml] [--max-depth 800]
+        [--captures cap_00 cap_02 ...]
 
 For every capture: the depth the fuse stage uses (the triangulated matched points, by their
 pixel row/col), minus the exact rendered depth (``work/synth/<cap>/truth``), for pixels nearer
@@ -32,11 +33,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("project", nargs="?", default="projects/turntable/project.yaml")
     ap.add_argument("--max-depth", type=float, default=800.0)
+    ap.add_argument("--captures", nargs="*", help="only these captures (default: all)")
     args = ap.parse_args()
     project = load_project(Path(args.project))
     work = project.work_dir
     cos_all, err_all = [], []
-    for cap in (c.name for c in project.captures):
+    for cap in args.captures or [c.name for c in project.captures]:
         geom = read_geometry(work / "rectify" / cap / "stereo.yaml")
         pts, cloud = _load_cloud(work / "triangulate" / cap / "points.ply", geom)
         use = cloud.source == 1
