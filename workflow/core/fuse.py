@@ -29,8 +29,9 @@ from .options import param
 @dataclass(frozen=True)
 class FuseOptions:
     """Options of the fusion (YAML ``stages.fuse``): ICP (:func:`refine_poses`), the signed
-    distance volume (:func:`tsdf_volume`, :func:`clean_volume`) and the region, point sources,
-    smoothing and decimation the ``fuse`` stage applies around them.
+    distance volume (:func:`tsdf_volume`, :func:`clean_volume`; the per-pixel vote weights of
+    :func:`workflow.core.fuse_weights.view_weights`) and the region, point sources, smoothing
+    and decimation the ``fuse`` stage applies around them.
 
     The ICP and truncation defaults are those the fuse stage used (turntable, docs/multiview.md);
     the keyword defaults the core functions had of their own (ICP voxel 3 mm, distance 6 mm,

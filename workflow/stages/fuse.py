@@ -23,8 +23,9 @@ Outputs
                triangles before decimation (``max_faces``).
 
 Steps (docs/multiview.md): ICP point to plane refines each registered capture against the
-others; a truncated signed distance volume integrates all depth maps; its zero level set is the
-mesh. Captures that did not register are left out (register names them).
+others; a truncated signed distance volume integrates all depth maps, each pixel's vote weighted
+by its expected depth error (``weight_depth_error``, ``incidence_power``); its zero level set is
+the mesh. Captures that did not register are left out (register names them).
 """
 
 from __future__ import annotations
