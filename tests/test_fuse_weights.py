@@ -104,6 +104,10 @@ def test_equal_weights_are_the_unweighted_volume():
     b, _ = tsdf_volume([DepthView(d, F_PX, CX, CY, T, ones)], [-30, -30, -8], [30, 30, 8],
                        voxel_mm=1.5, trunc_mm=4.0)
     assert np.array_equal(a, b)
+    # a voxel seen only by pixels of weight 0 takes their plain mean (it is not unseen)
+    z, _ = tsdf_volume([DepthView(d, F_PX, CX, CY, T, np.zeros_like(ones))], [-30, -30, -8],
+                       [30, 30, 8], voxel_mm=1.5, trunc_mm=4.0)
+    assert np.array_equal(z, a)
     # scaling every weight by one factor changes nothing but rounding
     w = view_weights(d, F_PX, CX, CY, B_MM)
     c, _ = tsdf_volume([DepthView(d, F_PX, CX, CY, T, w)], [-30, -30, -8], [30, 30, 8],
