@@ -208,7 +208,52 @@ def noise_sigma(grey: np.ndarray) -> float:
 NOISE_QUANTILE, NOISE_QUANTILE_RATIO = 0.01, 0.535
 
 
-def horizontal_snr(grey: np.ndarray, window: tuple[int, int]) -> np.ndarray:
+#: Side of a JPEG block (px): compression steps the intensity at its boundaries.
+JPEG_BLOCK_PX = 8
+#: Largest |second difference| (grey levels) counted when looking for the block grid.
+GRID_CLIP_GL = 8.0
+
+
+def second_difference(grey: np.ndarray) -> np.ndarray:
+    """``I(x-1) - 2 I(x) + I(x+1)`` of each pixel (float32; 0 in the first and last column)."""
+    g = grey.astype(np.float32)
+    second = np.zeros_like(g)
+    second[:, 1:-1] = g[:, :-2] - 2 * g[:, 1:-1] + g[:, 2:]
+    return second
+
+
+def block_grid(second: np.ndarray, ratio: float) -> int | None:
+    """The column phase ``c`` of a JPEG block grid in an image of horizontal second differences
+    ``second`` (as :func:`horizontal_snr` computes them), or None where there is none.
+
+    Compression quantises each 8 x 8 block on its own, so the intensity steps at the block
+    boundaries, between columns ``8k + c - 1`` and ``8k + c`` (``c`` = 0 unless the image was
+    cropped), and the second differences centred on those two columns carry the step. The grid
+    is present when the mean ``|second|`` (clipped at :data:`GRID_CLIP_GL`) of both boundary
+    column phases is at least ``ratio`` times that of every other phase (texture and noise give
+    every phase the same mean; an image resampled after compression, e.g. rectified, loses the
+    grid); ``ratio`` 0: never.
+    """
+    if ratio <= 0 or second.shape[1] < 4 * JPEG_BLOCK_PX:
+        return None
+    # |second| clipped at GRID_CLIP_GL: texture's large differences would drown the steps
+    a = np.minimum(np.abs(second[:, 1:-1]), GRID_CLIP_GL)
+    phase = np.arange(1, second.shape[1] - 1) % JPEG_BLOCK_PX
+    med = np.array([float(a[:, phase == p].mean()) for p in range(JPEG_BLOCK_PX)])
+    best, strength = None, 0.0
+    for c in range(JPEG_BLOCK_PX):
+        pair = [(c - 1) % JPEG_BLOCK_PX, c]
+        others = np.delete(med, pair)
+        # the others' mean at least a quarter grey level: an image without noise (0 at
+        # every phase) has no grid to find
+        s = min(med[pair]) / max(float(others.max()), 0.25)
+        if s > strength:
+            best, strength = c, s
+    return best if strength >= ratio else None
+
+
+def horizontal_snr(grey: np.ndarray, window: tuple[int, int],
+                   grid_ratio: float = 0.0) -> np.ndarray:
     """Horizontal signal of each pixel's ``window`` (rows, columns) against the camera noise:
     the mean ``E`` of ``(I(x-1) - 2 I(x) + I(x+1))^2`` over the window, divided by what noise
     alone gives. That is estimated from the image's quietest windows: their ``E`` at the
@@ -220,14 +265,27 @@ def horizontal_snr(grey: np.ndarray, window: tuple[int, int]) -> np.ndarray:
 
     Only horizontal structure fixes a disparity, and a second difference ignores intensity that
     changes linearly, in x as in y (a lighting gradient), which no census comparison can place.
+
+    Where :func:`block_grid` finds a JPEG block grid (``grid_ratio``), the two columns either
+    side of each block boundary are left out of every window's mean, signal and noise alike:
+    their steps are the compression's, fixed to the image and not to the scene, and a window
+    whose only horizontal structure they are is blank.
     """
     import cv2
 
     g = grey.astype(np.float32)
-    second = np.zeros_like(g)
-    second[:, 1:-1] = g[:, :-2] - 2 * g[:, 1:-1] + g[:, 2:]
+    second = second_difference(g)
     k = (window[1], window[0])
     energy = cv2.blur(second * second, k, borderType=cv2.BORDER_REPLICATE)
+    grid = block_grid(second, grid_ratio)
+    if grid is not None:
+        phase = np.arange(g.shape[1]) % JPEG_BLOCK_PX
+        inside = ((phase != grid) & (phase != (grid - 1) % JPEG_BLOCK_PX)).astype(np.float32)
+        inside = np.broadcast_to(inside, g.shape)
+        # a 9 wide window holds at least 6 of the 8 columns' inside ones
+        energy = (cv2.blur(second * second * inside, k, borderType=cv2.BORDER_REPLICATE)
+                  / np.maximum(cv2.blur(np.ascontiguousarray(inside), k,
+                                        borderType=cv2.BORDER_REPLICATE), 1e-6))
     # windows with a saturated pixel (0 or 255: clipped, without noise) do not measure it
     clipped = cv2.blur(((grey == 0) | (grey == 255)).astype(np.float32), k,
                        borderType=cv2.BORDER_REPLICATE) > 0
@@ -411,13 +469,21 @@ def finish(raw: dict, opts):
         # paths then agree: a distinctive curve); a blank region (5 x 5 opening, connected
         # components) is unmatchable where they do not: the mean peak ratio of its pixels is
         # below blank_peak_frac
-        blank = horizontal_snr(raw["grey"], window.shape) <= opts.blank_snr
+        blank = horizontal_snr(raw["grey"], window.shape,
+                               opts.block_grid_ratio) <= opts.blank_snr
+        # in a JPEG image (a block grid) compression removes the noise of smooth blocks: a
+        # blank region's census codes are then the same at every disparity and the paths
+        # carry their neighbours' disparity into it unopposed, so that their agreement (the
+        # peak ratio) says nothing: every blank region is unmatchable
+        peak_frac = opts.blank_peak_frac
+        if block_grid(second_difference(raw["grey"]), opts.block_grid_ratio) is not None:
+            peak_frac = np.inf
         blank = cv2.morphologyEx(blank.astype(np.uint8), cv2.MORPH_OPEN,
                                  np.ones((_OPEN_PX, _OPEN_PX), np.uint8))
         # blank pixels are those whose whole window is without signal: the surface without
         # signal reaches half a window further (a dilation by the window), and the common
         # dilation below then rejects every pixel whose census window reaches it
-        unmatchable |= cv2.dilate(low_peak_regions(blank, peak, opts.blank_peak_frac)
+        unmatchable |= cv2.dilate(low_peak_regions(blank, peak, peak_frac)
                                   .astype(np.uint8), window)
     unmatchable = cv2.dilate(unmatchable.astype(np.uint8), window).astype(bool)
     keep &= ~unmatchable

@@ -59,6 +59,12 @@ class SgmOptions:
     blank_peak_frac: float = param(0.15, "a region of blank pixels is unmatchable where the "
                                    "mean peak ratio of its pixels over the census window is "
                                    "below this (the paths disagree)", min=0.0, max=1.0)
+    block_grid_ratio: float = param(1.05, "a JPEG block grid is found when the mean "
+                                    "|second difference| (clipped at 8 grey levels) of the two "
+                                    "columns at the 8 px block boundaries is at least this many "
+                                    "times every other column phase's; the blank test then "
+                                    "leaves those columns out (Middlebury PNGs: at most 1.01); "
+                                    "0: never", min=0.0, max=10.0)
     region_peak_frac: float = param(0.3, "an unmatchable region is kept only where the mean peak "
                                     "ratio of the flat pixels in the census window is below "
                                     "this (noise gives about 0.1, a weakly textured surface that "
