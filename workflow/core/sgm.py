@@ -212,6 +212,8 @@ NOISE_QUANTILE, NOISE_QUANTILE_RATIO = 0.01, 0.535
 JPEG_BLOCK_PX = 8
 #: Largest |second difference| (grey levels) counted when looking for the block grid.
 GRID_CLIP_GL = 8.0
+#: Quietest fraction of a JPEG image's windows whose block boundaries measure its noise.
+GRID_NOISE_QUANTILE = 0.1
 
 
 def second_difference(grey: np.ndarray) -> np.ndarray:
@@ -267,9 +269,9 @@ def horizontal_snr(grey: np.ndarray, window: tuple[int, int],
     changes linearly, in x as in y (a lighting gradient), which no census comparison can place.
 
     Where :func:`block_grid` finds a JPEG block grid (``grid_ratio``), the two columns either
-    side of each block boundary are left out of every window's mean, signal and noise alike:
-    their steps are the compression's, fixed to the image and not to the scene, and a window
-    whose only horizontal structure they are is blank.
+    side of each block boundary are left out of every window's signal: their steps are the
+    compression's, fixed to the image and not to the scene, and a window whose only horizontal
+    structure they are is blank; the noise comes from those columns (:func:`_snr_under_grid`).
     """
     import cv2
 
@@ -277,21 +279,44 @@ def horizontal_snr(grey: np.ndarray, window: tuple[int, int],
     second = second_difference(g)
     k = (window[1], window[0])
     energy = cv2.blur(second * second, k, borderType=cv2.BORDER_REPLICATE)
-    grid = block_grid(second, grid_ratio)
-    if grid is not None:
-        phase = np.arange(g.shape[1]) % JPEG_BLOCK_PX
-        inside = ((phase != grid) & (phase != (grid - 1) % JPEG_BLOCK_PX)).astype(np.float32)
-        inside = np.broadcast_to(inside, g.shape)
-        # a 9 wide window holds at least 6 of the 8 columns' inside ones
-        energy = (cv2.blur(second * second * inside, k, borderType=cv2.BORDER_REPLICATE)
-                  / np.maximum(cv2.blur(np.ascontiguousarray(inside), k,
-                                        borderType=cv2.BORDER_REPLICATE), 1e-6))
     # windows with a saturated pixel (0 or 255: clipped, without noise) do not measure it
     clipped = cv2.blur(((grey == 0) | (grey == 255)).astype(np.float32), k,
                        borderType=cv2.BORDER_REPLICATE) > 0
+    grid = block_grid(second, grid_ratio)
+    if grid is not None:
+        return _snr_under_grid(second, grid, k, clipped)
     sample = energy[~clipped] if (~clipped).any() else energy
     quiet = float(np.quantile(sample, NOISE_QUANTILE))
     return (energy / max(quiet / NOISE_QUANTILE_RATIO, 0.5)).astype(np.float32)
+
+
+def _snr_under_grid(second, grid: int, k, clipped) -> np.ndarray:
+    """:func:`horizontal_snr` of a JPEG image whose block boundaries lie between columns
+    ``8k + grid - 1`` and ``8k + grid``.
+
+    Signal: the mean squared second difference of the window's columns off the boundaries
+    (a 9 wide window holds at least 6 of them). Noise: compression zeroes the noise of some
+    smooth blocks and keeps it in others, so the quietest windows measure the quantiser, not
+    the camera; but a block that lost its noise differs from its neighbours by it at their
+    common boundary. The noise's energy is therefore the median boundary-column energy of the
+    quietest :data:`GRID_NOISE_QUANTILE` of windows (off-boundary energy), at least 0.5 grey
+    level^2 (the rounding)."""
+    import cv2
+
+    phase = np.arange(second.shape[1]) % JPEG_BLOCK_PX
+    inside = ((phase != grid) & (phase != (grid - 1) % JPEG_BLOCK_PX)).astype(np.float32)
+    inside = np.ascontiguousarray(np.broadcast_to(inside, second.shape))
+    sq = second * second
+
+    def mean_over(weight):
+        return (cv2.blur(sq * weight, k, borderType=cv2.BORDER_REPLICATE)
+                / np.maximum(cv2.blur(weight, k, borderType=cv2.BORDER_REPLICATE), 1e-6))
+
+    energy, boundary = mean_over(inside), mean_over(1 - inside)
+    use = ~clipped if (~clipped).any() else np.ones_like(clipped)
+    quiet = energy <= float(np.quantile(energy[use], GRID_NOISE_QUANTILE))
+    noise = float(np.median(boundary[quiet & use])) if (quiet & use).any() else 0.0
+    return (energy / max(noise, 0.5)).astype(np.float32)
 
 
 def row_texture(grey: np.ndarray, half: int = 1) -> np.ndarray:
