@@ -170,6 +170,70 @@ def test_noisy_untextured_wall_never_matches_confidently(sigma, gradient):
     assert np.isfinite(d[wall]).mean() < 0.05           # the wall is left to the fill
 
 
+def _jpeg(grey, quality):
+    """``grey`` through OpenCV's JPEG encoder and decoder (deterministic for a given build)."""
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", grey, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    assert ok
+    return cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+
+
+# the same walls saved as JPEG: the 8 x 8 block grid, fixed to the image, steps the intensity at
+# the block boundaries (horizontal "signal" that matches at disparities that are multiples of 8)
+# and compression removes the noise of some smooth blocks, so the quietest windows no longer
+# measure the camera. Before the block grid entered the blank test (docs/matching.md "JPEG
+# walls") these kept 33 to 78 % (quality 75) and 0 to 61 % (quality 90) wrong matches
+@pytest.mark.parametrize("gradient", [(0.0, 0.0), (0.5, 0.5)], ids=["even", "lit"])
+@pytest.mark.parametrize("sigma", [0.5, 1.0, 2.0, 4.0])
+@pytest.mark.parametrize("quality", [75, 90])
+def test_jpeg_wall_never_matches_confidently(quality, sigma, gradient):
+    import cv2
+
+    left, right, truth, valid = noisy_wall_scene(sigma, gradient)
+    d, _ = semi_global(_jpeg(left, quality), _jpeg(right, quality), 0, 48)
+    box = truth == 26
+    # compression spreads the box's edge over the whole 8 x 8 block holding it (ringing): up
+    # to 7 px of wall beside the box carry its structure in both views and take its disparity
+    # (a silhouette one block wide, 0 to 8 % of the matched pixels), which no census window
+    # can tell from the box; the issue is the wall's random matches, judged beyond that block
+    near = cv2.dilate(box.astype(np.uint8), np.ones((17, 17), np.uint8)).astype(bool) & ~box
+    ok = np.isfinite(d) & valid & ~near
+    # the issue's bar: matched (not filled) pixels have bad-2 <= 1 %
+    assert 100.0 * np.mean(np.abs(d[ok] - truth[ok]) > 2) <= 1.0
+    inner = np.zeros_like(box)
+    inner[34:66, 74:116] = True
+    # the textured box is matched (94 to 100 % measured; its block-boundary columns are
+    # signal like any other there)
+    assert np.isfinite(d[inner]).mean() > 0.8
+    shifted = np.zeros_like(box)
+    shifted[:, :-26] = box[:, 26:]
+    wall = valid & ~box & ~shifted
+    wall[26:74, 40:124] = False
+    assert np.isfinite(d[wall]).mean() < 0.05           # the wall is left to the fill
+
+
+def test_block_grid_is_found_only_where_compression_left_it():
+    """The grid of a JPEG wall is found, at its phase when the image was cropped after
+    compression; an image that was never compressed, or was resampled after it (a
+    rectification), has none."""
+    import cv2
+
+    from workflow.core.sgm import block_grid, second_difference
+
+    ratio = SgmOptions().block_grid_ratio
+    left, _, _, _ = noisy_wall_scene(2.0, (0.5, 0.5))
+    jpeg = _jpeg(left, 90)
+    assert block_grid(second_difference(jpeg), ratio) == 0
+    assert block_grid(second_difference(jpeg[:, 3:]), ratio) == 5    # boundaries at 8k - 3
+    assert block_grid(second_difference(left), ratio) is None
+    # a rectification: 0.5 degrees and 5 % zoom (the period 8.4 px drifts a block over the image)
+    turn = cv2.getRotationMatrix2D((80, 48), 0.5, 1.05)
+    assert block_grid(second_difference(cv2.warpAffine(jpeg, turn, (160, 96))), ratio) is None
+    assert block_grid(second_difference(_texture(96, 160, 4).round()), ratio) is None
+    assert block_grid(second_difference(jpeg), 0.0) is None           # off
+
+
 @pytest.mark.parametrize("sigma", [0.6, 2.0, 5.0])
 def test_horizontal_snr_is_one_on_noise_whatever_the_camera(sigma):
     """The noise is estimated from the image itself: windows of noise alone read about 1,
