@@ -496,19 +496,12 @@ def finish(raw: dict, opts):
         # below blank_peak_frac
         blank = horizontal_snr(raw["grey"], window.shape,
                                opts.block_grid_ratio) <= opts.blank_snr
-        # in a JPEG image (a block grid) compression removes the noise of smooth blocks: a
-        # blank region's census codes are then the same at every disparity and the paths
-        # carry their neighbours' disparity into it unopposed, so that their agreement (the
-        # peak ratio) says nothing: every blank region is unmatchable
-        peak_frac = opts.blank_peak_frac
-        if block_grid(second_difference(raw["grey"]), opts.block_grid_ratio) is not None:
-            peak_frac = np.inf
         blank = cv2.morphologyEx(blank.astype(np.uint8), cv2.MORPH_OPEN,
                                  np.ones((_OPEN_PX, _OPEN_PX), np.uint8))
         # blank pixels are those whose whole window is without signal: the surface without
         # signal reaches half a window further (a dilation by the window), and the common
         # dilation below then rejects every pixel whose census window reaches it
-        unmatchable |= cv2.dilate(low_peak_regions(blank, peak, peak_frac)
+        unmatchable |= cv2.dilate(low_peak_regions(blank, peak, opts.blank_peak_frac)
                                   .astype(np.uint8), window)
     unmatchable = cv2.dilate(unmatchable.astype(np.uint8), window).astype(bool)
     keep &= ~unmatchable
