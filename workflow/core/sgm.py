@@ -208,7 +208,54 @@ def noise_sigma(grey: np.ndarray) -> float:
 NOISE_QUANTILE, NOISE_QUANTILE_RATIO = 0.01, 0.535
 
 
-def horizontal_snr(grey: np.ndarray, window: tuple[int, int]) -> np.ndarray:
+#: Side of a JPEG block (px): compression steps the intensity at its boundaries.
+JPEG_BLOCK_PX = 8
+#: Largest |second difference| (grey levels) counted when looking for the block grid.
+GRID_CLIP_GL = 8.0
+#: Quietest fraction of a JPEG image's windows whose block boundaries measure its noise.
+GRID_NOISE_QUANTILE = 0.1
+
+
+def second_difference(grey: np.ndarray) -> np.ndarray:
+    """``I(x-1) - 2 I(x) + I(x+1)`` of each pixel (float32; 0 in the first and last column)."""
+    g = grey.astype(np.float32)
+    second = np.zeros_like(g)
+    second[:, 1:-1] = g[:, :-2] - 2 * g[:, 1:-1] + g[:, 2:]
+    return second
+
+
+def block_grid(second: np.ndarray, ratio: float) -> int | None:
+    """The column phase ``c`` of a JPEG block grid in an image of horizontal second differences
+    ``second`` (as :func:`horizontal_snr` computes them), or None where there is none.
+
+    Compression quantises each 8 x 8 block on its own, so the intensity steps at the block
+    boundaries, between columns ``8k + c - 1`` and ``8k + c`` (``c`` = 0 unless the image was
+    cropped), and the second differences centred on those two columns carry the step. The grid
+    is present when the mean ``|second|`` (clipped at :data:`GRID_CLIP_GL`) of both boundary
+    column phases is at least ``ratio`` times that of every other phase (texture and noise give
+    every phase the same mean; an image resampled after compression, e.g. rectified, loses the
+    grid); ``ratio`` 0: never.
+    """
+    if ratio <= 0 or second.shape[1] < 4 * JPEG_BLOCK_PX:
+        return None
+    # |second| clipped at GRID_CLIP_GL: texture's large differences would drown the steps
+    a = np.minimum(np.abs(second[:, 1:-1]), GRID_CLIP_GL)
+    phase = np.arange(1, second.shape[1] - 1) % JPEG_BLOCK_PX
+    med = np.array([float(a[:, phase == p].mean()) for p in range(JPEG_BLOCK_PX)])
+    best, strength = None, 0.0
+    for c in range(JPEG_BLOCK_PX):
+        pair = [(c - 1) % JPEG_BLOCK_PX, c]
+        others = np.delete(med, pair)
+        # the others' mean at least a quarter grey level: an image without noise (0 at
+        # every phase) has no grid to find
+        s = min(med[pair]) / max(float(others.max()), 0.25)
+        if s > strength:
+            best, strength = c, s
+    return best if strength >= ratio else None
+
+
+def horizontal_snr(grey: np.ndarray, window: tuple[int, int],
+                   grid_ratio: float = 0.0) -> np.ndarray:
     """Horizontal signal of each pixel's ``window`` (rows, columns) against the camera noise:
     the mean ``E`` of ``(I(x-1) - 2 I(x) + I(x+1))^2`` over the window, divided by what noise
     alone gives. That is estimated from the image's quietest windows: their ``E`` at the
@@ -220,20 +267,56 @@ def horizontal_snr(grey: np.ndarray, window: tuple[int, int]) -> np.ndarray:
 
     Only horizontal structure fixes a disparity, and a second difference ignores intensity that
     changes linearly, in x as in y (a lighting gradient), which no census comparison can place.
+
+    Where :func:`block_grid` finds a JPEG block grid (``grid_ratio``), the two columns either
+    side of each block boundary are left out of every window's signal: their steps are the
+    compression's, fixed to the image and not to the scene, and a window whose only horizontal
+    structure they are is blank; the noise comes from those columns (:func:`_snr_under_grid`).
     """
     import cv2
 
     g = grey.astype(np.float32)
-    second = np.zeros_like(g)
-    second[:, 1:-1] = g[:, :-2] - 2 * g[:, 1:-1] + g[:, 2:]
+    second = second_difference(g)
     k = (window[1], window[0])
     energy = cv2.blur(second * second, k, borderType=cv2.BORDER_REPLICATE)
     # windows with a saturated pixel (0 or 255: clipped, without noise) do not measure it
     clipped = cv2.blur(((grey == 0) | (grey == 255)).astype(np.float32), k,
                        borderType=cv2.BORDER_REPLICATE) > 0
+    grid = block_grid(second, grid_ratio)
+    if grid is not None:
+        return _snr_under_grid(second, grid, k, clipped)
     sample = energy[~clipped] if (~clipped).any() else energy
     quiet = float(np.quantile(sample, NOISE_QUANTILE))
     return (energy / max(quiet / NOISE_QUANTILE_RATIO, 0.5)).astype(np.float32)
+
+
+def _snr_under_grid(second, grid: int, k, clipped) -> np.ndarray:
+    """:func:`horizontal_snr` of a JPEG image whose block boundaries lie between columns
+    ``8k + grid - 1`` and ``8k + grid``.
+
+    Signal: the mean squared second difference of the window's columns off the boundaries
+    (a 9 wide window holds at least 6 of them). Noise: compression zeroes the noise of some
+    smooth blocks and keeps it in others, so the quietest windows measure the quantiser, not
+    the camera; but a block that lost its noise differs from its neighbours by it at their
+    common boundary. The noise's energy is therefore the median boundary-column energy of the
+    quietest :data:`GRID_NOISE_QUANTILE` of windows (off-boundary energy), at least 0.5 grey
+    level^2 (the rounding)."""
+    import cv2
+
+    phase = np.arange(second.shape[1]) % JPEG_BLOCK_PX
+    inside = ((phase != grid) & (phase != (grid - 1) % JPEG_BLOCK_PX)).astype(np.float32)
+    inside = np.ascontiguousarray(np.broadcast_to(inside, second.shape))
+    sq = second * second
+
+    def mean_over(weight):
+        return (cv2.blur(sq * weight, k, borderType=cv2.BORDER_REPLICATE)
+                / np.maximum(cv2.blur(weight, k, borderType=cv2.BORDER_REPLICATE), 1e-6))
+
+    energy, boundary = mean_over(inside), mean_over(1 - inside)
+    use = ~clipped if (~clipped).any() else np.ones_like(clipped)
+    quiet = energy <= float(np.quantile(energy[use], GRID_NOISE_QUANTILE))
+    noise = float(np.median(boundary[quiet & use])) if (quiet & use).any() else 0.0
+    return (energy / max(noise, 0.5)).astype(np.float32)
 
 
 def row_texture(grey: np.ndarray, half: int = 1) -> np.ndarray:
@@ -411,7 +494,8 @@ def finish(raw: dict, opts):
         # paths then agree: a distinctive curve); a blank region (5 x 5 opening, connected
         # components) is unmatchable where they do not: the mean peak ratio of its pixels is
         # below blank_peak_frac
-        blank = horizontal_snr(raw["grey"], window.shape) <= opts.blank_snr
+        blank = horizontal_snr(raw["grey"], window.shape,
+                               opts.block_grid_ratio) <= opts.blank_snr
         blank = cv2.morphologyEx(blank.astype(np.uint8), cv2.MORPH_OPEN,
                                  np.ones((_OPEN_PX, _OPEN_PX), np.uint8))
         # blank pixels are those whose whole window is without signal: the surface without
