@@ -54,5 +54,8 @@ def test_truth_scores_count_missing_estimates_as_bad():
     assert s["bad2"] == round(100 * 9 / 90, 3)
     assert s["bad1"] == round(100 * 14 / 90, 3)
     assert s["matched_bad2"] == round(100 * 5 / 86, 3)
+    # the sub-pixel error is over the matched pixels within 2 px: 76 exact, 5 off by 1.5 px
+    assert s["matched_mae_px"] == round(5 * 1.5 / 81, 4)
+    assert s["matched_rms_px"] == round(float(np.sqrt(5 * 1.5 ** 2 / 81)), 4)
     e = signed_error(est, truth)
     assert np.isnan(e[0]).all() and np.isinf(e[3, :4]).all() and e[1, 0] == 3.0

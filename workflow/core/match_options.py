@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .options import check_bounds, param
+from .refine_options import refine_param
 
 #: Per-pixel matching costs (:mod:`workflow.core.costs`).
 COSTS = ("sad", "ssd", "zncc", "census")
@@ -44,6 +45,7 @@ class MatchOptions:
     # rejects a pixel when a non-adjacent disparity costs less than best / (1 - uniqueness)
     uniqueness: float = param(0.0, "uniqueness ratio", min=0.0, max=0.99)
     subpixel: bool = param(True, "parabola sub-pixel refinement of the winning disparity")
+    refine: str = refine_param("parabola")
     fill: bool = param(False, "scanline fill of rejected pixels")
     median_px: int = param(3, "median post-filter side (0, 3 or 5)", choices=(0, 3, 5))
 

@@ -328,4 +328,9 @@ def match(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
                                           threads, finish)
     if opts.median_px:
         disp = valid_median(disp, opts.median_px)
+    if opts.refine == "lk":     # matched pixels only; filled ones stay as the fill made them
+        from .refine import refine_disparity
+
+        refined, _ = refine_disparity(grey_l, grey_r, np.where(matched, disp, np.inf))
+        disp = np.where(matched, refined, disp).astype(np.float32)
     return MatchResult(disparity=disp, confidence=conf, matched=matched, filled=filled)

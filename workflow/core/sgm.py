@@ -247,7 +247,7 @@ def aggregate(left, right, min_disp, max_disp, opts) -> dict:
                                             opts.p1_penalty, opts.p2_penalty,
                                             opts.p2_gradient_gl, band_edges(grey_l.shape[0]),
                                             WARMUP_ROWS)
-    return {"grey": grey_l, "code_l": code_l, "code_r": code_r, "d_int": d_int, "disp": disp,
+    return {"grey": grey_l, "grey_r": grey_r, "code_l": code_l, "code_r": code_r, "d_int": d_int, "disp": disp,
             "peak": peak, "lr": lr, "min_disp": int(min_disp)}
 
 
@@ -358,6 +358,10 @@ def finish(raw: dict, opts):
     disp = np.where(keep, disp, np.float32(np.inf)).astype(np.float32)
     if opts.median_px:
         disp = valid_median(disp, opts.median_px)
+    if opts.refine == "lk":
+        from .refine import refine_disparity
+
+        disp, _ = refine_disparity(raw["grey"], raw["grey_r"], disp)
     # confidence: the peak ratio (how much the runner-up loses) times how far the census cost
     # stays from noise's (half the bits); both 1 for an unambiguous, exact match
     conf = np.clip(peak / 0.5, 0, 1) * np.clip(1 - cost / 0.5, 0, 1)

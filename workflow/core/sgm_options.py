@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .options import check_bounds, param
+from .refine_options import refine_param
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,7 @@ class SgmOptions:
                            choices=(0, 3, 5))
     subpixel: bool = param(True, "parabola sub-pixel refinement on the census cost of the 5 x 5 "
                            "square at the winner and its neighbours")
+    refine: str = refine_param("parabola")
 
     @property
     def census_bits(self) -> int:

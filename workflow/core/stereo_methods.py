@@ -221,7 +221,7 @@ def _sgm_method(**base):
 #: Methods built on the semi-global matcher: they take only the options of SgmOptions.
 SGM_BASED = ("sgm-census", "sgm-planefill", "window", "window-planefill")
 #: The match stage's window-option keys the semi-global methods accept.
-SGM_KEYS = ("lr_check_px", "uniqueness", "median_px")
+SGM_KEYS = ("lr_check_px", "uniqueness", "median_px", "refine")
 
 
 def option_problem(method: str, options: dict) -> tuple[str, str] | None:

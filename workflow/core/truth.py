@@ -105,7 +105,9 @@ def truth_scores(disparity: np.ndarray, truth: np.ndarray) -> dict[str, float]:
     ``bad1``, ``bad2``: over all pixels with truth, a missing estimate counting as bad;
     ``matched_bad1``, ``matched_bad2``: over the pixels with truth and an estimate;
     ``truth_share``: share (%) of pixels with truth; ``matched_share``: share (%) of those with
-    an estimate.
+    an estimate; ``matched_mae_px``, ``matched_rms_px``: mean absolute and RMS error (px) of the
+    matched pixels whose error is at most 2 px (the sub-pixel accuracy, which bad-1 and bad-2 do
+    not see; the larger errors are bad-2's).
     """
     has = np.isfinite(truth)
     est = np.isfinite(disparity) & has
@@ -117,7 +119,10 @@ def truth_scores(disparity: np.ndarray, truth: np.ndarray) -> dict[str, float]:
         bad = err > t
         out[f"bad{t}"] = 100.0 * float((has & (~est | bad)).sum()) / n
         out[f"matched_bad{t}"] = 100.0 * float((est & bad).sum()) / m
-    return {k: round(float(v), 3) for k, v in out.items()}
+    good = err[est & (err <= 2)].astype(np.float64)
+    out["matched_mae_px"] = float(good.mean()) if good.size else float("nan")
+    out["matched_rms_px"] = float(np.sqrt(np.mean(good * good))) if good.size else float("nan")
+    return {k: round(float(v), 4 if k.endswith("_px") else 3) for k, v in out.items()}
 
 
 def signed_error(disparity: np.ndarray, truth: np.ndarray) -> np.ndarray:

@@ -8,7 +8,8 @@ estimate), ``confidence.pfm`` (float32 in [0, 1]; 0 where there is no estimate) 
 ``search_range.json`` (the range searched, see :func:`capture_range`). With ``synth?`` (a
 synthetic capture) also ``truth_error.pfm`` (estimate - exact rectified truth, NaN without truth,
 inf without an estimate) and the metrics ``truth_bad1``, ``truth_bad2`` (% of pixels with truth,
-missing = bad) and ``truth_matched_bad1``, ``truth_matched_bad2`` (% of matched pixels with truth).
+missing = bad), ``truth_matched_bad1``, ``truth_matched_bad2`` (% of matched pixels with truth)
+and ``truth_matched_mae_px``, ``truth_matched_rms_px`` (px, matched pixels within 2 px of the truth).
 
 Parameters
 ----------
@@ -53,6 +54,7 @@ class MatchParams:
     uniqueness: float | None = override(MatchOptions, "uniqueness", "window methods: ")
     median_px: int | None = override(MatchOptions, "median_px", "window methods: ")
     fill: bool | None = override(MatchOptions, "fill", "window methods: ")
+    refine: str | None = override(MatchOptions, "refine", "window and semi-global methods: ")
     min_disparity_px: int | None = param(None, "smallest disparity searched (px); null: 0 with "
                                          "max_disparity_px, else the automatic range's",
                                          min=-4096, max=4096, nullable=True)
@@ -197,7 +199,8 @@ def run(ctx) -> None:
         if density < 0.5:
             ctx.warn(f"{cap.name}: only {100 * density:.0f} % of pixels matched")
         scores = score_capture(ctx.optional("synth"), cap.name, geometry, result.disparity, out)
-        for k in ("bad1", "bad2", "matched_bad1", "matched_bad2"):
+        for k in ("bad1", "bad2", "matched_bad1", "matched_bad2", "matched_mae_px",
+                  "matched_rms_px"):
             if scores is not None:
                 ctx.metric(f"{cap.name}.truth_{k}", scores[k])
 

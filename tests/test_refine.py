@@ -1,0 +1,112 @@
+"""Sub-pixel refinement (workflow.core.refine) on synthetic pairs with exact truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.synthetic import step_pair
+from workflow.core.refine import FLAT, REFINED, refine_disparity
+from workflow.core.refine_options import RefineOptions
+from workflow.core.stereo_methods import METHODS
+
+
+def _texture(x, y, seed=1, n=60):
+    """A band-limited texture defined everywhere (a sum of plane waves below 0.22 cycles / px),
+    so that a view at any sub-pixel position is exact, not an interpolation."""
+    rng = np.random.default_rng(seed)
+    out = np.zeros_like(x)
+    for _ in range(n):
+        f, th, ph = rng.uniform(0.02, 0.22), rng.uniform(0, np.pi), rng.uniform(0, 2 * np.pi)
+        out += np.cos(2 * np.pi * f * (np.cos(th) * x + np.sin(th) * y) + ph)
+    return 128 + 100 * out / np.abs(out).max()
+
+
+def slanted_plane(h=120, w=200, d0=12.3, gx=0.06, gy=0.04, noise=1.0, seed=0):
+    """Left and right uint8 views of the plane ``d = d0 + gx x + gy y`` and its exact disparity.
+
+    The left pixel (x, y) shows texture point (x, y); the right pixel x' shows the point whose
+    left column x satisfies x' = x - d(x, y), i.e. x = (x' + d0 + gy y) / (1 - gx). Camera noise
+    ``noise`` grey levels, then rounding to uint8."""
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    left = _texture(x, y)
+    right = _texture((x + d0 + gy * y) / (1 - gx), y)
+    rng = np.random.default_rng(seed)
+
+    def camera(img):
+        return np.clip(np.rint(img + rng.normal(0, noise, img.shape)), 0, 255).astype(np.uint8)
+    return camera(left), camera(right), (d0 + gx * x + gy * y).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def plane():
+    return slanted_plane()
+
+
+def _rms(d, truth, mask):
+    ok = mask & np.isfinite(d)
+    return float(np.sqrt(np.mean((d[ok] - truth[ok]) ** 2))), ok
+
+
+@pytest.mark.parametrize("method", ["census-box", "sgm-census"])
+def test_refined_slanted_plane_beats_the_parabola(plane, method):
+    left, right, truth = plane
+    mask = np.zeros(truth.shape, bool)
+    mask[6:-6, 30:-6] = True          # columns below 30 may have no partner (d up to 26)
+    base = METHODS[method](left, right, 0, 32, refine="parabola").disparity
+    lk = METHODS[method](left, right, 0, 32, refine="lk").disparity
+    rms_p, ok = _rms(base, truth, mask)
+    rms_lk, ok_lk = _rms(lk, truth, mask)
+    assert np.array_equal(ok, ok_lk)  # refinement never adds or removes a match
+    assert ok.sum() > 0.9 * mask.sum()
+    # measured: parabola 0.072-0.076 px (pixel locking, a fronto-parallel window on a slant),
+    # lk 0.019 px (the noise floor of a 9 x 9 window at sigma 1 grey level); a factor 2.5 and
+    # 0.035 px leave room for other textures and noise draws, and fail if the slant or the
+    # interpolation were wrong (fronto-parallel lk: about 0.05 px)
+    assert rms_lk < rms_p / 2.5, (rms_p, rms_lk)
+    assert rms_lk < 0.035
+    assert abs(float(np.mean((lk - truth)[ok]))) < 0.01   # no bias
+
+
+def test_bounded_and_only_where_matched(plane):
+    left, right, truth = plane
+    d = np.round(truth).astype(np.float32)       # whole pixels, as without any sub-pixel step
+    d[:, :40] = np.inf
+    d[50:60, 100:110] = truth[50:60, 100:110] + 3.0    # a wrong match: > max_shift away
+    opts = RefineOptions()
+    out, status = refine_disparity(left, right, d, opts)
+    assert np.all(np.isinf(out[:, :40]))
+    moved = np.abs(out - d)[np.isfinite(d)]
+    assert moved.max() <= opts.max_shift_px + 1e-6
+    # from whole pixels the refinement finds the sub-pixel truth (error 0.5 px -> ~0.02 px)
+    inner = np.zeros(truth.shape, bool)
+    inner[6:-6, 46:-6] = True
+    inner[40:70, 90:120] = False
+    rms, _ = _rms(out, truth, inner)
+    assert rms < 0.035
+    assert (status[inner] == REFINED).mean() > 0.98
+
+
+def test_untextured_pixels_keep_their_disparity():
+    left = np.full((40, 80), 128, np.uint8)
+    right = left.copy()
+    d = np.full(left.shape, 10.4, np.float32)
+    out, status = refine_disparity(left, right, d)
+    assert np.array_equal(out, d)
+    assert np.all(status[:, 20:-20] == FLAT)
+
+
+def test_depth_edge_is_not_smeared():
+    # a fronto-parallel strip before a background: windows across the edge leave the other
+    # surface out (its matches are off the pixel's plane), so the edge does not get worse
+    left, right, truth, hidden = step_pair()
+    base = METHODS["census-box"](left, right, 0, 24).disparity
+    lk = METHODS["census-box"](left, right, 0, 24, refine="lk").disparity
+    mask = np.zeros(truth.shape, bool)
+    mask[5:-5, 30:-5] = True
+    mask &= ~hidden
+    ok = mask & np.isfinite(base)
+    bad_p = np.mean(np.abs(base - truth)[ok] > 0.5)
+    bad_lk = np.mean(np.abs(lk - truth)[ok] > 0.5)
+    # measured: see the assertion message on failure; refinement may only help
+    assert bad_lk <= bad_p + 0.002, (bad_p, bad_lk)

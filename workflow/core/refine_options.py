@@ -1,0 +1,54 @@
+"""Options of the sub-pixel refinement (:func:`workflow.core.refine.refine_disparity`).
+
+A module of its own, without numba, so that the matchers' options (:mod:`.match_options`,
+:mod:`.sgm_options`), the ``match`` stage and the docs can read the choices and help at import
+time. The YAML key is one, ``refine`` (declared by :func:`refine_param` in both matchers'
+options); the constants of the method are the ``internal`` fields of :class:`RefineOptions`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .options import param
+
+#: Sub-pixel steps: the matcher's parabola alone, or the parabola followed by the slanted-window
+#: Gauss-Newton refinement on the images (docs/matching.md, "Sub-pixel refinement").
+REFINES = ("parabola", "lk")
+
+
+def refine_param(default: str):
+    """The ``refine`` option of a matcher (the same choices and help in every matcher)."""
+    return param(default, "sub-pixel step: parabola (through the costs at the winner and its "
+                 "neighbours) or lk (the parabola's value refined on the rectified images by "
+                 "Gauss-Newton on a slanted 9 x 9 window, gain and offset free; a pixel keeps "
+                 "the parabola's value where it does not converge within 1 px)", choices=REFINES)
+
+
+@dataclass(frozen=True)
+class RefineOptions:
+    """Constants of :func:`~workflow.core.refine.refine_disparity` (docs/matching.md)."""
+
+    window_px: int = param(9, "side of the window whose intensities are compared (px)", min=3,
+                           max=31, odd=True, internal=True)
+    plane_px: int = param(9, "side of the square of neighbouring matches the local disparity "
+                          "plane (the window's slant) is fitted to (px)", min=3, max=31,
+                          odd=True, internal=True)
+    same_surface_px: float = param(1.0, "neighbours whose disparity is further than this from "
+                                   "the pixel's (for the plane) or from the plane (for the "
+                                   "window) belong to another surface and are left out (px)",
+                                   min=0.1, internal=True)
+    max_shift_px: float = param(1.0, "largest move from the matcher's disparity; beyond it the "
+                                "matcher's value stays (px)", min=0.1, max=4.0, internal=True)
+    iterations: int = param(10, "Gauss-Newton iterations at most", min=1, max=100,
+                            internal=True)
+    tolerance_px: float = param(0.002, "converged when a step moves the disparity less than "
+                                "this (px)", min=0.0, internal=True)
+    smooth_sigma_px: float = param(0.7, "Gaussian pre-smoothing of both images (px; the same "
+                                   "on both, so no shift): less noise in the gradients",
+                                   min=0.0, max=5.0, internal=True)
+    min_support: float = param(0.5, "share of the window's (Gaussian) weight that must lie on "
+                               "matched pixels of the same surface", min=0.0, max=1.0,
+                               internal=True)
+    passes: int = param(2, "refinements, each fitting the planes to the previous result",
+                        min=1, max=5, internal=True)
