@@ -76,7 +76,8 @@ def test_bounded_and_only_where_matched(plane):
     opts = RefineOptions()
     out, status = refine_disparity(left, right, d, opts)
     assert np.all(np.isinf(out[:, :40]))
-    moved = np.abs(out - d)[np.isfinite(d)]
+    f = np.isfinite(d)
+    moved = np.abs(out[f] - d[f])
     assert moved.max() <= opts.max_shift_px + 1e-6
     # from whole pixels the refinement finds the sub-pixel truth (error 0.5 px -> ~0.02 px)
     inner = np.zeros(truth.shape, bool)
@@ -110,3 +111,13 @@ def test_depth_edge_is_not_smeared():
     bad_lk = np.mean(np.abs(lk - truth)[ok] > 0.5)
     # measured: see the assertion message on failure; refinement may only help
     assert bad_lk <= bad_p + 0.002, (bad_p, bad_lk)
+
+
+def test_every_matcher_family_takes_refine_from_the_match_stage():
+    from workflow.core.stereo_methods import option_problem
+
+    for method in ("window", "sgm-census", "census-box", "window-planefill"):
+        assert option_problem(method, {"refine": "lk"}) is None
+    with pytest.raises(ValueError, match="refine"):
+        METHODS["census-box"](np.zeros((8, 40), np.uint8), np.zeros((8, 40), np.uint8), 0, 8,
+                              refine="cubic")

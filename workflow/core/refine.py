@@ -110,6 +110,7 @@ def _pass(gl, gr, disp, start, weights, rp, same, max_shift, iters, tol, min_sup
             a = 1.0
             b = 0.0
             code = DIVERGED
+            cut = 0.0
             for it in range(iters):
                 m = 0
                 wsum = 0.0
@@ -137,15 +138,15 @@ def _pass(gl, gr, disp, start, weights, rp, same, max_shift, iters, tol, min_sup
                 if wsum < min_support * total_w:
                     code = NO_SUPPORT
                     break
-                if it > 0:
-                    # Tukey's biweight on the residuals, scaled by their median absolute value:
-                    # a window pixel that does not fit (a mismatch the matcher gave this plane,
-                    # a highlight, an occluded pixel) stops pulling (from the second step on:
-                    # the first residuals still hold the unknown offset b)
+                if it == 1:
+                    # Tukey's biweight on the residuals, scaled by their median absolute value
+                    # after the first step (the first residuals still hold the unknown offset
+                    # b), then kept: a window pixel that does not fit (a mismatch the matcher
+                    # gave this plane, a highlight, an occluded pixel) stops pulling
                     for i in range(m):
                         s_abs[i] = abs(s_res[i])
-                    scale = max(1.4826 * np.median(s_abs[:m]), 0.5)
-                    cut = 4.685 * scale
+                    cut = 4.685 * max(1.4826 * np.median(s_abs[:m]), 0.5)
+                if it > 0:
                     for i in range(m):
                         u = s_res[i] / cut
                         s_wt[i] *= (1.0 - u * u) ** 2 if abs(u) < 1.0 else 0.0
