@@ -89,12 +89,13 @@ def test_bounded_and_only_where_matched(plane):
 
 
 def test_untextured_pixels_keep_their_disparity():
-    left = np.full((40, 80), 128, np.uint8)
+    left = np.full((80, 120), 128, np.uint8)
     right = left.copy()
     d = np.full(left.shape, 10.4, np.float32)
     out, status = refine_disparity(left, right, d)
     assert np.array_equal(out, d)
-    assert np.all(status[:, 20:-20] == FLAT)
+    # flat at every window size (up to 33 x 33: inside the image around the centre)
+    assert np.all(status[30:50, 45:75] == FLAT)
 
 
 def test_depth_edge_is_not_smeared():

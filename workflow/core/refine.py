@@ -56,8 +56,8 @@ def _det3(a00, a01, a02, a11, a12, a22):
 
 
 @njit(cache=True, parallel=True)
-def _pass(gl, gr, disp, start, weights, rp, same, max_shift, iters, tol, min_support,
-          min_grad2, out, status):
+def _pass(gl, gr, disp, start, todo, weights, rp, same, max_shift, iters, tol, min_support,
+          min_info, out, status):
     h, w = gl.shape
     r = weights.shape[0] // 2
     total_w = weights.sum()
@@ -67,6 +67,8 @@ def _pass(gl, gr, disp, start, weights, rp, same, max_shift, iters, tol, min_sup
         s_res, s_j0, s_val = np.empty(n), np.empty(n), np.empty(n)
         s_wt, s_abs = np.empty(n), np.empty(n)
         for x in range(w):
+            if not todo[y, x]:
+                continue
             d0 = disp[y, x]
             out[y, x] = d0
             status[y, x] = KEPT
@@ -167,8 +169,8 @@ def _pass(gl, gr, disp, start, weights, rp, same, max_shift, iters, tol, min_sup
                 det = _det3(a00, a01, a02, a11, a12, a22)
                 det2 = a11 * a22 - a12 * a12
                 # the gradient energy left once gain and offset are explained: the information
-                # about d (Schur complement of the (a, b) block)
-                if det2 <= 1e-9 * a22 * a22 or det <= min_grad2 * wsum * det2:
+                # about d (Schur complement of the (a, b) block), at least min_info
+                if det2 <= 1e-9 * a22 * a22 or det <= min_info * det2:
                     code = FLAT
                     break
                 p0 = -_det3c(g0, g1, g2, a00, a01, a02, a11, a12, a22, 0) / det
@@ -221,17 +223,35 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         if opts.smooth_sigma_px > 0:
             g = cv2.GaussianBlur(g, (0, 0), opts.smooth_sigma_px, borderType=cv2.BORDER_REPLICATE)
         grey.append(np.ascontiguousarray(g, dtype=np.float64))
-    r = opts.window_px // 2
-    k = np.arange(-r, r + 1, dtype=np.float64)
-    sigma = opts.window_px / 4.0                    # the window's edge at 2 sigma
-    weights = np.exp(-(k[:, None] ** 2 + k[None, :] ** 2) / (2 * sigma * sigma))
+    # the least information about d a window must hold: that of the base window with a
+    # gradient of 0.5 grey levels / px (RMS, after gain and offset) everywhere
+    min_info = 0.25 * _weights(opts.window_px).sum()
     start = np.ascontiguousarray(disparity, dtype=np.float32)
     cur = start
     status = np.zeros(start.shape, np.uint8)
     for _ in range(opts.passes):
-        out = np.empty_like(start)
-        _pass(grey[0], grey[1], cur, start, weights, opts.plane_px // 2, opts.same_surface_px,
-              opts.max_shift_px, opts.iterations, opts.tolerance_px, opts.min_support,
-              0.25, out, status)
+        out = cur.copy()
+        todo = np.isfinite(start)
+        window = opts.window_px
+        while todo.any():
+            # a window without texture (FLAT) grows to 2 w - 1, up to max_window_px: on a
+            # planar face the slanted model holds for any size, and a larger window reaches
+            # the texture around a uniform patch
+            plane = max(opts.plane_px, window)
+            _pass(grey[0], grey[1], cur, start, todo, _weights(window), plane // 2,
+                  opts.same_surface_px, opts.max_shift_px, opts.iterations, opts.tolerance_px,
+                  opts.min_support, min_info, out, status)
+            if window >= opts.max_window_px:
+                break
+            window = min(2 * window - 1, opts.max_window_px)
+            todo = status == FLAT
         cur = out
     return cur, status
+
+
+def _weights(window_px: int) -> np.ndarray:
+    """Gaussian weights of a ``window_px`` square, its edge at 2 sigma."""
+    r = window_px // 2
+    k = np.arange(-r, r + 1, dtype=np.float64)
+    sigma = window_px / 4.0
+    return np.exp(-(k[:, None] ** 2 + k[None, :] ** 2) / (2 * sigma * sigma))
