@@ -56,10 +56,10 @@ def _det3(a00, a01, a02, a11, a12, a22):
 
 
 @njit(cache=True, parallel=True)
-def _pass(gl, gr, disp, start, todo, weights, rp, same, max_shift, iters, tol, min_support,
+def _pass(gl, gr, disp, start, todo, weights, step, rp, same, max_shift, iters, tol, min_support,
           min_info, out, status):
     h, w = gl.shape
-    r = weights.shape[0] // 2
+    r = step * (weights.shape[0] // 2)      # every step-th row and column of the window
     total_w = weights.sum()
     n = weights.size
     for yu in prange(h):
@@ -76,11 +76,11 @@ def _pass(gl, gr, disp, start, todo, weights, rp, same, max_shift, iters, tol, m
                 continue
             # 1. the local plane: least squares over same-surface matches
             s1 = sx = sy = sxx = sxy = syy = sd = sxd = syd = 0.0
-            for dy in range(-rp, rp + 1):
+            for dy in range(-rp, rp + 1, step):
                 yy = y + dy
                 if yy < 0 or yy >= h:
                     continue
-                for dx in range(-rp, rp + 1):
+                for dx in range(-rp, rp + 1, step):
                     xx = x + dx
                     if xx < 0 or xx >= w:
                         continue
@@ -116,12 +116,12 @@ def _pass(gl, gr, disp, start, todo, weights, rp, same, max_shift, iters, tol, m
             for it in range(iters):
                 m = 0
                 wsum = 0.0
-                for dy in range(-r, r + 1):
+                for dy in range(-r, r + 1, step):
                     yy = y + dy
                     if yy < 0 or yy >= h:
                         continue
                     grow = gr[yy]
-                    for dx in range(-r, r + 1):
+                    for dx in range(-r, r + 1, step):
                         xx = x + dx
                         if xx < 0 or xx >= w:
                             continue
@@ -134,7 +134,7 @@ def _pass(gl, gr, disp, start, todo, weights, rp, same, max_shift, iters, tol, m
                         s_res[m] = gl[yy, xx] - a * val - b
                         s_j0[m] = a * der
                         s_val[m] = val
-                        s_wt[m] = weights[dy + r, dx + r]
+                        s_wt[m] = weights[(dy + r) // step, (dx + r) // step]
                         wsum += s_wt[m]
                         m += 1
                 if wsum < min_support * total_w:
@@ -236,9 +236,12 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         while todo.any():
             # a window without texture (FLAT) grows to 2 w - 1, up to max_window_px: on a
             # planar face the slanted model holds for any size, and a larger window reaches
-            # the texture around a uniform patch
+            # the texture around a uniform patch; it is sampled every step-th row and column
+            # (as many samples as the base window, the same cost per pixel)
+            step = max(1, (window - 1) // (opts.window_px - 1))
+            side = (window - 1) // step + 1
             plane = max(opts.plane_px, window)
-            _pass(grey[0], grey[1], cur, start, todo, _weights(window), plane // 2,
+            _pass(grey[0], grey[1], cur, start, todo, _weights(side), step, plane // 2,
                   opts.same_surface_px, opts.max_shift_px, opts.iterations, opts.tolerance_px,
                   opts.min_support, min_info, out, status)
             if window >= opts.max_window_px:

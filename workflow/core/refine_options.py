@@ -32,7 +32,8 @@ class RefineOptions:
     window_px: int = param(9, "side of the window whose intensities are compared (px)", min=3,
                            max=31, odd=True, internal=True)
     max_window_px: int = param(33, "a window without texture along the rows grows (2 w - 1) up "
-                               "to this side (px); window_px: no growing", min=3, max=63,
+                               "to this side (px), sampled on the base window's grid of samples (every 2nd, 4th ... "
+                               "pixel); window_px: no growing", min=3, max=63,
                                odd=True, internal=True)
     plane_px: int = param(9, "side of the square of neighbouring matches the local disparity "
                           "plane (the window's slant) is fitted to (px)", min=3, max=31,
