@@ -21,8 +21,9 @@ def refine_param(default: str):
     """The ``refine`` option of a matcher (the same choices and help in every matcher)."""
     return param(default, "sub-pixel step: parabola (through the costs at the winner and its "
                  "neighbours) or lk (the parabola's value refined on the rectified images by "
-                 "Gauss-Newton on a slanted 9 x 9 window, gain and offset free; a pixel keeps "
-                 "the parabola's value where it does not converge within 1 px)", choices=REFINES)
+                 "Gauss-Newton on a 9 x 9 window slanted by the neighbouring matches, grown up "
+                 "to 33 x 33 where it has no texture, gain and offset free; a pixel keeps the "
+                 "parabola's value where it does not converge within 1 px)", choices=REFINES)
 
 
 @dataclass(frozen=True)
