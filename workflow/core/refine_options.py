@@ -23,7 +23,7 @@ def refine_param(default: str):
                  "neighbours) or lk (the parabola's value refined on the rectified images by "
                  "Gauss-Newton on a 9 x 9 window slanted by the neighbouring matches, grown up "
                  "to 33 x 33 where it has no texture, gain and offset free; a pixel keeps the "
-                 "parabola's value where it does not converge within 1 px)", choices=REFINES)
+                 "parabola's value where it does not converge within 2 px)", choices=REFINES)
 
 
 @dataclass(frozen=True)
@@ -39,11 +39,11 @@ class RefineOptions:
     plane_px: int = param(9, "side of the square of neighbouring matches the local disparity "
                           "plane (the window's slant) is fitted to (px)", min=3, max=31,
                           odd=True, internal=True)
-    same_surface_px: float = param(1.0, "neighbours whose disparity is further than this from "
+    same_surface_px: float = param(3.0, "neighbours whose disparity is further than this from "
                                    "the pixel's (for the plane) or from the plane (for the "
                                    "window) belong to another surface and are left out (px)",
                                    min=0.1, internal=True)
-    max_shift_px: float = param(1.0, "largest move from the matcher's disparity; beyond it the "
+    max_shift_px: float = param(2.0, "largest move from the matcher's disparity; beyond it the "
                                 "matcher's value stays (px)", min=0.1, max=4.0, internal=True)
     iterations: int = param(10, "Gauss-Newton iterations at most", min=1, max=100,
                             internal=True)
