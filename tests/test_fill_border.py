@@ -126,3 +126,64 @@ def test_drop_speckles_removes_islands_keeps_surfaces():
     keep[10:14, 10:14] = False
     keep[0, :5] = False
     assert np.array_equal(out[keep], disp[keep]) and (c[keep] == 1).all()
+
+
+# ----------------------------------------------------------------------------- compiled windows
+
+def _ref_wls(px, py, pd, m):
+    """The numpy code that fill_border._local_planes ran before it was compiled (reference)."""
+    sw = np.maximum(m.sum(1), 1e-9)
+    mx, my, md = ((m * v).sum(1) / sw for v in (px, py, pd))
+    qx, qy, qd = px - mx[:, None], py - my[:, None], pd - md[:, None]
+    a = (m * qx * qx).sum(1) + 1e-3 * sw
+    b = (m * qx * qy).sum(1)
+    e = (m * qy * qy).sum(1) + 1e-3 * sw
+    u, v = (m * qx * qd).sum(1), (m * qy * qd).sum(1)
+    det = a * e - b * b
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c0, c1 = (e * u - b * v) / det, (a * v - b * u) / det
+    return np.stack([c0, c1, md - c0 * mx - c1 * my], 1)
+
+
+def _ref_local_planes(d, anchors, ys, xs, side, reach_px, rows_px, tol_px):
+    h, w = d.shape
+    out = np.zeros((len(ys), 3))
+    out[:, 2] = d[ys, xs]
+    half = rows_px // 2
+    oy, ox = np.mgrid[-half:half + 1, 0:reach_px]
+    oy, ox = oy.ravel(), side * ox.ravel()
+    yy, xx = ys[:, None] + oy[None], xs[:, None] + ox[None]
+    inside = (yy >= 0) & (yy < h) & (xx >= 0) & (xx < w)
+    yy, xx = yy.clip(0, h - 1), xx.clip(0, w - 1)
+    m = (inside & anchors[yy, xx]).astype(np.float64)
+    px, py = (xx - xs[:, None]).astype(np.float64), (yy - ys[:, None]).astype(np.float64)
+    pd = d[yy, xx].astype(np.float64)
+    for _ in range(2):
+        c = _ref_wls(px, py, pd, m)
+        res = np.abs(c[:, :1] * px + c[:, 1:2] * py + c[:, 2:] - pd)
+        m = m * (res <= tol_px)
+    c = _ref_wls(px, py, pd, m)
+    good = (m.sum(1) >= oy.size / 3) & np.all(np.isfinite(c), 1)
+    c[:, 2] -= c[:, 0] * xs + c[:, 1] * ys
+    out[good] = c[good]
+    return out
+
+
+@pytest.mark.parametrize("side,reach,rows", [(1, 31, 7), (-1, 31, 7), (1, 5, 1), (-1, 20, 4)])
+def test_local_planes_kernel_is_byte_identical(side, reach, rows):
+    """The compiled window fit gives the bytes of the numpy code it replaced (no tolerance):
+    noisy slanted planes with steps, sparse and dense anchors, windows cut by every border."""
+    from workflow.core.fill_border import _local_planes
+
+    rng = np.random.default_rng(7 + reach)
+    h, w = 40, 90
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    d = 20 + 0.13 * x - 0.07 * y + rng.normal(0, 0.4, (h, w))
+    d[:, 50:] += 9.0                                  # a depth step inside many windows
+    d[rng.random((h, w)) < 0.05] += rng.normal(0, 30, 1).item()
+    for density in (0.9, 0.4, 0.1):
+        anchors = rng.random((h, w)) < density
+        ys, xs = np.nonzero(np.ones((h, w), bool))
+        got = _local_planes(d, anchors, ys, xs, side, reach, rows, 1.0)
+        ref = _ref_local_planes(d, anchors, ys, xs, side, reach, rows, 1.0)
+        assert got.tobytes() == ref.tobytes()

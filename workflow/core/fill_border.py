@@ -63,52 +63,20 @@ def _local_planes(d: np.ndarray, anchors: np.ndarray, ys: np.ndarray, xs: np.nda
                   side: int, reach_px: int, rows_px: int, tol_px: float) -> np.ndarray:
     """Planes (N x 3) fitted to the anchor pixels of a window beside each of the anchors
     ``(ys, xs)``: columns ``x .. x + side * (reach_px - 1)`` (``side`` +1: the window lies right
-    of the anchor, -1: left of it), ``rows_px`` rows centred on ``y``; least squares, then again
-    on the points within ``tol_px`` of the first fit. Where fewer than a third of the window's
-    pixels are anchors the plane is the fronto-parallel one through the anchor's value.
+    of the anchor, -1: left of it), ``rows_px`` rows centred on ``y`` (clamped to the image,
+    pixels outside it weigh 0); least squares with a ridge of 1e-3 per point on the slopes (a
+    single row of points stays fronto-parallel across the rows), then twice again on the points
+    within ``tol_px`` of the last fit. Where fewer than a third of the window's pixels are
+    anchors, or the fit is not finite, the plane is the fronto-parallel one through the
+    anchor's value.
 
-    One-sided, so that a window beside a band of unmatched pixels never reaches across it."""
-    h, w = d.shape
-    n = len(ys)
-    out = np.zeros((n, 3))
-    out[:, 2] = d[ys, xs]
-    if n == 0:
-        return out
-    half = rows_px // 2
-    oy, ox = np.mgrid[-half:half + 1, 0:reach_px]
-    oy, ox = oy.ravel(), side * ox.ravel()
-    yy, xx = ys[:, None] + oy[None], xs[:, None] + ox[None]
-    inside = (yy >= 0) & (yy < h) & (xx >= 0) & (xx < w)
-    yy, xx = yy.clip(0, h - 1), xx.clip(0, w - 1)
-    m = (inside & anchors[yy, xx]).astype(np.float64)
-    px, py = (xx - xs[:, None]).astype(np.float64), (yy - ys[:, None]).astype(np.float64)
-    pd = d[yy, xx].astype(np.float64)
-    for _ in range(2):
-        c = _wls(px, py, pd, m)
-        res = np.abs(c[:, :1] * px + c[:, 1:2] * py + c[:, 2:] - pd)
-        m = m * (res <= tol_px)
-    c = _wls(px, py, pd, m)
-    good = (m.sum(1) >= oy.size / 3) & np.all(np.isfinite(c), 1)
-    # back from coordinates relative to the anchor to image coordinates
-    c[:, 2] -= c[:, 0] * xs + c[:, 1] * ys
-    out[good] = c[good]
-    return out
+    One-sided, so that a window beside a band of unmatched pixels never reaches across it.
+    Compiled (:func:`workflow.core.fill_border_kernels.local_planes`)."""
+    from .fill_border_kernels import local_planes
 
-
-def _wls(px, py, pd, m):
-    """Row-wise weighted least-squares plane ``d = c0 px + c1 py + c2`` (N x 3, NaN where
-    singular): a small ridge keeps a single row of points fronto-parallel across the rows."""
-    sw = np.maximum(m.sum(1), 1e-9)
-    mx, my, md = ((m * v).sum(1) / sw for v in (px, py, pd))
-    qx, qy, qd = px - mx[:, None], py - my[:, None], pd - md[:, None]
-    a = (m * qx * qx).sum(1) + 1e-3 * sw
-    b = (m * qx * qy).sum(1)
-    e = (m * qy * qy).sum(1) + 1e-3 * sw
-    u, v = (m * qx * qd).sum(1), (m * qy * qd).sum(1)
-    det = a * e - b * b
-    with np.errstate(invalid="ignore", divide="ignore"):
-        c0, c1 = (e * u - b * v) / det, (a * v - b * u) / det
-    return np.stack([c0, c1, md - c0 * mx - c1 * my], 1)
+    return local_planes(np.ascontiguousarray(d, np.float64), np.ascontiguousarray(anchors),
+                        np.ascontiguousarray(ys, np.int64), np.ascontiguousarray(xs, np.int64),
+                        int(side), int(reach_px), int(rows_px), float(tol_px))
 
 
 class AnchorPlanes:

@@ -1,0 +1,106 @@
+"""Compiled inner loop of the border and occlusion fill (:mod:`workflow.core.fill_border`).
+
+:func:`local_planes` fits the one-sided anchor window of every run end in one compiled pass:
+the numpy code it replaced built ``N x (rows x reach)`` float64 arrays of every window (about
+15 of them, 200 MB per block of 8192 anchors) and took most of the border fill's time. It gives
+the same bytes: each sum over a window is numpy's pairwise summation (:func:`fill_kernels._psum`)
+of the same products in the same order, and the float operations are numpy's, one by one
+(tests/test_fill_border.py checks it against the numpy code, kept there as the reference).
+
+Pure (numpy, no files).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from .fill_kernels import _psum
+
+# error_model numpy: a zero determinant gives inf / NaN as numpy's division does (the caller
+# then keeps the fronto-parallel plane), not ZeroDivisionError
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def _wls(px, py, pd, m, tmp, k):
+    """Weighted least-squares plane ``d = c0 px + c1 py + c2`` of the first ``k`` window pixels
+    with weights ``m`` (0 / 1), with a ridge of 1e-3 per unit weight on the slopes; the
+    expressions and their order are numpy's in the replaced row-wise code. ``tmp``: scratch."""
+    for i in range(k):
+        tmp[i] = m[i]
+    sw = _psum(tmp, 0, k)
+    if not sw > 1e-9:         # np.maximum(sum, 1e-9): NaN never occurs (weights are 0 / 1)
+        sw = 1e-9
+    for i in range(k):
+        tmp[i] = m[i] * px[i]
+    mx = _psum(tmp, 0, k) / sw
+    for i in range(k):
+        tmp[i] = m[i] * py[i]
+    my = _psum(tmp, 0, k) / sw
+    for i in range(k):
+        tmp[i] = m[i] * pd[i]
+    md = _psum(tmp, 0, k) / sw
+    for i in range(k):
+        tmp[i] = m[i] * (px[i] - mx) * (px[i] - mx)
+    a = _psum(tmp, 0, k) + 1e-3 * sw
+    for i in range(k):
+        tmp[i] = m[i] * (px[i] - mx) * (py[i] - my)
+    b = _psum(tmp, 0, k)
+    for i in range(k):
+        tmp[i] = m[i] * (py[i] - my) * (py[i] - my)
+    e = _psum(tmp, 0, k) + 1e-3 * sw
+    for i in range(k):
+        tmp[i] = m[i] * (px[i] - mx) * (pd[i] - md)
+    u = _psum(tmp, 0, k)
+    for i in range(k):
+        tmp[i] = m[i] * (py[i] - my) * (pd[i] - md)
+    v = _psum(tmp, 0, k)
+    det = a * e - b * b
+    c0 = (e * u - b * v) / det
+    c1 = (a * v - b * u) / det
+    return c0, c1, md - c0 * mx - c1 * my
+
+
+@_jit
+def local_planes(d, anchors, ys, xs, side, reach_px, rows_px, tol_px):
+    """:func:`workflow.core.fill_border._local_planes` (see there): N x 3 planes in image
+    coordinates, the fronto-parallel plane through the anchor's value where fewer than a third
+    of the window's pixels are anchors or the fit is not finite."""
+    h, w = d.shape
+    n = ys.shape[0]
+    out = np.zeros((n, 3))
+    half = rows_px // 2
+    k = (2 * half + 1) * reach_px
+    px, py, pd = np.empty(k), np.empty(k), np.empty(k)
+    m, tmp = np.empty(k), np.empty(k)
+    for i in range(n):
+        y0, x0 = ys[i], xs[i]
+        out[i, 2] = d[y0, x0]
+        j = 0
+        for oy in range(-half, half + 1):
+            for ox in range(reach_px):
+                yy, xx = y0 + oy, x0 + side * ox
+                inside = yy >= 0 and yy < h and xx >= 0 and xx < w
+                yy = min(max(yy, 0), h - 1)
+                xx = min(max(xx, 0), w - 1)
+                m[j] = 1.0 if inside and anchors[yy, xx] else 0.0
+                px[j] = np.float64(xx - x0)
+                py[j] = np.float64(yy - y0)
+                pd[j] = d[yy, xx]
+                j += 1
+        for _ in range(2):
+            c0, c1, c2 = _wls(px, py, pd, m, tmp, k)
+            for j in range(k):
+                res = abs(c0 * px[j] + c1 * py[j] + c2 - pd[j])
+                m[j] = m[j] * (1.0 if res <= tol_px else 0.0)
+        c0, c1, c2 = _wls(px, py, pd, m, tmp, k)
+        for j in range(k):
+            tmp[j] = m[j]
+        if _psum(tmp, 0, k) >= k / 3 and np.isfinite(c0) and np.isfinite(c1) and \
+                np.isfinite(c2):
+            # back from coordinates relative to the anchor to image coordinates
+            out[i, 0] = c0
+            out[i, 1] = c1
+            out[i, 2] = c2 - (c0 * np.float64(x0) + c1 * np.float64(y0))
+    return out
