@@ -187,3 +187,27 @@ def test_local_planes_kernel_is_byte_identical(side, reach, rows):
         got = _local_planes(d, anchors, ys, xs, side, reach, rows, 1.0)
         ref = _ref_local_planes(d, anchors, ys, xs, side, reach, rows, 1.0)
         assert got.tobytes() == ref.tobytes()
+
+
+def test_bands_give_the_same_bytes():
+    """Filled band by band (with the halo of rows each step looks at), the map has the bytes of
+    the whole-image fill: a slanted background with boxes, noisy matches with holes, wrong
+    values in the zone and the bands, planed pixels and segments crossing band edges."""
+    rng = np.random.default_rng(5)
+    h, w = 130, 160
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    truth = 30.0 - 0.08 * x + 0.03 * y
+    truth[20:70, 100:130] = 55.0
+    truth[80:125, 40:70] = 45.0 + 0.05 * y[80:125, 40:70]
+    zone, occ = unmatchable(truth.astype(np.float32))
+    dense = (truth + rng.normal(0, 0.2, truth.shape)).astype(np.float32)
+    dense[zone], dense[occ] = 4.0, 58.0
+    kept = ~zone & ~occ & (rng.random((h, w)) > 0.15)
+    planed = ~kept & (rng.random((h, w)) > 0.5)
+    labels = (y // 23 * 7 + x // 31).astype(np.int32)
+    whole = fill_unmatchable(dense, kept, 0, 63, planed=planed, labels=labels)
+    assert whole[1].sum() > 100                    # the test replaces pixels in every band
+    for band in (1, 9, 40, 129):
+        out, changed = fill_unmatchable(dense, kept, 0, 63, planed=planed, labels=labels,
+                                        band_rows=band)
+        assert out.tobytes() == whole[0].tobytes() and np.array_equal(changed, whole[1])

@@ -187,3 +187,35 @@ def test_segment_colour_is_the_numpy_one():
     for min_size in (5, 40):
         got = segment_colour(img, min_size=min_size)
         assert got.tobytes() == _ref_segment_colour(img, min_size=min_size).tobytes()
+
+
+@pytest.mark.parametrize("fractional", [False, True])
+def test_best_line_pairs_row_index_tries_every_candidate(fractional):
+    """The row-block index of best_line_pairs finds the best pairs that trying every left x right
+    pair finds (reference: the pair cost over the full matrix, first index among equal costs as
+    argmin): many lines, long ones over several blocks, ties, rows half a row apart."""
+    rng = np.random.default_rng(3 + fractional)
+    n_l, n_r = 160, 150
+    args = []
+    for n in (n_l, n_r):
+        y0 = rng.integers(0, 300, n).astype(np.float64)
+        y1 = y0 + rng.choice([4, 9, 30, 70, 140], n)
+        if fractional:
+            y0, y1 = y0 + rng.choice([0.0, 0.25, 0.5], n), y1 - rng.choice([0.0, 0.5], n)
+        a = rng.normal(0, 0.05, n)
+        b = rng.uniform(0, 400, n)
+        cols = rng.choice(np.float32([10, 30, 50]), (n, 2, 3)) + rng.integers(0, 3, (n, 2, 3))
+        args.append((np.ascontiguousarray(cols[:, 0], np.float32),
+                     np.ascontiguousarray(cols[:, 1], np.float32), y0, y1, a, b))
+    (mla, mlb, ly0, ly1, la, lb), (mra, mrb, ry0, ry1, ra, rb) = args
+    rest = (0.0, 120.0, 30.0, 5)
+    bi, bj, found = fk.best_line_pairs(mla, mlb, ly0, ly1, la, lb, mra, mrb, ry0, ry1, ra, rb,
+                                       *rest)
+    tol32, den32, one32 = np.float32(30.0), np.float32(60.0), np.float32(1.0)
+    cost = np.array([[fk._pair_cost(i, j, mla, mlb, ly0, ly1, la, lb, mra, mrb, ry0, ry1, ra, rb,
+                                    0.0, 120.0, tol32, den32, one32, 5) for j in range(n_r)]
+                     for i in range(n_l)])
+    assert np.isfinite(cost).sum() > n_l          # the test has many candidates to find
+    assert np.array_equal(bi, cost.argmin(1))
+    assert np.array_equal(bj, cost.argmin(0))
+    assert np.array_equal(found, np.isfinite(cost.min(1)))

@@ -41,6 +41,8 @@ All functions are pure (numpy, no files).
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 
 
@@ -60,7 +62,8 @@ def _runs(mask: np.ndarray, run_px: int) -> np.ndarray:
 
 
 def _local_planes(d: np.ndarray, anchors: np.ndarray, ys: np.ndarray, xs: np.ndarray,
-                  side: int, reach_px: int, rows_px: int, tol_px: float) -> np.ndarray:
+                  side: int, reach_px: int, rows_px: int, tol_px: float,
+                  row0: int = 0) -> np.ndarray:
     """Planes (N x 3) fitted to the anchor pixels of a window beside each of the anchors
     ``(ys, xs)``: columns ``x .. x + side * (reach_px - 1)`` (``side`` +1: the window lies right
     of the anchor, -1: left of it), ``rows_px`` rows centred on ``y`` (clamped to the image,
@@ -71,12 +74,13 @@ def _local_planes(d: np.ndarray, anchors: np.ndarray, ys: np.ndarray, xs: np.nda
     anchor's value.
 
     One-sided, so that a window beside a band of unmatched pixels never reaches across it.
+    ``d`` may be the rows from ``row0`` on of the image: the planes are in its coordinates.
     Compiled (:func:`workflow.core.fill_border_kernels.local_planes`)."""
     from .fill_border_kernels import local_planes
 
     return local_planes(np.ascontiguousarray(d, np.float64), np.ascontiguousarray(anchors),
                         np.ascontiguousarray(ys, np.int64), np.ascontiguousarray(xs, np.int64),
-                        int(side), int(reach_px), int(rows_px), float(tol_px))
+                        int(side), int(reach_px), int(rows_px), float(tol_px), int(row0))
 
 
 class AnchorPlanes:
@@ -85,13 +89,15 @@ class AnchorPlanes:
     anchors left of it (:func:`_local_planes`); these ends are the nearest anchors of any pixel
     that is not one."""
 
-    def __init__(self, dense, anchors, *, reach_px: int, rows_px: int, tol_px: float):
+    def __init__(self, dense, anchors, *, reach_px: int, rows_px: int, tol_px: float,
+                 row0: int = 0):
         h, w = dense.shape
         pad = np.zeros((h, 1), bool)
         self.starts = anchors & ~np.concatenate([pad, anchors[:, :-1]], 1)
         self.ends = anchors & ~np.concatenate([anchors[:, 1:], pad], 1)
         self.c = np.full((h, w, 3), np.nan, np.float32)
         self.args = (dense, anchors, reach_px, rows_px, tol_px)
+        self.row0 = row0           # first image row of ``dense``: planes in image coordinates
 
     def at(self, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
         """The planes (N x 3) at the run ends ``(ys, xs)``."""
@@ -107,7 +113,7 @@ class AnchorPlanes:
                 for i in range(0, len(sy), step):
                     self.c[sy[i:i + step], sx[i:i + step]] = _local_planes(
                         dense, anchors, sy[i:i + step], sx[i:i + step], side, reach_px,
-                        rows_px, tol_px)
+                        rows_px, tol_px, self.row0)
         return self.c[ys, xs]
 
 
@@ -154,7 +160,7 @@ def _eval(c: AnchorPlanes, cols: np.ndarray, ys: np.ndarray, xs: np.ndarray,
         ok = (cl >= 0) & (cl < w)
         cc = c.at(yo[ok], cl[ok])
         xe = xs[ok] if reach_px <= 0 else np.clip(xs[ok], cl[ok] - reach_px, cl[ok] + reach_px)
-        vals[k, ok] = cc[:, 0] * xe + cc[:, 1] * ys[ok] + cc[:, 2]
+        vals[k, ok] = cc[:, 0] * xe + cc[:, 1] * (ys[ok] + c.row0) + cc[:, 2]
     vals.sort(axis=0)                                  # NaN (no anchor) last
     n = np.isfinite(vals).sum(0)
     med = np.take_along_axis(vals, np.maximum(n - 1, 0)[None] // 2, 0)[0]
@@ -165,7 +171,8 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
                      occlusion: bool = True, tol_px: float = 1.0, run_px: int = 5,
                      cross_px: float = 1.0, rows_px: int = 7, reach_px: int = 31,
                      edge_px: float = 5.0, planed: np.ndarray | None = None,
-                     smooth_rows_px: int = 15, labels: np.ndarray | None = None):
+                     smooth_rows_px: int = 15, labels: np.ndarray | None = None,
+                     band_rows: int | None = None):
     """Give the border zone and occluded pixels the plane of the background next to them.
 
     Parameters
@@ -188,6 +195,10 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
         stays only where its segment has anchors).
     planed : H x W bool, pixels filled with their segment's plane (optional; they may reveal a
         false match in the border strip, below).
+    band_rows : rows filled at a time (None: about a megapixel per band). Every step looks at
+        most ``2 (rows_px // 2) + smooth_rows_px // 2`` rows up and down, so each band is filled
+        with that many rows more on either side and only its own rows are kept: the result is
+        the same bytes for any band height, and the memory is that of one band.
 
     Returns
     -------
@@ -195,23 +206,75 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
     changed : bool mask of the replaced pixels.
     """
     h, w = dense.shape
+    band = max(1, int(band_rows) if band_rows is not None else 2**20 // max(w, 1))
+    steps = {"occlusion": occlusion, "tol_px": tol_px, "run_px": run_px, "cross_px": cross_px,
+             "rows_px": rows_px, "reach_px": reach_px, "edge_px": edge_px,
+             "smooth_rows_px": smooth_rows_px}
+    if band >= h:
+        return _fill_band(dense, kept, min_disp, max_disp, planed, labels, None, **steps)
+    halo = 2 * (max(rows_px, 1) // 2) + max(smooth_rows_px, 1) // 2
+    edges = list(pairwise([*range(0, h, band), h]))
+    anchored = None
+    if labels is not None:
+        # which segments have anchors anywhere (row by row: the bands' own rows suffice)
+        anchors = np.zeros((h, w), bool)
+        for y0, y1 in edges:
+            anchors[y0:y1] = _kept_anchors(dense[y0:y1], kept[y0:y1], max_disp,
+                                           None if planed is None else planed[y0:y1], run_px,
+                                           cross_px, edge_px)[1]
+        anchored = _anchored(labels, anchors)
+        del anchors
+    out = np.empty((h, w), np.float32)
+    changed = np.empty((h, w), bool)
+    for y0, y1 in edges:
+        a, b = max(0, y0 - halo), min(h, y1 + halo)
+        o, c = _fill_band(dense[a:b], kept[a:b], min_disp, max_disp,
+                          None if planed is None else planed[a:b],
+                          None if labels is None else labels[a:b], anchored, row0=a, **steps)
+        out[y0:y1], changed[y0:y1] = o[y0 - a:y1 - a], c[y0 - a:y1 - a]
+    return out, changed
+
+
+def _kept_anchors(dense, kept, max_disp, planed, run_px, cross_px, edge_px):
+    """``(kept, anchors, d, r)`` of :func:`fill_unmatchable`: the kept matches without the runs
+    that a run (or a planed pixel in the border strip) to their right hides from the right
+    camera, their anchors, the disparity and the right-view positions ``x - d`` (float64).
+    Row by row."""
+    w = dense.shape[1]
     d = dense.astype(np.float64)
     x = np.arange(w, dtype=np.float64)[None]
+    r = x - d                                         # right-view positions
     # a kept match that a run of kept matches to its right hides from the right camera (its
     # right-view position lies behind theirs) is false: an occluded pixel has no partner
     # (a run is one surface: when part of it is hidden the whole run goes)
     runs = _runs(kept, run_px)
-    hidden = kept & (x - d >= _next_min(np.where(runs, x - d, np.inf)) + cross_px)
+    hidden = kept & (r >= _next_min(np.where(runs, r, np.inf)) + cross_px)
     if planed is not None:
         # where the partner may lie left of the right image (x < max_disp), a matcher that
         # searches d <= x only finds a wrong farther match and takes the right view's columns
         # from the true surface, which then fails its left-right check: those unmatched pixels
         # carry their segment's plane, and it hides the wrong match
         hidden |= kept & (x < max_disp) & \
-            (x - d >= _next_min(np.where(runs | planed, x - d, np.inf)) + cross_px)
+            (r >= _next_min(np.where(runs | planed, r, np.inf)) + cross_px)
     kept = kept & ~_whole_runs(kept, hidden)
-    anchors = _runs(kept & (x - d >= edge_px), run_px)
-    c = AnchorPlanes(d, anchors, reach_px=reach_px, rows_px=rows_px, tol_px=tol_px)
+    del runs, hidden                                  # (H x W temporaries: memory at 6 MP)
+    return kept, _runs(kept & (r >= edge_px), run_px), d, r
+
+
+def _anchored(labels: np.ndarray, anchors: np.ndarray) -> np.ndarray:
+    """Per segment label, whether it holds an anchor."""
+    return np.bincount(labels[anchors], minlength=int(labels.max()) + 1) > 0
+
+
+def _fill_band(dense, kept, min_disp, max_disp, planed, labels, anchored, *, occlusion, tol_px,
+               run_px, cross_px, rows_px, reach_px, edge_px, smooth_rows_px, row0=0):
+    """:func:`fill_unmatchable` on the rows ``dense`` from image row ``row0`` on (planes in
+    image coordinates, so that a band gives the whole image's bytes; ``anchored``: per label,
+    whether the segment has anchors in the whole image; None: from these rows)."""
+    h, w = dense.shape
+    x = np.arange(w, dtype=np.float64)[None]
+    kept, anchors, d, r = _kept_anchors(dense, kept, max_disp, planed, run_px, cross_px, edge_px)
+    c = AnchorPlanes(d, anchors, reach_px=reach_px, rows_px=rows_px, tol_px=tol_px, row0=row0)
     changed = np.zeros((h, w), bool)
     value = d.copy()
     # left border zone: left of the row's first anchor (and of max_disp, beyond which every
@@ -223,7 +286,6 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
     # a segment's plane (its support lies elsewhere on the segment) stays where it is farther
     # than ext: the zone belongs to the surface behind; it goes where a plane-filled or kept
     # pixel to its right hides it from the right camera (it cannot be that far)
-    r = x - d
     blocked = planed & (r >= _next_min(np.where(anchors | planed, r, np.inf)) + cross_px)
     zone = (xs < ext) | (xs < d[ys, xs])              # no partner under either value
     ys, xs, ext = ys[zone], xs[zone], ext[zone]
@@ -231,13 +293,15 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
     if labels is not None:
         # ... and only where its segment has anchors: a segment inside the strip has no support
         # that could be matched, its plane came from false matches or edges
-        anchored = np.bincount(labels[anchors], minlength=int(labels.max()) + 1) > 0
+        if anchored is None:
+            anchored = _anchored(labels, anchors)
         keep_own &= anchored[labels[ys, xs]]
     new = np.where(keep_own, d[ys, xs], ext)
     ok = np.isfinite(new) & (new != d[ys, xs])
     ys, xs = ys[ok], xs[ok]
     value[ys, xs] = new[ok]
     changed[ys, xs] = True
+    del blocked, r
     if occlusion:
         r = x - value
         # hides a kept match to its left: a kept pixel left of x lands right of x's position
@@ -251,9 +315,11 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
         occ = ~kept & ~changed & ((prev_max >= r + cross_px) |
                                   (~planed & (r >= next_min + cross_px)))
         ys, xs = np.nonzero(occ)
+        del r, rk, prev_max, next_min, occ
         left, right = _nearest(c.starts | c.ends)
         bg = np.minimum(_eval(c, left, ys, xs, rows_px, reach_px),
                         _eval(c, right, ys, xs, rows_px, reach_px))
+        del left, right
         ok = np.isfinite(bg)
         value[ys[ok], xs[ok]] = bg[ok]
         changed[ys[ok], xs[ok]] = True

@@ -63,10 +63,11 @@ def _wls(px, py, pd, m, tmp, k):
 
 
 @_jit
-def local_planes(d, anchors, ys, xs, side, reach_px, rows_px, tol_px):
+def local_planes(d, anchors, ys, xs, side, reach_px, rows_px, tol_px, row0):
     """:func:`workflow.core.fill_border._local_planes` (see there): N x 3 planes in image
-    coordinates, the fronto-parallel plane through the anchor's value where fewer than a third
-    of the window's pixels are anchors or the fit is not finite."""
+    coordinates (``d`` is the rows from ``row0`` on of the image), the fronto-parallel plane
+    through the anchor's value where fewer than a third of the window's pixels are anchors or
+    the fit is not finite."""
     h, w = d.shape
     n = ys.shape[0]
     out = np.zeros((n, 3))
@@ -102,5 +103,5 @@ def local_planes(d, anchors, ys, xs, side, reach_px, rows_px, tol_px):
             # back from coordinates relative to the anchor to image coordinates
             out[i, 0] = c0
             out[i, 1] = c1
-            out[i, 2] = c2 - (c0 * np.float64(x0) + c1 * np.float64(y0))
+            out[i, 2] = c2 - (c0 * np.float64(x0) + c1 * np.float64(y0 + row0))
     return out

@@ -23,9 +23,12 @@ def column_median_at(img: np.ndarray, mask: np.ndarray, size: int) -> np.ndarray
     if not len(ys):
         return out
     off = np.arange(size) - size // 2
-    rows = np.clip(ys[:, None] + off[None], 0, h - 1)
-    vals = img[rows, xs[:, None]]
-    out[ys, xs] = np.partition(vals, size // 2, axis=1)[:, size // 2]
+    step = 1 << 18             # pixels per block: the windows' memory stays small at 6 MP
+    for i in range(0, len(ys), step):
+        by, bx = ys[i:i + step], xs[i:i + step]
+        rows = np.clip(by[:, None] + off[None], 0, h - 1)
+        vals = img[rows, bx[:, None]]
+        out[by, bx] = np.partition(vals, size // 2, axis=1)[:, size // 2]
     return out
 
 
@@ -420,12 +423,43 @@ def _colour_dist(ma, mb):
 
 
 @_jit
+def _pair_cost(i, j, mLa, mLb, Ly0, Ly1, La, Lb, mRa, mRb, Ry0, Ry1, Ra, Rb, min_disp, max_disp,
+               tol32, den32, one32, min_rows):
+    """The cost of left line ``i`` against right line ``j`` in :func:`best_line_pairs` (inf
+    where the pair is no candidate)."""
+    lenL = Ly1[i] - Ly0[i] + 1
+    ca = _colour_dist(mLa[i], mRa[j])
+    cb = _colour_dist(mLb[i], mRb[j])
+    oy0 = max(Ly0[i], Ry0[j])
+    oy1 = min(Ly1[i], Ry1[j])
+    ov = oy1 - oy0 + 1
+    lenR = Ry1[j] - Ry0[j] + 1
+    union = max(Ly1[i], Ry1[j]) - min(Ly0[i], Ry0[j]) + 1
+    d0 = (La[i] * oy0 + Lb[i]) - (Ra[j] * oy0 + Rb[j])
+    d1 = (La[i] * oy1 + Lb[i]) - (Ra[j] * oy1 + Rb[j])
+    ok = (ca < tol32 and cb < tol32 and ov >= min_rows and ov >= 0.5 * min(lenL, lenR)
+          and min(d0, d1) >= min_disp - 1 and max(d0, d1) <= max_disp + 1)
+    if ok:
+        return np.float64((ca + cb) / den32 + one32) - ov / union
+    return np.inf
+
+
+#: rows per block of the row index of :func:`best_line_pairs`
+_PAIR_BLOCK_ROWS = 32
+
+
+@_jit
 def best_line_pairs(mLa, mLb, Ly0, Ly1, La, Lb, mRa, mRb, Ry0, Ry1, Ra, Rb, min_disp, max_disp,
                     colour_tol, min_rows):
     """The candidate test and cost of :func:`workflow.core.mondrian.match_lines` for every left x
     right pair, without the nL x nR matrices: each left line's best right line and each right
     line's best left line (first index among equal costs, as ``argmin``), and whether the left
-    line's best cost is finite. ``mLa`` .. : the float32 mean colours of the lines' sides."""
+    line's best cost is finite. ``mLa`` .. : the float32 mean colours of the lines' sides.
+
+    A candidate pair overlaps in rows by at least half the shorter line (half a row), so each
+    left line is tried only against the right lines in the blocks of :data:`_PAIR_BLOCK_ROWS`
+    rows that its rows, one more on each side, touch, in index order: the same costs in the same order as
+    trying every pair (a 6 MP map has tens of thousands of lines on each side)."""
     nL, nR = len(Ly0), len(Ry0)
     bi = np.zeros(nL, np.int64)
     row_best = np.full(nL, np.inf)
@@ -434,24 +468,58 @@ def best_line_pairs(mLa, mLb, Ly0, Ly1, La, Lb, mRa, mRb, Ry0, Ry1, Ra, Rb, min_
     tol32 = np.float32(colour_tol)
     den32 = np.float32(2 * colour_tol)
     one32 = np.float32(1.0)
+    if nL == 0 or nR == 0:
+        return bi, bj, np.isfinite(row_best)
+    indexed = True
+    top = 0.0
     for i in range(nL):
-        lenL = Ly1[i] - Ly0[i] + 1
-        for j in range(nR):
-            ca = _colour_dist(mLa[i], mRa[j])
-            cb = _colour_dist(mLb[i], mRb[j])
-            oy0 = max(Ly0[i], Ry0[j])
-            oy1 = min(Ly1[i], Ry1[j])
-            ov = oy1 - oy0 + 1
-            lenR = Ry1[j] - Ry0[j] + 1
-            union = max(Ly1[i], Ry1[j]) - min(Ly0[i], Ry0[j]) + 1
-            d0 = (La[i] * oy0 + Lb[i]) - (Ra[j] * oy0 + Rb[j])
-            d1 = (La[i] * oy1 + Lb[i]) - (Ra[j] * oy1 + Rb[j])
-            ok = (ca < tol32 and cb < tol32 and ov >= min_rows and ov >= 0.5 * min(lenL, lenR)
-                  and min(d0, d1) >= min_disp - 1 and max(d0, d1) <= max_disp + 1)
-            if ok:
-                cost = np.float64((ca + cb) / den32 + one32) - ov / union
-            else:
-                cost = np.inf
+        indexed = indexed and Ly0[i] >= 0 and Ly1[i] >= Ly0[i]
+        top = max(top, Ly1[i])
+    for j in range(nR):
+        indexed = indexed and Ry0[j] >= 0 and Ry1[j] >= Ry0[j]
+        top = max(top, Ry1[j])
+    if not indexed or not top < 2.0 ** 40:
+        # rows not as lines have them: every pair
+        for i in range(nL):
+            for j in range(nR):
+                cost = _pair_cost(i, j, mLa, mLb, Ly0, Ly1, La, Lb, mRa, mRb, Ry0, Ry1, Ra, Rb,
+                                  min_disp, max_disp, tol32, den32, one32, min_rows)
+                if cost < row_best[i]:
+                    row_best[i], bi[i] = cost, j
+                if cost < col_best[j]:
+                    col_best[j], bj[j] = cost, i
+        return bi, bj, np.isfinite(row_best)
+    # right lines by row block (CSR, each block's lines in index order)
+    blk = _PAIR_BLOCK_ROWS
+    nb = int(top) // blk + 1
+    start = np.zeros(nb + 1, np.int64)
+    for j in range(nR):
+        for b in range(int(Ry0[j]) // blk, int(Ry1[j]) // blk + 1):
+            start[b + 1] += 1
+    for b in range(nb):
+        start[b + 1] += start[b]
+    fill = start[:-1].copy()
+    members = np.empty(start[nb], np.int64)
+    for j in range(nR):
+        for b in range(int(Ry0[j]) // blk, int(Ry1[j]) // blk + 1):
+            members[fill[b]] = j
+            fill[b] += 1
+    seen = np.full(nR, -1, np.int64)
+    cand = np.empty(nR, np.int64)
+    for i in range(nL):
+        k = 0
+        # a candidate's rows reach within a row of the left line's (overlap >= 0.5 row)
+        b0 = int(max(0.0, np.floor(Ly0[i] - 1))) // blk
+        for b in range(b0, min(nb - 1, int(np.floor(Ly1[i] + 1)) // blk) + 1):
+            for t in range(start[b], start[b + 1]):
+                j = members[t]
+                if seen[j] != i:
+                    seen[j] = i
+                    cand[k] = j
+                    k += 1
+        for j in np.sort(cand[:k]):
+            cost = _pair_cost(i, j, mLa, mLb, Ly0, Ly1, La, Lb, mRa, mRb, Ry0, Ry1, Ra, Rb,
+                              min_disp, max_disp, tol32, den32, one32, min_rows)
             if cost < row_best[i]:
                 row_best[i], bi[i] = cost, j
             if cost < col_best[j]:

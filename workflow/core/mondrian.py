@@ -574,6 +574,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
             if len(P) >= max(opts.min_support, 0.05 * area[s]) and \
                     _inliers(planes[s], P, opts.plane_tol_px) < opts.planar_min * len(P):
                 planes[s] = np.nan
+    pts = cpts = wts = P = None    # the point lists (3 float64 per match): memory at 6 MP
     # matches off the plane on untextured pixels of a segment planed from its edges are refilled
     edge_planed = np.isnan(known[:, 0]) & ~np.isnan(planes[:, 0])
     doubtful = ~textured & edge_planed[labels]
@@ -590,6 +591,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     pd = ft.bounded_planes(planes, labels, lo, hi, opts.bound_margin_px)
     dense, source = _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts,
                              doubtful, pd=pd)
+    del pd
     if opts.border_fill != "none":   # no-partner zone and occlusions: workflow/core/fill_border.py
         from .fill_border import fill_unmatchable
 
