@@ -15,7 +15,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .fill_kernels import _psum
+from .fill_kernels import _psum, _psum_block
 
 # error_model numpy: a zero determinant gives inf / NaN as numpy's division does (the caller
 # then keeps the fronto-parallel plane), not ZeroDivisionError
@@ -23,39 +23,60 @@ _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
 @_jit
+def _sum(a, k):
+    """numpy's pairwise sum of ``a[:k]`` (:func:`fill_kernels._psum`), without its stack
+    where the two halves of a window are at most 128 long (the default 7 x 31 window)."""
+    if k <= 128:
+        return _psum_block(a, 0, k)
+    k2 = k // 2
+    k2 -= k2 % 8
+    if k - k2 <= 128:
+        return _psum_block(a, 0, k2) + _psum_block(a, k2, k - k2)
+    return _psum(a, 0, k)
+
+
+@_jit
+def _count(a, k):
+    """Sum of ``a[:k]`` where every term is a whole number (weights 0 / 1, their products
+    with pixel offsets): exact in any order, so the same as numpy's pairwise sum."""
+    s = 0.0
+    for i in range(k):
+        s += a[i]
+    return s
+
+
+@_jit
 def _wls(px, py, pd, m, tmp, k):
     """Weighted least-squares plane ``d = c0 px + c1 py + c2`` of the first ``k`` window pixels
     with weights ``m`` (0 / 1), with a ridge of 1e-3 per unit weight on the slopes; the
     expressions and their order are numpy's in the replaced row-wise code. ``tmp``: scratch."""
-    for i in range(k):
-        tmp[i] = m[i]
-    sw = _psum(tmp, 0, k)
+    sw = _count(m, k)
     if not sw > 1e-9:         # np.maximum(sum, 1e-9): NaN never occurs (weights are 0 / 1)
         sw = 1e-9
     for i in range(k):
         tmp[i] = m[i] * px[i]
-    mx = _psum(tmp, 0, k) / sw
+    mx = _count(tmp, k) / sw
     for i in range(k):
         tmp[i] = m[i] * py[i]
-    my = _psum(tmp, 0, k) / sw
+    my = _count(tmp, k) / sw
     for i in range(k):
         tmp[i] = m[i] * pd[i]
-    md = _psum(tmp, 0, k) / sw
+    md = _sum(tmp, k) / sw
     for i in range(k):
         tmp[i] = m[i] * (px[i] - mx) * (px[i] - mx)
-    a = _psum(tmp, 0, k) + 1e-3 * sw
+    a = _sum(tmp, k) + 1e-3 * sw
     for i in range(k):
         tmp[i] = m[i] * (px[i] - mx) * (py[i] - my)
-    b = _psum(tmp, 0, k)
+    b = _sum(tmp, k)
     for i in range(k):
         tmp[i] = m[i] * (py[i] - my) * (py[i] - my)
-    e = _psum(tmp, 0, k) + 1e-3 * sw
+    e = _sum(tmp, k) + 1e-3 * sw
     for i in range(k):
         tmp[i] = m[i] * (px[i] - mx) * (pd[i] - md)
-    u = _psum(tmp, 0, k)
+    u = _sum(tmp, k)
     for i in range(k):
         tmp[i] = m[i] * (py[i] - my) * (pd[i] - md)
-    v = _psum(tmp, 0, k)
+    v = _sum(tmp, k)
     det = a * e - b * b
     c0 = (e * u - b * v) / det
     c1 = (a * v - b * u) / det
@@ -96,9 +117,7 @@ def local_planes(d, anchors, ys, xs, side, reach_px, rows_px, tol_px, row0):
                 res = abs(c0 * px[j] + c1 * py[j] + c2 - pd[j])
                 m[j] = m[j] * (1.0 if res <= tol_px else 0.0)
         c0, c1, c2 = _wls(px, py, pd, m, tmp, k)
-        for j in range(k):
-            tmp[j] = m[j]
-        if _psum(tmp, 0, k) >= k / 3 and np.isfinite(c0) and np.isfinite(c1) and \
+        if _count(m, k) >= k / 3 and np.isfinite(c0) and np.isfinite(c1) and \
                 np.isfinite(c2):
             # back from coordinates relative to the anchor to image coordinates
             out[i, 0] = c0

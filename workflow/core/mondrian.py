@@ -379,9 +379,10 @@ def background_fill(disp: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Fill invalid pixels row by row with the smaller (background-side) of the nearest valid
     disparities to the left and right; rows without any valid pixel take the column fill."""
     h, w = disp.shape
-    idx = np.where(valid, np.arange(w)[None], -1)
+    cols = np.arange(w, dtype=np.int32)[None]        # int32 columns: memory at 6 MP
+    idx = np.where(valid, cols, -1)
     left = np.maximum.accumulate(idx, axis=1)
-    idx_r = np.where(valid, np.arange(w)[None], w)
+    idx_r = np.where(valid, cols, w)
     right = np.minimum.accumulate(idx_r[:, ::-1], axis=1)[:, ::-1]
     rows = np.arange(h)[:, None]
     big = np.float32(np.inf)

@@ -1,0 +1,137 @@
+"""Speed and memory of match + fill as a user runs them, with OpenCV SGBM (3-way) in the same run.
+
+Prints (markdown):
+
+1. whole-command time of ``workflow stereo L R --max-disparity N --method M --out X.pfm`` (a
+   fresh process each: start-up, imports, numba's cached kernels, reading, matching, writing)
+   for ``opencv-sgbm``, ``window`` and the default on the Middlebury 2014 quarter-size pairs
+   (0.35 MP), fastest of ``--repeats`` with the methods interleaved, and the ratio to SGBM;
+2. time and peak RSS of the full default pipeline on the synthetic 6 MP pair with 256
+   disparities of bench/bench_match.py (``LARGE_SNIPPET``), one subprocess per method, fastest
+   of ``--large-repeats``, SGBM in the same run.
+
+The machine may be shared: only the ratios measured side by side mean anything.
+
+Usage::
+
+    .venv/bin/python bench/bench_speed.py [--data ../shared/data] [--repeats 3]
+        [--only SUBSTR] [--skip-large] [--large-repeats 1] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from bench_match import LARGE_SNIPPET
+
+from workflow.core.stereo_methods import DEFAULT_METHOD
+
+COMMAND_METHODS = ("opencv-sgbm", "window", DEFAULT_METHOD)
+LARGE_METHODS = ("opencv-sgbm", "window", DEFAULT_METHOD)
+
+
+def quarter_pairs(data: Path, only: str):
+    """``(name, left, right, ndisp)`` of the 2014 quarter-size scenes."""
+    for calib in sorted((data / "middlebury_2014_quarter").glob("*/calib.txt")):
+        if only not in calib.parent.name:
+            continue
+        ndisp = int(calib.read_text().split("ndisp=")[1].split()[0])
+        yield calib.parent.name, calib.parent / "im0.png", calib.parent / "im1.png", ndisp
+
+
+def command_seconds(left, right, ndisp, method, out) -> float:
+    """Wall seconds of one ``workflow stereo`` process."""
+    cmd = [sys.executable, "-m", "workflow", "stereo", str(left), str(right),
+           "--max-disparity", str(ndisp), "--method", method, "--out", str(out)]
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True, cwd=REPO,
+                   env={**os.environ, "PYTHONPATH": str(REPO)})
+    return time.perf_counter() - t0
+
+
+def command_table(data: Path, only: str, repeats: int) -> dict:
+    rows = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, left, right, ndisp in quarter_pairs(data, only):
+            # once untimed: numba compiles or loads what it has cached, the OS caches the files
+            command_seconds(left, right, ndisp, DEFAULT_METHOD, Path(tmp) / "warm.pfm")
+            best = {m: float("inf") for m in COMMAND_METHODS}
+            for _ in range(repeats):
+                for m in COMMAND_METHODS:
+                    best[m] = min(best[m], command_seconds(left, right, ndisp, m,
+                                                           Path(tmp) / f"{m}.pfm"))
+            rows[name] = best
+            print(f"  {name}: " + ", ".join(f"{m} {s:.2f} s" for m, s in best.items()),
+                  file=sys.stderr, flush=True)
+    print(f"Whole command `workflow stereo` (fresh process), fastest of {repeats}:\n")
+    print("| scene | " + " | ".join(f"{m} s" for m in COMMAND_METHODS) + " | "
+          + " | ".join(f"{m} / SGBM" for m in COMMAND_METHODS[1:]) + " |")
+    print("|---|" + "---|" * (2 * len(COMMAND_METHODS) - 1))
+    for name, best in rows.items():
+        sg = best["opencv-sgbm"]
+        print(f"| {name} | " + " | ".join(f"{best[m]:.2f}" for m in COMMAND_METHODS) + " | "
+              + " | ".join(f"{best[m] / sg:.2f}" for m in COMMAND_METHODS[1:]) + " |")
+    if rows:
+        mean = {m: sum(b[m] for b in rows.values()) / len(rows) for m in COMMAND_METHODS}
+        print("| **mean** | " + " | ".join(f"{mean[m]:.2f}" for m in COMMAND_METHODS) + " | "
+              + " | ".join(f"{mean[m] / mean['opencv-sgbm']:.2f}" for m in COMMAND_METHODS[1:])
+              + " |")
+    return rows
+
+
+def large_table(repeats: int) -> dict:
+    out = {}
+    for m in LARGE_METHODS:
+        runs = []
+        for _ in range(repeats):
+            code = LARGE_SNIPPET.format(repo=str(REPO), method=m)
+            p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                               check=True)
+            sec, rss, base, med, dens = map(float, p.stdout.split())
+            runs.append({"seconds": sec, "peak_rss_mb": rss, "rss_before_mb": base,
+                         "median_err_px": med, "density": dens})
+        out[m] = min(runs, key=lambda r: r["seconds"])
+        out[m]["peak_rss_mb"] = max(r["peak_rss_mb"] for r in runs)
+        print(f"  6 MP {m}: {out[m]['seconds']:.1f} s, {out[m]['peak_rss_mb']:.0f} MB",
+              file=sys.stderr, flush=True)
+    sg = out["opencv-sgbm"]["seconds"]
+    print(f"\n6 MP synthetic pair (3000 x 2000, 256 disparities), one process per method, fastest "
+          f"of {repeats} (peak RSS: the largest):\n")
+    print("| method | seconds | time / SGBM | peak RSS MB | RSS before matching MB | "
+          "median abs err px | density |")
+    print("|---|---|---|---|---|---|---|")
+    for m, r in out.items():
+        print(f"| {m} | {r['seconds']:.1f} | {r['seconds'] / sg:.2f} | {r['peak_rss_mb']:.0f} | "
+              f"{r['rss_before_mb']:.0f} | {r['median_err_px']:.3f} | {100 * r['density']:.1f} % |")
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--only", default="", help="only 2014 scenes whose name contains this")
+    ap.add_argument("--skip-large", action="store_true")
+    ap.add_argument("--large-repeats", type=int, default=1)
+    ap.add_argument("--json", help="also write all numbers to this file")
+    a = ap.parse_args()
+    print(f"# bench_speed, {time.strftime('%Y-%m-%d %H:%M')}\n")
+    results = {"command": command_table(a.data, a.only, a.repeats)}
+    if not a.skip_large:
+        results["large"] = large_table(a.large_repeats)
+    if a.json:
+        Path(a.json).write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()
