@@ -422,6 +422,20 @@ def view_lines(img, opts: FillOptions = FillOptions(), labels=None):
     return lab, means, fit_lines(*scan_edgels(img, lab, means), lab.shape)
 
 
+def start_views(left: np.ndarray, right: np.ndarray, opts: FillOptions = FillOptions()):
+    """Start, in two threads, what :func:`fill` needs of the views alone: the right view's
+    :func:`view_lines` and the left view's segments (they do not depend on the disparity).
+    Called before the matcher, they run beside it (``fill(..., views=start_views(...))``;
+    :mod:`workflow.core.stereo_methods`); the threads call no parallel kernel, so they never
+    meet the matcher's in numba's thread pool. Returns ``(pool, right view, left labels)``."""
+    left, right = _bgr(left), _bgr(right)
+    pool = ThreadPoolExecutor(2)
+    right_view = pool.submit(view_lines, right, opts)
+    left_labels = pool.submit(segment_colour, left, k=opts.segment_scale,
+                              min_size=opts.segment_min_px)
+    return pool, right_view, left_labels
+
+
 def mondrian_planes(left, right, min_disp, max_disp, opts: FillOptions = FillOptions(), *,
                     labels=None, known=None, views=None):
     """Seed 004 alone: segments, matched edges and the edge planes of the left view.
@@ -469,7 +483,7 @@ def drop_speckles(disparity: np.ndarray, confidence: np.ndarray | None, min_disp
 def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
          confidence: np.ndarray | None, min_disp: float, max_disp: float,
          opts: FillOptions = FillOptions(), seed: int = 0, *,
-         edge_range: tuple[float, float] | None = None):
+         edge_range: tuple[float, float] | None = None, views=None):
     """Merge window matching with plane fill into a 100 % dense disparity.
 
     Parameters
@@ -483,6 +497,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     seed : RANSAC seed.
     edge_range : disparity range of the edge matching (default ``(min_disp, max_disp)``); it
         is intersected with the search range.
+    views : :func:`start_views` of the same views and ``opts``, started earlier (None: here).
 
     Returns
     -------
@@ -497,10 +512,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         disparity, confidence = drop_speckles(disparity, confidence, min_disp, opts.speckle_px)
     # the edge lines of both views (segmentation, edgels, line fits; view_lines) are found in two
     # threads while this one fits the window planes
-    pool = ThreadPoolExecutor(2)
-    right_view = pool.submit(view_lines, right, opts)
-    left_labels = pool.submit(segment_colour, left, k=opts.segment_scale,
-                              min_size=opts.segment_min_px)
+    pool, right_view, left_labels = start_views(left, right, opts) if views is None else views
     e_min, e_max = (min_disp, max_disp) if edge_range is None else \
         (max(min_disp, edge_range[0]), min(max_disp, edge_range[1]))
     conf = np.ones_like(disparity) if confidence is None else confidence

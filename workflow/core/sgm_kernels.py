@@ -20,6 +20,7 @@ the same order, whatever thread does it):
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 
@@ -31,17 +32,28 @@ def _import_numba_without_scipy():
     cost of every matching command: ~0.16 s idle, more than numba's own import). numba then
     uses its own inner product in np.correlate / np.convolve; np.dot and np.linalg in jitted
     code still import scipy when they are compiled. Only in a process with one thread (the
-    block is process-wide) and where nothing has imported either yet."""
+    block is process-wide) and where nothing has imported either yet.
+
+    numba also imports scipy itself (only to check its version) and yaml (only to read a
+    ``.numba_config.yaml`` in the working folder): both are blocked too, yaml only where no such
+    file exists (together ~0.1 s of a loaded machine's start-up)."""
     if ("numba" in sys.modules or "scipy.linalg" in sys.modules
             or threading.active_count() > 1):
         return
-    sys.modules["scipy.linalg"] = None          # "import scipy.linalg" raises ImportError
+    blocked = ["scipy.linalg"]                  # "import scipy.linalg" raises ImportError
+    if "scipy" not in sys.modules:
+        blocked.append("scipy")
+    if "yaml" not in sys.modules and not os.path.isfile(".numba_config.yaml"):
+        blocked.append("yaml")
+    for name in blocked:
+        sys.modules[name] = None
     try:
         import numba
         import numba.np.arraymath  # noqa: F401  (the probe; else run at the first compile)
     finally:
-        if sys.modules.get("scipy.linalg", 0) is None:
-            del sys.modules["scipy.linalg"]
+        for name in blocked:
+            if name in sys.modules and sys.modules[name] is None:
+                del sys.modules[name]
 
 
 _import_numba_without_scipy()

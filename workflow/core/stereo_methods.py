@@ -180,11 +180,14 @@ register("opencv-sgbm-wls", opencv_sgbm_wls)
 def _planefill(window: str):
     """A window method merged with the plane fill (:func:`workflow.core.mondrian.fill`)."""
     def run(left, right, min_disp, max_disp, **opts):
-        from .mondrian import fill, range_top
+        from . import sgm_kernels  # noqa: F401  (numba without scipy.linalg: before any thread)
+        from .mondrian import fill, range_top, start_views
 
+        # the fill's segmentation and edge lines of the views run beside the matcher
+        views = start_views(left, right)
         base = METHODS[window](left, right, min_disp, max_disp, **opts)
         dense, source = fill(left, right, base.disparity, base.confidence, min_disp,
-                            range_top(max_disp))
+                            range_top(max_disp), views=views)
         return StereoResult(dense, base.confidence, source)
     return run
 
