@@ -177,14 +177,22 @@ register("opencv-sgbm", opencv_sgbm)
 register("opencv-sgbm-wls", opencv_sgbm_wls)
 
 
+#: The plane-fill methods start the fill's work on the views alone (segments, edge lines) beside
+#: the matcher on pairs of at most this many pixels; on larger ones the matcher's peak memory
+#: and the views' would add up (6 MP, 256 disparities: 1.10 GB instead of 0.94 GB).
+OVERLAP_MAX_PIXELS = 2**21
+
+
 def _planefill(window: str):
     """A window method merged with the plane fill (:func:`workflow.core.mondrian.fill`)."""
     def run(left, right, min_disp, max_disp, **opts):
         from . import sgm_kernels  # noqa: F401  (numba without scipy.linalg: before any thread)
         from .mondrian import fill, range_top, start_views
 
-        # the fill's segmentation and edge lines of the views run beside the matcher
-        views = start_views(left, right)
+        # the fill's segmentation and edge lines of the views run beside the matcher, on pairs
+        # where the two peaks of memory fit together
+        views = start_views(left, right) if left.shape[0] * left.shape[1] <= \
+            OVERLAP_MAX_PIXELS else None
         base = METHODS[window](left, right, min_disp, max_disp, **opts)
         dense, source = fill(left, right, base.disparity, base.confidence, min_disp,
                             range_top(max_disp), views=views)
