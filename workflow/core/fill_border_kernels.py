@@ -46,6 +46,14 @@ def _count(a, k):
 
 
 @_jit
+def _moment(m, p, p_mean, q, q_mean, tmp, k):
+    """numpy's ``(m * (p - p_mean) * (q - q_mean)).sum()`` over the first ``k`` values."""
+    for i in range(k):
+        tmp[i] = m[i] * (p[i] - p_mean) * (q[i] - q_mean)
+    return _sum(tmp, k)
+
+
+@_jit
 def _wls(px, py, pd, m, tmp, k):
     """Weighted least-squares plane ``d = c0 px + c1 py + c2`` of the first ``k`` window pixels
     with weights ``m`` (0 / 1), with a ridge of 1e-3 per unit weight on the slopes; the
@@ -62,21 +70,11 @@ def _wls(px, py, pd, m, tmp, k):
     for i in range(k):
         tmp[i] = m[i] * pd[i]
     md = _sum(tmp, k) / sw
-    for i in range(k):
-        tmp[i] = m[i] * (px[i] - mx) * (px[i] - mx)
-    a = _sum(tmp, k) + 1e-3 * sw
-    for i in range(k):
-        tmp[i] = m[i] * (px[i] - mx) * (py[i] - my)
-    b = _sum(tmp, k)
-    for i in range(k):
-        tmp[i] = m[i] * (py[i] - my) * (py[i] - my)
-    e = _sum(tmp, k) + 1e-3 * sw
-    for i in range(k):
-        tmp[i] = m[i] * (px[i] - mx) * (pd[i] - md)
-    u = _sum(tmp, k)
-    for i in range(k):
-        tmp[i] = m[i] * (py[i] - my) * (pd[i] - md)
-    v = _sum(tmp, k)
+    a = _moment(m, px, mx, px, mx, tmp, k) + 1e-3 * sw
+    b = _moment(m, px, mx, py, my, tmp, k)
+    e = _moment(m, py, my, py, my, tmp, k) + 1e-3 * sw
+    u = _moment(m, px, mx, pd, md, tmp, k)
+    v = _moment(m, py, my, pd, md, tmp, k)
     det = a * e - b * b
     c0 = (e * u - b * v) / det
     c1 = (a * v - b * u) / det

@@ -478,46 +478,40 @@ def best_line_pairs(mLa, mLb, Ly0, Ly1, La, Lb, mRa, mRb, Ry0, Ry1, Ra, Rb, min_
     for j in range(nR):
         indexed = indexed and Ry0[j] >= 0 and Ry1[j] >= Ry0[j]
         top = max(top, Ry1[j])
-    if not indexed or not top < 2.0 ** 40:
-        # rows not as lines have them: every pair
-        for i in range(nL):
-            for j in range(nR):
-                cost = _pair_cost(i, j, mLa, mLb, Ly0, Ly1, La, Lb, mRa, mRb, Ry0, Ry1, Ra, Rb,
-                                  min_disp, max_disp, tol32, den32, one32, min_rows)
-                if cost < row_best[i]:
-                    row_best[i], bi[i] = cost, j
-                if cost < col_best[j]:
-                    col_best[j], bj[j] = cost, i
-        return bi, bj, np.isfinite(row_best)
+    indexed = indexed and top < 2.0 ** 40      # else (rows not as lines have them) every pair
     # right lines by row block (CSR, each block's lines in index order)
     blk = _PAIR_BLOCK_ROWS
-    nb = int(top) // blk + 1
+    nb = int(top) // blk + 1 if indexed else 0
     start = np.zeros(nb + 1, np.int64)
-    for j in range(nR):
+    for j in range(nR if indexed else 0):
         for b in range(int(Ry0[j]) // blk, int(Ry1[j]) // blk + 1):
             start[b + 1] += 1
     for b in range(nb):
         start[b + 1] += start[b]
     fill = start[:-1].copy()
     members = np.empty(start[nb], np.int64)
-    for j in range(nR):
+    for j in range(nR if indexed else 0):
         for b in range(int(Ry0[j]) // blk, int(Ry1[j]) // blk + 1):
             members[fill[b]] = j
             fill[b] += 1
     seen = np.full(nR, -1, np.int64)
+    every = np.arange(nR)
     cand = np.empty(nR, np.int64)
     for i in range(nL):
-        k = 0
-        # a candidate's rows reach within a row of the left line's (overlap >= 0.5 row)
-        b0 = int(max(0.0, np.floor(Ly0[i] - 1))) // blk
-        for b in range(b0, min(nb - 1, int(np.floor(Ly1[i] + 1)) // blk) + 1):
-            for t in range(start[b], start[b + 1]):
-                j = members[t]
-                if seen[j] != i:
-                    seen[j] = i
-                    cand[k] = j
-                    k += 1
-        for j in np.sort(cand[:k]):
+        js = every
+        if indexed:
+            k = 0
+            # a candidate's rows reach within a row of the left line's (overlap >= 0.5 row)
+            b0 = int(max(0.0, np.floor(Ly0[i] - 1))) // blk
+            for b in range(b0, min(nb - 1, int(np.floor(Ly1[i] + 1)) // blk) + 1):
+                for t in range(start[b], start[b + 1]):
+                    j = members[t]
+                    if seen[j] != i:
+                        seen[j] = i
+                        cand[k] = j
+                        k += 1
+            js = np.sort(cand[:k])
+        for j in js:
             cost = _pair_cost(i, j, mLa, mLb, Ly0, Ly1, La, Lb, mRa, mRb, Ry0, Ry1, Ra, Rb,
                               min_disp, max_disp, tol32, den32, one32, min_rows)
             if cost < row_best[i]:
