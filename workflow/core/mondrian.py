@@ -51,10 +51,10 @@ def scan_edgels(img: np.ndarray, labels: np.ndarray, means: np.ndarray):
     ca, cb = means[la], means[lb]
     diff = cb - ca
     norm2 = np.maximum((diff * diff).sum(1), 1e-6)
-    imgf = img.astype(np.float32)
     pos = xs - 1.5
     for k in range(-1, 3):
-        p = imgf[ys, np.clip(xs + k, 0, w - 1)]
+        # the colours at the edgels only, as float32 (no float32 copy of the image: memory)
+        p = img[ys, np.clip(xs + k, 0, w - 1)].astype(np.float32)
         a = np.clip(((p - ca) * diff).sum(1) / norm2, 0.0, 1.0)
         pos = pos + (1.0 - a)
     weak = norm2 < 100.0  # colours closer than 10 grey levels: no reliable sub-pixel cue
@@ -418,7 +418,7 @@ def view_lines(img, opts: FillOptions = FillOptions(), labels=None):
     right one in a thread of its own (OpenCV and the compiled kernels release the GIL)."""
     lab = labels if labels is not None else \
         segment_colour(img, k=opts.segment_scale, min_size=opts.segment_min_px)
-    means = segment_means(img.astype(np.float32), lab)
+    means = segment_means(img, lab)     # uint8 sums exactly as its float32 copy (memory)
     return lab, means, fit_lines(*scan_edgels(img, lab, means), lab.shape)
 
 
