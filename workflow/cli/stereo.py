@@ -85,11 +85,30 @@ def check_output(path: str, key: str, suffixes: tuple) -> Path:
     return out
 
 
+def _import_numba_without_yaml() -> None:
+    """numba imports yaml only to read a ``.numba_config.yaml`` in the working folder; where
+    there is none, a semi-global method's command (which reads no YAML) starts without it
+    (numba itself is imported by :mod:`workflow.core.sgm_kernels`, without scipy)."""
+    import os
+    import sys
+
+    if "yaml" in sys.modules or "numba" in sys.modules or os.path.isfile(".numba_config.yaml"):
+        return
+    sys.modules["yaml"] = None                  # "import yaml" raises ImportError
+    try:
+        from ..core import sgm_kernels  # noqa: F401
+    finally:
+        if "yaml" in sys.modules and sys.modules["yaml"] is None:
+            del sys.modules["yaml"]
+
+
 def run(args) -> int:
-    from ..core.stereo_methods import resolve
+    from ..core.stereo_methods import SGM_BASED, resolve
     from ..io.images import read_image, write_image, write_pfm
 
     check_output(args.out, "--out", (".pfm",))
+    if resolve(args.method) in SGM_BASED:
+        _import_numba_without_yaml()
     if args.confidence:
         check_output(args.confidence, "--confidence", CONFIDENCE_SUFFIXES)
     fn = method_function(args.method)

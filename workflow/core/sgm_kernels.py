@@ -20,7 +20,6 @@ the same order, whatever thread does it):
 
 from __future__ import annotations
 
-import os
 import sys
 import threading
 
@@ -34,17 +33,15 @@ def _import_numba_without_scipy():
     code still import scipy when they are compiled. Only in a process with one thread (the
     block is process-wide) and where nothing has imported either yet.
 
-    numba also imports scipy itself (only to check its version) and yaml (only to read a
-    ``.numba_config.yaml`` in the working folder): both are blocked too, yaml only where no such
-    file exists (together ~0.1 s of a loaded machine's start-up)."""
+    numba also imports scipy itself, only to check its version: blocked too (~0.05 s of a
+    loaded machine's start-up). (yaml, which numba imports to read a ``.numba_config.yaml``,
+    is left out by ``workflow stereo`` where no such file exists: a file test, not core's.)"""
     if ("numba" in sys.modules or "scipy.linalg" in sys.modules
             or threading.active_count() > 1):
         return
     blocked = ["scipy.linalg"]                  # "import scipy.linalg" raises ImportError
     if "scipy" not in sys.modules:
         blocked.append("scipy")
-    if "yaml" not in sys.modules and not os.path.isfile(".numba_config.yaml"):
-        blocked.append("yaml")
     for name in blocked:
         sys.modules[name] = None
     try:
