@@ -51,10 +51,10 @@ def scan_edgels(img: np.ndarray, labels: np.ndarray, means: np.ndarray):
     ca, cb = means[la], means[lb]
     diff = cb - ca
     norm2 = np.maximum((diff * diff).sum(1), 1e-6)
-    imgf = img.astype(np.float32)
     pos = xs - 1.5
     for k in range(-1, 3):
-        p = imgf[ys, np.clip(xs + k, 0, w - 1)]
+        # the colours at the edgels only, as float32 (no float32 copy of the image: memory)
+        p = img[ys, np.clip(xs + k, 0, w - 1)].astype(np.float32)
         a = np.clip(((p - ca) * diff).sum(1) / norm2, 0.0, 1.0)
         pos = pos + (1.0 - a)
     weak = norm2 < 100.0  # colours closer than 10 grey levels: no reliable sub-pixel cue
@@ -379,9 +379,10 @@ def background_fill(disp: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Fill invalid pixels row by row with the smaller (background-side) of the nearest valid
     disparities to the left and right; rows without any valid pixel take the column fill."""
     h, w = disp.shape
-    idx = np.where(valid, np.arange(w)[None], -1)
+    cols = np.arange(w, dtype=np.int32)[None]        # int32 columns: memory at 6 MP
+    idx = np.where(valid, cols, -1)
     left = np.maximum.accumulate(idx, axis=1)
-    idx_r = np.where(valid, np.arange(w)[None], w)
+    idx_r = np.where(valid, cols, w)
     right = np.minimum.accumulate(idx_r[:, ::-1], axis=1)[:, ::-1]
     rows = np.arange(h)[:, None]
     big = np.float32(np.inf)
@@ -417,8 +418,22 @@ def view_lines(img, opts: FillOptions = FillOptions(), labels=None):
     right one in a thread of its own (OpenCV and the compiled kernels release the GIL)."""
     lab = labels if labels is not None else \
         segment_colour(img, k=opts.segment_scale, min_size=opts.segment_min_px)
-    means = segment_means(img.astype(np.float32), lab)
+    means = segment_means(img, lab)     # uint8 sums exactly as its float32 copy (memory)
     return lab, means, fit_lines(*scan_edgels(img, lab, means), lab.shape)
+
+
+def start_views(left: np.ndarray, right: np.ndarray, opts: FillOptions = FillOptions()):
+    """Start, in two threads, what :func:`fill` needs of the views alone: the right view's
+    :func:`view_lines` and the left view's segments (they do not depend on the disparity).
+    Called before the matcher, they run beside it (``fill(..., views=start_views(...))``;
+    :mod:`workflow.core.stereo_methods`); the threads call no parallel kernel, so they never
+    meet the matcher's in numba's thread pool. Returns ``(pool, right view, left labels)``."""
+    left, right = _bgr(left), _bgr(right)
+    pool = ThreadPoolExecutor(2)
+    right_view = pool.submit(view_lines, right, opts)
+    left_labels = pool.submit(segment_colour, left, k=opts.segment_scale,
+                              min_size=opts.segment_min_px)
+    return pool, right_view, left_labels
 
 
 def mondrian_planes(left, right, min_disp, max_disp, opts: FillOptions = FillOptions(), *,
@@ -468,7 +483,7 @@ def drop_speckles(disparity: np.ndarray, confidence: np.ndarray | None, min_disp
 def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
          confidence: np.ndarray | None, min_disp: float, max_disp: float,
          opts: FillOptions = FillOptions(), seed: int = 0, *,
-         edge_range: tuple[float, float] | None = None):
+         edge_range: tuple[float, float] | None = None, views=None):
     """Merge window matching with plane fill into a 100 % dense disparity.
 
     Parameters
@@ -482,6 +497,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     seed : RANSAC seed.
     edge_range : disparity range of the edge matching (default ``(min_disp, max_disp)``); it
         is intersected with the search range.
+    views : :func:`start_views` of the same views and ``opts``, started earlier (None: here).
 
     Returns
     -------
@@ -496,10 +512,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         disparity, confidence = drop_speckles(disparity, confidence, min_disp, opts.speckle_px)
     # the edge lines of both views (segmentation, edgels, line fits; view_lines) are found in two
     # threads while this one fits the window planes
-    pool = ThreadPoolExecutor(2)
-    right_view = pool.submit(view_lines, right, opts)
-    left_labels = pool.submit(segment_colour, left, k=opts.segment_scale,
-                              min_size=opts.segment_min_px)
+    pool, right_view, left_labels = start_views(left, right, opts) if views is None else views
     e_min, e_max = (min_disp, max_disp) if edge_range is None else \
         (max(min_disp, edge_range[0]), min(max_disp, edge_range[1]))
     conf = np.ones_like(disparity) if confidence is None else confidence
@@ -580,6 +593,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
                 keep = trusted and not np.isnan(own[0]) and \
                     _inliers(own, P, opts.plane_tol_px) >= opts.planar_min * len(P)
                 planes[s] = own if keep else np.nan
+    pts = cpts = wts = P = None    # the point lists (3 float64 per match): memory at 6 MP
     # matches off the plane on untextured pixels of a segment planed from its edges are refilled
     edge_planed = np.isnan(known[:, 0]) & ~np.isnan(planes[:, 0])
     doubtful = ~textured & edge_planed[labels]
@@ -596,6 +610,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     pd = ft.bounded_planes(planes, labels, lo, hi, opts.bound_margin_px)
     dense, source = _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts,
                              doubtful, pd=pd)
+    del pd
     if opts.border_fill != "none":   # no-partner zone and occlusions: workflow/core/fill_border.py
         from .fill_border import fill_unmatchable
 

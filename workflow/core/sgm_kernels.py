@@ -31,17 +31,26 @@ def _import_numba_without_scipy():
     cost of every matching command: ~0.16 s idle, more than numba's own import). numba then
     uses its own inner product in np.correlate / np.convolve; np.dot and np.linalg in jitted
     code still import scipy when they are compiled. Only in a process with one thread (the
-    block is process-wide) and where nothing has imported either yet."""
+    block is process-wide) and where nothing has imported either yet.
+
+    numba also imports scipy itself, only to check its version: blocked too (~0.05 s of a
+    loaded machine's start-up). (yaml, which numba imports to read a ``.numba_config.yaml``,
+    is left out by ``workflow stereo`` where no such file exists: a file test, not core's.)"""
     if ("numba" in sys.modules or "scipy.linalg" in sys.modules
             or threading.active_count() > 1):
         return
-    sys.modules["scipy.linalg"] = None          # "import scipy.linalg" raises ImportError
+    blocked = ["scipy.linalg"]                  # "import scipy.linalg" raises ImportError
+    if "scipy" not in sys.modules:
+        blocked.append("scipy")
+    for name in blocked:
+        sys.modules[name] = None
     try:
         import numba
         import numba.np.arraymath  # noqa: F401  (the probe; else run at the first compile)
     finally:
-        if sys.modules.get("scipy.linalg", 0) is None:
-            del sys.modules["scipy.linalg"]
+        for name in blocked:
+            if name in sys.modules and sys.modules[name] is None:
+                del sys.modules[name]
 
 
 _import_numba_without_scipy()
