@@ -66,6 +66,24 @@ def test_a_discontinuity_adds_half_its_jump_within_the_support_radius():
                                rtol=1e-6)
 
 
+def test_a_lone_noisy_pixel_is_no_discontinuity_but_an_edge_is():
+    # a smooth ramp (0.05 px per row, like a floor) with one pixel 1.5 px off its neighbours (a
+    # matcher's outlier) and, from column 30 on, a second surface 6 px nearer
+    rows = np.arange(40, dtype=np.float64)[:, None]
+    d = np.repeat(30.0 + 0.05 * rows, 50, axis=1)
+    d[:, 30:] += 6.0
+    d[12, 10] += 1.5
+    d[20, 15] = np.inf                     # a hole stays a hole, next to no jump
+    raw = D.nearby_jump_px(d, 6)
+    med = D.nearby_jump_px(d, 6, median_px=3)
+    assert raw[12, 10] >= 1.5 and raw[12, 4] > 0   # the raw test spreads a disc around it
+    assert (med[:, :23] == 0).all()        # the 3 x 3 median removes the lone pixel entirely
+    # the edge keeps its size within the radius on both sides (columns 23..36); 0.15 px: the
+    # median mixes rows one above and below on the 0.05 px-per-row ramp (up to 2 x 0.05)
+    assert np.allclose(med[:, 24:36], 6.0, atol=0.15) and (med[:, 37:] == 0).all()
+    assert D.TrustOptions().jump_median_px == 3
+
+
 def textured_step(back_mm=2000.0, front_mm=1000.0, h=100, w=200):
     """A textured fronto-parallel strip before a textured background, matched by census-box
     (the mesh's handling of a step is tested here on that matcher's output, whose matching

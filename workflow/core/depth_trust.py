@@ -57,6 +57,11 @@ class TrustOptions:
                                    "census 5 of the default matcher: 4 + 2); within it a depth "
                                    "discontinuity adds half its jump to the uncertainty",
                                    min=0, max=64)
+    jump_median_px: int = param(3, "discontinuities are found on the k x k median of the "
+                                "finite disparities (3 or 5; 0: on the raw map): a depth edge "
+                                "between two surfaces survives the median, a single noisy pixel "
+                                "more than 1 px off its neighbours does not",
+                                choices=(0, 3, 5))
     trusted_sigma_pct: float | None = param(1.0, "a point is trusted when its depth uncertainty "
                                             "sigma_Z is at most this percentage of its depth Z; "
                                             "untrusted points stay in points.ply (trusted = 0) "
@@ -69,15 +74,24 @@ def depth_step_mm(z_mm, f_px: float, baseline_mm: float) -> np.ndarray:
     return np.asarray(z_mm, np.float64) ** 2 / (f_px * baseline_mm)
 
 
-def nearby_jump_px(disparity: np.ndarray, radius_px: int) -> np.ndarray:
+def nearby_jump_px(disparity: np.ndarray, radius_px: int, median_px: int = 0) -> np.ndarray:
     """(H, W) largest depth discontinuity within ``radius_px`` (a disc) of each pixel, px.
 
     A discontinuity is a pair of 4-neighbours whose finite disparities differ by more than
     :data:`DISCONTINUITY_PX`; both pixels of the pair carry its size. 0 where none is near.
+    With ``median_px`` (3 or 5) the pairs are compared on the ``median_px`` x ``median_px``
+    median of the finite disparities (holes stay holes): a step between two surfaces keeps its
+    size under a median, an isolated pixel off its neighbours by the matcher's noise is gone.
+    Without it, such pixels (on a real carpet at 30-40 px of disparity, 1.5 % of the neighbour
+    pairs differ by more than 1 px) each spread a disc of distrust, and the mesh gets round holes.
     """
     import cv2
 
+    from .matching import valid_median
+
     d = np.asarray(disparity, np.float64)
+    if median_px:
+        d = valid_median(d.astype(np.float32), int(median_px)).astype(np.float64)
     jump = np.zeros(d.shape)
     with np.errstate(invalid="ignore"):
         for axis in (0, 1):
@@ -140,8 +154,8 @@ def depth_sigma(z_mm: np.ndarray, pixel_rc: np.ndarray, source: np.ndarray,
     jump = np.zeros(len(rc))
     for disp in disparities:
         if disp is not None and len(rc):
-            jump = np.maximum(jump, nearby_jump_px(disp, opts.support_radius_px)[rc[:, 0],
-                                                                                 rc[:, 1]])
+            near = nearby_jump_px(disp, opts.support_radius_px, opts.jump_median_px)
+            jump = np.maximum(jump, near[rc[:, 0], rc[:, 1]])
     step = depth_step_mm(z_mm, geometry.f_px, geometry.baseline_mm)
     sigma = step * np.hypot(noise, jump / 2.0)
     if opts.trusted_sigma_pct is None:
