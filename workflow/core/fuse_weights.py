@@ -6,7 +6,7 @@ window (the window assumes a fronto-parallel surface; at grazing views it spans 
 depths). :func:`view_weights` gives each pixel the inverse of its expected squared error from
 both: ``(f B / Z^2)^2 * cos(theta)^incidence_power``, ``theta`` the angle between the viewing
 ray and the surface normal estimated from the depth map itself (docs/multiview.md, "Vote
-weights"). Pure numpy/scipy on arrays.
+weights"). Pure functions on arrays (numpy, OpenCV box filters).
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def incidence_cosine(depth_mm: np.ndarray, f_px: float, cx_px: float, cy_px: flo
 
 
 def view_weights(depth_mm: np.ndarray, f_px: float, cx_px: float, cy_px: float,
-                 baseline_mm: float, *, incidence_power: float = 2.0,
+                 baseline_mm: float, *, incidence_power: float = 1.0,
                  depth_error: bool = True, radius_px: int = 3) -> np.ndarray:
     """(H, W) float32 weight of each pixel's vote: ``(f B / Z^2)^2`` (``depth_error``; the
     inverse squared depth error per pixel of disparity error, 1/mm^2) times

@@ -197,8 +197,7 @@ def noise_sigma(grey: np.ndarray) -> float:
     the median (x 1.4826 for a normal deviation) ignores the minority of pixels on edges, so
     on mostly smooth images this is the noise; texture can only make it larger.
     """
-    g = grey.astype(np.float32)
-    second = np.abs(g[:, :-2] - 2 * g[:, 1:-1] + g[:, 2:])
+    second = np.abs(second_difference(grey)[:, 1:-1])
     return float(1.4826 * np.median(second) / np.sqrt(6.0))
 
 
@@ -241,14 +240,14 @@ def block_grid(second: np.ndarray, ratio: float) -> int | None:
     # |second| clipped at GRID_CLIP_GL: texture's large differences would drown the steps
     a = np.minimum(np.abs(second[:, 1:-1]), GRID_CLIP_GL)
     phase = np.arange(1, second.shape[1] - 1) % JPEG_BLOCK_PX
-    med = np.array([float(a[:, phase == p].mean()) for p in range(JPEG_BLOCK_PX)])
+    mean = np.array([float(a[:, phase == p].mean()) for p in range(JPEG_BLOCK_PX)])
     best, strength = None, 0.0
     for c in range(JPEG_BLOCK_PX):
         pair = [(c - 1) % JPEG_BLOCK_PX, c]
-        others = np.delete(med, pair)
+        others = np.delete(mean, pair)
         # the others' mean at least a quarter grey level: an image without noise (0 at
         # every phase) has no grid to find
-        s = min(med[pair]) / max(float(others.max()), 0.25)
+        s = min(mean[pair]) / max(float(others.max()), 0.25)
         if s > strength:
             best, strength = c, s
     return best if strength >= ratio else None
@@ -367,8 +366,8 @@ def aggregate(left, right, min_disp, max_disp, opts) -> dict:
                                             opts.p1_penalty, opts.p2_penalty,
                                             opts.p2_gradient_gl, band_edges(grey_l.shape[0]),
                                             WARMUP_ROWS)
-    return {"grey": grey_l, "grey_r": grey_r, "code_l": code_l, "code_r": code_r, "d_int": d_int, "disp": disp,
-            "peak": peak, "lr": lr, "min_disp": int(min_disp)}
+    return {"grey": grey_l, "grey_r": grey_r, "code_l": code_l, "code_r": code_r,
+            "d_int": d_int, "disp": disp, "peak": peak, "lr": lr, "min_disp": int(min_disp)}
 
 
 def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True) -> np.ndarray:
