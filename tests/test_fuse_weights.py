@@ -54,6 +54,9 @@ def test_incidence_cosine_of_a_slanted_plane_is_exact():
     assert np.nanmax(np.abs(est[inner] - cos[inner])) < 0.005
     w = view_weights(z, F_PX, CX, CY, B_MM, incidence_power=2.0)
     expected = (F_PX * B_MM / z.astype(np.float64) ** 2) ** 2 * cos ** 2
+    # rtol 0.02: measured at most 0.47 % (the cosine's relative error, at most 0.23 % down to
+    # cos 0.16, doubled by the square); 4 x that leaves room, a wrong power (cos instead of
+    # cos^2) is off by 16-84 %
     np.testing.assert_allclose(w[inner], expected[inner], rtol=0.02)
 
 

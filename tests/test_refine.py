@@ -110,7 +110,9 @@ def test_depth_edge_is_not_smeared():
     ok = mask & np.isfinite(base)
     bad_p = np.mean(np.abs(base - truth)[ok] > 0.5)
     bad_lk = np.mean(np.abs(lk - truth)[ok] > 0.5)
-    # measured: see the assertion message on failure; refinement may only help
+    # measured 0.33 % (parabola) and 0.43 % (lk) of the 10 325 pixels off by > 0.5 px: lk
+    # pulls about ten pixels beside the edge (a fattened neighbour's plane); 0.002 (about 20
+    # pixels) allows that, an edge smeared by a 3 px band over its 90 rows (2.6 %) fails
     assert bad_lk <= bad_p + 0.002, (bad_p, bad_lk)
 
 
