@@ -20,9 +20,9 @@ The trusted pixels (anchors) are kept matches in runs of at least ``run_px`` alo
 isolated surviving match is not evidence of a surface) whose partner lies ``edge_px`` inside the
 right image. Kept runs that a nearer run (or, in the strip ``x < max_disp``, a plane-filled
 pixel) to their right hides from the right camera are dropped first: an occluded pixel has no
-true match. An anchor's plane is fitted to the anchors of a one-sided window beside it
-(:func:`_local_planes`), followed at most ``reach_px`` along the row, and read as the median over
-the anchors of ``rows_px`` rows.
+true match. An anchor's plane is fitted to the anchors of a one-sided window ``reach_px`` wide
+beside it (:func:`_local_planes`), followed at most ``follow_px`` along the row, and read as the
+median over the anchors of ``rows_px`` rows.
 
 Which pixels are replaced:
 
@@ -147,10 +147,10 @@ def _eval(c: AnchorPlanes, cols: np.ndarray, ys: np.ndarray, xs: np.ndarray,
     the row) evaluated there, as the median over the anchors of the ``rows_px`` rows centred on
     the pixel's (one anchor's plane may be wrong); inf where no row has an anchor (-1 or w).
 
-    With ``reach_px`` a plane is followed at most that far from its anchor along the row (as
-    far as the window it was fitted to is wide) and held constant beyond: its slope is only
-    known to the precision of that window, and further out the error would grow with the
-    distance."""
+    With ``reach_px`` a plane is followed at most that far from its anchor along the row
+    (about twice the width of the window it was fitted to) and held constant beyond: its slope
+    is only known to the precision of that window, and further out the error would grow with
+    the distance."""
     h, w = cols.shape
     half = max(rows_px, 1) // 2
     vals = np.full((2 * half + 1, len(ys)), np.nan, np.float32)
@@ -169,7 +169,8 @@ def _eval(c: AnchorPlanes, cols: np.ndarray, ys: np.ndarray, xs: np.ndarray,
 
 def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_disp: float, *,
                      occlusion: bool = True, tol_px: float = 1.0, run_px: int = 5,
-                     cross_px: float = 1.0, rows_px: int = 7, reach_px: int = 31,
+                     cross_px: float = 1.0, rows_px: int = 7, reach_px: int = 15,
+                     follow_px: int = 31,
                      edge_px: float = 5.0, planed: np.ndarray | None = None,
                      smooth_rows_px: int = 15, labels: np.ndarray | None = None,
                      band_rows: int | None = None):
@@ -185,7 +186,13 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
     run_px : kept matches count as anchors in horizontal runs of at least this many pixels.
     cross_px : a right-view position behind another by at least this much counts as hidden (px).
     rows_px : the background value is the median of the anchor planes of this many rows.
-    reach_px : width of the window of anchors an anchor plane is fitted to (px).
+    reach_px : width of the window of anchors an anchor plane is fitted to (px). Narrow, so
+        that the window holds the surface right beside the gap it is continued into and
+        seldom reaches over the next depth edge: 15 against 31 (the earlier value), 11 and 21
+        were chosen by cross-validation on both folds (docs/planefill.md).
+    follow_px : an anchor plane is followed at most this far along the row from its anchor and
+        held constant beyond (px): about twice the window's width, since the slope is only
+        known to that window's precision (cross-validated with ``reach_px``).
     edge_px : matches whose partner lies closer than this to the right image's left edge are
         no anchors: a matcher clamps ``d <= x``, so a pixel without a partner gets ``d`` near
         ``x``, and its window is cut by the image border (px).
@@ -208,7 +215,8 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
     h, w = dense.shape
     band = max(1, int(band_rows) if band_rows is not None else 2**20 // max(w, 1))
     steps = {"occlusion": occlusion, "tol_px": tol_px, "run_px": run_px, "cross_px": cross_px,
-             "rows_px": rows_px, "reach_px": reach_px, "edge_px": edge_px,
+             "rows_px": rows_px, "reach_px": reach_px, "follow_px": follow_px,
+             "edge_px": edge_px,
              "smooth_rows_px": smooth_rows_px}
     if band >= h:
         return _fill_band(dense, kept, min_disp, max_disp, planed, labels, None, **steps)
@@ -267,7 +275,8 @@ def _anchored(labels: np.ndarray, anchors: np.ndarray) -> np.ndarray:
 
 
 def _fill_band(dense, kept, min_disp, max_disp, planed, labels, anchored, *, occlusion, tol_px,
-               run_px, cross_px, rows_px, reach_px, edge_px, smooth_rows_px, row0=0):
+               run_px, cross_px, rows_px, reach_px, follow_px, edge_px, smooth_rows_px,
+               row0=0):
     """:func:`fill_unmatchable` on the rows ``dense`` from image row ``row0`` on (planes in
     image coordinates, so that a band gives the whole image's bytes; ``anchored``: per label,
     whether the segment has anchors in the whole image; None: from these rows)."""
@@ -282,7 +291,7 @@ def _fill_band(dense, kept, min_disp, max_disp, planed, labels, anchored, *, occ
     planed = np.zeros((h, w), bool) if planed is None else planed
     first = np.where(c.starts.any(1), c.starts.argmax(1), -1)
     ys, xs = np.nonzero((x < first[:, None]) & (x < max_disp) & ~kept)
-    ext = _eval(c, np.broadcast_to(first[:, None], (h, w)), ys, xs, rows_px, reach_px)
+    ext = _eval(c, np.broadcast_to(first[:, None], (h, w)), ys, xs, rows_px, follow_px)
     # a segment's plane (its support lies elsewhere on the segment) stays where it is farther
     # than ext: the zone belongs to the surface behind; it goes where a plane-filled or kept
     # pixel to its right hides it from the right camera (it cannot be that far)
@@ -317,8 +326,8 @@ def _fill_band(dense, kept, min_disp, max_disp, planed, labels, anchored, *, occ
         ys, xs = np.nonzero(occ)
         del r, rk, prev_max, next_min, occ
         left, right = _nearest(c.starts | c.ends)
-        bg = np.minimum(_eval(c, left, ys, xs, rows_px, reach_px),
-                        _eval(c, right, ys, xs, rows_px, reach_px))
+        bg = np.minimum(_eval(c, left, ys, xs, rows_px, follow_px),
+                        _eval(c, right, ys, xs, rows_px, follow_px))
         del left, right
         ok = np.isfinite(bg)
         value[ys[ok], xs[ok]] = bg[ok]
