@@ -55,9 +55,11 @@ def test_zone_and_band_take_the_background_plane():
     # follows that column's majority
     assert changed[zone].all() and changed[occ].mean() > 0.95
     # the background plane continued along the rows: exact up to the matches' 0.1 px noise,
-    # extrapolated over at most 40 px from a 31 x 7 px fit (slope error ~0.001 px/px): 0.5 px
+    # from a 15 x 7 px fit (slope error ~0.0025 px/px, 0.09 px over the band's 34 px), followed
+    # 31 px and held beyond (0.08 px/px x 3 px = 0.24 px at the band's last columns): 0.6 px
+    # (measured 0.52; with the 31 px window of before 0.31)
     band = occ & (np.arange(truth.shape[1])[None] < 119)
-    assert np.abs(out - truth)[zone | band].max() < 0.5
+    assert np.abs(out - truth)[zone | band].max() < 0.6
     # kept matches change only at the zone's edge (partner within edge_px = 5 of the right
     # image's border, where a matcher's window is cut): none of them contradicts another
     x = np.broadcast_to(np.arange(truth.shape[1])[None], truth.shape)
@@ -66,6 +68,36 @@ def test_zone_and_band_take_the_background_plane():
     # the far end of the zone: the value is a plane, not a constant
     const_err = 0.08 * np.where(zone)[1].max()
     assert const_err > 2
+
+
+def test_zone_plane_from_beside_the_gap_only():
+    """A near slanted surface cut by the left border (d = 50 - 0.08 x, a 47 px wide zone) whose
+    right edge steps back to a far wall (20 px) 30 px right of the zone: the zone's plane must
+    come from the strip of near surface beside it, not from a window that reaches over the
+    step. Exact truth; matches with 0.1 px noise, the zone filled with a wrong far value."""
+    h, w = 60, 200
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    truth = 50.0 - 0.08 * x + 0.02 * y
+    truth[:, 80:] = 20.0 + 0.02 * y[:, 80:]
+    truth = truth.astype(np.float32)
+    zone, occ = unmatchable(truth)
+    assert zone.sum(1).min() >= 46 and not occ.any()   # a right edge occludes nothing here
+    rng = np.random.default_rng(0)
+    dense = truth + rng.normal(0, 0.1, truth.shape).astype(np.float32)
+    dense[zone] = 20.0
+    out, _ = fill_unmatchable(dense, ~zone, 0, 63)
+    err = np.abs(out - truth)
+    # the first anchor is at x = 51 (partner 5 px inside the right image); its 15 px window lies
+    # on the near surface alone, so the plane is exact to the noise's precision; it is followed
+    # 31 px and held beyond, which costs at most 0.08 px/px x (51 - 31) px = 1.6 px at x = 0:
+    # every zone pixel within 2 px (measured: max 1.80 px over seeds 0-2)
+    assert err[zone].max() <= 2.0
+    assert err[~zone].max() < 0.5                        # the matches stay (0.1 px noise)
+    # the 31 px window of before reached 2 columns past the step: its least-squares start was
+    # tilted by them, fewer than a third of its pixels stayed within 1 px and the plane fell back
+    # to fronto-parallel at the anchor's value: 58.5 % of the zone off by more than 2 px
+    old, _ = fill_unmatchable(dense, ~zone, 0, 63, reach_px=31)
+    assert np.mean(np.abs(old - truth)[zone] > 2) > 0.3
 
 
 @pytest.fixture(scope="module")
@@ -95,13 +127,18 @@ def test_rendered_border_and_occlusion(box_pair):
                         replace(FillOptions(), border_fill=mode))
         assert np.isfinite(dense).all() and dense.min() >= 0 and dense.max() <= 63
         res[mode] = np.abs(dense - p.disparity)
-    # bad-1 bound: the wall is a plane in disparity (exact), the anchor planes come from 31 x 7
-    # windows of sub-pixel matches and are continued by at most 40 px, so what stays over 1 px
-    # is the matches' own outliers, well under 1 %; the fill without this step (none) is over it
-    # in both regions (2.5 % and 1.5 %: segment planes clamped to their support, constants)
-    for region in (zone, occ):
-        assert 100 * np.mean(res["occlusion"][region] > 1) <= 1.0
-        assert 100 * np.mean(res["none"][region] > 1) > 1.0
+    # the wall is a plane in disparity (exact), the anchor planes come from 15 x 7 windows of
+    # sub-pixel matches, followed 31 px and held beyond. Zone: bad-1 <= 1 % (measured 0.85 %;
+    # without the step, none, 2.50 %: segment planes clamped to their support, constants).
+    # Band: bad-2 <= 0.5 % (0.26 %; none 0.78 %) and bad-1 <= 1.5 % (1.30 %; none 1.48 %): a
+    # 15 px window's slope is about 2.8 x less precise than a 31 px one's (least squares:
+    # ~ width^-1.5), which over the 26 px band moves some pixels past 1 px (0.96 % with 31 px)
+    # but none past 2; the narrower window is what wins on Middlebury (docs/planefill.md)
+    assert 100 * np.mean(res["occlusion"][zone] > 1) <= 1.0
+    assert 100 * np.mean(res["none"][zone] > 1) > 1.0
+    assert 100 * np.mean(res["occlusion"][occ] > 2) <= 0.5
+    assert 100 * np.mean(res["none"][occ] > 2) > 0.5
+    assert 100 * np.mean(res["occlusion"][occ] > 1) <= 1.5
     # and nothing else gets worse (0.1 points: a few pixels along the box's edges)
     rest = ~zone & ~occ
     assert np.mean(res["occlusion"][rest] > 2) <= np.mean(res["none"][rest] > 2) + 0.001
