@@ -184,12 +184,14 @@ def _jpeg(grey, quality):
 # and compression removes the noise of some smooth blocks, so the quietest windows no longer
 # measure the camera. Before the block grid entered the blank test (docs/matching.md "JPEG
 # walls") 13 of these 16 failed: 18 to 73 % (quality 75) and 0 to 52 % (quality 90) wrong
-# matches beyond the box's block
+# matches beyond the box's block; 7 still failed before the blank regions were judged by the
+# evidence of their own codes (blank_cost_ref: the noise-free walls at 0.5 and 1, quality 75,
+# and 0.5, quality 90, then 73, 64 and 39 % wrong)
 _JPEG_OPEN = ("compression removed the wall's noise: its blank region is found, but the paths "
-              "carry the box's disparity across it and agree (mean peak ratio 0.15 to 0.37); "
-              "not solved (docs/matching.md, JPEG walls)")
-_JPEG_FAILING = {(75, 0.5, 0.0), (75, 1.0, 0.0), (75, 2.0, 0.0), (75, 0.5, 0.5), (75, 1.0, 0.5),
-                 (75, 4.0, 0.5), (90, 0.5, 0.0)}
+              "carry the box's disparity across it and agree, and the lighting gradient's "
+              "codes cost 0.2 to 0.45 of the bits at every disparity (above blank_cost_ref; "
+              "docs/matching.md, JPEG walls)")
+_JPEG_FAILING = {(75, 2.0, 0.0), (75, 0.5, 0.5), (75, 1.0, 0.5), (75, 4.0, 0.5)}
 _JPEG_CASES = [pytest.param(q, s, g, id=f"q{q}-{s}-{'lit' if g[0] else 'even'}",
                             marks=[pytest.mark.xfail(strict=True, reason=_JPEG_OPEN)]
                             if (q, s, g[0]) in _JPEG_FAILING else [])

@@ -190,6 +190,90 @@ def match_cost(code_l, code_r, disp_int, d_min, half):
     return out
 
 
+def mean_cost(code_l, code_r, disp_int, d_min, n_disp, half, need):
+    """Mean census Hamming cost (bits) of the ``2 half + 1`` square around each ``need`` pixel,
+    averaged over the disparities at least 2 from its winner (``disp_int`` index) whose partner
+    square lies inside the right image: what a wrong disparity typically costs there (inf
+    where there is none, or the pixel is not needed). Half the bits on noise; near 0 where the
+    codes are the same at every disparity (ties on a surface without noise).
+
+    Row blocks run in parallel, one per thread, each a single parallel task (no per-disparity
+    launches, which wait for descheduled threads on a loaded machine); the result does not
+    depend on the block count."""
+    import numba
+
+    blocks = max(1, min(code_l.shape[0] // 8, _usable_threads(numba.get_num_threads())))
+    return _mean_cost(code_l, code_r, disp_int, int(d_min), int(n_disp), int(half),
+                      np.ascontiguousarray(need, np.bool_), blocks)
+
+
+@njit(cache=True, parallel=True)
+def _mean_cost(code_l, code_r, disp_int, d_min, n_disp, half, need, blocks):
+    h, w = code_l.shape
+    out = np.full((h, w), np.inf, np.float32)
+    edges = np.linspace(0, h, blocks + 1).astype(np.int64)
+    k = 2 * half + 1
+    for bu in prange(blocks):
+        # ring of the square's row sums: row yy at slot yy % k, every disparity
+        ring = np.zeros((k, n_disp, w), np.int32)
+        pre = np.zeros(w + 1, np.int64)
+        done = np.int64(-1)                     # last row whose sums are in the ring
+        for yu in range(edges[bu], edges[bu + 1]):
+            y = np.int64(yu)
+            if not need[y].any():
+                continue
+            lo, hi = max(0, y - half), min(h, y + half + 1)
+            for yy in range(max(lo, done + 1), hi):
+                slot = yy % k
+                for di in range(n_disp):
+                    d = d_min + di
+                    for x in range(w):
+                        xr = x - d
+                        c = 0
+                        if 0 <= xr < w:
+                            c = _popcount(code_l[yy, x] ^ code_r[yy, xr])
+                        pre[x + 1] = pre[x] + c
+                    for x in range(w):
+                        ring[slot, di, x] = pre[min(w, x + half + 1)] - pre[max(0, x - half)]
+            done = max(done, hi - 1)
+            for x in range(w):
+                kd = disp_int[y, x]
+                if not need[y, x] or kd < 0:
+                    continue
+                n = (hi - lo) * (min(w, x + half + 1) - (x - half))
+                total = 0.0
+                count = 0
+                for di in range(n_disp):
+                    if abs(di - kd) < 2 or x - half - (d_min + di) < 0:
+                        continue
+                    t = 0
+                    for yy in range(lo, hi):
+                        t += ring[yy % k, di, x]
+                    total += t / n
+                    count += 1
+                if count:
+                    out[y, x] = total / count
+    return out
+
+
+def data_peak(peak, cost5, typical, ref: float) -> np.ndarray:
+    """The peak ratio a pixel would have if its census codes cost at least ``ref`` of the bits
+    at every disparity but the winner's, as they do on noise (0.5).
+
+    The peak ratio ``(c2 - c1) / c2`` compares the paths' margin ``c2 - c1`` with the
+    aggregated cost, which is about 8 paths x the pixel's own census cost: where the codes cost
+    little at every disparity (``typical``, from :func:`mean_cost`, a fraction of the bits),
+    the same margin from outside reads as a high ratio although the pixel adds no evidence of
+    its own. With ``q = cost5 / (1 - peak)`` (``c2`` per path and bit, ``cost5`` the winner's
+    5 x 5 census cost) the ratio becomes ``peak q / (q + max(0, ref - typical))``; unchanged
+    where ``typical`` >= ``ref``, ``ref`` 0: the plain peak ratio."""
+    c = np.where(np.isfinite(cost5), cost5, 0.5).astype(np.float32)
+    t = np.where(np.isfinite(typical), typical, ref).astype(np.float32)
+    q = c / np.maximum(1 - peak, 1e-3)
+    short = np.maximum(0, ref - t)
+    return np.where(short > 0, peak * q / np.maximum(q + short, 1e-6), peak).astype(np.float32)
+
+
 def noise_sigma(grey: np.ndarray) -> float:
     """Camera noise (grey levels) from the median absolute horizontal second difference.
 
@@ -367,7 +451,8 @@ def aggregate(left, right, min_disp, max_disp, opts) -> dict:
                                             opts.p2_gradient_gl, band_edges(grey_l.shape[0]),
                                             WARMUP_ROWS)
     return {"grey": grey_l, "grey_r": grey_r, "code_l": code_l, "code_r": code_r,
-            "d_int": d_int, "disp": disp, "peak": peak, "lr": lr, "min_disp": int(min_disp)}
+            "d_int": d_int, "disp": disp, "peak": peak, "lr": lr, "min_disp": int(min_disp),
+            "n_disp": int(max_disp - min_disp)}
 
 
 def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True) -> np.ndarray:
@@ -500,7 +585,15 @@ def finish(raw: dict, opts):
         # blank pixels are those whose whole window is without signal: the surface without
         # signal reaches half a window further (a dilation by the window), and the common
         # dilation below then rejects every pixel whose census window reaches it
-        unmatchable |= cv2.dilate(low_peak_regions(blank, peak, opts.blank_peak_frac)
+        blank_peak = peak
+        if opts.blank_cost_ref > 0 and blank.any():
+            # judged by the evidence the pixels' own codes carry: on a surface without noise
+            # (compressed, or clean) or under a lighting gradient the codes cost little at
+            # every disparity and the paths' margin from outside reads as a high peak ratio
+            typical = mean_cost(raw["code_l"], raw["code_r"], raw["d_int"], min_disp,
+                                raw["n_disp"], 2, blank.astype(bool)) / bits
+            blank_peak = data_peak(peak, cost5, typical, opts.blank_cost_ref)
+        unmatchable |= cv2.dilate(low_peak_regions(blank, blank_peak, opts.blank_peak_frac)
                                   .astype(np.uint8), window)
     unmatchable = cv2.dilate(unmatchable.astype(np.uint8), window).astype(bool)
     keep &= ~unmatchable
