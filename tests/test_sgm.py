@@ -225,6 +225,65 @@ def test_jpeg_wall_never_matches_confidently(quality, sigma, gradient):
     assert np.isfinite(d[wall]).mean() < 0.05           # the wall is left to the fill
 
 
+def _rectified(image, nearest=False):
+    """``image`` resampled as a rectification does (cv2.remap's bilinear interpolation, as the
+    rectify stage uses): 0.5 degrees of rotation and 5 % zoom about the centre."""
+    import cv2
+
+    h, w = image.shape
+    turn = cv2.getRotationMatrix2D((w / 2, h / 2), 0.5, 1.05)
+    return cv2.warpAffine(image, turn, (w, h), borderMode=cv2.BORDER_REPLICATE,
+                          flags=cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR)
+
+
+# the JPEG walls rectified: the resampling smears the block grid (none is found) and its
+# bilinear weights smooth the noise by a factor that changes with the sub-pixel phase, 1 to 1/12
+# of the energy of I(x-1) - 2 I(x) + I(x+1) (the 5 % zoom: a period of 20 px), so the quietest
+# windows under-read the noise elsewhere; where compression kept some of the noise the wall then
+# reads as signal and SGM carries the box's disparity (27 px) over it. Before blank_cost_ref 9
+# of the 12 failed (all but quality 90 at noise 1, and at noise 2 on the even wall); the four
+# noise-free walls it cleans had 25 to 81 % of the wall away from the box matched
+_RECTIFIED_OPEN = ("the rectification's interpolation smooths the noise by a factor of 1 to 12 "
+                   "that changes with the sub-pixel phase: where compression kept noise the wall "
+                   "reads as signal, not blank (docs/matching.md, JPEG walls)")
+_RECTIFIED_FAILING = {(75, 0.5, 0.5), (75, 1.0, 0.5), (75, 2.0, 0.0), (75, 2.0, 0.5),
+                      (90, 2.0, 0.5)}
+_RECTIFIED_CASES = [
+    pytest.param(q, s, g, id=f"q{q}-{s}-{'lit' if g[0] else 'even'}",
+                 marks=[pytest.mark.xfail(strict=True, reason=_RECTIFIED_OPEN)]
+                 if (q, s, g[0]) in _RECTIFIED_FAILING else [])
+    for q in (75, 90) for s in (0.5, 1.0, 2.0) for g in ((0.0, 0.0), (0.5, 0.5))]
+
+
+@pytest.mark.parametrize("quality, sigma, gradient", _RECTIFIED_CASES)
+def test_rectified_jpeg_wall_never_matches_confidently(quality, sigma, gradient):
+    import cv2
+
+    left, right, truth, valid = noisy_wall_scene(sigma, gradient)
+    d, _ = semi_global(_rectified(_jpeg(left, quality)), _rectified(_jpeg(right, quality)), 0, 48)
+    box = truth == 26
+    shifted = np.zeros_like(box)
+    shifted[:, :-26] = box[:, 26:]
+    away = valid & ~box & ~shifted
+    away[26:74, 40:124] = False                     # as in the unrectified test
+    inner = np.zeros_like(box)
+    inner[34:66, 74:116] = True
+    # the masks and the exact disparity follow the pixels: nearest neighbour, disparities x 1.05
+    # (the rotation's 0.5 degrees change them by 0.004 %)
+    truth = _rectified(truth, nearest=True) * 1.05
+    box, away, inner = (_rectified(m.astype(np.uint8), nearest=True).astype(bool)
+                        for m in (box, away, inner))
+    valid = _rectified(valid.astype(np.uint8), nearest=True).astype(bool)
+    valid[:, :48] = False                           # every searched partner inside the image
+    near = cv2.dilate(box.astype(np.uint8), np.ones((17, 17), np.uint8)).astype(bool) & ~box
+    ok = np.isfinite(d) & valid & ~near
+    # the issue's bar: matched (not filled) pixels have bad-2 <= 1 %
+    assert 100.0 * np.mean(np.abs(d[ok] - truth[ok]) > 2) <= 1.0
+    # the textured box keeps its matches (100 % of its interior measured in every case)
+    assert np.isfinite(d[inner]).mean() > 0.8
+    assert np.isfinite(d[away & valid]).mean() < 0.05   # the wall is left to the fill
+
+
 def test_block_grid_is_found_only_where_compression_left_it():
     """The grid of a JPEG wall is found, at its phase when the image was cropped after
     compression; an image that was never compressed, or was resampled after it (a
