@@ -190,12 +190,18 @@ def match_cost(code_l, code_r, disp_int, d_min, half):
     return out
 
 
+#: Most disparities :func:`mean_cost` averages over (evenly spaced over the search range).
+MEAN_COST_SAMPLES = 32
+
+
 def mean_cost(code_l, code_r, disp_int, d_min, n_disp, half, need):
     """Mean census Hamming cost (bits) of the ``2 half + 1`` square around each ``need`` pixel,
     averaged over the disparities at least 2 from its winner (``disp_int`` index) whose partner
     square lies inside the right image: what a wrong disparity typically costs there (inf
     where there is none, or the pixel is not needed). Half the bits on noise; near 0 where the
-    codes are the same at every disparity (ties on a surface without noise).
+    codes are the same at every disparity (ties on a surface without noise). A mean, so every
+    ``n_disp / MEAN_COST_SAMPLES``-th disparity (rounded up) stands for the others: the time
+    stays that of at most :data:`MEAN_COST_SAMPLES` disparities whatever the search range.
 
     Row blocks run in parallel, one per thread, each a single parallel task (no per-disparity
     launches, which wait for descheduled threads on a loaded machine); the result does not
@@ -203,19 +209,21 @@ def mean_cost(code_l, code_r, disp_int, d_min, n_disp, half, need):
     import numba
 
     blocks = max(1, min(code_l.shape[0] // 8, _usable_threads(numba.get_num_threads())))
+    stride = -(-int(n_disp) // MEAN_COST_SAMPLES)
     return _mean_cost(code_l, code_r, disp_int, int(d_min), int(n_disp), int(half),
-                      np.ascontiguousarray(need, np.bool_), blocks)
+                      np.ascontiguousarray(need, np.bool_), blocks, stride)
 
 
 @njit(cache=True, parallel=True)
-def _mean_cost(code_l, code_r, disp_int, d_min, n_disp, half, need, blocks):
+def _mean_cost(code_l, code_r, disp_int, d_min, n_disp, half, need, blocks, stride):
     h, w = code_l.shape
+    n_s = (n_disp + stride - 1) // stride           # sampled disparities: si * stride
     out = np.full((h, w), np.inf, np.float32)
     edges = np.linspace(0, h, blocks + 1).astype(np.int64)
     k = 2 * half + 1
     for bu in prange(blocks):
         # ring of the square's row sums: row yy at slot yy % k, every disparity
-        ring = np.zeros((k, n_disp, w), np.int32)
+        ring = np.zeros((k, n_s, w), np.int32)
         pre = np.zeros(w + 1, np.int64)
         done = np.int64(-1)                     # last row whose sums are in the ring
         for yu in range(edges[bu], edges[bu + 1]):
@@ -225,8 +233,8 @@ def _mean_cost(code_l, code_r, disp_int, d_min, n_disp, half, need, blocks):
             lo, hi = max(0, y - half), min(h, y + half + 1)
             for yy in range(max(lo, done + 1), hi):
                 slot = yy % k
-                for di in range(n_disp):
-                    d = d_min + di
+                for si in range(n_s):
+                    d = d_min + si * stride
                     for x in range(w):
                         xr = x - d
                         c = 0
@@ -234,7 +242,7 @@ def _mean_cost(code_l, code_r, disp_int, d_min, n_disp, half, need, blocks):
                             c = _popcount(code_l[yy, x] ^ code_r[yy, xr])
                         pre[x + 1] = pre[x] + c
                     for x in range(w):
-                        ring[slot, di, x] = pre[min(w, x + half + 1)] - pre[max(0, x - half)]
+                        ring[slot, si, x] = pre[min(w, x + half + 1)] - pre[max(0, x - half)]
             done = max(done, hi - 1)
             for x in range(w):
                 kd = disp_int[y, x]
@@ -243,12 +251,13 @@ def _mean_cost(code_l, code_r, disp_int, d_min, n_disp, half, need, blocks):
                 n = (hi - lo) * (min(w, x + half + 1) - (x - half))
                 total = 0.0
                 count = 0
-                for di in range(n_disp):
+                for si in range(n_s):
+                    di = si * stride
                     if abs(di - kd) < 2 or x - half - (d_min + di) < 0:
                         continue
                     t = 0
                     for yy in range(lo, hi):
-                        t += ring[yy % k, di, x]
+                        t += ring[yy % k, si, x]
                     total += t / n
                     count += 1
                 if count:
@@ -585,16 +594,20 @@ def finish(raw: dict, opts):
         # blank pixels are those whose whole window is without signal: the surface without
         # signal reaches half a window further (a dilation by the window), and the common
         # dilation below then rejects every pixel whose census window reaches it
-        blank_peak = peak
-        if opts.blank_cost_ref > 0 and blank.any():
-            # judged by the evidence the pixels' own codes carry: on a surface without noise
-            # (compressed, or clean) or under a lighting gradient the codes cost little at
-            # every disparity and the paths' margin from outside reads as a high peak ratio
-            typical = mean_cost(raw["code_l"], raw["code_r"], raw["d_int"], min_disp,
-                                raw["n_disp"], 2, blank.astype(bool)) / bits
-            blank_peak = data_peak(peak, cost5, typical, opts.blank_cost_ref)
-        unmatchable |= cv2.dilate(low_peak_regions(blank, blank_peak, opts.blank_peak_frac)
-                                  .astype(np.uint8), window)
+        low = low_peak_regions(blank, peak, opts.blank_peak_frac)
+        if opts.blank_cost_ref > 0:
+            # the regions that pass are judged again by the evidence their own codes carry:
+            # where the codes cost little at every disparity (ties on a surface whose noise
+            # compression removed) the paths' margin from outside reads as a high peak ratio;
+            # data_peak is never above the peak ratio, so the regions already low need no cost
+            rest = blank.astype(bool) & ~low
+            if rest.any():
+                typical = mean_cost(raw["code_l"], raw["code_r"], raw["d_int"], min_disp,
+                                    raw["n_disp"], 2, rest) / bits
+                blank_peak = np.where(rest, data_peak(peak, cost5, typical,
+                                                      opts.blank_cost_ref), peak)
+                low |= low_peak_regions(rest, blank_peak, opts.blank_peak_frac)
+        unmatchable |= cv2.dilate(low.astype(np.uint8), window)
     unmatchable = cv2.dilate(unmatchable.astype(np.uint8), window).astype(bool)
     keep &= ~unmatchable
     if opts.speckle_px:
