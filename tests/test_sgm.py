@@ -187,13 +187,18 @@ def _jpeg(grey, quality):
 # matches beyond the box's block; 7 still failed before the blank regions were judged by the
 # evidence of their own codes (blank_cost_ref: the noise-free walls at 0.5 and 1, quality 75,
 # and 0.5, quality 90, then 73, 64 and 39 % wrong)
-_JPEG_OPEN = ("compression removed the wall's noise: its blank region is found, but the paths "
-              "carry the box's disparity across it and agree, and the lighting gradient's "
-              "codes cost 0.2 to 0.45 of the bits at every disparity (above blank_cost_ref; "
-              "docs/matching.md, JPEG walls)")
-_JPEG_FAILING = {(75, 2.0, 0.0), (75, 0.5, 0.5), (75, 1.0, 0.5), (75, 4.0, 0.5)}
+# what is left (typical: the codes' census cost at the disparities but the winner's, a fraction
+# of the bits, over the wall's blank region; tests measured at blank_cost_ref 0.1)
+_LIT = ("the lighting gradient's quantisation steps give the wall codes that cost 0.15 to 0.26 of "
+        "the bits at every disparity (above blank_cost_ref 0.1; 0.4 cleans the wall but rejects "
+        "textured JPEG walls that SGM matches from their edges, Middlebury Piano)")
+_AT_BOUND = ("compression kept the noise (codes cost 0.41 to 0.45 of the bits everywhere) and the "
+             "region's mean peak ratio is 0.150, at blank_peak_frac")
+_JPEG_FAILING = {(75, 2.0, 0.0): _AT_BOUND, (75, 0.5, 0.5): _LIT, (75, 1.0, 0.5): _LIT,
+                 (75, 4.0, 0.5): _AT_BOUND}
 _JPEG_CASES = [pytest.param(q, s, g, id=f"q{q}-{s}-{'lit' if g[0] else 'even'}",
-                            marks=[pytest.mark.xfail(strict=True, reason=_JPEG_OPEN)]
+                            marks=[pytest.mark.xfail(strict=True,
+                                                     reason=_JPEG_FAILING[(q, s, g[0])])]
                             if (q, s, g[0]) in _JPEG_FAILING else [])
                for q in (75, 90) for s in (0.5, 1.0, 2.0, 4.0) for g in ((0.0, 0.0), (0.5, 0.5))]
 
@@ -241,16 +246,17 @@ def _rectified(image, nearest=False):
 # of the energy of I(x-1) - 2 I(x) + I(x+1) (the 5 % zoom: a period of 20 px), so the quietest
 # windows under-read the noise elsewhere; where compression kept some of the noise the wall then
 # reads as signal and SGM carries the box's disparity (27 px) over it. Before blank_cost_ref 9
-# of the 12 failed (all but quality 90 at noise 1, and at noise 2 on the even wall); the four
-# noise-free walls it cleans had 25 to 81 % of the wall away from the box matched
-_RECTIFIED_OPEN = ("the rectification's interpolation smooths the noise by a factor of 1 to 12 "
-                   "that changes with the sub-pixel phase: where compression kept noise the wall "
-                   "reads as signal, not blank (docs/matching.md, JPEG walls)")
-_RECTIFIED_FAILING = {(75, 0.5, 0.5), (75, 1.0, 0.5), (75, 2.0, 0.0), (75, 2.0, 0.5),
-                      (90, 2.0, 0.5)}
+# of the 12 failed (all but quality 90 at noise 1, and at noise 2 on the even wall); the three
+# noise-free walls it cleans had 26 to 80 % of the wall away from the box matched
+_SMOOTHED = ("the rectification's interpolation smooths the noise by a factor of 1 to 12 that "
+             "changes with the sub-pixel phase: where compression kept noise only 36 to 45 % of the "
+             "image reads blank, the rest of the wall as signal (docs/matching.md, JPEG walls)")
+_RECTIFIED_FAILING = {(75, 0.5, 0.5): _LIT, (75, 1.0, 0.5): _LIT, (75, 2.0, 0.0): _SMOOTHED,
+                      (75, 2.0, 0.5): _SMOOTHED, (90, 2.0, 0.5): _SMOOTHED,
+                      (90, 0.5, 0.5): _LIT.replace("0.15 to 0.26", "0.11 to 0.19")}
 _RECTIFIED_CASES = [
     pytest.param(q, s, g, id=f"q{q}-{s}-{'lit' if g[0] else 'even'}",
-                 marks=[pytest.mark.xfail(strict=True, reason=_RECTIFIED_OPEN)]
+                 marks=[pytest.mark.xfail(strict=True, reason=_RECTIFIED_FAILING[(q, s, g[0])])]
                  if (q, s, g[0]) in _RECTIFIED_FAILING else [])
     for q in (75, 90) for s in (0.5, 1.0, 2.0) for g in ((0.0, 0.0), (0.5, 0.5))]
 

@@ -60,12 +60,14 @@ class SgmOptions:
     blank_peak_frac: float = param(0.15, "a region of blank pixels is unmatchable where the "
                                    "mean peak ratio of its pixels over the census window is "
                                    "below this (the paths disagree)", min=0.0, max=1.0)
-    blank_cost_ref: float = param(0.2, "a blank region's peak ratio is judged as if its "
+    blank_cost_ref: float = param(0.1, "a blank region's peak ratio is judged as if its "
                                   "census codes cost at least this fraction of the bits at "
                                   "every disparity but the winner's (noise: 0.5): codes that "
-                                  "cost less everywhere (a surface whose noise compression "
-                                  "removed) carry no disparity of their own; 0.2 chosen by both "
-                                  "cross-validation folds; 0: the plain peak ratio", min=0.0, max=1.0)
+                                  "cost less everywhere (ties on a surface whose noise "
+                                  "compression removed) carry no disparity of their own; 0.1: "
+                                  "the largest that changes neither fold nor the textured JPEG "
+                                  "scenes by more than 0.1 point; 0: the plain peak ratio",
+                                  min=0.0, max=1.0)
     block_grid_ratio: float = param(1.05, "a JPEG block grid is found when the mean "
                                     "|second difference| (clipped at 8 grey levels) of the two "
                                     "columns at the 8 px block boundaries is at least this many "
