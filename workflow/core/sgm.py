@@ -34,7 +34,8 @@ bits, and unmatchable flat surfaces (no intensity step in the pixel's row above 
 deviations, 5 x 5 census cost near what unrelated codes of the window's bit density cost, and a
 low mean peak ratio over the region) and blank regions (no horizontal signal above the
 image's own noise in the census window, :func:`horizontal_snr`, and a low mean peak ratio over
-the connected region) together with every pixel whose census window reaches them; then a
+the connected region, also once the ratio is judged as if the region's codes cost at every
+disparity what noise's do, :func:`data_peak`) together with every pixel whose census window reaches them; then a
 speckle filter and a median over the matched pixels (docs/matching.md).
 """
 
@@ -248,13 +249,15 @@ def _mean_cost(code_l, code_r, disp_int, d_min, n_disp, half, need, blocks, stri
                 kd = disp_int[y, x]
                 if not need[y, x] or kd < 0:
                     continue
-                n = (hi - lo) * (min(w, x + half + 1) - (x - half))
+                x0, x1 = max(0, x - half), min(w, x + half + 1)
+                n = (hi - lo) * (x1 - x0)
                 total = 0.0
                 count = 0
                 for si in range(n_s):
                     di = si * stride
-                    if abs(di - kd) < 2 or x - half - (d_min + di) < 0:
-                        continue
+                    d = d_min + di
+                    if abs(di - kd) < 2 or x0 - d < 0 or x1 - 1 - d >= w:
+                        continue            # next to the winner, or a partner outside
                     t = 0
                     for yy in range(lo, hi):
                         t += ring[yy % k, si, x]
