@@ -290,6 +290,37 @@ def test_rectified_jpeg_wall_never_matches_confidently(quality, sigma, gradient)
     assert np.isfinite(d[away & valid]).mean() < 0.05   # the wall is left to the fill
 
 
+def test_mean_cost_against_brute_force():
+    """sgm.mean_cost: the mean 5 x 5 census cost over the disparities at least 2 from the winner
+    whose partner square is inside the right image, against a direct numpy computation; half the
+    bits on unrelated noise, 0 on a surface without noise (every code empty)."""
+    from workflow.core.sgm import census_codes, mean_cost
+
+    rng = np.random.RandomState(5)
+    h, w, d_min, n_disp = 18, 40, -2, 10
+    left = rng.randint(0, 256, (h, w)).astype(np.uint8)
+    right = rng.randint(0, 256, (h, w)).astype(np.uint8)
+    cl, cr = census_codes(left, 4, 3), census_codes(right, 4, 3)
+    win = rng.randint(-1, n_disp, (h, w)).astype(np.int16)
+    need = rng.rand(h, w) < 0.7
+    got = mean_cost(cl, cr, win, d_min, n_disp, 2, need)
+    pop = np.bitwise_count
+    for y in range(h):
+        for x in range(w):
+            ys, xs = slice(max(0, y - 2), y + 3), range(max(0, x - 2), min(w, x + 3))
+            vals = [np.mean([pop(cl[ys, xx] ^ cr[ys, xx - d_min - di]) for xx in xs])
+                    for di in range(n_disp) if abs(di - win[y, x]) >= 2
+                    and min(xs) - d_min - di >= 0 and max(xs) - d_min - di < w]
+            want = np.mean(vals) if need[y, x] and win[y, x] >= 0 and vals else np.inf
+            assert got[y, x] == pytest.approx(want, rel=1e-5) if np.isfinite(want) \
+                else not np.isfinite(got[y, x])
+    # unrelated noise: half the 62 bits (3 bits: the scatter of a mean over few windows)
+    assert abs(float(np.median(got[np.isfinite(got)])) - 31) < 3
+    flat = census_codes(np.full((h, w), 128, np.uint8), 4, 3)
+    assert np.all(mean_cost(flat, flat, np.zeros((h, w), np.int16), 0, 8, 2,
+                            np.ones((h, w), bool))[:, 12:] == 0)
+
+
 def test_block_grid_is_found_only_where_compression_left_it():
     """The grid of a JPEG wall is found, at its phase when the image was cropped after
     compression; an image that was never compressed, or was resampled after it (a
