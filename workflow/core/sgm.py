@@ -34,7 +34,8 @@ bits, and unmatchable flat surfaces (no intensity step in the pixel's row above 
 deviations, 5 x 5 census cost near what unrelated codes of the window's bit density cost, and a
 low mean peak ratio over the region) and blank regions (no horizontal signal above the
 image's own noise in the census window, :func:`horizontal_snr`, and a low mean peak ratio over
-the connected region) together with every pixel whose census window reaches them; then a
+the connected region, also once the ratio is judged as if the region's codes cost at every
+disparity what noise's do, :func:`data_peak`) together with every pixel whose census window reaches them; then a
 speckle filter and a median over the matched pixels (docs/matching.md).
 """
 
@@ -188,6 +189,101 @@ def match_cost(code_l, code_r, disp_int, d_min, half):
             if n:
                 out[y, x] = total / n
     return out
+
+
+#: Most disparities :func:`mean_cost` averages over (evenly spaced over the search range).
+MEAN_COST_SAMPLES = 32
+
+
+def mean_cost(code_l, code_r, disp_int, d_min, n_disp, half, need):
+    """Mean census Hamming cost (bits) of the ``2 half + 1`` square around each ``need`` pixel,
+    averaged over the disparities at least 2 from its winner (``disp_int`` index) whose partner
+    square lies inside the right image: what a wrong disparity typically costs there (inf
+    where there is none, or the pixel is not needed). Half the bits on noise; near 0 where the
+    codes are the same at every disparity (ties on a surface without noise). A mean, so every
+    ``n_disp / MEAN_COST_SAMPLES``-th disparity (rounded up) stands for the others: the time
+    stays that of at most :data:`MEAN_COST_SAMPLES` disparities whatever the search range.
+
+    Row blocks run in parallel, one per thread, each a single parallel task (no per-disparity
+    launches, which wait for descheduled threads on a loaded machine); the result does not
+    depend on the block count."""
+    import numba
+
+    blocks = max(1, min(code_l.shape[0] // 8, _usable_threads(numba.get_num_threads())))
+    stride = -(-int(n_disp) // MEAN_COST_SAMPLES)
+    return _mean_cost(code_l, code_r, disp_int, int(d_min), int(n_disp), int(half),
+                      np.ascontiguousarray(need, np.bool_), blocks, stride)
+
+
+@njit(cache=True, parallel=True)
+def _mean_cost(code_l, code_r, disp_int, d_min, n_disp, half, need, blocks, stride):
+    h, w = code_l.shape
+    n_s = (n_disp + stride - 1) // stride           # sampled disparities: si * stride
+    out = np.full((h, w), np.inf, np.float32)
+    edges = np.linspace(0, h, blocks + 1).astype(np.int64)
+    k = 2 * half + 1
+    for bu in prange(blocks):
+        # ring of the square's row sums: row yy at slot yy % k, every disparity
+        ring = np.zeros((k, n_s, w), np.int32)
+        pre = np.zeros(w + 1, np.int64)
+        done = np.int64(-1)                     # last row whose sums are in the ring
+        for yu in range(edges[bu], edges[bu + 1]):
+            y = np.int64(yu)
+            if not need[y].any():
+                continue
+            lo, hi = max(0, y - half), min(h, y + half + 1)
+            for yy in range(max(lo, done + 1), hi):
+                slot = yy % k
+                for si in range(n_s):
+                    d = d_min + si * stride
+                    for x in range(w):
+                        xr = x - d
+                        c = 0
+                        if 0 <= xr < w:
+                            c = _popcount(code_l[yy, x] ^ code_r[yy, xr])
+                        pre[x + 1] = pre[x] + c
+                    for x in range(w):
+                        ring[slot, si, x] = pre[min(w, x + half + 1)] - pre[max(0, x - half)]
+            done = max(done, hi - 1)
+            for x in range(w):
+                kd = disp_int[y, x]
+                if not need[y, x] or kd < 0:
+                    continue
+                x0, x1 = max(0, x - half), min(w, x + half + 1)
+                n = (hi - lo) * (x1 - x0)
+                total = 0.0
+                count = 0
+                for si in range(n_s):
+                    di = si * stride
+                    d = d_min + di
+                    if abs(di - kd) < 2 or x0 - d < 0 or x1 - 1 - d >= w:
+                        continue            # next to the winner, or a partner outside
+                    t = 0
+                    for yy in range(lo, hi):
+                        t += ring[yy % k, si, x]
+                    total += t / n
+                    count += 1
+                if count:
+                    out[y, x] = total / count
+    return out
+
+
+def data_peak(peak, cost5, typical, ref: float) -> np.ndarray:
+    """The peak ratio a pixel would have if its census codes cost at least ``ref`` of the bits
+    at every disparity but the winner's, as they do on noise (0.5).
+
+    The peak ratio ``(c2 - c1) / c2`` compares the paths' margin ``c2 - c1`` with the
+    aggregated cost, which is about 8 paths x the pixel's own census cost: where the codes cost
+    little at every disparity (``typical``, from :func:`mean_cost`, a fraction of the bits),
+    the same margin from outside reads as a high ratio although the pixel adds no evidence of
+    its own. With ``q = cost5 / (1 - peak)`` (``c2`` per path and bit, ``cost5`` the winner's
+    5 x 5 census cost) the ratio becomes ``peak q / (q + max(0, ref - typical))``; unchanged
+    where ``typical`` >= ``ref``, ``ref`` 0: the plain peak ratio."""
+    c = np.where(np.isfinite(cost5), cost5, 0.5).astype(np.float32)
+    t = np.where(np.isfinite(typical), typical, ref).astype(np.float32)
+    q = c / np.maximum(1 - peak, 1e-3)
+    short = np.maximum(0, ref - t)
+    return np.where(short > 0, peak * q / np.maximum(q + short, 1e-6), peak).astype(np.float32)
 
 
 def noise_sigma(grey: np.ndarray) -> float:
@@ -367,7 +463,8 @@ def aggregate(left, right, min_disp, max_disp, opts) -> dict:
                                             opts.p2_gradient_gl, band_edges(grey_l.shape[0]),
                                             WARMUP_ROWS)
     return {"grey": grey_l, "grey_r": grey_r, "code_l": code_l, "code_r": code_r,
-            "d_int": d_int, "disp": disp, "peak": peak, "lr": lr, "min_disp": int(min_disp)}
+            "d_int": d_int, "disp": disp, "peak": peak, "lr": lr, "min_disp": int(min_disp),
+            "n_disp": int(max_disp - min_disp)}
 
 
 def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True) -> np.ndarray:
@@ -500,8 +597,20 @@ def finish(raw: dict, opts):
         # blank pixels are those whose whole window is without signal: the surface without
         # signal reaches half a window further (a dilation by the window), and the common
         # dilation below then rejects every pixel whose census window reaches it
-        unmatchable |= cv2.dilate(low_peak_regions(blank, peak, opts.blank_peak_frac)
-                                  .astype(np.uint8), window)
+        low = low_peak_regions(blank, peak, opts.blank_peak_frac)
+        if opts.blank_cost_ref > 0:
+            # the regions that pass are judged again by the evidence their own codes carry:
+            # where the codes cost little at every disparity (ties on a surface whose noise
+            # compression removed) the paths' margin from outside reads as a high peak ratio;
+            # data_peak is never above the peak ratio, so the regions already low need no cost
+            rest = blank.astype(bool) & ~low
+            if rest.any():
+                typical = mean_cost(raw["code_l"], raw["code_r"], raw["d_int"], min_disp,
+                                    raw["n_disp"], 2, rest) / bits
+                blank_peak = np.where(rest, data_peak(peak, cost5, typical,
+                                                      opts.blank_cost_ref), peak)
+                low |= low_peak_regions(rest, blank_peak, opts.blank_peak_frac)
+        unmatchable |= cv2.dilate(low.astype(np.uint8), window)
     unmatchable = cv2.dilate(unmatchable.astype(np.uint8), window).astype(bool)
     keep &= ~unmatchable
     if opts.speckle_px:
