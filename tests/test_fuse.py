@@ -219,3 +219,36 @@ def test_supported_extent_leaves_out_one_captures_stray_depth():
     assert 30.0 - 1.5 <= hi <= 30.0 + 1.5
     lo0, hi0 = supported_extent(pts, cap, 1.5, 0.0)
     assert lo0 < -90 and hi0 > 110
+
+
+def test_scattered_holes_do_not_grow_the_surface():
+    """Half of every view's pixels are holes (scattered, as a matcher leaves them on the
+    turntable's box sides: 37-46 % matched), the rest exact depth with 0.6 mm noise and 2 %
+    strays 20-120 mm behind. A voxel no measured depth reaches used to be solid when any view
+    saw it hidden (from behind the object): in front of a face whose views had holes there,
+    the surface grew outwards (median +0.30 mm, RMS 1.6 mm on the spheres). With the votes of
+    the depth around small holes (``hole_vote_px``) it stays on the spheres."""
+    rng = np.random.default_rng(3)
+    poses = [world_from_cam(a) for a in (0, 72, 144, 216, 288)]
+    views = []
+    for T in poses:
+        d = depth_map(T) + rng.normal(0, 0.6, (H, W)).astype(np.float32)
+        stray = rng.random(d.shape) < 0.02
+        d[stray] += rng.uniform(20, 120, stray.sum()).astype(np.float32)
+        d[rng.random(d.shape) < 0.5] = np.nan
+        views.append(DepthView(d, F_PX, (W - 1) / 2, (H - 1) / 2, T))
+    opts = FuseOptions()
+    assert opts.hole_vote_px > 0
+    sdf, origin = tsdf_volume(views, [-80, -40, -40], [80, 50, 65], voxel_mm=1.0, trunc_mm=3.0,
+                              min_carving_views=2, hole_vote_px=opts.hole_vote_px)
+    sdf, _ = close_solid(sdf, 1)
+    sdf, _ = clean_volume(sdf)
+    v, f = zero_surface(sdf, origin, 1.0)
+    assert is_closed(f)
+    up = v[:, 2] > 5.0
+    dist = np.min([np.linalg.norm(v[up] - c, axis=1) - r for c, r in SPHERES], axis=0)
+    dist = dist[np.abs(dist) < 5]
+    # measured -0.09 mm median, 0.84 mm RMS with two noise seeds (the strays' carving pulls
+    # a little inwards); the old rule gave +0.27 to +0.30 mm and 1.5-1.6 mm
+    assert abs(np.median(dist)) < 0.15
+    assert np.sqrt(np.mean(dist ** 2)) < 1.0

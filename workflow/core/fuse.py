@@ -53,7 +53,9 @@ class FuseOptions:
     min_carving_views: int = param(2, "a voxel that fewer than this many views see (in front of "
                                    "or near their surface), while at least as many see it "
                                    "1 to 3 trunc_mm behind theirs, is solid: one view's stray "
-                                   "depth cannot carve a tunnel; 1: any view carves", min=1,
+                                   "depth cannot carve a tunnel; and fewer views than this "
+                                   "that see a voxel far in front of their surface do not vote "
+                                   "where others see it near theirs; 1: any view carves", min=1,
                                    max=8)
     support_share: float = param(0.005, "the region's extent along its up axis (from the "
                                  "points towards the cameras): from the lowest to the highest "
@@ -89,6 +91,11 @@ class FuseOptions:
                                    "theta the angle between its viewing ray and the surface "
                                    "normal of its depth map (grazing views are the noisiest); "
                                    "0: off", min=0.0, max=8.0)
+    hole_vote_px: float = param(4.0, "a view whose pixel is a hole of its depth map votes, "
+                                "for a voxel that no view's measured depth reaches, with the "
+                                "nearest known depth within this many pixels (0: such voxels "
+                                "are solid when a view sees them hidden, which grows the "
+                                "surface outwards at scattered holes)", min=0.0, max=50.0)
     smooth_iterations: int = param(10, "Taubin smoothing passes over the mesh before "
                                    "decimation (shape-preserving: no shrinkage); 0: none",
                                    min=0, max=200)
@@ -221,7 +228,8 @@ def _vote_kernel():
     numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
     @numba.njit(parallel=True, cache=True)
-    def votes(depth, wts, filled, intr, rect_from_grid, lo, voxel, shape, trunc, min_carve, out):
+    def votes(depth, wts, filled, near, hole_px, intr, rect_from_grid, lo, voxel, shape, trunc,
+              min_carve, out):
         nz, ny, nx = shape[0], shape[1], shape[2]
         nv, h, w = depth.shape
         for iz in numba.prange(nz):                 # each voxel on its own: any thread order
@@ -237,6 +245,10 @@ def _vote_kernel():
                     hidden = 0
                     shell = 0
                     carve = 0
+                    hole_total = 0.0
+                    hole_n = 0
+                    hole_free = 0
+                    free_weight = 0.0
                     for k in range(nv):
                         m = rect_from_grid[k]
                         z = m[2, 0] * x0 + m[2, 1] * y0 + m[2, 2] * z0 + m[2, 3]
@@ -250,13 +262,23 @@ def _vote_kernel():
                             continue
                         d = depth[k, int(r), int(u)] - z
                         if not d > -1e30:           # unknown depth: hidden behind the hole's
-                            if filled[k, int(r), int(u)] - z < -trunc:   # surroundings
+                            f = filled[k, int(r), int(u)] - z            # surroundings
+                            if f < -trunc:
                                 hidden += 1
+                            elif near[k, int(r), int(u)] <= hole_px:
+                                if f <= trunc:              # a small hole: near the depth
+                                    hole_total += f / trunc     # around it
+                                    hole_n += 1
+                                else:
+                                    hole_free += 1
                             continue
                         if d > trunc:
                             carve += 1
-                        if d >= -trunc:
-                            vote = min(d, trunc) / trunc
+                            wk = wts[k, int(r), int(u)]
+                            free_weight += wk
+                            n += 1
+                        elif d >= -trunc:
+                            vote = d / trunc
                             wk = wts[k, int(r), int(u)]
                             total += wk * vote
                             weight += wk
@@ -268,10 +290,18 @@ def _vote_kernel():
                                 shell += 1          # just behind that view's surface
                     if n < min_carve and shell >= min_carve:
                         out[iz, iy, ix] = -1.0      # too few views see it: stray depth
-                    elif n > 0 and weight > 0:
-                        out[iz, iy, ix] = total / weight
+                    elif n > carve and carve < min_carve and weight > 0:
+                        out[iz, iy, ix] = total / weight    # near surfaces: a lone view
+                    elif n > carve and carve < min_carve:   # far behind is a stray there
+                        out[iz, iy, ix] = plain / (n - carve)
+                    elif n > 0 and weight + free_weight > 0:
+                        out[iz, iy, ix] = (total + free_weight) / (weight + free_weight)
                     elif n > 0:                     # seen, by weight-0 pixels only
-                        out[iz, iy, ix] = plain / n
+                        out[iz, iy, ix] = (plain + carve) / n
+                    elif hole_n > 0:                # near the depth around small holes
+                        out[iz, iy, ix] = hole_total / hole_n
+                    elif hole_free >= min_carve:    # in front of it, seen so by enough views
+                        out[iz, iy, ix] = 1.0
                     elif hidden > 0:
                         out[iz, iy, ix] = -1.0
                     else:
@@ -283,28 +313,32 @@ def _vote_kernel():
 _KERNEL = []
 
 
-def _fill_holes(depth: np.ndarray) -> np.ndarray:
-    """Each depth map's holes (nan) filled with the nearest known depth (all nan: inf). Only
-    the hidden test uses it: space behind a hole's surroundings is taken as hidden, not free
-    (the matcher leaves 40-60 % of a textureless floor unmatched; space under such holes in
-    every view was empty and filled the volume under the floor with channels)."""
+def _fill_holes(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each depth map's holes (nan) filled with the nearest known depth (all nan: inf), and
+    each pixel's distance to that known pixel (px; 0 where known). The hidden test uses the
+    fill: space behind a hole's surroundings is taken as hidden, not free (the matcher leaves
+    40-60 % of a textureless floor unmatched; space under such holes in every view was empty
+    and filled the volume under the floor with channels); the votes at small holes
+    (``hole_vote_px``) use it where the distance is small."""
     from scipy import ndimage
 
     out = np.empty_like(depth)
+    dist = np.full(depth.shape, np.inf, np.float32)
     for k, d in enumerate(depth):
         hole = ~np.isfinite(d)
         if hole.all():
             out[k] = np.inf
             continue
-        idx = ndimage.distance_transform_edt(hole, return_distances=False, return_indices=True)
+        dk, idx = ndimage.distance_transform_edt(hole, return_indices=True)
         out[k] = d[tuple(idx)]
-    return out
+        dist[k] = dk
+    return out, dist
 
 
 def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
                 voxel_mm: float = FuseOptions.voxel_mm, trunc_mm: float = FuseOptions.trunc_mm,
-                min_carving_views: int = 1, common_from_grid: np.ndarray | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
+                min_carving_views: int = 1, common_from_grid: np.ndarray | None = None,
+                hole_vote_px: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Fuse depth maps into a truncated signed distance grid; space seen only behind surfaces
     is solid.
 
@@ -315,7 +349,11 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
     without weights: 1 per pixel, the plain mean). A
     voxel without votes is solid (-1) when some view sees it hidden behind a surface (or behind
     the nearest known depth around a hole of its depth map), else empty (+1): the zero level set closes behind what was seen (the underside of a floor, the
-    inside of an object). The grid's outer layer is empty, so the surface also closes at the
+    inside of an object). With ``hole_vote_px`` > 0, a view whose pixel is a hole no more than
+    that many pixels from known depth first votes for such a voxel as if that nearest known
+    depth were its own (the mean of those votes is the voxel's value): in front of a face that
+    its views left scattered holes in, where some view behind the object sees the voxel
+    hidden, the hidden rule alone made it solid and grew the face outwards. The grid's outer layer is empty, so the surface also closes at the
     border of the region. A voxel that only clear free-space votes (more than ``trunc_mm`` in
     front of the surface) reach, from fewer than ``min_carving_views`` views, while at least
     that many views see it just behind their surface (``trunc_mm`` to ``3 trunc_mm`` behind),
@@ -323,6 +361,10 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
     cannot carve a tunnel through the shell below what the others see (the tunnel's rest is
     an enclosed void that :func:`clean_volume` fills). Space deep behind an object in the
     other views (beside an object's foot, seen by one camera) is still carved by one view.
+    For the same reason a voxel that some views see near their surface (within ``trunc_mm``)
+    averages only those votes while fewer than ``min_carving_views`` views see it far in
+    front of theirs: a stray far behind the surface voted a full +1 there, while a stray in
+    front casts no vote at the surface, so strays pulled every surface inwards.
 
     Every voxel is evaluated (a compiled loop, numba, threads over z slices; each voxel's value
     depends on nothing but the views, so the result does not depend on the thread count).
@@ -334,6 +376,7 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
     voxel_mm : voxel side, mm.
     trunc_mm : truncation distance, mm (a few voxels, more than the depth noise).
     min_carving_views : see above (1: any view carves).
+    hole_vote_px : see above (0: holes never vote).
     common_from_grid : (4, 4) rigid pose of the grid's axes in the common frame (default:
         identity); ``lo_mm``, ``hi_mm`` and the returned origin are in the grid's frame.
 
@@ -355,7 +398,7 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
         d = np.asarray(v.depth_mm, np.float32)
         depth[k, :d.shape[0], :d.shape[1]] = np.where(np.isfinite(d) & (d > 0), d, np.nan)
         wts[k, :d.shape[0], :d.shape[1]] = 1.0 if v.weight is None else v.weight
-    filled = _fill_holes(depth)
+    filled, near = _fill_holes(depth)
     intr = np.array([[v.f_px, v.cx_px, v.cy_px] for v in views], np.float64)
     grid = np.eye(4) if common_from_grid is None else np.asarray(common_from_grid, np.float64)
     rect = np.stack([(np.linalg.inv(np.asarray(v.common_from_rect, np.float64)) @ grid)[:3]
@@ -363,8 +406,8 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
     if not _KERNEL:
         _KERNEL.append(_vote_kernel())
     sdf = np.empty(tuple(shape), np.float32)
-    _KERNEL[0](depth, wts, filled, intr, rect, lo, float(voxel_mm), shape, float(trunc_mm),
-               int(min_carving_views), sdf)
+    _KERNEL[0](depth, wts, filled, near, float(hole_vote_px), intr, rect, lo, float(voxel_mm),
+               shape, float(trunc_mm), int(min_carving_views), sdf)
     sdf[[0, -1], :, :] = 1.0
     sdf[:, [0, -1], :] = 1.0
     sdf[:, :, [0, -1]] = 1.0

@@ -289,7 +289,7 @@ def run(ctx) -> None:
               for (d, g), T in zip(views, poses)]
     sdf, origin = tsdf_volume(dviews, lo, hi, voxel_mm=p.voxel_mm, trunc_mm=p.trunc_mm,
                               min_carving_views=p.min_carving_views,
-                              common_from_grid=common_from_grid)
+                              common_from_grid=common_from_grid, hole_vote_px=p.hole_vote_px)
     # under the lowest slab two captures agree on, free space is one capture's stray depth:
     # solid (but for the empty border layer that closes the mesh), so a channel carved down
     # through the floor ends in a shallow pocket instead of a hole through the floor slab
