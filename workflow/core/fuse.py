@@ -70,6 +70,11 @@ class FuseOptions:
     sources: tuple[int, ...] = param((1,), "point sources fused: 1 matched, 2 plane-filled, "
                                      "3 interpolated (filled depth at object outlines carves "
                                      "into the objects)", min=1, max=3)
+    band_sources: tuple[int, ...] = param((), "point sources whose depth fills the holes of "
+                                          "the others but votes only within trunc_mm of its "
+                                          "surface: it never carves the space in front (so "
+                                          "background depth spread over an object's outline "
+                                          "cannot carve the object)", min=1, max=3)
     min_component_share: float = param(0.01, "solid pieces of the volume smaller than this share "
                                        "of the largest are removed and enclosed voids filled "
                                        "(matching outliers); 0: keep everything", min=0.0,
@@ -92,6 +97,20 @@ class FuseOptions:
     smooth_iterations: int = param(10, "Taubin smoothing passes over the mesh before "
                                    "decimation (shape-preserving: no shrinkage); 0: none",
                                    min=0, max=200)
+    denoise_iterations: int = param(0, "bilateral normal filtering passes over the mesh after "
+                                    "smoothing (feature preserving, core/normal_filter.py); "
+                                    "0: none", min=0, max=50)
+    denoise_sigma_mm: float = param(2.0, "spatial sigma of the normal filter, mm (faces within "
+                                    "2 sigma count)", min=0.1, max=50.0)
+    denoise_angle_deg: float = param(20.0, "normal sigma of the normal filter, degrees: faces "
+                                     "whose normals differ by much more (an edge) barely count",
+                                     min=1.0, max=90.0)
+    denoise_patch_mm: float = param(0.0, "before filtering, each face normal becomes the area "
+                                    "vector of the faces within this radius, mm (robust to "
+                                    "steep bumps; rounds edges over about this much); 0: off",
+                                    min=0.0, max=50.0)
+    denoise_vertex_iterations: int = param(100, "vertex updates fitting the mesh to the "
+                                           "filtered normals", min=1, max=2000)
 
     def check(self):
         if self.trunc_mm < 2 * self.voxel_mm:
@@ -111,6 +130,8 @@ class DepthView:
     common_from_rect : (4, 4) float64 pose of the camera in the common frame.
     weight : (H, W) float32 weight of each pixel's vote (:func:`~workflow.core.fuse_weights.
         view_weights`); ``None``: 1 everywhere.
+    band : (H, W) bool, pixels whose depth votes only within ``trunc_mm`` of it and never
+        carves the space further in front (filled depth); ``None``: none.
     """
 
     depth_mm: np.ndarray
@@ -119,6 +140,7 @@ class DepthView:
     cy_px: float
     common_from_rect: np.ndarray
     weight: np.ndarray | None = None
+    band: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -221,7 +243,8 @@ def _vote_kernel():
     numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
     @numba.njit(parallel=True, cache=True)
-    def votes(depth, wts, filled, intr, rect_from_grid, lo, voxel, shape, trunc, min_carve, out):
+    def votes(depth, wts, band, filled, intr, rect_from_grid, lo, voxel, shape, trunc, min_carve,
+              out):
         nz, ny, nx = shape[0], shape[1], shape[2]
         nv, h, w = depth.shape
         for iz in numba.prange(nz):                 # each voxel on its own: any thread order
@@ -254,6 +277,8 @@ def _vote_kernel():
                                 hidden += 1
                             continue
                         if d > trunc:
+                            if band[k, int(r), int(u)]:
+                                continue            # filled depth: no free space beyond
                             carve += 1
                         if d >= -trunc:
                             vote = min(d, trunc) / trunc
@@ -351,10 +376,13 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
     h, w = size.max(axis=0)
     depth = np.full((len(views), h, w), np.nan, np.float32)
     wts = np.zeros((len(views), h, w), np.float32)
+    band = np.zeros((len(views), h, w), np.bool_)
     for k, v in enumerate(views):
         d = np.asarray(v.depth_mm, np.float32)
         depth[k, :d.shape[0], :d.shape[1]] = np.where(np.isfinite(d) & (d > 0), d, np.nan)
         wts[k, :d.shape[0], :d.shape[1]] = 1.0 if v.weight is None else v.weight
+        if v.band is not None:
+            band[k, :d.shape[0], :d.shape[1]] = v.band
     filled = _fill_holes(depth)
     intr = np.array([[v.f_px, v.cx_px, v.cy_px] for v in views], np.float64)
     grid = np.eye(4) if common_from_grid is None else np.asarray(common_from_grid, np.float64)
@@ -363,7 +391,7 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
     if not _KERNEL:
         _KERNEL.append(_vote_kernel())
     sdf = np.empty(tuple(shape), np.float32)
-    _KERNEL[0](depth, wts, filled, intr, rect, lo, float(voxel_mm), shape, float(trunc_mm),
+    _KERNEL[0](depth, wts, band, filled, intr, rect, lo, float(voxel_mm), shape, float(trunc_mm),
                int(min_carving_views), sdf)
     sdf[[0, -1], :, :] = 1.0
     sdf[:, [0, -1], :] = 1.0

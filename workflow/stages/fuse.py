@@ -206,10 +206,20 @@ def run(ctx) -> None:
                          fix="rerun the register stage; see its warning")
     names.remove(reg["reference"])
     names.insert(0, reg["reference"])              # the reference stays fixed in ICP
-    clouds, views, colours, sources, poses = [], [], [], [], []
+    clouds, views, colours, sources, poses, bands = [], [], [], [], [], []
     for name in ctx.progress(names, desc="fuse: load"):
         geom = read_geometry(ctx.input("rectify") / name / "stereo.yaml")
         pts, cloud = _load_cloud(ctx.input("triangulate") / name / "points.ply", geom)
+        band = band_depth = None
+        extra = [s for s in p.band_sources if s not in p.sources]
+        if extra and p.depth_source != "truth":
+            # filled depth only where the fused sources leave holes, voting near its surface
+            fill = np.isin(cloud.source, extra)
+            w, h = geom.image_size
+            rc = cloud.pixel_rc[fill]
+            ok = (rc >= 0).all(axis=1) & (rc[:, 0] < h) & (rc[:, 1] < w)
+            band_depth = np.full((h, w), np.nan, np.float32)
+            band_depth[rc[ok, 0], rc[ok, 1]] = pts[fill][ok, 2]
         use = np.isin(cloud.source, p.sources)
         pts, cloud = pts[use], cloud.subset(use)
         if p.depth_source == "truth":
@@ -231,6 +241,10 @@ def run(ctx) -> None:
         else:
             depth = _depth_map(pts, cloud, geom,
                                ctx.input("disparity") / name / "disparity.pfm")
+            if band_depth is not None:
+                band = ~np.isfinite(depth) & np.isfinite(band_depth)
+                depth = np.where(band, band_depth, depth)
+        bands.append(band)
         clouds.append(pts)
         colours.append(cloud.colors)
         sources.append(cloud.source)
@@ -285,8 +299,8 @@ def run(ctx) -> None:
     dviews = [DepthView(d, g.f_px, g.cx_px, g.cy_px, T,
                         view_weights(d, g.f_px, g.cx_px, g.cy_px, g.baseline_mm,
                                      incidence_power=p.incidence_power,
-                                     depth_error=p.weight_depth_error))
-              for (d, g), T in zip(views, poses)]
+                                     depth_error=p.weight_depth_error), b)
+              for (d, g), T, b in zip(views, poses, bands)]
     sdf, origin = tsdf_volume(dviews, lo, hi, voxel_mm=p.voxel_mm, trunc_mm=p.trunc_mm,
                               min_carving_views=p.min_carving_views,
                               common_from_grid=common_from_grid)
@@ -318,6 +332,14 @@ def run(ctx) -> None:
                          fix="check the depth maps (match stage) and the registration")
     if p.smooth_iterations:
         vertices = smooth_taubin(vertices, faces, p.smooth_iterations)
+    if p.denoise_iterations:
+        from ..core.normal_filter import denoise_mesh
+
+        vertices = denoise_mesh(vertices, faces, sigma_s_mm=p.denoise_sigma_mm,
+                                sigma_r_deg=p.denoise_angle_deg,
+                                normal_iterations=p.denoise_iterations,
+                                vertex_iterations=p.denoise_vertex_iterations,
+                                patch_mm=p.denoise_patch_mm)
     full = (vertices, faces)
     if p.max_faces is not None and len(faces) > p.max_faces:
         vertices, faces = decimate(vertices, faces, p.max_faces, p.max_quadric_error_mm2)
