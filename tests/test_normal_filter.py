@@ -19,7 +19,7 @@ from workflow.core.normal_filter import denoise_mesh
 HALF = np.array([40.0, 30.0, 20.0])
 RADIUS = 50.0
 VOXEL = 1.5
-OPTS = dict(sigma_s_mm=3.0, sigma_r_deg=20.0, normal_iterations=10, vertex_iterations=200)
+OPTS = {"sigma_s_mm": 3.0, "sigma_r_deg": 20.0, "normal_iterations": 10, "vertex_iterations": 200}
 
 
 def _noisy(kind: str, seed: int = 0):

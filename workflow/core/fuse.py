@@ -70,11 +70,11 @@ class FuseOptions:
     sources: tuple[int, ...] = param((1,), "point sources fused: 1 matched, 2 plane-filled, "
                                      "3 interpolated (filled depth at object outlines carves "
                                      "into the objects)", min=1, max=3)
-    band_sources: tuple[int, ...] = param((), "point sources whose depth fills the holes of "
+    band_sources: tuple[int, ...] = param((2,), "point sources whose depth fills the holes of "
                                           "the others but votes only within trunc_mm of its "
                                           "surface: it never carves the space in front (so "
                                           "background depth spread over an object's outline "
-                                          "cannot carve the object)", min=1, max=3)
+                                          "cannot carve the object); [] : none", min=1, max=3)
     min_component_share: float = param(0.01, "solid pieces of the volume smaller than this share "
                                        "of the largest are removed and enclosed voids filled "
                                        "(matching outliers); 0: keep everything", min=0.0,
