@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from tests.test_fuse import F_PX, H, SPHERES, W, depth_map, world_from_cam
+from tests.test_fuse import F_PX, SPHERES, H, W, depth_map, world_from_cam
 from workflow.core.fuse import DepthView, is_closed, tsdf_volume, zero_surface
 
 

@@ -36,28 +36,23 @@ def _noisy(kind: str, seed: int = 0):
     return zero_surface(sdf.astype(np.float32), np.full(3, ax[0]), VOXEL)
 
 
-def _face_rms(v: np.ndarray) -> np.ndarray:
-    """RMS distance to the true plane of the vertices over each face's inner part (8 mm in)."""
-    out = []
+def _face_bands(v: np.ndarray):
+    """Per face (axis, sign): the offsets from the true plane of the vertices over its inner
+    part (8 mm in from its edges, within 5 mm of it), mm."""
     for a in range(3):
         o = np.delete(np.arange(3), a)
         inner = np.all(np.abs(v[:, o]) < HALF[o] - 8, axis=1)
         for s in (-1, 1):
             band = inner & (np.abs(v[:, a] - s * HALF[a]) < 5)
-            out.append(np.sqrt(np.mean((v[band, a] - s * HALF[a]) ** 2)))
-    return np.array(out)
+            yield v[band, a] - s * HALF[a]
+
+
+def _face_rms(v: np.ndarray) -> np.ndarray:
+    return np.array([np.sqrt(np.mean(d ** 2)) for d in _face_bands(v)])
 
 
 def _face_offsets(v: np.ndarray) -> np.ndarray:
-    """Median offset of each face's inner vertices from the true plane, mm."""
-    out = []
-    for a in range(3):
-        o = np.delete(np.arange(3), a)
-        inner = np.all(np.abs(v[:, o]) < HALF[o] - 8, axis=1)
-        for s in (-1, 1):
-            band = inner & (np.abs(v[:, a] - s * HALF[a]) < 5)
-            out.append(np.median(v[band, a]) - s * HALF[a])
-    return np.array(out)
+    return np.array([np.median(d) for d in _face_bands(v)])
 
 
 def _edge_rounding(v: np.ndarray) -> float:
