@@ -70,6 +70,7 @@ def box():
     return _noisy("box")
 
 
+@pytest.mark.slow
 def test_flat_faces_get_flatter_and_edges_stay(box):
     v, f = box
     w = denoise_mesh(v, f, **OPTS)
