@@ -266,6 +266,18 @@ def _min16(row, a, b, m):
 
 
 @njit(cache=True)
+def _first_at(row, a, b, v):
+    """The first index in ``[a, b)`` where the int16 ``row`` holds ``v`` (``b`` if none):
+    a branch-free minimum over the whole range, which vectorises (16 lanes), where a loop that
+    stops at the first hit stays scalar (six times slower on 256 disparities)."""
+    first = np.int16(b)
+    c0 = np.uint64(a)
+    for t in range(np.uint64(b - a)):
+        first = min(first, np.int16(c0 + t) if row[c0 + t] == v else np.int16(b))
+    return np.int64(first)
+
+
+@njit(cache=True)
 def left_winner(s, y, d_min, idx_r, x0, x1, disp_int, disp_sub, peak, curv, lr_diff):
     """Left view's winner of row ``y``, columns ``[x0, x1)``: the winner, the best
     non-adjacent cost, sub-pixel parabola, curvature, left-right difference."""
@@ -279,9 +291,7 @@ def left_winner(s, y, d_min, idx_r, x0, x1, disp_int, disp_sub, peak, curv, lr_d
         # unsigned indices (see row_cost): the min loops vectorise
         row = s[x]
         c16 = _min16(row, lo, hi + 1, np.int16(32767))
-        bi = lo
-        while row[bi] != c16:
-            bi += 1
+        bi = _first_at(row, lo, hi + 1, c16)
         # best non-adjacent cost: every d but bi - 1 .. bi + 1
         m16 = _min16(row, lo, bi - 1, np.int16(32767))
         m16 = _min16(row, bi + 2, hi + 1, m16)
