@@ -212,6 +212,13 @@ def test_sweep_equals_reference_two_bands(budget):
 
 
 @pytest.mark.slow
+def test_sweep_reuses_band_buffers_exactly():
+    # 260 rows: four bands, so with two threads each thread's buffer of downward sums holds a
+    # band before the next one (stale sums there must never be read); one thread: all four
+    _check((260, 40, 1, 8, 2), sgm.SWEEP_BUDGET_BYTES)
+
+
+@pytest.mark.slow
 def test_sweep_is_independent_of_thread_count(tmp_path):
     """NUMBA_NUM_THREADS = 1 and 16 (and both schedules) give the same bytes."""
     code = (

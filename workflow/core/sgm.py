@@ -138,9 +138,11 @@ def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, 
     group = max(1, min(n_bands, budget_bytes // max(band_bytes, 1)))
     threads = _usable_threads(numba.get_num_threads())
     if group >= min(n_bands, threads):
-        for first in range(0, n_bands, group):
-            sweep_bands(code_l, code_r, grey, *scalars, edges, int(warmup), first,
-                        min(n_bands, first + group), *outs)
+        # a buffer of downward sums per thread, reused for each of its bands
+        downs = np.empty((min(n_bands, threads), w * int(np.max(np.diff(edges))), n_disp),
+                         np.int16)
+        sweep_bands(code_l, code_r, grey, *scalars, edges, int(warmup), *outs, downs)
+        del downs
     else:
         # fewer bands fit than there are threads: one band at a time, split among them
         # each thread a column chunk; it recomputes ``ghost`` columns either side and so runs
@@ -150,11 +152,12 @@ def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, 
         ghost = int(np.clip(w // n_chunks // 8, 8, 64))
         before = numba.get_num_threads()
         numba.set_num_threads(min(before, n_chunks))      # no thread without a chunk
+        down = np.empty((w * int(np.max(np.diff(edges))), n_disp), np.int16)
         try:
             for b in range(n_bands):
                 sweep_band_rows(code_l, code_r, grey, *scalars, max(0, edges[b] - warmup),
                                 edges[b], edges[b + 1], min(h, edges[b + 1] + warmup),
-                                x_edges, ghost, *outs)
+                                x_edges, ghost, *outs, down)
         finally:
             numba.set_num_threads(before)
     return disp_int, disp_sub, peak, curv, lr_diff

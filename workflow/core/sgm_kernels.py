@@ -10,7 +10,8 @@ bounds P2 to 6000 and P1 to 4 x 63), and the sums over paths are stored in int16
 Two schedules give the same numbers (each output cell is computed by the same operations in
 the same order, whatever thread does it):
 
-* bands in parallel (:func:`sweep_bands`): each band is one task with its own buffers;
+* bands in parallel (:func:`sweep_bands`): one task per thread, each running its share of the
+  bands one after the other with its own buffers;
 * one band at a time, its rows split among the threads (:func:`sweep_band_rows`): for a large
   image, where the bands' buffers of downward sums together would exceed the memory budget.
   The horizontal paths of every band row are added to those sums in a row-parallel pass
@@ -316,14 +317,14 @@ def left_winner(s, y, d_min, idx_r, x0, x1, disp_int, disp_sub, peak, curv, lr_d
 
 @njit(cache=True)
 def sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, y0, y1, y_end,
-               disp_int, disp_sub, peak, curv, lr_diff):
+               disp_int, disp_sub, peak, curv, lr_diff, down):
     """Rows ``[y0, y1)`` of the output, single-threaded: a top-down sweep from ``y_start``
-    keeps the three downward paths of the band's rows, then a bottom-up sweep from
+    keeps the three downward paths of the band's rows in ``down`` (at least ``(y1 - y0) W``
+    rows x D int16; every row it reads is written first), then a bottom-up sweep from
     ``y_end - 1`` adds the three upward paths and the two horizontal ones (eight paths)."""
     w = code_l.shape[1]
     cost = np.empty((w, nd), np.int16)
     s = np.empty((w, nd), np.int16)
-    down = np.empty(((y1 - y0) * w, nd), np.int16)
     hp = np.zeros((1, nd + 2), np.int16)
     hc = np.zeros((1, nd + 2), np.int16)
     best_r = np.empty(w, np.int16)
@@ -361,15 +362,22 @@ def sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, y
 
 
 @njit(cache=True, parallel=True)
-def sweep_bands(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, edges, warmup, first,
-                last, disp_int, disp_sub, peak, curv, lr_diff):
-    """Bands ``first .. last - 1`` of ``edges``, one task each (see :func:`sweep_band`)."""
+def sweep_bands(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, edges, warmup,
+                disp_int, disp_sub, peak, curv, lr_diff, downs):
+    """Every band of ``edges`` (see :func:`sweep_band`), in ``len(downs)`` tasks: task ``k``
+    runs the bands ``k, k + len(downs), ...`` one after the other, keeping their downward sums
+    in its buffer ``downs[k]``. A fresh 200 MB buffer per band would cost its page faults (the
+    kernel zeroes every page on first touch): about a third of a 6 MP band's time."""
     h = code_l.shape[0]
-    for bu in prange(last - first):
-        b = np.int64(bu) + first
-        sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl,
-                   max(0, edges[b] - warmup), edges[b], edges[b + 1],
-                   min(h, edges[b + 1] + warmup), disp_int, disp_sub, peak, curv, lr_diff)
+    lanes = downs.shape[0]
+    n_bands = edges.shape[0] - 1
+    for ku in prange(lanes):
+        k = np.int64(ku)
+        for b in range(k, n_bands, lanes):
+            sweep_band(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl,
+                       max(0, edges[b] - warmup), edges[b], edges[b + 1],
+                       min(h, edges[b + 1] + warmup), disp_int, disp_sub, peak, curv, lr_diff,
+                       downs[k])
 
 
 @njit(cache=True)
@@ -421,13 +429,13 @@ def _chunk_block(code_l, code_r, grey, d_min, bad, p1, p2, p2t, ys, n, dy, y_fir
 
 @njit(cache=True, parallel=True)
 def sweep_band_rows(code_l, code_r, grey, d_min, nd, n_bits, p1, p2, t_gl, y_start, y0, y1,
-                    y_end, x_edges, ghost, disp_int, disp_sub, peak, curv, lr_diff):
+                    y_end, x_edges, ghost, disp_int, disp_sub, peak, curv, lr_diff, down):
     """:func:`sweep_band` with the band split among the threads: column chunks ``x_edges``
     for blocks of ``ghost`` rows of the vertical and diagonal paths (:func:`_chunk_block`),
-    the horizontal paths and the winners row by row in parallel."""
+    the horizontal paths and the winners row by row in parallel. ``down``: the band's buffer
+    of downward sums (at least ``(y1 - y0) W`` rows; the caller's, reused for every band)."""
     w = code_l.shape[1]
     nc = x_edges.shape[0] - 1
-    down = np.empty(((y1 - y0) * w, nd), np.int16)
     bad = np.int16(n_bits)
     p2t = p2_table(p1, p2, t_gl)
     glp, nlp, gmp, nmp = path_state(w, nd)
