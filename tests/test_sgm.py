@@ -309,3 +309,34 @@ def test_match_stage_refuses_window_options_for_the_semi_global_method():
     key, msg, _ = MatchParams(method="window", window_px=5).check()
     assert key == "window_px" and "census-box" in msg
     assert MatchParams(method="census-box", window_px=5).check() is None
+
+
+def test_planefill_views_after_the_sweep_give_the_same_bytes(monkeypatch):
+    """Large pairs start the fill's views after the semi-global sweep (``after_sweep``), small
+    ones before the matcher: a schedule only, so both give the bytes of the plain fill."""
+    import cv2
+
+    import workflow.core.stereo_methods as sm
+    from workflow.core.mondrian import fill, range_top
+
+    tex = _texture(90, 160 + 24, 5).astype(np.uint8)
+    left = cv2.cvtColor(np.ascontiguousarray(tex[:, :160]), cv2.COLOR_GRAY2BGR)
+    right = cv2.cvtColor(np.ascontiguousarray(tex[:, 12:172]), cv2.COLOR_GRAY2BGR)
+    base = METHODS["window"](left, right, 0, 24)
+    dense, source = fill(left, right, base.disparity, base.confidence, 0, range_top(24))
+    import workflow.core.sgm as sgm
+
+    calls = []
+    real = sgm.semi_global
+
+    def spy(*a, **k):
+        calls.append(a[5] if len(a) > 5 else k.get("after_sweep"))
+        return real(*a, **k)
+
+    monkeypatch.setattr(sgm, "semi_global", spy)
+    for limit in (0, 2**21):                     # 0: every pair counts as large
+        monkeypatch.setattr(sm, "OVERLAP_MAX_PIXELS", limit)
+        got = sm.METHODS["window-planefill"](left, right, 0, 24)
+        assert got.disparity.tobytes() == dense.tobytes()
+        assert got.source.tobytes() == source.tobytes()
+    assert calls[0] is not None and calls[1] is None    # after the sweep, then before matching

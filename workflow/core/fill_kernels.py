@@ -589,8 +589,9 @@ def absorb_thin(labels, pad, imgf, n, nb8):
     in place: every pixel of a thin segment (fewer than max(3, 10 % of its area) pixels whose
     four neighbours share its label) takes the label of the neighbour (``nb8`` order, labels
     read from ``pad``) whose segment's float32 mean colour is nearest to its colour, among the
-    neighbours in segments that are not thin. Returns the number of pixels in thin segments
-    (0: nothing to do)."""
+    neighbours in segments that are not thin. ``imgf``: the colours, float32 or uint8 (read as
+    float32: the same numbers). Returns the number of pixels in thin segments (0: nothing to
+    do)."""
     h, w = labels.shape
     nc = imgf.shape[2]
     n_int = np.zeros(n, np.int64)
@@ -626,7 +627,7 @@ def absorb_thin(labels, pad, imgf, n, nb8):
                     continue
                 s = np.float32(0.0)
                 for c in range(nc):
-                    d = imgf[y, x, c] - mean[nb, c]
+                    d = np.float32(imgf[y, x, c]) - mean[nb, c]
                     s += d * d
                 s = np.sqrt(s)
                 if s < best:

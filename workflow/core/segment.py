@@ -41,7 +41,8 @@ def segment_colour(img: np.ndarray, *, k: float = 300.0, min_size: int = 40, sig
         labels = seg.processImage(img).astype(np.int32)
     from .fill_kernels import _NB8, absorb_thin
 
-    imgf = np.ascontiguousarray(img.astype(np.float32).reshape(h, w, -1))
+    # the uint8 colours, which the kernel reads as float32 (a float32 copy: 72 MB at 6 MP)
+    imgf = np.ascontiguousarray(img.reshape(h, w, -1))
     labels = np.ascontiguousarray(labels, np.int32)
     pad = np.pad(labels, 1, mode="edge")     # its outer ring keeps the first labels
     for _ in range(absorb_passes):

@@ -338,21 +338,26 @@ def row_texture(grey: np.ndarray, half: int = 1) -> np.ndarray:
 
 
 def semi_global(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
-                opts=None):
+                opts=None, after_sweep=None):
     """Disparity of the left view of a rectified pair by SGM, searched over ``[min, max)``.
 
     Returns ``(disparity, confidence)``: float32 (H, W), ``inf`` where rejected; confidence in
     [0, 1], 0 where rejected. A pixel is kept when its left-right difference, peak ratio,
     census cost, flat-surface and blank-surface tests pass
     :class:`~workflow.core.sgm_options.SgmOptions`, and
-    it survives the optional speckle filter.
+    it survives the optional speckle filter. ``after_sweep``: called (no arguments) between
+    the sweep and the rejection tests, once the sweep's buffers are freed (the plane fill
+    starts its work on the views there on large pairs).
     """
     from .matching import check_inputs
     from .sgm_options import SgmOptions
 
     opts = opts or SgmOptions()
     check_inputs(opts, left, right, min_disp, max_disp)
-    return finish(aggregate(left, right, min_disp, max_disp, opts), opts)
+    raw = aggregate(left, right, min_disp, max_disp, opts)
+    if after_sweep is not None:
+        after_sweep()
+    return finish(raw, opts)
 
 
 def aggregate(left, right, min_disp, max_disp, opts) -> dict:

@@ -179,7 +179,8 @@ register("opencv-sgbm-wls", opencv_sgbm_wls)
 
 #: The plane-fill methods start the fill's work on the views alone (segments, edge lines) beside
 #: the matcher on pairs of at most this many pixels; on larger ones the matcher's peak memory
-#: and the views' would add up (6 MP, 256 disparities: 1.10 GB instead of 0.94 GB).
+#: and the views' would add up (6 MP, 256 disparities: 1.10 GB instead of 0.94 GB), so there a
+#: semi-global matcher starts them after its sweep, beside its rejection tests.
 OVERLAP_MAX_PIXELS = 2**21
 
 
@@ -190,10 +191,15 @@ def _planefill(window: str):
         from .mondrian import fill, range_top, start_views
 
         # the fill's segmentation and edge lines of the views run beside the matcher, on pairs
-        # where the two peaks of memory fit together
-        views = start_views(left, right) if left.shape[0] * left.shape[1] <= \
-            OVERLAP_MAX_PIXELS else None
+        # where the two peaks of memory fit together; on larger ones beside the semi-global
+        # matcher's rejection tests, after the sweep has freed its buffers
+        started = []
+        if left.shape[0] * left.shape[1] <= OVERLAP_MAX_PIXELS:
+            started.append(start_views(left, right))
+        elif resolve(window) in SGM_BASED:
+            opts = {**opts, "after_sweep": lambda: started.append(start_views(left, right))}
         base = METHODS[window](left, right, min_disp, max_disp, **opts)
+        views = started[0] if started else None
         dense, source = fill(left, right, base.disparity, base.confidence, min_disp,
                             range_top(max_disp), views=views)
         return StereoResult(dense, base.confidence, source)
@@ -212,7 +218,7 @@ def _sgm_method(**base):
     """:func:`workflow.core.sgm.semi_global` with :class:`SgmOptions` ``base``; the keyword
     options the match stage passes are the :class:`SgmOptions` fields it shares with the window
     options (``lr_check_px``, ``uniqueness``, ``median_px``)."""
-    def run(left, right, min_disp, max_disp, **opts):
+    def run(left, right, min_disp, max_disp, *, after_sweep=None, **opts):
         from .sgm import semi_global
         from .sgm_options import SgmOptions
 
@@ -224,7 +230,7 @@ def _sgm_method(**base):
             raise ValueError(f"the semi-global matcher has no option {', '.join(foreign)}; "
                              f"use method census-box for window options")
         disp, conf = semi_global(left, right, int(min_disp), int(max_disp),
-                                 replace(SgmOptions(**base), **opts))
+                                 replace(SgmOptions(**base), **opts), after_sweep)
         return StereoResult(disp, conf, np.isfinite(disp).astype(np.uint8))
     return run
 
