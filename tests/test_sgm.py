@@ -324,7 +324,7 @@ def test_planefill_views_after_the_sweep_give_the_same_bytes(monkeypatch):
     right = cv2.cvtColor(np.ascontiguousarray(tex[:, 12:172]), cv2.COLOR_GRAY2BGR)
     base = METHODS["window"](left, right, 0, 24)
     dense, source = fill(left, right, base.disparity, base.confidence, 0, range_top(24))
-    import workflow.core.sgm as sgm
+    from workflow.core import sgm
 
     calls = []
     real = sgm.semi_global
