@@ -214,6 +214,22 @@ def _on_plane(E: EdgeMatches, i: int, c: np.ndarray, tol_px: float) -> bool:
     return bool(np.all(np.abs(plane_at(c, P[:, 0], P[:, 1]) - P[:, 2]) <= tol_px))
 
 
+def _on_planes(E: EdgeMatches, lines: np.ndarray, c: np.ndarray, tol_px: float) -> np.ndarray:
+    """:func:`_on_plane` of each of ``lines`` against its row of ``c`` (len(lines) x 3), at
+    once: the same float64 operations per point, so the same answers."""
+    P = E.ends[lines]                                               # n x 3 points x (x, y, d)
+    v = c[:, 0, None] * P[:, :, 0] + c[:, 1, None] * P[:, :, 1] + c[:, 2, None]
+    with np.errstate(invalid="ignore"):
+        return np.all(np.abs(v - P[:, :, 2]) <= tol_px, axis=1) & ~np.isnan(c[:, 0])
+
+
+def _all_explained(E: EdgeMatches, lines, planes: np.ndarray, tol_px: float) -> bool:
+    """Whether every one of ``lines`` is :func:`_explained` by ``planes``."""
+    L = np.asarray(sorted(lines), np.int64)
+    return bool(np.all(_on_planes(E, L, planes[E.la[L]], tol_px)
+                       | _on_planes(E, L, planes[E.lb[L]], tol_px)))
+
+
 def _explained(E: EdgeMatches, i: int, planes: np.ndarray, tol_px: float) -> bool:
     """Whether line ``i`` lies on the plane of the segment on its left or its right."""
     return _on_plane(E, i, planes[E.la[i]], tol_px) or _on_plane(E, i, planes[E.lb[i]], tol_px)
@@ -268,29 +284,34 @@ def edge_planes(n_seg: int, means: np.ndarray, E: EdgeMatches, *, known: np.ndar
                 continue
             trial = planes.copy()
             trial[members[~fixed[members]]] = r[0]
-            if all(_explained(E, i, trial, tol_px) for i in lines):
+            if _all_explained(E, lines, trial, tol_px):
                 planes = trial
                 group[members] = min(group[s], group[t])
                 break
     # join coplanar neighbours (an edge on the planes of both its sides) and refit each joined
     # group from all the edges on its plane
-    for i in range(len(E)):
+    every = np.arange(len(E))
+    both = _on_planes(E, every, planes[E.la], tol_px) & _on_planes(E, every, planes[E.lb], tol_px)
+    for i in np.flatnonzero(both):       # the planes do not change in this loop
         a, b = E.la[i], E.lb[i]
-        if group[a] != group[b] and _on_plane(E, i, planes[a], tol_px) and \
-                _on_plane(E, i, planes[b], tol_px):
+        if group[a] != group[b]:
             group[group == group[b]] = group[a]
+    size = np.bincount(group, minlength=n_seg)
     for g in np.unique(group):
+        if size[g] < 2:                 # a group of one (most of them) has nothing to refit
+            continue
         members = np.flatnonzero(group == g)
         free = members[~fixed[members]]
-        if len(members) < 2 or len(free) == 0:
+        if len(free) == 0:
             continue
-        lines = {i for u in members for i in incident[u]
-                 if _on_plane(E, i, planes[E.la[i]], tol_px) and group[E.la[i]] == g
-                 or _on_plane(E, i, planes[E.lb[i]], tol_px) and group[E.lb[i]] == g}
+        cand = np.asarray(sorted({i for u in members for i in incident[u]}), np.int64)
+        a, b = E.la[cand], E.lb[cand]
+        lines = cand[(group[a] == g) & _on_planes(E, cand, planes[a], tol_px)
+                     | (group[b] == g) & _on_planes(E, cand, planes[b], tol_px)]
         if len(lines) >= 2:
-            c = fit_plane(np.concatenate([E.points(i) for i in sorted(lines)]))
-            if all(_explained(E, i, np.where(np.isin(np.arange(n_seg), free)[:, None], c, planes),
-                              tol_px) for i in lines):
+            c = fit_plane(np.concatenate([E.points(i) for i in lines]))
+            trial = np.where(np.isin(np.arange(n_seg), free)[:, None], c, planes)
+            if _all_explained(E, lines, trial, tol_px):
                 planes[free] = c
     return planes, group
 
