@@ -189,3 +189,28 @@ def test_middlebury_venus_fill_beats_window_and_sgbm(shared_data):
     # The issue's bounds (0.8x SGBM, 30 % below window) with room for matcher changes
     assert bad2(dense, s.gt) <= 0.8 * bad2(sgbm.disparity, s.gt)
     assert bad2(dense, gt_flat) <= 0.7 * bad2(win.disparity, gt_flat)
+
+
+def test_on_planes_is_the_one_line_test():
+    """_on_planes (all lines at once) answers as the one-line test it replaced did: NaN planes
+    never, residuals just inside and just outside the tolerance, ties at it exactly."""
+    rng = np.random.default_rng(11)
+    n = 400
+    y0 = rng.integers(0, 200, n).astype(float)
+    E = M.EdgeMatches(np.zeros(n, int), np.ones(n, int), y0, y0 + rng.integers(5, 60, n),
+                      rng.normal(0, 0.3, n), rng.uniform(0, 300, n), rng.normal(0, 0.05, n),
+                      rng.uniform(0, 40, n))
+    # planes through each line's middle point, tilted and shifted so that about half miss
+    c = np.stack([rng.normal(0, 0.01, n), E.p, E.q], 1)
+    c[:, 2] += rng.choice([0.0, 0.5, 1.0, 1.5], n)
+    c[::17] = np.nan
+
+    def one(i):         # the former mondrian._on_plane
+        if np.isnan(c[i, 0]):
+            return False
+        P = E.points(i)
+        return bool(np.all(np.abs(M.plane_at(c[i], P[:, 0], P[:, 1]) - P[:, 2]) <= 1.0))
+
+    want = np.array([one(i) for i in range(n)])
+    assert 0.2 < want.mean() < 0.8                      # both answers occur
+    assert np.array_equal(M._on_planes(E, np.arange(n), c, 1.0), want)

@@ -206,17 +206,10 @@ def _dfs_plane(lines: list[int], E: EdgeMatches, *, tol_px: float, lam: float,
     return c, [line for u, line in enumerate(lines) if (used >> u) & 1], float(energy)
 
 
-def _on_plane(E: EdgeMatches, i: int, c: np.ndarray, tol_px: float) -> bool:
-    """Whether line ``i`` lies on plane ``c`` (False for a NaN plane)."""
-    if np.isnan(c[0]):
-        return False
-    P = E.points(i)
-    return bool(np.all(np.abs(plane_at(c, P[:, 0], P[:, 1]) - P[:, 2]) <= tol_px))
-
-
 def _on_planes(E: EdgeMatches, lines: np.ndarray, c: np.ndarray, tol_px: float) -> np.ndarray:
-    """:func:`_on_plane` of each of ``lines`` against its row of ``c`` (len(lines) x 3), at
-    once: the same float64 operations per point, so the same answers."""
+    """Whether each of ``lines`` lies on its row of ``c`` (planes, len(lines) x 3) within
+    ``tol_px`` at its ends and middle (False for a NaN plane); tests/test_mondrian.py checks it
+    against the test of one line at a time that it replaced."""
     P = E.ends[lines]                                               # n x 3 points x (x, y, d)
     v = c[:, 0, None] * P[:, :, 0] + c[:, 1, None] * P[:, :, 1] + c[:, 2, None]
     with np.errstate(invalid="ignore"):
@@ -224,15 +217,10 @@ def _on_planes(E: EdgeMatches, lines: np.ndarray, c: np.ndarray, tol_px: float) 
 
 
 def _all_explained(E: EdgeMatches, lines, planes: np.ndarray, tol_px: float) -> bool:
-    """Whether every one of ``lines`` is :func:`_explained` by ``planes``."""
+    """Whether each of ``lines`` lies on the plane of the segment on its left or its right."""
     L = np.asarray(sorted(lines), np.int64)
     return bool(np.all(_on_planes(E, L, planes[E.la[L]], tol_px)
                        | _on_planes(E, L, planes[E.lb[L]], tol_px)))
-
-
-def _explained(E: EdgeMatches, i: int, planes: np.ndarray, tol_px: float) -> bool:
-    """Whether line ``i`` lies on the plane of the segment on its left or its right."""
-    return _on_plane(E, i, planes[E.la[i]], tol_px) or _on_plane(E, i, planes[E.lb[i]], tol_px)
 
 
 def edge_planes(n_seg: int, means: np.ndarray, E: EdgeMatches, *, known: np.ndarray | None = None,
@@ -290,16 +278,13 @@ def edge_planes(n_seg: int, means: np.ndarray, E: EdgeMatches, *, known: np.ndar
                 break
     # join coplanar neighbours (an edge on the planes of both its sides) and refit each joined
     # group from all the edges on its plane
-    every = np.arange(len(E))
-    both = _on_planes(E, every, planes[E.la], tol_px) & _on_planes(E, every, planes[E.lb], tol_px)
-    for i in np.flatnonzero(both):       # the planes do not change in this loop
+    on_a, on_b = (_on_planes(E, np.arange(len(E)), planes[x], tol_px) for x in (E.la, E.lb))
+    for i in np.flatnonzero(on_a & on_b):   # the planes do not change in this loop
         a, b = E.la[i], E.lb[i]
         if group[a] != group[b]:
             group[group == group[b]] = group[a]
     size = np.bincount(group, minlength=n_seg)
-    for g in np.unique(group):
-        if size[g] < 2:                 # a group of one (most of them) has nothing to refit
-            continue
+    for g in np.flatnonzero(size >= 2):   # np.unique's order; groups of one: nothing to refit
         members = np.flatnonzero(group == g)
         free = members[~fixed[members]]
         if len(free) == 0:
