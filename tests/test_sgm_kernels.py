@@ -242,3 +242,23 @@ def test_sweep_is_independent_of_thread_count(tmp_path):
                            text=True, check=True)
         digests += p.stdout.split()
     assert len(digests) == 4 and len(set(digests)) == 1, digests
+
+
+def test_match_cost_pair_is_two_match_costs():
+    """sgm.match_cost_pair (the sub-pixel parabola's costs at d - 1 and d + 1 in one pass) gives
+    the bytes of two match_cost calls at shifted indices, as subpixel made them before: no
+    winner (-1), winner 0 (no d - 1), partners off either side of the right image."""
+    rng = np.random.default_rng(5)
+    h, w, nd, d_min = 23, 41, 12, 3
+    cl = rng.integers(0, 2**62, (h, w), dtype=np.uint64)
+    cr = rng.integers(0, 2**62, (h, w), dtype=np.uint64)
+    d_int = rng.integers(-1, nd, (h, w)).astype(np.int16)
+    d_int[:, :2] = 0
+    lo, hi = sgm.match_cost_pair(cl, cr, d_int, d_min, 2)
+    for got, k in ((lo, -1), (hi, 1)):
+        want = sgm.match_cost(cl, cr, np.where(d_int >= 0, d_int + k, -1).astype(np.int16),
+                              d_min, 2)
+        assert got.tobytes() == want.tobytes()
+    # no winner or no d - 1: inf; the left columns' partners all lie off the right image
+    assert np.isinf(lo[d_int <= 0]).all() and np.isinf(hi[d_int < 0]).all()
+    assert np.isfinite(lo).mean() > 0.5 and np.isinf(hi[:, :2]).all()

@@ -193,6 +193,41 @@ def match_cost(code_l, code_r, disp_int, d_min, half):
     return out
 
 
+@njit(cache=True, parallel=True)
+def match_cost_pair(code_l, code_r, disp_int, d_min, half):
+    """:func:`match_cost` at the disparity indices ``disp_int - 1`` and ``disp_int + 1`` (-1
+    where ``disp_int - 1`` is below 0 or ``disp_int`` is -1: inf) in one pass over the windows,
+    which share their left codes; the same sums, counts and divisions as two calls."""
+    h, w = code_l.shape
+    lo_c = np.full((h, w), np.inf, np.float32)
+    hi_c = np.full((h, w), np.inf, np.float32)
+    for yu in prange(h):
+        y = np.int64(yu)
+        for x in range(w):
+            di = disp_int[y, x]
+            if di < 0:
+                continue
+            d = d_min + di
+            t_lo = t_hi = 0
+            n_lo = n_hi = 0
+            for yy in range(max(0, y - half), min(h, y + half + 1)):
+                for xx in range(max(0, x - half), min(w, x + half + 1)):
+                    c = code_l[yy, xx]
+                    xr = xx - d + 1                 # disparity d - 1
+                    if 0 <= xr < w:
+                        t_lo += _popcount(c ^ code_r[yy, xr])
+                        n_lo += 1
+                    xr = xx - d - 1                 # disparity d + 1
+                    if 0 <= xr < w:
+                        t_hi += _popcount(c ^ code_r[yy, xr])
+                        n_hi += 1
+            if di >= 1 and n_lo:
+                lo_c[y, x] = t_lo / n_lo
+            if n_hi:
+                hi_c[y, x] = t_hi / n_hi
+    return lo_c, hi_c
+
+
 def noise_sigma(grey: np.ndarray) -> float:
     """Camera noise (grey levels) from the median absolute horizontal second difference.
 
@@ -393,9 +428,7 @@ def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True) -> 
     whole = np.where(d_int >= 0, np.float32(d_min) + d_int, np.float32(np.inf))
     if not refine:
         return whole.astype(np.float32)
-    c = [match_cost(raw["code_l"], raw["code_r"],
-                    np.where(d_int >= 0, d_int + k, -1).astype(np.int16), d_min, 2)
-         for k in (-1, 1)]
+    c = match_cost_pair(raw["code_l"], raw["code_r"], d_int, d_min, 2)
     cm, cp = c[0] / bits, c[1] / bits
     with np.errstate(invalid="ignore"):       # inf - inf where a cost has no partner
         den = cm + cp - 2 * cost5
