@@ -197,13 +197,13 @@ left = cv2.cvtColor(np.ascontiguousarray(tex[:, :w]), cv2.COLOR_GRAY2BGR)
 right = cv2.cvtColor(np.ascontiguousarray(tex[:, n // 2:n // 2 + w]), cv2.COLOR_GRAY2BGR)
 del tex
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 res = METHODS[{method!r}](left, right, 0, n)
-sec = time.perf_counter() - t0
+sec, cpu = time.perf_counter() - t0, time.process_time() - c0
 d = res.disparity[:, n:]
 ok = np.isfinite(d)
 print(sec, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, base / 1024,
-      float(np.median(np.abs(d[ok] - n // 2))), float(ok.mean()))
+      float(np.median(np.abs(d[ok] - n // 2))), float(ok.mean()), cpu)
 """
 
 
@@ -212,9 +212,9 @@ def large_pair(methods=("window", "census-box", "sgm-census", "opencv-sgbm")):
     for m in methods:
         code = LARGE_SNIPPET.format(repo=str(REPO), method=m)
         p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-        sec, rss, base, med, dens = map(float, p.stdout.split())
+        sec, rss, base, med, dens, cpu = map(float, p.stdout.split())
         out[m] = dict(seconds=sec, peak_rss_mb=rss, rss_before_mb=base, median_err_px=med,
-                      density=dens)
+                      density=dens, cpu_seconds=cpu)
     print("| method (3000x2000, 256 disparities) | seconds | peak RSS MB | RSS before matching MB "
           "| median abs err px | density |")
     print("|---|---|---|---|---|---|")

@@ -6,7 +6,8 @@ Prints (markdown):
    fresh process each: start-up, imports, numba's cached kernels, reading, matching, writing)
    for ``opencv-sgbm``, ``window`` and the default on the Middlebury 2014 quarter-size pairs
    (0.35 MP), fastest of ``--repeats`` with the methods interleaved, and the ratio to SGBM;
-2. time and peak RSS of the full default pipeline on the synthetic 6 MP pair with 256
+2. time, CPU time (all threads: less sensitive to a shared machine's load than the wall time)
+   and peak RSS of the full default pipeline on the synthetic 6 MP pair with 256
    disparities of bench/bench_match.py (``LARGE_SNIPPET``), one subprocess per method, fastest
    of ``--large-repeats``, SGBM in the same run.
 
@@ -115,10 +116,11 @@ def large_table(repeats: int, baseline: Path | None = None) -> dict:
             code = LARGE_SNIPPET.format(repo=str(repo), method=method)
             p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                                check=True)
-            sec, rss, base, med, dens = map(float, p.stdout.split())
+            sec, rss, base, med, dens, cpu = map(float, p.stdout.split())
             runs[m].append({"seconds": sec, "peak_rss_mb": rss, "rss_before_mb": base,
-                            "median_err_px": med, "density": dens})
-            print(f"  6 MP {m}: {sec:.1f} s, {rss:.0f} MB", file=sys.stderr, flush=True)
+                            "median_err_px": med, "density": dens, "cpu_seconds": cpu})
+            print(f"  6 MP {m}: {sec:.1f} s (CPU {cpu:.1f} s), {rss:.0f} MB", file=sys.stderr,
+                  flush=True)
     out = {}
     for m in methods:
         out[m] = min(runs[m], key=lambda r: r["seconds"])
@@ -126,12 +128,13 @@ def large_table(repeats: int, baseline: Path | None = None) -> dict:
     sg = out["opencv-sgbm"]["seconds"]
     print(f"\n6 MP synthetic pair (3000 x 2000, 256 disparities), one process per method, fastest "
           f"of {repeats} (peak RSS: the largest):\n")
-    print("| method | seconds | time / SGBM | peak RSS MB | RSS before matching MB | "
-          "median abs err px | density |")
-    print("|---|---|---|---|---|---|---|")
+    print("| method | seconds | time / SGBM | CPU s (all threads, of the fastest) | peak RSS MB "
+          "| RSS before matching MB | median abs err px | density |")
+    print("|---|---|---|---|---|---|---|---|")
     for m, r in out.items():
-        print(f"| {m} | {r['seconds']:.1f} | {r['seconds'] / sg:.2f} | {r['peak_rss_mb']:.0f} | "
-              f"{r['rss_before_mb']:.0f} | {r['median_err_px']:.3f} | {100 * r['density']:.1f} % |")
+        print(f"| {m} | {r['seconds']:.1f} | {r['seconds'] / sg:.2f} | {r['cpu_seconds']:.1f} | "
+              f"{r['peak_rss_mb']:.0f} | {r['rss_before_mb']:.0f} | {r['median_err_px']:.3f} | "
+              f"{100 * r['density']:.1f} % |")
     return out
 
 
