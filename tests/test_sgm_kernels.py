@@ -244,20 +244,38 @@ def test_sweep_is_independent_of_thread_count(tmp_path):
     assert len(digests) == 4 and len(set(digests)) == 1, digests
 
 
-def test_match_cost_pair_is_two_match_costs():
-    """sgm.match_cost_pair (the sub-pixel parabola's costs at d - 1 and d + 1 in one pass) gives
-    the bytes of two match_cost calls at shifted indices, as subpixel made them before: no
-    winner (-1), winner 0 (no d - 1), partners off either side of the right image."""
+def _match_cost_ref(cl, cr, d_int, d_min, half):
+    """Mean census cost of the window at the centre's disparity, pixel by pixel in Python."""
+    h, w = cl.shape
+    out = np.full((h, w), np.inf, np.float32)
+    for y in range(h):
+        for x in range(w):
+            if d_int[y, x] < 0:
+                continue
+            d = d_min + int(d_int[y, x])
+            bits = [bin(int(cl[yy, xx]) ^ int(cr[yy, xx - d])).count("1")
+                    for yy in range(max(0, y - half), min(h, y + half + 1))
+                    for xx in range(max(0, x - half), min(w, x + half + 1)) if 0 <= xx - d < w]
+            if bits:
+                out[y, x] = sum(bits) / len(bits)
+    return out
+
+
+def test_match_cost_and_pair_against_python():
+    """sgm.match_cost, and match_cost_pair (the sub-pixel parabola's costs at d - 1 and d + 1 in
+    one pass), against a pixel-by-pixel reference: no winner (-1), winner 0 (no d - 1),
+    partners off either side of the right image."""
     rng = np.random.default_rng(5)
     h, w, nd, d_min = 23, 41, 12, 3
     cl = rng.integers(0, 2**62, (h, w), dtype=np.uint64)
     cr = rng.integers(0, 2**62, (h, w), dtype=np.uint64)
     d_int = rng.integers(-1, nd, (h, w)).astype(np.int16)
     d_int[:, :2] = 0
+    assert sgm.match_cost(cl, cr, d_int, d_min, 2).tobytes() == \
+        _match_cost_ref(cl, cr, d_int, d_min, 2).tobytes()
     lo, hi = sgm.match_cost_pair(cl, cr, d_int, d_min, 2)
     for got, k in ((lo, -1), (hi, 1)):
-        want = sgm.match_cost(cl, cr, np.where(d_int >= 0, d_int + k, -1).astype(np.int16),
-                              d_min, 2)
+        want = _match_cost_ref(cl, cr, np.where(d_int >= 0, d_int + k, -1), d_min, 2)
         assert got.tobytes() == want.tobytes()
     # no winner or no d - 1: inf; the left columns' partners all lie off the right image
     assert np.isinf(lo[d_int <= 0]).all() and np.isinf(hi[d_int < 0]).all()
