@@ -184,14 +184,21 @@ def _jpeg(grey, quality):
 # and compression removes the noise of some smooth blocks, so the quietest windows no longer
 # measure the camera. Before the block grid entered the blank test (docs/matching.md "JPEG
 # walls") 13 of these 16 failed: 18 to 73 % (quality 75) and 0 to 52 % (quality 90) wrong
-# matches beyond the box's block
-_JPEG_OPEN = ("compression removed the wall's noise: its blank region is found, but the paths "
-              "carry the box's disparity across it and agree (mean peak ratio 0.15 to 0.37); "
-              "not solved (docs/matching.md, JPEG walls)")
-_JPEG_FAILING = {(75, 0.5, 0.0), (75, 1.0, 0.0), (75, 2.0, 0.0), (75, 0.5, 0.5), (75, 1.0, 0.5),
-                 (75, 4.0, 0.5), (90, 0.5, 0.0)}
+# matches beyond the box's block; 7 still failed before the blank regions were judged by the
+# evidence of their own codes (blank_cost_ref: the noise-free walls at 0.5 and 1, quality 75,
+# and 0.5, quality 90, then 73, 64 and 39 % wrong)
+# what is left (typical: the codes' census cost at the disparities but the winner's, a fraction
+# of the bits, over the wall's blank region; tests measured at blank_cost_ref 0.1)
+_LIT = ("the lighting gradient's quantisation steps give the wall codes that cost 0.15 to 0.26 of "
+        "the bits at every disparity (above blank_cost_ref 0.1; 0.4 cleans the wall but rejects "
+        "textured JPEG walls that SGM matches from their edges, Middlebury Piano)")
+_AT_BOUND = ("compression kept the noise (codes cost 0.41 to 0.45 of the bits everywhere) and the "
+             "region's mean peak ratio is 0.150, at blank_peak_frac")
+_JPEG_FAILING = {(75, 2.0, 0.0): _AT_BOUND, (75, 0.5, 0.5): _LIT, (75, 1.0, 0.5): _LIT,
+                 (75, 4.0, 0.5): _AT_BOUND}
 _JPEG_CASES = [pytest.param(q, s, g, id=f"q{q}-{s}-{'lit' if g[0] else 'even'}",
-                            marks=[pytest.mark.xfail(strict=True, reason=_JPEG_OPEN)]
+                            marks=[pytest.mark.xfail(strict=True,
+                                                     reason=_JPEG_FAILING[(q, s, g[0])])]
                             if (q, s, g[0]) in _JPEG_FAILING else [])
                for q in (75, 90) for s in (0.5, 1.0, 2.0, 4.0) for g in ((0.0, 0.0), (0.5, 0.5))]
 
@@ -221,6 +228,97 @@ def test_jpeg_wall_never_matches_confidently(quality, sigma, gradient):
     wall = valid & ~box & ~shifted
     wall[26:74, 40:124] = False
     assert np.isfinite(d[wall]).mean() < 0.05           # the wall is left to the fill
+
+
+def _rectified(image, nearest=False):
+    """``image`` resampled as a rectification does (cv2.remap's bilinear interpolation, as the
+    rectify stage uses): 0.5 degrees of rotation and 5 % zoom about the centre."""
+    import cv2
+
+    h, w = image.shape
+    turn = cv2.getRotationMatrix2D((w / 2, h / 2), 0.5, 1.05)
+    return cv2.warpAffine(image, turn, (w, h), borderMode=cv2.BORDER_REPLICATE,
+                          flags=cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR)
+
+
+# the JPEG walls rectified: the resampling smears the block grid (none is found) and its
+# bilinear weights smooth the noise by a factor that changes with the sub-pixel phase, 1 to 1/12
+# of the energy of I(x-1) - 2 I(x) + I(x+1) (the 5 % zoom: a period of 20 px), so the quietest
+# windows under-read the noise elsewhere; where compression kept some of the noise the wall then
+# reads as signal and SGM carries the box's disparity (27 px) over it. Before blank_cost_ref 9
+# of the 12 failed (all but quality 90 at noise 1, and at noise 2 on the even wall); the three
+# noise-free walls it cleans had 26 to 80 % of the wall away from the box matched
+_SMOOTHED = ("the rectification's interpolation smooths the noise by a factor of 1 to 12 that "
+             "changes with the sub-pixel phase: where compression kept noise only 36 to 45 % of the "
+             "image reads blank, the rest of the wall as signal (docs/matching.md, JPEG walls)")
+_RECTIFIED_FAILING = {(75, 0.5, 0.5): _LIT, (75, 1.0, 0.5): _LIT, (75, 2.0, 0.0): _SMOOTHED,
+                      (75, 2.0, 0.5): _SMOOTHED, (90, 2.0, 0.5): _SMOOTHED,
+                      (90, 0.5, 0.5): _LIT.replace("0.15 to 0.26", "0.11 to 0.19")}
+_RECTIFIED_CASES = [
+    pytest.param(q, s, g, id=f"q{q}-{s}-{'lit' if g[0] else 'even'}",
+                 marks=[pytest.mark.xfail(strict=True, reason=_RECTIFIED_FAILING[(q, s, g[0])])]
+                 if (q, s, g[0]) in _RECTIFIED_FAILING else [])
+    for q in (75, 90) for s in (0.5, 1.0, 2.0) for g in ((0.0, 0.0), (0.5, 0.5))]
+
+
+@pytest.mark.parametrize("quality, sigma, gradient", _RECTIFIED_CASES)
+def test_rectified_jpeg_wall_never_matches_confidently(quality, sigma, gradient):
+    import cv2
+
+    left, right, truth, valid = noisy_wall_scene(sigma, gradient)
+    d, _ = semi_global(_rectified(_jpeg(left, quality)), _rectified(_jpeg(right, quality)), 0, 48)
+    box = truth == 26
+    shifted = np.zeros_like(box)
+    shifted[:, :-26] = box[:, 26:]
+    away = valid & ~box & ~shifted
+    away[26:74, 40:124] = False                     # as in the unrectified test
+    inner = np.zeros_like(box)
+    inner[34:66, 74:116] = True
+    # the masks and the exact disparity follow the pixels: nearest neighbour, disparities x 1.05
+    # (the rotation's 0.5 degrees change them by 0.004 %)
+    truth = _rectified(truth, nearest=True) * 1.05
+    box, away, inner = (_rectified(m.astype(np.uint8), nearest=True).astype(bool)
+                        for m in (box, away, inner))
+    valid = _rectified(valid.astype(np.uint8), nearest=True).astype(bool)
+    valid[:, :48] = False                           # every searched partner inside the image
+    near = cv2.dilate(box.astype(np.uint8), np.ones((17, 17), np.uint8)).astype(bool) & ~box
+    ok = np.isfinite(d) & valid & ~near
+    # the issue's bar: matched (not filled) pixels have bad-2 <= 1 %
+    assert 100.0 * np.mean(np.abs(d[ok] - truth[ok]) > 2) <= 1.0
+    # the textured box keeps its matches (100 % of its interior measured in every case)
+    assert np.isfinite(d[inner]).mean() > 0.8
+    assert np.isfinite(d[away & valid]).mean() < 0.05   # the wall is left to the fill
+
+
+def test_mean_cost_against_brute_force():
+    """sgm.mean_cost: the mean 5 x 5 census cost over the disparities at least 2 from the winner
+    whose partner square is inside the right image, against a direct numpy computation; half the
+    bits on unrelated noise, 0 on a surface without noise (every code empty)."""
+    from workflow.core.sgm import census_codes, mean_cost
+
+    rng = np.random.RandomState(5)
+    h, w, d_min, n_disp = 18, 40, -2, 10
+    left = rng.randint(0, 256, (h, w)).astype(np.uint8)
+    right = rng.randint(0, 256, (h, w)).astype(np.uint8)
+    cl, cr = census_codes(left, 4, 3), census_codes(right, 4, 3)
+    win = rng.randint(-1, n_disp, (h, w)).astype(np.int16)
+    need = rng.rand(h, w) < 0.7
+    got = mean_cost(cl, cr, win, d_min, n_disp, 2, need)
+    pop = np.bitwise_count
+    for y in range(h):
+        for x in range(w):
+            ys, xs = slice(max(0, y - 2), y + 3), range(max(0, x - 2), min(w, x + 3))
+            vals = [np.mean([pop(cl[ys, xx] ^ cr[ys, xx - d_min - di]) for xx in xs])
+                    for di in range(n_disp) if abs(di - win[y, x]) >= 2
+                    and min(xs) - d_min - di >= 0 and max(xs) - d_min - di < w]
+            want = np.mean(vals) if need[y, x] and win[y, x] >= 0 and vals else np.inf
+            assert got[y, x] == pytest.approx(want, rel=1e-5) if np.isfinite(want) \
+                else not np.isfinite(got[y, x])
+    # unrelated noise: half the 62 bits (3 bits: the scatter of a mean over few windows)
+    assert abs(float(np.median(got[np.isfinite(got)])) - 31) < 3
+    flat = census_codes(np.full((h, w), 128, np.uint8), 4, 3)
+    assert np.all(mean_cost(flat, flat, np.zeros((h, w), np.int16), 0, 8, 2,
+                            np.ones((h, w), bool))[:, 12:] == 0)
 
 
 def test_block_grid_is_found_only_where_compression_left_it():
