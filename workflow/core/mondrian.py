@@ -206,17 +206,21 @@ def _dfs_plane(lines: list[int], E: EdgeMatches, *, tol_px: float, lam: float,
     return c, [line for u, line in enumerate(lines) if (used >> u) & 1], float(energy)
 
 
-def _on_plane(E: EdgeMatches, i: int, c: np.ndarray, tol_px: float) -> bool:
-    """Whether line ``i`` lies on plane ``c`` (False for a NaN plane)."""
-    if np.isnan(c[0]):
-        return False
-    P = E.points(i)
-    return bool(np.all(np.abs(plane_at(c, P[:, 0], P[:, 1]) - P[:, 2]) <= tol_px))
+def _on_planes(E: EdgeMatches, lines: np.ndarray, c: np.ndarray, tol_px: float) -> np.ndarray:
+    """Whether each of ``lines`` lies on its row of ``c`` (planes, len(lines) x 3) within
+    ``tol_px`` at its ends and middle (False for a NaN plane); tests/test_mondrian.py checks it
+    against the test of one line at a time that it replaced."""
+    P = E.ends[lines]                                               # n x 3 points x (x, y, d)
+    v = c[:, 0, None] * P[:, :, 0] + c[:, 1, None] * P[:, :, 1] + c[:, 2, None]
+    with np.errstate(invalid="ignore"):
+        return np.all(np.abs(v - P[:, :, 2]) <= tol_px, axis=1) & ~np.isnan(c[:, 0])
 
 
-def _explained(E: EdgeMatches, i: int, planes: np.ndarray, tol_px: float) -> bool:
-    """Whether line ``i`` lies on the plane of the segment on its left or its right."""
-    return _on_plane(E, i, planes[E.la[i]], tol_px) or _on_plane(E, i, planes[E.lb[i]], tol_px)
+def _all_explained(E: EdgeMatches, lines, planes: np.ndarray, tol_px: float) -> bool:
+    """Whether each of ``lines`` lies on the plane of the segment on its left or its right."""
+    L = np.asarray(sorted(lines), np.int64)
+    return bool(np.all(_on_planes(E, L, planes[E.la[L]], tol_px)
+                       | _on_planes(E, L, planes[E.lb[L]], tol_px)))
 
 
 def edge_planes(n_seg: int, means: np.ndarray, E: EdgeMatches, *, known: np.ndarray | None = None,
@@ -268,29 +272,31 @@ def edge_planes(n_seg: int, means: np.ndarray, E: EdgeMatches, *, known: np.ndar
                 continue
             trial = planes.copy()
             trial[members[~fixed[members]]] = r[0]
-            if all(_explained(E, i, trial, tol_px) for i in lines):
+            if _all_explained(E, lines, trial, tol_px):
                 planes = trial
                 group[members] = min(group[s], group[t])
                 break
     # join coplanar neighbours (an edge on the planes of both its sides) and refit each joined
     # group from all the edges on its plane
-    for i in range(len(E)):
+    on_a, on_b = (_on_planes(E, np.arange(len(E)), planes[x], tol_px) for x in (E.la, E.lb))
+    for i in np.flatnonzero(on_a & on_b):   # the planes do not change in this loop
         a, b = E.la[i], E.lb[i]
-        if group[a] != group[b] and _on_plane(E, i, planes[a], tol_px) and \
-                _on_plane(E, i, planes[b], tol_px):
+        if group[a] != group[b]:
             group[group == group[b]] = group[a]
-    for g in np.unique(group):
+    size = np.bincount(group, minlength=n_seg)
+    for g in np.flatnonzero(size >= 2):   # np.unique's order; groups of one: nothing to refit
         members = np.flatnonzero(group == g)
         free = members[~fixed[members]]
-        if len(members) < 2 or len(free) == 0:
+        if len(free) == 0:
             continue
-        lines = {i for u in members for i in incident[u]
-                 if _on_plane(E, i, planes[E.la[i]], tol_px) and group[E.la[i]] == g
-                 or _on_plane(E, i, planes[E.lb[i]], tol_px) and group[E.lb[i]] == g}
+        cand = np.asarray(sorted({i for u in members for i in incident[u]}), np.int64)
+        a, b = E.la[cand], E.lb[cand]
+        lines = cand[(group[a] == g) & _on_planes(E, cand, planes[a], tol_px)
+                     | (group[b] == g) & _on_planes(E, cand, planes[b], tol_px)]
         if len(lines) >= 2:
-            c = fit_plane(np.concatenate([E.points(i) for i in sorted(lines)]))
-            if all(_explained(E, i, np.where(np.isin(np.arange(n_seg), free)[:, None], c, planes),
-                              tol_px) for i in lines):
+            c = fit_plane(np.concatenate([E.points(i) for i in lines]))
+            trial = np.where(np.isin(np.arange(n_seg), free)[:, None], c, planes)
+            if _all_explained(E, lines, trial, tol_px):
                 planes[free] = c
     return planes, group
 

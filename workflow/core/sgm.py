@@ -139,9 +139,11 @@ def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, 
     group = max(1, min(n_bands, budget_bytes // max(band_bytes, 1)))
     threads = _usable_threads(numba.get_num_threads())
     if group >= min(n_bands, threads):
-        for first in range(0, n_bands, group):
-            sweep_bands(code_l, code_r, grey, *scalars, edges, int(warmup), first,
-                        min(n_bands, first + group), *outs)
+        # a buffer of downward sums per thread, reused for each of its bands
+        downs = np.empty((min(n_bands, threads), w * int(np.max(np.diff(edges))), n_disp),
+                         np.int16)
+        sweep_bands(code_l, code_r, grey, *scalars, edges, int(warmup), *outs, downs)
+        del downs
     else:
         # fewer bands fit than there are threads: one band at a time, split among them
         # each thread a column chunk; it recomputes ``ghost`` columns either side and so runs
@@ -151,11 +153,12 @@ def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, 
         ghost = int(np.clip(w // n_chunks // 8, 8, 64))
         before = numba.get_num_threads()
         numba.set_num_threads(min(before, n_chunks))      # no thread without a chunk
+        down = np.empty((w * int(np.max(np.diff(edges))), n_disp), np.int16)
         try:
             for b in range(n_bands):
                 sweep_band_rows(code_l, code_r, grey, *scalars, max(0, edges[b] - warmup),
                                 edges[b], edges[b + 1], min(h, edges[b + 1] + warmup),
-                                x_edges, ghost, *outs)
+                                x_edges, ghost, *outs, down)
         finally:
             numba.set_num_threads(before)
     return disp_int, disp_sub, peak, curv, lr_diff
@@ -189,6 +192,41 @@ def match_cost(code_l, code_r, disp_int, d_min, half):
             if n:
                 out[y, x] = total / n
     return out
+
+
+@njit(cache=True, parallel=True)
+def match_cost_pair(code_l, code_r, disp_int, d_min, half):
+    """:func:`match_cost` at the disparity indices ``disp_int - 1`` and ``disp_int + 1`` (-1
+    where ``disp_int - 1`` is below 0 or ``disp_int`` is -1: inf) in one pass over the windows,
+    which share their left codes; the same sums, counts and divisions as two calls."""
+    h, w = code_l.shape
+    lo_c = np.full((h, w), np.inf, np.float32)
+    hi_c = np.full((h, w), np.inf, np.float32)
+    for yu in prange(h):
+        y = np.int64(yu)
+        for x in range(w):
+            di = disp_int[y, x]
+            if di < 0:
+                continue
+            d = d_min + di
+            t_lo = t_hi = 0
+            n_lo = n_hi = 0
+            for yy in range(max(0, y - half), min(h, y + half + 1)):
+                for xx in range(max(0, x - half), min(w, x + half + 1)):
+                    c = code_l[yy, xx]
+                    xr = xx - d + 1                 # disparity d - 1
+                    if 0 <= xr < w:
+                        t_lo += _popcount(c ^ code_r[yy, xr])
+                        n_lo += 1
+                    xr = xx - d - 1                 # disparity d + 1
+                    if 0 <= xr < w:
+                        t_hi += _popcount(c ^ code_r[yy, xr])
+                        n_hi += 1
+            if di >= 1 and n_lo:
+                lo_c[y, x] = t_lo / n_lo
+            if n_hi:
+                hi_c[y, x] = t_hi / n_hi
+    return lo_c, hi_c
 
 
 #: Most disparities :func:`mean_cost` averages over (evenly spaced over the search range).
@@ -431,21 +469,26 @@ def row_texture(grey: np.ndarray, half: int = 1) -> np.ndarray:
 
 
 def semi_global(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
-                opts=None):
+                opts=None, after_sweep=None):
     """Disparity of the left view of a rectified pair by SGM, searched over ``[min, max)``.
 
     Returns ``(disparity, confidence)``: float32 (H, W), ``inf`` where rejected; confidence in
     [0, 1], 0 where rejected. A pixel is kept when its left-right difference, peak ratio,
     census cost, flat-surface and blank-surface tests pass
     :class:`~workflow.core.sgm_options.SgmOptions`, and
-    it survives the optional speckle filter.
+    it survives the optional speckle filter. ``after_sweep``: called (no arguments) between
+    the sweep and the rejection tests, once the sweep's buffers are freed (the plane fill
+    starts its work on the views there on large pairs).
     """
     from .matching import check_inputs
     from .sgm_options import SgmOptions
 
     opts = opts or SgmOptions()
     check_inputs(opts, left, right, min_disp, max_disp)
-    return finish(aggregate(left, right, min_disp, max_disp, opts), opts)
+    raw = aggregate(left, right, min_disp, max_disp, opts)
+    if after_sweep is not None:
+        after_sweep()
+    return finish(raw, opts)
 
 
 def aggregate(left, right, min_disp, max_disp, opts) -> dict:
@@ -482,9 +525,7 @@ def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True) -> 
     whole = np.where(d_int >= 0, np.float32(d_min) + d_int, np.float32(np.inf))
     if not refine:
         return whole.astype(np.float32)
-    c = [match_cost(raw["code_l"], raw["code_r"],
-                    np.where(d_int >= 0, d_int + k, -1).astype(np.int16), d_min, 2)
-         for k in (-1, 1)]
+    c = match_cost_pair(raw["code_l"], raw["code_r"], d_int, d_min, 2)
     cm, cp = c[0] / bits, c[1] / bits
     with np.errstate(invalid="ignore"):       # inf - inf where a cost has no partner
         den = cm + cp - 2 * cost5
