@@ -20,6 +20,13 @@ middlebury_2005_2006_third (as in bench_crossval.py). Usage::
     nice .venv/bin/python bench/fill_diagnosis.py score /tmp/fill_diag [--set key=value ...]
 
 ``--set`` passes keyword arguments to ``fill_unmatchable`` (e.g. ``--set occlusion=False``).
+
+To compare changes of the whole fill (not only its last step), ``matches`` stores the matcher's
+output per scene once and ``refill`` reruns the whole ``fill`` on it with the code as it is
+(``--set`` then sets ``FillOptions`` fields) and prints the same table::
+
+    nice .venv/bin/python bench/fill_diagnosis.py matches /tmp/fill_match [--data ../shared/data]
+    nice .venv/bin/python bench/fill_diagnosis.py refill /tmp/fill_match [--set key=value ...]
 """
 
 from __future__ import annotations
@@ -78,6 +85,52 @@ def save(out: Path, data: str, only: str) -> None:
         print(f"{s.name}: saved", file=sys.stderr, flush=True)
 
 
+def save_matches(out: Path, data: str, only: str) -> None:
+    """Run the default matcher once per scene and store its disparity and confidence."""
+    out.mkdir(parents=True, exist_ok=True)
+    for fold, files in _scenes(data, only):
+        s = load_scene(files)
+        base = METHODS["window"](s.left, s.right, s.min_disp, s.max_disp)
+        np.savez_compressed(out / (s.name.replace("/", "__") + ".npz"), fold=fold, name=s.name,
+                            disparity=base.disparity, confidence=base.confidence)
+        print(f"{s.name}: matches saved", file=sys.stderr, flush=True)
+
+
+def refill(cache: Path, data: str, only: str, kw: dict, quiet: bool = False) -> dict:
+    """The whole fill (``FillOptions`` with ``kw``) on the stored matches; like :func:`score`."""
+    from workflow.core.fill_options import FillOptions
+
+    opts = FillOptions(**kw)
+    rows = []
+    for fold, files in _scenes(data, only):
+        path = cache / (files.name.replace("/", "__") + ".npz")
+        if not path.exists():
+            continue
+        z = np.load(path)
+        s = load_scene(files)
+        dense, src = fill(s.left, s.right, z["disparity"], z["confidence"], s.min_disp,
+                          range_top(s.max_disp), opts)
+        c = classes(dense, src, s)
+        assert np.isfinite(dense).all() and dense.min() >= s.min_disp and \
+            dense.max() < s.max_disp, s.name
+        rows.append((fold, s.name, c))
+        if not quiet:
+            print(f"{s.name:40s} " + " ".join(f"{c[k]:6.2f}" for k in CLASSES),
+                  file=sys.stderr, flush=True)
+    return {"rows": rows, "means": _means(rows)}
+
+
+def _means(rows) -> dict:
+    means = {}
+    for f in FOLDS:
+        sel = [c for fold, _, c in rows if fold == f]
+        means[f] = {k: float(np.mean([c[k] for c in sel])) if sel else float("nan")
+                    for k in (*CLASSES, "density")}
+    sel = [c for _, _, c in rows]
+    means["all"] = {k: float(np.mean([c[k] for c in sel])) for k in (*CLASSES, "density")}
+    return means
+
+
 def classes(disp, source, scene) -> dict[str, float]:
     """Share (%) of the pixels with ground truth that are bad-2, per class (module doc)."""
     gt, has = scene.gt, scene.has_gt
@@ -119,19 +172,12 @@ def score(cache: Path, data: str, only: str, kw: dict, quiet: bool = False) -> d
         if not quiet:
             print(f"{s.name:40s} " + " ".join(f"{c[k]:6.2f}" for k in CLASSES),
                   file=sys.stderr, flush=True)
-    means = {}
-    for f in FOLDS:
-        sel = [c for fold, _, c in rows if fold == f]
-        means[f] = {k: float(np.mean([c[k] for c in sel])) if sel else float("nan")
-                    for k in (*CLASSES, "density")}
-    sel = [c for _, _, c in rows]
-    means["all"] = {k: float(np.mean([c[k] for c in sel])) for k in (*CLASSES, "density")}
-    return {"rows": rows, "means": means}
+    return {"rows": rows, "means": _means(rows)}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("mode", choices=("save", "score"))
+    ap.add_argument("mode", choices=("save", "score", "matches", "refill"))
     ap.add_argument("cache")
     ap.add_argument("--data", default=str(REPO.parent / "shared" / "data"))
     ap.add_argument("--only", default="")
@@ -140,10 +186,15 @@ def main(argv=None) -> int:
     if args.mode == "save":
         save(Path(args.cache), args.data, args.only)
         return 0
+    if args.mode == "matches":
+        save_matches(Path(args.cache), args.data, args.only)
+        return 0
     kw = {k: ast.literal_eval(v) for k, v in (s.split("=", 1) for s in args.set)}
     print(f"{'scene':40s} " + " ".join(f"{k[:6]:>6s}" for k in CLASSES), file=sys.stderr)
-    res = score(Path(args.cache), args.data, args.only, kw)
-    print(f"\nfill_unmatchable {kw or 'defaults'}: mean % of GT pixels bad-2, by class\n")
+    run = refill if args.mode == "refill" else score
+    res = run(Path(args.cache), args.data, args.only, kw)
+    step = "fill" if args.mode == "refill" else "fill_unmatchable"
+    print(f"\n{step} {kw or 'defaults'}: mean % of GT pixels bad-2, by class\n")
     print("| fold | " + " | ".join(CLASSES) + " | density |")
     print("|---|" + "---|" * (len(CLASSES) + 1))
     for f, m in res["means"].items():

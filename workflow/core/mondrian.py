@@ -610,6 +610,10 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     pd = ft.bounded_planes(planes, labels, lo, hi, opts.bound_margin_px)
     dense, source = _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts,
                              doubtful, pd=pd)
+    if opts.behind_gain >= 0:   # walls only occluding edges bound: workflow/core/fill_behind.py
+        from .fill_behind import behind_walls
+        dense, _ = behind_walls(dense, source, left, right, labels, planes, tex_share, E,
+                                min_disp=min_disp, max_disp=max_disp, gain=opts.behind_gain)
     del pd
     if opts.border_fill != "none":   # no-partner zone and occlusions: workflow/core/fill_border.py
         from .fill_border import fill_unmatchable

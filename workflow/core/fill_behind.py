@@ -1,0 +1,140 @@
+"""Untextured surfaces whose every matched edge is an occluding contour of a neighbour.
+
+Seed 004's edge planes are ambiguous for a segment bounded only by occluding edges (a wall seen
+between objects standing in front of it): the edges lie on the planes of the objects in front, and
+a plane of the wall that passes through them (a ramp from one object's contour to the next)
+explains the edges exactly as well as a wall behind all of them. Such an edge is evidence of the
+nearer segment's depth only; for the farther one it says that it lies behind.
+
+:func:`behind_walls` finds the edge planes that own no edge of their own (every edge the plane
+passes through also lies on the plane of the segment on the other side) and tests them against
+the image itself: a fronto-parallel sweep, over the disparities behind every edge of the segment,
+of the mean colour difference between the segment's left pixels and the right view at ``x - d``,
+where a pixel whose partner is covered by a nearer surface (the dense map warped into the right
+view) or lies outside the right image is left out. Window costs (census, a 5x5 box) are flat on
+such a wall; summed over the whole segment the slow shading of a real wall is not, and its minimum
+places the wall (docs/planefill.md, "Walls behind everything"). The sweep's value replaces the
+plane only where it explains the pixels better than the plane does by ``gain`` (relative); where it
+does not, the evidence is absent and the plane stays, reported as a guess.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .mondrian import _on_plane
+
+
+def _units(planes: np.ndarray, tex_share: np.ndarray, textured_share: float, E, tol_px: float):
+    """Groups of untextured segments sharing one edge plane that owns no edge of its own:
+    ``[(members, lines)]`` (``lines``: the matched edges between a member and a non-member)."""
+    incident: dict[int, list[int]] = {}
+    for i in range(len(E)):
+        incident.setdefault(int(E.la[i]), []).append(i)
+        incident.setdefault(int(E.lb[i]), []).append(i)
+    seen, out = set(), []
+    for s in np.flatnonzero(~np.isnan(planes[:, 0]) & (tex_share < textured_share)):
+        if s in seen:
+            continue
+        c = planes[s]
+        members = np.flatnonzero(np.all(planes == c, axis=1))
+        seen.update(int(m) for m in members)
+        if np.any(tex_share[members] >= textured_share):
+            continue
+        mset = set(int(m) for m in members)
+        lines = sorted({i for m in mset for i in incident.get(m, ())
+                        if not (int(E.la[i]) in mset and int(E.lb[i]) in mset)})
+        owned = [i for i in lines if _on_plane(E, i, c, tol_px)]
+        if not owned:
+            continue
+        other = lambda i: int(E.lb[i]) if int(E.la[i]) in mset else int(E.la[i])
+        if all(_on_plane(E, i, planes[other(i)], tol_px) for i in owned):
+            out.append((members, lines))
+    return out
+
+
+def _front_in_right(dense: np.ndarray, exclude: np.ndarray) -> np.ndarray:
+    """Per right-view pixel the largest disparity of a left pixel (outside ``exclude``) landing
+    on it; -inf where none."""
+    h, w = dense.shape
+    zb = np.full(h * w, -np.inf, np.float32)
+    ys, xs = np.nonzero(~exclude)
+    d = dense[ys, xs]
+    xr = np.rint(xs - d).astype(np.int64)
+    ok = (xr >= 0) & (xr < w)
+    np.maximum.at(zb, ys[ok] * w + xr[ok], d[ok])
+    return zb.reshape(h, w)
+
+
+def _cost(L, R, ys, xs, d, zb):
+    """Mean colour difference (grey levels, channels averaged, truncated at 32) of the pixels
+    ``ys, xs`` against the right view at ``x - d`` (``d`` per pixel or scalar), over those whose
+    partner is inside the right view and not covered by a nearer surface; and their share."""
+    w = L.shape[1]
+    xr = xs - d
+    inside = (xr >= 0) & (xr <= w - 1)
+    x0 = np.clip(np.floor(xr).astype(np.int64), 0, w - 2)
+    t = np.clip(xr - x0, 0, 1)[:, None]
+    r = (1 - t) * R[ys, x0] + t * R[ys, x0 + 1]
+    seen = inside & ~(zb[ys, np.clip(np.rint(xr).astype(np.int64), 0, w - 1)] > d + 1)
+    if seen.sum() < 50:
+        return np.inf, 0.0
+    # the two cameras' exposures differ by an offset, which on a shaded wall would move the
+    # minimum: the median difference is taken out per channel
+    diff = (L[ys, xs.astype(np.int64)] - r)[seen]
+    diff = np.minimum(np.abs(diff - np.median(diff, axis=0)).mean(-1), 32.0)
+    return float(diff.mean()), float(seen.mean())
+
+
+def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, min_disp, max_disp,
+                 textured_share=0.5, tol_px=1.0, gain=0.03, plane_code=2, max_pts=200000,
+                 min_px=500):
+    """Re-place the untextured units that only occluding edges support (module doc).
+
+    ``dense``/``source``: the composed map and its sources (only pixels with ``plane_code`` are
+    changed). Returns ``(dense, guessed)``: the new map and a mask of the pixels of such units
+    whose depth the image does not decide (their plane kept)."""
+    dense = dense.copy()
+    guessed = np.zeros(labels.shape, bool)
+    units = _units(planes, tex_share, textured_share, E, tol_px)
+    if not units:
+        return dense, guessed
+    L = left.astype(np.float32)
+    R = right.astype(np.float32)
+    if L.ndim == 2:
+        L, R = L[..., None], R[..., None]
+    ends = E.ends
+    for members, lines in units:
+        m = np.isin(labels, members) & (source == plane_code)
+        if m.sum() < min_px:
+            continue
+        ys, xs = np.nonzero(m)
+        if len(ys) > max_pts:
+            step = len(ys) // max_pts + 1
+            ys, xs = ys[::step], xs[::step]
+        zb = _front_in_right(dense, np.isin(labels, members))
+        # behind every edge it touches: at most the lowest disparity on its edges
+        hi = min(float(ends[lines][..., 2].min()) + tol_px, max_disp)
+        ds = np.arange(np.ceil(min_disp), np.floor(hi) + 1)
+        if len(ds) < 3:
+            continue
+        xf = xs.astype(np.float64)
+        costs = np.array([_cost(L, R, ys, xf, float(d), zb)[0] for d in ds])
+        k = int(np.argmin(costs))
+        import os
+        if os.environ.get("BEHIND_DEBUG"):
+            print("unit", members[:5], len(ys), "ds", ds[0], ds[-1], np.round(costs, 3).tolist())
+        if not np.isfinite(costs[k]):
+            continue
+        best = float(ds[k])
+        if 0 < k < len(ds) - 1:   # parabola through the minimum and its neighbours
+            a, b, c = costs[k - 1], costs[k], costs[k + 1]
+            den = a - 2 * b + c
+            if den > 0:
+                best += 0.5 * (a - c) / den
+        now, _ = _cost(L, R, ys, xf, dense[ys, xs].astype(np.float64), zb)
+        if costs[k] < (1.0 - gain) * now and 0 < k < len(ds) - 1:
+            dense[m] = np.float32(np.clip(best, min_disp, max_disp))
+        else:
+            guessed |= m
+    return dense, guessed
