@@ -22,12 +22,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mondrian import _on_plane
+from .mondrian import _on_plane, segment_interior
 
 
-def _units(planes: np.ndarray, tex_share: np.ndarray, textured_share: float, E, tol_px: float):
-    """Groups of untextured segments sharing one edge plane that owns no edge of its own:
-    ``[(members, lines)]`` (``lines``: the matched edges between a member and a non-member)."""
+def _units(planes: np.ndarray, tex_share: np.ndarray, textured_share: float, E, tol_px: float,
+           share: float = 0.5):
+    """Groups of untextured segments sharing one edge plane whose owned edges (rows) lie at
+    least ``share`` on the plane of the segment on their other side (a neighbour's
+    over-segmented piece with a poor plane must not hide the rest): ``[(members, contours)]``
+    (``contours``: the owned edges that the neighbour's plane explains too, the occluding
+    contours the unit lies behind)."""
     incident: dict[int, list[int]] = {}
     for i in range(len(E)):
         incident.setdefault(int(E.la[i]), []).append(i)
@@ -48,8 +52,10 @@ def _units(planes: np.ndarray, tex_share: np.ndarray, textured_share: float, E, 
         if not owned:
             continue
         other = lambda i: int(E.lb[i]) if int(E.la[i]) in mset else int(E.la[i])
-        if all(_on_plane(E, i, planes[other(i)], tol_px) for i in owned):
-            out.append((members, lines))
+        rows = np.array([E.length(i) for i in owned])
+        theirs = np.array([_on_plane(E, i, planes[other(i)], tol_px) for i in owned])
+        if rows[theirs].sum() >= share * rows.sum():
+            out.append((members, [i for i, t in zip(owned, theirs) if t]))
     return out
 
 
@@ -60,16 +66,17 @@ def _front_in_right(dense: np.ndarray, exclude: np.ndarray) -> np.ndarray:
     zb = np.full(h * w, -np.inf, np.float32)
     ys, xs = np.nonzero(~exclude)
     d = dense[ys, xs]
-    xr = np.rint(xs - d).astype(np.int64)
-    ok = (xr >= 0) & (xr < w)
-    np.maximum.at(zb, ys[ok] * w + xr[ok], d[ok])
+    x0 = np.floor(xs - d).astype(np.int64)
+    for xr in (x0, x0 + 1):      # both neighbours: a forward warp leaves no one-pixel gaps
+        ok = (xr >= 0) & (xr < w)
+        np.maximum.at(zb, ys[ok] * w + xr[ok], d[ok])
     return zb.reshape(h, w)
 
 
 def _cost(L, R, ys, xs, d, zb):
-    """Mean colour difference (grey levels, channels averaged, truncated at 32) of the pixels
-    ``ys, xs`` against the right view at ``x - d`` (``d`` per pixel or scalar), over those whose
-    partner is inside the right view and not covered by a nearer surface; and their share."""
+    """Per-pixel colour difference (grey levels, channels averaged, truncated at 32) of the
+    pixels ``ys, xs`` against the right view at ``x - d`` (``d`` per pixel or scalar), and the
+    mask of those whose partner is inside the right view and not covered by a nearer surface."""
     w = L.shape[1]
     xr = xs - d
     inside = (xr >= 0) & (xr <= w - 1)
@@ -77,64 +84,86 @@ def _cost(L, R, ys, xs, d, zb):
     t = np.clip(xr - x0, 0, 1)[:, None]
     r = (1 - t) * R[ys, x0] + t * R[ys, x0 + 1]
     seen = inside & ~(zb[ys, np.clip(np.rint(xr).astype(np.int64), 0, w - 1)] > d + 1)
-    if seen.sum() < 50:
-        return np.inf, 0.0
+    diff = L[ys, xs.astype(np.int64)] - r
     # the two cameras' exposures differ by an offset, which on a shaded wall would move the
-    # minimum: the median difference is taken out per channel
-    diff = (L[ys, xs.astype(np.int64)] - r)[seen]
-    diff = np.minimum(np.abs(diff - np.median(diff, axis=0)).mean(-1), 32.0)
-    return float(diff.mean()), float(seen.mean())
+    # minimum: the median difference over the seen pixels is taken out per channel
+    if seen.any():
+        diff = diff - np.median(diff[seen], axis=0)
+    return np.minimum(np.abs(diff).mean(-1), 32.0), seen
+
+
+def _mean(c, seen) -> float:
+    return float(c[seen].mean()) if seen.sum() >= 50 else np.inf
 
 
 def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, min_disp, max_disp,
-                 textured_share=0.5, tol_px=1.0, gain=0.03, plane_code=2, max_pts=200000,
-                 min_px=500):
+                 textured_share=0.5, tol_px=1.0, gain=0.0, share=0.5, plane_code=2,
+                 max_pts=200000, min_px=500, border_px=4, z_min=4.0):
     """Re-place the untextured units that only occluding edges support (module doc).
 
     ``dense``/``source``: the composed map and its sources (only pixels with ``plane_code`` are
-    changed). Returns ``(dense, guessed)``: the new map and a mask of the pixels of such units
-    whose depth the image does not decide (their plane kept)."""
+    changed). A unit's value is the minimum of the sweep over ``[min_disp, lowest contour]``; it
+    replaces the plane when its paired cost difference over the pixels both see is ``z_min``
+    standard errors above zero and at least ``gain`` of the plane's cost. Returns ``(dense,
+    guessed)``: the new map and a mask of the pixels of such units whose depth the image does
+    not decide (no interior minimum, or not better than the plane: their plane is kept)."""
     dense = dense.copy()
     guessed = np.zeros(labels.shape, bool)
-    units = _units(planes, tex_share, textured_share, E, tol_px)
+    units = _units(planes, tex_share, textured_share, E, tol_px, share)
     if not units:
         return dense, guessed
     L = left.astype(np.float32)
     R = right.astype(np.float32)
     if L.ndim == 2:
         L, R = L[..., None], R[..., None]
+    inner = segment_interior(labels, border_px)
     ends = E.ends
-    for members, lines in units:
+    for members, contours in units:
         m = np.isin(labels, members) & (source == plane_code)
-        if m.sum() < min_px:
+        # the sweep's pixels: away from the segment's border, whose pixels blend the colour of
+        # the neighbour (and whose texture would pull the sweep towards the neighbour's depth)
+        ys, xs = np.nonzero(m & inner)
+        if len(ys) < min_px:
             continue
-        ys, xs = np.nonzero(m)
         if len(ys) > max_pts:
             step = len(ys) // max_pts + 1
             ys, xs = ys[::step], xs[::step]
         zb = _front_in_right(dense, np.isin(labels, members))
-        # behind every edge it touches: at most the lowest disparity on its edges
-        hi = min(float(ends[lines][..., 2].min()) + tol_px, max_disp)
+        # behind the contours it touches: at most the lowest disparity on them
+        hi = min(float(ends[contours][..., 2].min()) + tol_px, max_disp)
         ds = np.arange(np.ceil(min_disp), np.floor(hi) + 1)
         if len(ds) < 3:
             continue
         xf = xs.astype(np.float64)
-        costs = np.array([_cost(L, R, ys, xf, float(d), zb)[0] for d in ds])
+        costs = np.array([_mean(*_cost(L, R, ys, xf, float(d), zb)) for d in ds])
         k = int(np.argmin(costs))
-        import os
-        if os.environ.get("BEHIND_DEBUG"):
-            print("unit", members[:5], len(ys), "ds", ds[0], ds[-1], np.round(costs, 3).tolist())
-        if not np.isfinite(costs[k]):
+        if not np.isfinite(costs[k]) or not 0 < k < len(ds) - 1:
+            guessed |= m      # the lowest cost at an end of the sweep: no minimum, no evidence
             continue
-        best = float(ds[k])
-        if 0 < k < len(ds) - 1:   # parabola through the minimum and its neighbours
-            a, b, c = costs[k - 1], costs[k], costs[k + 1]
-            den = a - 2 * b + c
-            if den > 0:
-                best += 0.5 * (a - c) / den
-        now, _ = _cost(L, R, ys, xf, dense[ys, xs].astype(np.float64), zb)
-        if costs[k] < (1.0 - gain) * now and 0 < k < len(ds) - 1:
+        a, b, c = costs[k - 1], costs[k], costs[k + 1]
+        den = a - 2 * b + c
+        best = float(ds[k]) + (0.5 * (a - c) / den if den > 0 else 0.0)
+        # the sweep's value against the plane, on the pixels both see: the paired difference
+        # must stand out of the pixels' noise (z_min standard errors) and be gain of the cost
+        cb, sb = _cost(L, R, ys, xf, best, zb)
+        cn, sn = _cost(L, R, ys, xf, dense[ys, xs].astype(np.float64), zb)
+        both = sb & sn
+        diff = (cn - cb)[both]
+        if len(diff) < 50:
+            guessed |= m
+            continue
+        z = diff.mean() / max(diff.std() / np.sqrt(len(diff)), 1e-9)
+        if _debug():
+            print("behind unit", members[:4], len(ys), ds[0], ds[-1], round(best, 2),
+                  np.round(costs, 3).tolist(), "plane", round(float(cn[both].mean()), 3),
+                  "z", round(float(z), 1))
+        if z >= z_min and diff.mean() >= gain * cn[both].mean():
             dense[m] = np.float32(np.clip(best, min_disp, max_disp))
         else:
             guessed |= m
     return dense, guessed
+
+
+def _debug() -> bool:
+    import os
+    return bool(os.environ.get("BEHIND_DEBUG"))
