@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mondrian import _on_plane, segment_interior
+from .mondrian import _on_plane
 
 
 def _units(planes: np.ndarray, tex_share: np.ndarray, textured_share: float, E, tol_px: float,
@@ -98,7 +98,7 @@ def _mean(c, seen) -> float:
 
 def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, min_disp, max_disp,
                  textured_share=0.5, tol_px=1.0, gain=0.0, share=0.5, plane_code=2,
-                 max_pts=200000, min_px=500, border_px=4, z_min=4.0):
+                 max_pts=200000, min_px=500, z_min=4.0):
     """Re-place the untextured units that only occluding edges support (module doc).
 
     ``dense``/``source``: the composed map and its sources (only pixels with ``plane_code`` are
@@ -116,13 +116,10 @@ def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, mi
     R = right.astype(np.float32)
     if L.ndim == 2:
         L, R = L[..., None], R[..., None]
-    inner = segment_interior(labels, border_px)
     ends = E.ends
     for members, contours in units:
         m = np.isin(labels, members) & (source == plane_code)
-        # the sweep's pixels: away from the segment's border, whose pixels blend the colour of
-        # the neighbour (and whose texture would pull the sweep towards the neighbour's depth)
-        ys, xs = np.nonzero(m & inner)
+        ys, xs = np.nonzero(m)
         if len(ys) < min_px:
             continue
         if len(ys) > max_pts:
