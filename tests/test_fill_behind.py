@@ -60,7 +60,7 @@ def test_wall_behind_its_contours_is_placed_by_its_shading():
     # before: the wall's edge plane is a ramp through the panels' contours (40 -> 48 px), all
     # of it wrong (measured 100 % bad-2)
     assert np.mean(err_old[wall] > 2) > 0.9
-    # now: the sweep's minimum is at 24.9 px (truth 25); the wall's pixels within 2 px but the
+    # now: the sweep's minimum is at 25.1 px (truth 25); the wall's pixels within 2 px but the
     # strips along the panels that the fill's border step gives their own values (measured
     # 0.28 % bad-2; bound 2 %, the issue's bar for a wall after the fill)
     assert np.mean(err[wall] > 2) <= 0.02

@@ -97,19 +97,22 @@ def _mean(c, seen) -> float:
 
 
 def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, min_disp, max_disp,
-                 textured_share=0.5, tol_px=1.0, gain=0.0, share=0.5, plane_code=2,
-                 max_pts=200000, min_px=500, z_min=4.0):
+                 opts=None, plane_code=2, max_pts=200000, min_px=500):
     """Re-place the untextured units that only occluding edges support (module doc).
 
     ``dense``/``source``: the composed map and its sources (only pixels with ``plane_code`` are
-    changed). A unit's value is the minimum of the sweep over ``[min_disp, lowest contour]``; it
+    changed; ``opts``: :class:`FillOptions`, its ``behind_*`` fields). A unit's value is the minimum of the sweep over ``[min_disp, lowest contour]``; it
     replaces the plane when its paired cost difference over the pixels both see is ``z_min``
     standard errors above zero and at least ``gain`` of the plane's cost. Returns ``(dense,
     guessed)``: the new map and a mask of the pixels of such units whose depth the image does
     not decide (no interior minimum, or not better than the plane: their plane is kept)."""
+    from .fill_options import FillOptions
+
+    o = FillOptions() if opts is None else opts
+    gain, share, z_min, tol_px = o.behind_gain, o.behind_share, o.behind_z, o.plane_tol_px
     dense = dense.copy()
     guessed = np.zeros(labels.shape, bool)
-    units = _units(planes, tex_share, textured_share, E, tol_px, share)
+    units = _units(planes, tex_share, o.textured_share, E, tol_px, share)
     if not units:
         return dense, guessed
     L = left.astype(np.float32)

@@ -93,3 +93,7 @@ class FillOptions:
     behind_share: float = param(0.5, "trusted: the share of such a plane's owned edge rows that "
                                 "must lie on the neighbour's plane too for the sweep to be tried",
                                 min=0.0, max=1.0, internal=True)
+    behind_z: float = param(8.0, "trusted: the sweep's value replaces the plane only when their "
+                            "paired per-pixel cost difference is this many standard errors above "
+                            "zero (neighbouring pixels' costs are correlated, so well above the "
+                            "2-3 of independent samples)", min=0.0, internal=True)

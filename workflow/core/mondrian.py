@@ -613,8 +613,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     if opts.behind_gain >= 0:   # walls only occluding edges bound: workflow/core/fill_behind.py
         from .fill_behind import behind_walls
         dense, _ = behind_walls(dense, source, left, right, labels, planes, tex_share, E,
-                                min_disp=min_disp, max_disp=max_disp, gain=opts.behind_gain,
-                                share=opts.behind_share)
+                                min_disp=min_disp, max_disp=max_disp, opts=opts)
     del pd
     if opts.border_fill != "none":   # no-partner zone and occlusions: workflow/core/fill_border.py
         from .fill_border import fill_unmatchable
