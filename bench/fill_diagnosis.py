@@ -102,22 +102,30 @@ def refill(cache: Path, data: str, only: str, kw: dict, quiet: bool = False) -> 
 
     opts = FillOptions(**kw)
     rows = []
-    for fold, files in _scenes(data, only):
-        path = cache / (files.name.replace("/", "__") + ".npz")
-        if not path.exists():
-            continue
-        z = np.load(path)
-        s = load_scene(files)
+    for fold, files, z, s in _stored(cache, data, only):
         dense, src = fill(s.left, s.right, z["disparity"], z["confidence"], s.min_disp,
                           range_top(s.max_disp), opts)
-        c = classes(dense, src, s)
-        assert np.isfinite(dense).all() and dense.min() >= s.min_disp and \
-            dense.max() < s.max_disp, s.name
-        rows.append((fold, s.name, c))
-        if not quiet:
-            print(f"{s.name:40s} " + " ".join(f"{c[k]:6.2f}" for k in CLASSES),
-                  file=sys.stderr, flush=True)
+        rows.append(_row(fold, s, dense, src, quiet))
     return {"rows": rows, "means": _means(rows)}
+
+
+def _stored(cache: Path, data: str, only: str):
+    """``(fold, files, stored arrays, scene)`` of each scene with a file in ``cache``."""
+    for fold, files in _scenes(data, only):
+        path = cache / (files.name.replace("/", "__") + ".npz")
+        if path.exists():
+            yield fold, files, np.load(path), load_scene(files)
+
+
+def _row(fold, s, dense, src, quiet):
+    """One scene's classes (checked: finite and inside the search range), printed unless quiet."""
+    c = classes(dense, src, s)
+    assert np.isfinite(dense).all() and dense.min() >= s.min_disp and \
+        dense.max() < s.max_disp, s.name
+    if not quiet:
+        print(f"{s.name:40s} " + " ".join(f"{c[k]:6.2f}" for k in CLASSES),
+              file=sys.stderr, flush=True)
+    return fold, s.name, c
 
 
 def _means(rows) -> dict:
@@ -153,25 +161,14 @@ def classes(disp, source, scene) -> dict[str, float]:
 def score(cache: Path, data: str, only: str, kw: dict, quiet: bool = False) -> dict:
     """Run the border step with ``kw`` on the stored inputs; per scene and fold means."""
     rows = []
-    for fold, files in _scenes(data, only):
-        path = cache / (files.name.replace("/", "__") + ".npz")
-        if not path.exists():
-            continue
-        z = np.load(path)
-        s = load_scene(files)
+    for fold, files, z, s in _stored(cache, data, only):
         pre_source = np.where(z["kept"], MATCHED, np.where(z["planed"], PLANE, INTERPOLATED))
         dense, changed = fill_border.fill_unmatchable(
             z["dense"], z["kept"], float(z["min_disp"]), float(z["max_disp"]),
             planed=z["planed"], labels=z["labels"], **kw)
         src = pre_source.astype(np.uint8)
         src[changed] = INTERPOLATED
-        c = classes(dense, src, s)
-        assert np.isfinite(dense).all() and dense.min() >= s.min_disp and \
-            dense.max() < s.max_disp, s.name
-        rows.append((fold, s.name, c))
-        if not quiet:
-            print(f"{s.name:40s} " + " ".join(f"{c[k]:6.2f}" for k in CLASSES),
-                  file=sys.stderr, flush=True)
+        rows.append(_row(fold, s, dense, src, quiet))
     return {"rows": rows, "means": _means(rows)}
 
 

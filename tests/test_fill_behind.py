@@ -74,6 +74,6 @@ def test_wall_without_shading_keeps_its_plane():
     """A wall of one flat colour carries no evidence of its depth: the sweep finds no minimum
     that stands out of the noise and the fill stays as it was (the ambiguity of seed 004)."""
     p = scene(Solid((0.7, 0.68, 0.63)))
-    err_old, wall = _run(p, -1.0)
-    err, _ = _run(p, 0.0)
+    err_old = _run(p, -1.0)[0]
+    err = _run(p, 0.0)[0]
     assert np.array_equal(err, err_old)

@@ -42,18 +42,18 @@ def _units(planes: np.ndarray, tex_share: np.ndarray, textured_share: float, E, 
             continue
         c = planes[s]
         members = np.flatnonzero(np.all(planes == c, axis=1))
-        seen.update(int(m) for m in members)
+        seen.update({int(m) for m in members})
         if np.any(tex_share[members] >= textured_share):
             continue
-        mset = set(int(m) for m in members)
+        mset = {int(m) for m in members}
         lines = sorted({i for m in mset for i in incident.get(m, ())
                         if not (int(E.la[i]) in mset and int(E.lb[i]) in mset)})
         owned = [i for i in lines if _on_plane(E, i, c, tol_px)]
         if not owned:
             continue
-        other = lambda i: int(E.lb[i]) if int(E.la[i]) in mset else int(E.la[i])
+        other = [int(E.lb[i]) if int(E.la[i]) in mset else int(E.la[i]) for i in owned]
         rows = np.array([E.length(i) for i in owned])
-        theirs = np.array([_on_plane(E, i, planes[other(i)], tol_px) for i in owned])
+        theirs = np.array([_on_plane(E, i, planes[o], tol_px) for i, o in zip(owned, other)])
         if rows[theirs].sum() >= share * rows.sum():
             out.append((members, [i for i, t in zip(owned, theirs) if t]))
     return out
