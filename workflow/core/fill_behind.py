@@ -22,7 +22,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mondrian import _on_plane
+
+def _on_plane(E, i: int, c: np.ndarray, tol_px: float) -> bool:
+    """Whether matched line ``i`` (its ends and middle) lies within ``tol_px`` of plane ``c``
+    (False for a NaN plane); the test of ``mondrian._on_plane``, here without importing it
+    (``mondrian`` imports this module)."""
+    if np.isnan(c[0]):
+        return False
+    P = E.points(i)
+    return bool(np.all(np.abs(c[0] * P[:, 0] + c[1] * P[:, 1] + c[2] - P[:, 2]) <= tol_px))
 
 
 def _units(planes: np.ndarray, tex_share: np.ndarray, textured_share: float, E, tol_px: float,
@@ -153,17 +161,9 @@ def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, mi
             guessed |= m
             continue
         z = diff.mean() / max(diff.std() / np.sqrt(len(diff)), 1e-9)
-        if _debug():
-            print("behind unit", members[:4], len(ys), ds[0], ds[-1], round(best, 2),
-                  np.round(costs, 3).tolist(), "plane", round(float(cn[both].mean()), 3),
-                  "z", round(float(z), 1))
         if z >= z_min and diff.mean() >= gain * cn[both].mean():
             dense[m] = np.float32(np.clip(best, min_disp, max_disp))
         else:
             guessed |= m
     return dense, guessed
 
-
-def _debug() -> bool:
-    import os
-    return bool(os.environ.get("BEHIND_DEBUG"))
