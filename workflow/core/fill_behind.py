@@ -166,4 +166,3 @@ def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, mi
         else:
             guessed |= m
     return dense, guessed
-
