@@ -34,7 +34,8 @@ bits, and unmatchable flat surfaces (no intensity step in the pixel's row above 
 deviations, 5 x 5 census cost near what unrelated codes of the window's bit density cost, and a
 low mean peak ratio over the region) and blank regions (no horizontal signal above the
 image's own noise in the census window, :func:`horizontal_snr`, and a low mean peak ratio over
-the connected region) together with every pixel whose census window reaches them; then a
+the connected region, also once the ratio is judged as if the region's codes cost at every
+disparity what noise's do, :func:`data_peak`) together with every pixel whose census window reaches them; then a
 speckle filter and a median over the matched pixels (docs/matching.md).
 """
 
@@ -138,9 +139,11 @@ def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, 
     group = max(1, min(n_bands, budget_bytes // max(band_bytes, 1)))
     threads = _usable_threads(numba.get_num_threads())
     if group >= min(n_bands, threads):
-        for first in range(0, n_bands, group):
-            sweep_bands(code_l, code_r, grey, *scalars, edges, int(warmup), first,
-                        min(n_bands, first + group), *outs)
+        # a buffer of downward sums per thread, reused for each of its bands
+        downs = np.empty((min(n_bands, threads), w * int(np.max(np.diff(edges))), n_disp),
+                         np.int16)
+        sweep_bands(code_l, code_r, grey, *scalars, edges, int(warmup), *outs, downs)
+        del downs
     else:
         # fewer bands fit than there are threads: one band at a time, split among them
         # each thread a column chunk; it recomputes ``ghost`` columns either side and so runs
@@ -150,11 +153,12 @@ def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, 
         ghost = int(np.clip(w // n_chunks // 8, 8, 64))
         before = numba.get_num_threads()
         numba.set_num_threads(min(before, n_chunks))      # no thread without a chunk
+        down = np.empty((w * int(np.max(np.diff(edges))), n_disp), np.int16)
         try:
             for b in range(n_bands):
                 sweep_band_rows(code_l, code_r, grey, *scalars, max(0, edges[b] - warmup),
                                 edges[b], edges[b + 1], min(h, edges[b + 1] + warmup),
-                                x_edges, ghost, *outs)
+                                x_edges, ghost, *outs, down)
         finally:
             numba.set_num_threads(before)
     return disp_int, disp_sub, peak, curv, lr_diff
@@ -188,6 +192,136 @@ def match_cost(code_l, code_r, disp_int, d_min, half):
             if n:
                 out[y, x] = total / n
     return out
+
+
+@njit(cache=True, parallel=True)
+def match_cost_pair(code_l, code_r, disp_int, d_min, half):
+    """:func:`match_cost` at the disparity indices ``disp_int - 1`` and ``disp_int + 1`` (-1
+    where ``disp_int - 1`` is below 0 or ``disp_int`` is -1: inf) in one pass over the windows,
+    which share their left codes; the same sums, counts and divisions as two calls."""
+    h, w = code_l.shape
+    lo_c = np.full((h, w), np.inf, np.float32)
+    hi_c = np.full((h, w), np.inf, np.float32)
+    for yu in prange(h):
+        y = np.int64(yu)
+        for x in range(w):
+            di = disp_int[y, x]
+            if di < 0:
+                continue
+            d = d_min + di
+            t_lo = t_hi = 0
+            n_lo = n_hi = 0
+            for yy in range(max(0, y - half), min(h, y + half + 1)):
+                for xx in range(max(0, x - half), min(w, x + half + 1)):
+                    c = code_l[yy, xx]
+                    xr = xx - d + 1                 # disparity d - 1
+                    if 0 <= xr < w:
+                        t_lo += _popcount(c ^ code_r[yy, xr])
+                        n_lo += 1
+                    xr = xx - d - 1                 # disparity d + 1
+                    if 0 <= xr < w:
+                        t_hi += _popcount(c ^ code_r[yy, xr])
+                        n_hi += 1
+            if di >= 1 and n_lo:
+                lo_c[y, x] = t_lo / n_lo
+            if n_hi:
+                hi_c[y, x] = t_hi / n_hi
+    return lo_c, hi_c
+
+
+#: Most disparities :func:`mean_cost` averages over (evenly spaced over the search range).
+MEAN_COST_SAMPLES = 32
+
+
+def mean_cost(code_l, code_r, disp_int, d_min, n_disp, half, need):
+    """Mean census Hamming cost (bits) of the ``2 half + 1`` square around each ``need`` pixel,
+    averaged over the disparities at least 2 from its winner (``disp_int`` index) whose partner
+    square lies inside the right image: what a wrong disparity typically costs there (inf
+    where there is none, or the pixel is not needed). Half the bits on noise; near 0 where the
+    codes are the same at every disparity (ties on a surface without noise). A mean, so every
+    ``n_disp / MEAN_COST_SAMPLES``-th disparity (rounded up) stands for the others: the time
+    stays that of at most :data:`MEAN_COST_SAMPLES` disparities whatever the search range.
+
+    Row blocks run in parallel, one per thread, each a single parallel task (no per-disparity
+    launches, which wait for descheduled threads on a loaded machine); the result does not
+    depend on the block count."""
+    import numba
+
+    blocks = max(1, min(code_l.shape[0] // 8, _usable_threads(numba.get_num_threads())))
+    stride = -(-int(n_disp) // MEAN_COST_SAMPLES)
+    return _mean_cost(code_l, code_r, disp_int, int(d_min), int(n_disp), int(half),
+                      np.ascontiguousarray(need, np.bool_), blocks, stride)
+
+
+@njit(cache=True, parallel=True)
+def _mean_cost(code_l, code_r, disp_int, d_min, n_disp, half, need, blocks, stride):
+    h, w = code_l.shape
+    n_s = (n_disp + stride - 1) // stride           # sampled disparities: si * stride
+    out = np.full((h, w), np.inf, np.float32)
+    edges = np.linspace(0, h, blocks + 1).astype(np.int64)
+    k = 2 * half + 1
+    for bu in prange(blocks):
+        # ring of the square's row sums: row yy at slot yy % k, every disparity
+        ring = np.zeros((k, n_s, w), np.int32)
+        pre = np.zeros(w + 1, np.int64)
+        done = np.int64(-1)                     # last row whose sums are in the ring
+        for yu in range(edges[bu], edges[bu + 1]):
+            y = np.int64(yu)
+            if not need[y].any():
+                continue
+            lo, hi = max(0, y - half), min(h, y + half + 1)
+            for yy in range(max(lo, done + 1), hi):
+                slot = yy % k
+                for si in range(n_s):
+                    d = d_min + si * stride
+                    for x in range(w):
+                        xr = x - d
+                        c = 0
+                        if 0 <= xr < w:
+                            c = _popcount(code_l[yy, x] ^ code_r[yy, xr])
+                        pre[x + 1] = pre[x] + c
+                    for x in range(w):
+                        ring[slot, si, x] = pre[min(w, x + half + 1)] - pre[max(0, x - half)]
+            done = max(done, hi - 1)
+            for x in range(w):
+                kd = disp_int[y, x]
+                if not need[y, x] or kd < 0:
+                    continue
+                x0, x1 = max(0, x - half), min(w, x + half + 1)
+                n = (hi - lo) * (x1 - x0)
+                total = 0.0
+                count = 0
+                for si in range(n_s):
+                    di = si * stride
+                    d = d_min + di
+                    if abs(di - kd) < 2 or x0 - d < 0 or x1 - 1 - d >= w:
+                        continue            # next to the winner, or a partner outside
+                    t = 0
+                    for yy in range(lo, hi):
+                        t += ring[yy % k, si, x]
+                    total += t / n
+                    count += 1
+                if count:
+                    out[y, x] = total / count
+    return out
+
+
+def data_peak(peak, cost5, typical, ref: float) -> np.ndarray:
+    """The peak ratio a pixel would have if its census codes cost at least ``ref`` of the bits
+    at every disparity but the winner's, as they do on noise (0.5).
+
+    The peak ratio ``(c2 - c1) / c2`` compares the paths' margin ``c2 - c1`` with the
+    aggregated cost, which is about 8 paths x the pixel's own census cost: where the codes cost
+    little at every disparity (``typical``, from :func:`mean_cost`, a fraction of the bits),
+    the same margin from outside reads as a high ratio although the pixel adds no evidence of
+    its own. With ``q = cost5 / (1 - peak)`` (``c2`` per path and bit, ``cost5`` the winner's
+    5 x 5 census cost) the ratio becomes ``peak q / (q + max(0, ref - typical))``; unchanged
+    where ``typical`` >= ``ref``, ``ref`` 0: the plain peak ratio."""
+    c = np.where(np.isfinite(cost5), cost5, 0.5).astype(np.float32)
+    t = np.where(np.isfinite(typical), typical, ref).astype(np.float32)
+    q = c / np.maximum(1 - peak, 1e-3)
+    short = np.maximum(0, ref - t)
+    return np.where(short > 0, peak * q / np.maximum(q + short, 1e-6), peak).astype(np.float32)
 
 
 def noise_sigma(grey: np.ndarray) -> float:
@@ -335,21 +469,26 @@ def row_texture(grey: np.ndarray, half: int = 1) -> np.ndarray:
 
 
 def semi_global(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
-                opts=None):
+                opts=None, after_sweep=None):
     """Disparity of the left view of a rectified pair by SGM, searched over ``[min, max)``.
 
     Returns ``(disparity, confidence)``: float32 (H, W), ``inf`` where rejected; confidence in
     [0, 1], 0 where rejected. A pixel is kept when its left-right difference, peak ratio,
     census cost, flat-surface and blank-surface tests pass
     :class:`~workflow.core.sgm_options.SgmOptions`, and
-    it survives the optional speckle filter.
+    it survives the optional speckle filter. ``after_sweep``: called (no arguments) between
+    the sweep and the rejection tests, once the sweep's buffers are freed (the plane fill
+    starts its work on the views there on large pairs).
     """
     from .matching import check_inputs
     from .sgm_options import SgmOptions
 
     opts = opts or SgmOptions()
     check_inputs(opts, left, right, min_disp, max_disp)
-    return finish(aggregate(left, right, min_disp, max_disp, opts), opts)
+    raw = aggregate(left, right, min_disp, max_disp, opts)
+    if after_sweep is not None:
+        after_sweep()
+    return finish(raw, opts)
 
 
 def aggregate(left, right, min_disp, max_disp, opts) -> dict:
@@ -367,7 +506,8 @@ def aggregate(left, right, min_disp, max_disp, opts) -> dict:
                                             opts.p2_gradient_gl, band_edges(grey_l.shape[0]),
                                             WARMUP_ROWS)
     return {"grey": grey_l, "grey_r": grey_r, "code_l": code_l, "code_r": code_r,
-            "d_int": d_int, "disp": disp, "peak": peak, "lr": lr, "min_disp": int(min_disp)}
+            "d_int": d_int, "disp": disp, "peak": peak, "lr": lr, "min_disp": int(min_disp),
+            "n_disp": int(max_disp - min_disp)}
 
 
 def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True) -> np.ndarray:
@@ -385,9 +525,7 @@ def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True) -> 
     whole = np.where(d_int >= 0, np.float32(d_min) + d_int, np.float32(np.inf))
     if not refine:
         return whole.astype(np.float32)
-    c = [match_cost(raw["code_l"], raw["code_r"],
-                    np.where(d_int >= 0, d_int + k, -1).astype(np.int16), d_min, 2)
-         for k in (-1, 1)]
+    c = match_cost_pair(raw["code_l"], raw["code_r"], d_int, d_min, 2)
     cm, cp = c[0] / bits, c[1] / bits
     with np.errstate(invalid="ignore"):       # inf - inf where a cost has no partner
         den = cm + cp - 2 * cost5
@@ -500,8 +638,20 @@ def finish(raw: dict, opts):
         # blank pixels are those whose whole window is without signal: the surface without
         # signal reaches half a window further (a dilation by the window), and the common
         # dilation below then rejects every pixel whose census window reaches it
-        unmatchable |= cv2.dilate(low_peak_regions(blank, peak, opts.blank_peak_frac)
-                                  .astype(np.uint8), window)
+        low = low_peak_regions(blank, peak, opts.blank_peak_frac)
+        if opts.blank_cost_ref > 0:
+            # the regions that pass are judged again by the evidence their own codes carry:
+            # where the codes cost little at every disparity (ties on a surface whose noise
+            # compression removed) the paths' margin from outside reads as a high peak ratio;
+            # data_peak is never above the peak ratio, so the regions already low need no cost
+            rest = blank.astype(bool) & ~low
+            if rest.any():
+                typical = mean_cost(raw["code_l"], raw["code_r"], raw["d_int"], min_disp,
+                                    raw["n_disp"], 2, rest) / bits
+                blank_peak = np.where(rest, data_peak(peak, cost5, typical,
+                                                      opts.blank_cost_ref), peak)
+                low |= low_peak_regions(rest, blank_peak, opts.blank_peak_frac)
+        unmatchable |= cv2.dilate(low.astype(np.uint8), window)
     unmatchable = cv2.dilate(unmatchable.astype(np.uint8), window).astype(bool)
     keep &= ~unmatchable
     if opts.speckle_px:
