@@ -95,3 +95,28 @@ def bounded_planes(planes: np.ndarray, labels: np.ndarray, lo: np.ndarray, hi: n
 
     return plane_image(np.ascontiguousarray(planes, np.float64), np.ascontiguousarray(labels),
                        np.asarray(lo, np.float64), np.asarray(hi, np.float64), float(margin_px))
+
+
+def edge_spans(planes, wplanes, lo, hi, E, tol_px):
+    """Spans ``lo, hi`` of every plane over its support: the window inliers' span for a window
+    plane, the span over the endpoints of the matched edges on the plane (of any segment with
+    that plane, as joined segments share one) for an edge plane; NaN where none. ``E``: the
+    matched edges (``mondrian.EdgeMatches``; moved here from mondrian.py for its line limit)."""
+    lo, hi = lo.copy(), hi.copy()
+    is_window = np.all(planes == wplanes, axis=1)
+    lo[~is_window], hi[~is_window] = np.nan, np.nan
+    todo = np.flatnonzero(~np.isnan(planes[:, 0]) & ~is_window)
+    if not len(todo) or not len(E):
+        return lo, hi
+    ends = E.ends                                                   # lines x 3 x (x, y, d)
+    for s in todo:
+        c = planes[s]
+        lines = np.flatnonzero(np.all(planes[E.la] == c, 1) | np.all(planes[E.lb] == c, 1))
+        if not len(lines):
+            continue
+        P = ends[lines].reshape(-1, 3)
+        on = np.abs(plane_values(c, P[:, 0], P[:, 1]) - P[:, 2]) <= tol_px
+        if on.any():
+            v = plane_values(c, P[on, 0], P[on, 1])
+            lo[s], hi[s] = float(v.min()), float(v.max())
+    return lo, hi

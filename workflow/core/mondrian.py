@@ -607,7 +607,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         doubtful = np.ones_like(doubtful)
     if not trusted:
         return _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts, doubtful)
-    lo, hi = _edge_spans(planes, wplanes, lo, hi, E, opts.plane_tol_px)
+    lo, hi = ft.edge_spans(planes, wplanes, lo, hi, E, opts.plane_tol_px)
     planes[np.isnan(lo)] = np.nan      # a plane nothing supports (no inlier, no owned edge)
     # What nothing supports (no plane, or beyond a plane's bounds: segments without matches or
     # edges, curved ones, occlusions) is filled along its row from the background side of the
@@ -629,30 +629,6 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
                                           planed=source == PLANE, labels=labels)
         source[changed] = INTERPOLATED
     return dense, source
-
-
-def _edge_spans(planes, wplanes, lo, hi, E: EdgeMatches, tol_px):
-    """Spans ``lo, hi`` of every plane over its support: the window inliers' span for a window
-    plane, the span over the endpoints of the matched edges on the plane (of any segment with
-    that plane, as joined segments share one) for an edge plane; NaN where none."""
-    lo, hi = lo.copy(), hi.copy()
-    is_window = np.all(planes == wplanes, axis=1)
-    lo[~is_window], hi[~is_window] = np.nan, np.nan
-    todo = np.flatnonzero(~np.isnan(planes[:, 0]) & ~is_window)
-    if not len(todo) or not len(E):
-        return lo, hi
-    ends = E.ends                                                   # lines x 3 x (x, y, d)
-    for s in todo:
-        c = planes[s]
-        lines = np.flatnonzero(np.all(planes[E.la] == c, 1) | np.all(planes[E.lb] == c, 1))
-        if not len(lines):
-            continue
-        P = ends[lines].reshape(-1, 3)
-        on = np.abs(plane_at(c, P[:, 0], P[:, 1]) - P[:, 2]) <= tol_px
-        if on.any():
-            v = plane_at(c, P[on, 0], P[on, 1])
-            lo[s], hi[s] = float(v.min()), float(v.max())
-    return lo, hi
 
 
 def _bgr(img: np.ndarray) -> np.ndarray:
