@@ -84,3 +84,16 @@ class FillOptions:
                              "left-border zone whose partner lies left of the right image); "
                              "occlusion (that zone and pixels occluded next to a depth edge)",
                              choices=("none", "border", "occlusion"))
+    behind_gain: float = param(0.0, "trusted: an untextured segment whose edge plane only passes "
+                               "through edges that lie on the plane of the segment beside them "
+                               "(occluding contours of objects in front) is placed by a "
+                               "fronto-parallel sweep behind those edges when the sweep's mean "
+                               "colour difference is lower than its plane's by this share "
+                               "(relative; 0: any lower; negative: off)", min=-1.0, max=0.9)
+    behind_share: float = param(0.5, "trusted: the share of such a plane's owned edge rows that "
+                                "must lie on the neighbour's plane too for the sweep to be tried",
+                                min=0.0, max=1.0, internal=True)
+    behind_z: float = param(8.0, "trusted: the sweep's value replaces the plane only when their "
+                            "paired per-pixel cost difference is this many standard errors above "
+                            "zero (neighbouring pixels' costs are correlated, so well above the "
+                            "2-3 of independent samples)", min=0.0, internal=True)
