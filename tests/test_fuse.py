@@ -141,6 +141,46 @@ def test_icp_undoes_a_small_pose_error_and_refuses_a_large_one():
     np.testing.assert_array_equal(refined[1], bad[1])
 
 
+@pytest.mark.slow
+def test_multiway_icp_undoes_pose_errors_of_several_captures():
+    # four exact views; three of them off by 1.3-1.6 mm RMS (0.1 deg about the vertical and
+    # ~1 mm). The pose graph brings each capture's points back within 0.5 mm RMS (measured
+    # 0.28-0.39 mm: 2 mm thinning, 1.4 mm pixel footprint, the far floor amplifying any tilt);
+    # the sequential passes settle 1.1-1.3 mm off for two of them (measured, 3 or 10 passes)
+    poses = [world_from_cam(a) for a in (0, 90, 180, 270)]
+    clouds = [cloud(depth_map(T)) for T in poses]
+    bad = [p.copy() for p in poses]
+    c, s = np.cos(np.radians(0.1)), np.sin(np.radians(0.1))
+    turn = np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+    for k, dt in ((1, [1.0, -0.8, 0.6]), (2, [-0.8, 0.9, -0.5]), (3, [0.4, 0.8, 1.0])):
+        bad[k] = turn @ bad[k]
+        bad[k][:3, 3] += dt
+    icp = FuseOptions(icp_voxel_mm=2.0, icp_max_distance_mm=4.0, icp_rounds=10,
+                      icp_tolerance_mm=0.01, icp_method="multiway")
+    refined, res = refine_poses(clouds, bad, icp)
+    for k in (1, 2, 3):
+        before = transform(clouds[k], bad[k]) - transform(clouds[k], poses[k])
+        moved = transform(clouds[k], refined[k]) - transform(clouds[k], poses[k])
+        assert np.sqrt((before ** 2).sum(axis=1).mean()) > 1.0
+        assert np.sqrt((moved ** 2).sum(axis=1).mean()) < 0.5, k
+    np.testing.assert_array_equal(refined[0], poses[0])     # the fixed capture stays put
+
+
+@pytest.mark.slow
+def test_icp_tolerance_stops_the_passes():
+    # a tolerance above any correction stops after the first pass: the poses of one pass
+    poses = [world_from_cam(a) for a in (0, 120, 240)]
+    clouds = [cloud(depth_map(T)) for T in poses]
+    bad = [p.copy() for p in poses]
+    bad[1][:3, 3] += [1.5, -1.0, 1.0]
+    icp = FuseOptions(icp_voxel_mm=2.0, icp_max_distance_mm=4.0, icp_rounds=1)
+    one, _ = refine_poses(clouds, bad, icp)
+    stopped, _ = refine_poses(clouds, bad, replace(icp, icp_rounds=20, icp_tolerance_mm=100.0))
+    more, _ = refine_poses(clouds, bad, replace(icp, icp_rounds=3))
+    np.testing.assert_array_equal(stopped[1], one[1])
+    assert not np.array_equal(more[1], one[1])      # more passes do move it further
+
+
 def test_transform_applies_rotation_then_translation():
     T = np.eye(4)
     T[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]

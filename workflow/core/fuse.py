@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .fuse_icp import balanced, multiway, up_axis
 from .options import param
 
 
@@ -43,7 +44,16 @@ class FuseOptions:
     icp_max_distance_mm: float = param(4.0, "largest point-pair distance ICP uses, mm", min=0.1)
     icp_max_correction_mm: float = param(20.0, "an ICP correction moving a capture further than "
                                          "this is refused (the registration stays), mm", min=0.0)
-    icp_rounds: int = param(3, "ICP passes over all captures (0 turns ICP off)", min=0, max=20)
+    icp_rounds: int = param(3, "ICP passes over all captures (0 turns ICP off); with "
+                            "icp_tolerance_mm the most passes", min=0, max=20)
+    icp_tolerance_mm: float = param(0.0, "stop the ICP passes once no capture moved more than "
+                                    "this in a pass, mm (0: always icp_rounds passes)", min=0.0)
+    icp_method: str = param("sequential", "sequential: each capture against all others, one "
+                            "after another; multiway: pairwise ICP of overlapping captures, "
+                            "all poses at once by a pose graph",
+                            choices=("sequential", "multiway"))
+    icp_balance: bool = param(False, "thin the floor-like ICP points (normal along the "
+                              "dominant normal) to as many as all others together")
     voxel_mm: float = param(1.0, "voxel side of the signed distance volume, mm", min=0.1)
     trunc_mm: float = param(3.0, "truncation distance of the signed distance, mm (>= 2 voxels, "
                             "above the depth noise)", min=0.2)
@@ -205,8 +215,26 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray],
     max_distance_mm, max_correction_mm = options.icp_max_distance_mm, options.icp_max_correction_mm
     local = [_pcd(c, options.icp_voxel_mm) for c in clouds]  # thinned, normals in capture frame
     poses = [np.array(p, dtype=np.float64) for p in poses]
+    if options.icp_balance and len(clouds) > 1:
+        up = up_axis(local, poses)
+        local = [balanced(pc, T, up) for pc, T in zip(local, poses)]
     results = [IcpResult(True, 0.0, 0.0, 1.0, 0.0) for _ in clouds]
     for _ in range(options.icp_rounds if len(clouds) > 1 else 0):
+        if options.icp_method == "multiway":
+            new = multiway(local, poses, max_distance_mm, fixed, min_fitness, est, crit)
+            largest = 0.0
+            for k, T in enumerate(new):
+                centroid = transform(np.asarray(local[k].points), poses[k]).mean(axis=0)
+                moved = float(np.linalg.norm(transform(centroid[None], T @ np.linalg.inv(
+                    poses[k]))[0] - centroid))
+                results[k] = IcpResult(moved <= max_correction_mm, moved, 0.0, 1.0, 0.0)
+                if moved <= max_correction_mm:
+                    poses[k] = _snap(T) if k != fixed else poses[k]
+                    largest = max(largest, moved)
+            if largest < options.icp_tolerance_mm:
+                break
+            continue
+        largest = 0.0
         for k in range(len(clouds)):
             if k == fixed:
                 continue
@@ -226,6 +254,9 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray],
                                    float(reg.inlier_rmse))
             if ok:
                 poses[k] = _snap(delta @ poses[k])
+                largest = max(largest, moved)
+        if largest < options.icp_tolerance_mm:
+            break
     return poses, results
 
 
