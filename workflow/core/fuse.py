@@ -198,7 +198,10 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray],
         voxel; point pairs up to ``icp_max_distance_mm`` apart are used; a correction that
         moves the capture's points (at their centroid) further than ``icp_max_correction_mm``
         is refused (the registration is then kept); ``icp_rounds`` passes over all captures
-        (each pass aligns to the latest poses of the others).
+        (each pass aligns to the latest poses of the others), fewer once a pass moved no
+        capture more than ``icp_tolerance_mm``; ``icp_method`` multiway: each pass is one
+        pose graph (:func:`~workflow.core.fuse_icp.multiway`); ``icp_balance``: floor-like
+        points thinned (:func:`~workflow.core.fuse_icp.balanced`).
     min_fitness : a result where fewer than this share of the points have a partner is refused.
     fixed : index of the capture that stays put (it anchors the common frame).
 

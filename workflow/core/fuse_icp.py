@@ -59,7 +59,7 @@ def multiway(local: list, poses: list[np.ndarray], max_distance_mm: float, fixed
                 continue
             info = reg.get_information_matrix_from_point_clouds(
                 local[i], local[j], max_distance_mm, r.transformation)
-            graph.edges.append(reg.PoseGraphEdge(i, j, r.transformation, info, uncertain=True))
+            graph.edges.append(reg.PoseGraphEdge(i, j, r.transformation, info, uncertain=False))
     option = reg.GlobalOptimizationOption(max_correspondence_distance=max_distance_mm,
                                           edge_prune_threshold=0.25,
                                           preference_loop_closure=1.0, reference_node=fixed)
