@@ -157,7 +157,7 @@ def test_multiway_icp_undoes_pose_errors_of_several_captures():
         bad[k][:3, 3] += dt
     icp = FuseOptions(icp_voxel_mm=2.0, icp_max_distance_mm=4.0, icp_rounds=10,
                       icp_tolerance_mm=0.01, icp_method="multiway")
-    refined, res = refine_poses(clouds, bad, icp)
+    refined, _ = refine_poses(clouds, bad, icp)
     for k in (1, 2, 3):
         before = transform(clouds[k], bad[k]) - transform(clouds[k], poses[k])
         moved = transform(clouds[k], refined[k]) - transform(clouds[k], poses[k])

@@ -15,8 +15,6 @@ def balanced(pcd, pose: np.ndarray, up: np.ndarray, cos_floor: float = 0.9):
     frame) thinned, every k-th kept in point order, to at most as many as all the others
     together: the few object points then weigh as much as the floor in a point-to-plane fit.
     Floor pairs fix only height and tilt; the object's walls fix the other three degrees."""
-    import open3d as o3d
-
     n = np.asarray(pcd.normals) @ pose[:3, :3].T
     floor = np.abs(n @ up) > cos_floor
     nf, no = int(floor.sum()), int((~floor).sum())
@@ -34,7 +32,7 @@ def up_axis(local: list, poses: list[np.ndarray]) -> np.ndarray:
     the principal axis of the normals' scatter matrix, sign made positive on its largest
     component (deterministic)."""
     n = np.concatenate([np.asarray(p.normals) @ T[:3, :3].T for p, T in zip(local, poses)])
-    w, v = np.linalg.eigh(n.T @ n)
+    _, v = np.linalg.eigh(n.T @ n)
     a = v[:, -1]
     return a * np.sign(a[np.argmax(np.abs(a))])
 
