@@ -135,6 +135,11 @@ def test_icp_undoes_a_small_pose_error_and_refuses_a_large_one():
     moved = transform(clouds[1], refined[1]) - transform(clouds[1], poses[1])
     assert np.sqrt((moved ** 2).sum(axis=1).mean()) < 0.3
     assert res[1].accepted and res[0].correction_mm == 0.0
+    # a tolerance above any correction stops after the first pass: the poses of one pass
+    one, _ = refine_poses(clouds, bad, replace(icp, icp_rounds=1))
+    stopped, _ = refine_poses(clouds, bad, replace(icp, icp_rounds=20, icp_tolerance_mm=100.0))
+    np.testing.assert_array_equal(stopped[1], one[1])
+    assert not np.array_equal(refined[1], one[1])   # while 3 passes do move it further
     refined, res = refine_poses(clouds, bad, replace(icp, icp_rounds=1, icp_max_correction_mm=0.5))
     # a 2 mm correction is above the 0.5 mm limit: refused, the given pose is kept
     assert not res[1].accepted
@@ -164,21 +169,6 @@ def test_multiway_icp_undoes_pose_errors_of_several_captures():
         assert np.sqrt((before ** 2).sum(axis=1).mean()) > 1.0
         assert np.sqrt((moved ** 2).sum(axis=1).mean()) < 0.5, k
     np.testing.assert_array_equal(refined[0], poses[0])     # the fixed capture stays put
-
-
-@pytest.mark.slow
-def test_icp_tolerance_stops_the_passes():
-    # a tolerance above any correction stops after the first pass: the poses of one pass
-    poses = [world_from_cam(a) for a in (0, 120, 240)]
-    clouds = [cloud(depth_map(T)) for T in poses]
-    bad = [p.copy() for p in poses]
-    bad[1][:3, 3] += [1.5, -1.0, 1.0]
-    icp = FuseOptions(icp_voxel_mm=2.0, icp_max_distance_mm=4.0, icp_rounds=1)
-    one, _ = refine_poses(clouds, bad, icp)
-    stopped, _ = refine_poses(clouds, bad, replace(icp, icp_rounds=20, icp_tolerance_mm=100.0))
-    more, _ = refine_poses(clouds, bad, replace(icp, icp_rounds=3))
-    np.testing.assert_array_equal(stopped[1], one[1])
-    assert not np.array_equal(more[1], one[1])      # more passes do move it further
 
 
 def test_transform_applies_rotation_then_translation():
