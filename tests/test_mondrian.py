@@ -7,6 +7,7 @@ import pytest
 
 from tests.tolerances import MONDRIAN_BAD2_PCT
 from workflow.core import mondrian as M
+from workflow.core.fill_trust import on_planes
 from workflow.synth.mondrian_panels import Panel, mondrian_scene, render_pair
 from workflow.core.segment import segment_colour, segment_means
 
@@ -192,7 +193,7 @@ def test_middlebury_venus_fill_beats_window_and_sgbm(shared_data):
 
 
 def test_on_planes_is_the_one_line_test():
-    """_on_planes (all lines at once) answers as the one-line test it replaced did: NaN planes
+    """fill_trust.on_planes (all lines at once) answers as the one-line test it replaced did: NaN planes
     never, residuals just inside and just outside the tolerance, ties at it exactly."""
     rng = np.random.default_rng(11)
     n = 400
@@ -213,4 +214,4 @@ def test_on_planes_is_the_one_line_test():
 
     want = np.array([one(i) for i in range(n)])
     assert 0.2 < want.mean() < 0.8                      # both answers occur
-    assert np.array_equal(M._on_planes(E, np.arange(n), c, 1.0), want)
+    assert np.array_equal(on_planes(E, np.arange(n), c, 1.0), want)

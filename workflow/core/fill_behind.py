@@ -22,15 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def _on_plane(E, i: int, c: np.ndarray, tol_px: float) -> bool:
-    """Whether matched line ``i`` (its ends and middle) lies within ``tol_px`` of plane ``c``
-    (False for a NaN plane); the test of ``mondrian._on_plane``, here without importing it
-    (``mondrian`` imports this module)."""
-    if np.isnan(c[0]):
-        return False
-    P = E.points(i)
-    return bool(np.all(np.abs(c[0] * P[:, 0] + c[1] * P[:, 1] + c[2] - P[:, 2]) <= tol_px))
+from .fill_trust import on_planes
 
 
 def _units(planes: np.ndarray, tex_share: np.ndarray, textured_share: float, E, tol_px: float,
@@ -56,14 +48,15 @@ def _units(planes: np.ndarray, tex_share: np.ndarray, textured_share: float, E, 
         mset = {int(m) for m in members}
         lines = sorted({i for m in mset for i in incident.get(m, ())
                         if not (int(E.la[i]) in mset and int(E.lb[i]) in mset)})
-        owned = [i for i in lines if _on_plane(E, i, c, tol_px)]
-        if not owned:
+        lines = np.asarray(lines, np.int64)
+        owned = lines[on_planes(E, lines, np.broadcast_to(c, (len(lines), 3)), tol_px)]
+        if not len(owned):
             continue
-        other = [int(E.lb[i]) if int(E.la[i]) in mset else int(E.la[i]) for i in owned]
-        rows = np.array([E.length(i) for i in owned])
-        theirs = np.array([_on_plane(E, i, planes[o], tol_px) for i, o in zip(owned, other)])
+        other = np.where(np.isin(E.la[owned], members), E.lb[owned], E.la[owned])
+        rows = E.length(owned)
+        theirs = on_planes(E, owned, planes[other], tol_px)
         if rows[theirs].sum() >= share * rows.sum():
-            out.append((members, [i for i, t in zip(owned, theirs) if t]))
+            out.append((members, [int(i) for i in owned[theirs]]))
     return out
 
 

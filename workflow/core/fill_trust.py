@@ -97,6 +97,17 @@ def bounded_planes(planes: np.ndarray, labels: np.ndarray, lo: np.ndarray, hi: n
                        np.asarray(lo, np.float64), np.asarray(hi, np.float64), float(margin_px))
 
 
+def on_planes(E, lines: np.ndarray, c: np.ndarray, tol_px: float) -> np.ndarray:
+    """Whether each of ``lines`` of the matched edges ``E`` (``mondrian.EdgeMatches``) lies on
+    its row of ``c`` (planes, len(lines) x 3) within ``tol_px`` at its ends and middle (False
+    for a NaN plane); tests/test_mondrian.py checks it against the test of one line at a time
+    that it replaced."""
+    P = E.ends[lines]                                               # n x 3 points x (x, y, d)
+    v = c[:, 0, None] * P[:, :, 0] + c[:, 1, None] * P[:, :, 1] + c[:, 2, None]
+    with np.errstate(invalid="ignore"):
+        return np.all(np.abs(v - P[:, :, 2]) <= tol_px, axis=1) & ~np.isnan(c[:, 0])
+
+
 def edge_spans(planes, wplanes, lo, hi, E, tol_px):
     """Spans ``lo, hi`` of every plane over its support: the window inliers' span for a window
     plane, the span over the endpoints of the matched edges on the plane (of any segment with

@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 
 from .fill_options import FillOptions
+from .fill_trust import on_planes as _on_planes
 from .segment import segment_colour, segment_means
 
 NONE, MATCHED, PLANE, INTERPOLATED = 0, 1, 2, 3
@@ -204,16 +205,6 @@ def _dfs_plane(lines: list[int], E: EdgeMatches, *, tol_px: float, lam: float,
     if not found:
         return None
     return c, [line for u, line in enumerate(lines) if (used >> u) & 1], float(energy)
-
-
-def _on_planes(E: EdgeMatches, lines: np.ndarray, c: np.ndarray, tol_px: float) -> np.ndarray:
-    """Whether each of ``lines`` lies on its row of ``c`` (planes, len(lines) x 3) within
-    ``tol_px`` at its ends and middle (False for a NaN plane); tests/test_mondrian.py checks it
-    against the test of one line at a time that it replaced."""
-    P = E.ends[lines]                                               # n x 3 points x (x, y, d)
-    v = c[:, 0, None] * P[:, :, 0] + c[:, 1, None] * P[:, :, 1] + c[:, 2, None]
-    with np.errstate(invalid="ignore"):
-        return np.all(np.abs(v - P[:, :, 2]) <= tol_px, axis=1) & ~np.isnan(c[:, 0])
 
 
 def _all_explained(E: EdgeMatches, lines, planes: np.ndarray, tol_px: float) -> bool:
