@@ -70,13 +70,20 @@ def _depth_map(points_rect, cloud, geometry, disparity_path):
     """Z (mm) per rectified left pixel: from the points' row/col, else from the disparity."""
     from ..io.images import read_pfm
 
-    w, h = geometry.image_size
-    rc = cloud.pixel_rc
-    if len(rc) and (rc >= 0).all() and (rc[:, 0] < h).all() and (rc[:, 1] < w).all():
-        depth = np.full((h, w), np.nan, np.float32)
-        depth[rc[:, 0], rc[:, 1]] = points_rect[:, 2]
+    depth, every = _pixel_depth(points_rect, cloud.pixel_rc, geometry.image_size)
+    if len(cloud.pixel_rc) and every:
         return depth
     return geometry.depth_mm(read_pfm(disparity_path)).astype(np.float32)
+
+
+def _pixel_depth(points_rect, rc, image_size):
+    """(H, W) Z (mm) of the points at their row/col (NaN elsewhere; points whose pixel lies
+    outside the image are left out) and whether every point had its pixel inside."""
+    w, h = image_size
+    ok = (rc >= 0).all(axis=1) & (rc[:, 0] < h) & (rc[:, 1] < w)
+    depth = np.full((h, w), np.nan, np.float32)
+    depth[rc[ok, 0], rc[ok, 1]] = points_rect[ok, 2]
+    return depth, bool(ok.all())
 
 
 def _truth_check(vertices, truth_json) -> list[dict]:
@@ -215,11 +222,7 @@ def run(ctx) -> None:
         if extra and p.depth_source != "truth":
             # filled depth only where the fused sources leave holes, voting near its surface
             fill = np.isin(cloud.source, extra)
-            w, h = geom.image_size
-            rc = cloud.pixel_rc[fill]
-            ok = (rc >= 0).all(axis=1) & (rc[:, 0] < h) & (rc[:, 1] < w)
-            band_depth = np.full((h, w), np.nan, np.float32)
-            band_depth[rc[ok, 0], rc[ok, 1]] = pts[fill][ok, 2]
+            band_depth, _ = _pixel_depth(pts[fill], cloud.pixel_rc[fill], geom.image_size)
         use = np.isin(cloud.source, p.sources)
         pts, cloud = pts[use], cloud.subset(use)
         if p.depth_source == "truth":
