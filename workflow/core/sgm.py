@@ -510,9 +510,11 @@ def aggregate(left, right, min_disp, max_disp, opts) -> dict:
             "n_disp": int(max_disp - min_disp)}
 
 
-def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True) -> np.ndarray:
-    """Disparity from the SGM winner with a parabola through the census cost of the 5 x 5
-    square (``cost5``: its value at the winner, a fraction of the ``bits``) at the winner and its two neighbours.
+def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True,
+             fit: str = "parabola", window_px: int = 5) -> np.ndarray:
+    """Disparity from the SGM winner with a ``fit`` (:mod:`workflow.core.subpix`: parabola or
+    equiangular) through the census cost of the ``window_px`` square at the winner and its two
+    neighbours (``cost5``: the 5 x 5 square's cost at the winner, a fraction of the ``bits``).
 
     Not the aggregated sum: next to its minimum that sum is the winner's plus at most P1 per
     path (the neighbours inherit it through the P1 term), so its parabola is flattened and
@@ -521,16 +523,19 @@ def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True) -> 
     the three costs are not convex, the integer winner stays (the data give no sub-pixel
     minimum there). ``refine`` False: the integer winner everywhere.
     """
+    from .subpix import offset, valid
+
     d_int, d_min = raw["d_int"], raw["min_disp"]
     whole = np.where(d_int >= 0, np.float32(d_min) + d_int, np.float32(np.inf))
     if not refine:
         return whole.astype(np.float32)
-    c = match_cost_pair(raw["code_l"], raw["code_r"], d_int, d_min, 2)
+    half = window_px // 2
+    c0 = cost5 if half == 2 else match_cost(raw["code_l"], raw["code_r"], d_int, d_min,
+                                            half) / bits
+    c = match_cost_pair(raw["code_l"], raw["code_r"], d_int, d_min, half)
     cm, cp = c[0] / bits, c[1] / bits
-    with np.errstate(invalid="ignore"):       # inf - inf where a cost has no partner
-        den = cm + cp - 2 * cost5
-        ok = np.isfinite(cm) & np.isfinite(cp) & np.isfinite(cost5) & (den > 0) & (d_int > 0)
-        off = np.clip(np.where(ok, (cm - cp) / (2 * np.where(ok, den, 1)), 0), -0.5, 0.5)
+    ok = valid(cm, c0, cp) & (d_int > 0)
+    off = offset(cm, c0, cp, fit)
     return np.where(ok, whole + off, whole).astype(np.float32)
 
 
@@ -588,7 +593,7 @@ def finish(raw: dict, opts):
     cost5 = match_cost(raw["code_l"], raw["code_r"], raw["d_int"], min_disp, 2) / bits
     cost = cost5 if opts.cost_window_px == 5 else match_cost(
         raw["code_l"], raw["code_r"], raw["d_int"], min_disp, opts.cost_window_px // 2) / bits
-    disp = subpixel(raw, cost5, bits, opts.subpixel)
+    disp = subpixel(raw, cost5, bits, opts.subpixel, opts.subpixel_fit, opts.subpixel_window_px)
     keep = np.isfinite(disp) & (peak > opts.uniqueness) & (cost <= opts.max_cost_frac)
     if opts.lr_check_px is not None:
         keep &= raw["lr"] <= opts.lr_check_px

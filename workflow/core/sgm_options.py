@@ -85,6 +85,12 @@ class SgmOptions:
                            choices=(0, 3, 5))
     subpixel: bool = param(True, "parabola sub-pixel refinement on the census cost of the 5 x 5 "
                            "square at the winner and its neighbours")
+    subpixel_fit: str = param("parabola", "the curve fitted through the census costs at the "
+                              "winner and its two neighbours: parabola or equiangular (two lines "
+                              "of opposite slope, the shape of an L1-like cost; docs/matching.md "
+                              "Sub-pixel fit)", choices=("parabola", "equiangular"))
+    subpixel_window_px: int = param(5, "side of the square whose census costs the sub-pixel fit "
+                                    "uses (px)", min=3, max=15, odd=True)
     refine: str = refine_param("parabola")
 
     @property

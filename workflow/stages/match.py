@@ -39,6 +39,7 @@ from dataclasses import dataclass, fields
 from ..core.errors import InputError
 from ..core.match_options import MatchOptions
 from ..core.options import override, param
+from ..core.sgm_options import SgmOptions
 from .base import StageSpec
 
 
@@ -55,6 +56,7 @@ class MatchParams:
     median_px: int | None = override(MatchOptions, "median_px", "window methods: ")
     fill: bool | None = override(MatchOptions, "fill", "window methods: ")
     refine: str | None = override(MatchOptions, "refine", "window and semi-global methods: ")
+    subpixel_fit: str | None = override(SgmOptions, "subpixel_fit", "semi-global methods: ")
     min_disparity_px: int | None = param(None, "smallest disparity searched (px); null: 0 with "
                                          "max_disparity_px, else the automatic range's",
                                          min=-4096, max=4096, nullable=True)
@@ -102,9 +104,10 @@ class MatchParams:
         return {k: getattr(self, k) for k in _OVERRIDES if getattr(self, k) is not None}
 
 
-#: The MatchParams keys that override a MatchOptions field of the window methods.
+#: The MatchParams keys that override a MatchOptions field of the window methods or an
+#: SgmOptions field of the semi-global ones.
 _OVERRIDES = tuple(f.name for f in fields(MatchParams)
-                   if f.name in {o.name for o in fields(MatchOptions)})
+                   if f.name in {o.name for o in fields(MatchOptions) + fields(SgmOptions)})
 
 
 def disparity_range(p: MatchParams, geometry, width: int) -> tuple[int, int]:
