@@ -53,8 +53,12 @@ def test_refined_slanted_plane_beats_the_parabola(plane, method):
     left, right, truth = plane
     mask = np.zeros(truth.shape, bool)
     mask[6:-6, 30:-6] = True          # columns below 30 may have no partner (d up to 26)
-    base = METHODS[method](left, right, 0, 32, refine="parabola").disparity
-    lk = METHODS[method](left, right, 0, 32, refine="lk").disparity
+    # sgm-census with its former sub-pixel fit, the parabola on the 5 x 5 square (its default,
+    # the equiangular fit on a sparse 9 x 9 square, gives 0.041 px here: tests/test_subpix.py)
+    extra = ({"subpixel_fit": "parabola", "subpixel_window_px": 5, "subpixel_step_px": 1}
+             if method == "sgm-census" else {})
+    base = METHODS[method](left, right, 0, 32, refine="parabola", **extra).disparity
+    lk = METHODS[method](left, right, 0, 32, refine="lk", **extra).disparity
     rms_p, ok = _rms(base, truth, mask)
     rms_lk, ok_lk = _rms(lk, truth, mask)
     assert np.array_equal(ok, ok_lk)  # refinement never adds or removes a match

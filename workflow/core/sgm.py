@@ -21,7 +21,7 @@ partner lies inside the right image), with the quantities the confidence measure
 
 * the best non-adjacent cost ``c2`` (peak ratio / uniqueness: ``(c2 - c1) / c2``),
 * the curvature ``(S(d*-1) + S(d*+1) - 2 S(d*)) / (S(d*-1) + S(d*+1))`` (the sweep's ``disp_sub``
-  is its parabola; :func:`finish` uses :func:`subpixel`, a parabola on the census cost),
+  is its parabola; :func:`finish` uses :func:`subpixel`, a fit on the census cost),
 * the right view's winner from the same sums (the right pixel ``x - d`` sees ``S(x, d)``), for
   the left-right difference.
 
@@ -511,17 +511,19 @@ def aggregate(left, right, min_disp, max_disp, opts) -> dict:
 
 
 def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True,
-             fit: str = "parabola", window_px: int = 5) -> np.ndarray:
+             fit: str = "parabola", window_px: int = 5, step_px: int = 1) -> np.ndarray:
     """Disparity from the SGM winner with a ``fit`` (:mod:`workflow.core.subpix`: parabola or
-    equiangular) through the census cost of the ``window_px`` square at the winner and its two
-    neighbours (``cost5``: the 5 x 5 square's cost at the winner, a fraction of the ``bits``).
+    equiangular) through the census cost of the ``window_px`` square (sampled every ``step_px``
+    px, :mod:`workflow.core.subpix_kernels`) at the winner and its two neighbours (``cost5``:
+    the 5 x 5 square's cost at the winner, a fraction of the ``bits``).
 
     Not the aggregated sum: next to its minimum that sum is the winner's plus at most P1 per
     path (the neighbours inherit it through the P1 term), so its parabola is flattened and
     pulled towards what the paths bring in; on a small curved object (the demo's 40 mm spheres,
     2 px of relief) that smooths the bump into the floor. Where a neighbour has no partner, or
     the three costs are not convex, the integer winner stays (the data give no sub-pixel
-    minimum there). ``refine`` False: the integer winner everywhere.
+    minimum there); where a neighbour costs less than the winner the offset is clipped to half
+    a pixel. ``refine`` False: the integer winner everywhere.
     """
     from .subpix import offset, valid
 
@@ -530,10 +532,16 @@ def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True,
     if not refine:
         return whole.astype(np.float32)
     half = window_px // 2
-    c0 = cost5 if half == 2 else match_cost(raw["code_l"], raw["code_r"], d_int, d_min,
-                                            half) / bits
-    c = match_cost_pair(raw["code_l"], raw["code_r"], d_int, d_min, half)
-    cm, cp = c[0] / bits, c[1] / bits
+    code_l, code_r = raw["code_l"], raw["code_r"]
+    if step_px == 1:
+        c0 = cost5 if half == 2 else match_cost(code_l, code_r, d_int, d_min, half) / bits
+        c = match_cost_pair(code_l, code_r, d_int, d_min, half)
+        cm, cp = c[0] / bits, c[1] / bits
+    else:
+        from .subpix_kernels import sparse_costs
+
+        cm, c0, cp = sparse_costs(code_l, code_r, d_int, d_min, half, step_px,
+                                  np.array([-1, 0, 1], np.int64)) / bits
     ok = valid(cm, c0, cp) & (d_int > 0)
     off = offset(cm, c0, cp, fit)
     return np.where(ok, whole + off, whole).astype(np.float32)
@@ -593,7 +601,8 @@ def finish(raw: dict, opts):
     cost5 = match_cost(raw["code_l"], raw["code_r"], raw["d_int"], min_disp, 2) / bits
     cost = cost5 if opts.cost_window_px == 5 else match_cost(
         raw["code_l"], raw["code_r"], raw["d_int"], min_disp, opts.cost_window_px // 2) / bits
-    disp = subpixel(raw, cost5, bits, opts.subpixel, opts.subpixel_fit, opts.subpixel_window_px)
+    disp = subpixel(raw, cost5, bits, opts.subpixel, opts.subpixel_fit, opts.subpixel_window_px,
+                    opts.subpixel_step_px)
     keep = np.isfinite(disp) & (peak > opts.uniqueness) & (cost <= opts.max_cost_frac)
     if opts.lr_check_px is not None:
         keep &= raw["lr"] <= opts.lr_check_px

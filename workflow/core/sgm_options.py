@@ -83,14 +83,20 @@ class SgmOptions:
                             min=0, max=100000)
     median_px: int = param(3, "median post-filter side over matched pixels (0, 3 or 5)",
                            choices=(0, 3, 5))
-    subpixel: bool = param(True, "parabola sub-pixel refinement on the census cost of the 5 x 5 "
-                           "square at the winner and its neighbours")
-    subpixel_fit: str = param("parabola", "the curve fitted through the census costs at the "
-                              "winner and its two neighbours: parabola or equiangular (two lines "
-                              "of opposite slope, the shape of an L1-like cost; docs/matching.md "
-                              "Sub-pixel fit)", choices=("parabola", "equiangular"))
-    subpixel_window_px: int = param(5, "side of the square whose census costs the sub-pixel fit "
-                                    "uses (px)", min=3, max=15, odd=True)
+    subpixel: bool = param(True, "sub-pixel offset of the winner from the census costs at it "
+                           "and its two neighbours (subpixel_fit); false: whole pixels")
+    subpixel_fit: str = param("equiangular", "the curve fitted through the census costs at "
+                              "the winner and its two neighbours: equiangular (two lines of "
+                              "opposite slope, the shape of an L1-like cost such as census) or "
+                              "parabola (the former default, locks towards whole pixels; "
+                              "docs/matching.md Sub-pixel fit)",
+                              choices=("equiangular", "parabola"))
+    subpixel_window_px: int = param(9, "side of the square whose census costs the sub-pixel fit "
+                                    "averages (px)", min=3, max=15, odd=True)
+    subpixel_step_px: int = param(2, "that square is sampled every this many px (px; 9 and 2: "
+                                  "the 25 samples of a 5 x 5 square, the same work, spread over "
+                                  "more of the surface); half the side must be a multiple of it",
+                                  min=1, max=4)
     refine: str = refine_param("parabola")
 
     @property
@@ -105,6 +111,9 @@ class SgmOptions:
         if self.census_bits > 63:
             return (f"census window {self.census_width_px} x {self.census_height_px} has "
                     f"{self.census_bits} bits; at most 63 fit")
+        if (self.subpixel_window_px // 2) % self.subpixel_step_px:
+            return (f"subpixel_window_px {self.subpixel_window_px}: half the side must be a "
+                    f"multiple of subpixel_step_px {self.subpixel_step_px}")
         if self.p2_penalty > 6000:
             return "p2_per_bit x census bits must stay below 6000 (int16 path costs)"
         return None
