@@ -65,8 +65,16 @@ def test_default_fit_does_not_lock_to_whole_pixels(default_and_former):
     assert lock_p > 28 and rms_p > 0.068       # the parabola, kept as a named choice
 
 
-def test_match_stage_rejects_subpixel_fit_for_window_methods():
-    from workflow.core.stereo_methods import option_problem
+def test_match_stage_keys_name_the_problem():
+    from workflow.core.errors import ConfigError
+    from workflow.core.options import params_from_mapping
+    from workflow.stages.match import MatchParams
 
-    assert option_problem("census-box", {"subpixel_fit": "parabola"})[0] == "subpixel_fit"
-    assert option_problem("window", {"subpixel_fit": "parabola"}) is None
+    former = params_from_mapping(MatchParams, FORMER, key="stages.match")
+    assert former.overrides() == FORMER
+    with pytest.raises(ConfigError, match="half the side must be a multiple"):
+        params_from_mapping(MatchParams, {"subpixel_window_px": 7, "subpixel_step_px": 2},
+                            key="stages.match")
+    with pytest.raises(ConfigError, match="choose method window"):
+        params_from_mapping(MatchParams, {"method": "census-box", "subpixel_fit": "parabola"},
+                            key="stages.match")

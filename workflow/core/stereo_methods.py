@@ -238,7 +238,10 @@ def _sgm_method(**base):
 #: Methods built on the semi-global matcher: they take only the options of SgmOptions.
 SGM_BASED = ("sgm-census", "sgm-planefill", "window", "window-planefill")
 #: The match stage's window-option keys the semi-global methods accept.
-SGM_KEYS = ("lr_check_px", "uniqueness", "median_px", "refine", "subpixel_fit")
+SGM_KEYS = ("lr_check_px", "uniqueness", "median_px", "refine", "subpixel_fit",
+            "subpixel_window_px", "subpixel_step_px")
+#: The keys only the semi-global methods take.
+SGM_ONLY_KEYS = ("subpixel_fit", "subpixel_window_px", "subpixel_step_px")
 
 
 def option_problem(method: str, options: dict) -> tuple[str, str] | None:
@@ -251,9 +254,11 @@ def option_problem(method: str, options: dict) -> tuple[str, str] | None:
             return foreign[0], (f"method {method} (semi-global matching) has no option "
                                 f"{foreign[0]}; it takes {', '.join(SGM_KEYS)}, or use method "
                                 f"census-box")
-    elif "subpixel_fit" in options:
-        return "subpixel_fit", (f"method {method} has no option subpixel_fit; only the "
-                                f"semi-global methods ({', '.join(SGM_BASED)}) take it")
+    else:
+        for k in SGM_ONLY_KEYS:
+            if k in options:
+                return k, (f"method {method} has no option {k}; only the semi-global methods "
+                           f"({', '.join(SGM_BASED)}) take it")
     return None
 
 

@@ -57,6 +57,10 @@ class MatchParams:
     fill: bool | None = override(MatchOptions, "fill", "window methods: ")
     refine: str | None = override(MatchOptions, "refine", "window and semi-global methods: ")
     subpixel_fit: str | None = override(SgmOptions, "subpixel_fit", "semi-global methods: ")
+    subpixel_window_px: int | None = override(SgmOptions, "subpixel_window_px",
+                                              "semi-global methods: ")
+    subpixel_step_px: int | None = override(SgmOptions, "subpixel_step_px",
+                                            "semi-global methods: ")
     min_disparity_px: int | None = param(None, "smallest disparity searched (px); null: 0 with "
                                          "max_disparity_px, else the automatic range's",
                                          min=-4096, max=4096, nullable=True)
@@ -78,7 +82,16 @@ class MatchParams:
                     "remove it or choose a window method")
         problem = option_problem(self.method, self.overrides())
         if problem:
-            return (*problem, "remove it or choose method census-box")
+            other = "window" if problem[0].startswith("subpixel_") else "census-box"
+            return (*problem, f"remove it or choose method {other}")
+        sub = {k: v for k, v in self.overrides().items() if k.startswith("subpixel_")}
+        if sub:
+            from dataclasses import replace
+
+            problem = replace(SgmOptions(), **sub).check()
+            if problem:
+                return (next(iter(sub)), problem,
+                        "give a window whose half side is a multiple of the step (9 and 2)")
         if self.max_disparity_px is not None and self.max_disparity_px <= self.low_px:
             return ("max_disparity_px", f"must be above min_disparity_px "
                     f"({self.low_px}) (got {self.max_disparity_px})",
