@@ -12,19 +12,12 @@ import numpy as np
 from .sgm_kernels import _popcount, njit, prange
 
 
+@njit(cache=True, parallel=True)
 def sparse_costs(code_l, code_r, disp_int, d_min, half, step, shifts):
     """Mean census Hamming cost (bits) of the sparse square around each pixel, every sample
     compared at the disparity index ``disp_int + shifts[j]`` of the centre: array (len(shifts),
     H, W), inf where ``disp_int`` is -1, the shifted index is below 0 or no sample has a
     partner inside the right image."""
-    side = np.arange(-half, half + 1, step, dtype=np.int64)
-    offsets = np.stack(np.meshgrid(side, side, indexing="ij"), axis=-1).reshape(-1, 2)
-    return _sampled_costs(code_l, code_r, disp_int, np.int64(d_min), offsets,
-                          np.asarray(shifts, np.int64))
-
-
-@njit(cache=True, parallel=True)
-def _sampled_costs(code_l, code_r, disp_int, d_min, offsets, shifts):
     h, w = code_l.shape
     out = np.full((shifts.shape[0], h, w), np.inf, np.float32)
     for yu in prange(h):
@@ -34,16 +27,26 @@ def _sampled_costs(code_l, code_r, disp_int, d_min, offsets, shifts):
                 continue
             for j in range(shifts.shape[0]):
                 dj = disp_int[y, x] + shifts[j]
-                if dj < 0:
-                    continue
-                total = 0
-                n = 0
-                for k in range(offsets.shape[0]):
-                    yy, xx = y + offsets[k, 0], x + offsets[k, 1]
-                    xr = xx - d_min - dj
-                    if 0 <= yy < h and 0 <= xx < w and 0 <= xr < w:
-                        total += _popcount(code_l[yy, xx] ^ code_r[yy, xr])
-                        n += 1
-                if n:
-                    out[j, y, x] = total / n
+                if dj >= 0:
+                    total, n = _sampled_sum(code_l, code_r, y, x, d_min + dj, half, step)
+                    if n:
+                        out[j, y, x] = total / n
     return out
+
+
+@njit(cache=True, inline="always")
+def _sampled_sum(code_l, code_r, y, x, d, half, step):
+    """Hamming sum and count of the samples ``(y + i step, x + k step)``, ``|i step|, |k step|
+    <= half``, inside the left image whose partner ``x - d`` is inside the right one."""
+    h, w = code_l.shape
+    lo, hi = max(0, d), min(w, w + d)          # xx and its partner xx - d inside the images
+    total = 0
+    n = 0
+    for yy in range(y - half, y + half + 1, step):
+        if yy < 0 or yy >= h:
+            continue
+        for xx in range(x - half, x + half + 1, step):
+            if lo <= xx < hi:
+                total += _popcount(code_l[yy, xx] ^ code_r[yy, xx - d])
+                n += 1
+    return total, n
