@@ -39,6 +39,7 @@ from dataclasses import dataclass, fields
 from ..core.errors import InputError
 from ..core.match_options import MatchOptions
 from ..core.options import override, param
+from ..core.sgm_options import SgmOptions
 from .base import StageSpec
 
 
@@ -55,6 +56,11 @@ class MatchParams:
     median_px: int | None = override(MatchOptions, "median_px", "window methods: ")
     fill: bool | None = override(MatchOptions, "fill", "window methods: ")
     refine: str | None = override(MatchOptions, "refine", "window and semi-global methods: ")
+    subpixel_fit: str | None = override(SgmOptions, "subpixel_fit", "semi-global methods: ")
+    subpixel_window_px: int | None = override(SgmOptions, "subpixel_window_px",
+                                              "semi-global methods: ")
+    subpixel_step_px: int | None = override(SgmOptions, "subpixel_step_px",
+                                            "semi-global methods: ")
     min_disparity_px: int | None = param(None, "smallest disparity searched (px); null: 0 with "
                                          "max_disparity_px, else the automatic range's",
                                          min=-4096, max=4096, nullable=True)
@@ -76,7 +82,16 @@ class MatchParams:
                     "remove it or choose a window method")
         problem = option_problem(self.method, self.overrides())
         if problem:
-            return (*problem, "remove it or choose method census-box")
+            other = "window" if problem[0].startswith("subpixel_") else "census-box"
+            return (*problem, f"remove it or choose method {other}")
+        sub = {k: v for k, v in self.overrides().items() if k.startswith("subpixel_")}
+        if sub:
+            from dataclasses import replace
+
+            problem = replace(SgmOptions(), **sub).check()
+            if problem:
+                return (next(iter(sub)), problem,
+                        "give a window whose half side is a multiple of the step (9 and 2)")
         if self.max_disparity_px is not None and self.max_disparity_px <= self.low_px:
             return ("max_disparity_px", f"must be above min_disparity_px "
                     f"({self.low_px}) (got {self.max_disparity_px})",
@@ -102,9 +117,10 @@ class MatchParams:
         return {k: getattr(self, k) for k in _OVERRIDES if getattr(self, k) is not None}
 
 
-#: The MatchParams keys that override a MatchOptions field of the window methods.
+#: The MatchParams keys that override a MatchOptions field of the window methods or an
+#: SgmOptions field of the semi-global ones.
 _OVERRIDES = tuple(f.name for f in fields(MatchParams)
-                   if f.name in {o.name for o in fields(MatchOptions)})
+                   if f.name in {o.name for o in fields(MatchOptions) + fields(SgmOptions)})
 
 
 def disparity_range(p: MatchParams, geometry, width: int) -> tuple[int, int]:
