@@ -97,3 +97,10 @@ class FillOptions:
                             "paired per-pixel cost difference is this many standard errors above "
                             "zero (neighbouring pixels' costs are correlated, so well above the "
                             "2-3 of independent samples)", min=0.0, internal=True)
+    unfatten_px: int = param(6, "trusted: beside a depth step of the kept matches, up to this "
+                             "many pixels on the nearer side that carry the nearer disparity "
+                             "but the farther side's colour are not trusted (fattening by the "
+                             "matching window; px; 0: off)", min=0, max=64)
+    unfatten_ratio: float = param(1.5, "trusted: such a pixel's colour must be this many times "
+                                  "closer to the farther side's than to the nearer side's",
+                                  min=1.0, internal=True)

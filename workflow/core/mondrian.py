@@ -529,6 +529,10 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
             .astype(bool)
     # on untextured pixels only matches that agree with their neighbours are kept
     reliable &= textured | coherent(disparity, reliable)
+    if trusted and opts.unfatten_px > 0:   # fattened depth edges: workflow/core/fill_edges.py
+        from .fill_edges import unfatten
+        reliable &= ~unfatten(left, reliable, disparity, reach_px=opts.unfatten_px,
+                              ratio=opts.unfatten_ratio)
     labels = left_labels.result()
     left_view = pool.submit(view_lines, left, opts, labels)
     pool.shutdown(wait=False)          # no more tasks; the two above run to their end
