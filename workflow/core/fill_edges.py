@@ -40,8 +40,7 @@ def _nearest_colour(img, kept, disp, y, x0, step, n, d_ref, tol, xk):
             s = 0.0
             for c in range(img.shape[2]):
                 s += abs(img[y, xk, c] - img[y, x, c])
-            if s < best:
-                best = s
+            best = min(best, s)
         x += step
     return best
 
