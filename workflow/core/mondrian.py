@@ -590,6 +590,11 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
                 keep = trusted and not np.isnan(own[0]) and \
                     _inliers(own, P, opts.plane_tol_px) >= opts.planar_min * len(P)
                 planes[s] = own if keep else np.nan
+    if trusted:   # edge planes must map their segment onto its colour: core/fill_warp.py
+        from .fill_warp import check_edge_planes
+        planes = check_edge_planes(planes, wplanes, tex_share < opts.textured_share, labels,
+                                   left_view.result()[1], right, E, colour_tol=opts.colour_tol,
+                                   tol_px=opts.plane_tol_px)
     pts = cpts = wts = P = None    # the point lists (3 float64 per match): memory at 6 MP
     # matches off the plane on untextured pixels of a segment planed from its edges are refilled
     edge_planed = np.isnan(known[:, 0]) & ~np.isnan(planes[:, 0])
