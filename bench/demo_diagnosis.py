@@ -9,9 +9,9 @@ pixels (|estimate - truth| > 2 px, over all pixels with truth: the stage's ``tru
   9's background-side row fill), ``behind wall`` (``fill_behind``), ``border zone`` and
   ``occlusion`` (``fill_border``: pixels it replaced whose output has no partner, ``x - d < 0``,
   and the others);
-* **visibility by the truth**: ``visible`` (the right camera sees the point), ``occluded`` (a
-  nearer surface to its right takes its place in the right view: some ``x' > x`` on the row has
-  ``x' - d'(x') < x - d(x)``) and ``border`` (``x - d < 0``: left of the right image);
+* **visibility by the truth** (``workflow.core.truth.visibility``): ``visible`` (the right
+  camera sees the point), ``occluded`` (a nearer surface to its right takes its place in the
+  right view) and ``border`` (``x - d < 0``: left of the right image);
 * **object** (``truth/labels_left.png`` mapped into the rectified frame like the depth).
 
 Every share is in % of all pixels with truth, so each table's column sums to the stage's
@@ -36,7 +36,7 @@ sys.path.insert(0, str(REPO))
 
 from workflow.core import fill_behind, fill_border, mondrian  # noqa: E402
 from workflow.core.fill_options import FillOptions  # noqa: E402
-from workflow.core.truth import _raw_lookup, truth_scores  # noqa: E402
+from workflow.core.truth import _raw_lookup, truth_scores, visibility  # noqa: E402
 from workflow.io.filestorage import read_storage  # noqa: E402
 from workflow.io.images import read_image, read_pfm  # noqa: E402
 from workflow.io.rectified import read_geometry  # noqa: E402
@@ -46,20 +46,6 @@ STEPS = ("matched", "segment plane", "row interp", "behind wall", "border zone",
 #: figure colours (BGR) of the steps
 COLOURS = {"matched": (0, 0, 255), "segment plane": (255, 0, 255), "row interp": (0, 255, 255),
            "behind wall": (255, 255, 0), "border zone": (0, 160, 0), "occlusion": (255, 0, 0)}
-
-
-def visibility(truth: np.ndarray) -> np.ndarray:
-    """Per pixel 0 visible, 1 occluded, 2 border zone (``x - d < 0``), -1 no truth."""
-    h, w = truth.shape
-    has = np.isfinite(truth)
-    x = np.arange(w, dtype=np.float64)[None, :]
-    r = np.where(has, x - truth, np.inf)
-    # the smallest right-view position of the pixels strictly to the right (inf: none)
-    after = np.minimum.accumulate(r[:, ::-1], axis=1)[:, ::-1]
-    after = np.concatenate([after[:, 1:], np.full((h, 1), np.inf)], axis=1)
-    vis = np.where(after < r, 1, 0)
-    vis = np.where(r < 0, 2, vis)
-    return np.where(has, vis, -1)
 
 
 def rectified_labels(truth_dir: Path, geometry) -> tuple[np.ndarray, dict]:
@@ -171,7 +157,9 @@ def main(argv=None) -> None:
         bad = has & ~(np.abs(np.where(has, dense, 0) - np.where(has, truth, 0)) <= 2)
         sc = truth_scores(dense, truth)
         print(f"truth_bad2 {sc['bad2']:.3f} %  truth_bad1 {sc['bad1']:.3f} %  "
-              f"(pixels with truth: {sc['truth_share']:.2f} % of the image)")
+              f"(pixels with truth: {sc['truth_share']:.2f} % of the image); bad-2 over the "
+              f"visible {sc['visible_bad2']:.3f} %, occluded {sc['occluded_bad2']:.3f} %, "
+              f"border-zone {sc['border_bad2']:.3f} % pixels")
         table("source", ["matched", "plane", "interp"],
               np.array(["", "matched", "plane", "interp"])[source], bad, has)
         table("fill step", STEPS, np.array(STEPS)[step], bad, has)

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 
 from workflow.core.camera import RectifiedGeometry
-from workflow.core.truth import rectified_truth_disparity, signed_error, truth_scores
+from workflow.core.truth import rectified_truth_disparity, signed_error, truth_scores, visibility
 
 
 def _plane_case():
@@ -59,3 +59,24 @@ def test_truth_scores_count_missing_estimates_as_bad():
     assert s["matched_rms_px"] == round(float(np.sqrt(5 * 1.5 ** 2 / 81)), 4)
     e = signed_error(est, truth)
     assert np.isnan(e[0]).all() and np.isinf(e[3, :4]).all() and e[1, 0] == 3.0
+
+
+def test_visibility_splits_occluded_and_border_pixels_by_the_exact_geometry():
+    # a background at 10 px with a foreground at 30 px on x in [50, 80): the right camera sees
+    # the background's x at x - 10 and the foreground's at x - 30, so the foreground's first
+    # right-view column (20) hides the background for x - 10 >= 20, i.e. x in [30, 50) (the
+    # band as wide as the disparity step); background pixels x < 10 lie left of the right image
+    truth = np.full((4, 120), 10.0, np.float32)
+    truth[:, 50:80] = 30.0
+    truth[3] = np.inf                        # no truth: no class, hides nothing
+    vis = visibility(truth)
+    expect = np.zeros(120, np.int8)
+    expect[:10], expect[30:50] = 2, 1
+    assert (vis[:3] == expect).all() and (vis[3] == -1).all()
+    est = truth.copy()
+    est[:3, 30:50] = 30.0                    # the foreground run into the band it occludes
+    s = truth_scores(est, truth)
+    assert s["occluded_bad2"] == 100.0 and s["visible_bad2"] == 0.0 and s["border_bad2"] == 0.0
+    assert s["occluded_share"] == round(100 * 20 / 120, 3)
+    # bad2 over all pixels is the share-weighted sum of the split
+    assert abs(s["bad2"] - s["occluded_share"] * s["occluded_bad2"] / 100) < 1e-3

@@ -99,15 +99,37 @@ def rectified_truth_disparity(depth_raw: np.ndarray, K: np.ndarray, D: np.ndarra
     return np.where(np.isfinite(d), d, np.inf).astype(np.float32)
 
 
+def visibility(truth: np.ndarray) -> np.ndarray:
+    """Per left pixel, what the right camera sees of it by the exact disparity ``truth`` (inf =
+    no truth): 0 visible, 1 occluded (a nearer surface to its right takes its place in the right
+    view: some ``x' > x`` on the row has ``x' - d(x') <= x - d(x)``), 2 left-border zone
+    (``x - d < 0``: left of the right image), -1 no truth. No stereo method can measure the
+    occluded and border pixels (they have no partner); a fill can only continue surfaces
+    into them."""
+    h, w = truth.shape
+    has = np.isfinite(truth)
+    x = np.arange(w, dtype=np.float64)[None, :]
+    r = np.where(has, x - truth, np.inf)
+    # the smallest right-view position strictly right of each pixel (inf: none)
+    after = np.concatenate([np.minimum.accumulate(r[:, ::-1], axis=1)[:, ::-1][:, 1:],
+                            np.full((h, 1), np.inf)], axis=1)
+    vis = np.where(r < 0, 2, np.where(after <= r, 1, 0))
+    return np.where(has, vis, -1).astype(np.int8)
+
+
 def truth_scores(disparity: np.ndarray, truth: np.ndarray) -> dict[str, float]:
     """bad-1 and bad-2 (%) of ``disparity`` against ``truth`` (inf = no truth).
 
     ``bad1``, ``bad2``: over all pixels with truth, a missing estimate counting as bad;
     ``matched_bad1``, ``matched_bad2``: over the pixels with truth and an estimate;
     ``truth_share``: share (%) of pixels with truth; ``matched_share``: share (%) of those with
-    an estimate; ``matched_mae_px``, ``matched_rms_px``: mean absolute and RMS error (px) of the
-    matched pixels whose error is at most 2 px (the sub-pixel accuracy, which bad-1 and bad-2 do
-    not see; the larger errors are bad-2's).
+    an estimate; ``visible_bad2``, ``occluded_bad2``, ``border_bad2``: bad-2 (missing = bad)
+    over the pixels the right camera sees, that a nearer surface hides from it and that lie left
+    of its image (:func:`visibility`), each over its own pixels, and ``visible_share``,
+    ``occluded_share``, ``border_share``: their shares (%) of the pixels with truth (``bad2`` is
+    their share-weighted sum); ``matched_mae_px``, ``matched_rms_px``: mean absolute and RMS
+    error (px) of the matched pixels whose error is at most 2 px (the sub-pixel accuracy, which
+    bad-1 and bad-2 do not see; the larger errors are bad-2's).
     """
     has = np.isfinite(truth)
     est = np.isfinite(disparity) & has
@@ -119,6 +141,13 @@ def truth_scores(disparity: np.ndarray, truth: np.ndarray) -> dict[str, float]:
         bad = err > t
         out[f"bad{t}"] = 100.0 * float((has & (~est | bad)).sum()) / n
         out[f"matched_bad{t}"] = 100.0 * float((est & bad).sum()) / m
+    # the bad-2 split by what the right camera sees (:func:`visibility`): each over its own
+    # pixels, and each class's share of the pixels with truth
+    vis = visibility(truth)
+    for code, name in ((0, "visible"), (1, "occluded"), (2, "border")):
+        m = vis == code
+        out[f"{name}_share"] = 100.0 * float(m.sum()) / n
+        out[f"{name}_bad2"] = 100.0 * float((m & (~est | (err > 2))).sum()) / max(int(m.sum()), 1)
     good = err[est & (err <= 2)].astype(np.float64)
     out["matched_mae_px"] = float(good.mean()) if good.size else float("nan")
     out["matched_rms_px"] = float(np.sqrt(np.mean(good * good))) if good.size else float("nan")

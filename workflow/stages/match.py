@@ -9,7 +9,9 @@ estimate), ``confidence.pfm`` (float32 in [0, 1]; 0 where there is no estimate) 
 synthetic capture) also ``truth_error.pfm`` (estimate - exact rectified truth, NaN without truth,
 inf without an estimate) and the metrics ``truth_bad1``, ``truth_bad2`` (% of pixels with truth,
 missing = bad), ``truth_matched_bad1``, ``truth_matched_bad2`` (% of matched pixels with truth)
-and ``truth_matched_mae_px``, ``truth_matched_rms_px`` (px, matched pixels within 2 px of the truth).
+and ``truth_matched_mae_px``, ``truth_matched_rms_px`` (px, matched pixels within 2 px of the truth),
+``truth_visible_bad2``, ``truth_occluded_bad2``, ``truth_border_bad2`` (bad-2 over the pixels the
+right camera sees / that a nearer surface hides from it / left of its image).
 
 Parameters
 ----------
@@ -200,7 +202,7 @@ def run(ctx) -> None:
             ctx.warn(f"{cap.name}: only {100 * density:.0f} % of pixels matched")
         scores = score_capture(ctx.optional("synth"), cap.name, geometry, result.disparity, out)
         for k in ("bad1", "bad2", "matched_bad1", "matched_bad2", "matched_mae_px",
-                  "matched_rms_px"):
+                  "matched_rms_px", "visible_bad2", "occluded_bad2", "border_bad2"):
             if scores is not None:
                 ctx.metric(f"{cap.name}.truth_{k}", scores[k])
 

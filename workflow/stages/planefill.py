@@ -6,7 +6,10 @@ Outputs per capture ``<cap>/``: ``disparity.pfm`` (float32, finite everywhere) a
 ``source.png`` (uint8 per pixel: 1 matched, 2 plane-filled, 3 interpolated; 0 is not used
 because every pixel gets a value). See docs/planefill.md. For a synthetic capture (``synth?``)
 also ``truth_error.pfm`` (dense - exact rectified truth, NaN without truth) and the metrics
-``truth_bad1``, ``truth_bad2`` (% of pixels with truth off by more than 1 / 2 px).
+``truth_bad1``, ``truth_bad2`` (% of pixels with truth off by more than 1 / 2 px) and
+``truth_visible_bad2``, ``truth_occluded_bad2``, ``truth_border_bad2`` (bad-2 over the pixels
+the right camera sees / that a nearer surface hides from it / left of its image;
+``core.truth.visibility``).
 
 Every output value lies in the match stage's search range ``[d_min, d_max)`` (its
 ``search_range.json``); the edge matching searches the part of it where the window disparities
@@ -89,7 +92,7 @@ def _fill_capture(name, mdir, rdir, out, synth, p):
     rect_geom = rdir / "stereo.yaml"
     if rect_geom.is_file():
         scores = score_capture(synth, name, read_geometry(rect_geom), dense, out)
-        for k in ("bad1", "bad2"):
+        for k in ("bad1", "bad2", "visible_bad2", "occluded_bad2", "border_bad2"):
             if scores is not None:
                 metrics.append((f"{name}.truth_{k}", scores[k]))
     if (source == MATCHED).mean() < 0.2:
