@@ -34,13 +34,13 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from workflow.core import fill_behind, fill_border, mondrian  # noqa: E402
-from workflow.core.fill_options import FillOptions  # noqa: E402
-from workflow.core.truth import _raw_lookup, truth_scores, visibility  # noqa: E402
-from workflow.io.filestorage import read_storage  # noqa: E402
-from workflow.io.images import read_image, read_pfm  # noqa: E402
-from workflow.io.rectified import read_geometry  # noqa: E402
-from workflow.io.truth import read_truth_disparity  # noqa: E402
+from workflow.core import fill_behind, fill_border, mondrian
+from workflow.core.fill_options import FillOptions
+from workflow.core.truth import _raw_lookup, truth_scores, visibility
+from workflow.io.filestorage import read_storage
+from workflow.io.images import read_image, read_pfm
+from workflow.io.rectified import read_geometry
+from workflow.io.truth import read_truth_disparity
 
 STEPS = ("matched", "segment plane", "row interp", "behind wall", "border zone", "occlusion")
 #: figure colours (BGR) of the steps
@@ -122,7 +122,7 @@ def table(title, keys, names, bad, has):
         if px == 0:
             continue
         tot_px, tot_bad = tot_px + px, tot_bad + b
-        print(f"{str(k):<16} {px:9.3f} {b:9.3f} {100.0 * b / px:15.2f}")
+        print(f"{k!s:<16} {px:9.3f} {b:9.3f} {100.0 * b / px:15.2f}")
     print(f"{'total':<16} {tot_px:9.3f} {tot_bad:9.3f}")
 
 

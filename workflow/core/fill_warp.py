@@ -39,7 +39,7 @@ def warp_overlap(ys: np.ndarray, xs: np.ndarray, d: np.ndarray, right: np.ndarra
     """How well the pixels ``(xs, ys)`` of one segment, moved to ``xs - d`` in the right view,
     cover the runs of the segment's ``colour`` (within ``tol``, BGR distance) that they land on:
     |moved & runs| / |moved | runs| over the rows (1: the runs exactly; 0: nothing)."""
-    h, w = right.shape[:2]
+    w = right.shape[1]
     xr = np.rint(xs - d)
     ok = np.isfinite(xr) & (xr >= 0) & (xr < w)
     if not ok.any():
@@ -58,17 +58,16 @@ def warp_overlap(ys: np.ndarray, xs: np.ndarray, d: np.ndarray, right: np.ndarra
 def owned_plane(E, lines) -> np.ndarray | None:
     """Least-squares plane through every point of ``lines`` (edges a segment would own all of);
     None with fewer than two lines."""
-    from .mondrian import fit_plane
-
     if len(lines) < 2:
         return None
-    return fit_plane(np.concatenate([E.points(i) for i in lines]))
+    return _planes(E.ends[np.asarray(lines, np.int64)].reshape(1, -1, 3).astype(np.float64))[0]
 
 
-def _pair_planes(P: np.ndarray, pairs: np.ndarray, ridge: float = 1e-3) -> np.ndarray:
-    """Least-squares planes (``mondrian.fit_plane``'s ridge) through the points of each pair of
-    lines: ``P`` lines x 3 x (x, y, d), ``pairs`` k x 2 -> k x 3."""
-    Q = P[pairs].reshape(len(pairs), -1, 3)
+def _planes(Q: np.ndarray, ridge: float = 1e-3) -> np.ndarray:
+    """Least-squares planes ``d = c1 x + c2 y + c3`` through each set of points ``Q`` (k x n x
+    (x, y, d)) -> k x 3, with ``mondrian.fit_plane``'s small ridge on the slopes (one set's
+    plane equals ``fit_plane``'s; here, batched, so that the module needs no import of
+    mondrian, which calls it)."""
     m = Q.mean(1)
     q = Q - m[:, None, :]
     sxx, sxy, syy = (q[..., 0] ** 2).sum(1), (q[..., 0] * q[..., 1]).sum(1), \
@@ -99,8 +98,6 @@ def robust_edge_plane(E, lines, tol: float, max_lines: int = 30):
     middle) without lying in front of any line it does not own: every pair among the
     ``max_lines`` longest lines is a hypothesis, scored on all ``lines``, and the best is refit
     on its lines. Returns ``(plane, rows on it)`` or None."""
-    from .mondrian import fit_plane
-
     lines = np.asarray(sorted(lines, key=lambda i: -E.length(i)), np.int64)
     if len(lines) < 2:
         return None
@@ -108,7 +105,7 @@ def robust_edge_plane(E, lines, tol: float, max_lines: int = 30):
     rows = np.array([E.length(i) for i in lines], np.float64)
     k = min(len(lines), max_lines)
     ii, jj = np.triu_indices(k, 1)
-    c = _pair_planes(P, np.stack([ii, jj], 1))
+    c = _planes(P[np.stack([ii, jj], 1)].reshape(len(ii), -1, 3))
     score, bad = _support(c, P, rows, tol)
     score = np.where(bad, -1.0, score)
     b = int(np.argmax(score))
@@ -116,7 +113,7 @@ def robust_edge_plane(E, lines, tol: float, max_lines: int = 30):
         return None
     on = np.all(np.abs(c[b, 0] * P[..., 0] + c[b, 1] * P[..., 1] + c[b, 2] - P[..., 2]) <= tol,
                 axis=1)
-    ref = fit_plane(P[on].reshape(-1, 3))
+    ref = _planes(P[on].reshape(1, -1, 3))[0]
     s2, bad2 = _support(ref[None], P, rows, tol)
     if bad2[0] or s2[0] < score[b]:
         return c[b], float(score[b])
@@ -151,9 +148,8 @@ def check_edge_planes(planes: np.ndarray, wplanes: np.ndarray, untextured: np.nd
         idx = order[bounds[s]:bounds[s + 1]]
         ys, xs = idx // w, (idx % w).astype(np.float64)
 
-        def overlap(c):
-            return warp_overlap(ys, xs, c[0] * xs + c[1] * ys + c[2], right, means[s],
-                                colour_tol)
+        def overlap(c, ys=ys, xs=xs, colour=means[s]):
+            return warp_overlap(ys, xs, c[0] * xs + c[1] * ys + c[2], right, colour, colour_tol)
 
         cur = overlap(planes[s])
         picks = []
