@@ -109,3 +109,19 @@ def test_the_plane_of_all_edges_beats_the_longest_occluding_edges():
     assert rows == sum(r[1] - r[0] + 1 for r in own_rows)   # exactly the panel's own edges
     old = _dfs_plane(list(range(17)), E, tol_px=1.0, lam=0.01)
     assert old is None or np.abs(_d(old[0], xs, ys) - _d(TRUE, xs, ys)).max() > 2.0
+
+
+def test_a_joined_plane_is_left_to_the_join():
+    # two segments sharing one plane (the join made it from all the edges of their union):
+    # the check leaves it, even where the plane through one segment's edges covers better
+    labels, right = _scene()
+    labels[:, (X0 + X1) // 2:X1] = np.where(labels[:, (X0 + X1) // 2:X1] == 1, 2, 0)
+    mid = (X0 + X1) // 2
+    rows = [(Y0, Y1 - 1)] * 3
+    E = _lines(rows, [X0, mid, X1], [0.0, 0.0, 0.0], la=[0, 1, 2], lb=[1, 2, 0])
+    shared = TRUE + np.array([0.7, 0.0, -0.7 * X1])      # wrong, but the join's business
+    planes = np.array([[0.0, 0.0, 0.0], shared, shared])
+    new = check_edge_planes(planes, np.full((3, 3), np.nan), np.array([False, True, True]),
+                            labels, np.array([GREY, RED, RED], np.float64), right, E,
+                            colour_tol=45.0)
+    assert np.array_equal(new, planes)

@@ -133,6 +133,11 @@ def check_edge_planes(planes: np.ndarray, wplanes: np.ndarray, untextured: np.nd
         return planes
     n = len(planes)
     todo = untextured & ~np.isnan(planes[:, 0]) & ~np.all(planes == wplanes, axis=1)
+    # a plane that segments share was joined over all their edges (one surface seen through a
+    # gap, a panel split by a bar in front): the join checked it against every edge of the
+    # union, and one part's colour runs in the right view run on into the others'
+    _, first, count = np.unique(planes, axis=0, return_inverse=True, return_counts=True)
+    todo &= count[first.ravel()] == 1
     area = np.bincount(labels.ravel(), minlength=n)
     todo &= area[:n] >= min_px
     if not todo.any():
