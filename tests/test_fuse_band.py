@@ -55,3 +55,73 @@ def test_band_depth_fills_without_carving_the_outline():
     assert carved < -4.0
     assert kept > -1.0
     assert closed
+
+
+
+BOX = (np.array([-40.0, -25.0, 0.0]), np.array([40.0, 25.0, 40.0]))   # on the floor, mm
+
+
+def _box_depth(T: np.ndarray) -> np.ndarray:
+    """Exact Z per pixel of a box on the floor (and the floor) seen by the camera ``T``."""
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    d = np.stack([(u - (W - 1) / 2) / F_PX, (v - (H - 1) / 2) / F_PX, np.ones_like(u, float)],
+                 axis=-1) @ T[:3, :3].T
+    o = T[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (BOX[0] - o) / d, (BOX[1] - o) / d
+        t_in = np.minimum(t1, t2).max(axis=-1)
+        t_out = np.maximum(t1, t2).min(axis=-1)
+    t = np.where((t_in <= t_out) & (t_in > 0), t_in, np.inf)
+    return np.minimum(t, _floor_depth(T)).astype(np.float32)
+
+
+def _patch_offsets(band_carving: bool):
+    """Five exact views of the box; in each, the pixels of a patch of its face y = -25 mm
+    (x within 25 mm of the middle, z 8 to 32 mm: a blank print the matcher left unmatched) hold
+    the floor's depth as band depth (a plane fill that spread the background over it). Returns
+    the outward offsets of the mesh over the patch's inner part (and out to 12 mm from the
+    face), and whether the mesh is closed."""
+    views = []
+    for a in (0, 72, 144, 216, 288):
+        T = world_from_cam(a)
+        depth = _box_depth(T)
+        u, v = np.meshgrid(np.arange(W), np.arange(H))
+        ray = np.stack([(u - (W - 1) / 2) / F_PX, (v - (H - 1) / 2) / F_PX,
+                        np.ones_like(u, float)], axis=-1)
+        with np.errstate(invalid="ignore"):
+            p = (ray * depth[..., None]) @ T[:3, :3].T + T[:3, 3]
+        patch = (np.abs(p[..., 1] + 25) < 0.01) & (np.abs(p[..., 0]) < 25) & \
+            (p[..., 2] > 8) & (p[..., 2] < 32)
+        depth = np.where(patch, _floor_depth(T), depth)
+        views.append(DepthView(depth, F_PX, (W - 1) / 2, (H - 1) / 2, T, None, patch))
+    sdf, origin = tsdf_volume(views, [-70, -60, -10], [70, 50, 60], voxel_mm=1.0, trunc_mm=3.0,
+                              min_carving_views=2, hole_vote_px=4.0, band_carving=band_carving)
+    vert, f = zero_surface(sdf, origin, 1.0)
+    on = (np.abs(vert[:, 0]) < 20) & (vert[:, 2] > 13) & (vert[:, 2] < 27) & \
+        (vert[:, 1] > -37) & (vert[:, 1] < -13)
+    return -25.0 - vert[on, 1], is_closed(f)
+
+
+def test_band_carving_clears_the_space_in_front_of_a_wrongly_filled_face():
+    """Where the views of a box face hold band depth far behind it (the floor's plane spread
+    over a blank patch) and no measured depth, no view votes in front of the patch (band depth
+    does not carve) and the views from behind see that space hidden: it stays solid, a plateau
+    standing out of the face (the turntable's side faces, docs/multiview.md). With
+    ``band_carving`` two views whose band depth, and whose measured depth around the patch (the
+    face's own plane), are far behind a voxel make it free; inside the box the face around the
+    patch is in front, so nothing is carved there."""
+    old, _ = _patch_offsets(band_carving=False)
+    new, closed = _patch_offsets(band_carving=True)
+    rms = [float(np.sqrt(np.mean(x ** 2))) for x in (old, new)]
+    assert closed
+    # measured: without band carving median +2.0 mm, RMS 2.35 mm (the exact views without the
+    # patch: 0.00, 0.18 mm); with it median 0.00 mm, RMS 1.12 mm, 1st percentile -2.3 mm (the
+    # nearest measured pixel around the patch lies on the slanted face, up to 7.7 mm further
+    # than the patch's middle, so voxels just inside the face pass that test: the carving is
+    # bounded by that depth, not zero; without the test, band depth alone, -3.5 mm median and
+    # 3.5 mm RMS, a crater). Bounds about halfway between the old and the new figures.
+    assert np.median(old) > 1.0
+    assert abs(np.median(new)) < 0.5
+    assert rms[1] < 0.6 * rms[0]
+    assert np.percentile(new, 1) > -3.5
+

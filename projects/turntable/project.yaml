@@ -23,7 +23,10 @@ stages:
   # mesh took about 70 s more at load 5-7 (plus ~48 s compiling core/sgm.py on a cold numba
   # cache), a third of the 3-minute budget for no gain in the dimensions.
   match: {method: census-box, depth_min_mm: 450, depth_max_mm: 1400, fill: false}
-  fuse: {roi_radius_mm: 200, voxel_mm: 1.5, trunc_mm: 6.0}
+  # band_carving: the plane fill's band depth also carves where the measured depth around it
+  # agrees (docs/multiview.md, "Plateaus on the box sides"): side faces 0.86-1.40 mm instead
+  # of 0.95-1.53 mm RMS.
+  fuse: {roi_radius_mm: 200, voxel_mm: 1.5, trunc_mm: 6.0, band_carving: true}
 objects:
   - {name: box, type: box, edges_mm: [160, 110, 80], tolerance_pct: 0.5, tolerance_mm: null,
      region: {box_mm: [[-179, -78, 597], [29, 98, 792]]}}

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .fuse_icp import balanced, multiway, up_axis
+from .fuse_region import grid_frame, nearest_axes_point, supported_extent  # noqa: F401
 from .options import param
 
 
@@ -111,6 +112,10 @@ class FuseOptions:
                                 "nearest known depth within this many pixels (0: such voxels "
                                 "are solid when a view sees them hidden, which grows the "
                                 "surface outwards at scattered holes)", min=0.0, max=50.0)
+    band_carving: bool = param(False, "band depth, and the measured depth nearest to it, "
+                               "both more than trunc_mm behind a voxel count as that view "
+                               "seeing it free (with the small holes' such votes) where no "
+                               "measured depth votes: min_carving_views of them carve it")
     smooth_iterations: int = param(10, "Taubin smoothing passes over the mesh before "
                                    "decimation (shape-preserving: no shrinkage); 0: none",
                                    min=0, max=200)
@@ -285,7 +290,7 @@ def _vote_kernel():
 
     @numba.njit(parallel=True, cache=True)
     def votes(depth, wts, band, filled, near, hole_px, intr, rect_from_grid, lo, voxel, shape,
-              trunc, min_carve, out):
+              trunc, min_carve, band_carve, mfilled, out):
         nz, ny, nx = shape[0], shape[1], shape[2]
         nv, h, w = depth.shape
         for iz in numba.prange(nz):                 # each voxel on its own: any thread order
@@ -305,6 +310,7 @@ def _vote_kernel():
                     hole_n = 0
                     hole_free = 0
                     free_weight = 0.0
+                    band_free = 0
                     for k in range(nv):
                         m = rect_from_grid[k]
                         z = m[2, 0] * x0 + m[2, 1] * y0 + m[2, 2] * z0 + m[2, 3]
@@ -330,6 +336,8 @@ def _vote_kernel():
                             continue
                         if d > trunc:
                             if band[k, int(r), int(u)]:
+                                if band_carve and mfilled[k, int(r), int(u)] - z > trunc:
+                                    band_free += 1  # and in front of the measured depth
                                 continue            # filled depth: no free space beyond
                             carve += 1
                             wk = wts[k, int(r), int(u)]
@@ -346,7 +354,8 @@ def _vote_kernel():
                             hidden += 1
                             if d >= -3.0 * trunc:
                                 shell += 1          # just behind that view's surface
-                    if n < min_carve and shell >= min_carve:
+                    extra = band_free + hole_free if band_carve else 0
+                    if n + extra < min_carve and shell >= min_carve:
                         out[iz, iy, ix] = -1.0      # too few views see it: stray depth
                     elif n > carve and carve < min_carve and weight > 0:
                         out[iz, iy, ix] = total / weight    # near surfaces: a lone view
@@ -358,7 +367,7 @@ def _vote_kernel():
                         out[iz, iy, ix] = (plain + carve) / n
                     elif hole_n > 0:                # near the depth around small holes
                         out[iz, iy, ix] = hole_total / hole_n
-                    elif hole_free >= min_carve:    # in front of it, seen so by enough views
+                    elif hole_free + (band_free if band_carve else 0) >= min_carve:
                         out[iz, iy, ix] = 1.0
                     elif hidden > 0:
                         out[iz, iy, ix] = -1.0
@@ -396,7 +405,8 @@ def _fill_holes(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
                 voxel_mm: float = FuseOptions.voxel_mm, trunc_mm: float = FuseOptions.trunc_mm,
                 min_carving_views: int = 1, common_from_grid: np.ndarray | None = None,
-                hole_vote_px: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                hole_vote_px: float = 0.0, band_carving: bool = False
+                ) -> tuple[np.ndarray, np.ndarray]:
     """Fuse depth maps into a truncated signed distance grid; space seen only behind surfaces
     is solid.
 
@@ -435,6 +445,12 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
     trunc_mm : truncation distance, mm (a few voxels, more than the depth noise).
     min_carving_views : see above (1: any view carves).
     hole_vote_px : see above (0: holes never vote).
+    band_carving : band depth (``DepthView.band``) more than ``trunc_mm`` behind a voxel, where
+        the measured depth nearest to that pixel is too, and small holes whose surroundings
+        are, count as views seeing the voxel free: where no measured depth votes, that many
+        (``min_carving_views``) carve it, and they count against the stray rule above. Else
+        band depth never carves (a fill that spread the floor over a blank patch of a face
+        left the space in front of it solid: plateaus on the turntable's box sides).
     common_from_grid : (4, 4) rigid pose of the grid's axes in the common frame (default:
         identity); ``lo_mm``, ``hi_mm`` and the returned origin are in the grid's frame.
 
@@ -460,6 +476,8 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
         if v.band is not None:
             band[k, :d.shape[0], :d.shape[1]] = v.band
     filled, near = _fill_holes(depth)
+    mfilled = (_fill_holes(np.where(band, np.float32(np.nan), depth))[0]
+               if band_carving and band.any() else np.zeros((1, 1, 1), np.float32))
     intr = np.array([[v.f_px, v.cx_px, v.cy_px] for v in views], np.float64)
     grid = np.eye(4) if common_from_grid is None else np.asarray(common_from_grid, np.float64)
     rect = np.stack([(np.linalg.inv(np.asarray(v.common_from_rect, np.float64)) @ grid)[:3]
@@ -468,7 +486,8 @@ def tsdf_volume(views: list[DepthView], lo_mm: np.ndarray, hi_mm: np.ndarray, *,
         _KERNEL.append(_vote_kernel())
     sdf = np.empty(tuple(shape), np.float32)
     _KERNEL[0](depth, wts, band, filled, near, float(hole_vote_px), intr, rect, lo,
-               float(voxel_mm), shape, float(trunc_mm), int(min_carving_views), sdf)
+               float(voxel_mm), shape, float(trunc_mm), int(min_carving_views),
+               bool(band_carving), mfilled, sdf)
     sdf[[0, -1], :, :] = 1.0
     sdf[:, [0, -1], :] = 1.0
     sdf[:, :, [0, -1]] = 1.0
@@ -624,71 +643,3 @@ def is_closed(faces: np.ndarray) -> bool:
     manifold there; :func:`edge_use` counts those.)
     """
     return bool(len(faces)) and bool(np.all(edge_use(faces) % 2 == 0))
-
-
-def supported_extent(local: np.ndarray, capture: np.ndarray, voxel_mm: float,
-                     share: float) -> tuple[float, float]:
-    """(lowest, highest) z of the points that at least two captures agree on, mm.
-
-    The points (in the region's frame, z up) are binned into voxels of ``voxel_mm``; a voxel
-    holding points of two or more captures is *supported* (one capture's stray depth rarely
-    falls in the same voxel as another's: on the turntable, 240 000 stray points under the
-    floor and above the objects, against a floor and box top that every capture sees). The
-    extent runs from the lowest to the highest slab (one voxel thick along z) with at least
-    ``share`` of the supported voxels of the fullest slab. ``share`` 0, or fewer than two
-    captures: the points' whole range.
-    """
-    z = local[:, 2]
-    if share <= 0 or len(np.unique(capture)) < 2:
-        return float(z.min()), float(z.max())
-    cell = np.floor(local / voxel_mm).astype(np.int64)
-    cmin = cell.min(axis=0)
-    cell -= cmin
-    dims = cell.max(axis=0) + 1
-    n_cap = int(capture.max()) + 1
-    key = (cell[:, 2] * dims[1] + cell[:, 1]) * dims[0] + cell[:, 0]
-    vox, count = np.unique(np.unique(key * n_cap + capture) // n_cap, return_counts=True)
-    slab = np.bincount(vox[count >= 2] // (dims[0] * dims[1]), minlength=int(dims[2]))
-    if not slab.any():
-        return float(z.min()), float(z.max())
-    ok = np.nonzero(slab >= share * slab.max())[0]
-    return float((ok[0] + cmin[2]) * voxel_mm), float((ok[-1] + 1 + cmin[2]) * voxel_mm)
-
-
-def grid_frame(points: np.ndarray, camera_centres: np.ndarray) -> np.ndarray:
-    """(4, 4) rigid ``common_from_grid``: axes along the principal directions of the points, z
-    the direction of least spread (a floor's normal) turned towards the cameras, origin at the
-    points' mean. A volume on these axes fits a turntable's floor and objects snugly.
-
-    Parameters
-    ----------
-    points : (N, 3) points in the common frame, mm (N >= 3).
-    camera_centres : (K, 3) camera positions in the common frame, mm.
-    """
-    mean = points.mean(axis=0)
-    _, vec = np.linalg.eigh(np.cov((points - mean).T))      # ascending eigenvalues
-    z = vec[:, 0]
-    if (np.asarray(camera_centres) - mean).mean(axis=0) @ z < 0:
-        z = -z
-    x = vec[:, 2] if vec[0, 2] >= 0 else -vec[:, 2]           # a fixed sign: reproducible
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
-    T[:3, 3] = mean
-    return T
-
-
-def nearest_axes_point(poses: list[np.ndarray]) -> np.ndarray:
-    """The point closest (least squares) to all cameras' optical axes: a turntable's centre.
-
-    Parameters
-    ----------
-    poses : (4, 4) ``common_from_rect`` of at least two cameras with non-parallel axes.
-    """
-    A = np.zeros((3, 3))
-    b = np.zeros(3)
-    for T in poses:
-        d = T[:3, 2] / np.linalg.norm(T[:3, 2])
-        P = np.eye(3) - np.outer(d, d)
-        A += P
-        b += P @ T[:3, 3]
-    return np.linalg.solve(A, b)

@@ -306,7 +306,8 @@ def run(ctx) -> None:
               for (d, g), T, b in zip(views, poses, bands)]
     sdf, origin = tsdf_volume(dviews, lo, hi, voxel_mm=p.voxel_mm, trunc_mm=p.trunc_mm,
                               min_carving_views=p.min_carving_views,
-                              common_from_grid=common_from_grid, hole_vote_px=p.hole_vote_px)
+                              common_from_grid=common_from_grid, hole_vote_px=p.hole_vote_px,
+                              band_carving=p.band_carving)
     # under the lowest slab two captures agree on, free space is one capture's stray depth:
     # solid (but for the empty border layer that closes the mesh), so a channel carved down
     # through the floor ends in a shallow pocket instead of a hole through the floor slab
