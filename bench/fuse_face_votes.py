@@ -22,18 +22,19 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import logging
 import pickle
+import sys
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from fuse_holes_truth import run_fuse_stage
 
 import workflow.core.fuse as core_fuse
 from workflow.io.rectified import read_geometry
 from workflow.io.truth import read_truth_depth
 from workflow.pipeline.config import load_project
-from workflow.stages import fuse
-from workflow.stages.base import StageContext
 
 
 def run_fuse(project, overrides: dict, out: Path) -> dict:
@@ -48,14 +49,9 @@ def run_fuse(project, overrides: dict, out: Path) -> dict:
 
     core_fuse.tsdf_volume = spy
     try:
-        work = project.work_dir
         params = dataclasses.replace(project.stage_params["fuse"], **overrides)
         out.mkdir(parents=True, exist_ok=True)
-        ctx = StageContext(spec=fuse.SPEC, project=project, params=params,
-                           inputs={s: work / s for s in ("register", "triangulate", "match",
-                                                         "rectify", "synth")},
-                           out=out, log=logging.getLogger("bench"), quiet=True)
-        fuse.run(ctx)
+        run_fuse_stage(project, params, out)
     finally:
         core_fuse.tsdf_volume = original
     kept["params"] = params

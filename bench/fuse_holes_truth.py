@@ -27,6 +27,17 @@ from workflow.stages import fuse
 from workflow.stages.base import StageContext
 
 
+def run_fuse_stage(project, params, out: Path) -> None:
+    """The fuse stage of this tree with ``params`` on the project's finished upstream outputs,
+    into ``out``."""
+    work = project.work_dir
+    ctx = StageContext(spec=fuse.SPEC, project=project, params=params,
+                       inputs={s: work / s for s in ("register", "triangulate", "match",
+                                                     "rectify", "synth")},
+                       out=out, log=logging.getLogger("bench"), quiet=True)
+    fuse.run(ctx)
+
+
 def main() -> int:
     project = load_project(Path(sys.argv[1] if len(sys.argv) > 1
                                 else "projects/turntable/project.yaml"))
@@ -45,11 +56,7 @@ def main() -> int:
     params = dataclasses.replace(project.stage_params["fuse"], depth_source="truth")
     out = Path("/tmp/fuse_holes_truth")
     out.mkdir(parents=True, exist_ok=True)
-    ctx = StageContext(spec=fuse.SPEC, project=project, params=params,
-                       inputs={s: work / s for s in ("register", "triangulate", "match",
-                                                     "rectify", "synth")},
-                       out=out, log=logging.getLogger("bench"), quiet=True)
-    fuse.run(ctx)
+    run_fuse_stage(project, params, out)
     print(json.dumps(json.loads((out / "fuse.json").read_text())["truth"]))
     return 0
 
