@@ -235,3 +235,22 @@ def test_a_user_depth_limit_still_applies_before_the_trust_bound(tmp_path):
     assert cloud.points_mm[:, 2].max() < 1001 and len(cloud) == h * 40   # ... but cut at 2 m
     (v, _, _, _), _ = run_mesh(tmp_path, project)
     assert v[:, 2].max() < 1001
+
+
+def test_sub_pixel_plateaus_are_no_discontinuity_but_a_step_between_them_is():
+    from workflow.core.matching import valid_median
+
+    # a ramp of 0.05 px per column where pairs of columns are matched as the clamp value of the
+    # sub-pixel fit, k + 0.5, 0.5-1.5 px below the true value (Bumblebee2: a quarter of the
+    # matches are such plateaus); then a real 3 px step between columns 62 and 63
+    w = 80
+    d = np.tile(30.0 + 0.05 * np.arange(w), (20, 1))
+    d[:, 63:] += 3.0
+    plateau = (np.arange(w) // 2) % 2 == 0
+    d[:, plateau] = np.floor(d[:, plateau]) - 0.5
+    d = d.astype(np.float32)
+    old = np.abs(np.diff(valid_median(d, 3), axis=1))
+    assert (old[:, 5:55] > 1).any()             # the plain 3 x 3 median keeps steps > 1 px
+    jump = D.nearby_jump_px(d, 0, 3)
+    assert (jump[:, 5:55] == 0).all()           # not on the ramp's plateaus
+    assert np.all(np.abs(jump[:, 62:64] - 3.0) < 0.5)   # the 3 px step (ramp: 0.05 px per px)

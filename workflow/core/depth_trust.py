@@ -49,8 +49,23 @@ class TrustOptions:
     matched_sigma_px: float = param(0.16, "disparity uncertainty of a match of confidence 1, px "
                                     "(1 sigma, 95 % of errors within 1.96 sigma); a match of "
                                     "confidence c gets this / sqrt(max(c, 0.05))", min=0.0)
-    plane_sigma_px: float = param(4.6, "disparity uncertainty of a plane-filled pixel, px",
+    plane_sigma_px: float = param(4.6, "disparity uncertainty of a plane-filled pixel whose "
+                                  "plane has no support near it (see fill_base_px), px",
                                   min=0.0)
+    fill_base_px: float = param(0.41, "plane-filled pixel with planefill's plane_support.pfm: "
+                                "disparity uncertainty next to a match on its plane, px; it "
+                                "grows by fill_slope_px per px of distance from the nearest one",
+                                min=0.0)
+    fill_slope_px: float = param(0.063, "growth of a plane-filled pixel's uncertainty with its "
+                                 "distance to the nearest match on its plane, px per px",
+                                 min=0.0)
+    fill_max_dist_px: float = param(8.0, "plane-filled pixels farther than this from every "
+                                    "match on their plane get plane_sigma_px, px", min=0.0)
+    fill_min_matches: int = param(1000, "a plane-filled pixel's plane needs at least this many "
+                                  "matches on it (within the fill's plane tolerance) for the "
+                                  "per-pixel uncertainty; with fewer, outside the plane's "
+                                  "support span or without plane_support.pfm the pixel gets "
+                                  "plane_sigma_px", min=1)
     interpolated_sigma_px: float = param(11.0, "disparity uncertainty of an interpolated "
                                          "(scanline-filled) pixel, px", min=0.0)
     support_radius_px: int = param(6, "radius of the matcher's support window, px (window 9 + "
@@ -74,6 +89,27 @@ def depth_step_mm(z_mm, f_px: float, baseline_mm: float) -> np.ndarray:
     return np.asarray(z_mm, np.float64) ** 2 / (f_px * baseline_mm)
 
 
+def median_without_plateaus(disp: np.ndarray, k: int) -> np.ndarray:
+    """k x k median (:func:`workflow.core.matching.valid_median`) of the finite disparities
+    that are not sub-pixel plateaus; plateaus and holes are holes.
+
+    A plateau is a value at exactly an integer + 0.5: the sub-pixel fit of the matcher ran into
+    its clamp half a pixel from the integer winner, so the value only says that the disparity is
+    somewhere near there (Bumblebee2: 21-27 % of the matches; Middlebury: 0.5-0.7 %). Plateaus
+    one integer apart differ by 1 px, one beside a fitted value by up to 1.5 px: steps of the
+    estimator, not of the surface; on Bumblebee2 chair01 they make 57 % of the neighbour pairs
+    that differ by more than 1 px after a plain 3 x 3 median (4 972 -> 2 158 without them).
+    A real edge still shows between the fitted values on either side; an edge of a surface
+    matched as plateaus only is missed.
+    """
+    from .matching import valid_median
+
+    d = np.asarray(disp, np.float32)
+    with np.errstate(invalid="ignore"):
+        plateau = d - np.floor(d) == 0.5
+    return valid_median(np.where(plateau, np.float32(np.inf), d), k)
+
+
 def nearby_jump_px(disparity: np.ndarray, radius_px: int, median_px: int = 0) -> np.ndarray:
     """(H, W) largest depth discontinuity within ``radius_px`` (a disc) of each pixel, px.
 
@@ -87,11 +123,9 @@ def nearby_jump_px(disparity: np.ndarray, radius_px: int, median_px: int = 0) ->
     """
     import cv2
 
-    from .matching import valid_median
-
     d = np.asarray(disparity, np.float64)
     if median_px:
-        d = valid_median(d.astype(np.float32), int(median_px)).astype(np.float64)
+        d = median_without_plateaus(d.astype(np.float32), int(median_px)).astype(np.float64)
     jump = np.zeros(d.shape)
     with np.errstate(invalid="ignore"):
         for axis in (0, 1):
@@ -111,15 +145,32 @@ def nearby_jump_px(disparity: np.ndarray, radius_px: int, median_px: int = 0) ->
     return jump
 
 
+def fill_sigma_px(support, opts: TrustOptions = TrustOptions()) -> np.ndarray:
+    """(N,) disparity sigma (px) of plane-filled points from their plane support (N, 3):
+    distance to the nearest on-plane match of the same segment, RMS residual of the plane's
+    on-plane matches (not used: it did not predict the error), their number (planefill's
+    ``plane_support.pfm``): ``fill_base_px + fill_slope_px * distance``; ``plane_sigma_px``
+    beyond ``fill_max_dist_px``, with fewer than ``fill_min_matches`` matches or where the
+    distance is not finite (outside the plane's support span); never more than it."""
+    s = np.asarray(support, np.float64).reshape(-1, 3)
+    dist, n = s[:, 0], s[:, 2]
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(dist) & (dist <= opts.fill_max_dist_px) & (n >= opts.fill_min_matches)
+    sig = opts.fill_base_px + opts.fill_slope_px * np.where(ok, dist, 0.0)
+    return np.where(ok, np.minimum(sig, opts.plane_sigma_px), opts.plane_sigma_px)
+
+
 def noise_sigma_px(source: np.ndarray, confidence: np.ndarray,
-                   opts: TrustOptions = TrustOptions()) -> np.ndarray:
+                   opts: TrustOptions = TrustOptions(), plane_support=None) -> np.ndarray:
     """Per-point disparity noise sigma (px) from the source code and the matching confidence.
 
-    Codes other than 2 (plane) and 3 (interpolated) count as matched.
+    Codes other than 2 (plane) and 3 (interpolated) count as matched. ``plane_support``: (N, 3)
+    per point (:func:`fill_sigma_px`); None: every plane-filled point gets ``plane_sigma_px``.
     """
     c = np.maximum(np.nan_to_num(np.asarray(confidence, np.float64), nan=0.0), CONFIDENCE_FLOOR)
     src = np.asarray(source)
-    return np.where(src == 2, opts.plane_sigma_px,
+    plane = opts.plane_sigma_px if plane_support is None else fill_sigma_px(plane_support, opts)
+    return np.where(src == 2, plane,
                     np.where(src == 3, opts.interpolated_sigma_px,
                              opts.matched_sigma_px / np.sqrt(c)))
 
@@ -135,7 +186,7 @@ class DepthSigma:
 
 def depth_sigma(z_mm: np.ndarray, pixel_rc: np.ndarray, source: np.ndarray,
                 confidence: np.ndarray, disparities, geometry,
-                opts: TrustOptions = TrustOptions()) -> DepthSigma:
+                opts: TrustOptions = TrustOptions(), plane_support=None) -> DepthSigma:
     """Depth uncertainty and trust of points at rectified pixels ``pixel_rc`` (row, col).
 
     Parameters
@@ -144,18 +195,26 @@ def depth_sigma(z_mm: np.ndarray, pixel_rc: np.ndarray, source: np.ndarray,
     pixel_rc : (N, 2) int rectified left pixel of each point.
     source, confidence : (N,) per-point source code and matching confidence.
     disparities : sequence of (H, W) disparity maps (px, non-finite = none) whose
-        discontinuities count (the map the points came from, and the matcher's own where a
-        fill replaced it: a fill can hide the jump the matcher's window straddled).
+        discontinuities count (the map the points came from first, and the matcher's own where
+        a fill replaced it: a fill can hide the jump the matcher's window straddled; the
+        later maps count for matched and interpolated points only).
     geometry : RectifiedGeometry (``f_px``, ``baseline_mm``).
     opts : TrustOptions.
+    plane_support : (H, W, 3) planefill's ``plane_support.pfm`` or None (:func:`fill_sigma_px`).
     """
     rc = np.asarray(pixel_rc, np.int64).reshape(-1, 2)
-    noise = noise_sigma_px(source, confidence, opts)
+    sup = None if plane_support is None else np.asarray(plane_support)[rc[:, 0], rc[:, 1]]
+    noise = noise_sigma_px(source, confidence, opts, sup)
     jump = np.zeros(len(rc))
-    for disp in disparities:
+    # a plane-filled value comes from no matching window: only the jumps of the map it is in
+    # count for it (measured: next to no jump of the dense map, the matcher's own jumps leave
+    # its error at 0.2-0.4 px; docs/triangulation.md)
+    filled = np.asarray(source).reshape(-1) == 2
+    for i, disp in enumerate(disparities):
         if disp is not None and len(rc):
             near = nearby_jump_px(disp, opts.support_radius_px, opts.jump_median_px)
-            jump = np.maximum(jump, near[rc[:, 0], rc[:, 1]])
+            near = near[rc[:, 0], rc[:, 1]]
+            jump = np.maximum(jump, near if i == 0 else np.where(filled, 0.0, near))
     step = depth_step_mm(z_mm, geometry.f_px, geometry.baseline_mm)
     sigma = step * np.hypot(noise, jump / 2.0)
     if opts.trusted_sigma_pct is None:

@@ -480,7 +480,7 @@ def drop_speckles(disparity: np.ndarray, confidence: np.ndarray | None, min_disp
 def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
          confidence: np.ndarray | None, min_disp: float, max_disp: float,
          opts: FillOptions = FillOptions(), seed: int = 0, *,
-         edge_range: tuple[float, float] | None = None, views=None):
+         edge_range: tuple[float, float] | None = None, views=None, info: dict | None = None):
     """Merge window matching with plane fill into a 100 % dense disparity.
 
     Parameters
@@ -495,6 +495,8 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     edge_range : disparity range of the edge matching (default ``(min_disp, max_disp)``); it
         is intersected with the search range.
     views : :func:`start_views` of the same views and ``opts``, started earlier (None: here).
+    info : a dict that the trusted variant fills with what its planes rest on (``labels``,
+        ``planes``, ``window_planes``, spans ``lo``/``hi``; core/fill_sigma.py reads them).
 
     Returns
     -------
@@ -605,6 +607,8 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     # nearest trusted values (_compose). Measured against giving such segments the plane of their
     # neighbour furthest back: that was 0.1-1.2 points of bad-2 worse on Art, ArtL and Midd1.
     pd = ft.bounded_planes(planes, labels, lo, hi, opts.bound_margin_px)
+    if info is not None:
+        info.update(labels=labels, planes=planes, window_planes=wplanes, lo=lo, hi=hi)
     dense, source = _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts,
                              doubtful, pd=pd)
     if opts.behind_gain >= 0:   # walls only occluding edges bound: workflow/core/fill_behind.py

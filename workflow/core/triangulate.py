@@ -112,14 +112,15 @@ class PointCloud:
                        pixel_rc=self.pixel_rc[keep], **opt)
 
     def with_depth_sigma(self, disparities, geometry,
-                         opts: TrustOptions = TrustOptions()) -> "PointCloud":
+                         opts: TrustOptions = TrustOptions(), plane_support=None) -> "PointCloud":
         """The cloud with ``sigma_z_mm``, ``sigma_noise_z_mm`` and ``trusted`` computed from its
-        source, confidence and pixel (:func:`workflow.core.depth_trust.depth_sigma`)."""
+        source, confidence and pixel (:func:`workflow.core.depth_trust.depth_sigma`;
+        ``plane_support``: planefill's per-pixel support of its planes, or None)."""
         from .depth_trust import depth_sigma
 
         z = to_rectified(self.points_mm, geometry, self.frame)[:, 2]
         s = depth_sigma(z, self.pixel_rc, self.source, self.confidence, disparities, geometry,
-                        opts)
+                        opts, plane_support)
         return replace(self, sigma_z_mm=s.sigma_z_mm, sigma_noise_z_mm=s.sigma_noise_z_mm,
                        trusted=s.trusted)
 

@@ -4,7 +4,11 @@ Inputs: ``match`` (``<cap>/disparity.pfm``, ``<cap>/confidence.pfm``) and ``rect
 (``<cap>/left.png``, ``<cap>/right.png``: the colour views that are segmented).
 Outputs per capture ``<cap>/``: ``disparity.pfm`` (float32, finite everywhere) and
 ``source.png`` (uint8 per pixel: 1 matched, 2 plane-filled, 3 interpolated; 0 is not used
-because every pixel gets a value). See docs/planefill.md. For a synthetic capture (``synth?``)
+because every pixel gets a value) and ``plane_support.pfm`` (float32 H x W x 3, per pixel: the
+distance in px to the nearest kept match on the pixel's own plane, inf where the pixel is not
+plane-filled inside its plane's support; the RMS residual in px of the plane's on-plane matches;
+their number; core/fill_sigma.py, used by the triangulate stage's uncertainty). See
+docs/planefill.md. For a synthetic capture (``synth?``)
 also ``truth_error.pfm`` (dense - exact rectified truth, NaN without truth) and the metrics
 ``truth_bad1``, ``truth_bad2`` (% of pixels with truth off by more than 1 / 2 px).
 
@@ -46,6 +50,7 @@ def _fill_capture(name, mdir, rdir, out, synth, p):
 
     import numpy as np
 
+    from ..core.fill_sigma import plane_support
     from ..core.mondrian import INTERPOLATED, MATCHED, PLANE, edge_search_range, fill, range_top
     from ..io.images import read_image, read_pfm, write_image, write_pfm
     from ..io.rectified import read_geometry
@@ -76,11 +81,14 @@ def _fill_capture(name, mdir, rdir, out, synth, p):
                         f"{d_min:g}-{d_max:g} px")
     t0 = time.perf_counter()
     # inside the match's [d_min, d_max) (core.mondrian.range_top)
-    dense, source = fill(left, right, disp, conf, d_min, range_top(d_max), p, edge_range=edges)
+    info = {}
+    dense, source = fill(left, right, disp, conf, d_min, range_top(d_max), p, edge_range=edges,
+                         info=info)
     seconds = time.perf_counter() - t0
     out.mkdir(parents=True, exist_ok=True)
     write_pfm(out / "disparity.pfm", dense)
     write_image(out / "source.png", source)
+    write_pfm(out / "plane_support.pfm", plane_support(dense, source, info, p.plane_tol_px))
     n = source.size
     for code, label in ((MATCHED, "matched"), (PLANE, "plane_filled"),
                         (INTERPOLATED, "interpolated")):

@@ -4,7 +4,9 @@ Inputs
 ------
 ``disparity=planefill|match``  ``<cap>/disparity.pfm`` (px, inf = none) and ``<cap>/source.png``
                      (0 none, 1 matched, 2 plane-filled, 3 interpolated; required from
-                     planefill, used from match when it writes one, else every point is 1)
+                     planefill, used from match when it writes one, else every point is 1);
+                     ``<cap>/plane_support.pfm`` from planefill (the support of each
+                     plane-filled pixel: its disparity sigma, core/depth_trust.fill_sigma_px)
 ``match?``           ``<cap>/confidence.pfm`` (float32 in [0, 1]); ``<cap>/disparity.pfm``, whose
                      depth discontinuities count towards the uncertainty too when a fill
                      replaced it
@@ -92,7 +94,15 @@ def _triangulate_capture(cap, disp_stage, disp_dir, rect_dir, match_dir, out, p)
         match_disp = read_pfm(match_dir / cap / "disparity.pfm")
         if match_disp.shape != disp.shape:
             match_disp = None
-    cloud = cloud.with_depth_sigma((disp, match_disp), geom, p)
+    support = None    # planefill's per-pixel support of its planes (core/fill_sigma.py)
+    sup_path = disp_dir / cap / "plane_support.pfm"
+    if disp_stage == "planefill" and sup_path.is_file():
+        support = read_pfm(sup_path)
+        if support.shape != disp.shape + (3,):
+            raise InputError(f"plane_support.pfm is {support.shape[1]}x{support.shape[0]}, the "
+                             f"disparity {disp.shape[1]}x{disp.shape[0]}", path=str(sup_path),
+                             fix="rerun the stages from planefill")
+    cloud = cloud.with_depth_sigma((disp, match_disp), geom, p, support)
     n_in = len(cloud)
     cloud, removed = remove_outliers(
         cloud, statistical_neighbors=p.statistical_neighbors,
