@@ -115,7 +115,7 @@ def calibration_tables(scenes: list[Path], runs: Path) -> str:
     out = []
     for label, sel in (("choosing", [s for s in scenes if s.name in CHOSEN]),
                        ("checking", [s for s in scenes if s.name not in CHOSEN])):
-        err, conf, src, jump = [], [], [], []
+        err, conf, src, jump, sup, jd = [], [], [], [], [], []
         for sd in sel:
             work = runs / sd.name / "work"
             gt = read_pfm(sd / "disp0GT.pfm")
@@ -129,7 +129,14 @@ def calibration_tables(scenes: list[Path], runs: Path) -> str:
             j = np.maximum(nearby_jump_px(disp, 6), nearby_jump_px(
                 read_pfm(work / "match" / sd.name / "disparity.pfm"), 6))
             jump.append(j[rr, cc][ok])
+            # plane-filled pixels: their support (planefill's plane_support.pfm) and the jumps of
+            # the dense map alone, as depth_trust counts them (3 x 3 median without plateaus)
+            sp_path = work / "planefill" / sd.name / "plane_support.pfm"
+            sup.append(read_pfm(sp_path)[rr, cc][ok] if sp_path.is_file()
+                       else np.full((int(ok.sum()), 3), [np.inf, 0, 0]))
+            jd.append(nearby_jump_px(disp, 6, 3)[rr, cc][ok])
         e, c, s, j = (np.concatenate(x) for x in (err, conf, src, jump))
+        sup, jd = np.concatenate(sup), np.concatenate(jd)
         out += [f"**{label} scenes** ({', '.join(x.name for x in sel)}): disparity error, px, "
                 "of points with no discontinuity within 6 px (J = 0) unless stated", "",
                 "| points | n | median confidence | sigma (95 % / 1.96) | sigma x sqrt(c) |",
@@ -150,6 +157,27 @@ def calibration_tables(scenes: list[Path], runs: Path) -> str:
                 out.append(f"| {name} | {b.sum()} | | {spread(e[b]):.3f} | "
                            f"(median J {np.median(j[b]):.1f}) |" if "J" in name else
                            f"| {name} | {b.sum()} | | {spread(e[b]):.3f} | |")
+        out += ["", ("plane-filled points by their support (plane_support.pfm: distance to the "
+                     "nearest match on their plane; planes with >= 1000 such matches) and the "
+                     "jumps of the dense map alone (J_dense)"), "",
+                "| plane-filled points | n | mean distance px | sigma (95 % / 1.96) |",
+                "|---|---:|---:|---:|"]
+        fill = s == 2
+        dist, n_on = sup[:, 0], sup[:, 2]
+        ok = fill & (n_on >= 1000) & np.isfinite(dist)
+        for lo, hi in ((0, 1), (1, 2), (2, 3), (3, 5), (5, 8), (8, 12), (12, 20)):
+            b = ok & (jd == 0) & (dist > lo) & (dist <= hi)
+            if b.sum() > 30:
+                out.append(f"| supported, J_dense = 0, distance in ({lo}, {hi}] | {b.sum()} | "
+                           f"{dist[b].mean():.1f} | {spread(e[b]):.3f} |")
+        for name, b in (("supported, J_dense in (1, 4] px, distance <= 8", ok & (dist <= 8) &
+                         (jd > 1) & (jd <= 4)),
+                        ("supported, J_dense > 4 px, distance <= 8", ok & (dist <= 8) & (jd > 4)),
+                        ("fewer than 1000 matches on the plane", fill & (n_on < 1000)),
+                        ("outside the plane's support span (distance inf)",
+                         fill & ~np.isfinite(dist))):
+            if b.sum() > 30:
+                out.append(f"| {name} | {b.sum()} | | {spread(e[b]):.3f} |")
         out.append("")
     return "\n".join(out)
 

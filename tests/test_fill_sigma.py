@@ -66,7 +66,7 @@ def _one_plane_fill(h=60, w=200, span=(60.0, 64.0)):
     """A hand-made fill of one segment with the exact plane d = 60 + 0.04 x, whose matches (every
     other pixel of the columns x < 100) span d = 60-64: right of them the plane is carried on
     beyond what its support measured."""
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    xx = np.mgrid[0:h, 0:w][1].astype(np.float64)
     truth = 60.0 + 0.04 * xx
     source = np.full((h, w), 2, np.uint8)
     source[:, :100:2] = 1
@@ -79,7 +79,7 @@ def _one_plane_fill(h=60, w=200, span=(60.0, 64.0)):
 
 
 def test_a_plane_fill_beyond_its_support_is_not_trusted():
-    dense, source, info, truth = _one_plane_fill()
+    dense, source, info, _ = _one_plane_fill()
     sup = plane_support(dense, source, info)
     h, w = source.shape
     rows, cols = np.nonzero(source == 2)

@@ -19,9 +19,8 @@ convention of :mod:`workflow.core.depth_trust`). Pure numpy/scipy, no files.
 
 from __future__ import annotations
 
-import numpy as np
-
 import numba
+import numpy as np
 
 PLANE = 2   # source code of plane-filled pixels (core.mondrian.PLANE)
 MATCHED = 1
