@@ -240,17 +240,33 @@ def test_a_user_depth_limit_still_applies_before_the_trust_bound(tmp_path):
 def test_sub_pixel_plateaus_are_no_discontinuity_but_a_step_between_them_is():
     from workflow.core.matching import valid_median
 
-    # a ramp of 0.05 px per column where pairs of columns are matched as the clamp value of the
+    # a ramp of 0.05 px per column where pairs of rows are matched as the clamp value of the
     # sub-pixel fit, k + 0.5, 0.5-1.5 px below the true value (Bumblebee2: a quarter of the
-    # matches are such plateaus); then a real 3 px step between columns 62 and 63
+    # matches are such plateaus, in runs); then a real 3 px step between columns 62 and 63
     w = 80
     d = np.tile(30.0 + 0.05 * np.arange(w), (20, 1))
     d[:, 63:] += 3.0
-    plateau = (np.arange(w) // 2) % 2 == 0
-    d[:, plateau] = np.floor(d[:, plateau]) - 0.5
+    plateau = (np.arange(20) // 2) % 2 == 0
+    d[plateau] = np.floor(d[plateau]) - 0.5
     d = d.astype(np.float32)
-    old = np.abs(np.diff(valid_median(d, 3), axis=1))
+    old = np.maximum(np.abs(np.diff(valid_median(d, 3), axis=0))[:, :-1],
+                     np.abs(np.diff(valid_median(d, 3), axis=1))[:-1])
     assert (old[:, 5:55] > 1).any()             # the plain 3 x 3 median keeps steps > 1 px
     jump = D.nearby_jump_px(d, 0, 3)
     assert (jump[:, 5:55] == 0).all()           # not on the ramp's plateaus
-    assert np.all(np.abs(jump[:, 62:64] - 3.0) < 0.5)   # the 3 px step (ramp: 0.05 px per px)
+    rows = ~plateau                              # the fitted rows show the 3 px step
+    assert np.all(np.abs(jump[rows][:, 62:64] - 3.0) < 0.2)
+
+
+def test_a_slanted_surface_is_no_discontinuity_but_a_step_on_it_is():
+    # a floor seen at a grazing angle: 0.9 px per row, +- 0.2 px of matching noise (uniform;
+    # the default matcher's 95 % / 1.96 is 0.3-0.4 px); then a box edge of 4 px across rows 30/31
+    rng = np.random.default_rng(0)
+    d = 20.0 + 0.9 * np.arange(60)[:, None] + np.zeros((1, 40))
+    d[31:] += 4.0
+    d = (d + rng.uniform(-0.2, 0.2, d.shape)).astype(np.float32)
+    assert (np.abs(np.diff(d, axis=0)) > 1).mean() > 0.2      # a plain 1 px test fires there
+    jump = D.nearby_jump_px(d, 0, 0)
+    assert (jump[5:26] == 0).all() and (jump[36:55] == 0).all()
+    # the step reads its size beyond the floor's slope, within the noise
+    assert np.all(np.abs(jump[30:32, 2:-2] - 4.0) < 1.0)

@@ -110,11 +110,34 @@ def median_without_plateaus(disp: np.ndarray, k: int) -> np.ndarray:
     return valid_median(np.where(plateau, np.float32(np.inf), d), k)
 
 
+def surface_slope(diff: np.ndarray, axis: int) -> np.ndarray:
+    """The slope of the surface at each neighbour step ``diff`` (``np.diff`` along ``axis``):
+    the minmod of the steps before and after it (the one of smaller size when they have the same
+    sign, else 0; 0 where neither is finite, the finite one's where one is missing).
+
+    A slanted surface changes its disparity by the same amount at every step (the Bumblebee2
+    chair01 carpet: 0.4-0.5 px per row), so a step is a discontinuity only by what that slope
+    does not explain; a step between two surfaces has the surfaces' small slopes on either
+    side and keeps its size, also when the matcher spread it over two pixels (one side then
+    shares the step, the other does not: minmod takes the other).
+    """
+    n = diff.shape[axis]
+    pad = [(0, 0)] * 2
+    pad[axis] = (1, 1)
+    p = np.pad(diff, pad, constant_values=np.nan)
+    a = np.take(p, np.arange(0, n), axis=axis)
+    b = np.take(p, np.arange(2, n + 2), axis=axis)
+    a = np.where(np.isfinite(a), a, np.where(np.isfinite(b), b, 0.0))
+    b = np.where(np.isfinite(b), b, a)
+    return np.where(a * b > 0, np.sign(a) * np.minimum(np.abs(a), np.abs(b)), 0.0)
+
+
 def nearby_jump_px(disparity: np.ndarray, radius_px: int, median_px: int = 0) -> np.ndarray:
     """(H, W) largest depth discontinuity within ``radius_px`` (a disc) of each pixel, px.
 
     A discontinuity is a pair of 4-neighbours whose finite disparities differ by more than
-    :data:`DISCONTINUITY_PX`; both pixels of the pair carry its size. 0 where none is near.
+    :data:`DISCONTINUITY_PX` beyond the slope of the surface there (:func:`surface_slope`);
+    both pixels of the pair carry that excess. 0 where none is near.
     With ``median_px`` (3 or 5) the pairs are compared on the ``median_px`` x ``median_px``
     median of the finite disparities (holes stay holes): a step between two surfaces keeps its
     size under a median, an isolated pixel off its neighbours by the matcher's noise is gone.
@@ -129,7 +152,8 @@ def nearby_jump_px(disparity: np.ndarray, radius_px: int, median_px: int = 0) ->
     jump = np.zeros(d.shape)
     with np.errstate(invalid="ignore"):
         for axis in (0, 1):
-            step = np.abs(np.diff(d, axis=axis))
+            diff = np.diff(d, axis=axis)
+            step = np.abs(diff - surface_slope(diff, axis))
             step[~np.isfinite(step)] = 0.0
             step[step <= DISCONTINUITY_PX] = 0.0
             lo = [slice(None)] * 2
