@@ -117,7 +117,7 @@ def surface_slope(diff: np.ndarray, axis: int) -> np.ndarray:
 
     A slanted surface changes its disparity by the same amount at every step (the Bumblebee2
     chair01 carpet: 0.4-0.5 px per row), so a step is a discontinuity only by what that slope
-    does not explain; a step between two surfaces has the surfaces' small slopes on either
+    does not explain (its size less the slope's: noise against the slope is no edge either); a step between two surfaces has the surfaces' small slopes on either
     side and keeps its size, also when the matcher spread it over two pixels (one side then
     shares the step, the other does not: minmod takes the other).
     """
@@ -153,7 +153,7 @@ def nearby_jump_px(disparity: np.ndarray, radius_px: int, median_px: int = 0) ->
     with np.errstate(invalid="ignore"):
         for axis in (0, 1):
             diff = np.diff(d, axis=axis)
-            step = np.abs(diff - surface_slope(diff, axis))
+            step = np.abs(diff) - np.abs(surface_slope(diff, axis))
             step[~np.isfinite(step)] = 0.0
             step[step <= DISCONTINUITY_PX] = 0.0
             lo = [slice(None)] * 2
