@@ -102,12 +102,26 @@ def median_without_plateaus(disp: np.ndarray, k: int) -> np.ndarray:
     A real edge still shows between the fitted values on either side; an edge of a surface
     matched as plateaus only is missed.
     """
-    from .matching import valid_median
+    return neighbour_median(disp, k, keep_holes=True)
+
+
+def neighbour_median(disp: np.ndarray, k: int, keep_holes: bool = False) -> np.ndarray:
+    """k x k median of the finite values that are not sub-pixel plateaus (the
+    :func:`workflow.core.matching.valid_median` checkerboard: where those are fewer than the
+    rest, NaN), at every pixel; with ``keep_holes`` the pixels that are holes or plateaus are
+    holes (inf) in the result."""
+    import cv2
 
     d = np.asarray(disp, np.float32)
     with np.errstate(invalid="ignore"):
-        plateau = d - np.floor(d) == 0.5
-    return valid_median(np.where(plateau, np.float32(np.inf), d), k)
+        skip = ~np.isfinite(d) | (d - np.floor(d) == 0.5)
+    big = np.float32(1e6)
+    checker = (np.add.outer(np.arange(d.shape[0]), np.arange(d.shape[1])) % 2).astype(bool)
+    med = cv2.medianBlur(np.where(skip, np.where(checker, big, -big), d).astype(np.float32), k)
+    out = np.where(np.abs(med) < big / 2, med, np.float32(np.nan))
+    if keep_holes:
+        out = np.where(skip, np.float32(np.inf), np.where(np.isnan(out), d, out))
+    return out.astype(np.float32, copy=False)
 
 
 def surface_slope(diff: np.ndarray, axis: int) -> np.ndarray:
@@ -147,7 +161,13 @@ def nearby_jump_px(disparity: np.ndarray, radius_px: int, median_px: int = 0) ->
     import cv2
 
     d = np.asarray(disparity, np.float64)
+    own = np.zeros(d.shape)
     if median_px:
+        # a value off the median of its neighbourhood (plateaus left out) is uncertain by that
+        # much itself: the median hides it from the pairs, but not from its own point
+        with np.errstate(invalid="ignore"):
+            own = np.abs(d - neighbour_median(d.astype(np.float32), int(median_px)))
+        own[~np.isfinite(own) | (own <= DISCONTINUITY_PX)] = 0.0
         d = median_without_plateaus(d.astype(np.float32), int(median_px)).astype(np.float64)
     jump = np.zeros(d.shape)
     with np.errstate(invalid="ignore"):
@@ -166,7 +186,7 @@ def nearby_jump_px(disparity: np.ndarray, radius_px: int, median_px: int = 0) ->
         yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
         disc = (xx ** 2 + yy ** 2 <= r * r + r).astype(np.uint8)
         jump = cv2.dilate(jump.astype(np.float32), disc, borderType=cv2.BORDER_REPLICATE)
-    return jump
+    return np.maximum(jump, own)
 
 
 def fill_sigma_px(support, opts: TrustOptions = TrustOptions()) -> np.ndarray:
