@@ -43,14 +43,14 @@ def test_a_well_supported_plane_fill_is_trusted_and_accurate():
     rows, cols = np.nonzero(holes & (source == PLANE))
     assert len(rows) > 0.5 * holes.sum()          # most of the holes are plane-filled
     z = F_PX * B_MM / dense[rows, cols]
-    s = D.depth_sigma(z, np.c_[rows, cols], source[rows, cols], np.zeros(len(rows)), (), g,
+    o = D.TrustOptions(fill_support=True)
+    s = D.depth_sigma(z, np.c_[rows, cols], source[rows, cols], np.zeros(len(rows)), (), g, o,
                       plane_support=sup)
     z_true = F_PX * B_MM / truth[rows, cols]
     # a filled pixel within 3 px of a match on its plane, where that plane has the support the
     # model asks for (>= fill_min_matches matches), has sigma <= 0.41 + 3 x 0.063 = 0.6 px,
     # within the 1 % bound at d = 80-92 px (0.8-0.92 px): trusted. (A hole across a segment
     # border is farther from its own segment's matches.) With the flat 4.6 px none would be.
-    o = D.TrustOptions()
     dist = sup[rows, cols, 0]
     supported = (sup[rows, cols, 2] >= o.fill_min_matches) & (dist <= 3)
     assert supported.mean() > 0.5
@@ -83,9 +83,9 @@ def test_a_plane_fill_beyond_its_support_is_not_trusted():
     sup = plane_support(dense, source, info)
     h, w = source.shape
     rows, cols = np.nonzero(source == 2)
-    sig = D.fill_sigma_px(sup[rows, cols])
+    o = D.TrustOptions(fill_support=True)
+    sig = D.fill_sigma_px(sup[rows, cols], o)
     inside, beyond = cols < 100, cols > 102
-    o = D.TrustOptions()
     # beside the matches (1 px away): fill_base_px + fill_slope_px = 0.47 px, within the 1 %
     # bound at d = 60-64 px
     assert np.allclose(sig[inside], o.fill_base_px + o.fill_slope_px)
@@ -93,8 +93,12 @@ def test_a_plane_fill_beyond_its_support_is_not_trusted():
     assert np.all(sig[beyond] == o.plane_sigma_px)
     z = F_PX * B_MM / dense[rows, cols]
     s = D.depth_sigma(z, np.c_[rows, cols], source[rows, cols], np.zeros(len(rows)), (),
-                      geometry(w, h), plane_support=sup)
+                      geometry(w, h), o, plane_support=sup)
     assert s.trusted[inside].all() and not s.trusted[beyond].any()
+    # off (the default): the flat sigma of a plane fill everywhere, nothing trusted
+    off = D.depth_sigma(z, np.c_[rows, cols], source[rows, cols], np.zeros(len(rows)), (),
+                        geometry(w, h), plane_support=sup)
+    assert not off.trusted.any()
 
 
 def test_the_nearest_match_must_lie_on_the_pixels_own_plane():

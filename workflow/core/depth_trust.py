@@ -52,6 +52,11 @@ class TrustOptions:
     plane_sigma_px: float = param(4.6, "disparity uncertainty of a plane-filled pixel whose "
                                   "plane has no support near it (see fill_base_px), px",
                                   min=0.0)
+    fill_support: bool = param(False, "use planefill's plane_support.pfm for plane-filled "
+                               "pixels (fill_base_px ...); off: every plane-filled pixel gets "
+                               "plane_sigma_px. Off by default: on the checking scenes of "
+                               "Middlebury the supported fills were 4-5 x worse than on the "
+                               "choosing ones (docs/triangulation.md)")
     fill_base_px: float = param(0.41, "plane-filled pixel with planefill's plane_support.pfm: "
                                 "disparity uncertainty next to a match on its plane, px; it "
                                 "grows by fill_slope_px per px of distance from the nearest one",
@@ -89,91 +94,36 @@ def depth_step_mm(z_mm, f_px: float, baseline_mm: float) -> np.ndarray:
     return np.asarray(z_mm, np.float64) ** 2 / (f_px * baseline_mm)
 
 
-def median_without_plateaus(disp: np.ndarray, k: int) -> np.ndarray:
-    """k x k median (:func:`workflow.core.matching.valid_median`) of the finite disparities
-    that are not sub-pixel plateaus; plateaus and holes are holes.
-
-    A plateau is a value at exactly an integer + 0.5: the sub-pixel fit of the matcher ran into
-    its clamp half a pixel from the integer winner, so the value only says that the disparity is
-    somewhere near there (Bumblebee2: 21-27 % of the matches; Middlebury: 0.5-0.7 %). Plateaus
-    one integer apart differ by 1 px, one beside a fitted value by up to 1.5 px: steps of the
-    estimator, not of the surface; on Bumblebee2 chair01 they make 57 % of the neighbour pairs
-    that differ by more than 1 px after a plain 3 x 3 median (4 972 -> 2 158 without them).
-    A real edge still shows between the fitted values on either side; an edge of a surface
-    matched as plateaus only is missed.
-    """
-    return neighbour_median(disp, k, keep_holes=True)
-
-
-def neighbour_median(disp: np.ndarray, k: int, keep_holes: bool = False) -> np.ndarray:
-    """k x k median of the finite values that are not sub-pixel plateaus (the
-    :func:`workflow.core.matching.valid_median` checkerboard: where those are fewer than the
-    rest, NaN), at every pixel; with ``keep_holes`` the pixels that are holes or plateaus are
-    holes (inf) in the result."""
-    import cv2
-
-    d = np.asarray(disp, np.float32)
-    with np.errstate(invalid="ignore"):
-        skip = ~np.isfinite(d) | (d - np.floor(d) == 0.5)
-    big = np.float32(1e6)
-    checker = (np.add.outer(np.arange(d.shape[0]), np.arange(d.shape[1])) % 2).astype(bool)
-    med = cv2.medianBlur(np.where(skip, np.where(checker, big, -big), d).astype(np.float32), k)
-    out = np.where(np.abs(med) < big / 2, med, np.float32(np.nan))
-    if keep_holes:
-        out = np.where(skip, np.float32(np.inf), np.where(np.isnan(out), d, out))
-    return out.astype(np.float32, copy=False)
-
-
-def surface_slope(diff: np.ndarray, axis: int) -> np.ndarray:
-    """The slope of the surface at each neighbour step ``diff`` (``np.diff`` along ``axis``):
-    the minmod of the steps before and after it (the one of smaller size when they have the same
-    sign, else 0; 0 where neither is finite, the finite one's where one is missing).
-
-    A slanted surface changes its disparity by the same amount at every step (the Bumblebee2
-    chair01 carpet: 0.4-0.5 px per row), so a step is a discontinuity only by what that slope
-    does not explain (its size less the slope's: noise against the slope is no edge either); a step between two surfaces has the surfaces' small slopes on either
-    side and keeps its size, also when the matcher spread it over two pixels (one side then
-    shares the step, the other does not: minmod takes the other).
-    """
-    n = diff.shape[axis]
-    pad = [(0, 0)] * 2
-    pad[axis] = (1, 1)
-    p = np.pad(diff, pad, constant_values=np.nan)
-    a = np.take(p, np.arange(0, n), axis=axis)
-    b = np.take(p, np.arange(2, n + 2), axis=axis)
-    a = np.where(np.isfinite(a), a, np.where(np.isfinite(b), b, 0.0))
-    b = np.where(np.isfinite(b), b, a)
-    return np.where(a * b > 0, np.sign(a) * np.minimum(np.abs(a), np.abs(b)), 0.0)
-
-
 def nearby_jump_px(disparity: np.ndarray, radius_px: int, median_px: int = 0) -> np.ndarray:
     """(H, W) largest depth discontinuity within ``radius_px`` (a disc) of each pixel, px.
 
     A discontinuity is a pair of 4-neighbours whose finite disparities differ by more than
-    :data:`DISCONTINUITY_PX` beyond the slope of the surface there (:func:`surface_slope`);
-    both pixels of the pair carry that excess. 0 where none is near.
+    :data:`DISCONTINUITY_PX`; both pixels of the pair carry its size. 0 where none is near.
     With ``median_px`` (3 or 5) the pairs are compared on the ``median_px`` x ``median_px``
     median of the finite disparities (holes stay holes): a step between two surfaces keeps its
-    size under a median, an isolated pixel off its neighbours by the matcher's noise is gone.
+    size under a median, an isolated pixel off its neighbours by the matcher's noise is gone
+    from the pairs; it keeps its own distance to the median (when over 1 px) for itself.
     Without it, such pixels (on a real carpet at 30-40 px of disparity, 1.5 % of the neighbour
     pairs differ by more than 1 px) each spread a disc of distrust, and the mesh gets round holes.
     """
     import cv2
 
+    from .matching import valid_median
+
     d = np.asarray(disparity, np.float64)
     own = np.zeros(d.shape)
     if median_px:
-        # a value off the median of its neighbourhood (plateaus left out) is uncertain by that
-        # much itself: the median hides it from the pairs, but not from its own point
+        med = valid_median(d.astype(np.float32), int(median_px)).astype(np.float64)
+        # a value off the median of its neighbourhood is uncertain by that much itself: the
+        # median hides it from the pairs, not from its own point
         with np.errstate(invalid="ignore"):
-            own = np.abs(d - neighbour_median(d.astype(np.float32), int(median_px)))
+            own = np.abs(d - med)
         own[~np.isfinite(own) | (own <= DISCONTINUITY_PX)] = 0.0
-        d = median_without_plateaus(d.astype(np.float32), int(median_px)).astype(np.float64)
+        d = med
     jump = np.zeros(d.shape)
     with np.errstate(invalid="ignore"):
         for axis in (0, 1):
-            diff = np.diff(d, axis=axis)
-            step = np.abs(diff) - np.abs(surface_slope(diff, axis))
+            step = np.abs(np.diff(d, axis=axis))
             step[~np.isfinite(step)] = 0.0
             step[step <= DISCONTINUITY_PX] = 0.0
             lo = [slice(None)] * 2
@@ -209,11 +159,13 @@ def noise_sigma_px(source: np.ndarray, confidence: np.ndarray,
     """Per-point disparity noise sigma (px) from the source code and the matching confidence.
 
     Codes other than 2 (plane) and 3 (interpolated) count as matched. ``plane_support``: (N, 3)
-    per point (:func:`fill_sigma_px`); None: every plane-filled point gets ``plane_sigma_px``.
+    per point (:func:`fill_sigma_px`, used with ``opts.fill_support``); None: every plane-filled
+    point gets ``plane_sigma_px``.
     """
     c = np.maximum(np.nan_to_num(np.asarray(confidence, np.float64), nan=0.0), CONFIDENCE_FLOOR)
     src = np.asarray(source)
-    plane = opts.plane_sigma_px if plane_support is None else fill_sigma_px(plane_support, opts)
+    plane = opts.plane_sigma_px if plane_support is None or not opts.fill_support else \
+        fill_sigma_px(plane_support, opts)
     return np.where(src == 2, plane,
                     np.where(src == 3, opts.interpolated_sigma_px,
                              opts.matched_sigma_px / np.sqrt(c)))
