@@ -12,7 +12,8 @@ than a Gaussian). It has two parts, added in quadrature:
 
 noise
     matched pixels (source 1): ``matched_sigma_px / sqrt(max(c, 0.05))`` for the matching
-    confidence ``c``; plane-filled (2) ``plane_sigma_px``; interpolated (3)
+    confidence ``c``; plane-filled (2) ``plane_sigma_px`` (with ``fill_support``, from the
+    support of the pixel's plane, :func:`fill_sigma_px`); interpolated (3)
     ``interpolated_sigma_px``. The constants were measured against Middlebury ground truth
     (docs/triangulation.md: chosen on four scenes, checked on the other three).
 straddle
@@ -49,8 +50,8 @@ class TrustOptions:
     matched_sigma_px: float = param(0.16, "disparity uncertainty of a match of confidence 1, px "
                                     "(1 sigma, 95 % of errors within 1.96 sigma); a match of "
                                     "confidence c gets this / sqrt(max(c, 0.05))", min=0.0)
-    plane_sigma_px: float = param(4.6, "disparity uncertainty of a plane-filled pixel whose "
-                                  "plane has no support near it (see fill_base_px), px",
+    plane_sigma_px: float = param(4.6, "disparity uncertainty of a plane-filled pixel, px (with "
+                                  "fill_support: of one whose plane has no support near it)",
                                   min=0.0)
     fill_support: bool = param(False, "use planefill's plane_support.pfm for plane-filled "
                                "pixels (fill_base_px ...); off: every plane-filled pixel gets "
