@@ -321,6 +321,52 @@ def test_mean_cost_against_brute_force():
                             np.ones((h, w), bool))[:, 12:] == 0)
 
 
+def test_mean_cost_bytes_of_the_per_sample_means():
+    """sgm.mean_cost sums the square's costs over the samples as integers (a box sum of the
+    per-pixel sums, less the samples next to the winner; running sums over the samples at
+    the borders); its float32 result is exactly that of averaging the per-sample square means
+    one by one in float64, the former arithmetic, here computed directly: sampled disparities
+    (stride 3), a negative d_min (partners leave the image at both borders), square sides 5
+    and 3, and pixels of both kinds, whole and at the borders."""
+    from workflow.core.sgm import MEAN_COST_SAMPLES, census_codes, mean_cost
+
+    rng = np.random.RandomState(11)
+    h, w, d_min, n_disp = 14, 130, -5, 70
+    stride = -(-n_disp // MEAN_COST_SAMPLES)
+    assert stride == 3
+    left = rng.randint(0, 256, (h, w)).astype(np.uint8)
+    right = rng.randint(0, 256, (h, w)).astype(np.uint8)
+    cl, cr = census_codes(left, 4, 3), census_codes(right, 4, 3)
+    win = rng.randint(-1, n_disp, (h, w)).astype(np.int16)
+    need = rng.rand(h, w) < 0.8
+    ds = range(0, n_disp, stride)
+    pc = np.zeros((len(ds), h, w), np.int64)       # cost of each pixel at each sample
+    for i, di in enumerate(ds):
+        d = d_min + di
+        xs = np.arange(max(0, d), min(w, w + d))
+        pc[i][:, xs] = np.bitwise_count(cl[:, xs] ^ cr[:, xs - d])
+    for half in (2, 1):
+        got = mean_cost(cl, cr, win, d_min, n_disp, half, need)
+        want = np.full((h, w), np.inf, np.float32)
+        for y in range(h):
+            lo, hi = max(0, y - half), min(h, y + half + 1)
+            for x in range(w):
+                x0, x1 = max(0, x - half), min(w, x + half + 1)
+                if not need[y, x] or win[y, x] < 0:
+                    continue
+                n, total, count = (hi - lo) * (x1 - x0), 0.0, 0
+                for i, di in enumerate(ds):
+                    d = d_min + di
+                    if abs(di - win[y, x]) < 2 or x0 - d < 0 or x1 - 1 - d >= w:
+                        continue
+                    total += int(pc[i, lo:hi, x0:x1].sum()) / n
+                    count += 1
+                if count:
+                    want[y, x] = total / count
+        assert np.isfinite(want).sum() > 0.5 * h * w
+        np.testing.assert_array_equal(got, want)
+
+
 def test_block_grid_is_found_only_where_compression_left_it():
     """The grid of a JPEG wall is found, at its phase when the image was cropped after
     compression; an image that was never compressed, or was resampled after it (a

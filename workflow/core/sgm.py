@@ -242,68 +242,19 @@ def mean_cost(code_l, code_r, disp_int, d_min, n_disp, half, need):
     ``n_disp / MEAN_COST_SAMPLES``-th disparity (rounded up) stands for the others: the time
     stays that of at most :data:`MEAN_COST_SAMPLES` disparities whatever the search range.
 
-    Row blocks run in parallel, one per thread, each a single parallel task (no per-disparity
-    launches, which wait for descheduled threads on a loaded machine); the result does not
-    depend on the block count."""
+    Computed as one integer sum per pixel (:func:`~workflow.core.sgm_kernels.mean_cost_rows`):
+    a box sum of every pixel's cost summed over the samples, less the samples next to the
+    winner. Row blocks run in parallel, one per thread, each a single parallel task (no
+    per-disparity launches, which wait for descheduled threads on a loaded machine); the result
+    does not depend on the block count."""
     import numba
+
+    from .sgm_kernels import mean_cost_rows
 
     blocks = max(1, min(code_l.shape[0] // 8, _usable_threads(numba.get_num_threads())))
     stride = -(-int(n_disp) // MEAN_COST_SAMPLES)
-    return _mean_cost(code_l, code_r, disp_int, int(d_min), int(n_disp), int(half),
-                      np.ascontiguousarray(need, np.bool_), blocks, stride)
-
-
-@njit(cache=True, parallel=True)
-def _mean_cost(code_l, code_r, disp_int, d_min, n_disp, half, need, blocks, stride):
-    h, w = code_l.shape
-    n_s = (n_disp + stride - 1) // stride           # sampled disparities: si * stride
-    out = np.full((h, w), np.inf, np.float32)
-    edges = np.linspace(0, h, blocks + 1).astype(np.int64)
-    k = 2 * half + 1
-    for bu in prange(blocks):
-        # ring of the square's row sums: row yy at slot yy % k, every disparity
-        ring = np.zeros((k, n_s, w), np.int32)
-        pre = np.zeros(w + 1, np.int64)
-        done = np.int64(-1)                     # last row whose sums are in the ring
-        for yu in range(edges[bu], edges[bu + 1]):
-            y = np.int64(yu)
-            if not need[y].any():
-                continue
-            lo, hi = max(0, y - half), min(h, y + half + 1)
-            for yy in range(max(lo, done + 1), hi):
-                slot = yy % k
-                for si in range(n_s):
-                    d = d_min + si * stride
-                    for x in range(w):
-                        xr = x - d
-                        c = 0
-                        if 0 <= xr < w:
-                            c = _popcount(code_l[yy, x] ^ code_r[yy, xr])
-                        pre[x + 1] = pre[x] + c
-                    for x in range(w):
-                        ring[slot, si, x] = pre[min(w, x + half + 1)] - pre[max(0, x - half)]
-            done = max(done, hi - 1)
-            for x in range(w):
-                kd = disp_int[y, x]
-                if not need[y, x] or kd < 0:
-                    continue
-                x0, x1 = max(0, x - half), min(w, x + half + 1)
-                n = (hi - lo) * (x1 - x0)
-                total = 0.0
-                count = 0
-                for si in range(n_s):
-                    di = si * stride
-                    d = d_min + di
-                    if abs(di - kd) < 2 or x0 - d < 0 or x1 - 1 - d >= w:
-                        continue            # next to the winner, or a partner outside
-                    t = 0
-                    for yy in range(lo, hi):
-                        t += ring[yy % k, si, x]
-                    total += t / n
-                    count += 1
-                if count:
-                    out[y, x] = total / count
-    return out
+    return mean_cost_rows(code_l, code_r, disp_int, int(d_min), int(n_disp), int(half),
+                          np.ascontiguousarray(need, np.bool_), blocks, stride)
 
 
 def data_peak(peak, cost5, typical, ref: float) -> np.ndarray:

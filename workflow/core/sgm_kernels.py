@@ -485,3 +485,105 @@ def _winners(down, y, y0, d_min, disp_int, disp_sub, peak, curv, lr_diff):
     idx_r = np.full(w, -1, np.int16)
     right_winner(s, d_min, best_r, idx_r, 0, w)
     left_winner(s, y, d_min, idx_r, 0, w, disp_int, disp_sub, peak, curv, lr_diff)
+
+
+@njit(cache=True)
+def _square_cost(code_l, code_r, lo, hi, x0, x1, d):
+    """Census cost summed over the rows ``[lo, hi)`` and columns ``[x0, x1)`` at disparity
+    ``d`` (every partner inside the right image)."""
+    t = 0
+    for yy in range(lo, hi):
+        for xx in range(x0, x1):
+            t += _popcount(code_l[yy, xx] ^ code_r[yy, xx - d])
+    return t
+
+
+@njit(cache=True, parallel=True)
+def mean_cost_rows(code_l, code_r, disp_int, d_min, n_disp, half, need, blocks, stride):
+    """:func:`workflow.core.sgm.mean_cost` in ``blocks`` row blocks (one parallel task each).
+
+    The cost of a pixel's square summed over the sampled disparities ``d_min + si stride``
+    is a box sum of each pixel's cost summed over them (a ring of ``2 half + 1`` rows), less
+    the samples next to the winner, each summed over the square directly. Where some sample's
+    partner square leaves the right image (pixels within the largest sample of the left border;
+    for a negative ``d_min`` also of the right one) the samples inside are an interval, summed
+    from per-column running sums over the samples. The sum is an exact integer, so
+    ``sum / n / count`` is the mean of the samples' square means to float64 rounding; a float32
+    rounding boundary lies further from such a fraction (denominator at most 225 x 32) than
+    that, so the float32 result is that of averaging the samples' means one by one."""
+    h, w = code_l.shape
+    n_s = (n_disp + stride - 1) // stride           # sampled disparities: si * stride
+    d_top = d_min + (n_s - 1) * stride              # the largest sampled disparity
+    out = np.full((h, w), np.inf, np.float32)
+    edges = np.linspace(0, h, blocks + 1).astype(np.int64)
+    k = 2 * half + 1
+    # whole: every sample's partner square inside; part_col: the columns of the other squares
+    whole = np.zeros(w, np.bool_)
+    part_col = np.zeros(w, np.bool_)
+    for x in range(w):
+        x0, x1 = max(0, x - half), min(w, x + half + 1)
+        whole[x] = x0 - d_top >= 0 and x1 - 1 - d_min < w
+        if not whole[x]:
+            part_col[x0:x1] = True
+    for bu in prange(blocks):
+        # row yy at slot yy % k: each pixel's cost summed over the samples (a partner outside
+        # adds 0) and, in part_col, its running sums (cum[.., x, si + 1]: samples 0 .. si)
+        ring = np.zeros((k, w), np.int32)
+        cum = np.zeros((k, w, n_s + 1), np.int32)
+        col = np.zeros(w + 1, np.int64)
+        done = np.int64(-1)                     # last row whose sums are in the ring
+        for yu in range(edges[bu], edges[bu + 1]):
+            y = np.int64(yu)
+            if not need[y].any():
+                continue
+            lo, hi = max(0, y - half), min(h, y + half + 1)
+            for yy in range(max(lo, done + 1), hi):
+                slot = yy % k
+                acc = ring[slot]
+                acc[:] = 0
+                for si in range(n_s):
+                    d = d_min + si * stride
+                    for x in range(max(0, d), min(w, w + d)):
+                        acc[x] += np.int32(_popcount(code_l[yy, x] ^ code_r[yy, x - d]))
+                for x in range(w):
+                    if part_col[x]:
+                        c = cum[slot, x]
+                        for si in range(n_s):
+                            d = d_min + si * stride
+                            v = 0
+                            if 0 <= x - d < w:
+                                v = np.int32(_popcount(code_l[yy, x] ^ code_r[yy, x - d]))
+                            c[si + 1] = c[si] + v
+            done = max(done, hi - 1)
+            for x in range(w):                  # the square's column sums, run along x
+                v = 0
+                for yy in range(lo, hi):
+                    v += ring[yy % k, x]
+                col[x + 1] = col[x] + v
+            for x in range(w):
+                kd = disp_int[y, x]
+                if not need[y, x] or kd < 0:
+                    continue
+                x0, x1 = max(0, x - half), min(w, x + half + 1)
+                n = (hi - lo) * (x1 - x0)
+                if whole[x]:
+                    s0, s1 = 0, n_s - 1
+                    total = col[x1] - col[x0]
+                else:
+                    # the samples whose partner square is inside: x1 - w <= d <= x0
+                    s0 = max(0, -((d_min - (x1 - w)) // stride))
+                    s1 = min(n_s - 1, (x0 - d_min) // stride)
+                    total = 0
+                    if s1 >= s0:
+                        for yy in range(lo, hi):
+                            for xx in range(x0, x1):
+                                total += cum[yy % k, xx, s1 + 1] - cum[yy % k, xx, s0]
+                count = s1 - s0 + 1
+                # less the samples next to the winner: |si stride - kd| < 2
+                for si in range(max(s0, (kd + stride - 2) // stride),
+                                min(s1, (kd + 1) // stride) + 1):
+                    total -= _square_cost(code_l, code_r, lo, hi, x0, x1, d_min + si * stride)
+                    count -= 1
+                if count > 0:
+                    out[y, x] = total / n / count
+    return out
