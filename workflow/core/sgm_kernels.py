@@ -517,20 +517,26 @@ def mean_cost_rows(code_l, code_r, disp_int, d_min, n_disp, half, need, blocks, 
     out = np.full((h, w), np.inf, np.float32)
     edges = np.linspace(0, h, blocks + 1).astype(np.int64)
     k = 2 * half + 1
-    # whole: every sample's partner square inside; part_col: the columns of the other squares
+    # whole: every sample's partner square inside; the columns [0, pl) and [pr, w) hold the
+    # squares of the others
     whole = np.zeros(w, np.bool_)
-    part_col = np.zeros(w, np.bool_)
+    pl, pr = 0, w
     for x in range(w):
         x0, x1 = max(0, x - half), min(w, x + half + 1)
         whole[x] = x0 - d_top >= 0 and x1 - 1 - d_min < w
         if not whole[x]:
-            part_col[x0:x1] = True
+            if x0 < w // 2:
+                pl = max(pl, x1)
+            else:
+                pr = min(pr, x0)
     for bu in prange(blocks):
         # row yy at slot yy % k: each pixel's cost summed over the samples (a partner outside
-        # adds 0) and, in part_col, its running sums (cum[.., x, si + 1]: samples 0 .. si)
+        # adds 0) and, in [0, pl) and [pr, w), its running sums (cum[.., si + 1, x]: samples
+        # 0 .. si)
         ring = np.zeros((k, w), np.int32)
-        cum = np.zeros((k, w, n_s + 1), np.int32)
+        cum = np.zeros((k, n_s + 1, w), np.int32)
         col = np.zeros(w + 1, np.int64)
+        vs = np.zeros(w, np.int32)
         done = np.int64(-1)                     # last row whose sums are in the ring
         for yu in range(edges[bu], edges[bu + 1]):
             y = np.int64(yu)
@@ -541,25 +547,28 @@ def mean_cost_rows(code_l, code_r, disp_int, d_min, n_disp, half, need, blocks, 
                 slot = yy % k
                 acc = ring[slot]
                 acc[:] = 0
+                c = cum[slot]
+                row_l, row_r = code_l[yy], code_r[yy]
                 for si in range(n_s):
                     d = d_min + si * stride
-                    for x in range(max(0, d), min(w, w + d)):
-                        acc[x] += np.int32(_popcount(code_l[yy, x] ^ code_r[yy, x - d]))
-                for x in range(w):
-                    if part_col[x]:
-                        c = cum[slot, x]
-                        for si in range(n_s):
-                            d = d_min + si * stride
-                            v = 0
-                            if 0 <= x - d < w:
-                                v = np.int32(_popcount(code_l[yy, x] ^ code_r[yy, x - d]))
-                            c[si + 1] = c[si] + v
+                    a, b = max(0, d), min(w, w + d)     # partners inside: a <= x < b
+                    ls, rs, acs = row_l[a:b], row_r[a - d:b - d], acc[a:b]
+                    for i in range(b - a):
+                        acs[i] += np.int32(_popcount(ls[i] ^ rs[i]))
+                    for x in range(pl):
+                        c[si + 1, x] = c[si, x] + (np.int32(_popcount(row_l[x] ^ row_r[x - d]))
+                                                   if a <= x < b else 0)
+                    for x in range(pr, w):
+                        c[si + 1, x] = c[si, x] + (np.int32(_popcount(row_l[x] ^ row_r[x - d]))
+                                                   if a <= x < b else 0)
             done = max(done, hi - 1)
-            for x in range(w):                  # the square's column sums, run along x
-                v = 0
-                for yy in range(lo, hi):
-                    v += ring[yy % k, x]
-                col[x + 1] = col[x] + v
+            vs[:] = 0                           # the square's column sums, run along x
+            for yy in range(lo, hi):
+                r = ring[yy % k]
+                for x in range(w):
+                    vs[x] += r[x]
+            for x in range(w):
+                col[x + 1] = col[x] + vs[x]
             for x in range(w):
                 kd = disp_int[y, x]
                 if not need[y, x] or kd < 0:
@@ -577,7 +586,7 @@ def mean_cost_rows(code_l, code_r, disp_int, d_min, n_disp, half, need, blocks, 
                     if s1 >= s0:
                         for yy in range(lo, hi):
                             for xx in range(x0, x1):
-                                total += cum[yy % k, xx, s1 + 1] - cum[yy % k, xx, s0]
+                                total += cum[yy % k, s1 + 1, xx] - cum[yy % k, s0, xx]
                 count = s1 - s0 + 1
                 # less the samples next to the winner: |si stride - kd| < 2
                 for si in range(max(s0, (kd + stride - 2) // stride),
