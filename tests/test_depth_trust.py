@@ -66,6 +66,22 @@ def test_a_discontinuity_adds_half_its_jump_within_the_support_radius():
                                rtol=1e-6)
 
 
+def test_the_default_support_radius_is_the_default_matchers_footprint():
+    # the sub-pixel value of a match averages census costs over a square of census windows, so
+    # a surface that far away (half the square's side plus half the census width) is in it
+    from workflow.core.sgm_options import SgmOptions
+
+    m = SgmOptions()
+    footprint = m.subpixel_window_px // 2 + max(m.census_width_px, m.census_height_px) // 2
+    assert D.TrustOptions().support_radius_px >= footprint
+    # and a match that far from a jump gets the straddle term with the defaults: on a row with
+    # a 20 px jump between columns 19 and 20, column 19 - 8 = 11 is within reach, 10 is not
+    d = np.full((20, 40), 10.0)
+    d[:, 20:] = 30.0
+    jump = D.nearby_jump_px(d, D.TrustOptions().support_radius_px)
+    assert jump[10, 19 - footprint] == 20.0 and jump[10, 19 - footprint - 1] == 0.0
+
+
 def test_a_lone_noisy_pixel_is_no_discontinuity_but_an_edge_is():
     # a smooth ramp (0.05 px per row, like a floor) with one pixel 1.5 px off its neighbours (a
     # matcher's outlier) and, from column 30 on, a second surface 6 px nearer
@@ -185,7 +201,8 @@ def test_far_noisy_background_is_flagged_kept_in_points_and_left_out_of_the_mesh
     assert (cloud.sigma_z_mm[far] > 0.01 * cloud.points_mm[far, 2]).all()
     # the panel's interior (away from its edges by more than the support radius) is trusted
     r, c = cloud.pixel_rc.T
-    inner = (r >= 17) & (r < 43) & (c >= 27) & (c < 93)
+    m = D.TrustOptions().support_radius_px + 1
+    inner = (r >= 10 + m) & (r < 50 - m) & (c >= 20 + m) & (c < 100 - m)
     assert (cloud.trusted[inner] == 1).all()
     (v, f, _, _), _ = run_mesh(tmp_path, project)
     assert len(f) > 0 and v[:, 2].max() < 1100       # only the panel (1000 mm) is meshed

@@ -74,10 +74,10 @@ class TrustOptions:
                                   "plane_sigma_px", min=1)
     interpolated_sigma_px: float = param(11.0, "disparity uncertainty of an interpolated "
                                          "(scanline-filled) pixel, px", min=0.0)
-    support_radius_px: int = param(6, "radius of the matcher's support window, px (window 9 + "
-                                   "census 5 of the default matcher: 4 + 2); within it a depth "
-                                   "discontinuity adds half its jump to the uncertainty",
-                                   min=0, max=64)
+    support_radius_px: int = param(8, "radius of the matcher's support window, px (the default "
+                                   "matcher's sub-pixel fit averages a 9 x 9 square of 9 x 7 "
+                                   "census windows: 4 + 4); within it a depth discontinuity "
+                                   "adds half its jump to the uncertainty", min=0, max=64)
     jump_median_px: int = param(3, "discontinuities are found on the k x k median of the "
                                 "finite disparities (3 or 5; 0: on the raw map): a depth edge "
                                 "between two surfaces survives the median, a single noisy pixel "
