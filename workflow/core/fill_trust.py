@@ -48,6 +48,26 @@ def noise_sigma(img: np.ndarray, block_px: int = 8, quantile: float = 0.2) -> fl
     return float(np.quantile(rms, quantile) / (6.0 * _QUANTILE_BIAS))
 
 
+def fit_planes(Q: np.ndarray, ridge: float = 1e-3) -> np.ndarray:
+    """Least-squares planes ``d = c1 x + c2 y + c3`` through each set of points ``Q`` (k x n x
+    (x, y, d)) -> k x 3.
+
+    A small ridge on the slopes (relative to the point spread) makes a single edge give a plane
+    that is fronto-parallel across it instead of an undetermined one. One set's plane is
+    :func:`workflow.core.mondrian.fit_plane`.
+    """
+    m = Q.mean(1)
+    q = Q - m[:, None, :]
+    sxx, sxy, syy = (q[..., 0] ** 2).sum(1), (q[..., 0] * q[..., 1]).sum(1), \
+        (q[..., 1] ** 2).sum(1)
+    reg = ridge * 100.0 * Q.shape[1]
+    a, e = sxx + reg, syy + reg
+    u, v = (q[..., 0] * q[..., 2]).sum(1), (q[..., 1] * q[..., 2]).sum(1)
+    det = a * e - sxy * sxy
+    c1, c2 = (e * u - sxy * v) / det, (a * v - sxy * u) / det
+    return np.stack([c1, c2, m[:, 2] - c1 * m[:, 0] - c2 * m[:, 1]], 1)
+
+
 def weighted_plane(P: np.ndarray, w: np.ndarray, rng: np.random.Generator, *,
                    tol_px: float = 1.0, iters: int = 64, irls: int = 3):
     """Robust plane through points ``P`` (n x 3: x, y, d) with weights ``w`` (confidence).

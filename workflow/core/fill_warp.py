@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .fill_trust import fit_planes as _planes
+
 
 def _colour_runs(right: np.ndarray, colour: np.ndarray, tol: float, rows: slice):
     """Run ids (0 = not that colour) of the right view's pixels within ``tol`` of ``colour``
@@ -61,23 +63,6 @@ def owned_plane(E, lines) -> np.ndarray | None:
     if len(lines) < 2:
         return None
     return _planes(E.ends[np.asarray(lines, np.int64)].reshape(1, -1, 3).astype(np.float64))[0]
-
-
-def _planes(Q: np.ndarray, ridge: float = 1e-3) -> np.ndarray:
-    """Least-squares planes ``d = c1 x + c2 y + c3`` through each set of points ``Q`` (k x n x
-    (x, y, d)) -> k x 3, with ``mondrian.fit_plane``'s small ridge on the slopes (one set's
-    plane equals ``fit_plane``'s; here, batched, so that the module needs no import of
-    mondrian, which calls it)."""
-    m = Q.mean(1)
-    q = Q - m[:, None, :]
-    sxx, sxy, syy = (q[..., 0] ** 2).sum(1), (q[..., 0] * q[..., 1]).sum(1), \
-        (q[..., 1] ** 2).sum(1)
-    reg = ridge * 100.0 * Q.shape[1]
-    a, e = sxx + reg, syy + reg
-    u, v = (q[..., 0] * q[..., 2]).sum(1), (q[..., 1] * q[..., 2]).sum(1)
-    det = a * e - sxy * sxy
-    c1, c2 = (e * u - sxy * v) / det, (a * v - sxy * u) / det
-    return np.stack([c1, c2, m[:, 2] - c1 * m[:, 0] - c2 * m[:, 1]], 1)
 
 
 def _support(c: np.ndarray, P: np.ndarray, rows: np.ndarray, tol: float):

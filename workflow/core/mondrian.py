@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 
 from .fill_options import FillOptions
+from .fill_trust import fit_planes as _fit_planes
 from .fill_trust import on_planes as _on_planes
 from .segment import segment_colour, segment_means
 
@@ -164,20 +165,9 @@ def match_lines(L: Lines, meansL, R: Lines, meansR, min_disp: float, max_disp: f
 # ----------------------------------------------------------------------------- planes
 
 def fit_plane(pts: np.ndarray, ridge: float = 1e-3) -> np.ndarray:
-    """Least-squares plane ``d = c1 x + c2 y + c3`` through (x, y, d) points.
-
-    A small ridge on the slopes (relative to the point spread) makes a single edge give a plane
-    that is fronto-parallel across it instead of an undetermined one.
-    """
-    m = pts.sum(0) / len(pts)
-    q = pts - m
-    sxx, sxy, syy = (q[:, 0] ** 2).sum(), (q[:, 0] * q[:, 1]).sum(), (q[:, 1] ** 2).sum()
-    reg = ridge * 100.0 * len(pts)
-    a, b, e = sxx + reg, sxy, syy + reg
-    u, v = (q[:, 0] * q[:, 2]).sum(), (q[:, 1] * q[:, 2]).sum()
-    det = a * e - b * b
-    c1, c2 = (e * u - b * v) / det, (a * v - b * u) / det
-    return np.array([c1, c2, m[2] - c1 * m[0] - c2 * m[1]])
+    """Least-squares plane ``d = c1 x + c2 y + c3`` through (x, y, d) points, with a small
+    ridge on the slopes (:func:`workflow.core.fill_trust.fit_planes`, one set)."""
+    return _fit_planes(np.asarray(pts)[None], ridge)[0]
 
 
 def plane_at(c, x, y):
