@@ -6,10 +6,10 @@ it) take the nearer disparity: the foreground is fattened, and the left-right ch
 (both views fatten alike). Those pixels keep the colour of the surface they belong to. Along each
 row, :func:`unfatten` finds the steps of the kept matches (neighbouring kept values, at most
 ``gap`` pixels apart, that differ by more than ``jump_px``) and walks from the step into the nearer
-side while the pixels carry the nearer disparity: each pixel whose colour is closer to the farther
-side's (the mean of the kept pixels just beyond the step) than to the nearer side's (the mean of
-the kept pixels of the nearer disparity just beyond the ``reach_px`` walk) is dropped from the
-kept matches; the walk stops at the first pixel of the nearer side's colour (the colour edge) and
+side while the pixels carry the nearer disparity: each pixel whose colour is ``ratio`` times closer to the
+farther side's (the nearest in colour of the kept pixels just beyond the step) than to the nearer
+side's (the nearest of the kept pixels of the nearer disparity just beyond the ``reach_px``
+walk) is dropped from the kept matches; the walk stops at the first pixel of the nearer side's colour (the colour edge) and
 after ``reach_px`` pixels. The fill then gives the dropped pixels their segment's plane or the
 background along the row (docs/planefill.md, "Fattened edges").
 
