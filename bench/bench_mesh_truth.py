@@ -202,7 +202,9 @@ def main(argv=None) -> int:
         return 2
     results = {}
     runs = [("before", Path(args.before_repo).resolve(), [])] if args.before_repo else []
-    runs.append(("after", REPO, args.set))
+    # the plane-fill rows of --calibrate read planefill's plane_support.pfm, written on request
+    runs.append(("after", REPO, args.set + (["planefill.plane_support=true"] if args.calibrate
+                                            else [])))
     for label, repo, sets in runs:
         work = Path(args.work) / label
         rows = [judge(sd, run_scene(sd, work, repo, sets)) for sd in scenes]

@@ -22,7 +22,7 @@ CORE = Path(__file__).resolve().parents[1] / "workflow" / "core"
 
 #: stage -> (core options class, the keys only the stage declares)
 STAGE_OPTIONS = {
-    "planefill": ("workflow.core.fill_options.FillOptions", set()),
+    "planefill": ("workflow.core.fill_options.FillOptions", {"plane_support"}),
     "triangulate": ("workflow.core.triangulate.TriangulateOptions", set()),
     "denoise": ("workflow.core.fuzzy.DenoiseOptions", set()),
     "fuse": ("workflow.core.fuse.FuseOptions", {"depth_source"}),
@@ -111,7 +111,9 @@ def test_core_keyword_defaults_are_the_project_yaml_defaults():
     assert core_fields(_kw(fuse.refine_poses, "options"), fuse.FuseOptions) == \
         core_fields(f, fuse.FuseOptions)
     for fn in (mondrian.fill, mondrian.mondrian_disparity, mondrian.edge_search_range):
-        assert _kw(fn, "opts") == p
+        # the stage adds one key of its own (plane_support), which the core functions lack
+        assert core_fields(_kw(fn, "opts"), type(_kw(fn, "opts"))) == \
+            core_fields(p, type(_kw(fn, "opts")))
     assert core_fields(_kw(colmap_workspace.reconstruct, "options"), RegisterOptions) == \
         core_fields(reg, RegisterOptions)
 

@@ -63,13 +63,13 @@ def test_stage_rejects_mismatched_sizes(tmp_path):
 def test_stage_output_stays_in_the_match_search_range(tmp_path):
     """The stage clamps into the match's search_range.json, not into the edge-matching range
     (the window disparities' percentiles widened by 8 px: 14..48 px here, beyond [20, 40))."""
-    from workflow.core.fill_options import FillOptions
+    from workflow.stages.planefill import PlanefillParams
     from tests.test_fill_trust import _one_segment_ramp
 
     img, disp, conf = _one_segment_ramp()
     disp = np.where(np.isfinite(disp), disp - 18, np.inf).astype(np.float32)   # 22..40 px
     for variant in ("trusted", "seed004"):
-        ctx = _context(tmp_path / variant, img, img, disp, conf, FillOptions(variant=variant))
+        ctx = _context(tmp_path / variant, img, img, disp, conf, PlanefillParams(variant=variant))
         (tmp_path / variant / "match" / "cap" / "search_range.json").write_text(
             json.dumps({"d_min": 20, "d_max": 40}))
         planefill.SPEC.run(ctx)

@@ -320,3 +320,21 @@ def test_stage_takes_a_source_map_from_match_and_requires_one_from_planefill(tmp
     with pytest.raises(InputError, match="planefill wrote no source.png") as exc:
         ctx.spec.run(ctx)
     assert "\n" not in str(exc.value)
+
+
+def test_stage_with_fill_support_names_the_missing_plane_support_and_its_key(tmp_path):
+    g = RectifiedGeometry(F_PX, W / 2, H / 2, W / 2, B_MM, (W, H))
+    disp = np.full((H, W), 80.0, np.float32)
+    ctx = stage_context(tmp_path, "planefill", fill_support=True)
+    write_capture(tmp_path, g, disp, planefill=True)   # planefill wrote no plane_support.pfm
+    with pytest.raises(InputError) as exc:
+        ctx.spec.run(ctx)
+    msg = str(exc.value)
+    assert "\n" not in msg and "plane_support.pfm" in msg
+    assert "stages.planefill.plane_support: true" in msg
+    # without fill_support the file is not needed
+    ok = tmp_path / "ok"
+    ctx = stage_context(ok, "planefill", statistical_neighbors=0)
+    write_capture(ok, g, disp, planefill=True)
+    ctx.spec.run(ctx)
+    assert (ok / "out" / "cap" / "points.ply").is_file()

@@ -53,7 +53,8 @@ class TrustOptions:
     plane_sigma_px: float = param(4.6, "disparity uncertainty of a plane-filled pixel, px (with "
                                   "fill_support: of one whose plane has no support near it)",
                                   min=0.0)
-    fill_support: bool = param(False, "use planefill's plane_support.pfm for plane-filled "
+    fill_support: bool = param(False, "use planefill's plane_support.pfm (written with "
+                               "stages.planefill.plane_support: true) for plane-filled "
                                "pixels (fill_base_px ...); off: every plane-filled pixel gets "
                                "plane_sigma_px. Off by default: on the checking scenes of "
                                "Middlebury the supported fills were 4-5 x worse than on the "

@@ -4,10 +4,10 @@ Inputs: ``match`` (``<cap>/disparity.pfm``, ``<cap>/confidence.pfm``) and ``rect
 (``<cap>/left.png``, ``<cap>/right.png``: the colour views that are segmented).
 Outputs per capture ``<cap>/``: ``disparity.pfm`` (float32, finite everywhere) and
 ``source.png`` (uint8 per pixel: 1 matched, 2 plane-filled, 3 interpolated; 0 is not used
-because every pixel gets a value) and ``plane_support.pfm`` (float32 H x W x 3, per pixel: the
+because every pixel gets a value) and, with ``plane_support: true``, ``plane_support.pfm`` (float32 H x W x 3, per pixel: the
 distance in px to the nearest kept match on the pixel's own plane, inf where the pixel is not
 plane-filled inside its plane's support; the RMS residual in px of the plane's on-plane matches;
-their number; core/fill_sigma.py, used by the triangulate stage's uncertainty). See
+their number; core/fill_sigma.py, read by the triangulate stage's opt-in ``fill_support``). See
 docs/planefill.md. For a synthetic capture (``synth?``)
 also ``truth_error.pfm`` (dense - exact rectified truth, NaN without truth) and the metrics
 ``truth_bad1``, ``truth_bad2`` (% of pixels with truth off by more than 1 / 2 px) and
@@ -26,8 +26,11 @@ stage's default, which leaves holes); a warning says so.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from ..core.errors import InputError
 from ..core.fill_options import FillOptions
+from ..core.options import param
 from .base import StageSpec
 
 
@@ -84,14 +87,15 @@ def _fill_capture(name, mdir, rdir, out, synth, p):
                         f"{d_min:g}-{d_max:g} px")
     t0 = time.perf_counter()
     # inside the match's [d_min, d_max) (core.mondrian.range_top)
-    info = {}
+    info = {} if p.plane_support else None
     dense, source = fill(left, right, disp, conf, d_min, range_top(d_max), p, edge_range=edges,
                          info=info)
     seconds = time.perf_counter() - t0
     out.mkdir(parents=True, exist_ok=True)
     write_pfm(out / "disparity.pfm", dense)
     write_image(out / "source.png", source)
-    write_pfm(out / "plane_support.pfm", plane_support(dense, source, info, p.plane_tol_px))
+    if p.plane_support:
+        write_pfm(out / "plane_support.pfm", plane_support(dense, source, info, p.plane_tol_px))
     n = source.size
     for code, label in ((MATCHED, "matched"), (PLANE, "plane_filled"),
                         (INTERPOLATED, "interpolated")):
@@ -124,10 +128,19 @@ def _search_range(path, edges, width: int) -> tuple[float, float]:
         return 0.0, float(max(2, width // 4))
 
 
+@dataclass(frozen=True)
+class PlanefillParams(FillOptions):
+    """The fill's options (:class:`workflow.core.fill_options.FillOptions`) and one file."""
+
+    plane_support: bool = param(False, "also write plane_support.pfm (per pixel: the support of "
+                                "its plane; ~12 bytes per pixel), which triangulate's "
+                                "fill_support reads; off: no file, no cost")
+
+
 SPEC = StageSpec(
     name="planefill",
     run=run,
-    params=FillOptions,      # the fill's options are the stage's parameters
+    params=PlanefillParams,  # the fill's options are the stage's parameters, and one file
     inputs=("match", "rectify", "synth?"),
     libraries=("numpy", "opencv-contrib-python-headless"),
     description="dense disparity: confident window matches + Mondrian plane fill (seed 004)",

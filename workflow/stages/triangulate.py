@@ -5,8 +5,9 @@ Inputs
 ``disparity=planefill|match``  ``<cap>/disparity.pfm`` (px, inf = none) and ``<cap>/source.png``
                      (0 none, 1 matched, 2 plane-filled, 3 interpolated; required from
                      planefill, used from match when it writes one, else every point is 1);
-                     ``<cap>/plane_support.pfm`` from planefill (the support of each
-                     plane-filled pixel: its disparity sigma, core/depth_trust.fill_sigma_px)
+                     ``<cap>/plane_support.pfm`` from planefill, read with ``fill_support``
+                     (the support of each plane-filled pixel: its disparity sigma,
+                     core/depth_trust.fill_sigma_px; planefill writes it with ``plane_support``)
 ``match?``           ``<cap>/confidence.pfm`` (float32 in [0, 1]); ``<cap>/disparity.pfm``, whose
                      depth discontinuities count towards the uncertainty too when a fill
                      replaced it
@@ -96,7 +97,11 @@ def _triangulate_capture(cap, disp_stage, disp_dir, rect_dir, match_dir, out, p)
             match_disp = None
     support = None    # planefill's per-pixel support of its planes (core/fill_sigma.py)
     sup_path = disp_dir / cap / "plane_support.pfm"
-    if disp_stage == "planefill" and sup_path.is_file():
+    if disp_stage == "planefill" and p.fill_support:
+        if not sup_path.is_file():
+            raise InputError("fill_support needs the plane fill's plane_support.pfm, which is "
+                             "missing", path=str(sup_path),
+                             fix="set stages.planefill.plane_support: true")
         support = read_pfm(sup_path)
         if support.shape != disp.shape + (3,):
             raise InputError(f"plane_support.pfm is {support.shape[1]}x{support.shape[0]}, the "
