@@ -11,8 +11,19 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from workflow.core.fuse import (DepthView, FuseOptions, clean_volume, close_solid, edge_use,
-    is_closed, nearest_axes_point, refine_poses, transform, tsdf_volume, zero_surface)
+from workflow.core.fuse import (
+    DepthView,
+    FuseOptions,
+    clean_volume,
+    close_solid,
+    edge_use,
+    is_closed,
+    refine_poses,
+    transform,
+    tsdf_volume,
+    zero_surface,
+)
+from workflow.core.fuse_region import nearest_axes_point
 
 F_PX, W, H = 240.0, 320, 240
 SPHERES = [(np.array([-40.0, 0.0, 30.0]), 30.0), (np.array([45.0, 10.0, 25.0]), 25.0)]
@@ -227,7 +238,7 @@ def test_supported_extent_leaves_out_one_captures_stray_depth():
     """A floor (z = 0) and a dome (radius 30 mm, top at z = 30) seen by four captures, each
     with 20 % stray points of its own spread from 100 mm under the floor to 120 mm above it:
     the extent is the floor to the dome's top, within a voxel; share 0 keeps every point."""
-    from workflow.core.fuse import supported_extent
+    from workflow.core.fuse_region import supported_extent
 
     rng = np.random.default_rng(3)
     pts, cap = [], []

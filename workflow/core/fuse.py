@@ -24,7 +24,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .fuse_icp import balanced, multiway, up_axis
-from .fuse_region import grid_frame, nearest_axes_point, supported_extent  # noqa: F401
 from .options import param
 
 

@@ -185,17 +185,15 @@ def run(ctx) -> None:
         clean_volume,
         close_solid,
         edge_use,
-        grid_frame,
         is_closed,
-        nearest_axes_point,
         nearest_points,
         refine_poses,
-        supported_extent,
         transform,
         tsdf_volume,
         vertex_colors,
         zero_surface,
     )
+    from ..core.fuse_region import grid_frame, nearest_axes_point, supported_extent
     from ..core.fuse_weights import view_weights
     from ..core.triangulate import FRAME_TEXT, PointCloud
     from ..io.atomic import atomic_write_json
