@@ -16,6 +16,7 @@ Usage::
     nice .venv/bin/python bench/bench_crossval.py [--data ../shared/data] [--quick]
         [--shipped-penalties] [--no-fill] [--method sgm-census --fill-method sgm-planefill]
     nice .venv/bin/python bench/bench_crossval.py --blank     # the blank test's settings only
+    nice .venv/bin/python bench/bench_crossval.py --row       # the row-aligned test's settings
 """
 
 from __future__ import annotations
@@ -59,6 +60,9 @@ WALL_GRADIENTS = ((0.0, 0.0), (0.0, 0.5), (0.5, 0.5))
 #: the blank test's settings (blank_snr, blank_peak_frac), the others at their defaults; 0: off
 BLANKS = [(0.0, 0.15)] + list(itertools.product((1.66, 2.0), (0.1, 0.15, 0.2)))
 BLANK_KEYS = ("blank_snr", "blank_peak_frac")
+#: the row-aligned test's settings (row_across_snr, row_margin); row_margin 0: off
+ROWS = [(10.0, 0.0)] + list(itertools.product((4.0, 10.0, 20.0), (0.005, 0.01, 0.02)))
+ROW_KEYS = ("row_across_snr", "row_margin")
 
 
 def noisy_wall_bad2(opts) -> float:
@@ -91,6 +95,8 @@ def main():
                     help="only the table of the shipped defaults")
     ap.add_argument("--blank", action="store_true",
                     help="cross-validate the blank test's settings (BLANKS) only")
+    ap.add_argument("--row", action="store_true",
+                    help="cross-validate the row-aligned test's settings (ROWS) only")
     ap.add_argument("--method", default="window",
                     help="matcher of the defaults table (e.g. sgm-census)")
     ap.add_argument("--fill-method", default="window-planefill",
@@ -104,6 +110,9 @@ def main():
         penalties = [(SgmOptions().p1_per_bit, SgmOptions().p2_per_bit)]
     if a.blank:
         choose_blank(scenes)
+        return
+    if a.row:
+        choose_row(scenes)
         return
     if not a.defaults_only:
         choose(scenes, penalties)
@@ -191,6 +200,48 @@ def choose_blank(scenes):
         print(f"\nchoose on {train}, report on {test}: {grid[best]}: bad-2 "
               f"{mean[(best, test)][0]:.2f} % (density {mean[(best, test)][1]:.1f} %; off: "
               f"{mean[(0, test)][0]:.2f} %), SGBM {sb:.2f} %, ratio {mean[(best, test)][0] / sb:.3f}")
+
+
+def choose_row(scenes):
+    """Both directions of the cross-validation over :data:`ROWS` (the other options at their
+    defaults), judged on the full pipeline: the setting with the lowest mean ``window-planefill``
+    bad-2 over all pixels with ground truth on the training fold, among those that keep the
+    matcher's non-occluded bad-2 (missing = bad) at or below 0.8 x SGBM's there (the issue's
+    bar); ties (a fold without row-aligned regions) go to the lower matcher bad-2, then to
+    the setting listed first (off)."""
+    from workflow.core.mondrian import fill, range_top
+
+    grid = [dict(zip(ROW_KEYS, r)) for r in ROWS]
+    score, sgbm = {}, {}
+    for s in scenes:
+        r = METHODS["opencv-sgbm"](s.left, s.right, s.min_disp, s.max_disp)
+        sgbm[s.name] = disparity_errors(r.disparity, s.gt, s.nonocc)["bad2"]
+        raw = sgm.aggregate(s.left, s.right, s.min_disp, s.max_disp, SgmOptions())
+        for i, g in enumerate(grid):
+            d, conf = sgm.finish(raw, replace(SgmOptions(), **g))
+            e = disparity_errors(d, s.gt, s.nonocc)
+            dense, _ = fill(s.left, s.right, d, conf, s.min_disp, range_top(s.max_disp))
+            ef = disparity_errors(dense, s.gt, np.isfinite(s.gt))
+            score[(i, s.name)] = (e["bad2"], e["density"], ef["bad2"])
+        print(f"  {s.name}", file=sys.stderr, flush=True)
+    print("| row_across_snr | row_margin | A window bad-2 (density) | A window-planefill | "
+          "B window bad-2 (density) | B window-planefill |\n|---|---|---|---|---|---|")
+    mean = {}
+    for i, g in enumerate(grid):
+        for f in FOLDS:
+            names = [s.name for s in scenes if fold_of(s.name) == f]
+            mean[(i, f)] = [float(np.mean([score[(i, n)][k] for n in names])) for k in (0, 1, 2)]
+        a, b = mean[(i, "A")], mean[(i, "B")]
+        print(f"| {g['row_across_snr']} | {g['row_margin'] or 'off'} | {a[0]:.2f} % ({a[1]:.1f} %) | "
+              f"{a[2]:.2f} % | {b[0]:.2f} % ({b[1]:.1f} %) | {b[2]:.2f} % |")
+    for train, test in (("A", "B"), ("B", "A")):
+        sb = {f: np.mean([sgbm[s.name] for s in scenes if fold_of(s.name) == f]) for f in FOLDS}
+        ok = [i for i in range(len(grid)) if mean[(i, train)][0] <= 0.8 * sb[train]] or [0]
+        best = min(ok, key=lambda i: (round(mean[(i, train)][2], 2), round(mean[(i, train)][0], 2), i))
+        m = mean[(best, test)]
+        print(f"\nchoose on {train}, report on {test}: {grid[best]}: window-planefill {m[2]:.2f} % "
+              f"(off: {mean[(0, test)][2]:.2f} %), window {m[0]:.2f} % (density {m[1]:.1f} %; off: "
+              f"{mean[(0, test)][0]:.2f} %), SGBM {sb[test]:.2f} %, ratio {m[0] / sb[test]:.3f}")
 
 
 def defaults_table(scenes, no_fill, method="window", fill_method="window-planefill"):

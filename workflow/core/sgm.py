@@ -596,8 +596,8 @@ def finish(raw: dict, opts):
         # paths then agree: a distinctive curve); a blank region (5 x 5 opening, connected
         # components) is unmatchable where they do not: the mean peak ratio of its pixels is
         # below blank_peak_frac
-        blank = horizontal_snr(raw["grey"], window.shape,
-                               opts.block_grid_ratio) <= opts.blank_snr
+        snr_h = horizontal_snr(raw["grey"], window.shape, opts.block_grid_ratio)
+        blank = snr_h <= opts.blank_snr
         blank = cv2.morphologyEx(blank.astype(np.uint8), cv2.MORPH_OPEN,
                                  np.ones((_OPEN_PX, _OPEN_PX), np.uint8))
         # blank pixels are those whose whole window is without signal: the surface without
@@ -616,6 +616,13 @@ def finish(raw: dict, opts):
                 blank_peak = np.where(rest, data_peak(peak, cost5, typical,
                                                       opts.blank_cost_ref), peak)
                 low |= low_peak_regions(rest, blank_peak, opts.blank_peak_frac)
+        if opts.row_margin > 0:
+            # blank along the row but structured across it (slats, streaks): the codes are
+            # far from blank, the peak ratio high from the paths; judged by the codes' own
+            # margin 2 px from the winner (core/along_row.py)
+            from .along_row import row_aligned_regions
+
+            low |= row_aligned_regions(raw, snr_h, cost5, opts)
         unmatchable |= cv2.dilate(low.astype(np.uint8), window)
     unmatchable = cv2.dilate(unmatchable.astype(np.uint8), window).astype(bool)
     keep &= ~unmatchable
