@@ -68,13 +68,13 @@ class SgmOptions:
                                   "the largest that changes neither fold nor the textured JPEG "
                                   "scenes by more than 0.1 point; 0: the plain peak ratio",
                                   min=0.0, max=1.0)
-    row_across_snr: float = param(10.0, "a blank pixel (blank_snr) is row-aligned when the mean "
+    row_across_snr: float = param(20.0, "a blank pixel (blank_snr) is row-aligned when the mean "
                                   "square of the vertical second difference over its census "
                                   "window is at least this many times the camera noise's "
                                   "(the horizontal test's estimate): structure across the rows "
                                   "only, as on blind slats or brushed streaks", min=0.0,
                                   max=10000.0)
-    row_margin: float = param(0.01, "a region of row-aligned pixels at least two census heights "
+    row_margin: float = param(0.005, "a region of row-aligned pixels at least two census heights "
                               "tall is unmatchable where the mean over its pixels of the "
                               "unaggregated 5 x 5 census cost 2 px from the winner, less the "
                               "winner's, is below this fraction of the bits (the codes cannot "
