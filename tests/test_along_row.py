@@ -51,12 +51,12 @@ def _wrong_share(d, truth, mask):
 
 
 _CASES = [(0.5, 0.7), (0.5, 1.5), (1.0, 0.7), (1.0, 1.5), (2.0, 0.7), (2.0, 1.5)]
-# measured median across-row signal of the plate's windows (vertical_snr): wide streaks and
+# measured median across-row signal over the plate's pixels (vertical_snr): wide streaks and
 # camera noise keep it below row_across_snr (20, chosen by cross-validation on fold A), so the
 # plate is not row-aligned for the test and SGM keeps its wrong matches
 _WEAK = "the plate's across-row signal is {} x the noise, under row_across_snr = 20"
-_FAILING = {(0.5, 1.5): _WEAK.format(18.4), (1.0, 1.5): _WEAK.format(6.3),
-            (2.0, 0.7): _WEAK.format(19.5), (2.0, 1.5): _WEAK.format(2.4)}
+_FAILING = {(0.5, 1.5): _WEAK.format(19.2), (1.0, 1.5): _WEAK.format(6.4),
+            (2.0, 0.7): _WEAK.format(19.5), (2.0, 1.5): _WEAK.format(2.5)}
 
 
 @pytest.mark.parametrize("sigma,streak_px", [
