@@ -165,28 +165,51 @@ def choose(scenes, penalties):
               f"{sb2:.2f} % (density {sdens:.1f} %): ratio {b2 / sb2:.3f}\n")
 
 
-def choose_blank(scenes):
-    """Both directions of the cross-validation over :data:`BLANKS` (the other options at their
-    defaults): candidates keep every synthetic wall clean; the held-out fold's non-occluded
-    bad-2 (missing = bad) is reported against SGBM and the test switched off."""
-    grid = [dict(zip(BLANK_KEYS, b)) for b in BLANKS]
-    wall = [noisy_wall_bad2(replace(SgmOptions(), **g)) for g in grid]
+def grid_scores(scenes, grid, with_fill: bool):
+    """Per scene and setting of ``grid`` (SgmOptions fields, the others at their defaults) the
+    matcher's non-occluded bad-2 and density (missing = bad), and with ``with_fill`` the
+    plane-filled map's bad-2 over all pixels with truth, on one SGM sweep per scene; SGBM's
+    non-occluded bad-2 per scene."""
+    from workflow.core.mondrian import fill, range_top
+
     score, sgbm = {}, {}
     for s in scenes:
         r = METHODS["opencv-sgbm"](s.left, s.right, s.min_disp, s.max_disp)
         sgbm[s.name] = disparity_errors(r.disparity, s.gt, s.nonocc)["bad2"]
         raw = sgm.aggregate(s.left, s.right, s.min_disp, s.max_disp, SgmOptions())
         for i, g in enumerate(grid):
-            e = disparity_errors(sgm.finish(raw, replace(SgmOptions(), **g))[0], s.gt, s.nonocc)
+            d, conf = sgm.finish(raw, replace(SgmOptions(), **g))
+            e = disparity_errors(d, s.gt, s.nonocc)
             score[(i, s.name)] = (e["bad2"], e["density"])
+            if with_fill:
+                dense, _ = fill(s.left, s.right, d, conf, s.min_disp, range_top(s.max_disp))
+                score[(i, s.name)] += (disparity_errors(dense, s.gt, np.isfinite(s.gt))["bad2"],)
         print(f"  {s.name}", file=sys.stderr, flush=True)
-    print("| blank_snr | blank_peak_frac | walls: worst matched bad-2 | A bad-2 (density) | "
-          "B bad-2 (density) |\n|---|---|---|---|---|")
+    return score, sgbm
+
+
+def fold_means(scenes, grid, score) -> dict:
+    """``(setting index, fold)`` -> the fold's mean of each of the setting's scores."""
     mean = {}
-    for i, g in enumerate(grid):
+    for i in range(len(grid)):
         for f in FOLDS:
             names = [s.name for s in scenes if fold_of(s.name) == f]
-            mean[(i, f)] = [np.mean([score[(i, n)][k] for n in names]) for k in (0, 1)]
+            k = len(score[(i, names[0])])
+            mean[(i, f)] = [float(np.mean([score[(i, n)][j] for n in names])) for j in range(k)]
+    return mean
+
+
+def choose_blank(scenes):
+    """Both directions of the cross-validation over :data:`BLANKS` (the other options at their
+    defaults): candidates keep every synthetic wall clean; the held-out fold's non-occluded
+    bad-2 (missing = bad) is reported against SGBM and the test switched off."""
+    grid = [dict(zip(BLANK_KEYS, b)) for b in BLANKS]
+    wall = [noisy_wall_bad2(replace(SgmOptions(), **g)) for g in grid]
+    score, sgbm = grid_scores(scenes, grid, with_fill=False)
+    print("| blank_snr | blank_peak_frac | walls: worst matched bad-2 | A bad-2 (density) | "
+          "B bad-2 (density) |\n|---|---|---|---|---|")
+    mean = fold_means(scenes, grid, score)
+    for i, g in enumerate(grid):
         print(f"| {g['blank_snr']} | {g['blank_peak_frac']} | {wall[i]:.2f} % | "
               f"{mean[(i, 'A')][0]:.2f} % ({mean[(i, 'A')][1]:.1f} %) | "
               f"{mean[(i, 'B')][0]:.2f} % ({mean[(i, 'B')][1]:.1f} %) |")
@@ -209,28 +232,12 @@ def choose_row(scenes):
     matcher's non-occluded bad-2 (missing = bad) at or below 0.8 x SGBM's there (the issue's
     bar); ties (a fold without row-aligned regions) go to the lower matcher bad-2, then to
     the setting listed first (off)."""
-    from workflow.core.mondrian import fill, range_top
-
     grid = [dict(zip(ROW_KEYS, r)) for r in ROWS]
-    score, sgbm = {}, {}
-    for s in scenes:
-        r = METHODS["opencv-sgbm"](s.left, s.right, s.min_disp, s.max_disp)
-        sgbm[s.name] = disparity_errors(r.disparity, s.gt, s.nonocc)["bad2"]
-        raw = sgm.aggregate(s.left, s.right, s.min_disp, s.max_disp, SgmOptions())
-        for i, g in enumerate(grid):
-            d, conf = sgm.finish(raw, replace(SgmOptions(), **g))
-            e = disparity_errors(d, s.gt, s.nonocc)
-            dense, _ = fill(s.left, s.right, d, conf, s.min_disp, range_top(s.max_disp))
-            ef = disparity_errors(dense, s.gt, np.isfinite(s.gt))
-            score[(i, s.name)] = (e["bad2"], e["density"], ef["bad2"])
-        print(f"  {s.name}", file=sys.stderr, flush=True)
+    score, sgbm = grid_scores(scenes, grid, with_fill=True)
     print("| row_across_snr | row_margin | A window bad-2 (density) | A window-planefill | "
           "B window bad-2 (density) | B window-planefill |\n|---|---|---|---|---|---|")
-    mean = {}
+    mean = fold_means(scenes, grid, score)
     for i, g in enumerate(grid):
-        for f in FOLDS:
-            names = [s.name for s in scenes if fold_of(s.name) == f]
-            mean[(i, f)] = [float(np.mean([score[(i, n)][k] for n in names])) for k in (0, 1, 2)]
         a, b = mean[(i, "A")], mean[(i, "B")]
         print(f"| {g['row_across_snr']} | {g['row_margin'] or 'off'} | {a[0]:.2f} % ({a[1]:.1f} %) | "
               f"{a[2]:.2f} % | {b[0]:.2f} % ({b[1]:.1f} %) | {b[2]:.2f} % |")
