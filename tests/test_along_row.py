@@ -115,13 +115,13 @@ def test_census_margin_and_region_mean():
 
     cost5 = match_cost(codes, codes, raw["d_int"], 0, 2) / np.float32(62)
     need = np.ones((6, 40), bool)
-    m = census_margin(raw, cost5, 62, need)
+    m = census_margin(raw, cost5, 62, need, match_cost)
     lo = match_cost(codes, codes, np.full((6, 40), 1, np.int32), 0, 2) / np.float32(62)
     hi = match_cost(codes, codes, np.full((6, 40), 5, np.int32), 0, 2) / np.float32(62)
     ref = np.fmin(lo, hi) - cost5
     assert np.allclose(m[:, 10:30], ref[:, 10:30])
     raw["d_int"][:, :] = -1
-    assert np.isnan(census_margin(raw, cost5, 62, need)).all()
+    assert np.isnan(census_margin(raw, cost5, 62, need, match_cost)).all()
     mask = np.zeros((6, 40), bool)
     mask[:, 2:8] = mask[:, 20:30] = True
     values = np.where(np.arange(40)[None, :] < 10, 0.0, 0.5).repeat(6, 0).astype(np.float32)

@@ -54,14 +54,13 @@ def vertical_snr(grey: np.ndarray, window: tuple[int, int], snr_h: np.ndarray) -
     return (e_v / max(noise, 1e-6)).astype(np.float32)
 
 
-def census_margin(raw: dict, cost5: np.ndarray, bits: float, need: np.ndarray,
+def census_margin(raw: dict, cost5: np.ndarray, bits: float, need: np.ndarray, match_cost,
                   step: int = 2) -> np.ndarray:
     """Unaggregated 5 x 5 census cost ``step`` disparities either side of the SGM winner, the
     lower of the two, less the winner's ``cost5`` (fractions of the ``bits``), at the ``need``
     pixels; NaN elsewhere and where neither side is inside the search range and the right
-    image."""
-    from .sgm import match_cost
-
+    image. ``match_cost``: :func:`workflow.core.sgm.match_cost` (passed in: sgm imports this
+    module)."""
     d_int, n_disp = raw["d_int"], raw["n_disp"]
     ok = need & (d_int >= 0)
     lo = np.where(ok & (d_int >= step), d_int - step, -1).astype(d_int.dtype)
@@ -87,11 +86,13 @@ def low_mean_regions(mask: np.ndarray, values: np.ndarray, limit: float) -> np.n
     return low[labels]
 
 
-def row_aligned_regions(raw: dict, snr_h: np.ndarray, cost5: np.ndarray, opts) -> np.ndarray:
+def row_aligned_regions(raw: dict, snr_h: np.ndarray, cost5: np.ndarray, opts,
+                        match_cost) -> np.ndarray:
     """The unmatchable regions of row-aligned texture (module text), as a bool mask of the
     pixels whose own window lacks along-row evidence; the caller grows it like the blank
     regions. ``opts``: :class:`~workflow.core.sgm_options.SgmOptions` (``blank_snr``,
-    ``row_across_snr``, ``row_margin``, the census size)."""
+    ``row_across_snr``, ``row_margin``, the census size); ``match_cost`` as in
+    :func:`census_margin`."""
     import cv2
 
     window = (opts.census_height_px, opts.census_width_px)
@@ -103,5 +104,5 @@ def row_aligned_regions(raw: dict, snr_h: np.ndarray, cost5: np.ndarray, opts) -
     aligned = cv2.morphologyEx(aligned, cv2.MORPH_OPEN, tall).astype(bool)
     if not aligned.any():
         return aligned
-    margin = census_margin(raw, cost5, opts.census_bits, aligned)
+    margin = census_margin(raw, cost5, opts.census_bits, aligned, match_cost)
     return low_mean_regions(aligned, margin, opts.row_margin)

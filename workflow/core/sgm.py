@@ -622,7 +622,7 @@ def finish(raw: dict, opts):
             # margin 2 px from the winner (core/along_row.py)
             from .along_row import row_aligned_regions
 
-            low |= row_aligned_regions(raw, snr_h, cost5, opts)
+            low |= row_aligned_regions(raw, snr_h, cost5, opts, match_cost)
         unmatchable |= cv2.dilate(low.astype(np.uint8), window)
     unmatchable = cv2.dilate(unmatchable.astype(np.uint8), window).astype(bool)
     keep &= ~unmatchable
