@@ -35,7 +35,9 @@ deviations, 5 x 5 census cost near what unrelated codes of the window's bit dens
 low mean peak ratio over the region) and blank regions (no horizontal signal above the
 image's own noise in the census window, :func:`horizontal_snr`, and a low mean peak ratio over
 the connected region, also once the ratio is judged as if the region's codes cost at every
-disparity what noise's do, :func:`data_peak`) together with every pixel whose census window reaches them; then a
+disparity what noise's do, :func:`data_peak`; and tall row-aligned regions, blank along the rows
+and structured across them, whose codes cannot tell the winner from 2 px away,
+:mod:`~workflow.core.along_row`) together with every pixel whose census window reaches them; then a
 speckle filter and a median over the matched pixels (docs/matching.md).
 """
 
