@@ -1,9 +1,9 @@
 """Sub-pixel fit of the semi-global matcher on Middlebury, both cross-validation folds.
 
 Each visible scene is aggregated once (:func:`workflow.core.sgm.aggregate`, the SGM sweep of
-``sgm-census``); :func:`workflow.core.sgm.finish` is then rerun with each candidate fit, window
-and sampling step (``subpixel_fit``, ``subpixel_window_px``, ``subpixel_step_px``;
-docs/matching.md, "Sub-pixel fit of the semi-global matcher"). Scored as in
+``sgm-census``); :func:`workflow.core.sgm.finish` is then rerun with each candidate fit, window,
+sampling step and centre (``subpixel_fit``, ``subpixel_window_px``, ``subpixel_step_px``,
+``subpixel_centre_px``; docs/matching.md, "Sub-pixel fit of the semi-global matcher"). Scored as in
 bench/bench_refine.py on the matched pixels with non-occluded ground truth (mae, rms px;
 bad-0.5 / 1 / 2 %), plus the share of matched disparities whose fractional part lies within
 0.1 px of a whole pixel (``lock``: 20 % when the fractional parts are spread evenly) and
@@ -37,9 +37,10 @@ from workflow.core.sgm_options import SgmOptions
 from workflow.io.middlebury import find_scenes, load_scene
 
 KEYS = ("mae", "rms", "bad0.5", "bad1", "bad2", "lock", "half")
-#: (subpixel_fit, subpixel_window_px, subpixel_step_px)
-VARIANTS = [("parabola", 5, 1), ("equiangular", 5, 1), ("parabola", 9, 2), ("equiangular", 9, 2),
-            ("equiangular", 7, 1), ("equiangular", 9, 1)]
+#: (subpixel_fit, subpixel_window_px, subpixel_step_px, subpixel_centre_px)
+VARIANTS = [("parabola", 5, 1, 0), ("equiangular", 5, 1, 0), ("parabola", 9, 2, 0),
+            ("equiangular", 9, 2, 0), ("equiangular", 7, 1, 0), ("equiangular", 9, 1, 0),
+            ("parabola", 9, 2, 1), ("equiangular", 9, 2, 1), ("equiangular", 9, 2, 2)]
 
 
 def lock_share(d: np.ndarray) -> float:
@@ -72,18 +73,19 @@ def main():
         bits = np.float32(base.census_bits)
         cost5 = sgm.match_cost(raw["code_l"], raw["code_r"], raw["d_int"], raw["min_disp"],
                                2) / bits
-        for fit, w, st in VARIANTS:
-            o = replace(base, subpixel_fit=fit, subpixel_window_px=w, subpixel_step_px=st)
+        for fit, w, st, c in VARIANTS:
+            o = replace(base, subpixel_fit=fit, subpixel_window_px=w, subpixel_step_px=st,
+                        subpixel_centre_px=c)
             t0 = time.perf_counter()
             d, _ = sgm.finish(raw, o)
             t_fin = time.perf_counter() - t0
             t0 = time.perf_counter()
-            sgm.subpixel(raw, cost5, bits, True, fit, w, st)
-            secs[(fit, w, st, s.name)] = (time.perf_counter() - t0, t_sweep + t_fin)
+            sgm.subpixel(raw, cost5, bits, True, fit, w, st, c)
+            secs[(fit, w, st, c, s.name)] = (time.perf_counter() - t0, t_sweep + t_fin)
             r = scores(d, s.gt, s.nonocc)
             r["lock"] = lock_share(d)
             r["half"] = half_share(d)
-            res[(fit, w, st, s.name)] = r
+            res[(fit, w, st, c, s.name)] = r
         print(f"  {s.name}", file=sys.stderr, flush=True)
     names = {fold: [f.name for f in files if fold_of(f.name) == fold] for fold in FOLDS}
 
@@ -91,15 +93,15 @@ def main():
         return float(np.mean([res[(*v, n)][k] for n in names[fold]]))
 
     print("## sgm-census: matched pixels, non-occluded GT, mean over the fold's scenes\n")
-    print("| fit | window | step | fold | " + " | ".join(KEYS) + " | sub s / match s |")
-    print("|---|---|---|---|" + "---|" * (len(KEYS) + 1))
-    ref = VARIANTS[0]
+    print("| fit | window | step | centre | fold | " + " | ".join(KEYS) + " | sub s / match s |")
+    print("|---|---|---|---|---|" + "---|" * (len(KEYS) + 1))
+    ref = VARIANTS[3]                       # the fit around the winner (subpixel_centre_px 0)
     for v in VARIANTS:
         for fold in FOLDS:
             t = (sum(secs[(*v, n)][0] for n in names[fold])
                  / sum(secs[(*ref, n)][1] for n in names[fold]))
             row = " | ".join(f"{mean(v, fold, k):.3f}" for k in KEYS)
-            print(f"| {v[0]} | {v[1]} | {v[2]} | {fold} | {row} | {t:.3f} |")
+            print(f"| {v[0]} | {v[1]} | {v[2]} | {v[3]} | {fold} | {row} | {t:.3f} |")
     print()
     cheap = [v for v in VARIANTS if ((v[1] // 2) // v[2] * 2 + 1) ** 2 <= 25]
     for among, label in ((VARIANTS, "all"), (cheap, "at most 25 samples")):
@@ -108,7 +110,7 @@ def main():
             got = ", ".join(f"{k} {mean(ref, test, k):.3f} -> {mean(best, test, k):.3f}"
                             for k in KEYS)
             print(f"- {label}, choose on {train}: {best}; held-out {test}: {got}")
-    print("\n## per scene mae (" + " / ".join(f"{f} {w}/{st}" for f, w, st in VARIANTS)
+    print("\n## per scene mae (" + " / ".join(f"{f} {w}/{st}/{c}" for f, w, st, c in VARIANTS)
           + ")\n")
     for n in [n for fold in FOLDS for n in names[fold]]:
         print(f"- {n}: " + " / ".join(f"{res[(*v, n)]['mae']:.3f}" for v in VARIANTS))

@@ -462,7 +462,8 @@ def aggregate(left, right, min_disp, max_disp, opts) -> dict:
 
 
 def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True,
-             fit: str = "parabola", window_px: int = 5, step_px: int = 1) -> np.ndarray:
+             fit: str = "parabola", window_px: int = 5, step_px: int = 1,
+             centre_px: int = 0) -> np.ndarray:
     """Disparity from the SGM winner with a ``fit`` (:mod:`workflow.core.subpix`: parabola or
     equiangular) through the census cost of the ``window_px`` square (sampled every ``step_px``
     px, :mod:`workflow.core.subpix_kernels`) at the winner and its two neighbours (``cost5``:
@@ -475,6 +476,13 @@ def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True,
     the three costs are not convex, the integer winner stays (the data give no sub-pixel
     minimum there); where a neighbour costs less than the winner the offset is clipped to half
     a pixel. ``refine`` False: the integer winner everywhere.
+
+    ``centre_px`` > 0: the three costs are taken around the bottom of the square's cost basin
+    that holds the winner (:func:`workflow.core.subpix_kernels.centred_costs`, at most
+    ``centre_px`` from it) and the offset is clipped around that centre. On a slanted surface
+    SGM's P1 holds the winner on whole-pixel steps longer than 1 px of true disparity; the data's
+    minimum then lies beyond a neighbour, and a fit around the winner stops at the clip (d +- 0.5
+    px: terraces on a real rig's floors). 0: around the winner, as before.
     """
     from .subpix import offset, valid
 
@@ -484,6 +492,15 @@ def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True,
         return whole.astype(np.float32)
     half = window_px // 2
     code_l, code_r = raw["code_l"], raw["code_r"]
+    if centre_px > 0:
+        from .subpix_kernels import centred_costs
+
+        c, shift = centred_costs(code_l, code_r, d_int, d_min, raw["n_disp"], half, step_px,
+                                 centre_px)
+        cm, c0, cp = c / bits
+        ok = valid(cm, c0, cp) & (d_int + shift > 0)
+        off = offset(cm, c0, cp, fit)
+        return np.where(ok, whole + shift + off, whole + shift).astype(np.float32)
     if step_px == 1:
         c0 = cost5 if half == 2 else match_cost(code_l, code_r, d_int, d_min, half) / bits
         c = match_cost_pair(code_l, code_r, d_int, d_min, half)
@@ -553,7 +570,7 @@ def finish(raw: dict, opts):
     cost = cost5 if opts.cost_window_px == 5 else match_cost(
         raw["code_l"], raw["code_r"], raw["d_int"], min_disp, opts.cost_window_px // 2) / bits
     disp = subpixel(raw, cost5, bits, opts.subpixel, opts.subpixel_fit, opts.subpixel_window_px,
-                    opts.subpixel_step_px)
+                    opts.subpixel_step_px, opts.subpixel_centre_px)
     keep = np.isfinite(disp) & (peak > opts.uniqueness) & (cost <= opts.max_cost_frac)
     if opts.lr_check_px is not None:
         keep &= raw["lr"] <= opts.lr_check_px

@@ -50,3 +50,50 @@ def _sampled_sum(code_l, code_r, y, x, d, half, step):
                 total += _popcount(code_l[yy, xx] ^ code_r[yy, xx - d])
                 n += 1
     return total, n
+
+
+@njit(cache=True, parallel=True)
+def centred_costs(code_l, code_r, disp_int, d_min, n_disp, half, step, reach):
+    """The sparse square's mean census costs (bits) at a centre index and its two neighbours,
+    the centre found by walking down the square's cost from the SGM winner ``disp_int``: a step
+    of 1 to the lower neighbour while it costs strictly less than the centre and the other
+    neighbour (a tie stays), at most ``reach`` steps, the centre kept inside ``0 .. n_disp - 1``. Returns ``(costs, shift)``: costs (3, H, W) at centre - 1,
+    centre, centre + 1 (inf where ``disp_int`` is -1, an index is below 0 or no sample has a
+    partner) and shift (H, W) int8, the centre minus the winner."""
+    h, w = code_l.shape
+    out = np.full((3, h, w), np.inf, np.float32)
+    shift = np.zeros((h, w), np.int8)
+    for yu in prange(h):
+        y = np.int64(yu)
+        for x in range(w):
+            d0 = disp_int[y, x]
+            if d0 < 0:
+                continue
+            c = d0
+            cm = _mean_cost(code_l, code_r, y, x, d_min, c - 1, half, step)
+            c0 = _mean_cost(code_l, code_r, y, x, d_min, c, half, step)
+            cp = _mean_cost(code_l, code_r, y, x, d_min, c + 1, half, step)
+            for _ in range(reach):
+                if cm < c0 and cm < cp:             # inf below index 0: never taken
+                    c -= 1
+                    cp, c0 = c0, cm
+                    cm = _mean_cost(code_l, code_r, y, x, d_min, c - 1, half, step)
+                elif cp < c0 and cp < cm and c + 1 < n_disp:
+                    c += 1
+                    cm, c0 = c0, cp
+                    cp = _mean_cost(code_l, code_r, y, x, d_min, c + 1, half, step)
+                else:
+                    break
+            out[0, y, x], out[1, y, x], out[2, y, x] = cm, c0, cp
+            shift[y, x] = c - d0
+    return out, shift
+
+
+@njit(cache=True, inline="always")
+def _mean_cost(code_l, code_r, y, x, d_min, dj, half, step):
+    """Mean Hamming cost of the sparse square at disparity index ``dj``; inf below index 0 or
+    where no sample has a partner."""
+    if dj < 0:
+        return np.inf
+    total, n = _sampled_sum(code_l, code_r, y, x, d_min + dj, half, step)
+    return total / n if n else np.inf

@@ -63,6 +63,8 @@ class MatchParams:
                                               "semi-global methods: ")
     subpixel_step_px: int | None = override(SgmOptions, "subpixel_step_px",
                                             "semi-global methods: ")
+    subpixel_centre_px: int | None = override(SgmOptions, "subpixel_centre_px",
+                                              "semi-global methods: ")
     min_disparity_px: int | None = param(None, "smallest disparity searched (px); null: 0 with "
                                          "max_disparity_px, else the automatic range's",
                                          min=-4096, max=4096, nullable=True)
