@@ -152,7 +152,7 @@ def test_match_overrides_take_bounds_and_help_from_match_options():
             assert fl.metadata[k] == core[fl.name][k], (fl.name, k)
     assert set(_OVERRIDES) == {"cost", "window_px", "census_px", "colour", "lr_check_px",
                                "uniqueness", "median_px", "fill", "refine", "subpixel_fit",
-                               "subpixel_window_px", "subpixel_step_px"}
+                               "subpixel_window_px", "subpixel_step_px", "subpixel_centre_px"}
     # the same bound rejects a YAML value and an option built in code
     with pytest.raises(ConfigError, match="window_px: must be odd"):
         params_from_mapping(MatchParams, {"window_px": 8}, key="stages.match")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.test_refine import slanted_plane
+from tests.test_refine import _texture, slanted_plane
 from workflow.core.stereo_methods import METHODS
 from workflow.core.subpix import offset
 
@@ -78,3 +78,67 @@ def test_match_stage_keys_name_the_problem():
     with pytest.raises(ConfigError, match="choose method window"):
         params_from_mapping(MatchParams, {"method": "census-box", "subpixel_fit": "parabola"},
                             key="stages.match")
+
+
+def _steep_weak_plane(seed):
+    """A plane slanted down the rows as a floor seen obliquely, d = 12.3 + 0.2 y, with a weak
+    texture (+-20 grey levels) under 2 grey levels of camera noise: the census costs of
+    neighbouring disparities differ little, so SGM's P1 holds its winner on whole-pixel steps
+    (the Bumblebee2 floors). Views as in tests.test_refine.slanted_plane: exact, not
+    interpolated."""
+    y, x = np.mgrid[0:100, 0:160].astype(np.float64)
+    d0, gy = 12.3, 0.2
+    left = 128 + (_texture(x, y) - 128) * 0.2
+    right = 128 + (_texture(x + d0 + gy * y, y) - 128) * 0.2
+    rng = np.random.default_rng(seed)
+
+    def camera(img):
+        return np.clip(np.rint(img + rng.normal(0, 2.0, img.shape)), 0, 255).astype(np.uint8)
+    return camera(left), camera(right), (d0 + gy * y).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def steep_plane():
+    left, right, truth = _steep_weak_plane(0)
+    got = {c: METHODS["sgm-census"](left, right, 0, 40, subpixel_centre_px=c).disparity
+           for c in (0, 1)}
+    mask = np.zeros(truth.shape, bool)
+    mask[6:-6, 40:-6] = True          # columns below 40 may have no partner (d up to 32)
+    return got, truth, mask
+
+
+def _half(d):
+    """Share (%) of values exactly half-way between whole pixels: the fits clipped at 0.5."""
+    return 100 * float(np.mean(np.abs(np.abs(d - np.floor(d)) - 0.5) < 1e-4))
+
+
+def test_centred_fit_removes_the_clip_plateaus_on_a_steep_plane(steep_plane):
+    got, truth, mask = steep_plane
+    ok = mask & np.isfinite(got[0]) & np.isfinite(got[1])
+    assert ok.sum() > 0.95 * mask.sum()
+    old, new = got[0][ok], got[1][ok]
+    rms = {c: float(np.sqrt(np.mean((got[c][ok] - truth[ok]) ** 2))) for c in (0, 1)}
+    # measured (seeds 0, 1, 2): around the winner 24 % of the values sit at exactly d +- 0.5
+    # (the clip; 20 % of a plane's fractions lie within 0.1 px of it, none exactly on it),
+    # centred 0.7 %; RMS 0.197 -> 0.186, 0.188 -> 0.179, 0.197 -> 0.188 px. The bounds leave
+    # room for other noise draws and still fail a fit that piles at the clip
+    assert _half(old) > 15, _half(old)
+    assert _half(new) < 3, _half(new)
+    assert rms[1] < 0.98 * rms[0], rms
+    # where the former fit stopped at the clip, the data's minimum lay beyond it: there the
+    # centred fit is clearly closer (measured RMS 0.221 -> 0.195 px)
+    at_clip = np.abs(np.abs(old - np.floor(old)) - 0.5) < 1e-4
+    e_old = np.sqrt(np.mean((old - truth[ok])[at_clip] ** 2))
+    e_new = np.sqrt(np.mean((new - truth[ok])[at_clip] ** 2))
+    assert e_new < 0.95 * e_old, (e_old, e_new)
+
+
+def test_centred_fit_stays_within_its_reach_and_the_search_range(steep_plane):
+    got, _, _ = steep_plane
+    d_old, d_new = got[0], got[1]
+    both = np.isfinite(d_old) & np.isfinite(d_new)
+    assert np.array_equal(np.isfinite(d_old), np.isfinite(d_new))   # no test reads the offset
+    # each is within half a pixel of its centre; the centres at most 1 px apart (the median
+    # filter after the fit can pick another neighbour's value, so 2 px bounds both)
+    assert np.abs(d_new[both] - d_old[both]).max() <= 2.0
+    assert d_new[both].min() >= 0 and d_new[both].max() < 40      # inside [min, max)
