@@ -142,3 +142,28 @@ def test_centred_fit_stays_within_its_reach_and_the_search_range(steep_plane):
     # filter after the fit can pick another neighbour's value, so 2 px bounds both)
     assert np.abs(d_new[both] - d_old[both]).max() <= 2.0
     assert d_new[both].min() >= 0 and d_new[both].max() < 40      # inside [min, max)
+
+
+def test_centred_costs_are_the_sparse_costs_around_the_centre():
+    from workflow.core.sgm import census_codes
+    from workflow.core.subpix_kernels import centred_costs, sparse_costs
+
+    left, right, truth = slanted_plane(h=40, w=80)
+    code_l, code_r = census_codes(left, 4, 3), census_codes(right, 4, 3)
+    d_int = np.clip(np.rint(truth - 0.4), 0, 31).astype(np.int32)   # off by about 0.4 px
+    d_int[0, :5] = -1                                               # no winner
+    c, shift = centred_costs(code_l, code_r, d_int, 0, 32, 4, 2, 0)
+    ref = sparse_costs(code_l, code_r, d_int, 0, 4, 2, np.array([-1, 0, 1], np.int64))
+    np.testing.assert_allclose(c, ref, rtol=1e-6)                  # reach 0: the winner's costs
+    assert not shift.any()
+    c, shift = centred_costs(code_l, code_r, d_int, 0, 32, 4, 2, 2)
+    assert set(np.unique(shift)) <= {-2, -1, 0, 1, 2} and not shift[0, :5].any()
+    for j, s in enumerate((-1, 0, 1)):                              # the costs around the centre
+        ref = sparse_costs(code_l, code_r, (d_int + shift).astype(np.int32), 0, 4, 2,
+                           np.array([s], np.int64))[0]
+        np.testing.assert_allclose(c[j][d_int >= 0], ref[d_int >= 0], rtol=1e-6)
+    # where the walk stopped short of its reach, no neighbour beats the centre (or they tie)
+    ok = (d_int >= 0) & (np.abs(shift) < 2)
+    assert ok.sum() > 0.9 * (d_int >= 0).sum() and (shift != 0).any()
+    stays = ((c[1] <= c[0]) & (c[1] <= c[2])) | (c[0] == c[2])
+    assert stays[ok].all()

@@ -97,13 +97,14 @@ class SgmOptions:
                                   "the 25 samples of a 5 x 5 square, the same work, spread over "
                                   "more of the surface); half the side must be a multiple of it",
                                   min=1, max=4)
-    subpixel_centre_px: int = param(1, "the fit is centred on the bottom of the square's cost "
-                                    "basin around the SGM winner: walked down from the winner "
+    subpixel_centre_px: int = param(0, "the fit is centred on the bottom of the square's cost "
+                                    "basin around the SGM winner, walked down from the winner "
                                     "1 px at a time while a neighbour costs strictly less, at "
-                                    "most this many px (SGM's smoothness penalty holds slanted "
-                                    "surfaces on whole-pixel steps, so its winner can lie 1 px "
-                                    "off the data's minimum); 0: centred on the winner (the "
-                                    "former behaviour)", min=0, max=3)
+                                    "most this many px (px); 0: centred on the winner. 1 removes "
+                                    "the pile of offsets at the +-0.5 px clip on slanted surfaces "
+                                    "but lost on both Middlebury folds and on the real boards' "
+                                    "untextured squares (docs/matching.md Sub-pixel fit)",
+                                    min=0, max=3)
     refine: str = refine_param("parabola")
 
     @property
