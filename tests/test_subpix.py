@@ -78,6 +78,13 @@ def test_match_stage_keys_name_the_problem():
     with pytest.raises(ConfigError, match="choose method window"):
         params_from_mapping(MatchParams, {"method": "census-box", "subpixel_fit": "parabola"},
                             key="stages.match")
+    assert params_from_mapping(MatchParams, {"subpixel_centre_px": 1},
+                               key="stages.match").overrides() == {"subpixel_centre_px": 1}
+    with pytest.raises(ConfigError, match="subpixel_centre_px"):
+        params_from_mapping(MatchParams, {"subpixel_centre_px": 4}, key="stages.match")
+    with pytest.raises(ConfigError, match="choose method window"):
+        params_from_mapping(MatchParams, {"method": "census-box", "subpixel_centre_px": 1},
+                            key="stages.match")
 
 
 def _steep_weak_plane(seed):
