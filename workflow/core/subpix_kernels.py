@@ -3,6 +3,8 @@
 A square of side ``2 half + 1`` sampled every ``step`` px: the 9 x 9 square sampled every 2nd
 pixel holds the 25 samples of a 5 x 5 one (the same work) spread over more of the surface,
 and neighbouring census codes, whose windows overlap, agree more than codes 2 px apart do.
+:func:`sparse_costs` takes the costs at fixed shifts of the SGM winner; :func:`centred_costs`
+around the bottom of the cost basin that holds it (``subpixel_centre_px``).
 """
 
 from __future__ import annotations
@@ -57,9 +59,10 @@ def centred_costs(code_l, code_r, disp_int, d_min, n_disp, half, step, reach):
     """The sparse square's mean census costs (bits) at a centre index and its two neighbours,
     the centre found by walking down the square's cost from the SGM winner ``disp_int``: a step
     of 1 to the lower neighbour while it costs strictly less than the centre and the other
-    neighbour (a tie stays), at most ``reach`` steps, the centre kept inside ``0 .. n_disp - 1``. Returns ``(costs, shift)``: costs (3, H, W) at centre - 1,
-    centre, centre + 1 (inf where ``disp_int`` is -1, an index is below 0 or no sample has a
-    partner) and shift (H, W) int8, the centre minus the winner."""
+    neighbour (a tie stays), at most ``reach`` steps, the centre kept inside ``0 .. n_disp - 1``.
+    Returns ``(costs, shift)``: costs (3, H, W) at centre - 1, centre, centre + 1 (inf where
+    ``disp_int`` is -1, an index is below 0 or no sample has a partner) and shift (H, W) int8,
+    the centre minus the winner."""
     h, w = code_l.shape
     out = np.full((3, h, w), np.inf, np.float32)
     shift = np.zeros((h, w), np.int8)
