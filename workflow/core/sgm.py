@@ -479,10 +479,11 @@ def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True,
 
     ``centre_px`` > 0: the three costs are taken around the bottom of the square's cost basin
     that holds the winner (:func:`workflow.core.subpix_kernels.centred_costs`, at most
-    ``centre_px`` from it) and the offset is clipped around that centre. On a slanted surface
-    SGM's P1 holds the winner on whole-pixel steps longer than 1 px of true disparity; the data's
-    minimum then lies beyond a neighbour, and a fit around the winner stops at the clip (d +- 0.5
-    px: terraces on a real rig's floors). 0: around the winner, as before.
+    ``centre_px`` from it) and the offset is clipped around that centre: where SGM's P1 holds a
+    slanted surface on whole-pixel steps, the square's minimum can lie beyond a neighbour and a
+    fit around the winner stops at the clip (d +- 0.5 px, a quarter of the matches on the real
+    Bumblebee2 scenes). Off by default: where the square's cost and the paths disagree the paths
+    were more often right (Middlebury, the real rig's flat board squares; docs/matching.md).
     """
     from .subpix import offset, valid
 
