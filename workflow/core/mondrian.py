@@ -591,6 +591,11 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         planes = check_edge_planes(planes, wplanes, tex_share < opts.textured_share, labels,
                                    left_view.result()[1], right, E, colour_tol=opts.colour_tol,
                                    tol_px=opts.plane_tol_px)
+    if trusted and opts.split_planes > 1:   # matches on several planes: core/fill_split.py
+        from .fill_split import split_segments
+        splits = split_segments(pts, bounds, wts, planes, wplanes, np.maximum(
+            opts.min_support, opts.coverage_min * area), seed, textured & segment_interior(
+                labels, opts.border_px), max_planes=opts.split_planes, opts=opts)
     pts = cpts = wts = P = None    # the point lists (3 float64 per match): memory at 6 MP
     # matches off the plane on untextured pixels of a segment planed from its edges are refilled
     edge_planed = np.isnan(known[:, 0]) & ~np.isnan(planes[:, 0])
@@ -614,6 +619,9 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         from .fill_behind import behind_walls
         dense, _ = behind_walls(dense, source, left, right, labels, planes, tex_share, E,
                                 min_disp=min_disp, max_disp=max_disp, opts=opts)
+    if trusted and splits:   # their plane-filled pixels take the plane of the nearest piece
+        from .fill_split import paint
+        dense = paint(dense, source == PLANE, pd, labels, splits, min_disp, max_disp, opts)
     del pd
     if opts.border_fill != "none":   # no-partner zone and occlusions: workflow/core/fill_border.py
         from .fill_border import fill_unmatchable

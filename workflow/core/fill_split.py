@@ -1,0 +1,152 @@
+"""Segments whose own matches lie on several planes (docs/planefill.md, "Segments on several
+planes").
+
+A colour segment is one plane in seed 004's model, but a segment often holds more than one
+surface: a white book cover in front of a white wall, the slats of a grey chair, a curved jug
+whose matches are right but lie on no single plane. Its window plane (the RANSAC plane of its
+matches) then describes one part, and the fill gives that plane to the segment's unmatched pixels
+in the other parts too, where it can be many pixels off. Here the matches that the segment's plane
+leaves out are given planes of their own, one after the other (sequential RANSAC with the same
+confidence-weighted fit as the first plane), and every unmatched pixel of the segment takes the
+plane of the match nearest to it in the image (Euclidean distance, within the segment): the
+segment becomes piecewise planar, each piece used only next to the matches that measured it and
+bounded to their disparity span like every plane of the trusted fill.
+
+All functions are pure (numpy/SciPy, no files).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Split:
+    """One segment's planes: ``planes`` k x 3, their spans ``lo``/``hi`` over their inliers, and
+    the seed pixels (``xs``, ``ys``, int) with the index of the plane each one lies on."""
+
+    segment: int
+    planes: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    xs: np.ndarray
+    ys: np.ndarray
+    plane_of: np.ndarray
+
+
+def _residuals(planes: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """|plane - d| of every point (columns) for every plane (rows)."""
+    return np.abs(planes[:, 0, None] * P[:, 0] + planes[:, 1, None] * P[:, 1]
+                  + planes[:, 2, None] - P[:, 2])
+
+
+def split_planes(P: np.ndarray, w: np.ndarray, first: np.ndarray, need: int, rng, *,
+                 max_planes: int, min_inliers: float, planar_min: float,
+                 tol_px: float) -> np.ndarray | None:
+    """The planes of one segment's matches ``P`` (n x (x, y, d)), weights ``w``.
+
+    ``first``: the segment's plane (NaN row: none). Further planes are fitted to the matches no
+    plane so far explains (within ``tol_px``) while at least ``need`` of them are left, each
+    accepted when its inliers carry ``min_inliers`` of their weight and number at least ``need``;
+    at most ``max_planes`` in all. Returns the k x 3 planes when there are at least two and
+    together they explain at least ``planar_min`` of the matches (the planar test of a single
+    plane, applied to the set), else None (the segment stays as it was).
+    """
+    from .fill_trust import weighted_plane
+
+    planes = [] if np.isnan(first[0]) else [np.asarray(first, np.float64)]
+    left = np.ones(len(P), bool)
+    if planes:
+        left &= _residuals(planes[0][None], P)[0] >= tol_px
+    while len(planes) < max_planes and left.sum() >= max(need, 3):
+        c, frac, inl = weighted_plane(P[left], w[left], rng, tol_px=tol_px)
+        if np.isnan(c[0]) or frac < min_inliers or inl.sum() < need:
+            break
+        planes.append(c)
+        idx = np.flatnonzero(left)
+        left[idx[inl]] = False
+    if len(planes) < 2:
+        return None
+    pl = np.array(planes)
+    explained = (_residuals(pl, P) < tol_px).any(0)
+    return pl if explained.mean() >= planar_min else None
+
+
+def seeds_of(planes: np.ndarray, P: np.ndarray, tol_px: float):
+    """Each match within ``tol_px`` of a plane, with the index of the plane nearest to it:
+    ``(inlier mask, plane index)``; and each plane's span over its own seeds ``(lo, hi)``."""
+    r = _residuals(planes, P)
+    k = r.argmin(0)
+    inl = r[k, np.arange(len(P))] < tol_px
+    lo, hi = np.full(len(planes), np.nan), np.full(len(planes), np.nan)
+    for j in range(len(planes)):
+        m = inl & (k == j)
+        if m.any():
+            v = planes[j, 0] * P[m, 0] + planes[j, 1] * P[m, 1] + planes[j, 2]
+            lo[j], hi[j] = v.min(), v.max()
+    return inl, k, lo, hi
+
+
+def paint(dense, planed, pd, labels, splits: list[Split], min_disp, max_disp, opts):
+    """``dense`` with the plane-filled pixels (``planed``) of each split segment that still
+    hold the segment's one plane (``pd``, the per-pixel bounded planes) on the plane of the seed
+    nearest to them (Euclidean, seeds of the same segment only), clamped to that plane's span
+    plus ``opts.bound_margin_px`` and into ``[min_disp, max_disp]``."""
+    from scipy import ndimage
+
+    dense = dense.copy()
+    for sp in splits:
+        ys, xs = np.nonzero(labels == sp.segment)
+        one = np.clip(pd[ys, xs], min_disp, max_disp)
+        todo = planed[ys, xs] & (dense[ys, xs] == one)
+        ys, xs = ys[todo], xs[todo]
+        if not len(ys):
+            continue
+        y0, x0 = min(ys.min(), sp.ys.min()), min(xs.min(), sp.xs.min())
+        shape = (max(ys.max(), sp.ys.max()) - y0 + 1, max(xs.max(), sp.xs.max()) - x0 + 1)
+        box = np.ones(shape, bool)
+        box[sp.ys - y0, sp.xs - x0] = False         # seeds are the zeros of the transform
+        which = np.full(shape, -1, np.int64)
+        which[sp.ys - y0, sp.xs - x0] = sp.plane_of
+        _, (iy, ix) = ndimage.distance_transform_edt(box, return_indices=True)
+        j = which[iy[ys - y0, xs - x0], ix[ys - y0, xs - x0]]
+        c = sp.planes[j]
+        v = c[:, 0] * xs.astype(np.float32) + c[:, 1] * ys.astype(np.float32) + c[:, 2]
+        v = np.clip(v, sp.lo[j] - opts.bound_margin_px, sp.hi[j] + opts.bound_margin_px)
+        dense[ys, xs] = np.clip(v, min_disp, max_disp).astype(np.float32)
+    return dense
+
+
+def split_segments(pts, bounds, wts, planes, wplanes, need, seed: int, interior, *,
+                   max_planes: int, opts) -> list[Split]:
+    """:class:`Split` of every segment whose plane is its window plane and whose matches lie on
+    at least two planes (:func:`split_planes`); ``pts``/``bounds``: the matches sorted by
+    segment (``mondrian._points_by_segment``), ``wts`` their confidences, ``need`` the fewest
+    inliers of a plane per segment, ``interior``: the pixels whose matches may found a further
+    plane or seed one (textured, away from the segment's border). ``opts``: ``FillOptions``
+    (``min_inliers``, ``planar_min``, ``plane_tol_px``)."""
+    tol = opts.plane_tol_px
+    rng = np.random.default_rng(seed)
+    out = []
+    with np.errstate(invalid="ignore"):
+        is_window = np.all(planes == wplanes, axis=1)
+    for s in np.flatnonzero(is_window & (np.diff(bounds) >= 2 * need)):
+        P = pts[bounds[s]:bounds[s + 1]]
+        inner = interior[P[:, 1].astype(np.int64), P[:, 0].astype(np.int64)]
+        P = P[inner]
+        pl = split_planes(P, wts[bounds[s]:bounds[s + 1]][inner], planes[s], int(need[s]), rng,
+                          max_planes=max_planes, min_inliers=opts.min_inliers,
+                          planar_min=opts.planar_min, tol_px=tol)
+        if pl is None:
+            continue
+        inl, k, lo, hi = seeds_of(pl, P, tol)
+        keep = ~np.isnan(lo)
+        if keep.sum() < 2:
+            continue
+        remap = np.cumsum(keep) - 1
+        m = inl & keep[k]
+        out.append(Split(int(s), pl[keep], lo[keep], hi[keep], P[m, 0].astype(np.int64),
+                         P[m, 1].astype(np.int64), remap[k[m]]))
+    return out
