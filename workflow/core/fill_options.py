@@ -104,7 +104,7 @@ class FillOptions:
     unfatten_ratio: float = param(1.5, "trusted: such a pixel's colour must be this many times "
                                   "closer to the farther side's than to the nearer side's",
                                   min=1.0, internal=True)
-    split_planes: int = param(1, "trusted: a segment whose own matches lie on several planes "
+    split_planes: int = param(8, "trusted: a segment whose own matches lie on several planes "
                               "(a surface in front of another of the same colour, a curved one) "
                               "gets up to this many planes, each used next to its matches (1: "
                               "one plane per segment)", min=1, max=16)

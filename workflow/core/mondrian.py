@@ -591,6 +591,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         planes = check_edge_planes(planes, wplanes, tex_share < opts.textured_share, labels,
                                    left_view.result()[1], right, E, colour_tol=opts.colour_tol,
                                    tol_px=opts.plane_tol_px)
+    splits = []
     if trusted and opts.split_planes > 1:   # matches on several planes: core/fill_split.py
         from .fill_split import split_segments
         splits = split_segments(pts, bounds, wts, planes, wplanes, np.maximum(
@@ -619,7 +620,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         from .fill_behind import behind_walls
         dense, _ = behind_walls(dense, source, left, right, labels, planes, tex_share, E,
                                 min_disp=min_disp, max_disp=max_disp, opts=opts)
-    if trusted and splits:   # their plane-filled pixels take the plane of the nearest piece
+    if splits:   # their plane-filled pixels take the plane of the nearest piece
         from .fill_split import paint
         dense = paint(dense, source == PLANE, pd, labels, splits, min_disp, max_disp, opts)
     del pd
