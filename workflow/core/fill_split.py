@@ -22,6 +22,12 @@ from dataclasses import dataclass
 import numpy as np
 
 
+#: matches whose partner lies closer than this to the right image's left edge found no piece:
+#: a matcher searches ``d <= x``, so a pixel without a partner (the left-border zone) gets a ``d``
+#: near ``x`` from a window the border cuts (the anchors' ``edge_px`` of core/fill_border.py)
+EDGE_PX = 5.0
+
+
 @dataclass
 class Split:
     """One segment's planes: ``planes`` k x 3, their spans ``lo``/``hi`` over their inliers, and
@@ -125,7 +131,8 @@ def split_segments(pts, bounds, wts, planes, wplanes, need, seed: int, interior,
     at least two planes (:func:`split_planes`); ``pts``/``bounds``: the matches sorted by
     segment (``mondrian._points_by_segment``), ``wts`` their confidences, ``need`` the fewest
     inliers of a plane per segment, ``interior``: the pixels whose matches may found a further
-    plane or seed one (textured, away from the segment's border). ``opts``: ``FillOptions``
+    plane or seed one (textured, away from the segment's border; matches without a partner in
+    the right view, ``x - d < EDGE_PX``, never do). ``opts``: ``FillOptions``
     (``min_inliers``, ``planar_min``, ``plane_tol_px``)."""
     tol = opts.plane_tol_px
     rng = np.random.default_rng(seed)
@@ -134,7 +141,8 @@ def split_segments(pts, bounds, wts, planes, wplanes, need, seed: int, interior,
         is_window = np.all(planes == wplanes, axis=1)
     for s in np.flatnonzero(is_window & (np.diff(bounds) >= 2 * need)):
         P = pts[bounds[s]:bounds[s + 1]]
-        inner = interior[P[:, 1].astype(np.int64), P[:, 0].astype(np.int64)]
+        inner = interior[P[:, 1].astype(np.int64), P[:, 0].astype(np.int64)] & \
+            (P[:, 0] - P[:, 2] >= EDGE_PX)
         P = P[inner]
         pl = split_planes(P, wts[bounds[s]:bounds[s + 1]][inner], planes[s], int(need[s]), rng,
                           max_planes=max_planes, min_inliers=opts.min_inliers,
