@@ -40,7 +40,7 @@ def _wall_and_cylinder():
             best[r, xr[r, c]] = truth[r, c]
             right[r, xr[r, c]] = left[r, c]
     disp = np.where(x % 8 < 4, truth + rng.normal(0, 0.1, truth.shape), np.inf)
-    bgr = lambda g: np.dstack([g] * 3)   # noqa: E731
+    bgr = lambda g: np.dstack([g] * 3)
     return bgr(left), bgr(right), truth, disp.astype(np.float32), cyl
 
 
@@ -67,7 +67,7 @@ def test_cylinder_in_front_of_a_wall_of_the_same_texture():
 
 def test_planar_segments_are_not_split():
     """Matches on one plane (with 0.1 px noise) give exactly the one-plane fill."""
-    left, right, truth, disp, cyl = _wall_and_cylinder()
+    left, right, truth, disp, _ = _wall_and_cylinder()
     flat = (10.0 + 0.01 * np.arange(W, dtype=np.float64))[None].repeat(H, 0)
     disp = np.where(np.isfinite(disp), flat + (disp - truth), np.inf).astype(np.float32)
     one = M.fill(left, right, disp, np.ones_like(disp), 0, 63, FillOptions(split_planes=1))[0]

@@ -108,3 +108,6 @@ class FillOptions:
                               "(a surface in front of another of the same colour, a curved one) "
                               "gets up to this many planes, each used next to its matches (1: "
                               "one plane per segment)", min=1, max=16)
+    split_reach_px: float = param(15.0, "trusted: a further plane of a split segment is used up "
+                                  "to this far from its nearest match (px; farther: the "
+                                  "segment's plane)", min=0.0, internal=True)

@@ -9,8 +9,9 @@ in the other parts too, where it can be many pixels off. Here the matches that t
 leaves out are given planes of their own, one after the other (sequential RANSAC with the same
 confidence-weighted fit as the first plane), and every unmatched pixel of the segment takes the
 plane of the match nearest to it in the image (Euclidean distance, within the segment): the
-segment becomes piecewise planar, each piece used only next to the matches that measured it and
-bounded to their disparity span like every plane of the trusted fill.
+segment becomes piecewise planar, each piece used only next to the matches that measured it
+(``split_reach_px``; farther away the segment's own plane stays) and bounded to their disparity
+span like every plane of the trusted fill.
 
 All functions are pure (numpy/SciPy, no files).
 """
@@ -20,12 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-
-#: matches whose partner lies closer than this to the right image's left edge found no piece:
-#: a matcher searches ``d <= x``, so a pixel without a partner (the left-border zone) gets a ``d``
-#: near ``x`` from a window the border cuts (the anchors' ``edge_px`` of core/fill_border.py)
-EDGE_PX = 5.0
 
 
 @dataclass
@@ -98,8 +93,9 @@ def seeds_of(planes: np.ndarray, P: np.ndarray, tol_px: float):
 def paint(dense, planed, pd, labels, splits: list[Split], min_disp, max_disp, opts):
     """``dense`` with the plane-filled pixels (``planed``) of each split segment that still
     hold the segment's one plane (``pd``, the per-pixel bounded planes) on the plane of the seed
-    nearest to them (Euclidean, seeds of the same segment only), clamped to that plane's span
-    plus ``opts.bound_margin_px`` and into ``[min_disp, max_disp]``."""
+    nearest to them (Euclidean, seeds of the same segment only) where that seed is at most
+    ``opts.split_reach_px`` away, clamped to that plane's span plus ``opts.bound_margin_px``
+    and into ``[min_disp, max_disp]``."""
     from scipy import ndimage
 
     dense = dense.copy()
@@ -116,7 +112,9 @@ def paint(dense, planed, pd, labels, splits: list[Split], min_disp, max_disp, op
         box[sp.ys - y0, sp.xs - x0] = False         # seeds are the zeros of the transform
         which = np.full(shape, -1, np.int64)
         which[sp.ys - y0, sp.xs - x0] = sp.plane_of
-        _, (iy, ix) = ndimage.distance_transform_edt(box, return_indices=True)
+        dist, (iy, ix) = ndimage.distance_transform_edt(box, return_indices=True)
+        near = dist[ys - y0, xs - x0] <= opts.split_reach_px
+        ys, xs = ys[near], xs[near]
         j = which[iy[ys - y0, xs - x0], ix[ys - y0, xs - x0]]
         c = sp.planes[j]
         v = c[:, 0] * xs.astype(np.float32) + c[:, 1] * ys.astype(np.float32) + c[:, 2]
@@ -125,14 +123,17 @@ def paint(dense, planed, pd, labels, splits: list[Split], min_disp, max_disp, op
     return dense
 
 
-def split_segments(pts, bounds, wts, planes, wplanes, need, seed: int, interior, *,
-                   max_planes: int, opts) -> list[Split]:
+def split_segments(pts, bounds, wts, planes, wplanes, need, seed: int, interior,
+                   strip_px: float, *, max_planes: int, opts) -> list[Split]:
     """:class:`Split` of every segment whose plane is its window plane and whose matches lie on
-    at least two planes (:func:`split_planes`); ``pts``/``bounds``: the matches sorted by
-    segment (``mondrian._points_by_segment``), ``wts`` their confidences, ``need`` the fewest
-    inliers of a plane per segment, ``interior``: the pixels whose matches may found a further
-    plane or seed one (textured, away from the segment's border; matches without a partner in
-    the right view, ``x - d < EDGE_PX``, never do). ``opts``: ``FillOptions``
+    at least two planes (:func:`split_planes`).
+
+    ``pts``/``bounds``: the matches sorted by segment (``mondrian._points_by_segment``), ``wts``
+    their confidences, ``need`` the fewest inliers of a plane per segment. Only the matches on
+    ``interior`` pixels (textured, away from the segment's border, where a window straddling it
+    fattens the nearer surface) and at ``x >= strip_px`` (the search range's top: left of it the
+    matcher could only search ``d <= x``, so a true disparity may have been out of its reach and
+    a confident match there can be wrong) found or seed a piece. ``opts``: ``FillOptions``
     (``min_inliers``, ``planar_min``, ``plane_tol_px``)."""
     tol = opts.plane_tol_px
     rng = np.random.default_rng(seed)
@@ -142,7 +143,7 @@ def split_segments(pts, bounds, wts, planes, wplanes, need, seed: int, interior,
     for s in np.flatnonzero(is_window & (np.diff(bounds) >= 2 * need)):
         P = pts[bounds[s]:bounds[s + 1]]
         inner = interior[P[:, 1].astype(np.int64), P[:, 0].astype(np.int64)] & \
-            (P[:, 0] - P[:, 2] >= EDGE_PX)
+            (P[:, 0] >= strip_px)
         P = P[inner]
         pl = split_planes(P, wts[bounds[s]:bounds[s + 1]][inner], planes[s], int(need[s]), rng,
                           max_planes=max_planes, min_inliers=opts.min_inliers,

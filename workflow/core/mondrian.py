@@ -596,7 +596,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         from .fill_split import split_segments
         splits = split_segments(pts, bounds, wts, planes, wplanes, np.maximum(
             opts.min_support, opts.coverage_min * area), seed, textured & segment_interior(
-                labels, opts.border_px), max_planes=opts.split_planes, opts=opts)
+                labels, opts.border_px), max_disp, max_planes=opts.split_planes, opts=opts)
     pts = cpts = wts = P = None    # the point lists (3 float64 per match): memory at 6 MP
     # matches off the plane on untextured pixels of a segment planed from its edges are refilled
     edge_planed = np.isnan(known[:, 0]) & ~np.isnan(planes[:, 0])
