@@ -130,7 +130,8 @@ def test_internal_options_are_documented_but_no_yaml_keys():
     assert "min_support" not in str(exc.value).split("known keys:")[-1]
     keys = ["confidence_min", "segment_scale", "segment_min_px", "colour_tol", "plane_tol_px",
             "override_px", "range_margin_px", "variant", "bound_margin_px", "override_interior",
-            "coverage_min", "speckle_px", "border_fill", "behind_gain", "unfatten_px"]
+            "coverage_min", "speckle_px", "border_fill", "behind_gain", "unfatten_px",
+            "split_planes"]
     # the docs table and the cache key hold the YAML keys only, in their order
     assert [r["name"] for r in describe_params(FillOptions)] == keys
     assert list(params_to_dict(FillOptions())) == keys
