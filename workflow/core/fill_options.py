@@ -104,3 +104,10 @@ class FillOptions:
     unfatten_ratio: float = param(1.5, "trusted: such a pixel's colour must be this many times "
                                   "closer to the farther side's than to the nearer side's",
                                   min=1.0, internal=True)
+    split_planes: int = param(8, "trusted: a segment whose own matches lie on several planes "
+                              "(a surface in front of another of the same colour, a curved one) "
+                              "gets up to this many planes, each used next to its matches (1: "
+                              "one plane per segment)", min=1, max=16)
+    split_reach_px: float = param(15.0, "trusted: a further plane of a split segment is used up "
+                                  "to this far from its nearest match (px; farther: the "
+                                  "segment's plane)", min=0.0, internal=True)
