@@ -35,7 +35,9 @@ deviations, 5 x 5 census cost near what unrelated codes of the window's bit dens
 low mean peak ratio over the region) and blank regions (no horizontal signal above the
 image's own noise in the census window, :func:`horizontal_snr`, and a low mean peak ratio over
 the connected region, also once the ratio is judged as if the region's codes cost at every
-disparity what noise's do, :func:`data_peak`) together with every pixel whose census window reaches them; then a
+disparity what noise's do, :func:`data_peak`; and tall row-aligned regions, blank along the rows
+and structured across them, whose codes cannot tell the winner from 2 px away,
+:mod:`~workflow.core.along_row`) together with every pixel whose census window reaches them; then a
 speckle filter and a median over the matched pixels (docs/matching.md).
 """
 
@@ -614,8 +616,8 @@ def finish(raw: dict, opts):
         # paths then agree: a distinctive curve); a blank region (5 x 5 opening, connected
         # components) is unmatchable where they do not: the mean peak ratio of its pixels is
         # below blank_peak_frac
-        blank = horizontal_snr(raw["grey"], window.shape,
-                               opts.block_grid_ratio) <= opts.blank_snr
+        snr_h = horizontal_snr(raw["grey"], window.shape, opts.block_grid_ratio)
+        blank = snr_h <= opts.blank_snr
         blank = cv2.morphologyEx(blank.astype(np.uint8), cv2.MORPH_OPEN,
                                  np.ones((_OPEN_PX, _OPEN_PX), np.uint8))
         # blank pixels are those whose whole window is without signal: the surface without
@@ -634,6 +636,13 @@ def finish(raw: dict, opts):
                 blank_peak = np.where(rest, data_peak(peak, cost5, typical,
                                                       opts.blank_cost_ref), peak)
                 low |= low_peak_regions(rest, blank_peak, opts.blank_peak_frac)
+        if opts.row_margin > 0:
+            # blank along the row but structured across it (slats, streaks): the codes are
+            # far from blank, the peak ratio high from the paths; judged by the codes' own
+            # margin 2 px from the winner (core/along_row.py)
+            from .along_row import row_aligned_regions
+
+            low |= row_aligned_regions(raw, snr_h, cost5, opts, match_cost)
         unmatchable |= cv2.dilate(low.astype(np.uint8), window)
     unmatchable = cv2.dilate(unmatchable.astype(np.uint8), window).astype(bool)
     keep &= ~unmatchable
