@@ -41,6 +41,8 @@ All functions are pure (numpy, no files).
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from itertools import pairwise
 
 import numpy as np
@@ -167,6 +169,11 @@ def _eval(c: AnchorPlanes, cols: np.ndarray, ys: np.ndarray, xs: np.ndarray,
     return np.where(n > 0, med, np.inf)
 
 
+#: Bands of :func:`fill_unmatchable` filled at the same time (threads); each holds about a
+#: band's temporaries (a megapixel band: about 100 MB).
+BAND_THREADS = 2
+
+
 def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_disp: float, *,
                      occlusion: bool = True, tol_px: float = 1.0, run_px: int = 5,
                      cross_px: float = 1.0, rows_px: int = 7, reach_px: int = 15,
@@ -222,24 +229,44 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
         return _fill_band(dense, kept, min_disp, max_disp, planed, labels, None, **steps)
     halo = 2 * (max(rows_px, 1) // 2) + max(smooth_rows_px, 1) // 2
     edges = list(pairwise([*range(0, h, band), h]))
+    # the bands are independent and write their own rows: BAND_THREADS at a time (numpy and
+    # the compiled kernels release the GIL), so the memory is that of as many bands
+    threads = max(1, min(BAND_THREADS, len(edges), len(os.sched_getaffinity(0))))
+
+    def each_band(fn):
+        if threads == 1:
+            for edge in edges:
+                fn(edge)
+        else:
+            with ThreadPoolExecutor(threads) as pool:
+                list(pool.map(fn, edges))
+
     anchored = None
     if labels is not None:
         # which segments have anchors anywhere (row by row: the bands' own rows suffice)
         anchors = np.zeros((h, w), bool)
-        for y0, y1 in edges:
+
+        def band_anchors(edge):
+            y0, y1 = edge
             anchors[y0:y1] = _kept_anchors(dense[y0:y1], kept[y0:y1], max_disp,
                                            None if planed is None else planed[y0:y1], run_px,
                                            cross_px, edge_px)[1]
+
+        each_band(band_anchors)
         anchored = _anchored(labels, anchors)
         del anchors
     out = np.empty((h, w), np.float32)
     changed = np.empty((h, w), bool)
-    for y0, y1 in edges:
+
+    def one_band(edge):
+        y0, y1 = edge
         a, b = max(0, y0 - halo), min(h, y1 + halo)
         o, c = _fill_band(dense[a:b], kept[a:b], min_disp, max_disp,
                           None if planed is None else planed[a:b],
                           None if labels is None else labels[a:b], anchored, row0=a, **steps)
         out[y0:y1], changed[y0:y1] = o[y0 - a:y1 - a], c[y0 - a:y1 - a]
+
+    each_band(one_band)
     return out, changed
 
 
