@@ -219,3 +219,34 @@ def test_best_line_pairs_row_index_tries_every_candidate(fractional):
     assert np.array_equal(bi, cost.argmin(1))
     assert np.array_equal(bj, cost.argmin(0))
     assert np.array_equal(found, np.isfinite(cost.min(1)))
+
+
+def test_window_fits_in_threads_are_the_sequential_fits():
+    """fill_trust.window_fits (draws in segment order, fits in two threads) gives each segment
+    the plane, share, inliers and span of weighted_plane called segment after segment with the
+    same generator, as mondrian.fill did before."""
+    from workflow.core.fill_trust import plane_draws, support_span, window_fits
+
+    rng = np.random.default_rng(7)
+    sizes = rng.integers(3, 2500, 150)            # above and below the 1500-point subsample
+    sizes[::17] = 3000
+    pts, wts = [], []
+    for k, n in enumerate(sizes):
+        x, y = rng.uniform(0, 300, n), rng.uniform(0, 200, n)
+        d = 0.03 * x - 0.01 * y + k + rng.normal(0, 0.3, n)
+        d[rng.random(n) < 0.3] += rng.uniform(-20, 20)
+        pts.append(np.stack([x, y, d], 1))
+        wts.append(rng.uniform(0, 1, n))
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+    P_all, w_all = np.concatenate(pts), np.concatenate(wts)
+    seq = np.random.default_rng(11)
+    ref = {s: weighted_plane(pts[s], wts[s], seq) for s in range(0, len(sizes), 2)}
+    par = np.random.default_rng(11)
+    draws = {s: plane_draws(pts[s], par) for s in range(0, len(sizes), 2)}
+    got = window_fits(P_all, w_all, bounds, draws, 1.0)
+    assert [g[0] for g in got] == sorted(ref)
+    for s, c, frac, inl, span in got:
+        c_ref, frac_ref, inl_ref = ref[s]
+        assert c.tobytes() == c_ref.tobytes() and frac == frac_ref
+        assert inl.tobytes() == inl_ref.tobytes()
+        assert span == (support_span(c_ref, pts[s][inl_ref]) if inl_ref.sum() >= 3 else None)

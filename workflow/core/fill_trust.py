@@ -79,17 +79,63 @@ def weighted_plane(P: np.ndarray, w: np.ndarray, rng: np.random.Generator, *,
     Returns ``(plane, inlier_share, inliers)``: the share is weighted (sum of inlier weights over
     the sum of all weights), ``inliers`` a bool mask over ``P``.
     """
-    from .fill_kernels import ransac_candidates, weighted_plane_fit
+    return plane_fit(P, w, *plane_draws(P, rng, iters=iters), tol_px=tol_px, irls=irls)
+
+
+def plane_draws(P: np.ndarray, rng: np.random.Generator, *, iters: int = 64):
+    """The random part of :func:`weighted_plane`: ``(cand, sub)``, the candidate planes of
+    ``iters`` random triples and the points that score them (None: all). Drawn in the order of the
+    segments, so that :func:`plane_fit` of many segments may run in any order or thread."""
+    from .fill_kernels import ransac_candidates
+
+    n = len(P)
+    cand = ransac_candidates(np.ascontiguousarray(P, np.float64),
+                             rng.integers(0, n, size=(iters, 3)))
+    sub = None if not len(cand) or n <= 1500 else rng.choice(n, 1500, replace=False)
+    return cand, sub
+
+
+def plane_fit(P: np.ndarray, w: np.ndarray, cand: np.ndarray, sub: np.ndarray, *,
+              tol_px: float = 1.0, irls: int = 3):
+    """The rest of :func:`weighted_plane` after :func:`plane_draws` (no random numbers; the
+    compiled kernel releases the GIL): ``(plane, inlier_share, inliers)``."""
+    from .fill_kernels import weighted_plane_fit
 
     n = len(P)
     P = np.ascontiguousarray(P, np.float64)
     w = np.ascontiguousarray(w, np.float64)
-    cand = ransac_candidates(P, rng.integers(0, n, size=(iters, 3)))
-    sub = np.arange(n) if not len(cand) or n <= 1500 else rng.choice(n, 1500, replace=False)
+    sub = np.arange(n) if sub is None else sub
     ok, c, share, inl = weighted_plane_fit(P, w, cand, sub, float(tol_px), int(irls))
     if not ok:
         return np.full(3, np.nan), 0.0, np.zeros(n, bool)
     return c, float(share), inl
+
+
+def window_fits(pts, wts, bounds, draws: dict, tol_px: float):
+    """``(segment, plane, share, inliers, span)`` for the segments of ``draws`` (their
+    :func:`plane_draws`), in their order: :func:`plane_fit` of the points ``pts[bounds[s]:
+    bounds[s + 1]]`` and, where at least 3 are inliers, the :func:`support_span` of those (else
+    None). Two threads fit halves of the points (the kernel releases the GIL; the random draws
+    are made, so the order of the fits changes nothing)."""
+    items = list(draws.items())
+
+    def fit(part):
+        out = []
+        for s, (cand, sub) in part:
+            P = pts[bounds[s]:bounds[s + 1]]
+            c, frac, inl = plane_fit(P, wts[bounds[s]:bounds[s + 1]], cand, sub, tol_px=tol_px)
+            out.append((s, c, frac, inl, support_span(c, P[inl]) if inl.sum() >= 3 else None))
+        return out
+
+    sizes = np.cumsum([bounds[s + 1] - bounds[s] for s, _ in items])
+    if len(items) < 64:
+        return fit(items)
+    half = int(np.searchsorted(sizes, sizes[-1] / 2))
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1) as pool:
+        second = pool.submit(fit, items[half:])
+        return fit(items[:half]) + second.result()
 
 
 def plane_values(c: np.ndarray, x, y):

@@ -538,23 +538,25 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     lo, hi = np.full(n, np.nan), np.full(n, np.nan)   # span of each plane over its support
     supported = np.zeros(n, bool)
     share = opts.coverage_min if trusted else 0.05
+    draws = {}
     for s in range(n):
         P = pts[bounds[s]:bounds[s + 1]]
         if len(P) < max(opts.min_support, share * area[s]):
             continue
         supported[s] = True
         if trusted:
-            c, frac, inl = ft.weighted_plane(P, wts[bounds[s]:bounds[s + 1]], rng,
-                                             tol_px=opts.plane_tol_px)
-            # sparse support (below the 5 % of seed 004) must agree on one plane far more
-            sparse = len(P) < 0.05 * area[s]
-            if frac >= (opts.sparse_inliers if sparse else opts.min_inliers) and inl.sum() >= 3:
-                wplanes[s] = c
-                lo[s], hi[s] = ft.support_span(c, P[inl])
+            # the random draws here, in segment order; the fits in two threads (below)
+            draws[s] = ft.plane_draws(P, rng)
         else:
             c, frac = ransac_plane(P, rng, tol_px=opts.plane_tol_px)
             if frac >= opts.min_inliers:
                 wplanes[s] = c
+    for s, c, frac, inl, span in ft.window_fits(pts, wts, bounds, draws, opts.plane_tol_px):
+        # sparse support (below the 5 % of seed 004) must agree on one plane far more
+        sparse = bounds[s + 1] - bounds[s] < 0.05 * area[s]
+        if frac >= (opts.sparse_inliers if sparse else opts.min_inliers) and span is not None:
+            wplanes[s] = c
+            lo[s], hi[s] = span
     # textured segments keep their window plane; untextured ones are searched from their edges
     known = np.where((tex_share >= opts.textured_share)[:, None], wplanes, np.nan)
     _, planes, E = mondrian_planes(left, right, e_min, e_max, opts, known=known,
