@@ -559,16 +559,13 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
             lo[s], hi[s] = span
     # textured segments keep their window plane; untextured ones are searched from their edges
     known = np.where((tex_share >= opts.textured_share)[:, None], wplanes, np.nan)
+    _, planes, E = mondrian_planes(left, right, e_min, e_max, opts, known=known,
+                                   views=(left_view.result(), right_view.result()))
     # An edge plane must explain the segment's window matches on texture away from its border
     # (where windows straddle two surfaces and fatten the nearer one) as well as their RANSAC
     # plane does, where there are enough of them; otherwise the RANSAC plane (or none) is used.
-    # (those matches found in a thread beside the edge planes: OpenCV and numpy release the GIL)
-    with ThreadPoolExecutor(1) as aside:
-        clean = aside.submit(lambda: reliable & segment_interior(labels, opts.border_px)
-                             & coherent(disparity, reliable))
-        _, planes, E = mondrian_planes(left, right, e_min, e_max, opts, known=known,
-                                       views=(left_view.result(), right_view.result()))
-    cpts, cb = _points_by_segment(clean.result(), labels, disparity, n)
+    clean = reliable & segment_interior(labels, opts.border_px) & coherent(disparity, reliable)
+    cpts, cb = _points_by_segment(clean, labels, disparity, n)
     checked = (np.diff(cb) >= np.maximum(opts.min_support, 0.05 * area)) & np.isnan(known[:, 0])
     checked = np.flatnonzero(checked)
     for s in checked:
