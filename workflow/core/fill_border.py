@@ -41,7 +41,6 @@ All functions are pure (numpy, no files).
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 from itertools import pairwise
 
@@ -174,12 +173,6 @@ def _eval(c: AnchorPlanes, cols: np.ndarray, ys: np.ndarray, xs: np.ndarray,
 BAND_THREADS = 2
 
 
-def _cpus() -> int:
-    """CPUs this process may run on (all of the machine's where the OS does not say)."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else \
-        (os.cpu_count() or 1)
-
-
 def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_disp: float, *,
                      occlusion: bool = True, tol_px: float = 1.0, run_px: int = 5,
                      cross_px: float = 1.0, rows_px: int = 7, reach_px: int = 15,
@@ -237,7 +230,7 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
     edges = list(pairwise([*range(0, h, band), h]))
     # the bands are independent and write their own rows: BAND_THREADS at a time (numpy and
     # the compiled kernels release the GIL), so the memory is that of as many bands
-    threads = max(1, min(BAND_THREADS, len(edges), _cpus()))
+    threads = max(1, min(BAND_THREADS, len(edges)))
 
     def each_band(fn):
         if threads == 1:
