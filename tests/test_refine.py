@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tests.synthetic import step_pair
-from workflow.core.refine import FLAT, REFINED, refine_disparity
+from workflow.core.refine import FLAT, REFINED, refine_disparity, refine_matches
 from workflow.core.refine_options import RefineOptions
 from workflow.core.stereo_methods import METHODS
 
@@ -92,6 +92,32 @@ def test_bounded_and_only_where_matched(plane):
     assert (status[inner] == REFINED).mean() > 0.98
 
 
+def test_strict_drops_lone_matches_and_keeps_the_rest(plane):
+    left, right, truth = plane
+    d = np.round(truth).astype(np.float32)
+    d[:, :40] = np.inf
+    hole = np.zeros(truth.shape, bool)
+    hole[30:90, 80:150] = True
+    d[hole] = np.inf
+    lone = np.zeros(truth.shape, bool)
+    lone[34:86:8, 84:146:8] = True          # single matches 8 px apart amid the hole
+    d[lone] = truth[lone] + 1.5             # wrong by 1.5 px (within max_shift_px)
+    lk = refine_matches("lk", left, right, d)
+    strict = refine_matches("lk-strict", left, right, d)
+    assert np.array_equal(refine_matches("parabola", left, right, d), d)
+    # lk has no window support for them and keeps the wrong values; lk-strict drops them
+    assert np.allclose(lk[lone], d[lone])
+    assert np.all(np.isinf(strict[lone]))
+    # on the supported part of the plane it drops (almost) nothing and changes no value:
+    # away from the hole's and the image's borders every window is fully supported
+    inner = np.zeros(truth.shape, bool)
+    inner[6:-6, 46:-6] = True
+    inner[22:98, 72:158] = False
+    assert np.isfinite(strict[inner]).mean() > 0.995
+    kept = np.isfinite(strict)
+    assert np.array_equal(strict[kept], lk[kept])
+
+
 def test_untextured_pixels_keep_their_disparity():
     left = np.full((80, 120), 128, np.uint8)
     right = left.copy()
@@ -125,6 +151,23 @@ def test_every_matcher_family_takes_refine_from_the_match_stage():
 
     for method in ("window", "sgm-census", "census-box", "window-planefill"):
         assert option_problem(method, {"refine": "lk"}) is None
+        assert option_problem(method, {"refine": "lk-strict"}) is None
     with pytest.raises(ValueError, match="refine"):
         METHODS["census-box"](np.zeros((8, 40), np.uint8), np.zeros((8, 40), np.uint8), 0, 8,
                               refine="cubic")
+
+
+def test_strict_matcher_drops_matches_with_their_confidence(plane):
+    left, right, truth = plane
+    lk = METHODS["census-box"](left, right, 0, 32, refine="lk")
+    strict = METHODS["census-box"](left, right, 0, 32, refine="lk-strict")
+    m_lk, m_strict = lk.source == 1, strict.source == 1
+    dropped = m_lk & ~m_strict
+    assert not (m_strict & ~m_lk).any()       # it only removes
+    assert np.all(np.isinf(strict.disparity[dropped])) and np.all(strict.confidence[dropped] == 0)
+    # on this clean plane the refinement confirms every match away from the image borders
+    # (measured: none of 16 k inside the margin; 237 of 22 k in all, in the columns whose
+    # partner leaves the right image); a strict test that dropped good matches fails here
+    inner = np.zeros(truth.shape, bool)
+    inner[6:-6, 46:-6] = True
+    assert dropped[inner].mean() < 0.002

@@ -328,9 +328,12 @@ def match(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
                                           threads, finish)
     if opts.median_px:
         disp = valid_median(disp, opts.median_px)
-    if opts.refine == "lk":     # matched pixels only; filled ones stay as the fill made them
-        from .refine import refine_disparity
+    if opts.refine != "parabola":   # matched pixels only; filled ones stay as the fill made them
+        from .refine import refine_matches
 
-        refined, _ = refine_disparity(grey_l, grey_r, np.where(matched, disp, np.inf))
+        refined = refine_matches(opts.refine, grey_l, grey_r, np.where(matched, disp, np.inf))
+        dropped = matched & ~np.isfinite(refined)       # lk-strict
         disp = np.where(matched, refined, disp).astype(np.float32)
+        matched = matched & ~dropped
+        conf = np.where(dropped, np.float32(0), conf)
     return MatchResult(disparity=disp, confidence=conf, matched=matched, filled=filled)

@@ -19,7 +19,8 @@ intensities themselves:
    or does not converge within ``iterations``.
 
 ``passes`` repeats 1-3 with the planes fitted to the previous pass's result (the first planes
-come from the pixel-locked input). Both images are smoothed by the same small Gaussian first.
+come from the pixel-locked input). :func:`refine_matches` is the matchers' entry: with
+``lk-strict`` a match that the last pass found without support or that diverged is dropped. Both images are smoothed by the same small Gaussian first.
 The inner loop is compiled with numba (``cache=True``); pure (arrays in, arrays out).
 """
 
@@ -250,6 +251,22 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
             todo = status == FLAT
         cur = out
     return cur, status
+
+
+def refine_matches(method: str, left: np.ndarray, right: np.ndarray,
+                   disparity: np.ndarray) -> np.ndarray:
+    """The matchers' ``refine`` step on ``disparity`` (``inf`` = no match): unchanged for
+    ``parabola``; :func:`refine_disparity` for ``lk`` and ``lk-strict``, the latter setting to
+    ``inf`` every match whose last pass ended :data:`NO_SUPPORT` (under ``min_support`` of the
+    window on matches of its surface: an isolated match among holes or other surfaces) or
+    :data:`DIVERGED` (the intensities do not hold it within ``max_shift_px``). A pixel without
+    texture (:data:`FLAT`) keeps its match: the images neither confirm nor refute it."""
+    if method == "parabola":
+        return disparity
+    refined, status = refine_disparity(left, right, disparity)
+    if method == "lk-strict":
+        refined[(status == NO_SUPPORT) | (status == DIVERGED)] = np.inf
+    return refined
 
 
 def _weights(window_px: int) -> np.ndarray:

@@ -12,9 +12,10 @@ from dataclasses import dataclass
 
 from .options import param
 
-#: Sub-pixel steps: the matcher's parabola alone, or the parabola followed by the slanted-window
-#: Gauss-Newton refinement on the images (docs/matching.md, "Sub-pixel refinement").
-REFINES = ("parabola", "lk")
+#: Sub-pixel steps: the matcher's parabola alone, the parabola followed by the slanted-window
+#: Gauss-Newton refinement on the images, or that refinement dropping the matches it refutes
+#: (docs/matching.md, "Sub-pixel refinement").
+REFINES = ("parabola", "lk", "lk-strict")
 
 
 def refine_param(default: str):
@@ -23,7 +24,10 @@ def refine_param(default: str):
                  "neighbours) or lk (the parabola's value refined on the rectified images by "
                  "Gauss-Newton on a 9 x 9 window slanted by the neighbouring matches, grown up "
                  "to 33 x 33 where it has no texture, gain and offset free; a pixel keeps the "
-                 "parabola's value where it does not converge within 2 px)", choices=REFINES)
+                 "parabola's value where it does not converge within 2 px) or lk-strict (lk, "
+                 "but a match whose window has under half its weight on matches of its "
+                 "surface, or whose fit leaves it by more than 2 px, is dropped: a hole for "
+                 "the fill instead of an unconfirmed value)", choices=REFINES)
 
 
 @dataclass(frozen=True)
@@ -47,8 +51,9 @@ class RefineOptions:
                                 "matcher's value stays (px)", min=0.1, max=4.0, internal=True)
     iterations: int = param(10, "Gauss-Newton iterations at most", min=1, max=100,
                             internal=True)
-    tolerance_px: float = param(0.002, "converged when a step moves the disparity less than "
-                                "this (px)", min=0.0, internal=True)
+    tolerance_px: float = param(0.02, "converged when a step moves the disparity less than "
+                                "this (px; a tenth of the refined matches' own error of "
+                                "0.2-0.3 px)", min=0.0, internal=True)
     smooth_sigma_px: float = param(0.7, "Gaussian pre-smoothing of both images (px; the same "
                                    "on both, so no shift): less noise in the gradients",
                                    min=0.0, max=5.0, internal=True)

@@ -624,10 +624,11 @@ def finish(raw: dict, opts):
     disp = np.where(keep, disp, np.float32(np.inf)).astype(np.float32)
     if opts.median_px:
         disp = valid_median(disp, opts.median_px)
-    if opts.refine == "lk":
-        from .refine import refine_disparity
+    if opts.refine != "parabola":
+        from .refine import refine_matches
 
-        disp, _ = refine_disparity(raw["grey"], raw["grey_r"], disp)
+        disp = refine_matches(opts.refine, raw["grey"], raw["grey_r"], disp)
+        keep &= np.isfinite(disp)       # lk-strict drops matches
     # confidence: the peak ratio (how much the runner-up loses) times how far the census cost
     # stays from noise's (half the bits); both 1 for an unambiguous, exact match
     conf = np.clip(peak / 0.5, 0, 1) * np.clip(1 - cost / 0.5, 0, 1)
