@@ -85,7 +85,11 @@ def scores(geometry, disp, truth, face, sphere, pts, objects):
         if m.sum() < 50:
             continue
         axis = min(k // 2, 2)
-        n_dev = ((est - pts) @ R)[..., axis]
+        # along the outward normal (+ = out of the box); the top is the face of axis 2
+        # away from the floor, whose side the truth gives
+        sign = (-1.0 if name[0] == "-" else 1.0) if k < 4 else float(np.sign(np.nanmedian(
+            ((pts - np.asarray(box["center_mm"])) @ R)[..., 2][m])))
+        n_dev = sign * ((est - pts) @ R)[..., axis]
         out[name] = _row(m, matched, good, n_dev, err_px)
     sph = next((o for o in objects if o["type"] == "sphere"), None)
     if sph is not None and sphere.sum() >= 50:
@@ -100,6 +104,7 @@ def _row(m, matched, good, dev_mm, err_px):
     return {"n": int(m.sum()), "matched_pct": 100.0 * matched[m].mean(),
             "rms_mm": float(np.sqrt(np.mean(dev_mm[g] ** 2))) if g.any() else float("nan"),
             "rms_px": float(np.sqrt(np.mean(err_px[g] ** 2))) if g.any() else float("nan"),
+            "mean_mm": float(np.mean(dev_mm[g])) if g.any() else float("nan"),
             "off05_pct": 100.0 * float((np.abs(err_px[m & matched]) > 0.5).mean())
             if (m & matched).any() else float("nan")}
 
@@ -153,10 +158,12 @@ def main() -> int:
                           "rms_mm": float(np.sqrt(np.nansum(n * np.square(
                               [s["rms_mm"] for s in rows])) / n.sum())),
                           "rms_px": float(np.sqrt(np.nansum(n * np.square(
-                              [s["rms_px"] for s in rows])) / n.sum()))}
+                              [s["rms_px"] for s in rows])) / n.sum())),
+                          "mean_mm": float(np.nansum(n * np.array(
+                              [s["mean_mm"] for s in rows])) / n.sum())}
         print(f"ALL {vname:10s} " + "  ".join(
-            f"{r}: {s['matched_pct']:.0f}% {s['rms_mm']:.2f}mm {s['rms_px']:.3f}px"
-            for r, s in summary.items()))
+            f"{r}: {s['matched_pct']:.0f}% {s['rms_mm']:.2f}mm {s['rms_px']:.3f}px "
+            f"mean {s['mean_mm']:+.2f}mm" for r, s in summary.items()))
         table[vname]["all"] = summary
     if args.json:
         args.json.write_text(json.dumps(table, indent=1))
