@@ -24,7 +24,7 @@ stages:
   # cache), a third of the 3-minute budget for no gain in the dimensions.
   # refine: lk, the slanted-window Gauss-Newton refinement of every match on the images
   # (docs/multiview.md, "Slanted-window refinement on the turntable"): per-capture error on the
-  # box faces 0.55-1.69 -> 0.47-0.84 mm, fused sides 0.87-1.37 -> 0.47-0.92 mm RMS.
+  # box sides 1.13-1.69 -> 0.47-0.84 mm RMS, fused sides 0.87-1.37 -> 0.47-0.92 mm.
   match: {method: census-box, depth_min_mm: 450, depth_max_mm: 1400, fill: false, refine: lk}
   # band_carving: the plane fill's band depth also carves where the measured depth around it
   # agrees (docs/multiview.md, "Plateaus on the box sides"): side faces 0.86-1.40 mm instead
