@@ -29,9 +29,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from workflow.io.images import read_image, read_pfm  # noqa: E402
-from workflow.io.rectified import read_geometry  # noqa: E402
-from workflow.io.truth import read_truth_disparity  # noqa: E402
+from workflow.io.images import read_image, read_pfm
+from workflow.io.rectified import read_geometry
+from workflow.io.truth import read_truth_disparity
 
 FACES = ("-x", "+x", "-y", "+y", "top")
 #: the fuse stage's truth check leaves the outer 8 mm of each face out (edges, fattening)
