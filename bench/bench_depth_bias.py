@@ -38,12 +38,11 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
-from bench_capture_faces import FACES, pixel_classes  # noqa: E402
+from bench_capture_faces import FACES, pixel_classes
 
-from workflow.core.rectify import rectification  # noqa: E402
-from workflow.io.images import read_pfm  # noqa: E402
-from workflow.io.rectified import read_geometry  # noqa: E402
-
+from workflow.core.rectify import rectification
+from workflow.io.images import read_pfm
+from workflow.io.rectified import read_geometry
 
 REGIONS = FACES + ("floor",)
 #: floor pixels within this distance of the box centre (the ring the fuse check reads, wider)
@@ -100,9 +99,7 @@ def run_capture(work: Path, cap: str, stage: str, alpha: float, swap: tuple = ()
     near = np.linalg.norm(pts - np.asarray(box["center_mm"]), axis=-1) < FLOOR_MM
     face[(face < 0) & near & (np.abs(pts @ n_up - o_up) < 0.5)] = 5
     disp = read_pfm(work / stage / cap / "disparity.pfm").astype(np.float64)
-    h, w = truth.shape
     v, u = np.nonzero(face >= 0)
-    uv = np.stack([u, v], 1).astype(np.float64)
     R1 = np.asarray(g.R1, np.float64)
     # 1. the calibrated ray of (u, v), raw left frame
     ray_cal = g.backproject(u.astype(float), v.astype(float), 1.0) @ R1
@@ -133,7 +130,7 @@ def run_capture(work: Path, cap: str, stage: str, alpha: float, swap: tuple = ()
                                      g.depth_mm(d_ideal)) @ R1)
         true_all.append(Xt)
 
-        def along_normal(d):
+        def along_normal(d, m=m, n=n, o=o):
             X = g.backproject(u[m].astype(float), v[m].astype(float), g.depth_mm(d)) @ R1
             return X @ n - o
 
