@@ -99,8 +99,13 @@ def paint(dense, planed, pd, labels, splits: list[Split], min_disp, max_disp, op
     from scipy import ndimage
 
     dense = dense.copy()
+    # each segment's bounding box once (labels are consecutive from 0): no full-image scan per
+    # split segment, whose count grows with the image
+    boxes = ndimage.find_objects(labels + 1)
     for sp in splits:
-        ys, xs = np.nonzero(labels == sp.segment)
+        by, bx = boxes[sp.segment]
+        ys, xs = np.nonzero(labels[by, bx] == sp.segment)
+        ys, xs = ys + by.start, xs + bx.start
         one = np.clip(pd[ys, xs], min_disp, max_disp)
         todo = planed[ys, xs] & (dense[ys, xs] == one)
         ys, xs = ys[todo], xs[todo]
