@@ -28,11 +28,8 @@ def sparse_costs(code_l, code_r, disp_int, d_min, half, step, shifts):
             if disp_int[y, x] < 0:
                 continue
             for j in range(shifts.shape[0]):
-                dj = disp_int[y, x] + shifts[j]
-                if dj >= 0:
-                    total, n = _sampled_sum(code_l, code_r, y, x, d_min + dj, half, step)
-                    if n:
-                        out[j, y, x] = total / n
+                out[j, y, x] = _mean_cost(code_l, code_r, y, x, d_min, disp_int[y, x] + shifts[j],
+                                          half, step)
     return out
 
 
