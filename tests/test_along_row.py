@@ -73,7 +73,11 @@ def test_row_aligned_plate_keeps_no_wrong_match(sigma, streak_px):
     wall = ~plate
     wall[:, :48] = False                          # no partner for every searched d there
     wall[15:105, 40:180] = False                  # the plate, its occlusion and census reach
-    assert np.isfinite(d[wall]).mean() > 0.95     # the textured wall keeps its matches
+    # the textured wall keeps its matches: measured 99.98 % matched and 0.0 % wrong in both
+    # passing cases; the bounds leave room for a few pixels at the occlusion's edge (5 % of
+    # the wall unmatched, 0.1 % of it wrong, a tenth of the plate's bar) without letting the
+    # test reject the wall along with the plate
+    assert np.isfinite(d[wall]).mean() > 0.95
     assert _wrong_share(d, truth, wall) <= 0.1
 
 

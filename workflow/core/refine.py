@@ -20,7 +20,8 @@ intensities themselves:
 
 ``passes`` repeats 1-3 with the planes fitted to the previous pass's result (the first planes
 come from the pixel-locked input). :func:`refine_matches` is the matchers' entry: with
-``lk-strict`` a match that the last pass found without support or that diverged is dropped. Both images are smoothed by the same small Gaussian first.
+``lk-strict`` a match that the last pass found without support or that diverged is dropped.
+Both images are smoothed by the same small Gaussian first.
 The inner loop is compiled with numba (``cache=True``); pure (arrays in, arrays out).
 """
 

@@ -238,10 +238,9 @@ def _sgm_method(**base):
 #: Methods built on the semi-global matcher: they take only the options of SgmOptions.
 SGM_BASED = ("sgm-census", "sgm-planefill", "window", "window-planefill")
 #: The match stage's window-option keys the semi-global methods accept.
-SGM_KEYS = ("lr_check_px", "uniqueness", "median_px", "refine", "subpixel_fit",
-            "subpixel_window_px", "subpixel_step_px", "subpixel_centre_px")
 #: The keys only the semi-global methods take.
 SGM_ONLY_KEYS = ("subpixel_fit", "subpixel_window_px", "subpixel_step_px", "subpixel_centre_px")
+SGM_KEYS = ("lr_check_px", "uniqueness", "median_px", "refine", *SGM_ONLY_KEYS)
 
 
 def option_problem(method: str, options: dict) -> tuple[str, str] | None:
