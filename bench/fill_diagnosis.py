@@ -165,7 +165,7 @@ def score(cache: Path, data: str, only: str, kw: dict, quiet: bool = False) -> d
         pre_source = np.where(z["kept"], MATCHED, np.where(z["planed"], PLANE, INTERPOLATED))
         dense, changed = fill_border.fill_unmatchable(
             z["dense"], z["kept"], float(z["min_disp"]), float(z["max_disp"]),
-            planed=z["planed"], labels=z["labels"], **kw)
+            planed=z["planed"], labels=z["labels"], **{"left": s.left, "right": s.right, **kw})
         src = pre_source.astype(np.uint8)
         src[changed] = INTERPOLATED
         rows.append(_row(fold, s, dense, src, quiet))

@@ -179,7 +179,8 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
                      follow_px: int = 31,
                      edge_px: float = 5.0, planed: np.ndarray | None = None,
                      smooth_rows_px: int = 15, labels: np.ndarray | None = None,
-                     band_rows: int | None = None):
+                     band_rows: int | None = None, left: np.ndarray | None = None,
+                     right: np.ndarray | None = None):
     """Give the border zone and occluded pixels the plane of the background next to them.
 
     Parameters
@@ -209,9 +210,13 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
     planed : H x W bool, pixels filled with their segment's plane (optional; they may reveal a
         false match in the border strip, below).
     band_rows : rows filled at a time (None: about a megapixel per band). Every step looks at
-        most ``2 (rows_px // 2) + smooth_rows_px // 2`` rows up and down, so each band is filled
-        with that many rows more on either side and only its own rows are kept: the result is
-        the same bytes for any band height, and the memory is that of one band.
+        most ``2 (rows_px // 2) + smooth_rows_px // 2`` rows up and down (with the views,
+        ``rows_px // 2 + 2`` more), so each band is filled with that many rows more on either
+        side and only its own rows are kept: the result is the same bytes for any band height,
+        and the memory is that of one band.
+    left, right : the rectified views (optional): with them, kept runs in the border strip
+        whose right-view columns the surface beside them matches better are dropped
+        (:func:`_stolen_runs`).
 
     Returns
     -------
@@ -224,9 +229,13 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
              "rows_px": rows_px, "reach_px": reach_px, "follow_px": follow_px,
              "edge_px": edge_px,
              "smooth_rows_px": smooth_rows_px}
+    codes = None if left is None or right is None else census_strip(left, right, max_disp)
     if band >= h:
-        return _fill_band(dense, kept, min_disp, max_disp, planed, labels, None, **steps)
+        return _fill_band(dense, kept, min_disp, max_disp, planed, labels, None, codes=codes,
+                          **steps)
     halo = 2 * (max(rows_px, 1) // 2) + max(smooth_rows_px, 1) // 2
+    if codes is not None:          # an anchor's run also depends on its plane's rows and cost
+        halo += max(rows_px, 1) // 2 + COST_HALF
     edges = list(pairwise([*range(0, h, band), h]))
     # the bands are independent and write their own rows: BAND_THREADS at a time (numpy and
     # the compiled kernels release the GIL), so the memory is that of as many bands
@@ -247,9 +256,11 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
 
         def band_anchors(edge):
             y0, y1 = edge
-            anchors[y0:y1] = _kept_anchors(dense[y0:y1], kept[y0:y1], max_disp,
-                                           None if planed is None else planed[y0:y1], run_px,
-                                           cross_px, edge_px)[1]
+            a, b = (y0, y1) if codes is None else (max(0, y0 - halo), min(h, y1 + halo))
+            anchors[y0:y1] = _kept_anchors(dense[a:b], kept[a:b], max_disp,
+                                           None if planed is None else planed[a:b], run_px,
+                                           cross_px, edge_px, codes, a,
+                                           _plane_args(steps))[1][y0 - a:y1 - a]
 
         each_band(band_anchors)
         anchored = _anchored(labels, anchors)
@@ -262,14 +273,16 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
         a, b = max(0, y0 - halo), min(h, y1 + halo)
         o, c = _fill_band(dense[a:b], kept[a:b], min_disp, max_disp,
                           None if planed is None else planed[a:b],
-                          None if labels is None else labels[a:b], anchored, row0=a, **steps)
+                          None if labels is None else labels[a:b], anchored, row0=a,
+                          codes=codes, **steps)
         out[y0:y1], changed[y0:y1] = o[y0 - a:y1 - a], c[y0 - a:y1 - a]
 
     each_band(one_band)
     return out, changed
 
 
-def _kept_anchors(dense, kept, max_disp, planed, run_px, cross_px, edge_px):
+def _kept_anchors(dense, kept, max_disp, planed, run_px, cross_px, edge_px, codes=None,
+                  row0=0, planes=None):
     """``(kept, anchors, d, r)`` of :func:`fill_unmatchable`: the kept matches without the runs
     that a run (or a planed pixel in the border strip) to their right hides from the right
     camera, their anchors, the disparity and the right-view positions ``x - d`` (float64).
@@ -292,7 +305,16 @@ def _kept_anchors(dense, kept, max_disp, planed, run_px, cross_px, edge_px):
             (r >= _next_min(np.where(runs | planed, r, np.inf)) + cross_px)
     kept = kept & ~_whole_runs(kept, hidden)
     del runs, hidden                                  # (H x W temporaries: memory at 6 MP)
-    return kept, _runs(kept & (r >= edge_px), run_px), d, r
+    anchors = _runs(kept & (r >= edge_px), run_px)
+    if codes is not None:
+        # false runs in the strip that took the right view's columns from the surface beside
+        # them (the right view decides whose they are): dropped whole
+        stolen = _stolen_runs(d, kept, anchors, r, max_disp, codes, row0, run_px=run_px,
+                              **planes)
+        if stolen.any():
+            kept = kept & ~stolen
+            anchors = _runs(kept & (r >= edge_px), run_px)
+    return kept, anchors, d, r
 
 
 def _anchored(labels: np.ndarray, anchors: np.ndarray) -> np.ndarray:
@@ -300,15 +322,114 @@ def _anchored(labels: np.ndarray, anchors: np.ndarray) -> np.ndarray:
     return np.bincount(labels[anchors], minlength=int(labels.max()) + 1) > 0
 
 
+#: Census window of the ownership test (:func:`_stolen_runs`): the matcher's 9 x 7 census
+#: (SgmOptions), compared over a 5 x 5 square (its ``cost5``), so that both hypotheses are
+#: judged by the evidence the matcher itself had.
+CENSUS_HALF_W, CENSUS_HALF_H, COST_HALF = 4, 3, 2
+
+
+def census_strip(left: np.ndarray, right: np.ndarray, max_disp: float):
+    """Census codes (:func:`workflow.core.sgm.census_codes`) of both views' columns that the
+    ownership test can read: a contested pixel lies left of ``2 max_disp`` (its right-view
+    position is that of a match in the strip ``x < max_disp``, its disparity below
+    ``max_disp``), its 5 x 5 window and census window a few columns further."""
+    from .costs import to_grey
+    from .sgm import census_codes
+
+    w = left.shape[1]
+    cols = min(w, 2 * int(np.ceil(max_disp)) + 2 * (COST_HALF + CENSUS_HALF_W) + 2)
+    more = min(w, cols + CENSUS_HALF_W)         # the census of the last columns sees real pixels
+    codes = [census_codes(np.ascontiguousarray(to_grey(v)[:, :more]), CENSUS_HALF_W,
+                          CENSUS_HALF_H)[:, :cols] for v in (left, right)]
+    return codes[0], codes[1]
+
+
+def _stolen_runs(d, kept, anchors, r, max_disp, codes, row0, *, run_px, rows_px, reach_px,
+                 follow_px, tol_px):
+    """Kept runs in the border strip (starting left of ``max_disp``) whose right-view columns
+    belong to the surface right of them.
+
+    Left of ``x = max_disp`` a pixel whose true partner lies left of the right image can only
+    be matched wrongly (the matcher searches ``d <= x``); such a false run takes right-view
+    columns that belong to the true surface, which then fails its left-right check and leaves
+    a gap between the false run and the next anchor run. Geometry alone cannot tell this from
+    a farther surface beside the occluded band of a nearer one (the gap is then that band).
+    The right view can: under the next anchor run's plane continued leftwards over the gap
+    (as :func:`_fill_band` would continue it), the gap pixels that land on the run's right-view
+    columns compete with the run for them, and a right-view pixel shows one surface. The run
+    is false where those gap pixels match there better than the run's own pixels (mean census
+    cost over a 5 x 5 square, ``codes`` = :func:`census_strip`); with at least ``run_px``
+    of them (a contest between runs, not single pixels). ``d`` may be rows from ``row0`` on.
+    """
+    from .sgm import match_cost
+
+    h, w = d.shape
+    code_l, code_r = codes
+    cols = code_l.shape[1]
+    pad = np.zeros((h, 1), bool)
+    kruns = _runs(kept, run_px)
+    kstart = kruns & ~np.concatenate([pad, kruns[:, :-1]], 1)
+    astart = anchors & ~np.concatenate([pad, anchors[:, :-1]], 1)
+    cand_y, cand_x = np.nonzero(kstart[:, :min(w, int(np.ceil(max_disp)))])
+    if len(cand_y) == 0:
+        return np.zeros((h, w), bool)
+    rid = _run_ids(kruns)
+    end = np.zeros(int(rid.max()) + 2, np.int64)
+    np.maximum.at(end, rid[kruns], np.nonzero(kruns)[1])
+    # the next anchor run's start right of each candidate's end
+    wcols = np.arange(w)[None]
+    nxt = np.minimum.accumulate(np.where(astart, wcols, w)[:, ::-1], axis=1)[:, ::-1]
+    c = AnchorPlanes(d, anchors, reach_px=reach_px, rows_px=rows_px, tol_px=tol_px, row0=row0)
+    own = np.full((h, cols), -1, np.int64)
+    alt = np.full((h, cols), -1, np.int64)
+    tests = []
+    for y, a in zip(cand_y.tolist(), cand_x.tolist()):
+        b = int(end[rid[y, a]])
+        s2 = int(nxt[y, b + 1]) if b + 1 < w else w
+        if s2 >= w or b >= cols:
+            continue
+        gy = np.full(1, y)
+        # the next run's plane, continued leftwards as the border step continues it
+        cc = c.at(gy, np.full(1, s2))[0]
+        gx = np.arange(b + 1, s2)
+        xe = np.maximum(gx, s2 - follow_px)
+        d2 = cc[0] * xe + cc[1] * (y + row0) + cc[2]
+        r2 = gx - d2
+        r1 = r[y, a:b + 1]
+        hit = (r2 >= r1.min() - 0.5) & (r2 <= r1.max() + 0.5) & (r2 >= 0) & (gx < cols - 2)
+        if hit.sum() < run_px or not np.isfinite(d2[hit]).all():
+            continue
+        xs1 = np.arange(a, min(b + 1, cols))
+        own[y, xs1] = np.rint(d[y, xs1]).astype(np.int64)
+        alt[y, gx[hit]] = np.rint(d2[hit]).astype(np.int64)
+        tests.append((y, a, b, xs1, gx[hit]))
+    if not tests:
+        return np.zeros((h, w), bool)
+    cost_own = match_cost(code_l[row0:row0 + h], code_r[row0:row0 + h], own, 0, COST_HALF)
+    cost_alt = match_cost(code_l[row0:row0 + h], code_r[row0:row0 + h], alt, 0, COST_HALF)
+    stolen = np.zeros((h, w), bool)
+    for y, a, b, xs1, gx in tests:
+        if cost_alt[y, gx].mean() < cost_own[y, xs1].mean():
+            stolen[y, a:b + 1] = True
+    return stolen
+
+
+def _plane_args(steps: dict) -> dict:
+    """The anchor-plane keywords of :func:`_stolen_runs` from :func:`fill_unmatchable`'s."""
+    return {k: steps[k] for k in ("rows_px", "reach_px", "follow_px", "tol_px")}
+
+
 def _fill_band(dense, kept, min_disp, max_disp, planed, labels, anchored, *, occlusion, tol_px,
                run_px, cross_px, rows_px, reach_px, follow_px, edge_px, smooth_rows_px,
-               row0=0):
+               row0=0, codes=None):
     """:func:`fill_unmatchable` on the rows ``dense`` from image row ``row0`` on (planes in
     image coordinates, so that a band gives the whole image's bytes; ``anchored``: per label,
     whether the segment has anchors in the whole image; None: from these rows)."""
     h, w = dense.shape
     x = np.arange(w, dtype=np.float64)[None]
-    kept, anchors, d, r = _kept_anchors(dense, kept, max_disp, planed, run_px, cross_px, edge_px)
+    kept, anchors, d, r = _kept_anchors(dense, kept, max_disp, planed, run_px, cross_px, edge_px,
+                                        codes, row0, {"rows_px": rows_px, "reach_px": reach_px,
+                                                      "follow_px": follow_px, "tol_px": tol_px})
     c = AnchorPlanes(d, anchors, reach_px=reach_px, rows_px=rows_px, tol_px=tol_px, row0=row0)
     changed = np.zeros((h, w), bool)
     value = d.copy()

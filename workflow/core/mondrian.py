@@ -631,7 +631,8 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
 
         dense, changed = fill_unmatchable(dense, source == MATCHED, min_disp, max_disp,
                                           occlusion=opts.border_fill == "occlusion",
-                                          planed=source == PLANE, labels=labels)
+                                          planed=source == PLANE, labels=labels,
+                                          left=left, right=right)
         source[changed] = INTERPOLATED
     return dense, source
 
