@@ -249,22 +249,28 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
             with ThreadPoolExecutor(threads) as pool:
                 list(pool.map(fn, edges))
 
-    anchored = None
+    anchored = tainted = None
     if labels is not None:
-        # which segments have anchors anywhere (row by row: the bands' own rows suffice)
+        # which segments have anchors anywhere, and runs shown false by the right view (row by
+        # row: the bands' own rows suffice, with the views their halo too)
         anchors = np.zeros((h, w), bool)
+        stolen = None if codes is None else np.zeros((h, w), bool)
 
         def band_anchors(edge):
             y0, y1 = edge
             a, b = (y0, y1) if codes is None else (max(0, y0 - halo), min(h, y1 + halo))
-            anchors[y0:y1] = _kept_anchors(dense[a:b], kept[a:b], max_disp,
-                                           None if planed is None else planed[a:b], run_px,
-                                           cross_px, edge_px, codes, a,
-                                           _plane_args(steps))[1][y0 - a:y1 - a]
+            got = _kept_anchors(dense[a:b], kept[a:b], max_disp,
+                                None if planed is None else planed[a:b], run_px, cross_px,
+                                edge_px, codes, a, _plane_args(steps))
+            anchors[y0:y1] = got[1][y0 - a:y1 - a]
+            if stolen is not None:
+                stolen[y0:y1] = got[4][y0 - a:y1 - a]
 
         each_band(band_anchors)
         anchored = _anchored(labels, anchors)
-        del anchors
+        if stolen is not None:
+            tainted = _tainted(labels, stolen, run_px)
+        del anchors, stolen
     out = np.empty((h, w), np.float32)
     changed = np.empty((h, w), bool)
 
@@ -274,7 +280,7 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
         o, c = _fill_band(dense[a:b], kept[a:b], min_disp, max_disp,
                           None if planed is None else planed[a:b],
                           None if labels is None else labels[a:b], anchored, row0=a,
-                          codes=codes, **steps)
+                          codes=codes, tainted=tainted, **steps)
         out[y0:y1], changed[y0:y1] = o[y0 - a:y1 - a], c[y0 - a:y1 - a]
 
     each_band(one_band)
@@ -283,10 +289,11 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
 
 def _kept_anchors(dense, kept, max_disp, planed, run_px, cross_px, edge_px, codes=None,
                   row0=0, planes=None):
-    """``(kept, anchors, d, r)`` of :func:`fill_unmatchable`: the kept matches without the runs
-    that a run (or a planed pixel in the border strip) to their right hides from the right
-    camera, their anchors, the disparity and the right-view positions ``x - d`` (float64).
-    Row by row."""
+    """``(kept, anchors, d, r, stolen)`` of :func:`fill_unmatchable`: the kept matches without
+    the runs that a run (or a planed pixel in the border strip) to their right hides from the
+    right camera, their anchors, the disparity and the right-view positions ``x - d`` (float64);
+    with the views' census ``codes`` also without the runs :func:`_stolen_runs` finds
+    (``stolen``, else None; ``planes``: its anchor-plane keywords). Row by row."""
     w = dense.shape[1]
     d = dense.astype(np.float64)
     x = np.arange(w, dtype=np.float64)[None]
@@ -306,6 +313,7 @@ def _kept_anchors(dense, kept, max_disp, planed, run_px, cross_px, edge_px, code
     kept = kept & ~_whole_runs(kept, hidden)
     del runs, hidden                                  # (H x W temporaries: memory at 6 MP)
     anchors = _runs(kept & (r >= edge_px), run_px)
+    stolen = None
     if codes is not None:
         # false runs in the strip that took the right view's columns from the surface beside
         # them (the right view decides whose they are): dropped whole
@@ -314,12 +322,18 @@ def _kept_anchors(dense, kept, max_disp, planed, run_px, cross_px, edge_px, code
         if stolen.any():
             kept = kept & ~stolen
             anchors = _runs(kept & (r >= edge_px), run_px)
-    return kept, anchors, d, r
+    return kept, anchors, d, r, stolen
 
 
 def _anchored(labels: np.ndarray, anchors: np.ndarray) -> np.ndarray:
     """Per segment label, whether it holds an anchor."""
     return np.bincount(labels[anchors], minlength=int(labels.max()) + 1) > 0
+
+
+def _tainted(labels: np.ndarray, stolen: np.ndarray, run_px: int) -> np.ndarray:
+    """Per segment label, whether a run's worth (``run_px``) of its kept matches were shown
+    false by the right view (:func:`_stolen_runs`): its plane was fitted to them too."""
+    return np.bincount(labels[stolen], minlength=int(labels.max()) + 1) >= run_px
 
 
 #: Census window of the ownership test (:func:`_stolen_runs`): the matcher's 9 x 7 census
@@ -421,15 +435,16 @@ def _plane_args(steps: dict) -> dict:
 
 def _fill_band(dense, kept, min_disp, max_disp, planed, labels, anchored, *, occlusion, tol_px,
                run_px, cross_px, rows_px, reach_px, follow_px, edge_px, smooth_rows_px,
-               row0=0, codes=None):
+               row0=0, codes=None, tainted=None):
     """:func:`fill_unmatchable` on the rows ``dense`` from image row ``row0`` on (planes in
     image coordinates, so that a band gives the whole image's bytes; ``anchored``: per label,
-    whether the segment has anchors in the whole image; None: from these rows)."""
+    whether the segment has anchors in the whole image, ``tainted``: whether runs of it were
+    shown false (:func:`_tainted`); None: from these rows)."""
     h, w = dense.shape
     x = np.arange(w, dtype=np.float64)[None]
-    kept, anchors, d, r = _kept_anchors(dense, kept, max_disp, planed, run_px, cross_px, edge_px,
-                                        codes, row0, {"rows_px": rows_px, "reach_px": reach_px,
-                                                      "follow_px": follow_px, "tol_px": tol_px})
+    kept, anchors, d, r, stolen = _kept_anchors(
+        dense, kept, max_disp, planed, run_px, cross_px, edge_px, codes, row0,
+        {"rows_px": rows_px, "reach_px": reach_px, "follow_px": follow_px, "tol_px": tol_px})
     c = AnchorPlanes(d, anchors, reach_px=reach_px, rows_px=rows_px, tol_px=tol_px, row0=row0)
     changed = np.zeros((h, w), bool)
     value = d.copy()
@@ -451,7 +466,13 @@ def _fill_band(dense, kept, min_disp, max_disp, planed, labels, anchored, *, occ
         # that could be matched, its plane came from false matches or edges
         if anchored is None:
             anchored = _anchored(labels, anchors)
+            if stolen is not None:
+                tainted = _tainted(labels, stolen, run_px)
         keep_own &= anchored[labels[ys, xs]]
+        if tainted is not None:
+            # ... nor where the right view showed some of its matches false: its plane was
+            # fitted to them (cross-validated against keeping it, docs/planefill.md)
+            keep_own &= ~tainted[labels[ys, xs]]
     new = np.where(keep_own, d[ys, xs], ext)
     ok = np.isfinite(new) & (new != d[ys, xs])
     ys, xs = ys[ok], xs[ok]
