@@ -19,7 +19,9 @@ middlebury_2005_2006_third (as in bench_crossval.py). Usage::
     nice .venv/bin/python bench/fill_diagnosis.py save /tmp/fill_diag [--data ../shared/data]
     nice .venv/bin/python bench/fill_diagnosis.py score /tmp/fill_diag [--set key=value ...]
 
-``--set`` passes keyword arguments to ``fill_unmatchable`` (e.g. ``--set occlusion=False``).
+``--set`` passes keyword arguments to ``fill_unmatchable`` (e.g. ``--set occlusion=False``);
+``score`` passes the scene's views as ``fill`` does (the ownership test), ``--set left=None
+--set right=None`` runs the step without them.
 
 To compare changes of the whole fill (not only its last step), ``matches`` stores the matcher's
 output per scene once and ``refill`` reruns the whole ``fill`` on it with the code as it is

@@ -20,7 +20,9 @@ The trusted pixels (anchors) are kept matches in runs of at least ``run_px`` alo
 isolated surviving match is not evidence of a surface) whose partner lies ``edge_px`` inside the
 right image. Kept runs that a nearer run (or, in the strip ``x < max_disp``, a plane-filled
 pixel) to their right hides from the right camera are dropped first: an occluded pixel has no
-true match. An anchor's plane is fitted to the anchors of a one-sided window ``reach_px`` wide
+true match. With the views, so are kept runs in the strip that took the right view's columns
+from the surface beside them (:func:`_stolen_runs`: whichever matches those columns better owns
+them), and their segments keep no own plane in the zone. An anchor's plane is fitted to the anchors of a one-sided window ``reach_px`` wide
 beside it (:func:`_local_planes`), followed at most ``follow_px`` along the row, and read as the
 median over the anchors of ``rows_px`` rows.
 
