@@ -44,6 +44,19 @@ def _bad2(out, truth, cols):
     return float((np.abs(out[:, cols] - truth[:, cols]) > 2).mean())
 
 
+def _with_and_without_views(dense, runs, left, right):
+    """The border step on ``dense`` with the kept runs ``[(x0, x1), ...]`` on every row (no
+    planed pixels, one segment): ``(without the views, with them, changed with them)``."""
+    kept = np.zeros((H, W), bool)
+    for x0, x1 in runs:
+        kept[:, x0:x1] = True
+    args = (dense, kept, 10, 63)
+    kw = {"planed": np.zeros((H, W), bool), "labels": np.zeros((H, W), np.int32)}
+    old, _ = fill_unmatchable(*args, **kw)
+    new, changed = fill_unmatchable(*args, **kw, left=left, right=right)
+    return old, new, changed
+
+
 def test_false_run_in_the_strip_is_dropped():
     """One surface at 40 px; left of x = 40 its partner lies left of the right image. The
     matcher (searching d <= x there) matched x = 15..30 to 12 px (right columns 3..18, which
@@ -56,16 +69,11 @@ def test_false_run_in_the_strip_is_dropped():
     truth = np.full((H, W), 40.0, np.float32)
     dense = truth.copy()
     dense[:, :60] = 12.0                       # false run, its extension and the gap
-    kept = np.zeros((H, W), bool)
-    kept[:, 15:31] = True
-    kept[:, 60:] = True
-    planed = np.zeros((H, W), bool)
-    labels = np.zeros((H, W), np.int32)
-    old, _ = fill_unmatchable(dense, kept, 10, 63, planed=planed, labels=labels)
-    new, changed = fill_unmatchable(dense, kept, 10, 63, planed=planed, labels=labels,
-                                    left=left, right=right)
+    old, new, changed = _with_and_without_views(dense, [(15, 31), (60, W)], left, right)
     strip = slice(0, 60)
-    assert _bad2(old, truth, strip) > 0.4      # the false run (16 of 60 columns) and beyond
+    # measured 100 %: the false run stays and is continued over the zone and the gap; the
+    # bound only asks for more than the run itself (16 of the 60 columns)
+    assert _bad2(old, truth, strip) > 0.4
     # every strip pixel now reads the surface (plane through exact anchors: no error at all
     # beyond float rounding; 2 px is the benchmark's bad-2)
     assert _bad2(new, truth, strip) == 0.0
@@ -85,14 +93,7 @@ def test_true_run_beside_an_occluded_band_is_kept():
     truth[:, :70] = 12.0
     dense = truth.copy()
     dense[:, 42:70] = 26.0                     # the occluded band: a guess
-    kept = np.zeros((H, W), bool)
-    kept[:, 15:42] = True
-    kept[:, 70:] = True
-    planed = np.zeros((H, W), bool)
-    labels = np.zeros((H, W), np.int32)
-    old, _ = fill_unmatchable(dense, kept, 10, 63, planed=planed, labels=labels)
-    new, _ = fill_unmatchable(dense, kept, 10, 63, planed=planed, labels=labels,
-                              left=left, right=right)
+    old, new, _ = _with_and_without_views(dense, [(15, 42), (70, W)], left, right)
     assert np.array_equal(new, old)
     assert _bad2(new, truth, slice(0, 42)) == 0.0
 
