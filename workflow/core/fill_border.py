@@ -377,7 +377,7 @@ def _stolen_runs(d, kept, anchors, r, max_disp, codes, row0, *, run_px, rows_px,
     cost over a 5 x 5 square, ``codes`` = :func:`census_strip`); with at least ``run_px``
     of them (a contest between runs, not single pixels). ``d`` may be rows from ``row0`` on.
     """
-    from .sgm import match_cost
+    from .fill_border_kernels import census_cost_at
 
     h, w = d.shape
     code_l, code_r = codes
@@ -396,8 +396,6 @@ def _stolen_runs(d, kept, anchors, r, max_disp, codes, row0, *, run_px, rows_px,
     wcols = np.arange(w)[None]
     nxt = np.minimum.accumulate(np.where(astart, wcols, w)[:, ::-1], axis=1)[:, ::-1]
     c = AnchorPlanes(d, anchors, reach_px=reach_px, rows_px=rows_px, tol_px=tol_px, row0=row0)
-    own = np.full((h, cols), -1, np.int64)
-    alt = np.full((h, cols), -1, np.int64)
     tests = []
     for y, a in zip(cand_y.tolist(), cand_x.tolist()):
         b = int(end[rid[y, a]])
@@ -416,16 +414,13 @@ def _stolen_runs(d, kept, anchors, r, max_disp, codes, row0, *, run_px, rows_px,
         if hit.sum() < run_px or not np.isfinite(d2[hit]).all():
             continue
         xs1 = np.arange(a, min(b + 1, cols))
-        own[y, xs1] = np.rint(d[y, xs1]).astype(np.int64)
-        alt[y, gx[hit]] = np.rint(d2[hit]).astype(np.int64)
-        tests.append((y, a, b, xs1, gx[hit]))
-    if not tests:
-        return np.zeros((h, w), bool)
-    cost_own = match_cost(code_l[row0:row0 + h], code_r[row0:row0 + h], own, 0, COST_HALF)
-    cost_alt = match_cost(code_l[row0:row0 + h], code_r[row0:row0 + h], alt, 0, COST_HALF)
+        tests.append((y, a, b, xs1, np.rint(d[y, xs1]), gx[hit], np.rint(d2[hit])))
     stolen = np.zeros((h, w), bool)
-    for y, a, b, xs1, gx in tests:
-        if cost_alt[y, gx].mean() < cost_own[y, xs1].mean():
+    for y, a, b, xs1, d1, gx, d2 in tests:
+        cost = [census_cost_at(code_l, code_r, np.full(len(xx), y + row0, np.int64),
+                               xx.astype(np.int64), dd.astype(np.int64), COST_HALF).mean()
+                for xx, dd in ((xs1, d1), (gx, d2))]
+        if cost[1] < cost[0]:
             stolen[y, a:b + 1] = True
     return stolen
 

@@ -122,3 +122,37 @@ def local_planes(d, anchors, ys, xs, side, reach_px, rows_px, tol_px, row0):
             out[i, 1] = c1
             out[i, 2] = c2 - (c0 * np.float64(x0) + c1 * np.float64(y0 + row0))
     return out
+
+
+@_jit
+def _bits(v):
+    """Set bits of a uint64 (SWAR popcount)."""
+    v = v - ((v >> np.uint64(1)) & np.uint64(0x5555555555555555))
+    v = (v & np.uint64(0x3333333333333333)) + ((v >> np.uint64(2)) & np.uint64(0x3333333333333333))
+    v = (v + (v >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+    return (v * np.uint64(0x0101010101010101)) >> np.uint64(56)
+
+
+@_jit
+def census_cost_at(code_l, code_r, ys, xs, ds, half):
+    """Mean census Hamming cost (bits) of the ``2 half + 1`` square around each pixel
+    ``(ys[i], xs[i])``, every pixel of the square compared at the centre's integer disparity
+    ``ds[i]`` (the ownership test of :func:`workflow.core.fill_border._stolen_runs`; as
+    ``sgm.match_cost``, pixels of the square outside the image or whose partner lies outside the
+    right image are skipped; inf where none is left). Image rows, so the same for any band;
+    serial (the border fill's bands run in threads)."""
+    h, w = code_l.shape
+    n = ys.shape[0]
+    out = np.full(n, np.inf)
+    for i in range(n):
+        total = 0
+        cnt = 0
+        for yy in range(max(0, ys[i] - half), min(h, ys[i] + half + 1)):
+            for xx in range(max(0, xs[i] - half), min(w, xs[i] + half + 1)):
+                xr = xx - ds[i]
+                if xr >= 0 and xr < w:
+                    total += _bits(code_l[yy, xx] ^ code_r[yy, xr])
+                    cnt += 1
+        if cnt:
+            out[i] = total / cnt
+    return out
