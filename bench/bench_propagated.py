@@ -37,9 +37,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
-from fill_diagnosis import FOLDS, _scenes, classes  # noqa: E402
+from fill_diagnosis import FOLDS, _scenes, classes
 
-from workflow.core.sgm_kernels import _popcount, njit, p2_table, prange  # noqa: E402
+from workflow.core.sgm_kernels import _popcount, njit, p2_table, prange
 
 #: (dy, dx) of the eight paths: left to right, right to left, down, up, the four diagonals.
 DIRS = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
