@@ -157,12 +157,9 @@ def test_icp_undoes_a_small_pose_error_and_refuses_a_large_one():
     np.testing.assert_array_equal(refined[1], bad[1])
 
 
-@pytest.mark.slow
-def test_multiway_icp_undoes_pose_errors_of_several_captures():
-    # four exact views; three of them off by 1.3-1.6 mm RMS (0.1 deg about the vertical and
-    # ~1 mm). The pose graph brings each capture's points back within 0.5 mm RMS (measured
-    # 0.28-0.39 mm: 2 mm thinning, 1.4 mm pixel footprint, the far floor amplifying any tilt);
-    # the sequential passes settle 1.1-1.3 mm off for two of them (measured, 3 or 10 passes)
+def _four_views_off():
+    """Four exact views of the spheres on the floor, three of them off by 1.3-1.6 mm RMS
+    (0.1 deg about the vertical and ~1 mm): views that share mostly floor and little object."""
     poses = [world_from_cam(a) for a in (0, 90, 180, 270)]
     clouds = [cloud(depth_map(T)) for T in poses]
     bad = [p.copy() for p in poses]
@@ -171,6 +168,16 @@ def test_multiway_icp_undoes_pose_errors_of_several_captures():
     for k, dt in ((1, [1.0, -0.8, 0.6]), (2, [-0.8, 0.9, -0.5]), (3, [0.4, 0.8, 1.0])):
         bad[k] = turn @ bad[k]
         bad[k][:3, 3] += dt
+    return poses, clouds, bad
+
+
+@pytest.mark.slow
+def test_multiway_icp_undoes_pose_errors_of_several_captures():
+    # four exact views; three of them off by 1.3-1.6 mm RMS (0.1 deg about the vertical and
+    # ~1 mm). The pose graph brings each capture's points back within 0.5 mm RMS (measured
+    # 0.28-0.39 mm: 2 mm thinning, 1.4 mm pixel footprint, the far floor amplifying any tilt);
+    # the sequential passes settle 1.1-1.3 mm off for two of them (measured, 3 or 10 passes)
+    poses, clouds, bad = _four_views_off()
     icp = FuseOptions(icp_voxel_mm=2.0, icp_max_distance_mm=4.0, icp_rounds=10,
                       icp_tolerance_mm=0.01, icp_method="multiway")
     refined, _ = refine_poses(clouds, bad, icp)
@@ -180,6 +187,27 @@ def test_multiway_icp_undoes_pose_errors_of_several_captures():
         assert np.sqrt((before ** 2).sum(axis=1).mean()) > 1.0
         assert np.sqrt((moved ** 2).sum(axis=1).mean()) < 0.5, k
     np.testing.assert_array_equal(refined[0], poses[0])     # the fixed capture stays put
+
+
+@pytest.mark.slow
+def test_joint_icp_brings_views_sharing_mostly_floor_to_the_truth():
+    # All poses in one least-squares problem: each capture's sideways position comes from the
+    # sphere surface it shares with any other capture, not from a pass against the others'
+    # (wrong) poses. Measured: 0.12-0.19 mm RMS (0.14-0.22 unweighted); the sequential passes
+    # settle 0.3-1.2 mm off (10 passes), the pose graph 0.28-0.39 mm. Bound 0.25 mm: the 2 mm
+    # thinning and 1.4 mm pixel footprint of the exact clouds limit any ICP to ~0.1-0.2 mm
+    poses, clouds, bad = _four_views_off()
+    icp = FuseOptions(icp_voxel_mm=2.0, icp_max_distance_mm=4.0, icp_rounds=20,
+                      icp_tolerance_mm=0.01, icp_method="joint")
+    refined, res = refine_poses(clouds, bad, icp)
+    for k in (1, 2, 3):
+        moved = transform(clouds[k], refined[k]) - transform(clouds[k], poses[k])
+        assert np.sqrt((moved ** 2).sum(axis=1).mean()) < 0.25, k
+        assert res[k].accepted
+    np.testing.assert_array_equal(refined[0], poses[0])     # the fixed capture stays put
+    again, _ = refine_poses(clouds, bad, icp)
+    for a, b in zip(refined, again):                        # deterministic
+        np.testing.assert_array_equal(a, b)
 
 
 def test_transform_applies_rotation_then_translation():

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .fuse_icp import balanced, multiway, up_axis
+from .fuse_icp import balanced, joint, multiway, residual_spread, up_axis
 from .options import param
 
 
@@ -50,8 +50,14 @@ class FuseOptions:
                                     "this in a pass, mm (0: always icp_rounds passes)", min=0.0)
     icp_method: str = param("sequential", "sequential: each capture against all others, one "
                             "after another; multiway: pairwise ICP of overlapping captures, "
-                            "all poses at once by a pose graph",
-                            choices=("sequential", "multiway"))
+                            "all poses at once by a pose graph; joint: all poses in one "
+                            "least-squares problem over every capture's nearest partners",
+                            choices=("sequential", "multiway", "joint"))
+    icp_robust: float = param(4.685, "ICP weighs each point pair by Tukey's biweight at this "
+                              "many robust standard deviations of the pairs' residuals at the "
+                              "registration's poses (4.685: 95 % efficiency for Gaussian "
+                              "noise); pairs beyond it (an outline's stray depth, a wrong "
+                              "partner) do not pull; 0: plain least squares", min=0.0)
     icp_balance: bool = param(False, "thin the floor-like ICP points (normal along the "
                               "dominant normal) to as many as all others together")
     voxel_mm: float = param(1.0, "voxel side of the signed distance volume, mm", min=0.1)
@@ -204,7 +210,10 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray],
         is refused (the registration is then kept); ``icp_rounds`` passes over all captures
         (each pass aligns to the latest poses of the others), fewer once a pass moved no
         capture more than ``icp_tolerance_mm``; ``icp_method`` multiway: each pass is one
-        pose graph (:func:`~workflow.core.fuse_icp.multiway`); ``icp_balance``: floor-like
+        pose graph (:func:`~workflow.core.fuse_icp.multiway`), joint: all poses in one
+        least-squares problem (:func:`~workflow.core.fuse_icp.joint`, ``icp_rounds`` its
+        Gauss-Newton steps); ``icp_robust``: Tukey's biweight at that many times
+        :func:`~workflow.core.fuse_icp.residual_spread`; ``icp_balance``: floor-like
         points thinned (:func:`~workflow.core.fuse_icp.balanced`).
     min_fitness : a result where fewer than this share of the points have a partner is refused.
     fixed : index of the capture that stays put (it anchors the common frame).
@@ -226,6 +235,29 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray],
         up = up_axis(local, poses)
         local = [balanced(pc, T, up) for pc, T in zip(local, poses)]
     results = [IcpResult(True, 0.0, 0.0, 1.0, 0.0) for _ in clouds]
+    if options.icp_robust and len(clouds) > 1 and options.icp_rounds:
+        scale = options.icp_robust * residual_spread(local, poses, max_distance_mm)
+        if options.icp_method != "joint" and scale > 0:
+            est = o3d.pipelines.registration.TransformationEstimationPointToPlane(
+                o3d.pipelines.registration.TukeyLoss(k=scale))
+    if options.icp_method == "joint" and len(clouds) > 1 and options.icp_rounds:
+        new, fitness = joint(local, poses, max_distance_mm, fixed,
+                             iterations=options.icp_rounds,
+                             tolerance_mm=max(options.icp_tolerance_mm, 1e-3),
+                             robust=options.icp_robust)
+        for k, T in enumerate(new):
+            if k == fixed:
+                continue
+            centroid = transform(np.asarray(local[k].points), poses[k]).mean(axis=0)
+            delta = T @ np.linalg.inv(poses[k])
+            moved = float(np.linalg.norm(transform(centroid[None], delta)[0] - centroid))
+            angle = float(np.degrees(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1,
+                                                       1))))
+            ok = fitness[k] >= min_fitness and moved <= max_correction_mm
+            results[k] = IcpResult(bool(ok), moved, angle, fitness[k], 0.0)
+            if ok:
+                poses[k] = _snap(T)
+        return poses, results
     for _ in range(options.icp_rounds if len(clouds) > 1 else 0):
         if options.icp_method == "multiway":
             new = multiway(local, poses, max_distance_mm, fixed, min_fitness, est, crit)

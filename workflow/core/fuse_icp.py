@@ -67,3 +67,123 @@ def multiway(local: list, poses: list[np.ndarray], max_distance_mm: float, fixed
     out = [np.asarray(nd.pose) for nd in graph.nodes]
     G = poses[fixed] @ np.linalg.inv(out[fixed])                # keep the fixed capture put
     return [G @ T for T in out]
+
+
+def residual_spread(local: list, poses: list[np.ndarray], max_distance_mm: float) -> float:
+    """The robust standard deviation (1.4826 x the median absolute value) of the point-to-plane
+    residuals of every capture's points against their nearest partner among all the other
+    captures (common frame, within ``max_distance_mm``): the depth noise plus the registration's
+    error, the scale of :func:`~workflow.core.fuse.refine_poses`' robust loss."""
+    from scipy.spatial import cKDTree
+
+    world = [np.asarray(p.points) @ T[:3, :3].T + T[:3, 3] for p, T in zip(local, poses)]
+    normal = [np.asarray(p.normals) @ T[:3, :3].T for p, T in zip(local, poses)]
+    res = []
+    for k in range(len(local)):
+        others = [j for j in range(len(local)) if j != k]
+        d, idx = cKDTree(np.concatenate([world[j] for j in others])).query(
+            world[k], distance_upper_bound=max_distance_mm, workers=1)
+        ok = np.isfinite(d)
+        q = np.concatenate([world[j] for j in others])[idx[ok]]
+        m = np.concatenate([normal[j] for j in others])[idx[ok]]
+        res.append(np.abs(np.sum(m * (world[k][ok] - q), axis=1)))
+    res = np.concatenate(res)
+    return 1.4826 * float(np.median(res)) if len(res) else 0.0
+
+
+def joint(local: list, poses: list[np.ndarray], max_distance_mm: float, fixed: int, *,
+          weights: list[np.ndarray] | None = None, iterations: int = 30,
+          tolerance_mm: float = 0.001, robust: float = 0.0) -> tuple[list[np.ndarray],
+                                                                      list[float]]:
+    """All poses at once by one point-to-plane least-squares problem: each point of every
+    capture pairs with its nearest point among all the other captures (common frame, within
+    ``max_distance_mm``), residual the distance along that partner's normal; every
+    Gauss-Newton step solves for the six small-motion parameters of all captures but
+    ``fixed`` together (rotation about the points' centre), both captures of a pair moving.
+    Unlike one capture after another against the others' current poses, no capture waits for
+    the others to come to it: a sideways error that the floor does not see is shared out over
+    all the captures whose object surfaces constrain it. Unlike :func:`multiway`, no pair is
+    aligned on its own. ``robust`` > 0: Tukey's biweight at ``robust`` times the residuals'
+    spread (1.4826 x their median absolute value at each step's poses). Pair weight: the
+    product of the two points' ``weights`` over their sum, 1 each by default.
+
+    Returns the new ``common_from_rect`` and, per capture, the share of its points paired in
+    the last step (its fitness). Deterministic: scipy's k-d tree with one worker, numpy sums
+    in a fixed order.
+    """
+    from scipy.spatial import cKDTree
+
+    n = len(local)
+    pts = [np.asarray(p.points) for p in local]
+    nrm = [np.asarray(p.normals) for p in local]
+    wts = weights if weights is not None else [np.ones(len(p)) for p in pts]
+    mean = float(np.mean(np.concatenate(wts)))
+    wts = [w / mean for w in wts]                   # mean 1: the damping below is relative
+    poses = [np.array(T, dtype=np.float64) for T in poses]
+    free = [k for k in range(n) if k != fixed]
+    col = {k: 6 * i for i, k in enumerate(free)}
+    fitness = [1.0] * n
+    for _ in range(iterations):
+        world = [p @ T[:3, :3].T + T[:3, 3] for p, T in zip(pts, poses)]
+        wn = [m @ T[:3, :3].T for m, T in zip(nrm, poses)]
+        centre = np.concatenate(world).mean(axis=0)
+        pairs = []                                  # (k, j, x, q, m, w, r) per capture pair
+        for k in range(n):
+            others = [j for j in range(n) if j != k]
+            label = np.concatenate([np.full(len(world[j]), j) for j in others])
+            start = {j: s for j, s in zip(others, np.cumsum([0] + [len(world[j])
+                                                                   for j in others]))}
+            d, idx = cKDTree(np.concatenate([world[j] for j in others])).query(
+                world[k], distance_upper_bound=max_distance_mm, workers=1)
+            ok = np.isfinite(d)
+            fitness[k] = float(ok.mean()) if len(ok) else 0.0
+            for j in others:
+                sel = ok.copy()
+                sel[ok] = label[idx[ok]] == j
+                if not sel.any():
+                    continue
+                q_idx = idx[sel] - start[j]
+                x, q, m = world[k][sel], world[j][q_idx], wn[j][q_idx]
+                wk, wj = wts[k][sel], wts[j][q_idx]
+                pairs.append((k, j, x, q, m, wk * wj / (wk + wj), np.sum(m * (x - q), axis=1)))
+        scale = None
+        if robust and pairs:
+            scale = robust * 1.4826 * float(np.median(np.abs(np.concatenate(
+                [p[6] for p in pairs]))))
+        H = np.zeros((6 * len(free),) * 2)
+        g = np.zeros(6 * len(free))
+        for k, j, x, q, m, w, r in pairs:
+            if scale is not None:
+                w = w * np.clip(1 - (r / scale) ** 2, 0, None) ** 2
+            Jk = np.c_[np.cross(x - centre, m), m]
+            Jj = -np.c_[np.cross(q - centre, m), m]
+            for a, Ja in ((k, Jk), (j, Jj)):
+                if a == fixed:
+                    continue
+                ca = col[a]
+                g[ca:ca + 6] += (Ja * (w * r)[:, None]).sum(axis=0)
+                for b, Jb in ((k, Jk), (j, Jj)):
+                    if b != fixed:
+                        H[ca:ca + 6, col[b]:col[b] + 6] += (Ja * w[:, None]).T @ Jb
+        delta = np.linalg.solve(H + 1e-9 * np.trace(H) / len(H) * np.eye(len(H)), -g)
+        largest = 0.0
+        for k in free:
+            D = np.eye(4)
+            D[:3, :3] = _rotation(delta[col[k]:col[k] + 3])
+            D[:3, 3] = centre + delta[col[k] + 3:col[k] + 6] - D[:3, :3] @ centre
+            poses[k] = D @ poses[k]
+            c = world[k].mean(axis=0)
+            largest = max(largest, float(np.linalg.norm(D[:3, :3] @ c + D[:3, 3] - c)))
+        if largest < tolerance_mm:
+            break
+    return poses, fitness
+
+
+def _rotation(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the rotation vector ``w`` (Rodrigues)."""
+    a = float(np.linalg.norm(w))
+    if a < 1e-15:
+        return np.eye(3)
+    k = w / a
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
