@@ -18,7 +18,8 @@ On a finished run of a synthetic multi-capture project (``work/calibrate``, ``re
    points (source 1), mapped by ``C`` into the true camera frame, from the true plane (inner
    part, within 4 mm); the sphere radially; no registration involved.
 
-``--write-poses`` writes a fuse.json-like file with the true poses (rectified frame -> true
+``--poses FILE`` scores that file's ``common_from_rect_refined`` in item 2 instead of
+fuse.json's. ``--write-poses`` writes a fuse.json-like file with the true poses (rectified frame -> true
 frame of the reference) for ``bench/bench_fuse_variants.py --poses``.
 """
 
@@ -79,9 +80,9 @@ def _box(truth: dict):
     return np.array(box["axes_R"]), np.array(box["center_mm"]), np.array(box["edges_mm"]) / 2
 
 
-def registration(work: Path, C: np.ndarray, names) -> dict:
+def registration(work: Path, C: np.ndarray, names, poses: Path | None = None) -> dict:
     reg = json.loads((work / "register" / "registration.json").read_text())
-    fz = json.loads((work / "fuse" / "fuse.json").read_text())
+    fz = json.loads((poses or work / "fuse" / "fuse.json").read_text())
     ref = reg["reference"]
     truth = {c: json.loads((work / "synth" / c / "truth" / "objects.json").read_text())
              for c in names}
@@ -152,12 +153,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("project", nargs="?", default="projects/turntable/project.yaml")
     ap.add_argument("--write-poses", type=Path)
+    ap.add_argument("--poses", type=Path, help="score these poses (a fuse.json-like file, e.g. "
+                    "bench_icp_poses.py --write) instead of work/fuse/fuse.json's")
     args = ap.parse_args()
     project = load_project(Path(args.project))
     work = project.work_dir
     names = [c.name for c in project.captures]
     C = calibration_map(work, names[0])
-    good = registration(work, C, names)
+    good = registration(work, C, names, args.poses)
     depth(work, C, names)
     if args.write_poses:
         fz = json.loads((work / "fuse" / "fuse.json").read_text())

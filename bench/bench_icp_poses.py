@@ -4,7 +4,7 @@
         --write-poses /tmp/true_poses.json
     .venv/bin/python bench/bench_icp_poses.py '{"r1": {"icp_rounds": 1}, "mw":
         {"icp_method": "multiway"}}' [--project projects/turntable/project.yaml]
-        [--truth /tmp/true_poses.json]
+        [--truth /tmp/true_poses.json] [--write DIR]
 
 Runs the fuse stage of this tree up to its ICP (to get the exact clouds it gives
 :func:`workflow.core.fuse.refine_poses`: region only), then ``refine_poses`` once per named
@@ -66,6 +66,9 @@ def main() -> int:
     ap.add_argument("variants", help='JSON {"name": {overrides}, ...}')
     ap.add_argument("--project", default="projects/turntable/project.yaml")
     ap.add_argument("--truth", type=Path, default=Path("/tmp/true_poses.json"))
+    ap.add_argument("--write", type=Path, help="write each variant's poses to DIR/NAME.json "
+                    "(fuse.json-like: bench_edge_bias.py --poses, bench_fuse_variants.py "
+                    "--poses)")
     ap.add_argument("--centre", type=float, nargs=3, default=[10.0, -7.0, 710.0],
                     help="between the turntable's box and sphere centres")
     args = ap.parse_args()
@@ -94,6 +97,10 @@ def main() -> int:
         print(json.dumps({"name": name, "overrides": kw, "pose_error": error(est),
                           "seconds": round(time.perf_counter() - t0, 1),
                           "last_moves_mm": [round(r.correction_mm, 3) for r in res]}))
+        if args.write:
+            args.write.mkdir(parents=True, exist_ok=True)
+            (args.write / f"{name}.json").write_text(json.dumps({"common_from_rect_refined": {
+                n: T.tolist() for n, T in zip(names, est)}}))
     return 0
 
 

@@ -53,11 +53,12 @@ class FuseOptions:
                             "all poses at once by a pose graph; joint: all poses in one "
                             "least-squares problem over every capture's nearest partners",
                             choices=("sequential", "multiway", "joint"))
-    icp_robust: float = param(4.685, "ICP weighs each point pair by Tukey's biweight at this "
-                              "many robust standard deviations of the pairs' residuals at the "
-                              "registration's poses (4.685: 95 % efficiency for Gaussian "
-                              "noise); pairs beyond it (an outline's stray depth, a wrong "
-                              "partner) do not pull; 0: plain least squares", min=0.0)
+    icp_robust: float = param(0.0, "ICP weighs each point pair by Tukey's biweight at this "
+                              "many robust standard deviations of the pairs' residuals (at "
+                              "the registration's poses; joint: at each step's), e.g. 4.685 "
+                              "(95 % efficiency for Gaussian noise): pairs beyond it (an "
+                              "outline's stray depth, a wrong partner) do not pull; 0: plain "
+                              "least squares", min=0.0)
     icp_balance: bool = param(False, "thin the floor-like ICP points (normal along the "
                               "dominant normal) to as many as all others together")
     voxel_mm: float = param(1.0, "voxel side of the signed distance volume, mm", min=0.1)
