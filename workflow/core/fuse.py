@@ -236,9 +236,10 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray],
         up = up_axis(local, poses)
         local = [balanced(pc, T, up) for pc, T in zip(local, poses)]
     results = [IcpResult(True, 0.0, 0.0, 1.0, 0.0) for _ in clouds]
-    if options.icp_robust and len(clouds) > 1 and options.icp_rounds:
+    if (options.icp_robust and options.icp_method != "joint" and len(clouds) > 1
+            and options.icp_rounds):
         scale = options.icp_robust * residual_spread(local, poses, max_distance_mm)
-        if options.icp_method != "joint" and scale > 0:
+        if scale > 0:                               # joint re-estimates it at every step
             est = o3d.pipelines.registration.TransformationEstimationPointToPlane(
                 o3d.pipelines.registration.TukeyLoss(k=scale))
     if options.icp_method == "joint" and len(clouds) > 1 and options.icp_rounds:
