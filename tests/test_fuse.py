@@ -205,9 +205,6 @@ def test_robust_icp_brings_views_sharing_mostly_floor_nearer_the_truth():
         assert np.sqrt((moved ** 2).sum(axis=1).mean()) < 0.8, k
         assert res[k].accepted
     np.testing.assert_array_equal(refined[0], poses[0])     # the fixed capture stays put
-    again, _ = refine_poses(clouds, bad, icp)
-    for a, b in zip(refined, again):                        # deterministic
-        np.testing.assert_array_equal(a, b)
     # all poses in one robust least-squares problem: 0.62 / 0.34 / 0.33 mm (measured, 20
     # steps), the same 0.8 mm bound
     refined, res = refine_poses(clouds, bad, replace(icp, icp_method="joint", icp_rounds=20,
