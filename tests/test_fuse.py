@@ -157,12 +157,9 @@ def test_icp_undoes_a_small_pose_error_and_refuses_a_large_one():
     np.testing.assert_array_equal(refined[1], bad[1])
 
 
-@pytest.mark.slow
-def test_multiway_icp_undoes_pose_errors_of_several_captures():
-    # four exact views; three of them off by 1.3-1.6 mm RMS (0.1 deg about the vertical and
-    # ~1 mm). The pose graph brings each capture's points back within 0.5 mm RMS (measured
-    # 0.28-0.39 mm: 2 mm thinning, 1.4 mm pixel footprint, the far floor amplifying any tilt);
-    # the sequential passes settle 1.1-1.3 mm off for two of them (measured, 3 or 10 passes)
+def _four_views_off():
+    """Four exact views of the spheres on the floor, three of them off by 1.3-1.6 mm RMS
+    (0.1 deg about the vertical and ~1 mm): views that share mostly floor and little object."""
     poses = [world_from_cam(a) for a in (0, 90, 180, 270)]
     clouds = [cloud(depth_map(T)) for T in poses]
     bad = [p.copy() for p in poses]
@@ -171,6 +168,16 @@ def test_multiway_icp_undoes_pose_errors_of_several_captures():
     for k, dt in ((1, [1.0, -0.8, 0.6]), (2, [-0.8, 0.9, -0.5]), (3, [0.4, 0.8, 1.0])):
         bad[k] = turn @ bad[k]
         bad[k][:3, 3] += dt
+    return poses, clouds, bad
+
+
+@pytest.mark.slow
+def test_multiway_icp_undoes_pose_errors_of_several_captures():
+    # four exact views; three of them off by 1.3-1.6 mm RMS (0.1 deg about the vertical and
+    # ~1 mm). The pose graph brings each capture's points back within 0.5 mm RMS (measured
+    # 0.28-0.39 mm: 2 mm thinning, 1.4 mm pixel footprint, the far floor amplifying any tilt);
+    # the sequential passes settle 1.1-1.3 mm off for two of them (measured, 3 or 10 passes)
+    poses, clouds, bad = _four_views_off()
     icp = FuseOptions(icp_voxel_mm=2.0, icp_max_distance_mm=4.0, icp_rounds=10,
                       icp_tolerance_mm=0.01, icp_method="multiway")
     refined, _ = refine_poses(clouds, bad, icp)
@@ -180,6 +187,33 @@ def test_multiway_icp_undoes_pose_errors_of_several_captures():
         assert np.sqrt((before ** 2).sum(axis=1).mean()) > 1.0
         assert np.sqrt((moved ** 2).sum(axis=1).mean()) < 0.5, k
     np.testing.assert_array_equal(refined[0], poses[0])     # the fixed capture stays put
+
+
+@pytest.mark.slow
+def test_robust_icp_brings_views_sharing_mostly_floor_nearer_the_truth():
+    # Views that share mostly floor and a little sphere surface. Plain least squares (the old
+    # ICP, icp_robust 0) leaves captures 1 and 3 at 1.18 and 1.23 mm RMS (measured, 3 passes;
+    # 0.43 mm for capture 2). Tukey's biweight at 4.685 robust sigmas of the residuals (pairs
+    # well off their partner's plane stop pulling) gives 0.22 / 0.45 / 0.67 mm (measured); the
+    # bound 0.8 mm sits between the two, above the 2 mm thinning's ~0.2 mm floor
+    poses, clouds, bad = _four_views_off()
+    icp = FuseOptions(icp_voxel_mm=2.0, icp_max_distance_mm=4.0, icp_rounds=3,
+                      icp_robust=4.685)
+    refined, res = refine_poses(clouds, bad, icp)
+    for k in (1, 2, 3):
+        moved = transform(clouds[k], refined[k]) - transform(clouds[k], poses[k])
+        assert np.sqrt((moved ** 2).sum(axis=1).mean()) < 0.8, k
+        assert res[k].accepted
+    np.testing.assert_array_equal(refined[0], poses[0])     # the fixed capture stays put
+    # all poses in one robust least-squares problem: 0.62 / 0.34 / 0.33 mm (measured, 20
+    # steps), the same 0.8 mm bound
+    refined, res = refine_poses(clouds, bad, replace(icp, icp_method="joint", icp_rounds=20,
+                                                     icp_tolerance_mm=0.01))
+    for k in (1, 2, 3):
+        moved = transform(clouds[k], refined[k]) - transform(clouds[k], poses[k])
+        assert np.sqrt((moved ** 2).sum(axis=1).mean()) < 0.8, k
+        assert res[k].accepted
+    np.testing.assert_array_equal(refined[0], poses[0])
 
 
 def test_transform_applies_rotation_then_translation():
