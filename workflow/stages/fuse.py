@@ -12,7 +12,10 @@ Inputs
 ``rectify``          ``<cap>/stereo.yaml``.
 ``synth?``           ``<cap>/truth/``: with synthetic captures, ``fuse.json`` gets ``truth`` (the
                      fused box faces and sphere against the true objects of the reference
-                     capture), and ``depth_source: truth`` fuses the exact rendered depth.
+                     capture), ``truth_alignment`` (the one rigid motion of the whole model
+                     onto the true box, sphere and floor) and ``truth_aligned`` (the check
+                     after that motion: shape without the frame offset), and
+                     ``depth_source: truth`` fuses the exact rendered depth.
 
 Outputs
 -------
@@ -87,65 +90,11 @@ def _pixel_depth(points_rect, rc, image_size):
 
 
 def _truth_check(vertices, truth_json) -> list[dict]:
-    """Fused surface against the true objects of the reference capture (its camera frame).
+    """Fused surface against the true objects of the reference capture (its camera frame):
+    :func:`workflow.core.fuse_truth.truth_check` on ``objects.json``."""
+    from ..core.fuse_truth import truth_check
 
-    Box: the median offset of the mesh from each true face plane (inner part of the face; for
-    the face it stands on, the supporting surface around it), and the edge lengths they give;
-    sphere: a least-squares sphere through the vertices within 3 mm of the true surface.
-    """
-    from ..core.fit.sphere import sphere_lsq
-
-    out = []
-    truth = json.loads(truth_json.read_text())
-    up = np.asarray(truth.get("floor_plane", {}).get("normal", np.zeros(3)), dtype=np.float64)
-    for obj in truth["objects"]:
-        if obj["type"] == "box":
-            axes, centre = np.array(obj["axes_R"]), np.array(obj["center_mm"])
-            half = np.array(obj["edges_mm"]) / 2
-            q = (vertices - centre) @ axes                        # box coordinates
-            faces, edges, rms = {}, [], {}
-            for a in range(3):
-                inner = np.all(np.abs(np.delete(q, a, 1)) < np.delete(half, a) - 8, axis=1)
-                off = []
-                others = np.abs(np.delete(q, a, 1)) - np.delete(half, a)
-                # where the box stands on a surface, that face is not seen: its plane is the
-                # surface just around the footprint (2 to 30 mm outside)
-                ring = np.any(others > 2, axis=1) & np.all(others < 30, axis=1)
-                for sgn in (-1, 1):
-                    on = np.abs(q[:, a] - sgn * half[a]) < 3
-                    # the face standing on the floor (outward normal opposite to the floor's):
-                    # always the ring; carved tunnels leave surface inside its footprint
-                    standing = sgn * axes[:, a] @ up < -0.9
-                    m = ring & on if standing or (inner & on).sum() <= 50 else inner & on
-                    off.append(float(np.median(q[m, a]) - sgn * half[a]) if m.sum() > 50
-                               else None)
-                    # flatness against the true plane: the vertices over the face's inner part
-                    # (8 mm in from its edges) within 5 mm of it (bumps up to 5 mm count)
-                    band = inner & (np.abs(q[:, a] - sgn * half[a]) < 5)
-                    if not standing and band.sum() > 50:
-                        rms[f"{'-+'[sgn > 0]}{a}"] = float(
-                            np.sqrt(np.mean((q[band, a] - sgn * half[a]) ** 2)))
-                faces[f"axis{a}"] = off
-                if None not in off:
-                    edges.append(2 * half[a] + off[1] - off[0])
-                else:
-                    edges.append(None)
-            out.append({"name": obj["name"], "type": "box", "true_edges_mm": obj["edges_mm"],
-                        "face_offsets_mm": faces, "edges_mm": edges, "face_rms_mm": rms})
-        elif obj["type"] == "sphere":
-            c, r = np.array(obj["center_mm"]), obj["diameter_mm"] / 2
-            radial = np.linalg.norm(vertices - c, axis=1) - r
-            near = vertices[np.abs(radial) < 3]
-            # the part the cameras (35 deg above the floor) see: up to 20 deg below the equator
-            upper = (np.abs(radial) < 5) & ((vertices - c) @ up > -r * np.sin(np.radians(20)))
-            if len(near) > 50:
-                cf, rf = sphere_lsq(near, c, r)
-                out.append({"name": obj["name"], "type": "sphere",
-                            "true_diameter_mm": 2 * r, "diameter_mm": 2 * float(rf),
-                            "centre_error_mm": float(np.linalg.norm(cf - c)),
-                            "rms_mm": (float(np.sqrt(np.mean(radial[upper] ** 2)))
-                                       if upper.sum() > 50 else None)})
-    return out
+    return truth_check(vertices, json.loads(truth_json.read_text()))
 
 
 def _o3d_mesh(vertices: np.ndarray, faces: np.ndarray):
@@ -375,9 +324,18 @@ def run(ctx) -> None:
     synth = ctx.optional("synth")
     truth_json = synth / reg["reference"] / "truth" / "objects.json" if synth else None
     if truth_json is not None and truth_json.is_file():
-        info["truth"] = _truth_check(vertices, truth_json)
+        from ..core.fuse_truth import align_to_truth, truth_check
+
+        truth = json.loads(truth_json.read_text())
+        info["truth"] = truth_check(vertices, truth)
+        # the same after one rigid motion of the whole model onto the true objects: the shape
+        # without the frame offset the calibration gives every capture (docs/multiview.md)
+        T_true, info["truth_alignment"] = align_to_truth(vertices, truth)
+        info["truth_aligned"] = truth_check(transform(vertices, T_true), truth)
         if len(full[1]) != len(faces):
-            info["truth_before_decimation"] = _truth_check(full[0], truth_json)
+            info["truth_before_decimation"] = truth_check(full[0], truth)
+            info["truth_before_decimation_aligned"] = truth_check(transform(full[0], T_true),
+                                                                  truth)
         # the check takes medians over vertices, which a decimated mesh has few of and unevenly
         # (docs/multiview.md): the metrics come from the mesh before decimation
         for t in info.get("truth_before_decimation", info["truth"]):
@@ -386,6 +344,11 @@ def run(ctx) -> None:
             else:
                 ctx.metric(f"{t['name']}_diameter_mm_vs_truth",
                            [t["diameter_mm"], t["true_diameter_mm"]])
+        for t in info["truth_aligned"]:
+            if t["type"] == "box":
+                ctx.metric(f"{t['name']}_face_rms_mm_aligned", t["face_rms_mm"])
+            elif t["rms_mm"] is not None:
+                ctx.metric(f"{t['name']}_rms_mm_aligned", t["rms_mm"])
     atomic_write_json(ctx.out / "fuse.json", info)
     ctx.metric("fused_captures", len(names))
     ctx.metric("faces", int(len(faces)))

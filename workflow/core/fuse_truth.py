@@ -1,0 +1,190 @@
+"""A fused model against the true objects of a synthetic scene: per-face offsets and flatness,
+sphere fit, and the same after one rigid motion of the whole model onto the truth.
+
+The truth (``objects.json`` of the reference capture, read by the caller) is in the reference
+camera's *true* frame; the fused model is in the frame its calibration gives, which can sit a
+fraction of a millimetre away as a whole (the turntable's calibrated cy, docs/multiview.md).
+:func:`align_to_truth` fits the best rigid motion of the model onto the true box faces, sphere
+and floor together, so that :func:`truth_check` on the moved vertices measures the model's
+shape, not its frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# A vertex is counted on a face when it lies over the face's inner part (this far in from its
+# edges: the rounding the volume gives an edge is not flatness) and within BAND_MM of the plane
+# (bumps up to that size count). The same selections feed the rigid fit.
+INNER_MM = 8.0
+BAND_MM = 5.0
+
+
+def _up(truth: dict) -> np.ndarray:
+    return np.asarray(truth.get("floor_plane", {}).get("normal", np.zeros(3)), dtype=np.float64)
+
+
+def truth_check(vertices: np.ndarray, truth: dict) -> list[dict]:
+    """Fused surface against the true objects (``truth``: objects.json's content).
+
+    Box: the median offset of the mesh from each true face plane (inner part of the face; for
+    the face it stands on, the supporting surface around it), the edge lengths they give, and
+    the RMS distance to the plane of the vertices over the face's inner part within
+    ``BAND_MM`` of it (``face_rms_mm``); sphere: a least-squares sphere through the vertices
+    within 3 mm of the true surface and the RMS radial distance of the seen part.
+    """
+    from .fit.sphere import sphere_lsq
+
+    out = []
+    up = _up(truth)
+    for obj in truth["objects"]:
+        if obj["type"] == "box":
+            axes, centre = np.array(obj["axes_R"]), np.array(obj["center_mm"])
+            half = np.array(obj["edges_mm"]) / 2
+            q = (vertices - centre) @ axes                        # box coordinates
+            faces, edges, rms = {}, [], {}
+            for a in range(3):
+                inner = np.all(np.abs(np.delete(q, a, 1)) < np.delete(half, a) - INNER_MM, axis=1)
+                off = []
+                others = np.abs(np.delete(q, a, 1)) - np.delete(half, a)
+                # where the box stands on a surface, that face is not seen: its plane is the
+                # surface just around the footprint (2 to 30 mm outside)
+                ring = np.any(others > 2, axis=1) & np.all(others < 30, axis=1)
+                for sgn in (-1, 1):
+                    on = np.abs(q[:, a] - sgn * half[a]) < 3
+                    # the face standing on the floor (outward normal opposite to the floor's):
+                    # always the ring; carved tunnels leave surface inside its footprint
+                    standing = sgn * axes[:, a] @ up < -0.9
+                    m = ring & on if standing or (inner & on).sum() <= 50 else inner & on
+                    off.append(float(np.median(q[m, a]) - sgn * half[a]) if m.sum() > 50
+                               else None)
+                    band = inner & (np.abs(q[:, a] - sgn * half[a]) < BAND_MM)
+                    if not standing and band.sum() > 50:
+                        rms[f"{'-+'[sgn > 0]}{a}"] = float(
+                            np.sqrt(np.mean((q[band, a] - sgn * half[a]) ** 2)))
+                faces[f"axis{a}"] = off
+                if None not in off:
+                    edges.append(2 * half[a] + off[1] - off[0])
+                else:
+                    edges.append(None)
+            out.append({"name": obj["name"], "type": "box", "true_edges_mm": obj["edges_mm"],
+                        "face_offsets_mm": faces, "edges_mm": edges, "face_rms_mm": rms})
+        elif obj["type"] == "sphere":
+            c, r = np.array(obj["center_mm"]), obj["diameter_mm"] / 2
+            radial = np.linalg.norm(vertices - c, axis=1) - r
+            near = vertices[np.abs(radial) < 3]
+            # the part the cameras (35 deg above the floor) see: up to 20 deg below the equator
+            upper = (np.abs(radial) < BAND_MM) & ((vertices - c) @ up > -r * np.sin(np.radians(20)))
+            if len(near) > 50:
+                cf, rf = sphere_lsq(near, c, r)
+                out.append({"name": obj["name"], "type": "sphere",
+                            "true_diameter_mm": 2 * r, "diameter_mm": 2 * float(rf),
+                            "centre_error_mm": float(np.linalg.norm(cf - c)),
+                            "rms_mm": (float(np.sqrt(np.mean(radial[upper] ** 2)))
+                                       if upper.sum() > 50 else None)})
+    return out
+
+
+def _residuals(v: np.ndarray, truth: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+    """The selected vertices, their signed distances to their true surface and the surface's
+    outward unit normal there: the box faces' inner parts, the seen part of each sphere, the
+    floor outside the objects' footprints; all within ``BAND_MM``. Also the count per group."""
+    up = _up(truth)
+    pts, res, nrm, counts = [], [], [], {"box faces": 0, "sphere": 0, "floor": 0}
+    outside = np.ones(len(v), bool)            # not over an object's footprint (floor samples)
+    for obj in truth["objects"]:
+        if obj["type"] == "box":
+            axes, centre = np.array(obj["axes_R"]), np.array(obj["center_mm"])
+            half = np.array(obj["edges_mm"]) / 2
+            q = (v - centre) @ axes
+            outside &= np.any(np.abs(q) > half + 2, axis=1)
+            for a in range(3):
+                inner = np.all(np.abs(np.delete(q, a, 1)) < np.delete(half, a) - INNER_MM, axis=1)
+                for sgn in (-1, 1):
+                    if sgn * axes[:, a] @ up < -0.9:          # stands on the floor: unseen
+                        continue
+                    d = sgn * (q[:, a] - sgn * half[a])       # along the outward normal
+                    m = inner & (np.abs(d) < BAND_MM)
+                    pts.append(v[m])
+                    res.append(d[m])
+                    nrm.append(np.broadcast_to(sgn * axes[:, a], (int(m.sum()), 3)))
+                    counts["box faces"] += int(m.sum())
+        elif obj["type"] == "sphere":
+            c, r = np.array(obj["center_mm"]), obj["diameter_mm"] / 2
+            rel = v - c
+            dist = np.linalg.norm(rel, axis=1)
+            outside &= np.linalg.norm(rel - np.outer(rel @ up, up), axis=1) > r + 2
+            m = (np.abs(dist - r) < BAND_MM) & (rel @ up > -r * np.sin(np.radians(20)))
+            pts.append(v[m])
+            res.append(dist[m] - r)
+            nrm.append(rel[m] / dist[m, None])
+            counts["sphere"] += int(m.sum())
+    if "floor_plane" in truth and np.any(up):
+        d = v @ up - float(truth["floor_plane"]["offset_mm"])
+        m = outside & (np.abs(d) < BAND_MM)
+        pts.append(v[m])
+        res.append(d[m])
+        nrm.append(np.broadcast_to(up, (int(m.sum()), 3)))
+        counts["floor"] = int(m.sum())
+    if not res:
+        return np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), counts
+    return np.concatenate(pts), np.concatenate(res), np.concatenate(nrm), counts
+
+
+def align_to_truth(vertices: np.ndarray, truth: dict, iterations: int = 30,
+                   tol_mm: float = 1e-6) -> tuple[np.ndarray, dict]:
+    """The rigid motion (4x4, ``x' = R x + t``) that best moves the whole model onto the true
+    objects, and a summary of it.
+
+    Least squares of the point-to-surface distances of the vertices :func:`truth_check`
+    measures (box faces' inner parts, the sphere's seen part) and of the floor around the
+    objects, all within ``BAND_MM`` of the truth, each vertex weighted equally, so it
+    minimises the sum of squares the per-face RMS are made of. Gauss-Newton on the small
+    rotation about the samples' centroid and the translation, the samples chosen again after
+    each step; a degenerate scene (no box: the spin about the floor's normal is free) gets the
+    minimum-norm step (``lstsq``).
+    """
+    v0 = np.asarray(vertices, np.float64)
+    T = np.eye(4)
+    _, res, _, counts = _residuals(v0, truth)
+    before = float(np.sqrt(np.mean(res ** 2))) if len(res) else None
+    steps = 0
+    for steps in range(1, iterations + 1):
+        v = v0 @ T[:3, :3].T + T[:3, 3]
+        samples, res, nrm, counts = _residuals(v, truth)
+        if len(res) < 6:
+            break
+        pivot = samples.mean(axis=0)
+        # residual of each sample after x -> x + w x (x - pivot) + t, to first order (the
+        # distance to the tangent plane at its nearest surface point)
+        J = np.hstack([np.cross(samples - pivot, nrm), nrm])
+        x, *_ = np.linalg.lstsq(J, -res, rcond=None)
+        w, t = x[:3], x[3:]
+        dT = np.eye(4)
+        dT[:3, :3] = _rotation(w)
+        dT[:3, 3] = pivot + t - dT[:3, :3] @ pivot
+        T = dT @ T
+        if np.linalg.norm(t) + np.linalg.norm(w) * 100.0 < tol_mm:   # 100 mm lever
+            break
+    v = v0 @ T[:3, :3].T + T[:3, 3]
+    _, res, _, counts = _residuals(v, truth)
+    angle = float(np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1.0, 1.0))))
+    summary = {
+        "model_from_fused": T.tolist(),
+        "translation_mm": T[:3, 3].tolist(),
+        "rotation_deg": angle,
+        "samples": counts, "iterations": steps,
+        "rms_before_mm": before,
+        "rms_after_mm": float(np.sqrt(np.mean(res ** 2))) if len(res) else None,
+    }
+    return T, summary
+
+
+def _rotation(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the rotation vector ``w`` (Rodrigues)."""
+    theta = float(np.linalg.norm(w))
+    if theta < 1e-15:
+        return np.eye(3)
+    k = w / theta
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * K @ K
