@@ -18,6 +18,15 @@ import numpy as np
 # (bumps up to that size count). The same selections feed the rigid fit.
 INNER_MM = 8.0
 BAND_MM = 5.0
+#: The floor samples of the rigid fit: the ring 2 to RING_MM outside the objects' footprints,
+#: the surface they stand on (the box's unseen bottom face is measured there too). Further out
+#: the fused floor is the region's rim, seen by fewer captures at grazing angles: on the
+#: turntable its median sinks from -0.41 mm (10-30 mm out) to -0.47 mm (beyond 200 mm from
+#: the centre), with 0.8-1.4 mm RMS, and all of it tilted the fit by 0.1 deg.
+RING_MM = 30.0
+#: The largest frame offset :func:`align_to_truth` is for (mm): its samples are chosen once,
+#: with every band this much wider.
+MARGIN_MM = 3.0
 
 
 def _up(truth: dict) -> np.ndarray:
@@ -85,49 +94,61 @@ def truth_check(vertices: np.ndarray, truth: dict) -> list[dict]:
     return out
 
 
-def _residuals(v: np.ndarray, truth: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
-    """The selected vertices, their signed distances to their true surface and the surface's
+def _residuals(v: np.ndarray, truth: dict, widen: float = 0.0
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+    """The indices of the selected vertices, their signed distances to their true surface and the surface's
     outward unit normal there: the box faces' inner parts, the seen part of each sphere, the
-    floor outside the objects' footprints; all within ``BAND_MM``. Also the count per group."""
+    floor ring around the objects (``RING_MM``); all within ``BAND_MM``. Also the count per
+    group. ``widen`` (mm) widens every band and ring and narrows the faces' inset by as much.
+    """
+    band, ring, inset = BAND_MM + widen, RING_MM + widen, INNER_MM - widen
     up = _up(truth)
     pts, res, nrm, counts = [], [], [], {"box faces": 0, "sphere": 0, "floor": 0}
     outside = np.ones(len(v), bool)            # not over an object's footprint (floor samples)
+    near = np.zeros(len(v), bool)              # within RING_MM of one
     for obj in truth["objects"]:
         if obj["type"] == "box":
             axes, centre = np.array(obj["axes_R"]), np.array(obj["center_mm"])
             half = np.array(obj["edges_mm"]) / 2
             q = (v - centre) @ axes
-            outside &= np.any(np.abs(q) > half + 2, axis=1)
+            # footprint on the floor: the two axes across the floor's normal
+            flat = [k for k in range(3) if abs(axes[:, k] @ up) < 0.5]
+            gap = np.max(np.abs(q[:, flat]) - half[flat], axis=1)
+            outside &= gap > 2 - widen
+            near |= gap < ring
             for a in range(3):
-                inner = np.all(np.abs(np.delete(q, a, 1)) < np.delete(half, a) - INNER_MM, axis=1)
+                inner = np.all(np.abs(np.delete(q, a, 1)) < np.delete(half, a) - inset, axis=1)
                 for sgn in (-1, 1):
                     if sgn * axes[:, a] @ up < -0.9:          # stands on the floor: unseen
                         continue
                     d = sgn * (q[:, a] - sgn * half[a])       # along the outward normal
-                    m = inner & (np.abs(d) < BAND_MM)
-                    pts.append(v[m])
+                    m = np.flatnonzero(inner & (np.abs(d) < band))
+                    pts.append(m)
                     res.append(d[m])
-                    nrm.append(np.broadcast_to(sgn * axes[:, a], (int(m.sum()), 3)))
-                    counts["box faces"] += int(m.sum())
+                    nrm.append(np.broadcast_to(sgn * axes[:, a], (len(m), 3)))
+                    counts["box faces"] += len(m)
         elif obj["type"] == "sphere":
             c, r = np.array(obj["center_mm"]), obj["diameter_mm"] / 2
             rel = v - c
             dist = np.linalg.norm(rel, axis=1)
-            outside &= np.linalg.norm(rel - np.outer(rel @ up, up), axis=1) > r + 2
-            m = (np.abs(dist - r) < BAND_MM) & (rel @ up > -r * np.sin(np.radians(20)))
-            pts.append(v[m])
+            gap = np.linalg.norm(rel - np.outer(rel @ up, up), axis=1) - r
+            outside &= gap > 2 - widen
+            near |= gap < ring
+            m = np.flatnonzero((np.abs(dist - r) < band)
+                               & (rel @ up > -r * np.sin(np.radians(20)) - widen))
+            pts.append(m)
             res.append(dist[m] - r)
             nrm.append(rel[m] / dist[m, None])
-            counts["sphere"] += int(m.sum())
+            counts["sphere"] += len(m)
     if "floor_plane" in truth and np.any(up):
         d = v @ up - float(truth["floor_plane"]["offset_mm"])
-        m = outside & (np.abs(d) < BAND_MM)
-        pts.append(v[m])
+        m = np.flatnonzero(outside & near & (np.abs(d) < band))
+        pts.append(m)
         res.append(d[m])
-        nrm.append(np.broadcast_to(up, (int(m.sum()), 3)))
-        counts["floor"] = int(m.sum())
+        nrm.append(np.broadcast_to(up, (len(m), 3)))
+        counts["floor"] = len(m)
     if not res:
-        return np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), counts
+        return np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)), counts
     return np.concatenate(pts), np.concatenate(res), np.concatenate(nrm), counts
 
 
@@ -146,14 +167,20 @@ def align_to_truth(vertices: np.ndarray, truth: dict, iterations: int = 30,
     """
     v0 = np.asarray(vertices, np.float64)
     T = np.eye(4)
-    _, res, _, counts = _residuals(v0, truth)
-    before = float(np.sqrt(np.mean(res ** 2))) if len(res) else None
+    # the fit is for frame offsets of a fraction of a millimetre: the samples it can reach
+    # are those the selection takes with bands MARGIN_MM wider (one pass over the whole mesh
+    # instead of one per step)
+    v0 = v0[np.unique(_residuals(v0, truth, widen=MARGIN_MM)[0])]
+    before = None
     steps = 0
     for steps in range(1, iterations + 1):
         v = v0 @ T[:3, :3].T + T[:3, 3]
-        samples, res, nrm, counts = _residuals(v, truth)
+        idx, res, nrm, counts = _residuals(v, truth)
         if len(res) < 6:
             break
+        if before is None:
+            before = float(np.sqrt(np.mean(res ** 2)))
+        samples = v[idx]
         pivot = samples.mean(axis=0)
         # residual of each sample after x -> x + w x (x - pivot) + t, to first order (the
         # distance to the tangent plane at its nearest surface point)
@@ -167,12 +194,22 @@ def align_to_truth(vertices: np.ndarray, truth: dict, iterations: int = 30,
         if np.linalg.norm(t) + np.linalg.norm(w) * 100.0 < tol_mm:   # 100 mm lever
             break
     v = v0 @ T[:3, :3].T + T[:3, 3]
-    _, res, _, counts = _residuals(v, truth)
-    angle = float(np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1.0, 1.0))))
+    idx, res, _, counts = _residuals(v, truth)
+    pivot = v[idx].mean(axis=0) if len(idx) else np.zeros(3)
+    R = T[:3, :3]
+    angle = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+    axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    moved = np.linalg.norm(v0 - (v0 @ R.T + T[:3, 3]), axis=1) if len(v0) else np.zeros(1)
     summary = {
         "model_from_fused": T.tolist(),
-        "translation_mm": T[:3, 3].tolist(),
+        "note": "x_aligned = R x_fused + t; the rotation is reported about the samples' "
+                "centroid (pivot_mm), where the shift is shift_at_pivot_mm",
+        "pivot_mm": pivot.tolist(),
+        "shift_at_pivot_mm": (R @ pivot + T[:3, 3] - pivot).tolist(),
         "rotation_deg": angle,
+        "rotation_axis": (axis / np.linalg.norm(axis)).tolist() if angle > 0 else None,
+        "largest_move_mm": float(moved.max()),
+        "within_margin": bool(moved.max() <= MARGIN_MM),
         "samples": counts, "iterations": steps,
         "rms_before_mm": before,
         "rms_after_mm": float(np.sqrt(np.mean(res ** 2))) if len(res) else None,
