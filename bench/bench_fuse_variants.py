@@ -73,6 +73,15 @@ def main() -> int:
         else:
             row["truth_sphere"] = round(t["diameter_mm"], 3)
             row["sphere_rms"] = round(t["rms_mm"], 3) if t["rms_mm"] is not None else None
+    for t in info.get("truth_aligned", []):        # after the one rigid motion onto the truth
+        if t["type"] == "box":
+            row["face_rms_aligned"] = {k: round(v, 3) for k, v in sorted(t["face_rms_mm"].items())}
+        elif t["rms_mm"] is not None:
+            row["sphere_rms_aligned"] = round(t["rms_mm"], 3)
+    if "truth_alignment" in info:
+        a = info["truth_alignment"]
+        row["alignment"] = {"shift_mm": [round(x, 3) for x in a["shift_at_pivot_mm"]],
+                            "rotation_deg": round(a["rotation_deg"], 4)}
     meas = measure_all(project, out, args.seeds, args.samples)
     row["measure"] = {k: [round(float(f(v)), 3) for f in (np.mean, np.min, np.max)]
                       for k, v in meas.items()}
