@@ -20,9 +20,9 @@ INNER_MM = 8.0
 BAND_MM = 5.0
 #: The floor samples of the rigid fit: the ring 2 to RING_MM outside the objects' footprints,
 #: the surface they stand on (the box's unseen bottom face is measured there too). Further out
-#: the fused floor is the region's rim, seen by fewer captures at grazing angles: on the
-#: turntable its median sinks from -0.41 mm (10-30 mm out) to -0.47 mm (beyond 200 mm from
-#: the centre), with 0.8-1.4 mm RMS, and all of it tilted the fit by 0.1 deg.
+#: the fused floor is the region's rim, seen by fewer captures at grazing angles (0.8-1.4 mm
+#: RMS on the turntable); with all of it, five times the box's samples, the fit lifted the
+#: floor ring to +0.15 mm and the top to +0.22 mm above the truth (with the ring: -0.06, +0.03).
 RING_MM = 30.0
 #: The largest frame offset :func:`align_to_truth` is for (mm): its samples are chosen once,
 #: with every band this much wider.
