@@ -23,6 +23,11 @@ straddle
     view) the window covered two surfaces and the estimate can belong to either: half the largest
     such jump ``J`` nearby (the standard deviation of a value that is one of two ``J`` apart).
 
+Two exceptions (docs/mesh.md, "Edges and holes"): a match of confidence >= ``edge_confidence``
+gets no straddle term (a window over two surfaces does not give one clear, cheap cost minimum),
+and an untrusted point enclosed by trusted points that fit one plane, and lying on it, within
+the bound, takes the ring's sigma (:func:`ring_sigma_px`).
+
 A point is *trusted* when ``sigma_Z / Z <= trusted_sigma_pct / 100``; with the 95 % convention
 above, 95 % of the points at the bound lie within 2 x the bound of their true depth, those below it
 closer. The point cloud keeps every point, flagged; the mesh stage leaves the untrusted out.
@@ -84,6 +89,24 @@ class TrustOptions:
                                 "between two surfaces survives the median, a single noisy pixel "
                                 "more than 1 px off its neighbours does not",
                                 choices=(0, 3, 5))
+    edge_confidence: float | None = param(0.8, "a match of at least this confidence gets no "
+                                          "straddle term near a depth discontinuity: its cost "
+                                          "curve had one clear minimum at a low census cost, "
+                                          "which a window over two surfaces at different "
+                                          "disparities does not give (docs/mesh.md, \"Edges "
+                                          "and holes\"); null: every match near a "
+                                          "discontinuity gets it", min=0.0, max=1.0,
+                                          nullable=True)
+    ring_radius_px: int = param(16, "hole confirmation: half-size of the square window "
+                                "around an untrusted point whose trusted points are fitted "
+                                "with a plane (in disparity); the point is trusted when the "
+                                "window's four quadrants all hold trusted points (ring_share), "
+                                "the plane fits them and the point lies on it, both within "
+                                "the trust bound (docs/mesh.md, \"Edges and holes\"); 2 x support_radius_px reaches across the disc of "
+                                "distrust one discontinuity leaves; 0: off", min=0, max=64)
+    ring_share: float = param(0.25, "hole confirmation: least share of each window quadrant's "
+                              "pixels that must be trusted (the point is enclosed, not at the "
+                              "edge of a trusted region)", min=0.01, max=1.0)
     trusted_sigma_pct: float | None = param(1.0, "a point is trusted when its depth uncertainty "
                                             "sigma_Z is at most this percentage of its depth Z; "
                                             "untrusted points stay in points.ply (trusted = 0) "
@@ -173,6 +196,88 @@ def noise_sigma_px(source: np.ndarray, confidence: np.ndarray,
                              opts.matched_sigma_px / np.sqrt(c)))
 
 
+def _rect_sums(integral: np.ndarray, r0, r1, c0, c1) -> np.ndarray:
+    """Sums of the image whose ``cv2.integral`` is ``integral`` over rows [r0, r1) and columns
+    [c0, c1) (arrays, clipped to the image)."""
+    h, w = integral.shape[0] - 1, integral.shape[1] - 1
+    r0, r1 = np.clip(r0, 0, h), np.clip(r1, 0, h)
+    c0, c1 = np.clip(c0, 0, w), np.clip(c1, 0, w)
+    return integral[r1, c1] - integral[r0, c1] - integral[r1, c0] + integral[r0, c0]
+
+
+def ring_sigma_px(disparity: np.ndarray, rc: np.ndarray, trusted: np.ndarray,
+                  bound_px: np.ndarray, radius_px: int, share: float) -> np.ndarray:
+    """(N,) disparity sigma (px) that the trusted points around each point give it; inf where
+    they do not confirm it (docs/mesh.md, "Edges and holes").
+
+    For each point that is not ``trusted``, the trusted points of the (2 r + 1)^2 window centred
+    on it (``r = radius_px``) are fitted with a plane ``d = a + b dx + c dy`` (least squares,
+    offsets from the point; a plane in space is a plane in disparity). The point is confirmed
+    when (1) each of the window's four r x r quadrants has at least ``share`` of its pixels
+    trusted: the trusted points enclose it (a hole, not the edge of a trusted region or of the
+    image, where the plane would be extrapolated); (2) the RMS residual of the fit is at most
+    ``bound_px``: the ring is one surface measured to the bound (a ring across a depth step, or
+    a curved one, fails); (3) the point's own disparity is within ``bound_px`` of the plane's
+    ``a``. Its sigma is then the larger of the RMS and that distance, at most ``bound_px``. Trusted points get inf too
+    (they need no confirmation).
+
+    ``disparity`` (H, W) is the map the points came from, ``rc`` (N, 2) their pixels,
+    ``trusted`` (N,) bool, ``bound_px`` (N,) the trust bound as a disparity (px).
+    """
+    import cv2
+
+    out = np.full(len(rc), np.inf)
+    r = int(radius_px)
+    cand = np.flatnonzero(~trusted)
+    if r <= 0 or not len(cand) or not trusted.any():
+        return out
+    h, w = disparity.shape
+    t_img = np.zeros((h, w))
+    d_img = np.zeros((h, w))
+    tr = rc[trusted]
+    d_t = np.asarray(disparity, np.float64)[tr[:, 0], tr[:, 1]]
+    fin = np.isfinite(d_t)
+    t_img[tr[fin, 0], tr[fin, 1]] = 1.0
+    d_img[tr[fin, 0], tr[fin, 1]] = d_t[fin]
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    ii = {k: cv2.integral(v, sdepth=cv2.CV_64F) for k, v in {
+        "1": t_img, "x": t_img * xx, "y": t_img * yy, "xx": t_img * xx * xx,
+        "xy": t_img * xx * yy, "yy": t_img * yy * yy, "d": d_img, "xd": d_img * xx,
+        "yd": d_img * yy, "dd": d_img * d_img}.items()}
+    r0, c0 = rc[cand, 0], rc[cand, 1]
+    need = share * r * r
+    ok = np.ones(len(cand), bool)
+    for rows in ((r0 - r, r0), (r0 + 1, r0 + r + 1)):
+        for cols in ((c0 - r, c0), (c0 + 1, c0 + r + 1)):
+            ok &= _rect_sums(ii["1"], *rows, *cols) >= need
+    cand, r0, c0 = cand[ok], r0[ok], c0[ok]
+    if not len(cand):
+        return out
+    s = {k: _rect_sums(v, r0 - r, r0 + r + 1, c0 - r, c0 + r + 1) for k, v in ii.items()}
+    x0, y0 = c0.astype(np.float64), r0.astype(np.float64)
+    # moments about the point itself (dx = x - x0, dy = y - y0): well conditioned
+    n = s["1"]
+    sx, sy = s["x"] - x0 * n, s["y"] - y0 * n
+    sxx = s["xx"] - 2 * x0 * s["x"] + x0 * x0 * n
+    syy = s["yy"] - 2 * y0 * s["y"] + y0 * y0 * n
+    sxy = s["xy"] - x0 * s["y"] - y0 * s["x"] + x0 * y0 * n
+    sd, sxd, syd = s["d"], s["xd"] - x0 * s["d"], s["yd"] - y0 * s["d"]
+    a = np.stack([np.stack([n, sx, sy], -1), np.stack([sx, sxx, sxy], -1),
+                  np.stack([sy, sxy, syy], -1)], -2)
+    v = np.stack([sd, sxd, syd], -1)
+    good = np.abs(np.linalg.det(a)) > 1e-9 * np.maximum(n, 1.0) ** 3
+    coef = np.zeros_like(v)
+    coef[good] = np.linalg.solve(a[good], v[good][..., None])[..., 0]
+    rms = np.sqrt(np.maximum(s["dd"] - np.sum(coef * v, -1), 0.0) / np.maximum(n - 3, 1.0))
+    own = np.asarray(disparity, np.float64)[r0, c0]
+    with np.errstate(invalid="ignore"):
+        off = np.abs(own - coef[:, 0])
+        b = bound_px[cand]
+        conf = good & (rms <= b) & (off <= b)
+    out[cand[conf]] = np.maximum(rms[conf], off[conf])
+    return out
+
+
 @dataclass(frozen=True)
 class DepthSigma:
     """Per-point depth uncertainty (mm) and trust flag; see the module notes."""
@@ -213,12 +318,31 @@ def depth_sigma(z_mm: np.ndarray, pixel_rc: np.ndarray, source: np.ndarray,
             near = nearby_jump_px(disp, opts.support_radius_px, opts.jump_median_px)
             near = near[rc[:, 0], rc[:, 1]]
             jump = np.maximum(jump, near if i == 0 else np.where(filled, 0.0, near))
+    if opts.edge_confidence is not None:
+        # a window across two surfaces gives two cost minima and mismatches part of itself at
+        # either: a match with one clear, cheap minimum was not such a window
+        c = np.nan_to_num(np.asarray(confidence, np.float64).reshape(-1), nan=0.0)
+        jump = np.where((np.asarray(source).reshape(-1) == 1) & (c >= opts.edge_confidence),
+                        0.0, jump)
     step = depth_step_mm(z_mm, geometry.f_px, geometry.baseline_mm)
     sigma = step * np.hypot(noise, jump / 2.0)
+    noise_mm = step * noise
     if opts.trusted_sigma_pct is None:
         trusted = np.ones(len(rc), bool)
     else:
+        z = np.asarray(z_mm, np.float64)
         with np.errstate(invalid="ignore"):
-            trusted = sigma <= opts.trusted_sigma_pct / 100.0 * np.asarray(z_mm, np.float64)
-    return DepthSigma(sigma.astype(np.float32), (step * noise).astype(np.float32),
+            trusted = sigma <= opts.trusted_sigma_pct / 100.0 * z
+        if opts.ring_radius_px and len(disparities) and disparities[0] is not None:
+            # holes the trusted points around them confirm (ring_sigma_px): their sigma is the
+            # ring's, within the bound by construction
+            with np.errstate(divide="ignore", invalid="ignore"):
+                bound_px = opts.trusted_sigma_pct / 100.0 * z / step
+            ring = ring_sigma_px(disparities[0], rc, trusted, bound_px, opts.ring_radius_px,
+                                 opts.ring_share)
+            hit = np.isfinite(ring)
+            sigma = np.where(hit, step * ring, sigma)
+            noise_mm = np.where(hit, np.minimum(noise_mm, step * ring), noise_mm)
+            trusted = trusted | hit
+    return DepthSigma(sigma.astype(np.float32), noise_mm.astype(np.float32),
                       trusted.astype(np.uint8))
