@@ -58,7 +58,8 @@ def test_a_discontinuity_adds_half_its_jump_within_the_support_radius():
     z = F_PX * B_MM / d[10]
     rc = np.c_[np.full(40, 10), np.arange(40)]
     s = D.depth_sigma(z, rc, np.ones(40), np.ones(40), (d,), g,
-                      D.TrustOptions(support_radius_px=3))
+                      D.TrustOptions(support_radius_px=3, edge_confidence=None,
+                                     ring_radius_px=0))
     step = z ** 2 / (F_PX * B_MM)
     expected = step * np.hypot(D.TrustOptions().matched_sigma_px, jump[10] / 2)
     np.testing.assert_allclose(s.sigma_z_mm, expected, rtol=1e-6)
