@@ -37,7 +37,7 @@ def test_a_confident_match_beside_a_step_keeps_its_noise_sigma():
     s, _ = trust(d, conf, ring_radius_px=0)
     t = s.trusted.reshape(d.shape).astype(bool)
     # column 20 is 3 px from the step: half the 20 px jump (10 px) is far beyond the 1 % bound
-    # (0.4 px at 40 px); confidence 0.9 >= 0.8 waives it, 0.5 does not
+    # (0.4 px at 40 px); confidence 0.9 >= 0.85 waives it, 0.5 does not
     assert t[12:, 20].all() and not t[:12, 20].any()
     # the sigma of a waived point is its noise alone, the trusted flag its bound
     np.testing.assert_allclose(s.sigma_z_mm.reshape(d.shape)[12:, 20],
@@ -61,8 +61,8 @@ def test_a_hole_on_a_plane_is_confirmed_by_its_ring():
     conf[hole] = 0.001                       # noise sigma 0.72 px > the 1 % bound (0.4 px)
     bound = 0.01 * d
     d_off = d.copy()
-    d_off[32, 30] += 1.5 * bound[32, 30]     # one hole point off the plane by 1.5 x the bound
-    d_off[30, 30] += 0.5 * bound[30, 30]     # and one within the bound
+    d_off[32, 30] += 0.7 * bound[32, 30]     # one hole point off the plane by 0.7 x the bound
+    d_off[30, 30] += 0.3 * bound[30, 30]     # and one within half the bound
     s, z = trust(d_off, conf)
     t = s.trusted.reshape(d.shape).astype(bool)
     assert not trust(d_off, conf, ring_radius_px=0)[0].trusted.reshape(d.shape)[hole].any()
@@ -71,10 +71,10 @@ def test_a_hole_on_a_plane_is_confirmed_by_its_ring():
     assert t[on].all() and not t[32, 30]
     # the confirmed points keep trusted <=> sigma within the bound
     np.testing.assert_array_equal(t.ravel(), s.sigma_z_mm <= 0.01 * z * (1 + 1e-6))
-    # their sigma is the ring's: at most the bound, at least the off-plane distance
+    # their sigma is the ring's: at most 0.71 x the bound, at least the off-plane distance
     sig_d = (s.sigma_z_mm / (z ** 2 / (F_PX * B_MM))).reshape(d.shape)
-    assert sig_d[30, 30] >= 0.5 * bound[30, 30] * (1 - 1e-4)
-    assert (sig_d[on] <= bound[on] * (1 + 1e-4)).all()
+    assert sig_d[30, 30] >= 0.3 * bound[30, 30] * (1 - 1e-4)
+    assert (sig_d[on] <= 0.71 * bound[on]).all()
 
 
 def test_no_ring_confirmation_across_a_step_or_at_an_open_edge():

@@ -89,7 +89,7 @@ class TrustOptions:
                                 "between two surfaces survives the median, a single noisy pixel "
                                 "more than 1 px off its neighbours does not",
                                 choices=(0, 3, 5))
-    edge_confidence: float | None = param(0.8, "a match of at least this confidence gets no "
+    edge_confidence: float | None = param(0.85, "a match of at least this confidence gets no "
                                           "straddle term near a depth discontinuity: its cost "
                                           "curve had one clear minimum at a low census cost, "
                                           "which a window over two surfaces at different "
@@ -216,9 +216,12 @@ def ring_sigma_px(disparity: np.ndarray, rc: np.ndarray, trusted: np.ndarray,
     when (1) each of the window's four r x r quadrants has at least ``share`` of its pixels
     trusted: the trusted points enclose it (a hole, not the edge of a trusted region or of the
     image, where the plane would be extrapolated); (2) the RMS residual of the fit is at most
-    ``bound_px``: the ring is one surface measured to the bound (a ring across a depth step, or
-    a curved one, fails); (3) the point's own disparity is within ``bound_px`` of the plane's
-    ``a``. Its sigma is then the larger of the RMS and that distance, at most ``bound_px``. Trusted points get inf too
+    half of ``bound_px``: the ring is one surface (a ring across a depth step, or a curved one,
+    fails); (3) the point's own disparity is within half of ``bound_px`` of the plane's ``a``.
+    Its sigma is then the two in quadrature, at most 0.71 ``bound_px``: the point is within the
+    bound of the surface its ring measured. (With whole bounds instead of halves the confirmed
+    points of Middlebury's choosing scenes were off by > 2 % 5.9 % of the time, against 0.7 %
+    with halves: docs/mesh.md.) Trusted points get inf too
     (they need no confirmation).
 
     ``disparity`` (H, W) is the map the points came from, ``rc`` (N, 2) their pixels,
@@ -272,9 +275,9 @@ def ring_sigma_px(disparity: np.ndarray, rc: np.ndarray, trusted: np.ndarray,
     own = np.asarray(disparity, np.float64)[r0, c0]
     with np.errstate(invalid="ignore"):
         off = np.abs(own - coef[:, 0])
-        b = bound_px[cand]
+        b = bound_px[cand] / 2.0     # the plane's scatter and the point's offset, each
         conf = good & (rms <= b) & (off <= b)
-    out[cand[conf]] = np.maximum(rms[conf], off[conf])
+    out[cand[conf]] = np.hypot(rms[conf], off[conf])
     return out
 
 
