@@ -77,7 +77,8 @@ def main(argv=None) -> int:
         centre, normal, corner_rms, mask = found
         g = read_geometry(args.work / "rectify" / cap / "stereo.yaml")
         cloud = read_points(args.work / "triangulate" / cap / "points.ply")
-        maps = tuple(read_pfm(args.work / s / cap / "disparity.pfm") for s in ("planefill", "match"))
+        maps = tuple(read_pfm(args.work / stage / cap / "disparity.pfm")
+                     for stage in ("planefill", "match"))
         on_board = mask[cloud.pixel_rc[:, 0], cloud.pixel_rc[:, 1]]
         line = [f"{cap}: board {int(mask.sum())} px, corners {corner_rms:.2f} mm off their plane"]
         for name, opts in SETTINGS.items():

@@ -97,13 +97,14 @@ class TrustOptions:
                                           "and holes\"); null: every match near a "
                                           "discontinuity gets it", min=0.0, max=1.0,
                                           nullable=True)
-    ring_radius_px: int = param(16, "hole confirmation: half-size of the square window "
-                                "around an untrusted point whose trusted points are fitted "
-                                "with a plane (in disparity); the point is trusted when the "
-                                "window's four quadrants all hold trusted points (ring_share), "
-                                "the plane fits them and the point lies on it, both within "
-                                "the trust bound (docs/mesh.md, \"Edges and holes\"); 2 x support_radius_px reaches across the disc of "
-                                "distrust one discontinuity leaves; 0: off", min=0, max=64)
+    ring_radius_px: int = param(16, "hole confirmation: half-size of the square window around "
+                                "an untrusted point; it is trusted when the window's four "
+                                "quadrants hold trusted points (ring_share), a plane (in "
+                                "disparity) fits those within half the trust bound (RMS) and "
+                                "the point lies within half the bound of it (docs/mesh.md, "
+                                "\"Edges and holes\"); 2 x support_radius_px reaches across "
+                                "the disc of distrust one discontinuity leaves; 0: off",
+                                min=0, max=64)
     ring_share: float = param(0.25, "hole confirmation: least share of each window quadrant's "
                               "pixels that must be trusted (the point is enclosed, not at the "
                               "edge of a trusted region)", min=0.01, max=1.0)
