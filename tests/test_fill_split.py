@@ -73,3 +73,39 @@ def test_planar_segments_are_not_split():
     one = M.fill(left, right, disp, np.ones_like(disp), 0, 63, FillOptions(split_planes=1))[0]
     dense = M.fill(left, right, disp, np.ones_like(disp), 0, 63, FillOptions())[0]
     assert np.array_equal(dense, one)
+
+
+def test_nearest_zero_is_scipys_feature_transform_without_importing_ndimage():
+    """paint's nearest seed comes from scipy's compiled transform loaded on its own (the
+    package import is a fixed start-up cost of the command): the indices must be those of
+    ``distance_transform_edt`` exactly, ties between equally near seeds included (a grid of
+    sparse zeros has many), and the command's import of the fill must not load scipy.ndimage."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from scipy import ndimage
+
+    from workflow.core.fill_split import _pixels_of, nearest_zero
+
+    rng = np.random.default_rng(3)
+    for shape, frac in (((37, 53), 0.02), ((64, 9), 0.2), ((1, 40), 0.1), ((50, 50), 0.001)):
+        box = rng.random(shape) >= frac
+        box.flat[rng.integers(box.size)] = False            # at least one seed
+        iy, ix = nearest_zero(box)
+        ref = ndimage.distance_transform_edt(box, return_distances=False, return_indices=True)
+        np.testing.assert_array_equal(iy, ref[0])
+        np.testing.assert_array_equal(ix, ref[1])
+    labels = rng.integers(0, 7, (30, 41))
+    for seg, (ys, xs) in zip([5, 0, 3], _pixels_of(labels, [5, 0, 3]), strict=True):
+        ry, rx = np.nonzero(labels == seg)
+        np.testing.assert_array_equal(ys, ry)
+        np.testing.assert_array_equal(xs, rx)
+    code = ("import sys, numpy as np; from workflow.core.fill_split import nearest_zero; "
+            "nearest_zero(np.ones((3, 3), bool) ^ np.eye(3, dtype=bool)); "
+            "print('scipy.ndimage' in sys.modules)")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env=env).stdout.split()
+    assert out == ["False"]

@@ -18,7 +18,9 @@ All functions are pure (numpy/SciPy, no files).
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 
@@ -96,16 +98,10 @@ def paint(dense, planed, pd, labels, splits: list[Split], min_disp, max_disp, op
     nearest to them (Euclidean, seeds of the same segment only) where that seed is at most
     ``opts.split_reach_px`` away, clamped to that plane's span plus ``opts.bound_margin_px``
     and into ``[min_disp, max_disp]``."""
-    from scipy import ndimage
-
     dense = dense.copy()
-    # each segment's bounding box once (labels are consecutive from 0): no full-image scan per
-    # split segment, whose count grows with the image
-    boxes = ndimage.find_objects(labels + 1)
-    for sp in splits:
-        by, bx = boxes[sp.segment]
-        ys, xs = np.nonzero(labels[by, bx] == sp.segment)
-        ys, xs = ys + by.start, xs + bx.start
+    # each split segment's pixels, in raster order, from one pass over the labels (no
+    # full-image comparison per split segment, whose count grows with the image)
+    for sp, (ys, xs) in zip(splits, _pixels_of(labels, [sp.segment for sp in splits])):
         one = np.clip(pd[ys, xs], min_disp, max_disp)
         todo = planed[ys, xs] & (dense[ys, xs] == one)
         ys, xs = ys[todo], xs[todo]
@@ -117,15 +113,78 @@ def paint(dense, planed, pd, labels, splits: list[Split], min_disp, max_disp, op
         box[sp.ys - y0, sp.xs - x0] = False         # seeds are the zeros of the transform
         which = np.full(shape, -1, np.int64)
         which[sp.ys - y0, sp.xs - x0] = sp.plane_of
-        dist, (iy, ix) = ndimage.distance_transform_edt(box, return_indices=True)
-        near = dist[ys - y0, xs - x0] <= opts.split_reach_px
+        iy, ix = nearest_zero(box)
+        ry, rx = ys - y0, xs - x0
+        sy, sx = iy[ry, rx], ix[ry, rx]
+        # the Euclidean distance as scipy's distance_transform_edt computes it (float64)
+        dist = np.sqrt((sy - ry).astype(np.float64) ** 2 + (sx - rx).astype(np.float64) ** 2)
+        near = dist <= opts.split_reach_px
         ys, xs = ys[near], xs[near]
-        j = which[iy[ys - y0, xs - x0], ix[ys - y0, xs - x0]]
+        j = which[sy[near], sx[near]]
         c = sp.planes[j]
         v = c[:, 0] * xs.astype(np.float32) + c[:, 1] * ys.astype(np.float32) + c[:, 2]
         v = np.clip(v, sp.lo[j] - opts.bound_margin_px, sp.hi[j] + opts.bound_margin_px)
         dense[ys, xs] = np.clip(v, min_disp, max_disp).astype(np.float32)
     return dense
+
+
+def _pixels_of(labels: np.ndarray, segments: list[int]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``(ys, xs)`` (int64, raster order) of the pixels of each label in ``segments``."""
+    if not segments:
+        return []
+    slot = np.full(int(labels.max()) + 1, -1, np.int32)
+    slot[segments] = np.arange(len(segments), dtype=np.int32)
+    at = slot[labels]
+    ys, xs = np.nonzero(at >= 0)
+    k = at[ys, xs]
+    order = np.argsort(k, kind="stable")          # stable: raster order within each label
+    ends = np.searchsorted(k[order], np.arange(len(segments) + 1))
+    ys, xs = ys[order].astype(np.int64), xs[order].astype(np.int64)
+    return [(ys[a:b], xs[a:b]) for a, b in pairwise(ends)]
+
+
+def _feature_transform():
+    """scipy's compiled Euclidean feature transform (``scipy.ndimage``'s
+    ``distance_transform_edt`` calls it), loaded without running ``scipy.ndimage``'s package
+    code: that import costs 0.25-0.3 CPU s (its array-API layer clones numpy, importing
+    ``numpy.f2py``), a fixed cost of every matching command with a plane fill. None where the
+    module is not where this scipy keeps it (the caller then uses ``scipy.ndimage``)."""
+    name = "scipy.ndimage._nd_image"
+    mod = sys.modules.get(name)
+    if mod is None:
+        try:
+            import importlib.machinery
+            import importlib.util
+
+            import scipy
+
+            finder = importlib.machinery.FileFinder(
+                f"{scipy.__path__[0]}/ndimage",     # "/": Windows takes it too
+                (importlib.machinery.ExtensionFileLoader, importlib.machinery.EXTENSION_SUFFIXES))
+            spec = finder.find_spec(name)
+            if spec is None:
+                return None
+            mod = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(mod)
+        except ImportError:
+            return None
+        sys.modules[name] = mod        # a later ``import scipy.ndimage`` takes this one
+    return getattr(mod, "euclidean_feature_transform", None)
+
+
+def nearest_zero(box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column (int32 arrays of ``box``'s shape) of the zero of ``box`` nearest to each
+    pixel: the indices of ``scipy.ndimage.distance_transform_edt(box, return_indices=True)``,
+    from the same compiled transform (so the same choice among equally near zeros)."""
+    transform = _feature_transform()
+    if transform is None:
+        from scipy import ndimage
+
+        return tuple(ndimage.distance_transform_edt(box, return_distances=False,
+                                                    return_indices=True))
+    ft = np.zeros((2,) + box.shape, np.int32)
+    transform(np.where(box, 1, 0).astype(np.int8), None, ft)
+    return ft[0], ft[1]
 
 
 def split_segments(pts, bounds, wts, planes, wplanes, need, seed: int, interior,
