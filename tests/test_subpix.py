@@ -174,3 +174,34 @@ def test_centred_costs_are_the_sparse_costs_around_the_centre():
     assert ok.sum() > 0.9 * (d_int >= 0).sum() and (shift != 0).any()
     stays = ((c[1] <= c[0]) & (c[1] <= c[2])) | (c[0] == c[2])
     assert stays[ok].all()
+
+
+def test_sparse_offsets_are_the_bytes_of_the_numpy_fit():
+    """The fused kernel (sgm.subpixel's sparse square, the default) against the numpy code it
+    replaced: sparse_costs at -1, 0, 1 divided by the float32 bits, then subpix.valid and
+    subpix.offset. Bit for bit (assert_array_equal, inf included), for both fits, with winners
+    at -1 (none) and 0 (no lower neighbour), a negative d_min and noisy costs (offsets that
+    reach the clip), so any float64 step or reordered operation in the kernel would show."""
+    from workflow.core.sgm import census_codes
+    from workflow.core.subpix import valid
+    from workflow.core.subpix_kernels import sparse_costs, sparse_offsets
+
+    left, right, truth = slanted_plane(h=40, w=80)
+    rng = np.random.default_rng(5)
+    noisy = np.clip(right + rng.normal(0, 6, right.shape), 0, 255).astype(np.uint8)
+    code_l, code_r = census_codes(left, 4, 3), census_codes(noisy, 4, 3)
+    d_min = -3
+    d_int = np.clip(np.rint(truth - d_min + rng.normal(0, 0.7, truth.shape)), 0, 40)
+    d_int = d_int.astype(np.int16)
+    d_int[0, :5], d_int[1, :7] = -1, 0
+    bits = np.float32(62)
+    for fit in ("parabola", "equiangular"):
+        cm, c0, cp = sparse_costs(code_l, code_r, d_int, d_min, 4, 2,
+                                  np.array([-1, 0, 1], np.int64)) / bits
+        whole = np.where(d_int >= 0, np.float32(d_min) + d_int, np.float32(np.inf))
+        ok = valid(cm, c0, cp) & (d_int > 0)
+        ref = np.where(ok, whole + offset(cm, c0, cp, fit), whole).astype(np.float32)
+        got = sparse_offsets(code_l, code_r, d_int, d_min, 4, 2, bits, fit == "equiangular")
+        np.testing.assert_array_equal(got, ref)
+        off = np.abs(ref[ok] - whole[ok])
+        assert ok.mean() > 0.5 and (off == 0.5).any() and ((off > 0) & (off < 0.5)).any()

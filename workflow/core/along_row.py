@@ -43,14 +43,19 @@ def vertical_snr(grey: np.ndarray, window: tuple[int, int], snr_h: np.ndarray) -
 
     g = grey.astype(np.float32)
     k = (window[1], window[0])
+    # one direction at a time, each map freed once read (the matcher's peak RSS at 6 MP)
     sh = np.zeros_like(g)
     sh[:, 1:-1] = g[:, :-2] - 2 * g[:, 1:-1] + g[:, 2:]
-    sv = np.zeros_like(g)
-    sv[1:-1] = g[:-2] - 2 * g[1:-1] + g[2:]
     e_h = cv2.blur(sh * sh, k, borderType=cv2.BORDER_REPLICATE)
-    e_v = cv2.blur(sv * sv, k, borderType=cv2.BORDER_REPLICATE)
+    del sh
     use = snr_h > 0
     noise = float(np.median(e_h[use] / snr_h[use])) if use.any() else 0.5
+    del e_h, use
+    sv = np.zeros_like(g)
+    sv[1:-1] = g[:-2] - 2 * g[1:-1] + g[2:]
+    del g
+    e_v = cv2.blur(sv * sv, k, borderType=cv2.BORDER_REPLICATE)
+    del sv
     return (e_v / max(noise, 1e-6)).astype(np.float32)
 
 

@@ -277,7 +277,8 @@ def valid_median(disp: np.ndarray, k: int) -> np.ndarray:
     """
     holes = ~np.isfinite(disp)
     big = np.float32(1e6)
-    checker = (np.add.outer(np.arange(disp.shape[0]), np.arange(disp.shape[1])) % 2).astype(bool)
+    # (y + x) odd, from the parities of y and x (no full-size int64 sum: 96 MB at 6 MP)
+    checker = (np.arange(disp.shape[0])[:, None] % 2) != (np.arange(disp.shape[1]) % 2)
     med = cv2.medianBlur(np.where(holes, np.where(checker, big, -big), disp).astype(np.float32),
                          k)
     out = np.where(np.abs(med) < big / 2, med, disp)

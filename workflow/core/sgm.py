@@ -273,8 +273,15 @@ def data_peak(peak, cost5, typical, ref: float) -> np.ndarray:
     c = np.where(np.isfinite(cost5), cost5, 0.5).astype(np.float32)
     t = np.where(np.isfinite(typical), typical, ref).astype(np.float32)
     q = c / np.maximum(1 - peak, 1e-3)
+    del c
     short = np.maximum(0, ref - t)
-    return np.where(short > 0, peak * q / np.maximum(q + short, 1e-6), peak).astype(np.float32)
+    del t
+    # peak q / max(q + short, 1e-6), the same float32 operations in place (memory at 6 MP)
+    num = peak * q
+    q += short
+    np.maximum(q, 1e-6, out=q)
+    num /= q
+    return np.where(short > 0, num, peak).astype(np.float32)
 
 
 def noise_sigma(grey: np.ndarray) -> float:
@@ -508,6 +515,11 @@ def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True,
         c0 = cost5 if half == 2 else match_cost(code_l, code_r, d_int, d_min, half) / bits
         c = match_cost_pair(code_l, code_r, d_int, d_min, half)
         cm, cp = c[0] / bits, c[1] / bits
+    elif fit in ("parabola", "equiangular"):
+        from .subpix_kernels import sparse_offsets
+
+        return sparse_offsets(code_l, code_r, d_int, d_min, half, step_px, np.float32(bits),
+                              fit == "equiangular")
     else:
         from .subpix_kernels import sparse_costs
 
@@ -594,6 +606,7 @@ def finish(raw: dict, opts):
         unrelated = unrelated_cost(raw["code_l"], raw["code_r"], raw["d_int"], min_disp, bits)
     with np.errstate(invalid="ignore"):
         suspect = cost5 > opts.flat_cost_frac * unrelated / 0.5
+    del unrelated                   # each full-size map freed once read: the peak RSS at 6 MP
     suspect[:_OPEN_PX // 2] = suspect[-(_OPEN_PX // 2):] = True
     unmatchable = (flat & suspect).astype(np.uint8)
     unmatchable = cv2.morphologyEx(unmatchable, cv2.MORPH_OPEN,
@@ -635,6 +648,7 @@ def finish(raw: dict, opts):
                                     raw["n_disp"], 2, rest) / bits
                 blank_peak = np.where(rest, data_peak(peak, cost5, typical,
                                                       opts.blank_cost_ref), peak)
+                del typical
                 low |= low_peak_regions(rest, blank_peak, opts.blank_peak_frac)
         if opts.row_margin > 0:
             # blank along the row but structured across it (slats, streaks): the codes are

@@ -97,3 +97,45 @@ def _mean_cost(code_l, code_r, y, x, d_min, dj, half, step):
         return np.inf
     total, n = _sampled_sum(code_l, code_r, y, x, d_min + dj, half, step)
     return total / n if n else np.inf
+
+
+@njit(cache=True, parallel=True)
+def sparse_offsets(code_l, code_r, disp_int, d_min, half, step, bits, equiangular):
+    """:func:`workflow.core.sgm.subpixel` with a sparse square (``step`` > 1) in one pass:
+    the winner (``d_min + disp_int``, inf where ``disp_int`` is -1) plus the offset of the
+    parabola (``equiangular`` False) or equiangular fit through :func:`sparse_costs` at
+    shifts -1, 0, 1, each a fraction of the float32 ``bits``, where the three are finite,
+    bend upwards and ``disp_int`` > 0. The float32 operations of the numpy code
+    (:mod:`workflow.core.subpix`) one by one, so the same bytes, without its (3, H, W)
+    arrays or a serial pass over them (0.2 s of the calling thread at 6 MP)."""
+    h, w = code_l.shape
+    out = np.full((h, w), np.inf, np.float32)
+    two = np.float32(2)
+    lo_clip, hi_clip = np.float32(-0.5), np.float32(0.5)
+    for yu in prange(h):
+        y = np.int64(yu)
+        for x in range(w):
+            di = disp_int[y, x]
+            if di < 0:
+                continue
+            whole = np.float32(d_min) + np.float32(di)
+            out[y, x] = whole
+            if di == 0:
+                continue
+            cm = np.float32(_mean_cost(code_l, code_r, y, x, d_min, di - 1, half, step)) / bits
+            c0 = np.float32(_mean_cost(code_l, code_r, y, x, d_min, di, half, step)) / bits
+            cp = np.float32(_mean_cost(code_l, code_r, y, x, d_min, di + 1, half, step)) / bits
+            if not (np.isfinite(cm) and np.isfinite(cp) and np.isfinite(c0)
+                    and cm + cp - two * c0 > 0):
+                continue
+            if equiangular:
+                den = two * (max(cm, cp) - c0)
+            else:
+                den = two * (cm + cp - two * c0)
+            off = (cm - cp) / den
+            if off < lo_clip:        # np.clip's order: a NaN stays NaN
+                off = lo_clip
+            elif off > hi_clip:
+                off = hi_clip
+            out[y, x] = whole + off
+    return out
