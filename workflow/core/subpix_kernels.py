@@ -4,7 +4,9 @@ A square of side ``2 half + 1`` sampled every ``step`` px: the 9 x 9 square samp
 pixel holds the 25 samples of a 5 x 5 one (the same work) spread over more of the surface,
 and neighbouring census codes, whose windows overlap, agree more than codes 2 px apart do.
 :func:`sparse_costs` takes the costs at fixed shifts of the SGM winner; :func:`centred_costs`
-around the bottom of the cost basin that holds it (``subpixel_centre_px``).
+around the bottom of the cost basin that holds it (``subpixel_centre_px``);
+:func:`sparse_offsets` is the default fit itself: the costs at shifts -1, 0, 1 and the offset
+in one pass.
 """
 
 from __future__ import annotations
