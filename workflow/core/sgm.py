@@ -273,14 +273,10 @@ def data_peak(peak, cost5, typical, ref: float) -> np.ndarray:
     c = np.where(np.isfinite(cost5), cost5, 0.5).astype(np.float32)
     t = np.where(np.isfinite(typical), typical, ref).astype(np.float32)
     q = c / np.maximum(1 - peak, 1e-3)
-    del c
     short = np.maximum(0, ref - t)
-    del t
-    # peak q / max(q + short, 1e-6), the same float32 operations in place (memory at 6 MP)
-    num = peak * q
-    q += short
-    np.maximum(q, 1e-6, out=q)
-    num /= q
+    del c, t
+    num = peak * q          # peak q / max(q + short, 1e-6): the same float32 steps, in place
+    num /= np.maximum(np.add(q, short, out=q), 1e-6, out=q)
     return np.where(short > 0, num, peak).astype(np.float32)
 
 
