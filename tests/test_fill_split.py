@@ -102,10 +102,12 @@ def test_nearest_zero_is_scipys_feature_transform_without_importing_ndimage():
         ry, rx = np.nonzero(labels == seg)
         np.testing.assert_array_equal(ys, ry)
         np.testing.assert_array_equal(xs, rx)
+    # and a later import of scipy.ndimage is the usual one (its compiled module an attribute)
     code = ("import sys, numpy as np; from workflow.core.fill_split import nearest_zero; "
             "nearest_zero(np.ones((3, 3), bool) ^ np.eye(3, dtype=bool)); "
-            "print('scipy.ndimage' in sys.modules)")
+            "print('scipy.ndimage' in sys.modules); import scipy.ndimage as nd; "
+            "print(hasattr(nd, '_nd_image'))")
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, env=env).stdout.split()
-    assert out == ["False"]
+    assert out == ["False", "True"]

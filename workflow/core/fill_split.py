@@ -143,6 +143,10 @@ def _pixels_of(labels: np.ndarray, segments: list[int]) -> list[tuple[np.ndarray
     return [(ys[a:b], xs[a:b]) for a, b in pairwise(ends)]
 
 
+#: the compiled module :func:`_feature_transform` loaded, once per process
+_LOADED: list = []
+
+
 def _feature_transform():
     """scipy's compiled Euclidean feature transform (``scipy.ndimage``'s
     ``distance_transform_edt`` calls it), loaded without running ``scipy.ndimage``'s package
@@ -150,7 +154,7 @@ def _feature_transform():
     ``numpy.f2py``), a fixed cost of every matching command with a plane fill. None where the
     module is not where this scipy keeps it (the caller then uses ``scipy.ndimage``)."""
     name = "scipy.ndimage._nd_image"
-    mod = sys.modules.get(name)
+    mod = sys.modules.get(name) or (_LOADED[0] if _LOADED else None)
     if mod is None:
         try:
             import importlib.machinery
@@ -168,7 +172,11 @@ def _feature_transform():
             spec.loader.exec_module(mod)
         except ImportError:
             return None
-        sys.modules[name] = mod        # a later ``import scipy.ndimage`` takes this one
+        # kept here, not in sys.modules (where loading a single-phase extension puts it): a
+        # later ``import scipy.ndimage`` then imports it as usual, as the package's attribute
+        if sys.modules.get(name) is mod:
+            del sys.modules[name]
+        _LOADED.append(mod)
     return getattr(mod, "euclidean_feature_transform", None)
 
 
