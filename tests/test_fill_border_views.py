@@ -119,3 +119,25 @@ def test_bands_give_the_same_bytes_with_views():
         out, changed = fill_unmatchable(dense, kept, 10, 63, planed=planed, labels=labels,
                                         band_rows=band, left=left, right=right)
         assert out.tobytes() == whole[0].tobytes() and np.array_equal(changed, whole[1])
+
+
+def _strip_codes(left, right, max_disp):
+    from workflow.core.fill_border import census_strip
+
+    return census_strip(left, right, max_disp)
+
+
+def test_ownership_census_runs_in_forked_workers_after_the_parent_used_threads():
+    """The plane fill runs in forked workers (io/workers.py) after the match stage ran numba's
+    parallel kernels in the parent; with numba's OpenMP layer a parallel kernel in such a child
+    aborts it (this broke every multi-capture project), so the border step's census must be
+    the serial one, and give the matcher's bits."""
+    from workflow.core.sgm import census_codes
+    from workflow.io.workers import parallel_map
+
+    rng = np.random.default_rng(5)
+    left, right = render([(12, 0, W)], rng)
+    parent = census_codes(left, 4, 3)                   # the parent starts numba's threads
+    got = parallel_map(_strip_codes, [(left, right, 12.0)] * 2, workers=2)
+    for codes_l, _ in got:
+        assert np.array_equal(codes_l, parent[:, :codes_l.shape[1]])
