@@ -34,7 +34,7 @@ def test_a_confident_match_beside_a_step_keeps_its_noise_sigma():
     d[:, 24:] = 60.0                        # a 20 px step between columns 23 and 24
     conf = np.full(d.shape, 0.9)
     conf[:12] = 0.5                          # the top half: weaker matches
-    s, _ = trust(d, conf, ring_radius_px=0)
+    s, _ = trust(d, conf, ring_radius_px=0, edge_confidence=0.85)   # the option (off by default)
     t = s.trusted.reshape(d.shape).astype(bool)
     # column 20 is 3 px from the step: half the 20 px jump (10 px) is far beyond the 1 % bound
     # (0.4 px at 40 px); confidence 0.9 >= 0.85 waives it, 0.5 does not

@@ -24,7 +24,7 @@ straddle
     such jump ``J`` nearby (the standard deviation of a value that is one of two ``J`` apart).
 
 Two exceptions (docs/mesh.md, "Edges and holes"): a match of confidence >= ``edge_confidence``
-gets no straddle term (a window over two surfaces does not give one clear, cheap cost minimum),
+(an option, off by default) gets no straddle term (a window over two surfaces does not give one clear, cheap cost minimum),
 and an untrusted point enclosed by trusted points that fit one plane, and lying on it, within
 the bound, takes the ring's sigma (:func:`ring_sigma_px`).
 
@@ -89,12 +89,14 @@ class TrustOptions:
                                 "between two surfaces survives the median, a single noisy pixel "
                                 "more than 1 px off its neighbours does not",
                                 choices=(0, 3, 5))
-    edge_confidence: float | None = param(0.85, "a match of at least this confidence gets no "
+    edge_confidence: float | None = param(None, "a match of at least this confidence gets no "
                                           "straddle term near a depth discontinuity: its cost "
                                           "curve had one clear minimum at a low census cost, "
                                           "which a window over two surfaces at different "
                                           "disparities does not give (docs/mesh.md, \"Edges "
-                                          "and holes\"); null: every match near a "
+                                          "and holes\": 0.85 kept the bound's promise on the "
+                                          "scenes it was chosen on, not on the held-out ones, "
+                                          "so it is off); null: every match near a "
                                           "discontinuity gets it", min=0.0, max=1.0,
                                           nullable=True)
     ring_radius_px: int = param(16, "hole confirmation: half-size of the square window around "
