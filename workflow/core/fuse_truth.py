@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .fuse_icp import _rotation
+
 # A vertex is counted on a face when it lies over the face's inner part (this far in from its
 # edges: the rounding the volume gives an edge is not flatness) and within BAND_MM of the plane
 # (bumps up to that size count). The same selections feed the rigid fit.
@@ -215,13 +217,3 @@ def align_to_truth(vertices: np.ndarray, truth: dict, iterations: int = 30,
         "rms_after_mm": float(np.sqrt(np.mean(res ** 2))) if len(res) else None,
     }
     return T, summary
-
-
-def _rotation(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector ``w`` (Rodrigues)."""
-    theta = float(np.linalg.norm(w))
-    if theta < 1e-15:
-        return np.eye(3)
-    k = w / theta
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * K @ K
