@@ -1,7 +1,11 @@
-"""The real Bumblebee2 rig with default settings (projects/bumblebee2), a fast subset: one scene.
+"""The real Bumblebee2 rig with default settings (projects/bumblebee2), a fast subset: two scenes.
 
-The full eight-scene project takes minutes; here one scene runs from calibration to the mesh,
-with nothing set but the files, as a new user would run it.
+The full eight-scene project takes minutes; here two scenes run from calibration to the mesh,
+with nothing set but the files, as a new user would run it. Two, not one: with several
+captures the plane fill and the triangulation run in forked worker processes after the match
+stage ran numba's threads in the parent, the path of every multi-capture project (a parallel
+kernel in those workers aborts them; it once broke every such project while the one-capture
+demo passed).
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ import numpy as np
 import pytest
 
 SCENE = "chair01"  # furniture in a room: near objects, a wall and a floor, a far background
+OTHER = "chair02"  # the second capture: the stages' worker processes take one each
 
 
 @pytest.fixture(scope="module")
@@ -23,8 +28,9 @@ def chair_run(shared_data, repo, tmp_path_factory):
     proj.write_text(
         "schema_version: 1\nname: chair\n"
         f"calibration: {repo / 'calib' / 'bumblebee2'}\n"
-        f"captures:\n  - {{name: {SCENE}, left: {scenes / (SCENE + '_left.jpg')}, "
-        f"right: {scenes / (SCENE + '_right.jpg')}}}\n")
+        "captures:\n" + "".join(
+            f"  - {{name: {c}, left: {scenes / (c + '_left.jpg')}, "
+            f"right: {scenes / (c + '_right.jpg')}}}\n" for c in (SCENE, OTHER)))
     r = subprocess.run([sys.executable, "-m", "workflow", "run", str(proj), "--until", "mesh"],
                        capture_output=True, text=True, cwd=repo)
     return proj.parent / "work", r
@@ -50,3 +56,15 @@ def test_defaults_run_to_a_mesh_inside_the_automatic_range(chair_run):
     # the issue's acceptance bound: >= 95 % of the mesh inside the automatic depth range
     assert inside.mean() >= 0.95, inside.mean()
     assert np.isfinite(verts).all()
+
+
+@pytest.mark.data
+@pytest.mark.slow
+def test_every_capture_of_a_multi_capture_run_gets_its_mesh(chair_run):
+    from workflow.io.mesh_io import read_ply
+
+    work, r = chair_run
+    assert r.returncode == 0, r.stderr
+    for cap in (SCENE, OTHER):
+        _, faces, _, _ = read_ply(work / "mesh" / cap / "mesh.ply")
+        assert len(faces) > 10_000, cap   # as above: not a handful of fragments
