@@ -21,8 +21,9 @@ isolated surviving match is not evidence of a surface) whose partner lies ``edge
 right image. Kept runs that a nearer run (or, in the strip ``x < max_disp``, a plane-filled
 pixel) to their right hides from the right camera are dropped first: an occluded pixel has no
 true match. With the views, so are kept runs in the strip that took the right view's columns
-from the surface beside them (:func:`_stolen_runs`: whichever matches those columns better owns
-them), and their segments keep no own plane in the zone. An anchor's plane is fitted to the anchors of a one-sided window ``reach_px`` wide
+from the surface beside them (:func:`_contests`: whichever matches those columns better owns
+them; decided per patch of runs across rows, :func:`_owned`), and their segments keep no own
+plane in the zone. An anchor's plane is fitted to the anchors of a one-sided window ``reach_px`` wide
 beside it (:func:`_local_planes`), followed at most ``follow_px`` along the row, and read as the
 median over the anchors of ``rows_px`` rows.
 
@@ -218,7 +219,7 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
         and the memory is that of one band.
     left, right : the rectified views (optional): with them, kept runs in the border strip
         whose right-view columns the surface beside them matches better are dropped
-        (:func:`_stolen_runs`).
+        (:func:`_owned`).
 
     Returns
     -------
@@ -232,13 +233,21 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
              "edge_px": edge_px,
              "smooth_rows_px": smooth_rows_px}
     codes = None if left is None or right is None else census_strip(left, right, max_disp)
-    if band >= h:
-        return _fill_band(dense, kept, min_disp, max_disp, planed, labels, None, codes=codes,
-                          **steps)
     halo = 2 * (max(rows_px, 1) // 2) + max(smooth_rows_px, 1) // 2
-    if codes is not None:          # an anchor's run also depends on its plane's rows and cost
-        halo += max(rows_px, 1) // 2 + COST_HALF
     edges = list(pairwise([*range(0, h, band), h]))
+    stolen = tainted = None
+    if codes is not None:
+        # the ownership test on the whole image first (its contests need rows_px // 2 rows of
+        # planes and the cost window around each band), decided per patch of runs across rows
+        stolen, doubted = _owned(dense, kept, max_disp, planed, codes, edges,
+                        max(rows_px, 1) // 2 + COST_HALF, run_px, cross_px, edge_px, tol_px,
+                        _plane_args(steps))
+        if labels is not None:
+            tainted = _tainted(labels, stolen | doubted, run_px)
+        del doubted
+    if band >= h:
+        return _fill_band(dense, kept, min_disp, max_disp, planed, labels, None,
+                          stolen=stolen, tainted=tainted, **steps)
     # the bands are independent and write their own rows: BAND_THREADS at a time (numpy and
     # the compiled kernels release the GIL), so the memory is that of as many bands
     threads = max(1, min(BAND_THREADS, len(edges)))
@@ -251,28 +260,21 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
             with ThreadPoolExecutor(threads) as pool:
                 list(pool.map(fn, edges))
 
-    anchored = tainted = None
+    anchored = None
     if labels is not None:
-        # which segments have anchors anywhere, and runs shown false by the right view (row by
-        # row: the bands' own rows suffice, with the views their halo too)
+        # which segments have anchors anywhere (row by row: the bands' own rows suffice)
         anchors = np.zeros((h, w), bool)
-        stolen = None if codes is None else np.zeros((h, w), bool)
 
         def band_anchors(edge):
             y0, y1 = edge
-            a, b = (y0, y1) if codes is None else (max(0, y0 - halo), min(h, y1 + halo))
-            got = _kept_anchors(dense[a:b], kept[a:b], max_disp,
-                                None if planed is None else planed[a:b], run_px, cross_px,
-                                edge_px, codes, a, _plane_args(steps))
-            anchors[y0:y1] = got[1][y0 - a:y1 - a]
-            if stolen is not None:
-                stolen[y0:y1] = got[4][y0 - a:y1 - a]
+            got = _kept_anchors(dense[y0:y1], kept[y0:y1], max_disp,
+                                None if planed is None else planed[y0:y1], run_px, cross_px,
+                                edge_px, None if stolen is None else stolen[y0:y1])
+            anchors[y0:y1] = got[1]
 
         each_band(band_anchors)
         anchored = _anchored(labels, anchors)
-        if stolen is not None:
-            tainted = _tainted(labels, stolen, run_px)
-        del anchors, stolen
+        del anchors
     out = np.empty((h, w), np.float32)
     changed = np.empty((h, w), bool)
 
@@ -282,20 +284,19 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
         o, c = _fill_band(dense[a:b], kept[a:b], min_disp, max_disp,
                           None if planed is None else planed[a:b],
                           None if labels is None else labels[a:b], anchored, row0=a,
-                          codes=codes, tainted=tainted, **steps)
+                          stolen=None if stolen is None else stolen[a:b], tainted=tainted,
+                          **steps)
         out[y0:y1], changed[y0:y1] = o[y0 - a:y1 - a], c[y0 - a:y1 - a]
 
     each_band(one_band)
     return out, changed
 
 
-def _kept_anchors(dense, kept, max_disp, planed, run_px, cross_px, edge_px, codes=None,
-                  row0=0, planes=None):
-    """``(kept, anchors, d, r, stolen)`` of :func:`fill_unmatchable`: the kept matches without
-    the runs that a run (or a planed pixel in the border strip) to their right hides from the
-    right camera, their anchors, the disparity and the right-view positions ``x - d`` (float64);
-    with the views' census ``codes`` also without the runs :func:`_stolen_runs` finds
-    (``stolen``, else None; ``planes``: its anchor-plane keywords). Row by row."""
+def _kept_anchors(dense, kept, max_disp, planed, run_px, cross_px, edge_px, stolen=None):
+    """``(kept, anchors, d, r)`` of :func:`fill_unmatchable`: the kept matches without the runs
+    that a run (or a planed pixel in the border strip) to their right hides from the right
+    camera and without ``stolen`` (:func:`_owned`, optional), their anchors, the disparity and
+    the right-view positions ``x - d`` (float64). Row by row."""
     w = dense.shape[1]
     d = dense.astype(np.float64)
     x = np.arange(w, dtype=np.float64)[None]
@@ -314,17 +315,70 @@ def _kept_anchors(dense, kept, max_disp, planed, run_px, cross_px, edge_px, code
             (r >= _next_min(np.where(runs | planed, r, np.inf)) + cross_px)
     kept = kept & ~_whole_runs(kept, hidden)
     del runs, hidden                                  # (H x W temporaries: memory at 6 MP)
-    anchors = _runs(kept & (r >= edge_px), run_px)
-    stolen = None
-    if codes is not None:
+    if stolen is not None:
         # false runs in the strip that took the right view's columns from the surface beside
         # them (the right view decides whose they are): dropped whole
-        stolen = _stolen_runs(d, kept, anchors, r, max_disp, codes, row0, run_px=run_px,
-                              **planes)
-        if stolen.any():
-            kept = kept & ~stolen
-            anchors = _runs(kept & (r >= edge_px), run_px)
-    return kept, anchors, d, r, stolen
+        kept = kept & ~stolen
+    anchors = _runs(kept & (r >= edge_px), run_px)
+    return kept, anchors, d, r
+
+
+def _owned(dense, kept, max_disp, planed, codes, edges, halo, run_px, cross_px, edge_px,
+           tol_px, planes):
+    """The kept runs of the border strip that the ownership test drops (H x W bool).
+
+    Each candidate run's contest (:func:`_contests`) is held row by row, band by band (with
+    ``halo`` rows more on either side, so the result does not depend on the bands). The
+    decision is not: a false match is a 2-D patch, and deciding each row alone drops some of
+    its rows and keeps their neighbours, which draws horizontal streaks. The candidate runs
+    are joined into patches across rows (:func:`_patches`: vertically adjacent pixels within
+    ``tol_px`` of each other, one surface), each patch's contests are summed (the mean census
+    cost of all its run pixels against that of all its gap pixels), and every candidate run of
+    a patch that lost goes. Returns ``(stolen, doubted)``: ``doubted`` are the runs that lost
+    their own row's contest (whatever their patch decided), which still count against their
+    segment's plane (:func:`_tainted`)."""
+    h, w = dense.shape
+    cand = np.zeros((h, w), bool)
+    found = []
+    for y0, y1 in edges:
+        a, b = max(0, y0 - halo), min(h, y1 + halo)
+        k, anchors, d, r = _kept_anchors(dense[a:b], kept[a:b], max_disp,
+                                         None if planed is None else planed[a:b], run_px,
+                                         cross_px, edge_px)
+        c, tests = _contests(d, k, anchors, r, max_disp, codes, a, run_px=run_px, **planes)
+        cand[y0:y1] = c[y0 - a:y1 - a]
+        found += [t for t in tests if y0 <= t[0] < y1]
+    if not found:
+        return np.zeros((h, w), bool), np.zeros((h, w), bool)
+    rid = _run_ids(cand)
+    patch = _patches(cand, dense, rid, tol_px)
+    sums = np.zeros((int(patch.max()) + 1, 4))
+    alone = np.zeros(len(patch), bool)
+    for y, x, own, n_own, gap, n_gap in found:
+        sums[patch[rid[y, x]]] += (own, n_own, gap, n_gap)
+        alone[rid[y, x]] = gap * n_own < own * n_gap
+    lost = (sums[:, 1] > 0) & (sums[:, 3] > 0) & \
+        (sums[:, 2] * sums[:, 1] < sums[:, 0] * sums[:, 3])     # gap mean < run mean
+    return cand & lost[patch[rid]], cand & alone[rid]
+
+
+def _patches(cand, dense, rid, tol_px):
+    """Per run id of ``cand`` (``rid`` = :func:`_run_ids`), the number of its patch: runs are
+    joined where a pixel of one lies right above a pixel of the other and their disparities
+    differ by at most ``tol_px`` (union-find by repeated minimum labels)."""
+    n = int(rid.max()) + 1
+    link = cand[:-1] & cand[1:] & (np.abs(dense[:-1].astype(np.float64) - dense[1:]) <= tol_px)
+    u, v = rid[:-1][link], rid[1:][link]
+    lab = np.arange(n)
+    while True:
+        m = np.minimum(lab[u], lab[v])
+        new = lab.copy()
+        np.minimum.at(new, u, m)
+        np.minimum.at(new, v, m)
+        new = new[new]
+        if np.array_equal(new, lab):
+            return lab
+        lab = new
 
 
 def _anchored(labels: np.ndarray, anchors: np.ndarray) -> np.ndarray:
@@ -334,11 +388,11 @@ def _anchored(labels: np.ndarray, anchors: np.ndarray) -> np.ndarray:
 
 def _tainted(labels: np.ndarray, stolen: np.ndarray, run_px: int) -> np.ndarray:
     """Per segment label, whether a run's worth (``run_px``) of its kept matches were shown
-    false by the right view (:func:`_stolen_runs`): its plane was fitted to them too."""
+    false by the right view (:func:`_owned`): its plane was fitted to them too."""
     return np.bincount(labels[stolen], minlength=int(labels.max()) + 1) >= run_px
 
 
-#: Census window of the ownership test (:func:`_stolen_runs`): the matcher's 9 x 7 census
+#: Census window of the ownership test (:func:`_contests`): the matcher's 9 x 7 census
 #: (SgmOptions), compared over a 5 x 5 square (its ``cost5``), so that both hypotheses are
 #: judged by the evidence the matcher itself had.
 CENSUS_HALF_W, CENSUS_HALF_H, COST_HALF = 4, 3, 2
@@ -379,10 +433,12 @@ def _serial_census(grey: np.ndarray, half_w: int, half_h: int) -> np.ndarray:
     return out
 
 
-def _stolen_runs(d, kept, anchors, r, max_disp, codes, row0, *, run_px, rows_px, reach_px,
-                 follow_px, tol_px):
-    """Kept runs in the border strip (starting left of ``max_disp``) whose right-view columns
-    belong to the surface right of them.
+def _contests(d, kept, anchors, r, max_disp, codes, row0, *, run_px, rows_px, reach_px,
+              follow_px, tol_px):
+    """``(candidates, contests)``: the kept runs starting in the border strip (left of
+    ``max_disp``, an H x W mask of their pixels) and, for those the right view can judge,
+    ``(image row, run start, run's summed cost, its pixels, gap's summed cost, its pixels)``:
+    whether their right-view columns belong to the surface right of them.
 
     Left of ``x = max_disp`` a pixel whose true partner lies left of the right image can only
     be matched wrongly (the matcher searches ``d <= x``); such a false run takes right-view
@@ -394,7 +450,8 @@ def _stolen_runs(d, kept, anchors, r, max_disp, codes, row0, *, run_px, rows_px,
     columns compete with the run for them, and a right-view pixel shows one surface. The run
     is false where those gap pixels match there better than the run's own pixels (mean census
     cost over a 5 x 5 square, ``codes`` = :func:`census_strip`); with at least ``run_px``
-    of them (a contest between runs, not single pixels). ``d`` may be rows from ``row0`` on.
+    of them (a contest between runs, not single pixels). :func:`_owned` decides per patch.
+    ``d`` may be rows from ``row0`` on.
     """
     from .fill_border_kernels import census_cost_at
 
@@ -407,8 +464,11 @@ def _stolen_runs(d, kept, anchors, r, max_disp, codes, row0, *, run_px, rows_px,
     astart = anchors & ~np.concatenate([pad, anchors[:, :-1]], 1)
     cand_y, cand_x = np.nonzero(kstart[:, :min(w, int(np.ceil(max_disp)))])
     if len(cand_y) == 0:
-        return np.zeros((h, w), bool)
+        return np.zeros((h, w), bool), []
     rid = _run_ids(kruns)
+    first = np.zeros(int(rid.max()) + 2, bool)
+    first[rid[cand_y, cand_x]] = True
+    candidates = kruns & first[rid]
     end = np.zeros(int(rid.max()) + 2, np.int64)
     np.maximum.at(end, rid[kruns], np.nonzero(kruns)[1])
     # the next anchor run's start right of each candidate's end
@@ -434,33 +494,32 @@ def _stolen_runs(d, kept, anchors, r, max_disp, codes, row0, *, run_px, rows_px,
             continue
         xs1 = np.arange(a, min(b + 1, cols))
         tests.append((y, a, b, xs1, np.rint(d[y, xs1]), gx[hit], np.rint(d2[hit])))
-    stolen = np.zeros((h, w), bool)
+    found = []
     for y, a, b, xs1, d1, gx, d2 in tests:
         cost = [census_cost_at(code_l, code_r, np.full(len(xx), y + row0, np.int64),
-                               xx.astype(np.int64), dd.astype(np.int64), COST_HALF).mean()
+                               xx.astype(np.int64), dd.astype(np.int64), COST_HALF)
                 for xx, dd in ((xs1, d1), (gx, d2))]
-        if cost[1] < cost[0]:
-            stolen[y, a:b + 1] = True
-    return stolen
+        found.append((y + row0, a, float(cost[0].sum()), len(cost[0]), float(cost[1].sum()),
+                      len(cost[1])))
+    return candidates, found
 
 
 def _plane_args(steps: dict) -> dict:
-    """The anchor-plane keywords of :func:`_stolen_runs` from :func:`fill_unmatchable`'s."""
+    """The anchor-plane keywords of :func:`_contests` from :func:`fill_unmatchable`'s."""
     return {k: steps[k] for k in ("rows_px", "reach_px", "follow_px", "tol_px")}
 
 
 def _fill_band(dense, kept, min_disp, max_disp, planed, labels, anchored, *, occlusion, tol_px,
                run_px, cross_px, rows_px, reach_px, follow_px, edge_px, smooth_rows_px,
-               row0=0, codes=None, tainted=None):
+               row0=0, stolen=None, tainted=None):
     """:func:`fill_unmatchable` on the rows ``dense`` from image row ``row0`` on (planes in
     image coordinates, so that a band gives the whole image's bytes; ``anchored``: per label,
     whether the segment has anchors in the whole image, ``tainted``: whether runs of it were
     shown false (:func:`_tainted`); None: from these rows)."""
     h, w = dense.shape
     x = np.arange(w, dtype=np.float64)[None]
-    kept, anchors, d, r, stolen = _kept_anchors(
-        dense, kept, max_disp, planed, run_px, cross_px, edge_px, codes, row0,
-        {"rows_px": rows_px, "reach_px": reach_px, "follow_px": follow_px, "tol_px": tol_px})
+    kept, anchors, d, r = _kept_anchors(dense, kept, max_disp, planed, run_px, cross_px,
+                                        edge_px, stolen)
     c = AnchorPlanes(d, anchors, reach_px=reach_px, rows_px=rows_px, tol_px=tol_px, row0=row0)
     changed = np.zeros((h, w), bool)
     value = d.copy()
@@ -482,8 +541,6 @@ def _fill_band(dense, kept, min_disp, max_disp, planed, labels, anchored, *, occ
         # that could be matched, its plane came from false matches or edges
         if anchored is None:
             anchored = _anchored(labels, anchors)
-            if stolen is not None:
-                tainted = _tainted(labels, stolen, run_px)
         keep_own &= anchored[labels[ys, xs]]
         if tainted is not None:
             # ... nor where the right view showed some of its matches false: its plane was

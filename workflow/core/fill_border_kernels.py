@@ -137,7 +137,7 @@ def _bits(v):
 def census_cost_at(code_l, code_r, ys, xs, ds, half):
     """Mean census Hamming cost (bits) of the ``2 half + 1`` square around each pixel
     ``(ys[i], xs[i])``, every pixel of the square compared at the centre's integer disparity
-    ``ds[i]`` (the ownership test of :func:`workflow.core.fill_border._stolen_runs`; as
+    ``ds[i]`` (the ownership test of :func:`workflow.core.fill_border._contests`; as
     ``sgm.match_cost``, pixels of the square outside the image or whose partner lies outside the
     right image are skipped; inf where none is left). Image rows, so the same for any band;
     serial (the border fill's bands run in threads)."""
