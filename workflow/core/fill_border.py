@@ -466,9 +466,14 @@ def _contests(d, kept, anchors, r, max_disp, codes, row0, *, run_px, rows_px, re
     if len(cand_y) == 0:
         return np.zeros((h, w), bool), []
     rid = _run_ids(kruns)
-    first = np.zeros(int(rid.max()) + 2, bool)
-    first[rid[cand_y, cand_x]] = True
-    candidates = kruns & first[rid]
+    # every kept run starting in the strip is a candidate (a short one has no contest of its
+    # own but may belong to a patch that lost one)
+    kid = _run_ids(kept)
+    kst = kept & ~np.concatenate([pad, kept[:, :-1]], 1)
+    kst[:, int(np.ceil(max_disp)):] = False
+    first = np.zeros(int(kid.max()) + 2, bool)
+    first[kid[kst]] = True
+    candidates = kept & first[kid]
     end = np.zeros(int(rid.max()) + 2, np.int64)
     np.maximum.at(end, rid[kruns], np.nonzero(kruns)[1])
     # the next anchor run's start right of each candidate's end
