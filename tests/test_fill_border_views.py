@@ -141,3 +141,56 @@ def test_ownership_census_runs_in_forked_workers_after_the_parent_used_threads()
     got = parallel_map(_strip_codes, [(left, right, 12.0)] * 2, workers=2)
     for codes_l, _ in got:
         assert np.array_equal(codes_l, parent[:, :codes_l.shape[1]])
+
+
+def _false_patch(rng, unreadable_rows=None, holes_rows=None):
+    """The geometry of test_false_run_in_the_strip_is_dropped on every row: one surface at
+    40 px, a false run x = 15..30 at 12 px, the gap to x = 60. ``unreadable_rows``: there the
+    gap's left-view pixels are noise (its contest is lost by the true surface on those rows
+    alone); ``holes_rows``: there the false run is broken into pieces shorter than ``run_px``
+    (no contest of their own)."""
+    left, right = render([(40, 0, W)], rng)
+    if unreadable_rows is not None:
+        left[unreadable_rows, 31:60] = rng.integers(0, 256, left[unreadable_rows, 31:60].shape)
+    truth = np.full((H, W), 40.0, np.float32)
+    dense = truth.copy()
+    dense[:, :60] = 12.0
+    kept = np.zeros((H, W), bool)
+    kept[:, 15:31] = kept[:, 60:] = True
+    if holes_rows is not None:
+        kept[holes_rows, 19:31:4] = False      # pieces of 4, 3, 3 and 2 px (run_px = 5)
+    kw = {"planed": np.zeros((H, W), bool), "labels": np.zeros((H, W), np.int32),
+          "left": left, "right": right}
+    return dense, kept, truth, kw
+
+
+def _streak_rows(out, truth):
+    """Rows where some pixel of the false run's columns is off by more than 2 px (bad-2)."""
+    return np.nonzero((np.abs(out[:, :31] - truth[:, :31]) > 2).any(1))[0].tolist()
+
+
+def test_false_patch_goes_whole_not_row_by_row(monkeypatch):
+    """A false patch is one decision across its rows. On rows 12..19 the gap cannot be read
+    (noise in the left view), so there the run wins its own row's contest: deciding row by row
+    (each run its own patch) keeps it on some of those rows, a horizontal streak of the false
+    12 px across the true 40 px surface. Summed over the patch the true surface owns the
+    columns, and every row reads 40."""
+    from workflow.core import fill_border
+
+    dense, kept, truth, kw = _false_patch(np.random.default_rng(3), unreadable_rows=slice(12, 20))
+    out, _ = fill_unmatchable(dense, kept, 10, 63, **kw)
+    assert _streak_rows(out, truth) == []      # exact planes: no pixel off by 2 px
+    monkeypatch.setattr(fill_border, "_patches",
+                        lambda cand, d, rid, tol_px: np.arange(int(rid.max()) + 1))
+    row_by_row, _ = fill_unmatchable(dense, kept, 10, 63, **kw)
+    # measured rows 14..18: the noise rows whose census windows see no clean gap row
+    assert len(_streak_rows(row_by_row, truth)) >= 3
+
+
+def test_short_pieces_of_a_false_patch_go_with_it():
+    """On rows 10..13 the false run is broken into pieces shorter than ``run_px``: they hold
+    no contest, but they are the same surface (within ``tol_px`` of the rows above and below),
+    so they go with the patch that lost; otherwise they stay as 12 px dots on those rows."""
+    dense, kept, truth, kw = _false_patch(np.random.default_rng(3), holes_rows=slice(10, 14))
+    out, _ = fill_unmatchable(dense, kept, 10, 63, **kw)
+    assert _streak_rows(out, truth) == []
