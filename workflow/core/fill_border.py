@@ -213,13 +213,14 @@ def fill_unmatchable(dense: np.ndarray, kept: np.ndarray, min_disp: float, max_d
     planed : H x W bool, pixels filled with their segment's plane (optional; they may reveal a
         false match in the border strip, below).
     band_rows : rows filled at a time (None: about a megapixel per band). Every step looks at
-        most ``2 (rows_px // 2) + smooth_rows_px // 2`` rows up and down (with the views,
-        ``rows_px // 2 + 2`` more), so each band is filled with that many rows more on either
-        side and only its own rows are kept: the result is the same bytes for any band height,
-        and the memory is that of one band.
+        most ``2 (rows_px // 2) + smooth_rows_px // 2`` rows up and down, so each band is
+        filled with that many rows more on either side and only its own rows are kept: the
+        result is the same bytes for any band height, and the memory is that of one band (with
+        the views, the ownership test runs first over the whole image, its contests band by
+        band with ``rows_px // 2 + 2`` rows more, its patches on the image's H x W masks).
     left, right : the rectified views (optional): with them, kept runs in the border strip
-        whose right-view columns the surface beside them matches better are dropped
-        (:func:`_owned`).
+        whose right-view columns the surface beside them matches better are dropped, decided
+        per patch of runs across rows (:func:`_owned`).
 
     Returns
     -------
@@ -519,8 +520,9 @@ def _fill_band(dense, kept, min_disp, max_disp, planed, labels, anchored, *, occ
                row0=0, stolen=None, tainted=None):
     """:func:`fill_unmatchable` on the rows ``dense`` from image row ``row0`` on (planes in
     image coordinates, so that a band gives the whole image's bytes; ``anchored``: per label,
-    whether the segment has anchors in the whole image, ``tainted``: whether runs of it were
-    shown false (:func:`_tainted`); None: from these rows)."""
+    whether the segment has anchors in the whole image, None: from these rows; ``stolen``:
+    these rows of :func:`_owned`'s drops, ``tainted``: per label, whether runs of it were
+    shown false, :func:`_tainted`; None: none)."""
     h, w = dense.shape
     x = np.arange(w, dtype=np.float64)[None]
     kept, anchors, d, r = _kept_anchors(dense, kept, max_disp, planed, run_px, cross_px,
