@@ -5,7 +5,15 @@ import numpy as np
 import pytest
 
 from workflow.core.fuse import transform
-from workflow.core.fuse_truth import _rotation, align_to_truth, truth_check
+from workflow.core.fuse_truth import align_to_truth, truth_check
+
+
+def _rotation(w) -> np.ndarray:
+    """Rotation matrix of the rotation vector ``w`` (radians)."""
+    import cv2
+
+    return cv2.Rodrigues(np.asarray(w, np.float64).reshape(3, 1))[0]
+
 
 EDGES = np.array([160.0, 110.0, 80.0])
 RADIUS = 50.0

@@ -16,6 +16,7 @@ import numba
 import numpy as np
 
 from .fill_kernels import _psum, _psum_block
+from .sgm_kernels import _popcount
 
 # error_model numpy: a zero determinant gives inf / NaN as numpy's division does (the caller
 # then keeps the fronto-parallel plane), not ZeroDivisionError
@@ -125,15 +126,6 @@ def local_planes(d, anchors, ys, xs, side, reach_px, rows_px, tol_px, row0):
 
 
 @_jit
-def _bits(v):
-    """Set bits of a uint64 (SWAR popcount)."""
-    v = v - ((v >> np.uint64(1)) & np.uint64(0x5555555555555555))
-    v = (v & np.uint64(0x3333333333333333)) + ((v >> np.uint64(2)) & np.uint64(0x3333333333333333))
-    v = (v + (v >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
-    return (v * np.uint64(0x0101010101010101)) >> np.uint64(56)
-
-
-@_jit
 def census_cost_at(code_l, code_r, ys, xs, ds, half):
     """Mean census Hamming cost (bits) of the ``2 half + 1`` square around each pixel
     ``(ys[i], xs[i])``, every pixel of the square compared at the centre's integer disparity
@@ -151,7 +143,7 @@ def census_cost_at(code_l, code_r, ys, xs, ds, half):
             for xx in range(max(0, xs[i] - half), min(w, xs[i] + half + 1)):
                 xr = xx - ds[i]
                 if xr >= 0 and xr < w:
-                    total += _bits(code_l[yy, xx] ^ code_r[yy, xr])
+                    total += _popcount(code_l[yy, xx] ^ code_r[yy, xr])
                     cnt += 1
         if cnt:
             out[i] = total / cnt

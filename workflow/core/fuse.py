@@ -251,10 +251,7 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray],
             if k == fixed:
                 continue
             centroid = transform(np.asarray(local[k].points), poses[k]).mean(axis=0)
-            delta = T @ np.linalg.inv(poses[k])
-            moved = float(np.linalg.norm(transform(centroid[None], delta)[0] - centroid))
-            angle = float(np.degrees(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1,
-                                                       1))))
+            moved, angle = _motion(T @ np.linalg.inv(poses[k]), centroid)
             ok = fitness[k] >= min_fitness and moved <= max_correction_mm
             results[k] = IcpResult(bool(ok), moved, angle, fitness[k], 0.0)
             if ok:
@@ -287,9 +284,7 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray],
             reg = o3d.pipelines.registration.registration_icp(
                 source, target, max_distance_mm, np.eye(4), est, crit)
             delta = np.asarray(reg.transformation)
-            centroid = np.asarray(source.points).mean(axis=0)
-            moved = float(np.linalg.norm(transform(centroid[None], delta)[0] - centroid))
-            angle = float(np.degrees(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1, 1))))
+            moved, angle = _motion(delta, np.asarray(source.points).mean(axis=0))
             ok = reg.fitness >= min_fitness and moved <= max_correction_mm
             results[k] = IcpResult(bool(ok), moved, angle, float(reg.fitness),
                                    float(reg.inlier_rmse))
@@ -299,6 +294,14 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray],
         if largest < options.icp_tolerance_mm:
             break
     return poses, results
+
+
+def _motion(delta: np.ndarray, centroid: np.ndarray) -> tuple[float, float]:
+    """How far the correction ``delta`` (4 x 4) moves ``centroid`` (mm), and its rotation angle
+    (degrees)."""
+    moved = float(np.linalg.norm(transform(centroid[None], delta)[0] - centroid))
+    angle = float(np.degrees(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1, 1))))
+    return moved, angle
 
 
 def _snap(T: np.ndarray) -> np.ndarray:

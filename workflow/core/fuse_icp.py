@@ -81,12 +81,11 @@ def residual_spread(local: list, poses: list[np.ndarray], max_distance_mm: float
     res = []
     for k in range(len(local)):
         others = [j for j in range(len(local)) if j != k]
-        d, idx = cKDTree(np.concatenate([world[j] for j in others])).query(
-            world[k], distance_upper_bound=max_distance_mm, workers=1)
+        pool = np.concatenate([world[j] for j in others])
+        d, idx = cKDTree(pool).query(world[k], distance_upper_bound=max_distance_mm, workers=1)
         ok = np.isfinite(d)
-        q = np.concatenate([world[j] for j in others])[idx[ok]]
         m = np.concatenate([normal[j] for j in others])[idx[ok]]
-        res.append(np.abs(np.sum(m * (world[k][ok] - q), axis=1)))
+        res.append(np.abs(np.sum(m * (world[k][ok] - pool[idx[ok]]), axis=1)))
     res = np.concatenate(res)
     return 1.4826 * float(np.median(res)) if len(res) else 0.0
 
@@ -180,10 +179,7 @@ def joint(local: list, poses: list[np.ndarray], max_distance_mm: float, fixed: i
 
 
 def _rotation(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector ``w`` (Rodrigues)."""
-    a = float(np.linalg.norm(w))
-    if a < 1e-15:
-        return np.eye(3)
-    k = w / a
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+    """Rotation matrix of the rotation vector ``w`` (radians; OpenCV's Rodrigues)."""
+    import cv2
+
+    return cv2.Rodrigues(np.asarray(w, np.float64).reshape(3, 1))[0]

@@ -11,9 +11,8 @@ shape, not its frame.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
-
-from .fuse_icp import _rotation
 
 # A vertex is counted on a face when it lies over the face's inner part (this far in from its
 # edges: the rounding the volume gives an edge is not flatness) and within BAND_MM of the plane
@@ -190,7 +189,7 @@ def align_to_truth(vertices: np.ndarray, truth: dict, iterations: int = 30,
         x, *_ = np.linalg.lstsq(J, -res, rcond=None)
         w, t = x[:3], x[3:]
         dT = np.eye(4)
-        dT[:3, :3] = _rotation(w)
+        dT[:3, :3] = cv2.Rodrigues(w.reshape(3, 1))[0]
         dT[:3, 3] = pivot + t - dT[:3, :3] @ pivot
         T = dT @ T
         if np.linalg.norm(t) + np.linalg.norm(w) * 100.0 < tol_mm:   # 100 mm lever
