@@ -511,16 +511,13 @@ def subpixel(raw: dict, cost5: np.ndarray, bits: float, refine: bool = True,
         c0 = cost5 if half == 2 else match_cost(code_l, code_r, d_int, d_min, half) / bits
         c = match_cost_pair(code_l, code_r, d_int, d_min, half)
         cm, cp = c[0] / bits, c[1] / bits
-    elif fit in ("parabola", "equiangular"):
+    else:
+        # the sparse square (the default): costs and fit in one parallel kernel; its numpy
+        # form, sparse_costs + subpix.offset, gives the same bytes (tests/test_subpix*.py)
         from .subpix_kernels import sparse_offsets
 
         return sparse_offsets(code_l, code_r, d_int, d_min, half, step_px, np.float32(bits),
                               fit == "equiangular")
-    else:
-        from .subpix_kernels import sparse_costs
-
-        cm, c0, cp = sparse_costs(code_l, code_r, d_int, d_min, half, step_px,
-                                  np.array([-1, 0, 1], np.int64)) / bits
     ok = valid(cm, c0, cp) & (d_int > 0)
     off = offset(cm, c0, cp, fit)
     return np.where(ok, whole + off, whole).astype(np.float32)
