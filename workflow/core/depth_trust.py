@@ -284,6 +284,15 @@ def ring_sigma_px(disparity: np.ndarray, rc: np.ndarray, trusted: np.ndarray,
     return out
 
 
+#: Why a point is trusted or not (``DepthSigma.cause``, the triangulate stage's manifest), in
+#: the order the rules apply: its own uncertainty is within the bound; the ring rule confirmed
+#: it; its noise part alone is over the bound as a plane-filled, an interpolated or a matched
+#: point (a match of low confidence, or one where the bound, 1 % of the depth as a disparity,
+#: is below the noise of even a confident match); or the noise is within but the straddle term
+#: of a depth discontinuity within ``support_radius_px`` takes it over.
+TRUST_CAUSES = ("trusted", "ring", "plane_fill", "interpolated", "match_noise", "depth_step")
+
+
 @dataclass(frozen=True)
 class DepthSigma:
     """Per-point depth uncertainty (mm) and trust flag; see the module notes."""
@@ -291,6 +300,19 @@ class DepthSigma:
     sigma_z_mm: np.ndarray        # (N,) float32: noise and straddle, in quadrature
     sigma_noise_z_mm: np.ndarray  # (N,) float32: the noise part alone
     trusted: np.ndarray           # (N,) uint8: 1 when sigma_z_mm <= bound * Z
+    cause: np.ndarray | None = None  # (N,) uint8: index into TRUST_CAUSES
+
+
+def trust_causes(trusted_own: np.ndarray, trusted: np.ndarray, source: np.ndarray,
+                 noise_over: np.ndarray) -> np.ndarray:
+    """(N,) uint8 index into :data:`TRUST_CAUSES` for each point: ``trusted_own`` by its own
+    sigma, ``trusted`` in the end (the ring rule added the rest), ``noise_over`` where the noise
+    part alone exceeds the bound (else the straddle term did), ``source`` its source code."""
+    src = np.asarray(source).reshape(-1)
+    lost = np.where(src == 2, 2, np.where(src == 3, 3, 4))
+    cause = np.where(noise_over, lost, 5)
+    cause = np.where(trusted, 1, cause)
+    return np.where(trusted_own, 0, cause).astype(np.uint8)
 
 
 def depth_sigma(z_mm: np.ndarray, pixel_rc: np.ndarray, source: np.ndarray,
@@ -335,10 +357,13 @@ def depth_sigma(z_mm: np.ndarray, pixel_rc: np.ndarray, source: np.ndarray,
     noise_mm = step * noise
     if opts.trusted_sigma_pct is None:
         trusted = np.ones(len(rc), bool)
+        cause = np.zeros(len(rc), np.uint8)
     else:
         z = np.asarray(z_mm, np.float64)
         with np.errstate(invalid="ignore"):
             trusted = sigma <= opts.trusted_sigma_pct / 100.0 * z
+            noise_over = ~(noise_mm <= opts.trusted_sigma_pct / 100.0 * z)
+        trusted_own = trusted
         if opts.ring_radius_px and len(disparities) and disparities[0] is not None:
             # holes the trusted points around them confirm (ring_sigma_px): their sigma is the
             # ring's, within the bound by construction
@@ -350,5 +375,6 @@ def depth_sigma(z_mm: np.ndarray, pixel_rc: np.ndarray, source: np.ndarray,
             sigma = np.where(hit, step * ring, sigma)
             noise_mm = np.where(hit, np.minimum(noise_mm, step * ring), noise_mm)
             trusted = trusted | hit
+        cause = trust_causes(trusted_own, trusted, source, noise_over)
     return DepthSigma(sigma.astype(np.float32), noise_mm.astype(np.float32),
-                      trusted.astype(np.uint8))
+                      trusted.astype(np.uint8), cause)

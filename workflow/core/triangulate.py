@@ -88,6 +88,8 @@ class PointCloud:
         (:mod:`workflow.core.depth_trust`); None where not computed.
     trusted : (N,) uint8 or None
         1 where ``sigma_z_mm`` is within the trust bound (the mesh uses only these).
+    trust_cause : (N,) uint8 or None
+        Why: an index into :data:`workflow.core.depth_trust.TRUST_CAUSES` (not written to PLY).
     """
 
     points_mm: np.ndarray
@@ -99,6 +101,7 @@ class PointCloud:
     sigma_z_mm: np.ndarray | None = None
     sigma_noise_z_mm: np.ndarray | None = None
     trusted: np.ndarray | None = None
+    trust_cause: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.points_mm)
@@ -106,7 +109,7 @@ class PointCloud:
     def subset(self, keep: np.ndarray) -> "PointCloud":
         """The points selected by a boolean mask or an index array (all attributes follow)."""
         opt = {k: None if getattr(self, k) is None else getattr(self, k)[keep]
-               for k in ("sigma_z_mm", "sigma_noise_z_mm", "trusted")}
+               for k in ("sigma_z_mm", "sigma_noise_z_mm", "trusted", "trust_cause")}
         return replace(self, points_mm=self.points_mm[keep], colors=self.colors[keep],
                        source=self.source[keep], confidence=self.confidence[keep],
                        pixel_rc=self.pixel_rc[keep], **opt)
@@ -122,7 +125,7 @@ class PointCloud:
         s = depth_sigma(z, self.pixel_rc, self.source, self.confidence, disparities, geometry,
                         opts, plane_support)
         return replace(self, sigma_z_mm=s.sigma_z_mm, sigma_noise_z_mm=s.sigma_noise_z_mm,
-                       trusted=s.trusted)
+                       trusted=s.trusted, trust_cause=s.cause)
 
 
 def check_disparity(disparity: np.ndarray, geometry) -> None:

@@ -57,6 +57,7 @@ def run(ctx) -> None:
 
 def _triangulate_capture(cap, disp_stage, disp_dir, rect_dir, match_dir, out, p):
     """One capture: writes ``out/<cap>/points.ply``; returns its summary and warnings."""
+    from ..core.depth_trust import TRUST_CAUSES
     from ..core.triangulate import cloud_vertex_attributes, points_from_disparity, remove_outliers
     from ..io.images import load_disparity, read_image, read_pfm
     from ..io.mesh_io import write_ply
@@ -129,6 +130,11 @@ def _triangulate_capture(cap, disp_stage, disp_dir, rect_dir, match_dir, out, p)
         "trusted_share": round(n_trusted / len(cloud), 4) if len(cloud) else None,
         "source_counts": {str(k): int(v) for k, v in
                           zip(*np.unique(cloud.source, return_counts=True))},
+        # why the points are (not) trusted: the first rule that decided (docs/mesh.md, "Where
+        # the real-rig mesh loses each part")
+        "trust_causes": ({name: int(np.sum(cloud.trust_cause == i))
+                          for i, name in enumerate(TRUST_CAUSES)}
+                         if cloud.trust_cause is not None else None),
         "depth_mm": ([float(z.min()), float(np.median(z)), float(z.max())] if len(z)
                      else None),
     }
