@@ -108,6 +108,24 @@ def region_mask(spec: str, left_grey: np.ndarray) -> tuple[str, np.ndarray]:
     return name, m
 
 
+def legend(width: int) -> np.ndarray:
+    """A strip naming the colours of the classes (meshed: the photograph shows through)."""
+    import cv2
+
+    strip = np.full((28, width, 3), 255, np.uint8)
+    x = 6
+    for name, col in zip(CLASSES, COLOURS):
+        if col is None:
+            name = "meshed: photograph"
+        else:
+            cv2.rectangle(strip, (x, 7), (x + 14, 21), col, -1)
+            x += 18
+        cv2.putText(strip, name, (x, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1,
+                    cv2.LINE_AA)
+        x += int(cv2.getTextSize(name, cv2.FONT_HERSHEY_SIMPLEX, 0.45, 1)[0][0]) + 14
+    return strip
+
+
 def main(argv=None) -> int:
     import cv2
 
@@ -141,7 +159,8 @@ def main(argv=None) -> int:
                     sel = cls == k
                     img[sel] = (0.35 * img[sel] + 0.65 * np.array(col)).astype(np.uint8)
             Path(args.png).mkdir(parents=True, exist_ok=True)
-            cv2.imwrite(str(Path(args.png) / f"{cap}_loss.png"), np.hstack([left, img]))
+            cv2.imwrite(str(Path(args.png) / f"{cap}_loss.png"),
+                        np.vstack([np.hstack([left, img]), legend(2 * left.shape[1])]))
     return 0
 
 
