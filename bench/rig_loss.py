@@ -8,7 +8,9 @@ every pixel of the rectified left image is put in one class, in pipeline order:
 - the trust rules (``workflow.core.depth_trust.TRUST_CAUSES``, recomputed from points.ply with
   the default ``TrustOptions`` or ``--set``): ``plane_fill``, ``interpolated``,
   ``match_noise`` (a match whose noise alone is over the bound), ``depth_step`` (the straddle
-  term of a discontinuity within the support radius);
+  term of a discontinuity within the support radius); recomputed on the points that points.ply
+  kept, whereas the stage's ring rule also saw the outliers it removed afterwards, so on the
+  Middlebury scenes 0-11 points in 10^5 get another flag than the stage gave them;
 - the mesh stage: ``no face`` (trusted, but the grid's jump / slant test leaves it without a
   triangle), ``small piece`` (in a piece that ``min_component_faces`` or
   ``min_component_share`` removes);
