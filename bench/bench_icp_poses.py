@@ -36,8 +36,9 @@ class _Got(Exception):
     pass
 
 
-def region_clouds(project) -> tuple[list, list, object]:
-    """The clouds and poses the fuse stage hands to ``refine_poses``, and its options."""
+def region_clouds(project, params=None) -> tuple[list, list, object]:
+    """The clouds and poses the fuse stage hands to ``refine_poses``, and its options
+    (``params``: the fuse stage's, e.g. with ``depth_source: truth``)."""
     got = {}
     real = core_fuse.refine_poses
 
@@ -50,8 +51,8 @@ def region_clouds(project) -> tuple[list, list, object]:
     core_fuse.refine_poses = grab
     try:
         with tempfile.TemporaryDirectory() as out:
-            ctx = StageContext(spec=fuse.SPEC, project=project, params=project.stage_params[
-                "fuse"], inputs=inputs, out=Path(out), log=logging.getLogger("bench"),
+            ctx = StageContext(spec=fuse.SPEC, project=project, params=params or
+                               project.stage_params["fuse"], inputs=inputs, out=Path(out), log=logging.getLogger("bench"),
                 quiet=True)
             fuse.run(ctx)
     except _Got:
@@ -71,6 +72,8 @@ def main() -> int:
                     "--poses)")
     ap.add_argument("--centre", type=float, nargs=3, default=[10.0, -7.0, 710.0],
                     help="between the turntable's box and sphere centres")
+    ap.add_argument("--depth", choices=("points", "truth"), default="points",
+                    help="the clouds: the triangulated points, or the exact rendered depth")
     args = ap.parse_args()
     project = load_project(Path(args.project))
     names = [c.name for c in project.captures]
@@ -79,7 +82,8 @@ def main() -> int:
     names.insert(0, reg["reference"])                # the stage's order
     good = json.loads(args.truth.read_text())["common_from_rect_refined"]
     true = [np.array(good[n]) for n in names]
-    clouds, poses, options = region_clouds(project)
+    clouds, poses, options = region_clouds(project, dataclasses.replace(
+        project.stage_params["fuse"], depth_source=args.depth))
     corners = np.array(np.meshgrid(*[[-100, 100]] * 3)).reshape(3, -1).T + args.centre
 
     def error(est):
