@@ -64,16 +64,28 @@ def rectify_maps(K, D, R_rect, P, image_size: tuple[int, int]) -> tuple[np.ndarr
     return cv2.initUndistortRectifyMap(K, D, R_rect, P, tuple(image_size), cv2.CV_16SC2)
 
 
+#: OpenCV's flag of each ``RectifyOptions.interpolation`` choice
+INTERPOLATION = {"lanczos4": cv2.INTER_LANCZOS4, "cubic": cv2.INTER_CUBIC,
+                 "linear": cv2.INTER_LINEAR}
+
+
+def remap_view(image: np.ndarray, maps, interpolation: str = "lanczos4") -> np.ndarray:
+    """One raw view resampled through its :func:`rectify_maps` tables (``interpolation``: a key
+    of :data:`INTERPOLATION`; black outside the source image, as before)."""
+    return cv2.remap(image, *maps, INTERPOLATION[interpolation])
+
+
 def rectify_pair(left: np.ndarray, right: np.ndarray, K1, D1, K2, D2,
-                 rect: Rectification) -> tuple[np.ndarray, np.ndarray]:
-    """Remap a raw image pair into the rectified views (bilinear)."""
+                 rect: Rectification, interpolation: str = "lanczos4",
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Remap a raw image pair into the rectified views (:func:`remap_view`)."""
     size = rect.image_size
     if left.shape[1::-1] != tuple(size) or right.shape[1::-1] != tuple(size):
         raise ValueError(f"image size {left.shape[1]}x{left.shape[0]} / {right.shape[1]}x"
                          f"{right.shape[0]} differs from the calibration's {size[0]}x{size[1]}")
     m1 = rectify_maps(K1, D1, rect.R1, rect.P1, size)
     m2 = rectify_maps(K2, D2, rect.R2, rect.P2, size)
-    return (cv2.remap(left, *m1, cv2.INTER_LINEAR), cv2.remap(right, *m2, cv2.INTER_LINEAR))
+    return remap_view(left, m1, interpolation), remap_view(right, m2, interpolation)
 
 
 def rectified_points(points_left: np.ndarray, points_right: np.ndarray, K1, D1, K2, D2,

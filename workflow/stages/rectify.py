@@ -20,6 +20,9 @@ alpha : cv2.stereoRectify free scaling, in [0, 1] or -1. Default 0: every output
     pixel with black borders. Matchers treat black borders as texture-less, so 0 is the default.
 zero_disparity : equal principal points in both views (``cx_right == cx``, doffs 0). With false,
     OpenCV may shift the right principal point and stereo.yaml records it (``cx_right_px``).
+interpolation : how the raw images are resampled: lanczos4 (default), cubic or linear. Bilinear
+    resampling low-passes each output pixel by its own sub-pixel source position, differently in
+    the two views, which costs sub-pixel matching about 0.07 px RMS on the turntable's box top.
 max_mean_dy_px : warning threshold on the mean |dy| of the feature matches.
 """
 
@@ -78,7 +81,7 @@ def _check_headers(pair, size, source) -> None:
 
 
 def run(ctx) -> None:
-    from ..core.rectify import rectification, rectify_maps, row_alignment
+    from ..core.rectify import rectification, rectify_maps, remap_view, row_alignment
     from ..io.atomic import atomic_write_json
     from ..io.images import write_image
     from ..io.rectified import write_geometry
@@ -92,8 +95,6 @@ def run(ctx) -> None:
         maps = None
         source = "calib.txt (already rectified, passed through)"
     else:
-        import cv2
-
         from ..io.calibration_io import read_calibration
 
         calib_path = ctx.input("calibrate") / "calibration.yaml"
@@ -114,8 +115,8 @@ def run(ctx) -> None:
             _check_size(pair, left, geometry.image_size, "calib.txt")
         else:
             _check_size(pair, left, c.image_size, "the calibration")
-            left = cv2.remap(left, *maps[0], cv2.INTER_LINEAR)
-            right = cv2.remap(right, *maps[1], cv2.INTER_LINEAR)
+            left = remap_view(left, maps[0], p.interpolation)
+            right = remap_view(right, maps[1], p.interpolation)
         out = ctx.out / pair.name
         out.mkdir(parents=True, exist_ok=True)
         write_image(out / "left.png", left)
