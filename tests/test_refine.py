@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from tests.synthetic import step_pair
-from workflow.core.refine import FLAT, REFINED, refine_disparity, refine_matches
+from workflow.core.refine import (
+    DIVERGED,
+    FLAT,
+    NO_SUPPORT,
+    REFINED,
+    predict_unrefined,
+    refine_disparity,
+    refine_matches,
+)
 from workflow.core.refine_options import RefineOptions
 from workflow.core.stereo_methods import METHODS
 
@@ -105,8 +113,11 @@ def test_strict_drops_lone_matches_and_keeps_the_rest(plane):
     lk = refine_matches("lk", left, right, d)
     strict = refine_matches("lk-strict", left, right, d)
     assert np.array_equal(refine_matches("parabola", left, right, d), d)
-    # lk has no window support for them and keeps the wrong values; lk-strict drops them
-    assert np.allclose(lk[lone], d[lone])
+    # lk has no window support for them; within 8 px (predict_px // 2) of the hole's rim it
+    # replaces them by the plane of the refined matches around (test_unrefined_...), deeper in
+    # it keeps the wrong values; lk-strict drops them all
+    deep = lone & ~_near_rim(hole, 8)
+    assert deep.sum() >= 10 and np.allclose(lk[deep], d[deep])
     assert np.all(np.isinf(strict[lone]))
     # on the supported part of the plane it drops (almost) nothing and changes no value:
     # away from the hole's and the image's borders every window is fully supported
@@ -116,6 +127,50 @@ def test_strict_drops_lone_matches_and_keeps_the_rest(plane):
     assert np.isfinite(strict[inner]).mean() > 0.995
     kept = np.isfinite(strict)
     assert np.array_equal(strict[kept], lk[kept])
+
+
+def _near_rim(hole, r):
+    """Pixels of ``hole`` whose (2 r + 1) square reaches outside it."""
+    import cv2
+
+    inner = cv2.erode(hole.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8),
+                      borderType=cv2.BORDER_CONSTANT, borderValue=1)
+    return hole & ~inner.astype(bool)
+
+
+def test_unrefined_matches_take_their_neighbours_plane(plane):
+    """A match lk cannot refine (NO_SUPPORT: alone amid a hole; DIVERGED: wrong by more than
+    max_shift_px) gets the value the plane of the refined matches around it predicts: no wrong
+    value kept, no hole made (issue 16: on the turntable those matches were 6.7-8 mm RMS off
+    and carried 40-82 % of the box sides' squared error)."""
+    left, right, truth = plane
+    d = np.round(truth).astype(np.float32)
+    d[:, :40] = np.inf
+    hole = np.zeros(truth.shape, bool)
+    hole[30:90, 80:150] = True
+    d[hole] = np.inf
+    lone = np.zeros(truth.shape, bool)
+    lone[34:86:8, 84:146:8] = True
+    d[lone] = truth[lone] + 1.5                  # NO_SUPPORT: wrong by 1.5 px
+    far = np.zeros(truth.shape, bool)
+    far[10:20:3, 60:70:3] = True
+    d[far] = truth[far] + 2.8                    # DIVERGED: beyond max_shift_px (2 px)
+    refined, status = refine_disparity(left, right, d)
+    assert np.all(status[lone] == NO_SUPPORT) and np.all(status[far] == DIVERGED)
+    out, done = predict_unrefined(refined, status)
+    # their 17 x 17 square reaches 2 rows or columns of refined matches (one alone does not
+    # fix the plane's slant across it) or none
+    rim, deep = lone & _near_rim(hole, 7), lone & ~_near_rim(hole, 8)
+    assert rim.sum() >= 10 and deep.sum() >= 10
+    assert np.all(done[rim | far]) and not done[deep].any()
+    # measured: 0.002-0.03 px off (the plane of 0.02 px refined matches, extrapolated up to
+    # 8 px beyond them); 0.06 px is a tenth of the pixel-locked input's error, and a fit that
+    # took the wrong value itself in (1.5 or 2.8 px) or a wrong slant fails it
+    assert np.abs(out[rim | far] - truth[rim | far]).max() < 0.06
+    assert np.array_equal(out[~done], refined[~done])        # nothing else changes
+    assert np.array_equal(np.isfinite(out), np.isfinite(d))  # no hole, no new match
+    lk = refine_matches("lk", left, right, d)
+    assert np.array_equal(lk, out)
 
 
 def test_untextured_pixels_keep_their_disparity():

@@ -21,12 +21,12 @@ class RectifyOptions:
     alpha: float = param(0.0, "cv2.stereoRectify free scaling: 0 = no black borders (crops), "
                               "1 = keep all source pixels, -1 = OpenCV default", min=-1.0, max=1.0)
     zero_disparity: bool = param(True, "make the principal points of both rectified views equal")
-    interpolation: str = param("lanczos4", "how the raw images are resampled into the rectified "
-                               "views: lanczos4 (8 x 8 windowed sinc), cubic or linear (bilinear "
-                               "blurs each pixel by a different amount, by its sub-pixel source "
-                               "position, so the two views disagree beyond the shift; "
-                               "docs/multiview.md, \"Why the refined matches are off on the box faces\")",
-                               choices=("lanczos4", "cubic", "linear"))
+    interpolation: str = param("linear", "how the raw images are resampled into the rectified "
+                               "views: linear (bilinear), cubic or lanczos4 (8 x 8 windowed sinc; "
+                               "sub-pixel matches on the turntable's box top 0.73 -> 0.68 mm RMS, "
+                               "but a different registration: docs/multiview.md, \"Why the "
+                               "refined matches are off on the box faces\")",
+                               choices=("linear", "cubic", "lanczos4"))
 
 
 @dataclass(frozen=True)

@@ -69,14 +69,14 @@ INTERPOLATION = {"lanczos4": cv2.INTER_LANCZOS4, "cubic": cv2.INTER_CUBIC,
                  "linear": cv2.INTER_LINEAR}
 
 
-def remap_view(image: np.ndarray, maps, interpolation: str = "lanczos4") -> np.ndarray:
+def remap_view(image: np.ndarray, maps, interpolation: str = "linear") -> np.ndarray:
     """One raw view resampled through its :func:`rectify_maps` tables (``interpolation``: a key
     of :data:`INTERPOLATION`; black outside the source image, as before)."""
     return cv2.remap(image, *maps, INTERPOLATION[interpolation])
 
 
 def rectify_pair(left: np.ndarray, right: np.ndarray, K1, D1, K2, D2,
-                 rect: Rectification, interpolation: str = "lanczos4",
+                 rect: Rectification, interpolation: str = "linear",
                  ) -> tuple[np.ndarray, np.ndarray]:
     """Remap a raw image pair into the rectified views (:func:`remap_view`)."""
     size = rect.image_size

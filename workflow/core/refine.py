@@ -205,6 +205,82 @@ def _det3c(r0, r1, r2, a00, a01, a02, a11, a12, a22, k):
             + r0 * (a01 * a12 - a11 * a02))
 
 
+@njit(cache=True, parallel=True)
+def _predict(disp, status, r, same, min_n, out, done):
+    """For every ``NO_SUPPORT`` / ``DIVERGED`` pixel: the value at the pixel of the plane fitted
+    (least squares, then again without the neighbours off it by over 3 RMS or 0.25 px) to the
+    ``REFINED`` neighbours in the ``2 r + 1`` square within ``same`` of its own value."""
+    h, w = disp.shape
+    for yu in prange(h):
+        y = np.int64(yu)
+        for x in range(w):
+            st = status[y, x]
+            if st != NO_SUPPORT and st != DIVERGED:
+                continue
+            d0 = disp[y, x]
+            c, gx, gy, cut = 0.0, 0.0, 0.0, np.inf
+            ok = False
+            for rnd in range(2):
+                s1 = sx = sy = sxx = sxy = syy = sd = sxd = syd = see = 0.0
+                for dy in range(-r, r + 1):
+                    yy = y + dy
+                    if yy < 0 or yy >= h:
+                        continue
+                    for dx in range(-r, r + 1):
+                        xx = x + dx
+                        if xx < 0 or xx >= w or status[yy, xx] != REFINED:
+                            continue
+                        e = disp[yy, xx] - d0
+                        if not abs(e) <= same:
+                            continue
+                        if rnd == 1 and abs(e - (c + gx * dx + gy * dy)) > cut:
+                            continue
+                        s1 += 1.0
+                        sx += dx
+                        sy += dy
+                        sxx += dx * dx
+                        sxy += dx * dy
+                        syy += dy * dy
+                        sd += e
+                        sxd += dx * e
+                        syd += dy * e
+                        see += e * e
+                det = _det3(s1, sx, sy, sxx, sxy, syy)
+                if s1 < min_n or det <= 1e-6 * s1 * s1 * s1:
+                    ok = False
+                    break
+                c = _det3c(sd, sxd, syd, s1, sx, sy, sxx, sxy, syy, 0) / det
+                gx = _det3c(sd, sxd, syd, s1, sx, sy, sxx, sxy, syy, 1) / det
+                gy = _det3c(sd, sxd, syd, s1, sx, sy, sxx, sxy, syy, 2) / det
+                # residual sum of squares of the fit: see - params . rhs (normal equations)
+                rss = max(see - (c * sd + gx * sxd + gy * syd), 0.0)
+                cut = max(3.0 * np.sqrt(rss / s1), 0.25)
+                ok = abs(gx) <= 1.0 and abs(gy) <= 1.0 and abs(c) <= same
+            if ok:
+                out[y, x] = d0 + c
+                done[y, x] = True
+
+
+def predict_unrefined(disparity: np.ndarray, status: np.ndarray,
+                      opts: RefineOptions | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Replace the matches :func:`refine_disparity` could not confirm (``NO_SUPPORT``,
+    ``DIVERGED``) by the prediction of the plane through their refined neighbours.
+
+    The neighbours: :data:`REFINED` pixels in the ``predict_px`` square within
+    ``same_surface_px`` of the pixel's own value (the other surface at a depth edge stays out);
+    a robust least-squares plane (one refit without the neighbours off it by more than 3 RMS
+    or 0.25 px), at least ``predict_min`` of them, not steeper than 45 degrees. Returns the
+    disparity (float32, a copy) and the mask of the pixels replaced; a pixel without such
+    neighbours keeps its value (no hole)."""
+    opts = opts or RefineOptions()
+    d = np.ascontiguousarray(disparity, dtype=np.float32)
+    out = d.copy()
+    done = np.zeros(d.shape, bool)
+    _predict(d, np.ascontiguousarray(status, dtype=np.uint8), opts.predict_px // 2,
+             opts.same_surface_px, opts.predict_min, out, done)
+    return out, done
+
+
 def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
                      opts: RefineOptions | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Refine the finite pixels of ``disparity`` (float32 px, left ``x`` matches right
@@ -267,6 +343,8 @@ def refine_matches(method: str, left: np.ndarray, right: np.ndarray,
     refined, status = refine_disparity(left, right, disparity)
     if method == "lk-strict":
         refined[(status == NO_SUPPORT) | (status == DIVERGED)] = np.inf
+    else:
+        refined, _ = predict_unrefined(refined, status)
     return refined
 
 

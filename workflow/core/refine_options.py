@@ -60,5 +60,10 @@ class RefineOptions:
     min_support: float = param(0.5, "share of the window's (Gaussian) weight that must lie on "
                                "matched pixels of the same surface", min=0.0, max=1.0,
                                internal=True)
+    predict_px: int = param(17, "side of the square whose refined matches predict (by their "
+                            "plane) a match lk could not refine (NO_SUPPORT, DIVERGED; px)",
+                            min=3, max=63, odd=True, internal=True)
+    predict_min: int = param(12, "fewest refined neighbours for that prediction; fewer: the "
+                             "match keeps its value", min=3, internal=True)
     passes: int = param(2, "refinements, each fitting the planes to the previous result",
                         min=1, max=5, internal=True)

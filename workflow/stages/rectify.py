@@ -20,9 +20,10 @@ alpha : cv2.stereoRectify free scaling, in [0, 1] or -1. Default 0: every output
     pixel with black borders. Matchers treat black borders as texture-less, so 0 is the default.
 zero_disparity : equal principal points in both views (``cx_right == cx``, doffs 0). With false,
     OpenCV may shift the right principal point and stereo.yaml records it (``cx_right_px``).
-interpolation : how the raw images are resampled: lanczos4 (default), cubic or linear. Bilinear
-    resampling low-passes each output pixel by its own sub-pixel source position, differently in
-    the two views, which costs sub-pixel matching about 0.07 px RMS on the turntable's box top.
+interpolation : how the raw images are resampled: linear (default, bilinear), cubic or lanczos4.
+    Bilinear resampling low-passes each output pixel by its own sub-pixel source position,
+    differently in the two views: on the turntable's box top lk's matches from the exact
+    disparity are 0.23 px RMS off through it, 0.16 px through lanczos4 (docs/multiview.md).
 max_mean_dy_px : warning threshold on the mean |dy| of the feature matches.
 """
 
