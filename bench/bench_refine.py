@@ -8,9 +8,15 @@ error, RMS (px) and bad-0.5 / bad-1 / bad-2 (%); refinement never adds or remove
 the density is the parabola's. The window side is chosen on one fold (lowest mean absolute
 error) and reported on the other, in both directions (folds as in bench/bench_crossval.py).
 
+With ``--predict`` each window side is also scored after
+:func:`workflow.core.refine.predict_unrefined` (the plane of the refined neighbours for the
+matches the refinement could not confirm; what ``refine: lk`` does since issue 16), variant
+``<side>p``; ``--scenes`` keeps the scenes whose name contains one of the words.
+
 Usage::
 
     nice .venv/bin/python bench/bench_refine.py [--data ../shared/data] [--windows 5 7 9 11]
+        [--predict] [--scenes teddy Art]
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from workflow.core.refine import refine_disparity
+from workflow.core.refine import predict_unrefined, refine_disparity
 from workflow.core.refine_options import RefineOptions
 from workflow.core.stereo_methods import METHODS
 from workflow.io.middlebury import find_scenes, load_scene
@@ -56,8 +62,11 @@ def main():
     ap.add_argument("--data", default=str(REPO.parent / "shared" / "data"))
     ap.add_argument("--windows", type=int, nargs="+", default=[5, 7, 9, 11, 13])
     ap.add_argument("--methods", nargs="+", default=["sgm-census", "census-box"])
+    ap.add_argument("--predict", action="store_true")
+    ap.add_argument("--scenes", nargs="*")
     a = ap.parse_args()
-    files = [f for f in find_scenes(a.data) if f.name.split("/")[0] in sum(FOLDS.values(), ())]
+    files = [f for f in find_scenes(a.data) if f.name.split("/")[0] in sum(FOLDS.values(), ())
+             and (not a.scenes or any(w in f.name for w in a.scenes))]
     print(f"# bench_refine: {len(files)} scenes, {time.strftime('%Y-%m-%d %H:%M')}\n")
     res = {}           # (method, variant, scene) -> scores; variant "parabola" or window side
     secs = {}
@@ -71,11 +80,17 @@ def main():
             for w in a.windows:
                 o = replace(RefineOptions(), window_px=w)
                 t0 = time.perf_counter()
-                r, _ = refine_disparity(s.left, s.right, d, o)
+                r, status = refine_disparity(s.left, s.right, d, o)
                 secs[(m, w, s.name)] = time.perf_counter() - t0
                 res[(m, w, s.name)] = scores(r, s.gt, s.nonocc)
+                if a.predict:
+                    rp, _ = predict_unrefined(r, status, o)
+                    secs[(m, f"{w}p", s.name)] = time.perf_counter() - t0
+                    res[(m, f"{w}p", s.name)] = scores(rp, s.gt, s.nonocc)
         print(f"  {s.name}", file=sys.stderr, flush=True)
     names = {fold: [f.name for f in files if fold_of(f.name) == fold] for fold in FOLDS}
+
+    names = {fold: n for fold, n in names.items() if n}
 
     def mean(m, v, fold, k):
         return float(np.mean([res[(m, v, n)][k] for n in names[fold]]))
@@ -84,16 +99,19 @@ def main():
         print(f"## {m}: matched pixels, non-occluded GT, mean over the fold's scenes\n")
         print("| variant | fold | " + " | ".join(KEYS) + " | refine s / match s |")
         print("|---|---|" + "---|" * (len(KEYS) + 1))
-        for v in ["parabola"] + a.windows:
-            for fold in FOLDS:
+        variants = ["parabola"] + [v for w in a.windows for v in ((w, f"{w}p") if a.predict
+                                                                  else (w,))]
+        for v in variants:
+            for fold in names:
                 t = "" if v == "parabola" else "%.2f" % (
                     sum(secs[(m, v, n)] for n in names[fold])
                     / sum(secs[(m, "match", n)] for n in names[fold]))
                 row = " | ".join(f"{mean(m, v, fold, k):.3f}" for k in KEYS)
-                label = v if v == "parabola" else f"lk {v}x{v}"
+                label = v if v == "parabola" else f"lk {v}x{v}" if isinstance(v, int) else (
+                    f"lk {v[:-1]}x{v[:-1]} + prediction")
                 print(f"| {label} | {fold} | {row} | {t} |")
         print()
-        for train, test in (("A", "B"), ("B", "A")):
+        for train, test in [f for f in (("A", "B"), ("B", "A")) if set(f) <= set(names)]:
             best = min(a.windows, key=lambda w: mean(m, w, train, "mae"))
             got = ", ".join(f"{k} {mean(m, 'parabola', test, k):.3f} -> "
                             f"{mean(m, best, test, k):.3f}" for k in KEYS)

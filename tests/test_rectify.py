@@ -301,3 +301,35 @@ def test_demo_capture_rows_after_rectification(demo_rig, repo, tmp_path):
     # at most 0.02 px to it
     assert est.mean_abs_dy_px < RECTIFIED_ROW_DY_PX
     assert est.mean_abs_dy_px < true.mean_abs_dy_px + CALIBRATION_ADDED_DY_PX
+
+
+def test_remap_view_interpolations_against_the_exact_texture():
+    """rectify's `interpolation`: each choice resamples a band-limited texture (plane waves up to
+    0.3 cycles / px, known everywhere) at sub-pixel positions that vary over the view, as a
+    rectification's do; compared with the texture's exact values there."""
+    from workflow.core.rectify import INTERPOLATION, remap_view
+
+    rng = np.random.default_rng(3)
+    waves = [(rng.uniform(0.02, 0.3), rng.uniform(0, np.pi), rng.uniform(0, 2 * np.pi))
+             for _ in range(40)]
+
+    def texture(x, y):
+        return 128 + 3 * sum(np.cos(2 * np.pi * f * (np.cos(t) * x + np.sin(t) * y) + p)
+                             for f, t, p in waves)
+
+    y, x = np.mgrid[0:80, 0:120].astype(np.float64)
+    raw = texture(x, y).astype(np.float32)
+    th = np.deg2rad(1.0)                       # a small rotation: every sub-pixel phase occurs
+    mx = (60 + np.cos(th) * (x - 60) - np.sin(th) * (y - 40) + 0.3).astype(np.float32)
+    my = (40 + np.sin(th) * (x - 60) + np.cos(th) * (y - 40) + 0.2).astype(np.float32)
+    exact = texture(mx.astype(np.float64), my.astype(np.float64))
+    inner = (slice(8, -8), slice(8, -8))
+    rms = {k: float(np.sqrt(np.mean((remap_view(raw, (mx, my), k) - exact)[inner] ** 2)))
+           for k in INTERPOLATION}
+    # measured: linear 1.96, cubic 0.38, lanczos4 0.17 grey levels (texture RMS 13): bilinear
+    # weights average neighbours by the sub-pixel position, a low-pass filter that changes
+    # from pixel to pixel; the bounds keep that order with room for other textures
+    assert rms["lanczos4"] < 0.5 * rms["linear"], rms
+    assert rms["cubic"] < 0.75 * rms["linear"], rms
+    assert remap_view(raw, (mx, my)).dtype == raw.dtype     # default: linear, as before
+    assert np.array_equal(remap_view(raw, (mx, my)), remap_view(raw, (mx, my), "linear"))
