@@ -23,11 +23,12 @@ def refine_param(default: str):
     return param(default, "sub-pixel step: parabola (through the costs at the winner and its "
                  "neighbours) or lk (the parabola's value refined on the rectified images by "
                  "Gauss-Newton on a 9 x 9 window slanted by the neighbouring matches, grown up "
-                 "to 33 x 33 where it has no texture, gain and offset free; a pixel keeps the "
-                 "parabola's value where it does not converge within 2 px) or lk-strict (lk, "
-                 "but a match whose window has under half its weight on matches of its "
-                 "surface, or whose fit leaves it by more than 2 px, is dropped: a hole for "
-                 "the fill instead of an unconfirmed value)", choices=REFINES)
+                 "to 33 x 33 where it has no texture, gain and offset free; a match whose window "
+                 "has under half its weight on matches of its surface, or whose fit leaves it "
+                 "by more than 2 px, takes the plane of the refined matches around it, or keeps "
+                 "the parabola's value without them) or lk-strict (lk, but those matches are "
+                 "dropped: a hole for the fill instead of an unconfirmed value)",
+                 choices=REFINES)
 
 
 @dataclass(frozen=True)
