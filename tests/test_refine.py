@@ -100,16 +100,23 @@ def test_bounded_and_only_where_matched(plane):
     assert (status[inner] == REFINED).mean() > 0.98
 
 
-def test_strict_drops_lone_matches_and_keeps_the_rest(plane):
-    left, right, truth = plane
+def _holed(truth):
+    """Whole-pixel matches of the plane with a 60 x 70 px hole and single matches 8 px apart
+    amid it, wrong by 1.5 px (within max_shift_px): ``(d, hole, lone)``."""
     d = np.round(truth).astype(np.float32)
     d[:, :40] = np.inf
     hole = np.zeros(truth.shape, bool)
     hole[30:90, 80:150] = True
     d[hole] = np.inf
     lone = np.zeros(truth.shape, bool)
-    lone[34:86:8, 84:146:8] = True          # single matches 8 px apart amid the hole
-    d[lone] = truth[lone] + 1.5             # wrong by 1.5 px (within max_shift_px)
+    lone[34:86:8, 84:146:8] = True
+    d[lone] = truth[lone] + 1.5
+    return d, hole, lone
+
+
+def test_strict_drops_lone_matches_and_keeps_the_rest(plane):
+    left, right, truth = plane
+    d, hole, lone = _holed(truth)
     lk = refine_matches("lk", left, right, d)
     strict = refine_matches("lk-strict", left, right, d)
     assert np.array_equal(refine_matches("parabola", left, right, d), d)
@@ -144,14 +151,7 @@ def test_unrefined_matches_take_their_neighbours_plane(plane):
     value kept, no hole made (issue 16: on the turntable those matches were 6.7-8 mm RMS off
     and carried 40-82 % of the box sides' squared error)."""
     left, right, truth = plane
-    d = np.round(truth).astype(np.float32)
-    d[:, :40] = np.inf
-    hole = np.zeros(truth.shape, bool)
-    hole[30:90, 80:150] = True
-    d[hole] = np.inf
-    lone = np.zeros(truth.shape, bool)
-    lone[34:86:8, 84:146:8] = True
-    d[lone] = truth[lone] + 1.5                  # NO_SUPPORT: wrong by 1.5 px
+    d, hole, lone = _holed(truth)                # lone: NO_SUPPORT, wrong by 1.5 px
     far = np.zeros(truth.shape, bool)
     far[10:20:3, 60:70:3] = True
     d[far] = truth[far] + 2.8                    # DIVERGED: beyond max_shift_px (2 px)

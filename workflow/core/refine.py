@@ -57,6 +57,50 @@ def _det3(a00, a01, a02, a11, a12, a22):
             + a02 * (a01 * a12 - a11 * a02))
 
 
+@njit(cache=True, inline="always")
+def _plane(disp, status, y, x, d0, r, step, same, c0, gx0, gy0, cut):
+    """Least-squares plane ``disp - d0 = c + gx dx + gy dy`` through the pixels of the
+    ``2 r + 1`` square around ``(y, x)`` (every ``step``-th) within ``same`` of ``d0``, only the
+    :data:`REFINED` ones where ``status`` is not empty, and only those within ``cut`` of the
+    plane ``(c0, gx0, gy0)``. Returns ``(n, c, gx, gy, rss)``; ``n = 0`` (and a zero plane)
+    where they do not fix a plane."""
+    h, w = disp.shape
+    refined_only = status.shape[0] > 0
+    s1 = sx = sy = sxx = sxy = syy = sd = sxd = syd = see = 0.0
+    for dy in range(-r, r + 1, step):
+        yy = y + dy
+        if yy < 0 or yy >= h:
+            continue
+        for dx in range(-r, r + 1, step):
+            xx = x + dx
+            if xx < 0 or xx >= w or (refined_only and status[yy, xx] != REFINED):
+                continue
+            dn = disp[yy, xx]
+            if not abs(dn - d0) <= same:      # inf / NaN fail too
+                continue
+            e = dn - d0
+            if abs(e - (c0 + gx0 * dx + gy0 * dy)) > cut:
+                continue
+            s1 += 1.0
+            sx += dx
+            sy += dy
+            sxx += dx * dx
+            sxy += dx * dy
+            syy += dy * dy
+            sd += e
+            sxd += dx * e
+            syd += dy * e
+            see += e * e
+    det = _det3(s1, sx, sy, sxx, sxy, syy)
+    if s1 < 3 or det <= 1e-6 * s1 * s1 * s1:
+        return 0.0, 0.0, 0.0, 0.0, 0.0
+    # Cramer's rule for (c, gx, gy); the residual sum of squares from the normal equations
+    c = _det3c(sd, sxd, syd, s1, sx, sy, sxx, sxy, syy, 0) / det
+    gx = _det3c(sd, sxd, syd, s1, sx, sy, sxx, sxy, syy, 1) / det
+    gy = _det3c(sd, sxd, syd, s1, sx, sy, sxx, sxy, syy, 2) / det
+    return s1, c, gx, gy, max(see - (c * sd + gx * sxd + gy * syd), 0.0)
+
+
 @njit(cache=True, parallel=True)
 def _pass(gl, gr, disp, start, todo, weights, step, rp, same, max_shift, iters, tol, min_support,
           min_info, out, status):
@@ -64,6 +108,7 @@ def _pass(gl, gr, disp, start, todo, weights, step, rp, same, max_shift, iters, 
     r = step * (weights.shape[0] // 2)      # every step-th row and column of the window
     total_w = weights.sum()
     n = weights.size
+    no_status = np.empty((0, 0), np.uint8)
     for yu in prange(h):
         y = np.int64(yu)
         s_res, s_j0, s_val = np.empty(n), np.empty(n), np.empty(n)
@@ -77,37 +122,10 @@ def _pass(gl, gr, disp, start, todo, weights, step, rp, same, max_shift, iters, 
             if not np.isfinite(d0):
                 continue
             # 1. the local plane: least squares over same-surface matches
-            s1 = sx = sy = sxx = sxy = syy = sd = sxd = syd = 0.0
-            for dy in range(-rp, rp + 1, step):
-                yy = y + dy
-                if yy < 0 or yy >= h:
-                    continue
-                for dx in range(-rp, rp + 1, step):
-                    xx = x + dx
-                    if xx < 0 or xx >= w:
-                        continue
-                    dn = disp[yy, xx]
-                    if not abs(dn - d0) <= same:      # inf / NaN fail too
-                        continue
-                    e = dn - d0
-                    s1 += 1.0
-                    sx += dx
-                    sy += dy
-                    sxx += dx * dx
-                    sxy += dx * dy
-                    syy += dy * dy
-                    sd += e
-                    sxd += dx * e
-                    syd += dy * e
-            c, gx, gy = 0.0, 0.0, 0.0
-            det = _det3(s1, sx, sy, sxx, sxy, syy)
-            if s1 >= 6 and det > 1e-6 * s1 * s1 * s1:
-                # Cramer's rule for (c, gx, gy)
-                c = _det3c(sd, sxd, syd, s1, sx, sy, sxx, sxy, syy, 0) / det
-                gx = _det3c(sd, sxd, syd, s1, sx, sy, sxx, sxy, syy, 1) / det
-                gy = _det3c(sd, sxd, syd, s1, sx, sy, sxx, sxy, syy, 2) / det
-                if abs(gx) > 1.0 or abs(gy) > 1.0:   # steeper than 45 degrees in disparity
-                    c, gx, gy = 0.0, 0.0, 0.0
+            s1, c, gx, gy, _rss = _plane(disp, no_status, y, x, d0, rp, step, same, 0.0, 0.0,
+                                         0.0, np.inf)
+            if s1 < 6 or abs(gx) > 1.0 or abs(gy) > 1.0:   # steeper than 45 deg in disparity
+                c, gx, gy = 0.0, 0.0, 0.0
             centre = d0 + c
             # 2. Gauss-Newton on (d, a, b); d is the disparity at the centre pixel
             dc = d0
@@ -220,40 +238,11 @@ def _predict(disp, status, r, same, min_n, out, done):
             d0 = disp[y, x]
             c, gx, gy, cut = 0.0, 0.0, 0.0, np.inf
             ok = False
-            for rnd in range(2):
-                s1 = sx = sy = sxx = sxy = syy = sd = sxd = syd = see = 0.0
-                for dy in range(-r, r + 1):
-                    yy = y + dy
-                    if yy < 0 or yy >= h:
-                        continue
-                    for dx in range(-r, r + 1):
-                        xx = x + dx
-                        if xx < 0 or xx >= w or status[yy, xx] != REFINED:
-                            continue
-                        e = disp[yy, xx] - d0
-                        if not abs(e) <= same:
-                            continue
-                        if rnd == 1 and abs(e - (c + gx * dx + gy * dy)) > cut:
-                            continue
-                        s1 += 1.0
-                        sx += dx
-                        sy += dy
-                        sxx += dx * dx
-                        sxy += dx * dy
-                        syy += dy * dy
-                        sd += e
-                        sxd += dx * e
-                        syd += dy * e
-                        see += e * e
-                det = _det3(s1, sx, sy, sxx, sxy, syy)
-                if s1 < min_n or det <= 1e-6 * s1 * s1 * s1:
+            for _rnd in range(2):
+                s1, c, gx, gy, rss = _plane(disp, status, y, x, d0, r, 1, same, c, gx, gy, cut)
+                if s1 < min_n:
                     ok = False
                     break
-                c = _det3c(sd, sxd, syd, s1, sx, sy, sxx, sxy, syy, 0) / det
-                gx = _det3c(sd, sxd, syd, s1, sx, sy, sxx, sxy, syy, 1) / det
-                gy = _det3c(sd, sxd, syd, s1, sx, sy, sxx, sxy, syy, 2) / det
-                # residual sum of squares of the fit: see - params . rhs (normal equations)
-                rss = max(see - (c * sd + gx * sxd + gy * syd), 0.0)
                 cut = max(3.0 * np.sqrt(rss / s1), 0.25)
                 ok = abs(gx) <= 1.0 and abs(gy) <= 1.0 and abs(c) <= same
             if ok:
