@@ -25,6 +25,8 @@ stages:
   # refine: lk, the slanted-window Gauss-Newton refinement of every match on the images
   # (docs/multiview.md, "Slanted-window refinement on the turntable"): per-capture error on the
   # box sides 1.13-1.69 -> 0.47-0.84 mm RMS, fused sides 0.87-1.37 -> 0.47-0.92 mm.
+  # Since issue 16's "Why the refined matches are off on the box faces", the matches lk cannot
+  # confirm take the plane of their refined neighbours: fused faces 0.42-0.60 -> 0.38-0.50 mm.
   match: {method: census-box, depth_min_mm: 450, depth_max_mm: 1400, fill: false, refine: lk}
   # band_carving: the plane fill's band depth also carves where the measured depth around it
   # agrees (docs/multiview.md, "Plateaus on the box sides"): side faces 0.86-1.40 mm instead
