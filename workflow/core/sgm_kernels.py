@@ -54,7 +54,38 @@ def _import_numba_without_scipy():
                 del sys.modules[name]
 
 
+def _load_cached_kernels_without_refresh():
+    """Load a kernel from numba's cache without first filling numba's typing and lowering
+    registries (``BaseContext.refresh``: importing and installing every implementation numba
+    has, about 250 templates), which machine code read from the cache does not use: that
+    refresh was two thirds of the first cached kernel's load (0.18-0.20 CPU s idle, then
+    0.10-0.13 s). The cache is read as numba reads it, after the memory runtime's symbols
+    are registered (the one thing of the refresh the loaded code needs). A miss or any error
+    goes to numba's own load, which refreshes; a compilation refreshes by itself. (The
+    environments of some cached kernels import ``numba.np.arraymath``, whose probe for BLAS
+    would import scipy.linalg: it is imported above, with scipy blocked.)"""
+    from numba.core import caching
+    from numba.core.runtime import nrt
+
+    own = caching.Cache.load_overload
+    if getattr(own, "without_refresh", False):
+        return
+
+    def load_overload(self, sig, target_context):
+        try:
+            nrt.rtsys.initialize(target_context)
+            with self._guard_against_spurious_io_errors():
+                cres = self._load_overload(sig, target_context)
+        except Exception:           # numba's own load below says what is wrong, or compiles
+            cres = None
+        return cres if cres is not None else own(self, sig, target_context)
+
+    load_overload.without_refresh = True
+    caching.Cache.load_overload = load_overload
+
+
 _import_numba_without_scipy()
+_load_cached_kernels_without_refresh()
 
 from numba import njit, prange, types
 from numba.extending import intrinsic
