@@ -77,3 +77,46 @@ def test_wall_without_shading_keeps_its_plane():
     err_old = _run(p, -1.0)[0]
     err = _run(p, 0.0)[0]
     assert np.array_equal(err, err_old)
+
+
+def _numpy_front_in_right(dense, exclude):
+    """The forward warp as numpy wrote it before the kernel (the reference)."""
+    h, w = dense.shape
+    zb = np.full(h * w, -np.inf, np.float32)
+    ys, xs = np.nonzero(~exclude)
+    d = dense[ys, xs]
+    with np.errstate(invalid="ignore"):         # not finite: the most negative int64
+        x0 = np.floor(xs - d).astype(np.int64)
+    for xr in (x0, x0 + 1):
+        ok = (xr >= 0) & (xr < w)
+        np.maximum.at(zb, ys[ok] * w + xr[ok], d[ok])
+    return zb.reshape(h, w)
+
+
+@pytest.mark.parametrize("channels", [3, 1])
+def test_sweep_kernels_are_the_bytes_of_the_numpy_steps(channels):
+    """The compiled sweep of a wall's costs and the forward warp against the numpy steps they
+    replaced (``_cost`` then ``_mean`` per disparity; ``np.maximum.at``), bit for bit: random
+    colours and disparities with fractions, partners outside the image on both sides, a
+    covering surface over part of the row, disparities that are not finite, a subsampled
+    (strided) pixel list, and disparities where fewer than 50 pixels are seen (inf)."""
+    from workflow.core.fill_behind import _cost, _front_in_right, _mean, sweep_costs
+
+    rng = np.random.default_rng(3)
+    h, w = 40, 90
+    L = rng.uniform(0, 255, (h, w, channels)).astype(np.float32)
+    R = rng.uniform(0, 255, (h, w, channels)).astype(np.float32)
+    dense = rng.uniform(-2, 30, (h, w)).astype(np.float32)
+    dense[rng.random((h, w)) < 0.05] = np.inf
+    dense[rng.random((h, w)) < 0.02] = np.nan
+    exclude = rng.random((h, w)) < 0.3
+    zb = _front_in_right(dense, exclude)
+    np.testing.assert_array_equal(zb, _numpy_front_in_right(dense, exclude))
+    ys, xs = np.nonzero(rng.random((h, w)) < 0.6)
+    ys, xs = ys[::2], xs[::2]                   # behind_walls subsamples large units so
+    xf = xs.astype(np.float64)
+    ds = np.arange(0.0, 95.0)                   # up to beyond the image: fewer than 50 seen
+    want = np.array([_mean(*_cost(L, R, ys, xf, float(d), zb)) for d in ds])
+    got = sweep_costs(L, R, ys, xf, ds, zb)
+    assert np.isinf(want[-5:]).all() and np.isfinite(want[:40]).all()
+    np.testing.assert_array_equal(got, want)

@@ -20,9 +20,13 @@ does not, the evidence is absent and the plane stays, reported as a guess.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
+from .fill_kernels import _psum
 from .fill_trust import on_planes
+
+_jit = numba.njit(cache=True, nogil=True)
 
 
 def _units(planes: np.ndarray, tex_share: np.ndarray, textured_share: float, E, tol_px: float,
@@ -63,15 +67,29 @@ def _units(planes: np.ndarray, tex_share: np.ndarray, textured_share: float, E, 
 def _front_in_right(dense: np.ndarray, exclude: np.ndarray) -> np.ndarray:
     """Per right-view pixel the largest disparity of a left pixel (outside ``exclude``) landing
     on it; -inf where none."""
+    return _front_kernel(dense, exclude)
+
+
+@_jit
+def _front_kernel(dense, exclude):
+    """:func:`_front_in_right` in one pass: a maximum does not depend on the order; a
+    disparity that is not finite lands nowhere (numpy's cast of its ``floor`` to int64 gives
+    the most negative integer, outside the image)."""
     h, w = dense.shape
-    zb = np.full(h * w, -np.inf, np.float32)
-    ys, xs = np.nonzero(~exclude)
-    d = dense[ys, xs]
-    x0 = np.floor(xs - d).astype(np.int64)
-    for xr in (x0, x0 + 1):      # both neighbours: a forward warp leaves no one-pixel gaps
-        ok = (xr >= 0) & (xr < w)
-        np.maximum.at(zb, ys[ok] * w + xr[ok], d[ok])
-    return zb.reshape(h, w)
+    zb = np.full((h, w), -np.inf, np.float32)
+    for y in range(h):
+        for x in range(w):
+            if exclude[y, x]:
+                continue
+            d = dense[y, x]
+            xr = np.float64(x) - np.float64(d)       # int64 - float32: float64 in numpy
+            if not np.isfinite(xr):
+                continue
+            x0 = np.int64(np.floor(xr))
+            for xn in (x0, x0 + 1):  # both neighbours: a forward warp leaves no one-pixel gaps
+                if 0 <= xn < w and d > zb[y, xn]:
+                    zb[y, xn] = d
+    return zb
 
 
 def _cost(L, R, ys, xs, d, zb):
@@ -95,6 +113,60 @@ def _cost(L, R, ys, xs, d, zb):
 
 def _mean(c, seen) -> float:
     return float(c[seen].mean()) if seen.sum() >= 50 else np.inf
+
+
+@_jit
+def sweep_costs(L, R, ys, xf, ds, zb):
+    """``_mean(*_cost(L, R, ys, xf, d, zb))`` for every ``d`` of ``ds`` (float64), with numpy's
+    float64 steps in the same order: the interpolated right colour ``(1 - t) r0 + t r1``, the
+    per-channel median of the seen pixels' differences (an order statistic, or the mean of
+    the two middle ones), the channel mean of the absolute differences added in channel order
+    and divided by their number, and numpy's pairwise sum of the seen pixels' costs. The test
+    of the covering surface compares in float32, as numpy compares a float32 map with a
+    Python float."""
+    n, nc = len(ys), L.shape[2]
+    w = L.shape[1]
+    out = np.empty(len(ds))
+    diff = np.empty((n, nc))
+    seen = np.empty(n, np.bool_)
+    buf = np.empty(n)
+    cost = np.empty(n)
+    med = np.empty(nc)
+    for k in range(len(ds)):
+        d = ds[k]
+        m = 0
+        for i in range(n):
+            y = ys[i]
+            xr = xf[i] - d
+            x0 = min(max(np.int64(np.floor(xr)), 0), w - 2)
+            t = min(max(xr - x0, 0.0), 1.0)
+            xc = min(max(np.int64(np.rint(xr)), 0), w - 1)
+            seen[i] = (xr >= 0) and (xr <= w - 1) and not (zb[y, xc] > np.float32(d + 1))
+            m += seen[i]
+            xi = np.int64(xf[i])
+            for c in range(nc):
+                r = (1 - t) * np.float64(R[y, x0, c]) + t * np.float64(R[y, x0 + 1, c])
+                diff[i, c] = np.float64(L[y, xi, c]) - r
+        if m < 50:
+            out[k] = np.inf
+            continue
+        for c in range(nc):
+            j = 0
+            for i in range(n):
+                if seen[i]:
+                    buf[j] = diff[i, c]
+                    j += 1
+            med[c] = np.median(buf[:m])
+        j = 0
+        for i in range(n):
+            if seen[i]:
+                s = 0.0
+                for c in range(nc):
+                    s += abs(diff[i, c] - med[c])
+                cost[j] = min(s / nc, 32.0)
+                j += 1
+        out[k] = _psum(cost, 0, m) / m
+    return out
 
 
 def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, min_disp, max_disp,
@@ -136,7 +208,7 @@ def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, mi
         if len(ds) < 3:
             continue
         xf = xs.astype(np.float64)
-        costs = np.array([_mean(*_cost(L, R, ys, xf, float(d), zb)) for d in ds])
+        costs = sweep_costs(L, R, ys, xf, ds.astype(np.float64), zb)
         k = int(np.argmin(costs))
         if not np.isfinite(costs[k]) or not 0 < k < len(ds) - 1:
             guessed |= m      # the lowest cost at an end of the sweep: no minimum, no evidence
