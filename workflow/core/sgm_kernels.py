@@ -76,7 +76,7 @@ def _load_cached_kernels_without_refresh():
             nrt.rtsys.initialize(target_context)
             with self._guard_against_spurious_io_errors():
                 cres = self._load_overload(sig, target_context)
-        except Exception:           # numba's own load below says what is wrong, or compiles
+        except Exception:  # noqa: BLE001  (numba's own load below says what is wrong)
             cres = None
         return cres if cres is not None else own(self, sig, target_context)
 
