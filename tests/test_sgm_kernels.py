@@ -280,3 +280,23 @@ def test_match_cost_and_pair_against_python():
     # no winner or no d - 1: inf; the left columns' partners all lie off the right image
     assert np.isinf(lo[d_int <= 0]).all() and np.isinf(hi[d_int < 0]).all()
     assert np.isfinite(lo).mean() > 0.5 and np.isinf(hi[:, :2]).all()
+
+
+def test_numba_start_up_patches_follow_the_locked_numba():
+    """The start-up patches reach into numba's internals and were checked on one release only
+    (sgm_kernels.PATCHED_NUMBA): the lock must pin that release, so that an upgrade of the lock
+    is a deliberate recheck, and the patches are on exactly when that release is installed."""
+    import re
+    from pathlib import Path
+
+    import numba
+    from numba.core import caching, codegen
+
+    from workflow.core import sgm_kernels
+
+    lock = (Path(__file__).resolve().parents[1] / "requirements.lock").read_text()
+    pinned = re.search(r"^numba==(\S+)$", lock, re.M).group(1)
+    assert pinned == sgm_kernels.PATCHED_NUMBA
+    on = numba.__version__ == sgm_kernels.PATCHED_NUMBA
+    assert getattr(caching.Cache.load_overload, "without_refresh", False) is on
+    assert getattr(codegen.JitEngine, "symbols_on_demand", False) is on

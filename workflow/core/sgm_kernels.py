@@ -122,8 +122,14 @@ def _defined_symbols_on_demand():
 
 
 _import_numba_without_scipy()
-_load_cached_kernels_without_refresh()
-_defined_symbols_on_demand()
+#: the numba release the two start-up patches above were checked on (byte-identical outputs,
+#: tests/test_fill_behind.py, docs/planefill.md "Seventh round"); they reach into numba's
+#: internals (Cache.load_overload, JitEngine), so any other release runs numba unpatched,
+#: a little slower to start and otherwise the same
+PATCHED_NUMBA = "0.68.1"
+if sys.modules["numba"].__version__ == PATCHED_NUMBA:   # imported just above
+    _load_cached_kernels_without_refresh()
+    _defined_symbols_on_demand()
 
 from numba import njit, prange, types
 from numba.extending import intrinsic
