@@ -284,7 +284,7 @@ def test_match_cost_and_pair_against_python():
 
 def test_numba_start_up_patches_follow_the_locked_numba():
     """The start-up patches reach into numba's internals and were checked on one release only
-    (sgm_kernels.PATCHED_NUMBA): the lock must pin that release, so that an upgrade of the lock
+    (numba_startup.PATCHED_NUMBA): the lock must pin that release, so that an upgrade of the lock
     is a deliberate recheck, and the patches are on exactly when that release is installed."""
     import re
     from pathlib import Path
@@ -292,11 +292,11 @@ def test_numba_start_up_patches_follow_the_locked_numba():
     import numba
     from numba.core import caching, codegen
 
-    from workflow.core import sgm_kernels
+    from workflow.core import numba_startup
 
     lock = (Path(__file__).resolve().parents[1] / "requirements.lock").read_text()
     pinned = re.search(r"^numba==(\S+)$", lock, re.M).group(1)
-    assert pinned == sgm_kernels.PATCHED_NUMBA
-    on = numba.__version__ == sgm_kernels.PATCHED_NUMBA
+    assert pinned == numba_startup.PATCHED_NUMBA
+    on = numba.__version__ == numba_startup.PATCHED_NUMBA
     assert getattr(caching.Cache.load_overload, "without_refresh", False) is on
     assert getattr(codegen.JitEngine, "symbols_on_demand", False) is on
