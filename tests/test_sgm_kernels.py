@@ -300,3 +300,24 @@ def test_numba_start_up_patches_follow_the_locked_numba():
     on = numba.__version__ == numba_startup.PATCHED_NUMBA
     assert getattr(caching.Cache.load_overload, "without_refresh", False) is on
     assert getattr(codegen.JitEngine, "symbols_on_demand", False) is on
+
+
+def test_kernels_import_in_a_process_with_threads_running():
+    """Where other threads run (a dask worker, a GUI), the scipy-free import of numba is skipped
+    (its import block is process-wide); the release check must still find numba, and the
+    kernels must import and run."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import threading, time\n"
+            "t = threading.Thread(target=time.sleep, args=(2,)); t.start()\n"
+            "import numpy as np\n"
+            "from workflow.core import sgm_kernels\n"
+            "from numba import njit\n"
+            "print(sgm_kernels.BIG, njit(lambda a: a.sum())(np.arange(3)))\n")
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True,
+                         env={**__import__("os").environ, "PYTHONPATH": str(root)}, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["30000", "3"]
