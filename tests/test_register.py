@@ -184,6 +184,24 @@ def test_registration_is_metric_and_matches_the_true_poses(registered):
 
 
 @pytest.mark.slow
+def test_sift_peak_threshold_reaches_colmap(registered, tmp_path):
+    """`peak_threshold` is COLMAP's SIFT detection threshold: a higher one detects fewer, so
+    the same captures give fewer triangulated points (the option would otherwise do nothing)."""
+    from workflow.stages import register
+
+    result, _, poses, _, tmp = registered
+    ctx = stage_context(register, tmp_path, list(poses), {"rectify": tmp / "rectify",
+                                                          "synth": tmp / "synth"},
+                        max_features=2000, peak_threshold=0.02)
+    register.SPEC.run(ctx)
+    high = json.loads((ctx.out / "registration.json").read_text())
+    # 0.02 is three times COLMAP's default: far fewer features pass it, so no tolerance is
+    # needed beyond "fewer"
+    assert 0 < high["num_points3D"] < result["num_points3D"], (high["num_points3D"],
+                                                                result["num_points3D"])
+
+
+@pytest.mark.slow
 def test_fuse_stage_makes_one_closed_mesh_without_the_failed_capture(registered):
     from workflow.core.fit.sphere import fit_sphere
     from workflow.core.fuse import is_closed

@@ -44,6 +44,14 @@ class RegisterOptions:
     """Feature, matching and mapping options of the registration (YAML ``stages.register``)."""
 
     max_features: int = param(8192, "most SIFT features per image", min=100)
+    # COLMAP's own default (0.02 / 3). Lower gives more, weaker features. On the turntable 0.003,
+    # 0.004 and 0.005 each brought every box edge within 0.1 % (edge 2: -0.18 % at this value),
+    # but on tests/test_register.py's captures 0.004 put the camera centres 5.3 mm RMS off the
+    # truth instead of 3.0 mm: no value wins on both, so COLMAP's stays (docs/multiview.md
+    # "The SIFT threshold and the poses' weak direction").
+    peak_threshold: float = param(0.02 / 3, "SIFT detection threshold on the difference of "
+                                  "Gaussians (image scaled to 0-1; lower: more, weaker "
+                                  "features)", min=1e-4, max=0.1)
     max_ratio: float = param(0.8, "SIFT ratio test: best / second-best descriptor distance",
                              min=0.1, max=1.0)
     min_num_matches: int = param(15, "fewest verified matches for an image pair to count",

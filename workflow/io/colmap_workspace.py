@@ -99,6 +99,7 @@ def reconstruct(captures: list[StereoCapture], groups: list[int],
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = options.num_threads
     extraction.sift.max_num_features = options.max_features
+    extraction.sift.peak_threshold = options.peak_threshold
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = "PINHOLE"
     reader.mask_path = str(ws / "masks")
