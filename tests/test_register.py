@@ -129,6 +129,35 @@ def test_feature_mask_blanks_the_black_border_and_a_margin_beyond_it():
     assert set(np.unique(mask)) == {0, 255}
 
 
+class _Model:
+    """The three numbers best_model reads of a pycolmap.Reconstruction."""
+
+    def __init__(self, frames, points, error):
+        self.frames, self.points, self.error = frames, points, error
+
+    def num_reg_frames(self):
+        return self.frames
+
+    def num_points3D(self):
+        return self.points
+
+    def compute_mean_reprojection_error(self):
+        return self.error
+
+
+def test_best_model_registers_most_then_explains_best():
+    from workflow.io.colmap_workspace import best_model
+
+    assert best_model([]) is None
+    few = _Model(4, 900, 0.10)          # lowest error, but a frame short: never kept
+    worse = _Model(5, 800, 0.19)
+    best = _Model(5, 760, 0.14)
+    assert best_model([few, worse, best]) is best
+    # equal error (to 1e-6 px): the model with more points
+    twin = _Model(5, 770, 0.14 + 1e-8)
+    assert best_model([best, twin]) is twin
+
+
 def test_similarity_fit_recovers_a_known_transform():
     rng = np.random.RandomState(3)
     src = rng.uniform(-100, 100, (20, 3))
@@ -167,11 +196,14 @@ def test_registration_is_metric_and_matches_the_true_poses(registered):
     assert abs(s - 1) < 3e-3, s
     # the stage's own truth check finds the same: metric scale to the same 0.3 %
     assert abs(result["truth"]["scale"] - 1) < 3e-3, result["truth"]
-    # after the similarity, camera centres within 4 mm RMS (0.8 % of the 480 mm orbit radius;
-    # measured 3.0 mm with 2000 SIFT features on 320x240 images; without it the reference
-    # camera's own orientation error, ~0.3 deg at f = 320 px, adds a few mm at 400 mm)
+    # after the similarity, camera centres within 2 mm RMS (0.4 % of the 480 mm orbit radius).
+    # One run of the mapper lands in one of several minima on this small orbit: seeds 0-3 gave
+    # 3.0, 2.5, 0.4 and 9.9 mm (each fully converged); the default 4 starts keep the model with
+    # the lowest reprojection error, measured 0.36 mm here and 0.4-1.2 mm at SIFT thresholds
+    # 0.003-0.0067 (docs/multiview.md "Several starts of the mapper"), so 2 mm fails a single
+    # start at seed 0 and leaves the kept model's spread room
     res = true_c - (s * est_c @ R.T + t)
-    assert np.sqrt((res ** 2).sum(axis=1).mean()) < 4.0
+    assert np.sqrt((res ** 2).sum(axis=1).mean()) < 2.0
     for c in ok.values():
         # the rig is fixed in the mapper, so the model baseline is the calibration's exactly
         np.testing.assert_allclose(c["baseline_model_mm"], B_MM, rtol=1e-9)

@@ -46,9 +46,11 @@ class RegisterOptions:
     max_features: int = param(8192, "most SIFT features per image", min=100)
     # COLMAP's own default (0.02 / 3). Lower gives more, weaker features. On the turntable 0.003,
     # 0.004 and 0.005 each brought every box edge within 0.1 % (edge 2: -0.18 % at this value),
-    # but on tests/test_register.py's captures 0.004 put the camera centres 5.3 mm RMS off the
-    # truth instead of 3.0 mm: no value wins on both, so COLMAP's stays (docs/multiview.md
-    # "The SIFT threshold and the poses' weak direction").
+    # and 0.002 did not (-0.10 %): the edges move by about 0.1 % with the feature set, a spread
+    # rather than a trend, and a value read off the project scored against its truth would be
+    # fitted to it, so COLMAP's stays (docs/multiview.md "The SIFT threshold and the poses'
+    # weak direction"). (That 0.004 put tests/test_register.py's camera centres 5.3 mm off was
+    # the mapper's seed, not the threshold: "Several starts of the mapper".)
     peak_threshold: float = param(0.02 / 3, "SIFT detection threshold on the difference of "
                                   "Gaussians (image scaled to 0-1; lower: more, weaker "
                                   "features)", min=1e-4, max=0.1)
@@ -59,6 +61,9 @@ class RegisterOptions:
     init_min_num_inliers: int = param(100, "fewest inliers of the initial image pair", min=10)
     abs_pose_min_num_inliers: int = param(30, "fewest 2-D/3-D inliers to register an image",
                                           min=6)
+    starts: int = param(4, "runs of COLMAP's incremental mapper on the same features, with "
+                        "seeds seed, seed + 1, ...; the model with the most registered frames "
+                        "and then the lowest mean reprojection error is kept", min=1, max=32)
     num_threads: int = param(1, "threads for SIFT, matching and mapping (1 keeps the result "
                              "deterministic; -1: all cores)", min=-1)
 

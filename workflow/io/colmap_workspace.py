@@ -115,9 +115,31 @@ def reconstruct(captures: list[StereoCapture], groups: list[int],
     matching.num_threads = options.num_threads
     matching.sift.max_ratio = options.max_ratio
     pycolmap.match_exhaustive(db_path, matching_options=matching, device=pycolmap.Device.cpu)
-    models_dir = ws / "sparse"
-    models_dir.mkdir(exist_ok=True)
-    models = pycolmap.incremental_mapping(db_path, image_dir, models_dir,
-                                          options=_pipeline_options(options, seed))
-    return max(models.values(), key=lambda r: (r.num_reg_frames(), r.num_points3D()),
-               default=None)
+    # The incremental mapper's random choices (RANSAC samples, and so the order in which
+    # points are triangulated and filtered) end in different minima of the same bundle
+    # adjustment: on tests/test_register.py's orbit four seeds gave camera centres 0.4 to 9.9 mm
+    # off the truth, each fully converged, and the lower the model's mean reprojection error
+    # the nearer the truth (docs/multiview.md "Several starts of the mapper"). So the mapper
+    # runs ``starts`` times (seeds seed, seed + 1, ...) on the same features and matches and the
+    # model that explains them best is kept.
+    candidates = []
+    for k in range(options.starts):
+        models_dir = ws / f"sparse{k}"
+        models_dir.mkdir(exist_ok=True)
+        if k:   # the first run as before: the global generator as extraction and matching left it
+            pycolmap.set_random_seed(seed + k)
+        models = pycolmap.incremental_mapping(db_path, image_dir, models_dir,
+                                              options=_pipeline_options(options, seed + k))
+        candidates += [(k, r) for r in models.values()]
+    return best_model([r for _, r in candidates])
+
+
+def best_model(models):
+    """The model that registers the most frames and, among those, has the lowest mean
+    reprojection error (px), then the most points; None without models."""
+    if not models:
+        return None
+    most = max(r.num_reg_frames() for r in models)
+    full = [r for r in models if r.num_reg_frames() == most]
+    return min(full, key=lambda r: (round(r.compute_mean_reprojection_error(), 6),
+                                    -r.num_points3D()))
