@@ -31,13 +31,13 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_icp_poses import region_clouds
 from bench_pose_parts import load_poses, parts
 
 import workflow.core.fuse as core_fuse
+from workflow.core.fuse_icp import capture_pairs
 from workflow.pipeline.config import load_project
 
 
@@ -50,18 +50,7 @@ def system(pts, nrm, poses, centre, max_mm, fixed=0):
     wn = [m @ T[:3, :3].T for m, T in zip(nrm, poses)]
     A, g = np.zeros((6 * len(free),) * 2), np.zeros(6 * len(free))
     for k in free:
-        others = [j for j in range(n) if j != k]
-        owner = np.concatenate([np.full(len(world[j]), j) for j in others])
-        start = dict(zip(others, np.cumsum([0] + [len(world[j]) for j in others])))
-        d, idx = cKDTree(np.concatenate([world[j] for j in others])).query(
-            world[k], distance_upper_bound=max_mm, workers=1)
-        ok = np.isfinite(d)
-        for j in others:
-            sel = ok.copy()
-            sel[ok] = owner[idx[ok]] == j
-            if not sel.any():
-                continue
-            qi = idx[sel] - start[j]
+        for j, sel, qi in capture_pairs(world, k, max_mm)[1]:
             x, q, m = world[k][sel], world[j][qi], wn[j][qi]
             r = np.sum(m * (x - q), axis=1)
             Jk = np.c_[np.cross(x - centre, m), m]

@@ -308,11 +308,13 @@ def trust_causes(trusted_own: np.ndarray, trusted: np.ndarray, source: np.ndarra
     """(N,) uint8 index into :data:`TRUST_CAUSES` for each point: ``trusted_own`` by its own
     sigma, ``trusted`` in the end (the ring rule added the rest), ``noise_over`` where the noise
     part alone exceeds the bound (else the straddle term did), ``source`` its source code."""
+    i = TRUST_CAUSES.index
     src = np.asarray(source).reshape(-1)
-    lost = np.where(src == 2, 2, np.where(src == 3, 3, 4))
-    cause = np.where(noise_over, lost, 5)
-    cause = np.where(trusted, 1, cause)
-    return np.where(trusted_own, 0, cause).astype(np.uint8)
+    lost = np.where(src == 2, i("plane_fill"), np.where(src == 3, i("interpolated"),
+                                                         i("match_noise")))
+    cause = np.where(noise_over, lost, i("depth_step"))
+    cause = np.where(trusted, i("ring"), cause)
+    return np.where(trusted_own, i("trusted"), cause).astype(np.uint8)
 
 
 def depth_sigma(z_mm: np.ndarray, pixel_rc: np.ndarray, source: np.ndarray,

@@ -110,8 +110,6 @@ def joint(local: list, poses: list[np.ndarray], max_distance_mm: float, fixed: i
     the last step (its fitness). Deterministic: scipy's k-d tree with one worker, numpy sums
     in a fixed order.
     """
-    from scipy.spatial import cKDTree
-
     n = len(local)
     pts = [np.asarray(p.points) for p in local]
     nrm = [np.asarray(p.normals) for p in local]
@@ -128,20 +126,8 @@ def joint(local: list, poses: list[np.ndarray], max_distance_mm: float, fixed: i
         centre = np.concatenate(world).mean(axis=0)
         pairs = []                                  # (k, j, x, q, m, w, r) per capture pair
         for k in range(n):
-            others = [j for j in range(n) if j != k]
-            label = np.concatenate([np.full(len(world[j]), j) for j in others])
-            start = {j: s for j, s in zip(others, np.cumsum([0] + [len(world[j])
-                                                                   for j in others]))}
-            d, idx = cKDTree(np.concatenate([world[j] for j in others])).query(
-                world[k], distance_upper_bound=max_distance_mm, workers=1)
-            ok = np.isfinite(d)
-            fitness[k] = float(ok.mean()) if len(ok) else 0.0
-            for j in others:
-                sel = ok.copy()
-                sel[ok] = label[idx[ok]] == j
-                if not sel.any():
-                    continue
-                q_idx = idx[sel] - start[j]
+            fitness[k], found = capture_pairs(world, k, max_distance_mm)
+            for j, sel, q_idx in found:
                 x, q, m = world[k][sel], world[j][q_idx], wn[j][q_idx]
                 wk, wj = wts[k][sel], wts[j][q_idx]
                 pairs.append((k, j, x, q, m, wk * wj / (wk + wj), np.sum(m * (x - q), axis=1)))
@@ -176,6 +162,29 @@ def joint(local: list, poses: list[np.ndarray], max_distance_mm: float, fixed: i
         if largest < tolerance_mm:
             break
     return poses, fitness
+
+
+def capture_pairs(world: list[np.ndarray], k: int, max_distance_mm: float):
+    """Each point of capture ``k`` paired with its nearest point among all the other
+    captures' (``world``: (N_j, 3) arrays in one frame) within ``max_distance_mm`` (scipy's
+    k-d tree, one worker: deterministic). Returns the share of ``k``'s points paired and, per
+    other capture ``j`` that holds partners, ``(j, sel, q_idx)``: the mask of ``k``'s points
+    paired into ``j`` and their partners' indices in ``world[j]``."""
+    from scipy.spatial import cKDTree
+
+    others = [j for j in range(len(world)) if j != k]
+    label = np.concatenate([np.full(len(world[j]), j) for j in others])
+    start = {j: s for j, s in zip(others, np.cumsum([0] + [len(world[j]) for j in others]))}
+    d, idx = cKDTree(np.concatenate([world[j] for j in others])).query(
+        world[k], distance_upper_bound=max_distance_mm, workers=1)
+    ok = np.isfinite(d)
+    found = []
+    for j in others:
+        sel = ok.copy()
+        sel[ok] = label[idx[ok]] == j
+        if sel.any():
+            found.append((j, sel, idx[sel] - start[j]))
+    return (float(ok.mean()) if len(ok) else 0.0), found
 
 
 def _rotation(w: np.ndarray) -> np.ndarray:

@@ -122,16 +122,16 @@ def reconstruct(captures: list[StereoCapture], groups: list[int],
     # the nearer the truth (docs/multiview.md "Several starts of the mapper"). So the mapper
     # runs ``starts`` times (seeds seed, seed + 1, ...) on the same features and matches and the
     # model that explains them best is kept.
-    candidates = []
+    models = []
     for k in range(options.starts):
         models_dir = ws / f"sparse{k}"
         models_dir.mkdir(exist_ok=True)
         if k:   # the first run as before: the global generator as extraction and matching left it
             pycolmap.set_random_seed(seed + k)
-        models = pycolmap.incremental_mapping(db_path, image_dir, models_dir,
-                                              options=_pipeline_options(options, seed + k))
-        candidates += [(k, r) for r in models.values()]
-    return best_model([r for _, r in candidates])
+        models += pycolmap.incremental_mapping(db_path, image_dir, models_dir,
+                                               options=_pipeline_options(options,
+                                                                         seed + k)).values()
+    return best_model(models)
 
 
 def best_model(models):
