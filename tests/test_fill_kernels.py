@@ -221,10 +221,12 @@ def test_best_line_pairs_row_index_tries_every_candidate(fractional):
     assert np.array_equal(found, np.isfinite(cost.min(1)))
 
 
-def test_window_fits_in_threads_are_the_sequential_fits():
-    """fill_trust.window_fits (draws in segment order, fits in two threads) gives each segment
-    the plane, share, inliers and span of weighted_plane called segment after segment with the
-    same generator, as mondrian.fill did before."""
+def test_window_fits_in_one_kernel_are_the_sequential_fits():
+    """fill_trust.window_fits (draws in segment order, all fits in one parallel kernel) gives
+    each segment the plane, share and span of weighted_plane called segment after segment with
+    the same generator, as mondrian.fill did before; also where the fit fails (every point at
+    one place: no candidate plane, a singular least-squares system) and where fewer than 3
+    points are inliers."""
     from workflow.core.fill_trust import plane_draws, support_span, window_fits
 
     rng = np.random.default_rng(7)
@@ -237,6 +239,12 @@ def test_window_fits_in_threads_are_the_sequential_fits():
         d[rng.random(n) < 0.3] += rng.uniform(-20, 20)
         pts.append(np.stack([x, y, d], 1))
         wts.append(rng.uniform(0, 1, n))
+    pts[4] = np.tile([[5.0, 6.0, 7.0]], (sizes[4], 1))          # degenerate: the fit fails
+    wts[4] = np.zeros(sizes[4])
+    # two places, each at disparities 0 and 100: no triple spans a plane, the least-squares
+    # plane passes through neither level, so no point is an inlier
+    pts[6] = np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 100.0], [9.0, 1.0, 0.0],
+                       [9.0, 1.0, 100.0]])[np.arange(sizes[6]) % 4]
     bounds = np.concatenate([[0], np.cumsum(sizes)])
     P_all, w_all = np.concatenate(pts), np.concatenate(wts)
     seq = np.random.default_rng(11)
@@ -245,8 +253,12 @@ def test_window_fits_in_threads_are_the_sequential_fits():
     draws = {s: plane_draws(pts[s], par) for s in range(0, len(sizes), 2)}
     got = window_fits(P_all, w_all, bounds, draws, 1.0)
     assert [g[0] for g in got] == sorted(ref)
-    for s, c, frac, inl, span in got:
+    assert np.isnan(ref[4][0]).all() and not ref[4][2].any()    # the failure is exercised
+    few = 0
+    for s, c, frac, span in got:
         c_ref, frac_ref, inl_ref = ref[s]
         assert c.tobytes() == c_ref.tobytes() and frac == frac_ref
-        assert inl.tobytes() == inl_ref.tobytes()
         assert span == (support_span(c_ref, pts[s][inl_ref]) if inl_ref.sum() >= 3 else None)
+        few += not np.isnan(c_ref[0]) and inl_ref.sum() < 3
+    assert few > 0                                  # the span-less case is exercised
+    assert window_fits(P_all, w_all, bounds, {}, 1.0) == []

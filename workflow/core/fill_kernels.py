@@ -635,3 +635,43 @@ def absorb_thin(labels, pad, imgf, n, nb8):
             if best_lab >= 0 and np.isfinite(best):
                 labels[y, x] = best_lab
     return n_thin
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def window_fits_batch(pts, wts, starts, ends, cand, cand_at, sub, sub_at, tol_px, irls):
+    """:func:`weighted_plane_fit` of many segments in one parallel call: segment ``k`` has the
+    points ``pts[starts[k]:ends[k]]`` (weights ``wts``), the candidate planes
+    ``cand[cand_at[k]:cand_at[k + 1]]`` and the scoring points ``sub[sub_at[k]:sub_at[k + 1]]``
+    (indices into its points). Returns ``(ok, planes, share, n_inliers, lo, hi)`` per segment:
+    what :func:`workflow.core.fill_trust.window_fits` makes of each fit, its plane's span
+    ``lo .. hi`` over the inliers (``c0 x + c1 y + c2``, as numpy evaluates it) where at least 3
+    are inliers. Each segment is fitted on its own, so the thread split changes nothing."""
+    m = starts.shape[0]
+    ok = np.zeros(m, np.bool_)
+    planes = np.full((m, 3), np.nan)
+    share = np.zeros(m)
+    n_in = np.zeros(m, np.int64)
+    lo = np.full(m, np.nan)
+    hi = np.full(m, np.nan)
+    for ku in numba.prange(m):
+        k = np.int64(ku)
+        P = pts[starts[k]:ends[k]]
+        good, c, frac, inl = weighted_plane_fit(P, wts[starts[k]:ends[k]],
+                                                cand[cand_at[k]:cand_at[k + 1]],
+                                                sub[sub_at[k]:sub_at[k + 1]], tol_px, irls)
+        if not good:
+            continue
+        ok[k] = True
+        planes[k, 0], planes[k, 1], planes[k, 2] = c[0], c[1], c[2]
+        share[k] = frac
+        first = True
+        for i in range(P.shape[0]):
+            if inl[i]:
+                n_in[k] += 1
+                v = c[0] * P[i, 0] + c[1] * P[i, 1] + c[2]
+                if first or v < lo[k]:
+                    lo[k] = v
+                if first or v > hi[k]:
+                    hi[k] = v
+                first = False
+    return ok, planes, share, n_in, lo, hi

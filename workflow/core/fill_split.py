@@ -13,7 +13,7 @@ segment becomes piecewise planar, each piece used only next to the matches that 
 (``split_reach_px``; farther away the segment's own plane stays) and bounded to their disparity
 span like every plane of the trusted fill.
 
-All functions are pure (numpy/SciPy, no files).
+All functions are pure (numpy/SciPy and one compiled count, no files).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import sys
 from dataclasses import dataclass
 from itertools import pairwise
 
+import numba
 import numpy as np
 
 
@@ -195,6 +196,23 @@ def nearest_zero(box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return ft[0], ft[1]
 
 
+@numba.njit(cache=True, nogil=True)
+def _left_out(pts, bounds, planes, interior, strip_px, tol_px):
+    """Per segment, its matches ``pts[bounds[s]:bounds[s + 1]]`` (x, y, d) on ``interior``
+    pixels at ``x >= strip_px`` that its plane leaves out (``|c0 x + c1 y + c2 - d| >= tol_px``,
+    evaluated as :func:`_residuals` does; none for a NaN plane): no H x W or per-match
+    temporaries (at 6 MP those were 0.3 GB)."""
+    out = np.zeros(len(bounds) - 1, np.int64)
+    for s in range(len(bounds) - 1):
+        c0, c1, c2 = planes[s, 0], planes[s, 1], planes[s, 2]
+        for i in range(bounds[s], bounds[s + 1]):
+            x, y, d = pts[i, 0], pts[i, 1], pts[i, 2]
+            if interior[np.int64(y), np.int64(x)] and x >= strip_px and \
+                    abs(c0 * x + c1 * y + c2 - d) >= tol_px:
+                out[s] += 1
+    return out
+
+
 def split_segments(pts, bounds, wts, planes, wplanes, need, seed: int, interior,
                    strip_px: float, *, max_planes: int, opts) -> list[Split]:
     """:class:`Split` of every segment whose plane is its window plane and whose matches lie on
@@ -212,7 +230,15 @@ def split_segments(pts, bounds, wts, planes, wplanes, need, seed: int, interior,
     out = []
     with np.errstate(invalid="ignore"):
         is_window = np.all(planes == wplanes, axis=1)
-    for s in np.flatnonzero(is_window & (np.diff(bounds) >= 2 * need)):
+    todo = np.flatnonzero(is_window & (np.diff(bounds) >= 2 * need))
+    # per segment, the inner matches (below) that its plane leaves out: where they are fewer
+    # than max(need, 3), split_planes finds no second plane and draws no random number, so
+    # those segments (most of a textured image's) are passed over here, with the same result
+    left = _left_out(pts, np.asarray(bounds, np.int64), np.ascontiguousarray(planes, np.float64),
+                     np.ascontiguousarray(interior, np.bool_), float(strip_px), float(tol))
+    todo = todo[left[todo] >= np.maximum(need[todo].astype(np.int64), 3)] if max_planes > 1 \
+        else todo[:0]
+    for s in todo:
         P = pts[bounds[s]:bounds[s + 1]]
         inner = interior[P[:, 1].astype(np.int64), P[:, 0].astype(np.int64)] & \
             (P[:, 0] >= strip_px)

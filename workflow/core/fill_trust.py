@@ -112,30 +112,36 @@ def plane_fit(P: np.ndarray, w: np.ndarray, cand: np.ndarray, sub: np.ndarray, *
 
 
 def window_fits(pts, wts, bounds, draws: dict, tol_px: float):
-    """``(segment, plane, share, inliers, span)`` for the segments of ``draws`` (their
+    """``(segment, plane, share, span)`` for the segments of ``draws`` (their
     :func:`plane_draws`), in their order: :func:`plane_fit` of the points ``pts[bounds[s]:
     bounds[s + 1]]`` and, where at least 3 are inliers, the :func:`support_span` of those (else
-    None). Two threads fit halves of the points (the kernel releases the GIL; the random draws
-    are made, so the order of the fits changes nothing)."""
+    None). One parallel kernel fits them all (``fill_kernels.window_fits_batch``; the random
+    draws are made, so the order of the fits changes nothing; tests/test_fill_kernels.py
+    checks it against :func:`plane_fit` one segment at a time)."""
+    from .fill_kernels import window_fits_batch
+
     items = list(draws.items())
-
-    def fit(part):
-        out = []
-        for s, (cand, sub) in part:
-            P = pts[bounds[s]:bounds[s + 1]]
-            c, frac, inl = plane_fit(P, wts[bounds[s]:bounds[s + 1]], cand, sub, tol_px=tol_px)
-            out.append((s, c, frac, inl, support_span(c, P[inl]) if inl.sum() >= 3 else None))
-        return out
-
-    sizes = np.cumsum([bounds[s + 1] - bounds[s] for s, _ in items])
-    if len(items) < 64:
-        return fit(items)
-    half = int(np.searchsorted(sizes, sizes[-1] / 2))
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(1) as pool:
-        second = pool.submit(fit, items[half:])
-        return fit(items[:half]) + second.result()
+    if not items:
+        return []
+    seg = np.array([s for s, _ in items], np.int64)
+    starts, ends = np.asarray(bounds)[seg], np.asarray(bounds)[seg + 1]
+    cands = [np.asarray(c, np.float64).reshape(-1, 3) for _, (c, _) in items]
+    subs = [np.arange(e - b) if sub is None else np.asarray(sub)
+            for (_, (_, sub)), b, e in zip(items, starts, ends)]
+    cand_at = np.concatenate([[0], np.cumsum([len(c) for c in cands])]).astype(np.int64)
+    sub_at = np.concatenate([[0], np.cumsum([len(x) for x in subs])]).astype(np.int64)
+    ok, planes, share, n_in, lo, hi = window_fits_batch(
+        np.ascontiguousarray(pts, np.float64), np.ascontiguousarray(wts, np.float64),
+        starts.astype(np.int64), ends.astype(np.int64), np.concatenate(cands),
+        cand_at, np.concatenate(subs).astype(np.int64), sub_at, float(tol_px), 3)
+    out = []
+    for k, s in enumerate(seg):
+        if not ok[k]:
+            out.append((int(s), np.full(3, np.nan), 0.0, None))
+            continue
+        span = (float(lo[k]), float(hi[k])) if n_in[k] >= 3 else None
+        out.append((int(s), planes[k].copy(), float(share[k]), span))
+    return out
 
 
 def plane_values(c: np.ndarray, x, y):

@@ -551,7 +551,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
             c, frac = ransac_plane(P, rng, tol_px=opts.plane_tol_px)
             if frac >= opts.min_inliers:
                 wplanes[s] = c
-    for s, c, frac, inl, span in ft.window_fits(pts, wts, bounds, draws, opts.plane_tol_px):
+    for s, c, frac, span in ft.window_fits(pts, wts, bounds, draws, opts.plane_tol_px):
         # sparse support (below the 5 % of seed 004) must agree on one plane far more
         sparse = bounds[s + 1] - bounds[s] < 0.05 * area[s]
         if frac >= (opts.sparse_inliers if sparse else opts.min_inliers) and span is not None:
