@@ -75,3 +75,49 @@ def test_stage_output_stays_in_the_match_search_range(tmp_path):
         planefill.SPEC.run(ctx)
         dense = read_pfm(ctx.out / "cap" / "disparity.pfm")
         assert np.isfinite(dense).all() and dense.min() >= 20 and dense.max() < 40
+
+
+_FORKED_FILL = r"""
+import sys
+import numpy as np, cv2
+from workflow.core.sgm import semi_global
+from workflow.core.mondrian import fill
+from workflow.io.workers import parallel_map
+
+def pair(seed):
+    rng = np.random.RandomState(seed)
+    tex = cv2.GaussianBlur(rng.uniform(0, 255, (160, 260)).astype(np.float32), (0, 0), 1.5)
+    tex = cv2.normalize(tex, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    grey = np.ascontiguousarray(tex[:, 4:244]), np.ascontiguousarray(tex[:, 12:252])
+    return tuple(cv2.cvtColor(g, cv2.COLOR_GRAY2BGR) for g in grey)
+
+def job(left, right, d, c):
+    dense, _ = fill(left, right, d, c, 0, 31)
+    return float(np.median(dense))
+
+jobs = []
+for seed in (1, 2):          # the parent runs the matcher (numba's parallel kernels) first
+    left, right = pair(seed)
+    jobs.append((left, right, *semi_global(left, right, 0, 32)))
+print(parallel_map(job, jobs, workers=2))
+"""
+
+
+@pytest.mark.slow
+def test_fill_runs_in_forked_workers_after_the_matcher():
+    """The planefill stage fills its captures in forked workers (io/workers.py) after the match
+    stage ran numba's parallel kernels in the same process. With numba's OpenMP threading layer
+    a forked child that opens a parallel region aborts ("fork() called from a process already
+    using GNU OpenMP"), so no kernel the fill calls may be ``parallel=True``: the fill's batched
+    plane fits once were, and the Bumblebee2 project's planefill stage died with
+    BrokenProcessPool."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    run = subprocess.run([sys.executable, "-c", _FORKED_FILL], capture_output=True, text=True,
+                         cwd=repo, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    medians = eval(run.stdout.strip().splitlines()[-1])
+    assert [round(m) for m in medians] == [8, 8]          # both pairs: d = 12 - 4 = 8 px

@@ -203,7 +203,8 @@ def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, mi
             ys, xs = ys[::step], xs[::step]
         zb = _front_in_right(dense, np.isin(labels, members))
         # behind the contours it touches: at most the lowest disparity on them
-        hi = min(float(ends[contours][..., 2].min()) + tol_px, max_disp)
+        hi = min(float(ends[contours][..., 2].min()) + tol_px, max_disp) if len(contours) \
+            else max_disp
         ds = np.arange(np.ceil(min_disp), np.floor(hi) + 1)
         if len(ds) < 3:
             continue
@@ -218,7 +219,12 @@ def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, mi
         best = float(ds[k]) + (0.5 * (a - c) / den if den > 0 else 0.0)
         # the sweep's value against the plane, on the pixels both see: the paired difference
         # must stand out of the pixels' noise (z_min standard errors) and be gain of the cost
-        cb, sb = _cost(L, R, ys, xf, best, zb)
+        # the sweep's side of the test at its whole-pixel minimum: the right view interpolated
+        # at a fraction t of a pixel averages two pixels' noise, which lowers the colour
+        # difference on a wall of noise alone by up to 13 % at t = 0.5 (a plane's pixels mix
+        # every t), so the refined value, compared at its fraction, would beat a right plane by
+        # the interpolation alone (a slanted wall of one colour: by 2.6 %, z above 8)
+        cb, sb = _cost(L, R, ys, xf, float(ds[k]), zb)
         cn, sn = _cost(L, R, ys, xf, dense[ys, xs].astype(np.float64), zb)
         both = sb & sn
         diff = (cn - cb)[both]

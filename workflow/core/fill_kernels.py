@@ -637,15 +637,17 @@ def absorb_thin(labels, pad, imgf, n, nb8):
     return n_thin
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
+@_jit
 def window_fits_batch(pts, wts, starts, ends, cand, cand_at, sub, sub_at, tol_px, irls):
-    """:func:`weighted_plane_fit` of many segments in one parallel call: segment ``k`` has the
-    points ``pts[starts[k]:ends[k]]`` (weights ``wts``), the candidate planes
-    ``cand[cand_at[k]:cand_at[k + 1]]`` and the scoring points ``sub[sub_at[k]:sub_at[k + 1]]``
-    (indices into its points). Returns ``(ok, planes, share, n_inliers, lo, hi)`` per segment:
-    what :func:`workflow.core.fill_trust.window_fits` makes of each fit, its plane's span
-    ``lo .. hi`` over the inliers (``c0 x + c1 y + c2``, as numpy evaluates it) where at least 3
-    are inliers. Each segment is fitted on its own, so the thread split changes nothing."""
+    """:func:`weighted_plane_fit` of many segments in one call (serial, without the GIL; the
+    fill runs in forked workers, where no ``parallel=True`` kernel may run: fill_border.py's
+    ``_serial_census``): segment ``k`` has the points ``pts[starts[k]:ends[k]]`` (weights
+    ``wts``), the candidate planes ``cand[cand_at[k]:cand_at[k + 1]]`` and the scoring points
+    ``sub[sub_at[k]:sub_at[k + 1]]`` (indices into its points). Returns ``(ok, planes, share,
+    n_inliers, lo, hi)`` per segment: what :func:`workflow.core.fill_trust.window_fits` makes of
+    each fit, its plane's span ``lo .. hi`` over the inliers (``c0 x + c1 y + c2``, as numpy
+    evaluates it) where at least 3 are inliers. Each segment is fitted on its own, so the
+    split among threads changes nothing."""
     m = starts.shape[0]
     ok = np.zeros(m, np.bool_)
     planes = np.full((m, 3), np.nan)
@@ -653,8 +655,7 @@ def window_fits_batch(pts, wts, starts, ends, cand, cand_at, sub, sub_at, tol_px
     n_in = np.zeros(m, np.int64)
     lo = np.full(m, np.nan)
     hi = np.full(m, np.nan)
-    for ku in numba.prange(m):
-        k = np.int64(ku)
+    for k in range(m):
         P = pts[starts[k]:ends[k]]
         good, c, frac, inl = weighted_plane_fit(P, wts[starts[k]:ends[k]],
                                                 cand[cand_at[k]:cand_at[k + 1]],

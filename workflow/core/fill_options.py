@@ -90,9 +90,12 @@ class FillOptions:
                                "fronto-parallel sweep behind those edges when the sweep's mean "
                                "colour difference is lower than its plane's by this share "
                                "(relative; 0: any lower; negative: off)", min=-1.0, max=0.9)
-    behind_share: float = param(0.5, "trusted: the share of such a plane's owned edge rows that "
-                                "must lie on the neighbour's plane too for the sweep to be tried",
-                                min=0.0, max=1.0, internal=True)
+    behind_share: float = param(0.0, "trusted: the share of such a plane's owned edge rows that "
+                                "must lie on the neighbour's plane too for the sweep to be tried "
+                                "(0: every untextured edge plane that owns an edge is tried and "
+                                "the sweep's evidence test decides; 0.5 missed the walls of "
+                                "resampled views: docs/planefill.md, \"Walls of resampled "
+                                "views\")", min=0.0, max=1.0, internal=True)
     behind_z: float = param(8.0, "trusted: the sweep's value replaces the plane only when their "
                             "paired per-pixel cost difference is this many standard errors above "
                             "zero (neighbouring pixels' costs are correlated, so well above the "

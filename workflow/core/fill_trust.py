@@ -115,9 +115,10 @@ def window_fits(pts, wts, bounds, draws: dict, tol_px: float):
     """``(segment, plane, share, span)`` for the segments of ``draws`` (their
     :func:`plane_draws`), in their order: :func:`plane_fit` of the points ``pts[bounds[s]:
     bounds[s + 1]]`` and, where at least 3 are inliers, the :func:`support_span` of those (else
-    None). One parallel kernel fits them all (``fill_kernels.window_fits_batch``; the random
-    draws are made, so the order of the fits changes nothing; tests/test_fill_kernels.py
-    checks it against :func:`plane_fit` one segment at a time)."""
+    None). One compiled call per half of the points fits them, in two threads
+    (``fill_kernels.window_fits_batch``, without the GIL; the random draws are made, so the
+    order of the fits changes nothing; tests/test_fill_kernels.py checks it against
+    :func:`plane_fit` one segment at a time)."""
     from .fill_kernels import window_fits_batch
 
     items = list(draws.items())
@@ -130,10 +131,26 @@ def window_fits(pts, wts, bounds, draws: dict, tol_px: float):
             for (_, (_, sub)), b, e in zip(items, starts, ends)]
     cand_at = np.concatenate([[0], np.cumsum([len(c) for c in cands])]).astype(np.int64)
     sub_at = np.concatenate([[0], np.cumsum([len(x) for x in subs])]).astype(np.int64)
-    ok, planes, share, n_in, lo, hi = window_fits_batch(
-        np.ascontiguousarray(pts, np.float64), np.ascontiguousarray(wts, np.float64),
-        starts.astype(np.int64), ends.astype(np.int64), np.concatenate(cands),
-        cand_at, np.concatenate(subs).astype(np.int64), sub_at, float(tol_px), 3)
+    args = (np.ascontiguousarray(pts, np.float64), np.ascontiguousarray(wts, np.float64))
+    flat = (np.concatenate(cands), np.concatenate(subs).astype(np.int64))
+    starts, ends = starts.astype(np.int64), ends.astype(np.int64)
+
+    def fit(a, b):
+        return window_fits_batch(*args, starts[a:b], ends[a:b], flat[0], cand_at[a:b + 1],
+                                 flat[1], sub_at[a:b + 1], float(tol_px), 3)
+
+    # two threads fit halves of the points (the kernel releases the GIL)
+    sizes = np.cumsum(ends - starts)
+    half = int(np.searchsorted(sizes, sizes[-1] / 2)) if len(items) >= 64 else len(items)
+    if half >= len(items):
+        parts = [fit(0, len(items))]
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(1) as pool:
+            second = pool.submit(fit, half, len(items))
+            parts = [fit(0, half), second.result()]
+    ok, planes, share, n_in, lo, hi = (np.concatenate(x) for x in zip(*parts))
     out = []
     for k, s in enumerate(seg):
         if not ok[k]:
