@@ -169,6 +169,44 @@ def sweep_costs(L, R, ys, xf, ds, zb):
     return out
 
 
+def _row_gradient(img: np.ndarray) -> np.ndarray:
+    """The horizontal derivative (3 x 3 Sobel, per channel, float32) of an H x W x C image."""
+    import cv2
+
+    return np.ascontiguousarray(np.stack(
+        [cv2.Sobel(np.ascontiguousarray(img[..., c]), cv2.CV_32F, 1, 0, ksize=3)
+         for c in range(img.shape[2])], -1))
+
+
+def _located(L, R, GL, GR, ys, xf, ds, zb, z_min):
+    """``(k, costs)``: the sweep's minimum (index into ``ds``) and the curve it came from.
+
+    The colour sweep's minimum, unless the sweep of the views' horizontal derivatives (``GL``,
+    ``GR``) has its minimum elsewhere and the derivatives prefer it to the colour's by
+    ``z_min`` standard errors (paired per pixel, on the pixels both see). Colour differences
+    carry what the two cameras add that is not the scene: an offset (taken out) but also each
+    camera's own vignetting, whose difference moves the colour minimum by the sub-pixel phase
+    of the views' resampling (Midd1's wall at 16-18 px under shifts of 0-0.5 px; truth 18.7).
+    The derivative along the row keeps the wall's structure that fixes a disparity and drops
+    slow per-view changes, its minimum stays at 19 px; but on a wall whose shading is very slow
+    it is noise (the lamp-lit wall of tests/test_fill_behind.py), where colour decides."""
+    d64 = ds.astype(np.float64)
+    costs = sweep_costs(L, R, ys, xf, d64, zb)
+    k = int(np.argmin(costs))
+    g_costs = sweep_costs(GL, GR, ys, xf, d64, zb)
+    kg = int(np.argmin(g_costs))
+    if kg == k or not np.isfinite(g_costs[kg]) or not 0 < kg < len(ds) - 1:
+        return k, costs
+    cg, sg = _cost(GL, GR, ys, xf, float(ds[kg]), zb)
+    cc, sc = _cost(GL, GR, ys, xf, float(ds[k]), zb)
+    both = sg & sc
+    diff = (cc - cg)[both]
+    if len(diff) < 50:
+        return k, costs
+    z = diff.mean() / max(diff.std() / np.sqrt(len(diff)), 1e-9)
+    return (kg, g_costs) if z >= z_min else (k, costs)
+
+
 def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, min_disp, max_disp,
                  opts=None, plane_code=2, max_pts=200000, min_px=500):
     """Re-place the untextured units that only occluding edges support (module doc).
@@ -192,6 +230,7 @@ def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, mi
     R = right.astype(np.float32)
     if L.ndim == 2:
         L, R = L[..., None], R[..., None]
+    GL, GR = _row_gradient(L), _row_gradient(R)
     ends = E.ends
     for members, contours in units:
         m = np.isin(labels, members) & (source == plane_code)
@@ -209,8 +248,7 @@ def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, mi
         if len(ds) < 3:
             continue
         xf = xs.astype(np.float64)
-        costs = sweep_costs(L, R, ys, xf, ds.astype(np.float64), zb)
-        k = int(np.argmin(costs))
+        k, costs = _located(L, R, GL, GR, ys, xf, ds, zb, z_min)
         if not np.isfinite(costs[k]) or not 0 < k < len(ds) - 1:
             guessed |= m      # the lowest cost at an end of the sweep: no minimum, no evidence
             continue
