@@ -84,12 +84,12 @@ class FillOptions:
                              "left-border zone whose partner lies left of the right image); "
                              "occlusion (that zone and pixels occluded next to a depth edge)",
                              choices=("none", "border", "occlusion"))
-    behind_gain: float = param(0.0, "trusted: an untextured segment whose edge plane only passes "
-                               "through edges that lie on the plane of the segment beside them "
-                               "(occluding contours of objects in front) is placed by a "
-                               "fronto-parallel sweep behind those edges when the sweep's mean "
-                               "colour difference is lower than its plane's by this share "
-                               "(relative; 0: any lower; negative: off)", min=-1.0, max=0.9)
+    behind_gain: float = param(0.0, "trusted: an untextured segment whose plane comes from its "
+                               "edges (a wall seen between objects in front of it) is placed "
+                               "by a fronto-parallel sweep behind the contours of theirs it "
+                               "passes through when the sweep's mean colour difference is lower "
+                               "than its plane's by this share (relative; 0: any lower; "
+                               "negative: off)", min=-1.0, max=0.9)
     behind_share: float = param(0.0, "trusted: the share of such a plane's owned edge rows that "
                                 "must lie on the neighbour's plane too for the sweep to be tried "
                                 "(0: every untextured edge plane that owns an edge is tried and "
