@@ -6,16 +6,20 @@ a plane of the wall that passes through them (a ramp from one object's contour t
 explains the edges exactly as well as a wall behind all of them. Such an edge is evidence of the
 nearer segment's depth only; for the farther one it says that it lies behind.
 
-:func:`behind_walls` finds the edge planes that own no edge of their own (every edge the plane
-passes through also lies on the plane of the segment on the other side) and tests them against
-the image itself: a fronto-parallel sweep, over the disparities behind every edge of the segment,
-of the mean colour difference between the segment's left pixels and the right view at ``x - d``,
+:func:`behind_walls` takes the untextured units whose plane owns edges (with ``behind_share``
+of their rows also on the plane of the segment on the other side: 0, every such unit, since
+docs/planefill.md "Walls of resampled views"; those shared edges are the contours the unit must
+lie behind) and tests their planes against the image itself: a fronto-parallel sweep, over the
+disparities behind those contours (the whole range where there are none), of the mean colour
+difference between the segment's left pixels and the right view at ``x - d``,
 where a pixel whose partner is covered by a nearer surface (the dense map warped into the right
 view) or lies outside the right image is left out. Window costs (census, a 5x5 box) are flat on
 such a wall; summed over the whole segment the slow shading of a real wall is not, and its minimum
 places the wall (docs/planefill.md, "Walls behind everything"). The sweep's value replaces the
 plane only where it explains the pixels better than the plane does by ``gain`` (relative); where it
-does not, the evidence is absent and the plane stays, reported as a guess.
+does not, the evidence is absent and the plane stays, reported as a guess. The minimum is located
+by the views' horizontal derivatives where they are sure of it (:func:`_located`), by colour
+elsewhere; the test is in colour, at the whole-pixel minimum.
 """
 
 from __future__ import annotations
@@ -209,7 +213,7 @@ def _located(L, R, GL, GR, ys, xf, ds, zb, z_min):
 
 def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, min_disp, max_disp,
                  opts=None, plane_code=2, max_pts=200000, min_px=500):
-    """Re-place the untextured units that only occluding edges support (module doc).
+    """Re-place the untextured units whose edge planes the image contradicts (module doc).
 
     ``dense``/``source``: the composed map and its sources (only pixels with ``plane_code`` are
     changed; ``opts``: :class:`FillOptions`, its ``behind_*`` fields). A unit's value is the minimum of the sweep over ``[min_disp, lowest contour]``; it
