@@ -262,3 +262,56 @@ def test_window_fits_in_one_kernel_are_the_sequential_fits():
         few += not np.isnan(c_ref[0]) and inl_ref.sum() < 3
     assert few > 0                                  # the span-less case is exercised
     assert window_fits(P_all, w_all, bounds, {}, 1.0) == []
+
+
+def _numpy_background(disp, valid):
+    """mondrian.background_fill's rows as numpy wrote them before the kernel (the reference)."""
+    h, w = disp.shape
+    cols = np.arange(w, dtype=np.int32)[None]
+    left = np.maximum.accumulate(np.where(valid, cols, -1), axis=1)
+    right = np.minimum.accumulate(np.where(valid, cols, w)[:, ::-1], axis=1)[:, ::-1]
+    rows = np.arange(h)[:, None]
+    big = np.float32(np.inf)
+    dl = np.where(left >= 0, disp[rows, left.clip(0, w - 1)], big)
+    dr = np.where(right < w, disp[rows, right.clip(0, w - 1)], big)
+    return np.where(valid, disp, np.minimum(dl, dr)).astype(np.float32)
+
+
+def test_row_background_is_the_numpy_one():
+    """fill_kernels.row_background: each invalid pixel the smaller of its row's nearest valid
+    values left and right (inf where a row has none on a side), the same bytes as the numpy
+    code it replaced; rows with no valid pixel stay inf."""
+    rng = np.random.default_rng(5)
+    disp = rng.uniform(0, 60, (40, 73)).astype(np.float32)
+    valid = rng.random((40, 73)) < 0.3
+    valid[3] = False                                   # a row without any valid pixel
+    valid[7, :5] = False
+    valid[7, 5] = True                                 # nothing valid to its left
+    got = fk.row_background(disp, valid)
+    assert got.tobytes() == _numpy_background(disp, valid).tobytes()
+    assert np.isinf(got[3]).all() and (got[7, :5] == disp[7, 5]).all()
+
+
+def test_plane_counts_are_the_numpy_counts():
+    """fill_split.plane_counts: per segment, its masked matches within tol of its plane and
+    those beyond, as numpy's residuals count them (mondrian._inliers, fill_split._residuals);
+    a NaN plane counts in neither, unmasked matches and those left of the strip not at all."""
+    from workflow.core.fill_split import _residuals, plane_counts
+
+    rng = np.random.default_rng(9)
+    sizes = rng.integers(0, 60, 12)
+    bounds = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    n = int(bounds[-1])
+    pts = np.stack([rng.integers(0, 50, n), rng.integers(0, 30, n),
+                    rng.uniform(0, 20, n)], 1).astype(np.float64)
+    planes = np.stack([rng.normal(0, 0.1, 12), rng.normal(0, 0.1, 12),
+                       rng.uniform(0, 20, 12)], 1)
+    planes[3] = np.nan
+    interior = rng.random((30, 50)) < 0.7
+    on, off = plane_counts(pts, bounds, planes, interior, 10.0, 1.5)
+    for s in range(12):
+        P = pts[bounds[s]:bounds[s + 1]]
+        m = interior[P[:, 1].astype(int), P[:, 0].astype(int)] & (P[:, 0] >= 10.0)
+        r = _residuals(planes[s][None], P[m])[0]
+        assert on[s] == int((r < 1.5).sum()) and off[s] == int((r >= 1.5).sum())
+    assert on[3] == off[3] == 0 and on.sum() > 0 and off.sum() > 0

@@ -676,3 +676,24 @@ def window_fits_batch(pts, wts, starts, ends, cand, cand_at, sub, sub_at, tol_px
                     hi[k] = v
                 first = False
     return ok, planes, share, n_in, lo, hi
+
+
+@_jit
+def row_background(disp, valid):
+    """:func:`workflow.core.mondrian.background_fill`'s rows (finite ``disp`` where ``valid``):
+    each other pixel the smaller of the nearest valid values left and right of it (inf: none)."""
+    h, w = disp.shape
+    out = np.empty((h, w), np.float32)
+    for y in range(h):
+        last = np.float32(np.inf)
+        for x in range(w):
+            if valid[y, x]:
+                last = disp[y, x]
+            out[y, x] = last
+        nxt = np.float32(np.inf)
+        for x in range(w - 1, -1, -1):
+            if valid[y, x]:
+                nxt = disp[y, x]
+            elif nxt < out[y, x]:
+                out[y, x] = nxt
+    return out

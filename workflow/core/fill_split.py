@@ -197,20 +197,25 @@ def nearest_zero(box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 @numba.njit(cache=True, nogil=True)
-def _left_out(pts, bounds, planes, interior, strip_px, tol_px):
-    """Per segment, its matches ``pts[bounds[s]:bounds[s + 1]]`` (x, y, d) on ``interior``
-    pixels at ``x >= strip_px`` that its plane leaves out (``|c0 x + c1 y + c2 - d| >= tol_px``,
-    evaluated as :func:`_residuals` does; none for a NaN plane): no H x W or per-match
-    temporaries (at 6 MP those were 0.3 GB)."""
-    out = np.zeros(len(bounds) - 1, np.int64)
+def plane_counts(pts, bounds, planes, interior, strip_px, tol_px):
+    """Per segment ``s``, of its matches ``pts[bounds[s]:bounds[s + 1]]`` (x, y, d) on
+    ``interior`` pixels at ``x >= strip_px``: how many its plane ``planes[s]`` explains
+    (``|c0 x + c1 y + c2 - d| < tol_px``, evaluated as numpy evaluates :func:`_residuals` and
+    ``mondrian._inliers``) and how many it leaves out (``>= tol_px``; a NaN plane counts in
+    neither). One pass, no H x W or per-match temporaries (at 6 MP a numpy count took 0.3 GB)."""
+    on = np.zeros(len(bounds) - 1, np.int64)
+    off = np.zeros(len(bounds) - 1, np.int64)
     for s in range(len(bounds) - 1):
         c0, c1, c2 = planes[s, 0], planes[s, 1], planes[s, 2]
         for i in range(bounds[s], bounds[s + 1]):
             x, y, d = pts[i, 0], pts[i, 1], pts[i, 2]
-            if interior[np.int64(y), np.int64(x)] and x >= strip_px and \
-                    abs(c0 * x + c1 * y + c2 - d) >= tol_px:
-                out[s] += 1
-    return out
+            if interior[np.int64(y), np.int64(x)] and x >= strip_px:
+                r = abs(c0 * x + c1 * y + c2 - d)
+                if r < tol_px:
+                    on[s] += 1
+                elif r >= tol_px:
+                    off[s] += 1
+    return on, off
 
 
 def split_segments(pts, bounds, wts, planes, wplanes, need, seed: int, interior,
@@ -234,8 +239,9 @@ def split_segments(pts, bounds, wts, planes, wplanes, need, seed: int, interior,
     # per segment, the inner matches (below) that its plane leaves out: where they are fewer
     # than max(need, 3), split_planes finds no second plane and draws no random number, so
     # those segments (most of a textured image's) are passed over here, with the same result
-    left = _left_out(pts, np.asarray(bounds, np.int64), np.ascontiguousarray(planes, np.float64),
-                     np.ascontiguousarray(interior, np.bool_), float(strip_px), float(tol))
+    _, left = plane_counts(pts, np.asarray(bounds, np.int64),
+                           np.ascontiguousarray(planes, np.float64),
+                           np.ascontiguousarray(interior, np.bool_), float(strip_px), float(tol))
     todo = todo[left[todo] >= np.maximum(need[todo].astype(np.int64), 3)] if max_planes > 1 \
         else todo[:0]
     for s in todo:

@@ -365,17 +365,9 @@ def _inliers(c, P, tol_px):
 def background_fill(disp: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Fill invalid pixels row by row with the smaller (background-side) of the nearest valid
     disparities to the left and right; rows without any valid pixel take the column fill."""
-    h, w = disp.shape
-    cols = np.arange(w, dtype=np.int32)[None]        # int32 columns: memory at 6 MP
-    idx = np.where(valid, cols, -1)
-    left = np.maximum.accumulate(idx, axis=1)
-    idx_r = np.where(valid, cols, w)
-    right = np.minimum.accumulate(idx_r[:, ::-1], axis=1)[:, ::-1]
-    rows = np.arange(h)[:, None]
-    big = np.float32(np.inf)
-    dl = np.where(left >= 0, disp[rows, left.clip(0, w - 1)], big)
-    dr = np.where(right < w, disp[rows, right.clip(0, w - 1)], big)
-    out = np.where(valid, disp, np.minimum(dl, dr))
+    from .fill_kernels import row_background
+
+    out = row_background(np.ascontiguousarray(disp, np.float32), np.ascontiguousarray(valid))
     if not np.isfinite(out).all():
         finite = np.isfinite(out)
         fill = np.nanmin(np.where(finite, out, np.nan)) if finite.any() else 0.0
@@ -578,11 +570,16 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     # segments whose window matches mostly miss their plane are curved: interpolate them instead;
     # trusted: also untextured ones, whose edge plane then contradicts their own matches
     if opts.planar_min > 0:
+        from .fill_split import plane_counts
         tested = (tex_share >= opts.textured_share) | trusted
+        # every segment's matches on its plane, counted in one pass (each iteration below
+        # changes only its own segment's plane, after reading its count)
+        on, _ = plane_counts(pts, np.asarray(bounds, np.int64), np.ascontiguousarray(planes),
+                             np.ones(labels.shape, bool), -np.inf, float(opts.plane_tol_px))
         for s in np.flatnonzero(~np.isnan(planes[:, 0]) & tested):
             P = pts[bounds[s]:bounds[s + 1]]
             if len(P) >= max(opts.min_support, 0.05 * area[s]) and \
-                    _inliers(planes[s], P, opts.plane_tol_px) < opts.planar_min * len(P):
+                    on[s] < opts.planar_min * len(P):
                 # trusted: an edge plane its matches contradict gives way to their own plane
                 own = wplanes[s]
                 keep = trusted and not np.isnan(own[0]) and \
