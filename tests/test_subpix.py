@@ -205,3 +205,16 @@ def test_sparse_offsets_are_the_bytes_of_the_numpy_fit():
         np.testing.assert_array_equal(got, ref)
         off = np.abs(ref[ok] - whole[ok])
         assert ok.mean() > 0.5 and (off == 0.5).any() and ((off > 0) & (off < 0.5)).any()
+    # long runs of one winner along the rows (the kernel then slides its sums by a column),
+    # broken by a -1 and a 0 mid-run, and reaching both image borders (with d_min < 0 the
+    # partners of the last columns leave the right image)
+    runs = np.clip(np.rint(truth - d_min), 0, 40).astype(np.int16)
+    runs[20, 30], runs[21, 40] = -1, 0
+    assert (runs[:, 2:] == runs[:, :-2]).mean() > 0.5
+    cm, c0, cp = sparse_costs(code_l, code_r, runs, d_min, 4, 2, np.array([-1, 0, 1], np.int64)) \
+        / bits
+    whole = np.where(runs >= 0, np.float32(d_min) + runs, np.float32(np.inf))
+    ok = valid(cm, c0, cp) & (runs > 0)
+    ref = np.where(ok, whole + offset(cm, c0, cp, "equiangular"), whole).astype(np.float32)
+    np.testing.assert_array_equal(sparse_offsets(code_l, code_r, runs, d_min, 4, 2, bits, True),
+                                  ref)

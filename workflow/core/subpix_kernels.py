@@ -101,6 +101,23 @@ def _mean_cost(code_l, code_r, y, x, d_min, dj, half, step):
     return total / n if n else np.inf
 
 
+@njit(cache=True, inline="always")
+def _column_sum(code_l, code_r, y, xx, d, half, step):
+    """Hamming sum and count of the samples ``(y + i step, xx)``, ``|i step| <= half``, inside
+    the left image, for column ``xx`` at disparity ``d`` (0, 0 where ``xx`` or its partner is
+    outside): one column of :func:`_sampled_sum`."""
+    h, w = code_l.shape
+    if xx < max(0, d) or xx >= min(w, w + d):
+        return 0, 0
+    total = 0
+    n = 0
+    for yy in range(y - half, y + half + 1, step):
+        if 0 <= yy < h:
+            total += _popcount(code_l[yy, xx] ^ code_r[yy, xx - d])
+            n += 1
+    return total, n
+
+
 @njit(cache=True, parallel=True)
 def sparse_offsets(code_l, code_r, disp_int, d_min, half, step, bits, equiangular):
     """:func:`workflow.core.sgm.subpixel` with a sparse square (``step`` > 1) in one pass:
@@ -109,24 +126,46 @@ def sparse_offsets(code_l, code_r, disp_int, d_min, half, step, bits, equiangula
     shifts -1, 0, 1, each a fraction of the float32 ``bits``, where the three are finite,
     bend upwards and ``disp_int`` > 0. The float32 operations of the numpy code
     (:mod:`workflow.core.subpix`) one by one, so the same bytes, without its (3, H, W)
-    arrays or a serial pass over them (0.2 s of the calling thread at 6 MP)."""
+    arrays or a serial pass over them (0.2 s of the calling thread at 6 MP).
+
+    A pixel whose winner is that of the pixel ``step`` to its left reuses that pixel's sums:
+    its square is the same columns but one dropped and one added (integer sums and counts, so
+    the same means exactly); 10 Hamming distances per disparity instead of 25 on a surface
+    with a constant winner."""
     h, w = code_l.shape
     out = np.full((h, w), np.inf, np.float32)
     two = np.float32(2)
     lo_clip, hi_clip = np.float32(-0.5), np.float32(0.5)
     for yu in prange(h):
         y = np.int64(yu)
+        # per chain of columns x, x + step, ...: the winner, column and sums last computed
+        last_di = np.full(step, -1, np.int64)
+        last_x = np.full(step, -1, np.int64)
+        sums = np.zeros((step, 3), np.int64)
+        counts = np.zeros((step, 3), np.int64)
         for x in range(w):
-            di = disp_int[y, x]
+            di = np.int64(disp_int[y, x])
             if di < 0:
                 continue
             whole = np.float32(d_min) + np.float32(di)
             out[y, x] = whole
             if di == 0:
                 continue
-            cm = np.float32(_mean_cost(code_l, code_r, y, x, d_min, di - 1, half, step)) / bits
-            c0 = np.float32(_mean_cost(code_l, code_r, y, x, d_min, di, half, step)) / bits
-            cp = np.float32(_mean_cost(code_l, code_r, y, x, d_min, di + 1, half, step)) / bits
+            p = x % step
+            slide = last_di[p] == di and last_x[p] == x - step
+            for j in range(3):
+                d = d_min + di - 1 + j
+                if slide:
+                    t_out, n_out = _column_sum(code_l, code_r, y, x - step - half, d, half, step)
+                    t_in, n_in = _column_sum(code_l, code_r, y, x + half, d, half, step)
+                    sums[p, j] += t_in - t_out
+                    counts[p, j] += n_in - n_out
+                else:
+                    sums[p, j], counts[p, j] = _sampled_sum(code_l, code_r, y, x, d, half, step)
+            last_di[p], last_x[p] = di, x
+            cm = np.float32(sums[p, 0] / counts[p, 0] if counts[p, 0] else np.inf) / bits
+            c0 = np.float32(sums[p, 1] / counts[p, 1] if counts[p, 1] else np.inf) / bits
+            cp = np.float32(sums[p, 2] / counts[p, 2] if counts[p, 2] else np.inf) / bits
             if not (np.isfinite(cm) and np.isfinite(cp) and np.isfinite(c0)
                     and cm + cp - two * c0 > 0):
                 continue
