@@ -280,6 +280,14 @@ def test_match_cost_and_pair_against_python():
     # no winner or no d - 1: inf; the left columns' partners all lie off the right image
     assert np.isinf(lo[d_int <= 0]).all() and np.isinf(hi[d_int < 0]).all()
     assert np.isfinite(lo).mean() > 0.5 and np.isinf(hi[:, :2]).all()
+    # runs of one winner along the rows (match_cost slides its sums by a column), broken by
+    # -1, reaching both borders and partners off the right image
+    runs = np.repeat(rng.integers(-1, nd, (h, 6)), 7, axis=1)[:, :w].astype(np.int16)
+    assert (runs[:, 1:] == runs[:, :-1]).mean() > 0.8
+    assert sgm.match_cost(cl, cr, runs, d_min, 2).tobytes() == \
+        _match_cost_ref(cl, cr, runs, d_min, 2).tobytes()
+    assert sgm.match_cost(cl, cr, runs, -4, 3).tobytes() == \
+        _match_cost_ref(cl, cr, runs, -4, 3).tobytes()
 
 
 def test_numba_start_up_patches_follow_the_locked_numba():

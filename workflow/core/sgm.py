@@ -173,24 +173,43 @@ def match_cost(code_l, code_r, disp_int, d_min, half):
 
     A match on pure noise costs about half the bits at every disparity; a true match on texture
     far less. Pixels of the window whose partner falls outside the right image are skipped.
+    A pixel whose winner is its left neighbour's slides that neighbour's integer sum and count
+    by one column (the same mean exactly, 2 half + 1 distances instead of its square).
     """
     h, w = code_l.shape
     out = np.full((h, w), np.inf, np.float32)
     for yu in prange(h):
         y = np.int64(yu)
+        y0, y1 = max(0, y - half), min(h, y + half + 1)
+        last = np.int64(-1)          # the winner whose sums ``total``, ``n`` are of pixel x - 1
+        total = np.int64(0)
+        n = np.int64(0)
         for x in range(w):
-            di = disp_int[y, x]
+            di = np.int64(disp_int[y, x])
             if di < 0:
+                last = -1
                 continue
             d = d_min + di
-            total = 0
-            n = 0
-            for yy in range(max(0, y - half), min(h, y + half + 1)):
-                for xx in range(max(0, x - half), min(w, x + half + 1)):
-                    xr = xx - d
-                    if 0 <= xr < w:
-                        total += _popcount(code_l[yy, xx] ^ code_r[yy, xr])
+            if di == last:
+                xo, xi = x - 1 - half, x + half        # the column out, the column in
+                if 0 <= xo and 0 <= xo - d < w:
+                    for yy in range(y0, y1):
+                        total -= _popcount(code_l[yy, xo] ^ code_r[yy, xo - d])
+                        n -= 1
+                if xi < w and 0 <= xi - d < w:
+                    for yy in range(y0, y1):
+                        total += _popcount(code_l[yy, xi] ^ code_r[yy, xi - d])
                         n += 1
+            else:
+                total = 0
+                n = 0
+                for yy in range(y0, y1):
+                    for xx in range(max(0, x - half), min(w, x + half + 1)):
+                        xr = xx - d
+                        if 0 <= xr < w:
+                            total += _popcount(code_l[yy, xx] ^ code_r[yy, xr])
+                            n += 1
+            last = di
             if n:
                 out[y, x] = total / n
     return out
