@@ -315,3 +315,13 @@ def test_plane_counts_are_the_numpy_counts():
         r = _residuals(planes[s][None], P[m])[0]
         assert on[s] == int((r < 1.5).sum()) and off[s] == int((r >= 1.5).sum())
     assert on[3] == off[3] == 0 and on.sum() > 0 and off.sum() > 0
+
+
+def test_serial_census_is_the_matchers_census():
+    """fill_border's census (serial, for the forked fill workers) gives the bits of the
+    matcher's parallel census_codes, borders included."""
+    from workflow.core.fill_border import _serial_census
+    from workflow.core.sgm import census_codes
+
+    grey = np.random.default_rng(2).integers(0, 256, (37, 61)).astype(np.uint8)
+    assert _serial_census(grey, 4, 3).tobytes() == census_codes(grey, 4, 3).tobytes()

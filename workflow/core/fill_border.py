@@ -409,29 +409,27 @@ def census_strip(left: np.ndarray, right: np.ndarray, max_disp: float):
     w = left.shape[1]
     cols = min(w, 2 * int(np.ceil(max_disp)) + 2 * (COST_HALF + CENSUS_HALF_W) + 2)
     more = min(w, cols + CENSUS_HALF_W)         # the census of the last columns sees real pixels
-    codes = [_serial_census(np.ascontiguousarray(to_grey(v)[:, :more]), CENSUS_HALF_W,
-                            CENSUS_HALF_H)[:, :cols] for v in (left, right)]
-    return codes[0], codes[1]
+    # the two views in two threads (the compiled census releases the GIL)
+    with ThreadPoolExecutor(1) as pool:
+        second = pool.submit(_serial_census, np.ascontiguousarray(to_grey(right)[:, :more]),
+                             CENSUS_HALF_W, CENSUS_HALF_H)
+        first = _serial_census(np.ascontiguousarray(to_grey(left)[:, :more]), CENSUS_HALF_W,
+                               CENSUS_HALF_H)
+        return first[:, :cols], second.result()[:, :cols]
 
 
 def _serial_census(grey: np.ndarray, half_w: int, half_h: int) -> np.ndarray:
-    """The bits of :func:`workflow.core.sgm.census_codes` (same order, replicated borders), in
-    numpy on the calling thread. The fill runs in forked worker processes (io/workers.py), and
-    numba's OpenMP threading layer aborts a forked child that starts a parallel region after the
-    parent used one (the match stage does), so no ``parallel=True`` kernel may run here."""
+    """The bits of :func:`workflow.core.sgm.census_codes` (same order, replicated borders) on
+    the calling thread (:func:`workflow.core.sgm.census_serial`). The fill runs in forked worker
+    processes (io/workers.py), and numba's OpenMP threading layer aborts a forked child that
+    starts a parallel region after the parent used one (the match stage does), so no
+    ``parallel=True`` kernel may run here."""
     import cv2
 
-    h, w = grey.shape
+    from .sgm import census_serial
+
     pad = cv2.copyMakeBorder(grey, half_h, half_h, half_w, half_w, cv2.BORDER_REPLICATE)
-    out = np.zeros((h, w), np.uint64)
-    one = np.uint64(1)
-    for dy in range(2 * half_h + 1):
-        for dx in range(2 * half_w + 1):
-            if dy == half_h and dx == half_w:
-                continue
-            out <<= one
-            out |= (pad[dy:dy + h, dx:dx + w] < grey).astype(np.uint64)
-    return out
+    return census_serial(np.ascontiguousarray(grey), pad, half_w, half_h)
 
 
 def _contests(d, kept, anchors, r, max_disp, codes, row0, *, run_px, rows_px, reach_px,
