@@ -329,3 +329,18 @@ def test_kernels_import_in_a_process_with_threads_running():
                          env={**__import__("os").environ, "PYTHONPATH": str(root)}, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["30000", "3"]
+
+
+def test_noise_median_from_the_histogram_is_numpys():
+    """sgm._median (the median of a uint8 image's |second differences| from their histogram,
+    for noise_sigma) is np.median's value and type, for odd and even counts, noise and
+    texture; non-integral values go to np.median itself."""
+    rng = np.random.default_rng(0)
+    for shape in [(7, 9), (8, 10), (60, 91)]:
+        for g in (rng.integers(0, 256, shape).astype(np.uint8),
+                  np.clip(rng.normal(128, 3, shape), 0, 255).astype(np.uint8)):
+            second = np.abs(sgm.second_difference(g)[:, 1:-1])
+            want, got = np.median(second), sgm._median(second, True)
+            assert got == want and type(got) is type(want)
+    x = rng.normal(0, 1, 101).astype(np.float32)
+    assert sgm._median(x, False) == np.median(x)

@@ -324,7 +324,21 @@ def noise_sigma(grey: np.ndarray) -> float:
     on mostly smooth images this is the noise; texture can only make it larger.
     """
     second = np.abs(second_difference(grey)[:, 1:-1])
-    return float(1.4826 * np.median(second) / np.sqrt(6.0))
+    return float(1.4826 * _median(second, np.asarray(grey).dtype == np.uint8) / np.sqrt(6.0))
+
+
+def _median(values: np.ndarray, integral: bool) -> np.float32:
+    """``np.median`` of a float32 array; where ``integral`` (whole numbers 0 .. 1020, as the
+    second differences of uint8 images are) from their histogram, with the same result (the
+    middle value, or the float32 mean of the two middle ones) and no partition of the whole
+    array (0.06-0.08 s at 6 MP)."""
+    if not integral or not values.size:
+        return np.median(values)
+    counts = np.cumsum(np.bincount(values.astype(np.int32).ravel(), minlength=1))
+    n = values.size
+    lo = np.float32(np.searchsorted(counts, (n - 1) // 2 + 1))   # the ((n - 1) // 2)-th value
+    hi = np.float32(np.searchsorted(counts, n // 2 + 1))         # the (n // 2)-th value
+    return lo if n % 2 else np.float32((lo + hi) / np.float32(2))
 
 
 #: Quietest fraction of an image's windows taken for its camera noise (:func:`horizontal_snr`)
