@@ -420,13 +420,13 @@ def census_strip(left: np.ndarray, right: np.ndarray, max_disp: float):
 
 def _serial_census(grey: np.ndarray, half_w: int, half_h: int) -> np.ndarray:
     """The bits of :func:`workflow.core.sgm.census_codes` (same order, replicated borders) on
-    the calling thread (:func:`workflow.core.sgm.census_serial`). The fill runs in forked worker
-    processes (io/workers.py), and numba's OpenMP threading layer aborts a forked child that
-    starts a parallel region after the parent used one (the match stage does), so no
+    the calling thread (:func:`workflow.core.sgm_kernels.census_serial`). The fill runs in
+    forked worker processes (io/workers.py), and numba's OpenMP threading layer aborts a forked
+    child that starts a parallel region after the parent used one (the match stage does), so no
     ``parallel=True`` kernel may run here."""
     import cv2
 
-    from .sgm import census_serial
+    from .sgm_kernels import census_serial
 
     pad = cv2.copyMakeBorder(grey, half_h, half_h, half_w, half_w, cv2.BORDER_REPLICATE)
     return census_serial(np.ascontiguousarray(grey), pad, half_w, half_h)

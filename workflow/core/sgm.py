@@ -46,7 +46,7 @@ from __future__ import annotations
 import numpy as np
 
 # numba through sgm_kernels, which imports it without scipy.linalg
-from .sgm_kernels import _popcount, njit, prange
+from .sgm_kernels import _census, _popcount, njit, prange
 
 #: Largest census window bit count (one uint64 per pixel).
 MAX_CENSUS_BITS = 63
@@ -64,41 +64,6 @@ def census_codes(grey: np.ndarray, half_w: int, half_h: int) -> np.ndarray:
 
     pad = cv2.copyMakeBorder(grey, half_h, half_h, half_w, half_w, cv2.BORDER_REPLICATE)
     return _census(np.ascontiguousarray(grey), pad, half_w, half_h)
-
-
-@njit(cache=True, inline="always")
-def _census_row(grey, pad, y, half_w, half_h, row):
-    """Row ``y``'s census codes into ``row`` (zeros): one bit per window neighbour, in order."""
-    w = grey.shape[1]
-    centre = grey[y]
-    for dy in range(2 * half_h + 1):
-        for dx in range(2 * half_w + 1):
-            if dy == half_h and dx == half_w:
-                continue
-            src = pad[y + dy, dx:dx + w]
-            for x in range(w):
-                row[x] = (row[x] << np.uint64(1)) | np.uint64(src[x] < centre[x])
-
-
-@njit(cache=True, parallel=True)
-def _census(grey, pad, half_w, half_h):
-    h, w = grey.shape
-    out = np.zeros((h, w), np.uint64)
-    for yu in prange(h):
-        y = np.int64(yu)
-        _census_row(grey, pad, y, half_w, half_h, out[y])
-    return out
-
-
-@njit(cache=True, nogil=True)
-def census_serial(grey, pad, half_w, half_h):
-    """:func:`_census` on the calling thread alone, without the GIL: for code that may run in
-    a forked worker, where no ``parallel=True`` kernel may (core/fill_border.py)."""
-    h, w = grey.shape
-    out = np.zeros((h, w), np.uint64)
-    for y in range(h):
-        _census_row(grey, pad, y, half_w, half_h, out[y])
-    return out
 
 
 #: Rows of a band's warm-up above its first row: its vertical and diagonal paths start there.
