@@ -111,6 +111,7 @@ def test_fill_runs_in_forked_workers_after_the_matcher():
     using GNU OpenMP"), so no kernel the fill calls may be ``parallel=True``: the fill's batched
     plane fits once were, and the Bumblebee2 project's planefill stage died with
     BrokenProcessPool."""
+    import ast
     import subprocess
     import sys
     from pathlib import Path
@@ -119,5 +120,5 @@ def test_fill_runs_in_forked_workers_after_the_matcher():
     run = subprocess.run([sys.executable, "-c", _FORKED_FILL], capture_output=True, text=True,
                          cwd=repo, timeout=600)
     assert run.returncode == 0, run.stderr[-2000:]
-    medians = eval(run.stdout.strip().splitlines()[-1])
+    medians = ast.literal_eval(run.stdout.strip().splitlines()[-1])
     assert [round(m) for m in medians] == [8, 8]          # both pairs: d = 12 - 4 = 8 px

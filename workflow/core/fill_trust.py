@@ -139,14 +139,13 @@ def window_fits(pts, wts, bounds, draws: dict, tol_px: float):
         return window_fits_batch(*args, starts[a:b], ends[a:b], flat[0], cand_at[a:b + 1],
                                  flat[1], sub_at[a:b + 1], float(tol_px), 3)
 
-    # two threads fit halves of the points (the kernel releases the GIL)
-    sizes = np.cumsum(ends - starts)
-    half = int(np.searchsorted(sizes, sizes[-1] / 2)) if len(items) >= 64 else len(items)
-    if half >= len(items):
+    if len(items) < 64:
         parts = [fit(0, len(items))]
-    else:
+    else:   # two threads fit halves of the points (the kernel releases the GIL)
         from concurrent.futures import ThreadPoolExecutor
 
+        sizes = np.cumsum(ends - starts)
+        half = int(np.searchsorted(sizes, sizes[-1] / 2))
         with ThreadPoolExecutor(1) as pool:
             second = pool.submit(fit, half, len(items))
             parts = [fit(0, half), second.result()]

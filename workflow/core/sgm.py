@@ -148,6 +148,19 @@ def sgm_sweep(code_l, code_r, grey, d_min, n_disp, n_bits, p1, p2, t_gl, edges, 
     return disp_int, disp_sub, peak, curv, lr_diff
 
 
+@njit(cache=True, inline="always")
+def _window_column(code_l, code_r, y0, y1, xx, d):
+    """Hamming sum and count of column ``xx`` over the rows ``[y0, y1)`` at disparity ``d``
+    (0, 0 where ``xx`` or its partner lies outside the images)."""
+    w = code_l.shape[1]
+    if not (0 <= xx < w and 0 <= xx - d < w):
+        return 0, 0
+    total = 0
+    for yy in range(y0, y1):
+        total += _popcount(code_l[yy, xx] ^ code_r[yy, xx - d])
+    return total, y1 - y0
+
+
 @njit(cache=True, parallel=True)
 def match_cost(code_l, code_r, disp_int, d_min, half):
     """Mean census Hamming cost (bits) of a ``2 half + 1`` square around each pixel, every
@@ -172,25 +185,18 @@ def match_cost(code_l, code_r, disp_int, d_min, half):
                 last = -1
                 continue
             d = d_min + di
-            if di == last:
-                xo, xi = x - 1 - half, x + half        # the column out, the column in
-                if 0 <= xo and 0 <= xo - d < w:
-                    for yy in range(y0, y1):
-                        total -= _popcount(code_l[yy, xo] ^ code_r[yy, xo - d])
-                        n -= 1
-                if xi < w and 0 <= xi - d < w:
-                    for yy in range(y0, y1):
-                        total += _popcount(code_l[yy, xi] ^ code_r[yy, xi - d])
-                        n += 1
+            if di == last:                      # the column out, the column in
+                t_out, n_out = _window_column(code_l, code_r, y0, y1, x - 1 - half, d)
+                t_in, n_in = _window_column(code_l, code_r, y0, y1, x + half, d)
+                total += t_in - t_out
+                n += n_in - n_out
             else:
                 total = 0
                 n = 0
-                for yy in range(y0, y1):
-                    for xx in range(max(0, x - half), min(w, x + half + 1)):
-                        xr = xx - d
-                        if 0 <= xr < w:
-                            total += _popcount(code_l[yy, xx] ^ code_r[yy, xr])
-                            n += 1
+                for xx in range(x - half, x + half + 1):
+                    t, c = _window_column(code_l, code_r, y0, y1, xx, d)
+                    total += t
+                    n += c
             last = di
             if n:
                 out[y, x] = total / n

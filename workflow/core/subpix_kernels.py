@@ -36,20 +36,33 @@ def sparse_costs(code_l, code_r, disp_int, d_min, half, step, shifts):
 
 
 @njit(cache=True, inline="always")
-def _sampled_sum(code_l, code_r, y, x, d, half, step):
-    """Hamming sum and count of the samples ``(y + i step, x + k step)``, ``|i step|, |k step|
-    <= half``, inside the left image whose partner ``x - d`` is inside the right one."""
+def _column_sum(code_l, code_r, y, xx, d, half, step):
+    """Hamming sum and count of the samples ``(y + i step, xx)``, ``|i step| <= half``, inside
+    the left image, for column ``xx`` at disparity ``d`` (0, 0 where ``xx`` or its partner is
+    outside): one column of :func:`_sampled_sum`."""
     h, w = code_l.shape
-    lo, hi = max(0, d), min(w, w + d)          # xx and its partner xx - d inside the images
+    if xx < max(0, d) or xx >= min(w, w + d):
+        return 0, 0
     total = 0
     n = 0
     for yy in range(y - half, y + half + 1, step):
-        if yy < 0 or yy >= h:
-            continue
-        for xx in range(x - half, x + half + 1, step):
-            if lo <= xx < hi:
-                total += _popcount(code_l[yy, xx] ^ code_r[yy, xx - d])
-                n += 1
+        if 0 <= yy < h:
+            total += _popcount(code_l[yy, xx] ^ code_r[yy, xx - d])
+            n += 1
+    return total, n
+
+
+@njit(cache=True, inline="always")
+def _sampled_sum(code_l, code_r, y, x, d, half, step):
+    """Hamming sum and count of the samples ``(y + i step, x + k step)``, ``|i step|, |k step|
+    <= half``, inside the left image whose partner ``x - d`` is inside the right one: the
+    :func:`_column_sum` of each sampled column (integers, so their order does not matter)."""
+    total = 0
+    n = 0
+    for xx in range(x - half, x + half + 1, step):
+        t, c = _column_sum(code_l, code_r, y, xx, d, half, step)
+        total += t
+        n += c
     return total, n
 
 
@@ -99,23 +112,6 @@ def _mean_cost(code_l, code_r, y, x, d_min, dj, half, step):
         return np.inf
     total, n = _sampled_sum(code_l, code_r, y, x, d_min + dj, half, step)
     return total / n if n else np.inf
-
-
-@njit(cache=True, inline="always")
-def _column_sum(code_l, code_r, y, xx, d, half, step):
-    """Hamming sum and count of the samples ``(y + i step, xx)``, ``|i step| <= half``, inside
-    the left image, for column ``xx`` at disparity ``d`` (0, 0 where ``xx`` or its partner is
-    outside): one column of :func:`_sampled_sum`."""
-    h, w = code_l.shape
-    if xx < max(0, d) or xx >= min(w, w + d):
-        return 0, 0
-    total = 0
-    n = 0
-    for yy in range(y - half, y + half + 1, step):
-        if 0 <= yy < h:
-            total += _popcount(code_l[yy, xx] ^ code_r[yy, xx - d])
-            n += 1
-    return total, n
 
 
 @njit(cache=True, parallel=True)

@@ -141,5 +141,7 @@ def best_model(models):
         return None
     most = max(r.num_reg_frames() for r in models)
     full = [r for r in models if r.num_reg_frames() == most]
+    # rounded to a micro-pixel: a difference below that is float noise of the bundle
+    # adjustment, not evidence, and the point count decides such ties
     return min(full, key=lambda r: (round(r.compute_mean_reprojection_error(), 6),
                                     -r.num_points3D()))
