@@ -120,3 +120,19 @@ def test_sweep_kernels_are_the_bytes_of_the_numpy_steps(channels):
     got = sweep_costs(L, R, ys, xf, ds, zb)
     assert np.isinf(want[-5:]).all() and np.isfinite(want[:40]).all()
     np.testing.assert_array_equal(got, want)
+
+
+def test_sweep_minimum_next_to_an_unseen_disparity_stays_finite():
+    """A neighbour of the sweep's minimum that saw too few pixels costs inf; the parabola through
+    it would be inf / inf = NaN (found on Lampshade1 through a JPEG encoder). The whole-pixel
+    minimum stays instead; with three finite convex costs the vertex is exact."""
+    from workflow.core.fill_behind import _parabola_min
+
+    ds = np.arange(10.0, 15.0)
+    assert _parabola_min(ds, np.array([5.0, 4.0, 3.0, np.inf, 6.0]), 2) == 12.0
+    assert _parabola_min(ds, np.array([5.0, np.inf, 3.0, np.inf, 6.0]), 2) == 12.0
+    # costs (d - 12.25)^2 + 1 sampled at 11, 12, 13: the parabola's vertex is 12.25 exactly
+    costs = (ds - 12.25) ** 2 + 1.0
+    assert _parabola_min(ds, costs, 2) == pytest.approx(12.25, abs=1e-12)
+    # not convex (a plateau): the whole pixel
+    assert _parabola_min(ds, np.array([5.0, 3.0, 3.0, 3.0, 6.0]), 2) == 12.0

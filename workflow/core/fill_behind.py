@@ -211,6 +211,17 @@ def _located(L, R, GL, GR, ys, xf, ds, zb, z_min):
     return (kg, g_costs) if z >= z_min else (k, costs)
 
 
+def _parabola_min(ds: np.ndarray, costs: np.ndarray, k: int) -> float:
+    """The sub-pixel minimum of the parabola through the sweep's costs at ``k - 1, k, k + 1``;
+    ``ds[k]`` itself where a neighbour saw too few pixels (an infinite cost: ``inf - inf`` would
+    make the value NaN, and a NaN wall would pass into the map) or the three are not convex."""
+    a, b, c = costs[k - 1], costs[k], costs[k + 1]
+    den = a - 2 * b + c
+    if not (np.isfinite(a) and np.isfinite(c)) or not den > 0:
+        return float(ds[k])
+    return float(ds[k]) + 0.5 * (a - c) / den
+
+
 def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, min_disp, max_disp,
                  opts=None, plane_code=2, max_pts=200000, min_px=500):
     """Re-place the untextured units whose edge planes the image contradicts (module doc).
@@ -256,9 +267,7 @@ def behind_walls(dense, source, left, right, labels, planes, tex_share, E, *, mi
         if not np.isfinite(costs[k]) or not 0 < k < len(ds) - 1:
             guessed |= m      # the lowest cost at an end of the sweep: no minimum, no evidence
             continue
-        a, b, c = costs[k - 1], costs[k], costs[k + 1]
-        den = a - 2 * b + c
-        best = float(ds[k]) + (0.5 * (a - c) / den if den > 0 else 0.0)
+        best = _parabola_min(ds, costs, k)
         # the sweep's value against the plane, on the pixels both see: the paired difference
         # must stand out of the pixels' noise (z_min standard errors) and be gain of the cost
         # the sweep's side of the test at its whole-pixel minimum: the right view interpolated
