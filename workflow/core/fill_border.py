@@ -341,14 +341,25 @@ def _owned(dense, kept, max_disp, planed, codes, edges, halo, run_px, cross_px, 
     h, w = dense.shape
     cand = np.zeros((h, w), bool)
     found = []
-    for y0, y1 in edges:
+
+    def band(edge):
+        y0, y1 = edge
         a, b = max(0, y0 - halo), min(h, y1 + halo)
         k, anchors, d, r = _kept_anchors(dense[a:b], kept[a:b], max_disp,
                                          None if planed is None else planed[a:b], run_px,
                                          cross_px, edge_px)
         c, tests = _contests(d, k, anchors, r, max_disp, codes, a, run_px=run_px, **planes)
         cand[y0:y1] = c[y0 - a:y1 - a]
-        found += [t for t in tests if y0 <= t[0] < y1]
+        return [t for t in tests if y0 <= t[0] < y1]
+
+    # each band's halves in BAND_THREADS threads (numpy and the kernels release the GIL; halves,
+    # so that the memory stays that of one band), their tests joined in row order: the same
+    # list as one band after the other, since the halo makes each row's contest the same
+    halves = [p for y0, y1 in edges for p in ((y0, (y0 + y1) // 2), ((y0 + y1) // 2, y1))
+              if p[0] < p[1]]
+    with ThreadPoolExecutor(BAND_THREADS) as pool:
+        for tests in pool.map(band, halves):
+            found += tests
     if not found:
         return np.zeros((h, w), bool), np.zeros((h, w), bool)
     rid = _run_ids(cand)

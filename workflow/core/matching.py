@@ -338,3 +338,22 @@ def match(left: np.ndarray, right: np.ndarray, min_disp: int, max_disp: int,
         matched = matched & ~dropped
         conf = np.where(dropped, np.float32(0), conf)
     return MatchResult(disparity=disp, confidence=conf, matched=matched, filled=filled)
+
+
+def drop_speckles(disparity: np.ndarray, confidence: np.ndarray | None, min_disp: float,
+                  max_px: int):
+    """``disparity`` (and ``confidence``, 0 there) without the matched regions of at most
+    ``max_px`` pixels that differ from all their neighbours by more than 1 px
+    (:func:`workflow.core.matching.speckles`; inf = unmatched).
+
+    Random matches on an untextured wall form such islands (each a few pixels of one disparity
+    among neighbours of others); a real surface forms large regions whose neighbours change by
+    under 1 px. Regions of ``max_px`` and fewer are taken as noise (docs/planefill.md).
+    """
+    drop = speckles(disparity, np.isfinite(disparity), min_disp, max_px)
+    if not drop.any():
+        return disparity, confidence
+    disparity = np.where(drop, np.float32(np.inf), disparity).astype(np.float32)
+    if confidence is not None:
+        confidence = np.where(drop, np.float32(0), confidence).astype(np.float32)
+    return disparity, confidence

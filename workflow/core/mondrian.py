@@ -34,6 +34,7 @@ import numpy as np
 from .fill_options import FillOptions
 from .fill_trust import fit_planes as _fit_planes
 from .fill_trust import on_planes as _on_planes
+from .matching import drop_speckles
 from .segment import segment_colour, segment_means
 
 NONE, MATCHED, PLANE, INTERPOLATED = 0, 1, 2, 3
@@ -358,6 +359,11 @@ def _points_by_segment(mask, labels, disparity, n):
                            np.ascontiguousarray(disparity), int(n))
 
 
+def _edge_matches(left_view, right_view, e_min, e_max, colour_tol):
+    (_, mL, Ll), (_, mR, Rl) = left_view.result(), right_view.result()
+    return match_lines(Ll, mL, Rl, mR, e_min, e_max, colour_tol=colour_tol)
+
+
 def _inliers(c, P, tol_px):
     return int((np.abs(plane_at(c, P[:, 0], P[:, 1]) - P[:, 2]) < tol_px).sum())
 
@@ -416,16 +422,17 @@ def start_views(left: np.ndarray, right: np.ndarray, opts: FillOptions = FillOpt
 
 
 def mondrian_planes(left, right, min_disp, max_disp, opts: FillOptions = FillOptions(), *,
-                    labels=None, known=None, views=None):
+                    labels=None, known=None, views=None, edges=None):
     """Seed 004 alone: segments, matched edges and the edge planes of the left view.
 
     ``views``: the :func:`view_lines` of the left and the right view when already computed
-    (``labels`` is then ignored). Returns ``(labels, planes, edges)``; ``planes`` is n_seg x 3
-    with NaN rows where no plane.
+    (``labels`` is then ignored); ``edges``: their :func:`match_lines` if found already.
+    Returns ``(labels, planes, edges)``; ``planes`` is n_seg x 3 with NaN rows where no plane.
     """
     (lf, mL, Ll), (_, mR, Rl) = views if views is not None else \
         (view_lines(left, opts, labels), view_lines(right, opts))
-    E = match_lines(Ll, mL, Rl, mR, min_disp, max_disp, colour_tol=opts.colour_tol)
+    E = match_lines(Ll, mL, Rl, mR, min_disp, max_disp, colour_tol=opts.colour_tol) \
+        if edges is None else edges
     planes, _ = edge_planes(len(mL), mL, E, known=known, tol_px=opts.plane_tol_px,
                             lam=opts.edge_lambda, colour_tol=opts.colour_tol)
     return lf, planes, E
@@ -436,27 +443,6 @@ def range_top(d_max: float) -> float:
     ``d_max - 1/1024``, below ``d_max`` and exact in float32, so that sub-pixel matches just
     below ``d_max`` stay as they are (``d_max - 1`` would clamp them)."""
     return float(d_max) - 2.0 ** -10
-
-
-def drop_speckles(disparity: np.ndarray, confidence: np.ndarray | None, min_disp: float,
-                  max_px: int):
-    """``disparity`` (and ``confidence``, 0 there) without the matched regions of at most
-    ``max_px`` pixels that differ from all their neighbours by more than 1 px
-    (:func:`workflow.core.matching.speckles`; inf = unmatched).
-
-    Random matches on an untextured wall form such islands (each a few pixels of one disparity
-    among neighbours of others); a real surface forms large regions whose neighbours change by
-    under 1 px. Regions of ``max_px`` and fewer are taken as noise (docs/planefill.md).
-    """
-    from .matching import speckles
-
-    drop = speckles(disparity, np.isfinite(disparity), min_disp, max_px)
-    if not drop.any():
-        return disparity, confidence
-    disparity = np.where(drop, np.float32(np.inf), disparity).astype(np.float32)
-    if confidence is not None:
-        confidence = np.where(drop, np.float32(0), confidence).astype(np.float32)
-    return disparity, confidence
 
 
 def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
@@ -519,7 +505,9 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
                               ratio=opts.unfatten_ratio)
     labels = left_labels.result()
     left_view = pool.submit(view_lines, left, opts, labels)
-    pool.shutdown(wait=False)          # no more tasks; the two above run to their end
+    # and, once both views are done, their edge matches, beside the window fits below
+    matched = pool.submit(_edge_matches, left_view, right_view, e_min, e_max, opts.colour_tol)
+    pool.shutdown(wait=False)          # no more tasks; the three above run to their end
     n = int(labels.max()) + 1
     area = np.bincount(labels.ravel(), minlength=n)
     tex_share = np.bincount(labels.ravel(), textured.ravel(), minlength=n) / np.maximum(area, 1)
@@ -552,7 +540,8 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     # textured segments keep their window plane; untextured ones are searched from their edges
     known = np.where((tex_share >= opts.textured_share)[:, None], wplanes, np.nan)
     _, planes, E = mondrian_planes(left, right, e_min, e_max, opts, known=known,
-                                   views=(left_view.result(), right_view.result()))
+                                   views=(left_view.result(), right_view.result()),
+                                   edges=matched.result())
     # An edge plane must explain the segment's window matches on texture away from its border
     # (where windows straddle two surfaces and fatten the nearer one) as well as their RANSAC
     # plane does, where there are enough of them; otherwise the RANSAC plane (or none) is used.
