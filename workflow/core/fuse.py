@@ -122,6 +122,10 @@ class FuseOptions:
                                "both more than trunc_mm behind a voxel count as that view "
                                "seeing it free (with the small holes' such votes) where no "
                                "measured depth votes: min_carving_views of them carve it")
+    free_space_test: bool = param(True, "leave out of the volume the depth pixels that another "
+                                  "capture sees through (its depth more than trunc_mm behind "
+                                  "them) and none confirms within trunc_mm "
+                                  "(core/fuse_consistency.py); false: every pixel votes")
     smooth_iterations: int = param(10, "Taubin smoothing passes over the mesh before "
                                    "decimation (shape-preserving: no shrinkage); 0: none",
                                    min=0, max=200)

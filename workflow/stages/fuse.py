@@ -246,6 +246,19 @@ def run(ctx) -> None:
                           f"of {p.voxel_mm} mm (max_voxels {p.max_voxels})",
                           path=str(ctx.project.path), key="stages.fuse",
                           fix="raise voxel_mm or lower roi_radius_mm")
+    through = None
+    if p.free_space_test and len(views) > 1:
+        # depth that another capture sees through and none confirms: out of the volume. The
+        # band is trunc_mm, the volume's own: a view votes a voxel free from trunc_mm in front
+        # of its surface on, so a point that far in front of it is in its free space
+        from ..core.fuse_consistency import seen_through
+
+        masks = seen_through([d for d, _ in views], [(g.f_px, g.cx_px, g.cy_px) for _, g in views],
+                             poses, p.trunc_mm)
+        through = {n: round(float(m.sum()) / max(int(np.isfinite(d).sum()), 1), 5)
+                   for n, m, (d, _) in zip(names, masks, views)}
+        views = [(np.where(m, np.float32(np.nan), d), g) for m, (d, g) in zip(masks, views)]
+        bands = [None if b is None else b & ~m for b, m in zip(bands, masks)]
     dviews = [DepthView(d, g.f_px, g.cx_px, g.cy_px, T,
                         view_weights(d, g.f_px, g.cx_px, g.cy_px, g.baseline_mm,
                                      incidence_power=p.incidence_power,
@@ -321,6 +334,8 @@ def run(ctx) -> None:
         "faces_before_decimation": int(len(full[1])),
         "non_manifold_edges": non_manifold,
     }
+    if through is not None:
+        info["seen_through_share"] = through
     synth = ctx.optional("synth")
     truth_json = synth / reg["reference"] / "truth" / "objects.json" if synth else None
     if truth_json is not None and truth_json.is_file():
