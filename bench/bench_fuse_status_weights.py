@@ -30,7 +30,7 @@ sys.path.insert(0, str(REPO))
 
 from workflow.core import fuse_weights
 from workflow.core.costs import to_grey
-from workflow.core.refine import refine_disparity
+from workflow.core.refine import predict_unrefined, refine_disparity
 from workflow.core.stereo_methods import METHODS, resolve
 from workflow.io.images import read_image, read_pfm
 from workflow.pipeline.config import load_project
@@ -52,6 +52,9 @@ def status_map(work: Path, cap: str) -> np.ndarray:
                                           refine="parabola").disparity
     refined, status = refine_disparity(to_grey(left), to_grey(right),
                                        np.ascontiguousarray(base, np.float32))
+    # refine: lk's last step, as refine_matches takes it: the unconfirmed matches take the
+    # plane of their refined neighbours (the status stays that of the refinement)
+    refined, _ = predict_unrefined(refined, status)
     stored = read_pfm(work / "match" / cap / "disparity.pfm")
     same = np.array_equal(np.isfinite(stored), np.isfinite(refined)) and np.array_equal(
         stored[np.isfinite(stored)], refined[np.isfinite(refined)])
