@@ -539,14 +539,21 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
             lo[s], hi[s] = span
     # textured segments keep their window plane; untextured ones are searched from their edges
     known = np.where((tex_share >= opts.textured_share)[:, None], wplanes, np.nan)
-    _, planes, E = mondrian_planes(left, right, e_min, e_max, opts, known=known,
-                                   views=(left_view.result(), right_view.result()),
-                                   edges=matched.result())
-    # An edge plane must explain the segment's window matches on texture away from its border
-    # (where windows straddle two surfaces and fatten the nearer one) as well as their RANSAC
-    # plane does, where there are enough of them; otherwise the RANSAC plane (or none) is used.
-    clean = reliable & segment_interior(labels, opts.border_px) & coherent(disparity, reliable)
-    cpts, cb = _points_by_segment(clean, labels, disparity, n)
+    # the edge planes (mostly Python) in a thread, while this one finds the matches that check
+    # them (OpenCV and a compiled kernel, without the GIL; in this thread, whose freed memory
+    # they reuse: in the other, they raised the 6 MP peak by 60-100 MB)
+    with ThreadPoolExecutor(1) as side:
+        edge_job = side.submit(mondrian_planes, left, right, e_min, e_max, opts, known=known,
+                               views=(left_view.result(), right_view.result()),
+                               edges=matched.result())
+        # An edge plane must explain the segment's window matches on texture away from its
+        # border (where windows straddle two surfaces and fatten the nearer one) as well as
+        # their RANSAC plane does, where there are enough of them; otherwise the RANSAC plane
+        # (or none) is used.
+        clean = reliable & segment_interior(labels, opts.border_px) & coherent(disparity,
+                                                                                reliable)
+        cpts, cb = _points_by_segment(clean, labels, disparity, n)
+        _, planes, E = edge_job.result()
     checked = (np.diff(cb) >= np.maximum(opts.min_support, 0.05 * area)) & np.isnan(known[:, 0])
     checked = np.flatnonzero(checked)
     for s in checked:
