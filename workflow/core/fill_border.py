@@ -352,14 +352,19 @@ def _owned(dense, kept, max_disp, planed, codes, edges, halo, run_px, cross_px, 
         cand[y0:y1] = c[y0 - a:y1 - a]
         return [t for t in tests if y0 <= t[0] < y1]
 
-    # each band's halves in BAND_THREADS threads (numpy and the kernels release the GIL; halves,
-    # so that the memory stays that of one band), their tests joined in row order: the same
-    # list as one band after the other, since the halo makes each row's contest the same
-    halves = [p for y0, y1 in edges for p in ((y0, (y0 + y1) // 2), ((y0 + y1) // 2, y1))
-              if p[0] < p[1]]
-    with ThreadPoolExecutor(BAND_THREADS) as pool:
-        for tests in pool.map(band, halves):
-            found += tests
+    # on images of several bands, each band's halves in BAND_THREADS threads (numpy and the
+    # kernels release the GIL; halves, so that the memory stays that of one band), their tests
+    # joined in row order: the same list as one band after the other, since the halo makes
+    # each row's contest the same. One band (a small image) stays in this thread: on arrays
+    # that small the threads mostly wait for each other's GIL
+    if len(edges) > 1:
+        halves = [p for y0, y1 in edges for p in ((y0, (y0 + y1) // 2), ((y0 + y1) // 2, y1))
+                  if p[0] < p[1]]
+        with ThreadPoolExecutor(BAND_THREADS) as pool:
+            for tests in pool.map(band, halves):
+                found += tests
+    else:
+        found = band(edges[0])
     if not found:
         return np.zeros((h, w), bool), np.zeros((h, w), bool)
     rid = _run_ids(cand)
