@@ -93,3 +93,55 @@ def test_plane_is_not_extrapolated_beyond_its_support():
     # the first version extrapolated the plane and clamped it to the range: it fails this bound
     old, _ = fill(img, img, disp, conf, 0, 63, FillOptions(variant="seed004"))
     assert old.min() < 38 or old.max() > 60
+
+
+def _edge_spans_by_rows(planes, wplanes, lo, hi, E, tol_px):
+    """edge_spans as it was written first: every plane's lines found by comparing rows."""
+    from workflow.core.fill_trust import plane_values
+
+    lo, hi = lo.copy(), hi.copy()
+    is_window = np.all(planes == wplanes, axis=1)
+    lo[~is_window], hi[~is_window] = np.nan, np.nan
+    for s in np.flatnonzero(~np.isnan(planes[:, 0]) & ~is_window):
+        c = planes[s]
+        lines = np.flatnonzero(np.all(planes[E.la] == c, 1) | np.all(planes[E.lb] == c, 1))
+        if not len(lines):
+            continue
+        P = E.ends[lines].reshape(-1, 3)
+        on = np.abs(plane_values(c, P[:, 0], P[:, 1]) - P[:, 2]) <= tol_px
+        if on.any():
+            v = plane_values(c, P[on, 0], P[on, 1])
+            lo[s], hi[s] = float(v.min()), float(v.max())
+    return lo, hi
+
+
+def test_edge_spans_group_lines_by_plane_as_the_row_comparison_did():
+    # 60 segments on 12 planes (joined segments share one; one plane has a -0.0 slope and its
+    # twin +0.0, which compare equal), a few without a plane, 400 random lines between them
+    from workflow.core.fill_trust import edge_spans
+    from workflow.core.mondrian import EdgeMatches
+
+    rng = np.random.default_rng(5)
+    base = rng.normal(0, 0.1, (12, 3))
+    base[:, 2] = rng.uniform(10, 60, 12)
+    base[3, 0] = -0.0
+    planes = base[rng.integers(0, 12, 60)].copy()
+    planes[planes[:, 0] == 0, 0] = rng.choice([0.0, -0.0], int((planes[:, 0] == 0).sum()))
+    planes[rng.choice(60, 6, replace=False)] = np.nan
+    wplanes = planes.copy()
+    wplanes[rng.random(60) < 0.7] = np.nan          # most planes come from edges, not windows
+    lo, hi = rng.uniform(0, 10, 60), rng.uniform(50, 60, 60)
+    n = 400
+    y0 = rng.integers(0, 300, n).astype(float)
+    la, lb = rng.integers(0, 60, n), rng.integers(0, 60, n)
+    a, b = rng.normal(0, 0.3, n), rng.uniform(0, 400, n)
+    # the lines' disparity on the plane of their left or their right segment, or off it
+    c = np.nan_to_num(np.where((rng.random(n) < 0.5)[:, None], planes[la], planes[lb]))
+    xm = a * (y0 + 10) + b
+    q = c[:, 0] * xm + c[:, 1] * (y0 + 10) + c[:, 2] + rng.choice([0.0, 0.3, 5.0], n)
+    E = EdgeMatches(la, lb, y0, y0 + 20, a, b, np.zeros(n), q)
+    got = edge_spans(planes, wplanes, lo, hi, E, 1.0)
+    want = _edge_spans_by_rows(planes, wplanes, lo, hi, E, 1.0)
+    assert np.any(np.isfinite(got[0]) & np.isnan(wplanes[:, 0]))    # some edge spans found
+    for g, w in zip(got, want):
+        assert np.array_equal(g, w, equal_nan=True)

@@ -208,9 +208,21 @@ def edge_spans(planes, wplanes, lo, hi, E, tol_px):
     if not len(todo) or not len(E):
         return lo, hi
     ends = E.ends                                                   # lines x 3 x (x, y, d)
+    # the lines on each plane, found once: segments share a plane exactly where their rows are
+    # equal (+ 0.0 makes -0.0 and 0.0 one value, as the comparison of rows had them; numpy's
+    # unique along an axis compares values too, the sum keeps that from depending on it)
+    valid = ~np.isnan(planes).any(axis=1)
+    pid = np.full(len(planes), -1, np.int64)
+    pid[valid] = np.unique(planes[valid] + 0.0, axis=0, return_inverse=True)[1].ravel()
+    ids = np.concatenate([pid[E.la], pid[E.lb]])
+    line = np.concatenate([np.arange(len(E.la))] * 2)
+    use = ids >= 0
+    order = np.lexsort((line[use], ids[use]))
+    ids, line = ids[use][order], line[use][order]
+    cut = np.searchsorted(ids, np.arange(int(pid.max()) + 2))
     for s in todo:
         c = planes[s]
-        lines = np.flatnonzero(np.all(planes[E.la] == c, 1) | np.all(planes[E.lb] == c, 1))
+        lines = np.unique(line[cut[pid[s]]:cut[pid[s] + 1]])   # ascending, as flatnonzero's
         if not len(lines):
             continue
         P = ends[lines].reshape(-1, 3)

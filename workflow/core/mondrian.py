@@ -550,8 +550,8 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         # border (where windows straddle two surfaces and fatten the nearer one) as well as
         # their RANSAC plane does, where there are enough of them; otherwise the RANSAC plane
         # (or none) is used.
-        clean = reliable & segment_interior(labels, opts.border_px) & coherent(disparity,
-                                                                                reliable)
+        interior = segment_interior(labels, opts.border_px)    # (also for the splits, _compose)
+        clean = reliable & interior & coherent(disparity, reliable)
         cpts, cb = _points_by_segment(clean, labels, disparity, n)
         _, planes, E = edge_job.result()
     checked = (np.diff(cb) >= np.maximum(opts.min_support, 0.05 * area)) & np.isnan(known[:, 0])
@@ -590,8 +590,8 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     if trusted and opts.split_planes > 1:   # matches on several planes: core/fill_split.py
         from .fill_split import split_segments
         splits = split_segments(pts, bounds, wts, planes, wplanes, np.maximum(
-            opts.min_support, opts.coverage_min * area), seed, textured & segment_interior(
-                labels, opts.border_px), max_disp, max_planes=opts.split_planes, opts=opts)
+            opts.min_support, opts.coverage_min * area), seed, textured & interior, max_disp,
+            max_planes=opts.split_planes, opts=opts)
     pts = cpts = wts = P = None    # the point lists (3 float64 per match): memory at 6 MP
     # matches off the plane on untextured pixels of a segment planed from its edges are refilled
     edge_planed = np.isnan(known[:, 0]) & ~np.isnan(planes[:, 0])
@@ -599,7 +599,8 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     if trusted and opts.override_interior:
         doubtful = np.ones_like(doubtful)
     if not trusted:
-        return _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts, doubtful)
+        return _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts, doubtful,
+                        interior=interior)
     lo, hi = ft.edge_spans(planes, wplanes, lo, hi, E, opts.plane_tol_px)
     planes[np.isnan(lo)] = np.nan      # a plane nothing supports (no inlier, no owned edge)
     # What nothing supports (no plane, or beyond a plane's bounds: segments without matches or
@@ -610,7 +611,7 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     if info is not None:
         info.update(labels=labels, planes=planes, window_planes=wplanes, lo=lo, hi=hi)
     dense, source = _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts,
-                             doubtful, pd=pd)
+                             doubtful, pd=pd, interior=interior)
     if opts.behind_gain >= 0:   # walls only occluding edges bound: workflow/core/fill_behind.py
         from .fill_behind import behind_walls
         dense, _ = behind_walls(dense, source, left, right, labels, planes, tex_share, E,
@@ -635,11 +636,12 @@ def _bgr(img: np.ndarray) -> np.ndarray:
 
 
 def _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts, doubtful=None,
-             pd=None):
+             pd=None, interior=None):
     """Kept matches, then segment planes, then interpolation: the dense map and its sources.
 
     ``pd``: the per-pixel plane disparity (bounded planes of the trusted variant), clamped into
-    the range; without it the planes are evaluated unbounded and used where in range +- 1."""
+    the range; without it the planes are evaluated unbounded and used where in range +- 1.
+    ``interior``: :func:`segment_interior` of ``labels`` at ``opts.border_px``, if known."""
     h, w = labels.shape
     if pd is None:
         gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
@@ -654,7 +656,7 @@ def _compose(disparity, reliable, labels, planes, min_disp, max_disp, opts, doub
     # says so (``doubtful``); elsewhere it is kept (the surface may be curved).
     with np.errstate(invalid="ignore"):
         off = in_range & (np.abs(disparity - pd) > opts.override_px)
-    near_border = ~segment_interior(labels, opts.border_px)
+    near_border = ~(segment_interior(labels, opts.border_px) if interior is None else interior)
     off &= near_border if doubtful is None else (near_border | doubtful)
     reliable = reliable & ~off
     out = np.where(reliable, disparity, np.where(in_range, pd, np.inf)).astype(np.float32)
