@@ -248,3 +248,34 @@ def test_bands_give_the_same_bytes():
         out, changed = fill_unmatchable(dense, kept, 0, 63, planed=planed, labels=labels,
                                         band_rows=band)
         assert out.tobytes() == whole[0].tobytes() and np.array_equal(changed, whole[1])
+
+
+def test_run_and_next_min_kernels_are_the_numpy_steps():
+    """fill_border_kernels.long_runs / next_min against the numpy code they replaced (kept here
+    as the reference): runs touching both borders, a row of one run, NaN and inf values."""
+    from workflow.core.fill_border_kernels import long_runs, next_min
+
+    def runs_numpy(mask, run_px):
+        h = mask.shape[0]
+        starts = mask & ~np.concatenate([np.zeros((h, 1), bool), mask[:, :-1]], 1)
+        rid = np.cumsum(starts.ravel()).reshape(mask.shape)
+        length = np.bincount(rid[mask], minlength=int(rid.max()) + 1)
+        return mask & (length[rid] >= run_px)
+
+    def next_min_numpy(r):
+        h = r.shape[0]
+        return np.concatenate([np.minimum.accumulate(r[:, ::-1], axis=1)[:, ::-1][:, 1:],
+                               np.full((h, 1), np.inf)], 1)
+
+    rng = np.random.default_rng(2)
+    mask = rng.random((40, 57)) < 0.7
+    mask[0] = True
+    mask[1] = False
+    mask[2, :5] = mask[2, -5:] = True
+    for run_px in (1, 3, 5, 57, 58):
+        assert np.array_equal(long_runs(mask, run_px), runs_numpy(mask, run_px))
+    r = rng.normal(0, 10, (40, 57))
+    r[rng.random(r.shape) < 0.2] = np.inf
+    r[3, 20] = np.nan
+    r[4, -1] = np.nan
+    assert np.array_equal(next_min(r), next_min_numpy(r), equal_nan=True)

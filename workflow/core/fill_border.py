@@ -59,10 +59,11 @@ def _run_ids(mask: np.ndarray) -> np.ndarray:
 
 
 def _runs(mask: np.ndarray, run_px: int) -> np.ndarray:
-    """Pixels of ``mask`` lying in a horizontal run of at least ``run_px`` set pixels."""
-    rid = _run_ids(mask)
-    length = np.bincount(rid[mask], minlength=int(rid.max()) + 1)
-    return mask & (length[rid] >= run_px)
+    """Pixels of ``mask`` lying in a horizontal run of at least ``run_px`` set pixels
+    (compiled, without the GIL: :func:`workflow.core.fill_border_kernels.long_runs`)."""
+    from .fill_border_kernels import long_runs
+
+    return long_runs(np.ascontiguousarray(mask, np.bool_), int(run_px))
 
 
 def _local_planes(d: np.ndarray, anchors: np.ndarray, ys: np.ndarray, xs: np.ndarray,
@@ -130,10 +131,11 @@ def _whole_runs(mask: np.ndarray, hit: np.ndarray) -> np.ndarray:
 
 
 def _next_min(r: np.ndarray) -> np.ndarray:
-    """Per row, the minimum of ``r`` over the columns strictly right of each pixel."""
-    h = r.shape[0]
-    return np.concatenate([np.minimum.accumulate(r[:, ::-1], axis=1)[:, ::-1][:, 1:],
-                           np.full((h, 1), np.inf)], 1)
+    """Per row, the minimum of ``r`` over the columns strictly right of each pixel (compiled,
+    without the GIL: :func:`workflow.core.fill_border_kernels.next_min`)."""
+    from .fill_border_kernels import next_min
+
+    return next_min(np.ascontiguousarray(r, np.float64))
 
 
 def _nearest(anchors: np.ndarray):

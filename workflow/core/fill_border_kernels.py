@@ -148,3 +148,40 @@ def census_cost_at(code_l, code_r, ys, xs, ds, half):
         if cnt:
             out[i] = total / cnt
     return out
+
+
+@_jit
+def long_runs(mask, run_px):
+    """:func:`workflow.core.fill_border._runs` row by row: the pixels of ``mask`` in a
+    horizontal run of at least ``run_px`` set pixels."""
+    h, w = mask.shape
+    out = np.zeros((h, w), np.bool_)
+    for y in range(h):
+        x = 0
+        while x < w:
+            if not mask[y, x]:
+                x += 1
+                continue
+            x0 = x
+            while x < w and mask[y, x]:
+                x += 1
+            if x - x0 >= run_px:
+                out[y, x0:x] = True
+    return out
+
+
+@_jit
+def next_min(r):
+    """:func:`workflow.core.fill_border._next_min`: per row, the minimum of ``r`` over the
+    columns strictly right of each pixel (inf at the last; NaN spreads leftwards as numpy's
+    ``minimum.accumulate`` spreads it)."""
+    h, w = r.shape
+    out = np.empty((h, w), np.float64)
+    for y in range(h):
+        m = np.inf
+        for x in range(w - 1, -1, -1):
+            out[y, x] = m
+            v = r[y, x]
+            if v < m or v != v:          # numpy's minimum keeps a NaN
+                m = v
+    return out
