@@ -482,6 +482,11 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     pool, right_view, left_labels = start_views(left, right, opts) if views is None else views
     e_min, e_max = (min_disp, max_disp) if edge_range is None else \
         (max(min_disp, edge_range[0]), min(max_disp, edge_range[1]))
+    # the left view's lines as soon as its segments are found, and once both views are done
+    # their edge matches: in the views' pool, beside this thread's steps up to the window fits
+    left_view = pool.submit(lambda: view_lines(left, opts, left_labels.result()))
+    matched = pool.submit(_edge_matches, left_view, right_view, e_min, e_max, opts.colour_tol)
+    pool.shutdown(wait=False)          # no more tasks; the four run to their end
     conf = np.ones_like(disparity) if confidence is None else confidence
     # trusted: texture is what varies more than the camera noise does (a 7x7 std of pure noise
     # is about sigma, so noise_factor sigma keeps noise from counting as texture)
@@ -504,10 +509,6 @@ def fill(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
         reliable &= ~unfatten(left, reliable, disparity, reach_px=opts.unfatten_px,
                               ratio=opts.unfatten_ratio)
     labels = left_labels.result()
-    left_view = pool.submit(view_lines, left, opts, labels)
-    # and, once both views are done, their edge matches, beside the window fits below
-    matched = pool.submit(_edge_matches, left_view, right_view, e_min, e_max, opts.colour_tol)
-    pool.shutdown(wait=False)          # no more tasks; the three above run to their end
     n = int(labels.max()) + 1
     area = np.bincount(labels.ravel(), minlength=n)
     tex_share = np.bincount(labels.ravel(), textured.ravel(), minlength=n) / np.maximum(area, 1)
