@@ -11,10 +11,6 @@ from workflow.core.fuse_consistency import seen_through
 CX, CY = (W - 1) / 2, (H - 1) / 2
 
 
-def _rect_from_world(T):
-    return np.linalg.inv(T)
-
-
 def _sphere_pixels(T, c, r, d):
     """Pixels of camera ``T`` whose exact depth ``d`` lies on the sphere (c, r)."""
     v, u = np.nonzero(np.isfinite(d))
@@ -43,16 +39,19 @@ def test_bump_that_other_views_see_through_goes_and_the_rest_stays():
     depths[0] = d0
     intr = [(F_PX, CX, CY)] * 3
     masks = seen_through(depths, intr, poses, 3.0)
-    # the bump: seen through by the views that see that side of the sphere
-    assert masks[0][bump].mean() > 0.5
+    # the bump: seen through by the views that see that side of the sphere (measured 99.9 %;
+    # 95 % leaves room for the bump's rim, whose 3 x 3 window in the other view may reach
+    # past the sphere's outline onto the floor behind, where the point is not nearer than all)
+    assert masks[0][bump].mean() > 0.95
     # exact depth elsewhere is never seen through (only at the outlines, where a 3 x 3 window of
     # the other view straddles a depth step: 1 % of one view's pixels at most)
     rest = np.isfinite(d0) & ~bump & ~dent
     assert masks[0][rest].mean() < 0.01
     for k in (1, 2):
         assert masks[k][np.isfinite(depths[k])].mean() < 0.01
-    # the dent is hidden from the others (behind their surface): kept
-    assert masks[0][dent].mean() < 0.05
+    # the dent is hidden from the others (behind their surface), and a point behind a surface
+    # is never nearer than all its 3 x 3 depths there: every dent pixel is kept
+    assert not masks[0][dent].any()
     # whatever the number of threads, the same masks
     again = seen_through(depths, intr, poses, 3.0, threads=1)
     assert all(np.array_equal(a, b) for a, b in zip(masks, again))
