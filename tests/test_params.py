@@ -142,7 +142,8 @@ def test_match_overrides_take_bounds_and_help_from_match_options():
     from workflow.core.sgm_options import SgmOptions
     from workflow.stages.match import _OVERRIDES, MatchParams
 
-    # the subpixel_ keys are the semi-global matcher's own (SgmOptions); the rest MatchOptions'
+    # the subpixel_ and row_ keys are the semi-global matcher's own (SgmOptions); the rest
+    # MatchOptions'
     core = {fl.name: fl.metadata for fl in fields(SgmOptions) + fields(MatchOptions)}
     for fl in fields(MatchParams):
         if fl.name not in _OVERRIDES:
@@ -153,7 +154,8 @@ def test_match_overrides_take_bounds_and_help_from_match_options():
             assert fl.metadata[k] == core[fl.name][k], (fl.name, k)
     assert set(_OVERRIDES) == {"cost", "window_px", "census_px", "colour", "lr_check_px",
                                "uniqueness", "median_px", "fill", "refine", "subpixel_fit",
-                               "subpixel_window_px", "subpixel_step_px", "subpixel_centre_px"}
+                               "subpixel_window_px", "subpixel_step_px", "subpixel_centre_px",
+                               "row_correction_px"}
     # the same bound rejects a YAML value and an option built in code
     with pytest.raises(ConfigError, match="window_px: must be odd"):
         params_from_mapping(MatchParams, {"window_px": 8}, key="stages.match")

@@ -127,4 +127,8 @@ def run(args) -> int:
     print(f"{Path(args.out)}: {left.shape[1]}x{left.shape[0]}, disparities "
           f"{args.min_disparity}..{args.max_disparity}, method {resolve(args.method)}, "
           f"density {density:.1f} %, {seconds:.2f} s")
+    if result.rows is not None and result.rows["applied"]:
+        print(f"note: the rows of the pair are offset by {result.rows['first_rms_px']:.2f} px "
+              "RMS (the rectification is a little off); matched on a right view lined up by "
+              "the measured field (docs/matching.md, Rows that do not line up)")
     return 0

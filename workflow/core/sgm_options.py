@@ -116,6 +116,13 @@ class SgmOptions:
                                     "but lost on both Middlebury folds and on the real boards' "
                                     "untextured squares (docs/matching.md Sub-pixel fit)",
                                     min=0, max=3)
+    row_correction_px: float = param(0.15, "where the rows of the pair are offset (a "
+                                     "calibration a little off), measured from the first "
+                                     "matches as an affine field (workflow/core/row_offsets.py), "
+                                     "by at least this RMS over the image (px), the right view "
+                                     "is resampled to line up and matched again; 0: never "
+                                     "(docs/matching.md, Rows that do not line up)",
+                                     min=0.0, max=10.0)
     refine: str = refine_param("parabola")
 
     @property

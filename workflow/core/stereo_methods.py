@@ -52,6 +52,11 @@ class StereoResult:
     disparity: np.ndarray
     confidence: np.ndarray | None = None
     source: np.ndarray | None = None
+    #: the semi-global methods: the rows' offset field they measured (``RowField.as_dict()``
+    #: plus ``applied``: whether they matched again on a right view resampled by it), or None
+    rows: dict | None = None
+    #: that resampled right view where ``rows["applied"]`` (the plane fill works on it too)
+    right: np.ndarray | None = None
 
 
 METHODS: dict[str, Callable[..., StereoResult]] = {}
@@ -200,9 +205,14 @@ def _planefill(window: str):
             opts = {**opts, "after_sweep": lambda: started.append(start_views(left, right))}
         base = METHODS[window](left, right, min_disp, max_disp, **opts)
         views = started[0] if started else None
+        if base.right is not None:   # matched on a right view whose rows were lined up
+            right = base.right
+            if views is not None:    # the left view's segments stand; the right view's not
+                from .mondrian import _bgr, view_lines
+                views = (views[0], views[0].submit(view_lines, _bgr(right)), views[2])
         dense, source = fill(left, right, base.disparity, base.confidence, min_disp,
                             range_top(max_disp), views=views)
-        return StereoResult(dense, base.confidence, source)
+        return StereoResult(dense, base.confidence, source, base.rows, base.right)
     return run
 
 
@@ -229,17 +239,59 @@ def _sgm_method(**base):
         if foreign:
             raise ValueError(f"the semi-global matcher has no option {', '.join(foreign)}; "
                              f"use method census-box for window options")
-        disp, conf = semi_global(left, right, int(min_disp), int(max_disp),
-                                 replace(SgmOptions(**base), **opts), after_sweep)
-        return StereoResult(disp, conf, np.isfinite(disp).astype(np.uint8))
+        o = replace(SgmOptions(**base), **opts)
+        disp, conf = semi_global(left, right, int(min_disp), int(max_disp), o, after_sweep)
+        rows, fixed = None, None
+        if o.row_correction_px > 0:
+            rows, fixed, disp, conf = _lined_up(left, right, disp, conf, o.row_correction_px,
+                                                lambda r: semi_global(left, r, int(min_disp),
+                                                                      int(max_disp), o))
+        return StereoResult(disp, conf, np.isfinite(disp).astype(np.uint8), rows, fixed)
     return run
+
+
+#: At most this many corrections of the rows per pair: the matches on misaligned rows take up
+#: part of a row offset as a column offset, so the first field measured is short of the truth
+#: by up to a third at 1 px (docs/matching.md, "Rows that do not line up"); the second round
+#: measures what is left.
+ROW_ROUNDS = 2
+
+
+def _lined_up(left, right, disp, conf, limit_px: float, match):
+    """Rows lined up where they are offset (:mod:`workflow.core.row_offsets`).
+
+    The field is measured from the matches ``disp``, ``conf``; while its RMS over the image is
+    at least ``limit_px`` (at most :data:`ROW_ROUNDS` times) the right view is resampled by the
+    fields found so far together (once, from the original view) and ``match(right view)``
+    matches again. Returns ``(rows dict or None, resampled right view or None, disp, conf)``.
+    """
+    from .row_offsets import measure, shift_rows
+
+    first = measure(left, right, disp, conf)
+    if first is None:
+        return None, None, disp, conf
+    total, fixed, field, rounds = None, None, first, 0
+    while field is not None and field.rms_px >= limit_px and rounds < ROW_ROUNDS:
+        total = field if total is None else total.plus(field)
+        fixed = shift_rows(right, total)
+        disp, conf = match(fixed)
+        rounds += 1
+        field = measure(left, fixed, disp, conf) if rounds < ROW_ROUNDS else None
+    if total is None:
+        return {**first.as_dict(), "applied": False}, None, disp, conf
+    rows = {**total.as_dict(), "applied": True, "rounds": rounds,
+            "first_rms_px": float(first.rms_px)}
+    if field is not None:
+        rows["left_rms_px"] = float(field.rms_px)
+    return rows, fixed, disp, conf
 
 
 #: Methods built on the semi-global matcher: they take only the options of SgmOptions.
 SGM_BASED = ("sgm-census", "sgm-planefill", "window", "window-planefill")
 #: The match stage's window-option keys the semi-global methods accept.
 #: The keys only the semi-global methods take.
-SGM_ONLY_KEYS = ("subpixel_fit", "subpixel_window_px", "subpixel_step_px", "subpixel_centre_px")
+SGM_ONLY_KEYS = ("subpixel_fit", "subpixel_window_px", "subpixel_step_px", "subpixel_centre_px",
+                 "row_correction_px")
 SGM_KEYS = ("lr_check_px", "uniqueness", "median_px", "refine", *SGM_ONLY_KEYS)
 
 

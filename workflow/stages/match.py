@@ -5,7 +5,10 @@ denoise stage is active, else rectified) and ``rectify``
 (``<cap>/stereo.yaml`` for a search range given as depths).
 Outputs per capture ``<cap>/``: ``disparity.pfm`` (float32, Middlebury convention, ``inf`` = no
 estimate), ``confidence.pfm`` (float32 in [0, 1]; 0 where there is no estimate) and
-``search_range.json`` (the range searched, see :func:`capture_range`). With ``synth?`` (a
+``search_range.json`` (the range searched, see :func:`capture_range`); with a semi-global
+method also ``rows.json``, the offset field of the pair's rows it measured and whether it matched
+on a right view lined up by it (:mod:`workflow.core.row_offsets`; the planefill stage resamples
+its right view the same way). With ``synth?`` (a
 synthetic capture) also ``truth_error.pfm`` (estimate - exact rectified truth, NaN without truth,
 inf without an estimate) and the metrics ``truth_bad1``, ``truth_bad2`` (% of pixels with truth,
 missing = bad), ``truth_matched_bad1``, ``truth_matched_bad2`` (% of matched pixels with truth)
@@ -65,6 +68,8 @@ class MatchParams:
                                             "semi-global methods: ")
     subpixel_centre_px: int | None = override(SgmOptions, "subpixel_centre_px",
                                               "semi-global methods: ")
+    row_correction_px: float | None = override(SgmOptions, "row_correction_px",
+                                               "semi-global methods: ")
     min_disparity_px: int | None = param(None, "smallest disparity searched (px); null: 0 with "
                                          "max_disparity_px, else the automatic range's",
                                          min=-4096, max=4096, nullable=True)
@@ -216,6 +221,16 @@ def run(ctx) -> None:
         ctx.metric(f"{cap.name}.disparity_range_px", [d_min, d_max])
         ctx.metric(f"{cap.name}.search_range", {k: v for k, v in rng.items() if k != "warning"})
         ctx.metric(f"{cap.name}.seconds", round(seconds, 3))
+        if result.rows is not None:   # the rows' offset field (core/row_offsets.py)
+            atomic_write_json(out / "rows.json", result.rows)
+            ctx.metric(f"{cap.name}.row_offset_rms_px",
+                       round(result.rows.get("first_rms_px", result.rows["rms_px"]), 3))
+            ctx.metric(f"{cap.name}.rows_lined_up", result.rows["applied"])
+            if result.rows["applied"]:
+                ctx.warn(f"{cap.name}: the rectified rows are offset by "
+                         f"{result.rows['first_rms_px']:.2f} px RMS (a calibration a little "
+                         "off); matched on a right view lined up by the measured field "
+                         f"(match/{cap.name}/rows.json); recalibrate to remove it")
         if density < 0.5:
             ctx.warn(f"{cap.name}: only {100 * density:.0f} % of pixels matched")
         scores = score_capture(ctx.optional("synth"), cap.name, geometry, result.disparity, out)
