@@ -13,7 +13,9 @@ far less (docs/matching.md, "Rows that do not line up").
 :func:`measure` reads the field from the matcher's own result: in square blocks of the left
 view around confident matches with structure across the rows, the zero-mean SSD between the
 left block and the right view at ``x - d`` is evaluated at vertical offsets of the right view
-in quarter pixels, and the minimum is refined by a parabola; an affine field ``dy = a + b x' +
+in quarter pixels, and from the lowest a Gauss-Newton fit of the row and the column offset
+together refines it; blocks whose row offset the fit does not determine under the camera noise
+are left out (:func:`block_offsets`); an affine field ``dy = a + b x' +
 c y'`` (``x'``, ``y'`` the position relative to the image centre, in image widths and heights)
 is fitted to the blocks by least squares, trimmed at 2.5 robust sigmas. :func:`shift_rows`
 resamples the right view by the field (Lanczos), so that its rows line up with the left ones.
@@ -31,8 +33,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-#: Vertical offsets tried per block (px): quarter pixels over +-2 px.
-OFFSETS = np.arange(-8, 9, dtype=np.float32) / 4
+#: Vertical offsets tried per block (px): quarter pixels over +-4 px (a quarter-size Middlebury
+#: pair offset by 3 px is lined up in three rounds; by 4 px only in part).
+OFFSETS = np.arange(-16, 17, dtype=np.float32) / 4
 #: Interpolation of the right view, in the measurement and the correction: Lanczos (8 x 8). On a
 #: band-limited texture (periods 8-40 px) cubic interpolation's own error moved the measured
 #: offsets by up to 0.11 px, Lanczos' by 0.02 (tests/test_row_offsets.py's pairs).
@@ -202,7 +205,7 @@ def block_offsets(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     # noise operator runs along the rows
     with np.errstate(invalid="ignore", divide="ignore"):
         sdy = np.sqrt(2 * sigma * sigma * a11 / det)
-    ok &= (np.abs(dx) <= 2) & (np.abs(dy) <= 2) & (sdy <= max_sigma_px)
+    ok &= (np.abs(dx) <= 2) & (np.abs(dy) <= OFFSETS[-1]) & (sdy <= max_sigma_px)
     cx = ix * b + (b - 1) / 2
     cy = iy * b + (b - 1) / 2
     return np.stack([cx[ok], cy[ok], dy[ok]], axis=1).astype(np.float64)

@@ -252,9 +252,9 @@ def _sgm_method(**base):
 
 #: At most this many corrections of the rows per pair: the matches on misaligned rows take up
 #: part of a row offset as a column offset, so the first field measured is short of the truth
-#: by up to a third at 1 px (docs/matching.md, "Rows that do not line up"); the second round
-#: measures what is left.
-ROW_ROUNDS = 2
+#: (by 5-20 % at 1 px, more at 3 px: docs/matching.md, "Rows that do not line up"); each later
+#: round measures what is left.
+ROW_ROUNDS = 3
 
 
 def _lined_up(left, right, disp, conf, limit_px: float, match):
