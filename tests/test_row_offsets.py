@@ -87,6 +87,20 @@ def test_matcher_finds_the_field_from_its_own_matches():
     assert np.allclose(on.rows["coef_px"], FIELD, atol=0.1), on.rows
 
 
+def test_rows_offset_by_three_pixels_are_lined_up():
+    left, right, truth = _pair(field=(3.0, 0.3, -0.2))
+    off = METHODS["window"](left, right, 0, 32, row_correction_px=0)
+    on = METHODS["window"](left, right, 0, 32)
+    # the search reaches 4 px: the first round finds 2.8 px, the second what is left; the field
+    # within 0.1 px per coefficient, as for 0.6 px (measured 0.02, 0.004, 0.002)
+    assert on.rows["applied"] and on.rows["rounds"] >= 2, on.rows
+    assert np.allclose(on.rows["coef_px"], (3.0, 0.3, -0.2), atol=0.1), on.rows
+    # without the correction a quarter of the pixels is off by more than 2 px (measured 24.8 %),
+    # lined up about 1 %, as the aligned pair (0.82 %)
+    assert _bad2(off.disparity, truth) > 10.0
+    assert _bad2(on.disparity, truth) < 2.0
+
+
 def test_matcher_lines_up_offset_rows():
     left, right, truth = _pair(**WEAK)
     off = METHODS["window"](left, right, 0, 32, row_correction_px=0)
