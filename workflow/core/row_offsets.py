@@ -93,10 +93,13 @@ def _field_rms(coef, shape) -> float:
 def block_offsets(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
                   confidence: np.ndarray | None, *, block_px: int = 11, min_conf: float = 0.3,
                   min_share: float = 0.7, max_span_px: float = 3.0, max_blocks: int = 600,
-                  lk_steps: int = 6, max_sigma_px: float = 0.1) -> np.ndarray:
+                  max_candidates: int = 4096, lk_steps: int = 6,
+                  max_sigma_px: float = 0.1) -> np.ndarray:
     """``(x, y, dy)`` rows of blocks whose vertical offset is measurable (float64, N x 3).
 
-    Blocks tile the left view; a block is a candidate when at least ``min_share`` of its pixels
+    Blocks tile the left view (on images of more than ``max_candidates`` blocks only every s-th
+    row and column of them, s chosen to leave about that many); a block is a candidate when at
+    least ``min_share`` of its pixels
     are matched with confidence ``min_conf`` or more and their disparities span at most
     ``max_span_px`` (no depth edge inside); the ``max_blocks`` candidates with the most structure
     across the rows (mean |vertical step|) are measured. Over a block's matched pixels the
@@ -119,36 +122,45 @@ def block_offsets(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     nby, nbx = h // b, w // b
     if nby == 0 or nbx == 0:
         return np.zeros((0, 3))
-    crop = (slice(0, nby * b), slice(0, nbx * b))
+    # the candidate blocks: every one on small images, every s-th row and column of blocks on
+    # large ones (about max_candidates), gathered into compact arrays, so that the tests below
+    # read a ninth of a 6 MP image, not all of it
+    s = max(1, int(np.sqrt(nby * nbx / max_candidates)))
+    by, bx = np.arange(0, nby, s), np.arange(0, nbx, s)
+    rows = (by[:, None] * b + np.arange(b)).ravel()
+    cols = (bx[:, None] * b + np.arange(b)).ravel()
+    sel = np.ix_(rows, cols)
 
     def tiles(a):
-        return a[crop].reshape(nby, b, nbx, b).swapaxes(1, 2)
+        return a.reshape(len(by), b, len(bx), b).swapaxes(1, 2)
 
-    good = np.isfinite(disparity)
+    disp = disparity[sel]
+    good = np.isfinite(disp)
     if confidence is not None:
-        good &= confidence >= min_conf
-    dt, mt = tiles(disparity), tiles(good)
+        good &= confidence[sel] >= min_conf
+    dt, mt = tiles(disp), tiles(good)
     share = mt.mean(axis=(2, 3))
-    # |vertical step| in whole grey levels (int16: at 6 MP a float32 copy would be 24 MB)
-    gy = np.abs(np.diff(gl.astype(np.int16), axis=0, append=gl[-1:].astype(np.int16)))
+    # |vertical step| in whole grey levels
+    below = np.ix_(np.minimum(rows + 1, h - 1), cols)
+    gy = np.abs(gl[below].astype(np.int16) - gl[sel].astype(np.int16))
     energy = tiles(gy).mean(axis=(2, 3))
-    del gy
-    iy, ix = np.nonzero((share >= min_share) & (energy > 0))
-    if len(iy):
-        blk, on = dt[iy, ix].reshape(len(iy), -1), mt[iy, ix].reshape(len(iy), -1)
+    ci, cj = np.nonzero((share >= min_share) & (energy > 0))
+    if len(ci):
+        blk, on = dt[ci, cj].reshape(len(ci), -1), mt[ci, cj].reshape(len(ci), -1)
         span = np.where(on, blk, -np.inf).max(axis=1) - np.where(on, blk, np.inf).min(axis=1)
-        iy, ix = iy[span <= max_span_px], ix[span <= max_span_px]
-    if len(iy) > max_blocks:
-        keep = np.sort(np.argsort(-energy[iy, ix], kind="stable")[:max_blocks])
-        iy, ix = iy[keep], ix[keep]
-    if len(iy) == 0:
+        ci, cj = ci[span <= max_span_px], cj[span <= max_span_px]
+    if len(ci) > max_blocks:
+        keep = np.sort(np.argsort(-energy[ci, cj], kind="stable")[:max_blocks])
+        ci, cj = ci[keep], cj[keep]
+    if len(ci) == 0:
         return np.zeros((0, 3))
+    iy, ix = by[ci], bx[cj]
     yy, xx = np.mgrid[0:b, 0:b].astype(np.float32)
     py = (iy[:, None, None] * b + yy[None]).astype(np.float32)          # N x b x b
     px = (ix[:, None, None] * b + xx[None]).astype(np.float32)
-    m = mt[iy, ix].astype(np.float32)
+    m = mt[ci, cj].astype(np.float32)
     n = m.sum(axis=(1, 2))
-    dd = np.where(mt[iy, ix], dt[iy, ix], 0).astype(np.float32)
+    dd = np.where(mt[ci, cj], dt[ci, cj], 0).astype(np.float32)
     lv = gl[py.astype(np.intp), px.astype(np.intp)].astype(np.float32)
     lv = (lv - (lv * m).sum(axis=(1, 2), keepdims=True) / n[:, None, None]) * m
     mx = (px - dd).reshape(len(iy), -1)
