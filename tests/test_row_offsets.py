@@ -168,3 +168,19 @@ def test_planefill_stage_resamples_as_the_match_did(tmp_path):
     (tmp_path / "rows.json").write_text(json.dumps({**f.as_dict(), "applied": False}))
     assert _lined_up(right, tmp_path / "rows.json") is right
     assert _lined_up(right, tmp_path / "none.json") is right
+
+
+def test_stereo_command_says_when_it_lined_up_the_rows(tmp_path, capsys):
+    from workflow.cli import main
+    from workflow.io.images import read_pfm, write_image
+
+    for name, field in (("offset", FIELD), ("aligned", (0.0, 0.0, 0.0))):
+        left, right, truth = _pair(field=field)
+        lp, rp, out = tmp_path / f"{name}_l.png", tmp_path / f"{name}_r.png", tmp_path / "d.pfm"
+        write_image(lp, left)
+        write_image(rp, right)
+        assert main(["stereo", str(lp), str(rp), "--max-disparity", "32", "--out", str(out)]) == 0
+        said = capsys.readouterr().out
+        assert ("rows of the pair are offset" in said) == (name == "offset"), said
+        # the default (window-planefill) on the lined-up view: as good as on the aligned one
+        assert _bad2(read_pfm(out), truth) <= 2.0
