@@ -184,3 +184,16 @@ def test_stereo_command_says_when_it_lined_up_the_rows(tmp_path, capsys):
         assert ("rows of the pair are offset" in said) == (name == "offset"), said
         # the default (window-planefill) on the lined-up view: as good as on the aligned one
         assert _bad2(read_pfm(out), truth) <= 2.0
+
+
+def test_project_option_is_for_the_semi_global_methods_only():
+    from workflow.core.errors import ConfigError
+    from workflow.core.options import params_from_mapping
+    from workflow.stages.match import MatchParams
+
+    assert params_from_mapping(MatchParams, {"row_correction_px": 0},
+                               key="stages.match").overrides() == {"row_correction_px": 0}
+    # a window method has no such step: the one-line error names the key and a method that has
+    with pytest.raises(ConfigError, match="row_correction_px.*choose method window"):
+        params_from_mapping(MatchParams, {"method": "census-box", "row_correction_px": 0.2},
+                            key="stages.match")

@@ -91,7 +91,9 @@ class MatchParams:
                     "remove it or choose a window method")
         problem = option_problem(self.method, self.overrides())
         if problem:
-            other = "window" if problem[0].startswith("subpixel_") else "census-box"
+            from ..core.stereo_methods import SGM_ONLY_KEYS
+
+            other = "window" if problem[0] in SGM_ONLY_KEYS else "census-box"
             return (*problem, f"remove it or choose method {other}")
         sub = {k: v for k, v in self.overrides().items() if k.startswith("subpixel_")}
         if sub:
