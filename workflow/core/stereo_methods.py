@@ -202,7 +202,11 @@ def _planefill(window: str):
         if left.shape[0] * left.shape[1] <= OVERLAP_MAX_PIXELS:
             started.append(start_views(left, right))
         elif resolve(window) in SGM_BASED:
-            opts = {**opts, "after_sweep": lambda: started.append(start_views(left, right))}
+            # a pair whose rows get lined up is matched again: the views' threads finish first,
+            # so that their peak and the sweep's do not add up (6 MP: 1062 -> 1016 MB)
+            opts = {**opts, "after_sweep": lambda: started.append(start_views(left, right)),
+                    "before_again": lambda: [f.result() for f in started[0][1:]]
+                    if started else None}
         base = METHODS[window](left, right, min_disp, max_disp, **opts)
         views = started[0] if started else None
         if base.right is not None:   # matched on a right view whose rows were lined up
@@ -228,7 +232,7 @@ def _sgm_method(**base):
     """:func:`workflow.core.sgm.semi_global` with :class:`SgmOptions` ``base``; the keyword
     options the match stage passes are the :class:`SgmOptions` fields it shares with the window
     options (``lr_check_px``, ``uniqueness``, ``median_px``)."""
-    def run(left, right, min_disp, max_disp, *, after_sweep=None, **opts):
+    def run(left, right, min_disp, max_disp, *, after_sweep=None, before_again=None, **opts):
         from .sgm import semi_global
         from .sgm_options import SgmOptions
 
@@ -243,9 +247,14 @@ def _sgm_method(**base):
         disp, conf = semi_global(left, right, int(min_disp), int(max_disp), o, after_sweep)
         rows, fixed = None, None
         if o.row_correction_px > 0:
-            rows, fixed, disp, conf = _lined_up(left, right, disp, conf, o.row_correction_px,
-                                                lambda r: semi_global(left, r, int(min_disp),
-                                                                      int(max_disp), o))
+            def again(r):
+                if before_again is not None:
+                    before_again()
+                return semi_global(left, r, int(min_disp), int(max_disp), o)
+
+            first = [disp, conf]
+            del disp, conf                 # _lined_up frees the first match before the next
+            rows, fixed, disp, conf = _lined_up(left, right, first, o.row_correction_px, again)
         return StereoResult(disp, conf, np.isfinite(disp).astype(np.uint8), rows, fixed)
     return run
 
@@ -257,23 +266,29 @@ def _sgm_method(**base):
 ROW_ROUNDS = 3
 
 
-def _lined_up(left, right, disp, conf, limit_px: float, match):
+def _lined_up(left, right, matches: list, limit_px: float, match):
     """Rows lined up where they are offset (:mod:`workflow.core.row_offsets`).
 
-    The field is measured from the matches ``disp``, ``conf``; while its RMS over the image is
-    at least ``limit_px`` (at most :data:`ROW_ROUNDS` times) the right view is resampled by the
-    fields found so far together (once, from the original view) and ``match(right view)``
-    matches again. Returns ``(rows dict or None, resampled right view or None, disp, conf)``.
+    The field is measured from the first match, ``matches = [disp, conf]`` (the list is emptied,
+    so that a match again does not hold the first one's maps: 48 MB at 6 MP); while its RMS over
+    the image is at least ``limit_px`` (at most :data:`ROW_ROUNDS` times) the right view is
+    resampled by the fields found so far together (once, from the original view) and
+    ``match(right view)`` matches again. Returns ``(rows dict or None, resampled right view or
+    None, disp, conf)``.
     """
     from .row_offsets import measure, shift_rows
 
+    disp, conf = matches
+    matches.clear()
     first = measure(left, right, disp, conf)
     if first is None:
         return None, None, disp, conf
     total, fixed, field, rounds = None, None, first, 0
     while field is not None and field.rms_px >= limit_px and rounds < ROW_ROUNDS:
         total = field if total is None else total.plus(field)
+        fixed = None                    # the previous resampled view, before the next one
         fixed = shift_rows(right, total)
+        disp = conf = None
         disp, conf = match(fixed)
         rounds += 1
         field = measure(left, fixed, disp, conf) if rounds < ROW_ROUNDS else None
