@@ -84,6 +84,29 @@ def test_matches_obey_the_epipolar_constraint():
     assert np.mean(np.abs(m[:, 2] - truth) <= 1.0) > 0.95
 
 
+@pytest.mark.parametrize("rows", [3, -2])
+def test_rows_offset_by_a_few_pixels_keep_their_matches(rows):
+    left, right, disp = slanted_pair(h=240, w=320)
+    off = np.roll(right, rows, axis=0)            # the right view's content moved down by rows
+    m0, m = feature_matches(left, right), feature_matches(left, off)
+    # the band follows the rows' offset: about as many matches as on the aligned pair (without
+    # it none would pass a 1.5 px band at 3 px), their row differences about the offset
+    assert len(m) >= 0.9 * len(m0), (len(m), len(m0))
+    assert abs(np.median(m[:, 3]) - rows) < 0.2
+    r0, r = search_range(left, right), search_range(left, off)
+    # the range holds the truth, and moves by at most a pixel at either end from the aligned
+    # pair's (the roll brings other rows in at the top or bottom, a few other features)
+    assert r.d_min <= disp.min() and r.d_max > disp.max()
+    assert abs(r.d_min - r0.d_min) <= 1 and abs(r.d_max - r0.d_max) <= 1
+
+
+def test_aligned_pair_keeps_the_band_about_zero():
+    left, right, disp = slanted_pair(h=240, w=320)
+    m = feature_matches(left, np.roll(right, 0, axis=0))
+    # a pair offset by less than half a pixel is not re-centred: the band is |dy| <= 1.5
+    assert np.all(np.abs(m[:, 3]) <= 1.5) and abs(np.median(m[:, 3])) < 0.5
+
+
 @pytest.mark.parametrize("kind", ["flat", "faint noise"])
 def test_no_texture_gives_a_reason_not_a_range(kind):
     rng = np.random.default_rng(0)

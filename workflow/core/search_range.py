@@ -3,7 +3,8 @@
 On a rectified pair a scene point lies on the same image row in both views, at ``x_right =
 x_left - d``. SIFT keypoints are matched between the grey views (nearest descriptor, Lowe's ratio
 test, mutual best), and a match is kept only when it obeys the rectified epipolar constraint,
-``|y_right - y_left| <= max_dy_px``, and its disparity is physically possible, ``floor_px <= d <
+``|y_right - y_left| <= max_dy_px`` (about the median row difference where that is over half a
+pixel: a pair whose rows are offset), and its disparity is physically possible, ``floor_px <= d <
 width`` (``floor_px = -doffs``: a point at infinity). The range is the ``low_pct`` ..
 ``high_pct`` percentiles of the kept disparities, widened in depth and by a few pixels, and
 clipped to what is possible.
@@ -34,6 +35,14 @@ import cv2
 import numpy as np
 
 from .options import param
+
+
+#: The rows' offset of a pair is looked for among the matches within this many rows (px): a
+#: calibration off by up to a few rows (the row correction of core/row_offsets.py lines up
+#: 3 px); the epipolar band of ``max_dy_px`` is then centred on their median where that lies
+#: more than :data:`RECENTRE_PX` from 0.
+WIDE_DY_PX = 6.0
+RECENTRE_PX = 0.5
 
 
 @dataclass(frozen=True)
@@ -114,9 +123,16 @@ def feature_matches(left: np.ndarray, right: np.ndarray, *, floor_px: float = 0.
         if back.get(j) != i:                      # not the right keypoint's best: ambiguous
             continue
         d, dy = xl[i, 0] - xr[j, 0], xr[j, 1] - xl[i, 1]
-        if abs(dy) <= opts.max_dy_px and floor_px <= d < width:
+        if abs(dy) <= max(opts.max_dy_px, WIDE_DY_PX) and floor_px <= d < width:
             rows.append((xl[i, 0], xl[i, 1], d, dy))
-    return np.array(rows, np.float64).reshape(-1, 4)
+    rows = np.array(rows, np.float64).reshape(-1, 4)
+    # the band is centred on the rows' own offset where that is over half a pixel (a pair
+    # whose calibration is off by a few rows keeps its matches; the matchers then line the
+    # rows up, core/row_offsets.py); an aligned pair keeps the band about 0, as before
+    centre = float(np.median(rows[:, 3])) if len(rows) else 0.0
+    if abs(centre) <= RECENTRE_PX:
+        centre = 0.0
+    return rows[np.abs(rows[:, 3] - centre) <= opts.max_dy_px]
 
 
 def range_from_disparities(d: np.ndarray, width: int, *, floor_px: float = 0.0,
