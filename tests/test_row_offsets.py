@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from workflow.core.row_offsets import RowField, _field_rms, measure, shift_rows
+from workflow.core.row_offsets import RowField, measure, shift_rows
 from workflow.core.stereo_methods import METHODS
 
 H, W, D = 150, 220, 12.0
@@ -133,21 +133,23 @@ def test_plane_fill_works_on_the_lined_up_view():
 
 
 def test_field_record_round_trip_and_sum():
-    f = RowField((0.5, -0.2, 0.1), 40, 0.05, 0.0, (100, 200))
+    f = RowField((0.5, -0.2, 0.1), 40, 0.05, (100, 200))
     g = RowField.from_dict(json.loads(json.dumps(f.as_dict())))
     assert g == f
-    s = f.plus(RowField((0.1, 0.2, -0.1), 30, 0.02, 0.0, (100, 200)))
+    s = f.plus(RowField((0.1, 0.2, -0.1), 30, 0.02, (100, 200)))
     assert s.coef == pytest.approx((0.6, 0.0, 0.0)) and s.blocks == 30
     assert s.rms_px == pytest.approx(0.6)
-    # the closed form of the RMS against the field's mean square over the pixel centres
+    # the closed form of the RMS against the field's mean square over the pixel centres: the
+    # grid's mean square differs from the continuous one by (b^2 / w^2 + c^2 / h^2) / 12, under
+    # 1e-5 px^2 here, and at() rounds to float32 (1e-7 relative), so 1e-4 px
     yy, xx = np.mgrid[0:100, 0:200] + 0.5
-    assert _field_rms(f.coef, f.shape) == pytest.approx(
-        float(np.sqrt(np.mean(f.at(xx, yy).astype(np.float64) ** 2))), abs=1e-3)
+    assert f.rms_px == pytest.approx(
+        float(np.sqrt(np.mean(f.at(xx, yy).astype(np.float64) ** 2))), abs=1e-4)
 
 
 def test_shift_rows_moves_content_by_the_field():
     left, right, truth = _pair()
-    fixed = shift_rows(right, RowField(FIELD, 1, 0, 0, (H, W)))
+    fixed = shift_rows(right, RowField(FIELD, 1, 0, (H, W)))
     aligned = _pair(field=(0.0, 0.0, 0.0))[1].astype(np.float64)
     inner = (slice(5, -5), slice(5, -5))
     # against the exactly aligned view: the views are rounded to whole grey levels, and
@@ -159,15 +161,15 @@ def test_shift_rows_moves_content_by_the_field():
 
 
 def test_planefill_stage_resamples_as_the_match_did(tmp_path):
-    from workflow.stages.planefill import _lined_up
+    from workflow.stages.planefill import _matched_right
 
     left, right, truth = _pair()
-    f = RowField(FIELD, 10, 0.01, 0.0, (H, W))
+    f = RowField(FIELD, 10, 0.01, (H, W))
     (tmp_path / "rows.json").write_text(json.dumps({**f.as_dict(), "applied": True}))
-    assert np.array_equal(_lined_up(right, tmp_path / "rows.json"), shift_rows(right, f))
+    assert np.array_equal(_matched_right(right, tmp_path / "rows.json"), shift_rows(right, f))
     (tmp_path / "rows.json").write_text(json.dumps({**f.as_dict(), "applied": False}))
-    assert _lined_up(right, tmp_path / "rows.json") is right
-    assert _lined_up(right, tmp_path / "none.json") is right
+    assert _matched_right(right, tmp_path / "rows.json") is right
+    assert _matched_right(right, tmp_path / "none.json") is right
 
 
 def test_stereo_command_says_when_it_lined_up_the_rows(tmp_path, capsys):

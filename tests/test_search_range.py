@@ -90,7 +90,10 @@ def test_rows_offset_by_a_few_pixels_keep_their_matches(rows):
     off = np.roll(right, rows, axis=0)            # the right view's content moved down by rows
     m0, m = feature_matches(left, right), feature_matches(left, off)
     # the band follows the rows' offset: about as many matches as on the aligned pair (without
-    # it none would pass a 1.5 px band at 3 px), their row differences about the offset
+    # it none pass a 1.5 px band at 3 px; the roll changes the features of a few rows at the
+    # top and bottom, 2620 of 2685 kept at 3 rows, so 90 %), their row differences about the
+    # offset (SIFT keypoints localise to about 0.07 px, docs/calibration.md; the median of
+    # thousands within 0.2 px)
     assert len(m) >= 0.9 * len(m0), (len(m), len(m0))
     assert abs(np.median(m[:, 3]) - rows) < 0.2
     r0, r = search_range(left, right), search_range(left, off)

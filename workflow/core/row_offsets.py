@@ -49,14 +49,20 @@ class RowField:
     ``coef``: ``(a, b, c)`` of ``dy = a + b (x - w/2) / w + c (y - h/2) / h`` (px), where the
     right view shows at row ``y + dy`` what the left view shows at row ``y``; ``blocks``: how
     many blocks the fit kept; ``sigma_px``: the robust scatter of those blocks about the field;
-    ``rms_px``: the field's RMS over the image (what a correction moves the rows by).
+    ``shape``: the image's ``(h, w)``.
     """
 
     coef: tuple[float, float, float]
     blocks: int
     sigma_px: float
-    rms_px: float
     shape: tuple[int, int]
+
+    @property
+    def rms_px(self) -> float:
+        """The field's RMS over the image (what a correction moves the rows by): with ``x'``,
+        ``y'`` uniform on [-1/2, 1/2], ``sqrt(a^2 + (b^2 + c^2) / 12)``."""
+        a, b, c = self.coef
+        return float(np.sqrt(a * a + (b * b + c * c) / 12.0))
 
     def at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The field (px, float32) at pixel positions ``x``, ``y``."""
@@ -74,20 +80,13 @@ class RowField:
     def plus(self, other: "RowField") -> "RowField":
         """This field and ``other`` (measured after correcting by this one) together."""
         coef = tuple(a + b for a, b in zip(self.coef, other.coef))
-        return RowField(coef, other.blocks, other.sigma_px, _field_rms(coef, self.shape),
-                        self.shape)
+        return RowField(coef, other.blocks, other.sigma_px, self.shape)
 
     @classmethod
     def from_dict(cls, d: dict) -> "RowField":
         """The field :meth:`as_dict` wrote."""
         return cls(tuple(float(v) for v in d["coef_px"]), int(d["blocks"]), float(d["sigma_px"]),
-                   float(d["rms_px"]), tuple(int(v) for v in d["shape"]))
-
-
-def _field_rms(coef, shape) -> float:
-    """RMS over the image of the affine field ``coef`` (x', y' uniform on [-1/2, 1/2])."""
-    a, b, c = coef
-    return float(np.sqrt(a * a + (b * b + c * c) / 12.0))
+                   tuple(int(v) for v in d["shape"]))
 
 
 def block_offsets(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
@@ -114,9 +113,10 @@ def block_offsets(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     """
     if lk_steps < 1:
         raise ValueError(f"lk_steps must be at least 1 (got {lk_steps})")
-    gl = left if left.ndim == 2 else cv2.cvtColor(left, cv2.COLOR_BGR2GRAY)
-    gr = right if right.ndim == 2 else cv2.cvtColor(right, cv2.COLOR_BGR2GRAY)
-    gr = gr.astype(np.float32)       # sampled at sub-pixel positions; the left only at pixels
+    from .costs import to_grey
+
+    gl = to_grey(left)
+    gr = to_grey(right).astype(np.float32)       # sampled at sub-pixel positions; the left only at pixels
     h, w = gl.shape
     b = block_px
     nby, nbx = h // b, w // b
@@ -246,7 +246,7 @@ def fit_field(blocks: np.ndarray, shape: tuple[int, int], *, trim_sigmas: float 
             break
         keep = new
     coef = tuple(float(v) for v in coef)
-    return RowField(coef, int(keep.sum()), sigma, _field_rms(coef, shape), (h, w))
+    return RowField(coef, int(keep.sum()), sigma, (h, w))
 
 
 def measure(left, right, disparity, confidence, **kw) -> RowField | None:

@@ -293,7 +293,8 @@ def _lined_up(left, right, matches: list, limit_px: float, match):
         rounds += 1
         field = measure(left, fixed, disp, conf) if rounds < ROW_ROUNDS else None
     if total is None:
-        return {**first.as_dict(), "applied": False}, None, disp, conf
+        return {**first.as_dict(), "applied": False, "first_rms_px": float(first.rms_px)}, \
+            None, disp, conf
     rows = {**total.as_dict(), "applied": True, "rounds": rounds,
             "first_rms_px": float(first.rms_px)}
     if field is not None:

@@ -225,8 +225,7 @@ def run(ctx) -> None:
         ctx.metric(f"{cap.name}.seconds", round(seconds, 3))
         if result.rows is not None:   # the rows' offset field (core/row_offsets.py)
             atomic_write_json(out / "rows.json", result.rows)
-            ctx.metric(f"{cap.name}.row_offset_rms_px",
-                       round(result.rows.get("first_rms_px", result.rows["rms_px"]), 3))
+            ctx.metric(f"{cap.name}.row_offset_rms_px", round(result.rows["first_rms_px"], 3))
             ctx.metric(f"{cap.name}.rows_lined_up", result.rows["applied"])
             if result.rows["applied"]:
                 ctx.warn(f"{cap.name}: the rectified rows are offset by "

@@ -50,7 +50,7 @@ def run(ctx) -> None:
             ctx.warn(w)
 
 
-def _lined_up(right, rows_path):
+def _matched_right(right, rows_path):
     """The right view as the match stage matched it: resampled by the rows' offset field it
     measured where it applied one (``match/<cap>/rows.json``, core/row_offsets.py)."""
     import json
@@ -79,7 +79,7 @@ def _fill_capture(name, mdir, rdir, out, synth, p):
 
     metrics, warnings = [], []
     left, right = read_image(rdir / "left.png"), read_image(rdir / "right.png")
-    right = _lined_up(right, mdir / "rows.json")
+    right = _matched_right(right, mdir / "rows.json")
     disp = read_pfm(mdir / "disparity.pfm")
     conf = read_pfm(mdir / "confidence.pfm")
     if disp.shape != left.shape[:2] or conf.shape != disp.shape or right.shape != left.shape:
