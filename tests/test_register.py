@@ -271,6 +271,58 @@ def test_fuse_stage_makes_one_closed_mesh_without_the_failed_capture(registered)
     np.testing.assert_allclose(fit.centre, centre, atol=2.0)
 
 
+@pytest.mark.slow
+def test_fuse_stage_holds_an_orbit_to_one_turntable(registered):
+    # the five captures lie on an orbit at 0, 60, ... 240 deg about the world's vertical: with
+    # icp_motion turntable, fuse.json records one axis and the angles between them. The
+    # registration is good to ~1 mm at 0.5 m on these 320x240 images (the fuse test above), so
+    # the angles come within 0.5 deg of the 60 deg steps and the axis within 1 deg of the
+    # world's z (measured: below 0.1 deg both). A registration with one capture 40 mm off its
+    # circle is not a turntable: a one-line warning names it and the free ICP runs
+    from workflow.core.triangulate import cloud_vertex_attributes, points_from_disparity
+    from workflow.io.images import write_pfm
+    from workflow.io.mesh_io import write_ply
+    from workflow.io.points_io import ply_comments
+    from workflow.io.rectified import read_geometry
+    from workflow.stages import fuse
+
+    _, _, poses, pairs, tmp = registered
+    for name, pair in pairs.items():
+        geom = read_geometry(tmp / "rectify" / name / "stereo.yaml")
+        write_pfm(tmp / "match" / name / "disparity.pfm", pair.disparity)
+        cloud = points_from_disparity(pair.disparity, geom, left_bgr=pair.left)
+        write_ply(tmp / "triangulate" / name / "points.ply", cloud.points_mm.astype(np.float32),
+                  None, cloud_vertex_attributes(cloud), ply_comments("rectified", name))
+    params = dict(voxel_mm=1.5, trunc_mm=4.5, roi_radius_mm=160.0, icp_voxel_mm=3.0,
+                  icp_rounds=10, icp_tolerance_mm=0.001, icp_motion="turntable")
+    run = tmp / "turntable"
+    run.mkdir()
+    ctx = stage_context(fuse, run, list(pairs), {
+        "register": tmp / "register", "triangulate": tmp / "triangulate",
+        "match": tmp / "match", "rectify": tmp / "rectify"}, **params)
+    fuse.SPEC.run(ctx)
+    model = json.loads((ctx.out / "fuse.json").read_text())["turntable"]
+    assert not ctx.warnings
+    steps = (np.diff(model["angles_deg"]) + 180.0) % 360.0 - 180.0   # angles in (-180, 180]
+    np.testing.assert_allclose(np.abs(steps), 60.0, atol=0.5)
+    up = poses["c0"][:3, :3] @ [0.0, 0.0, 1.0]    # the world's z in c0's frame
+    assert np.degrees(np.arccos(abs(float(np.dot(model["axis"], up))))) < 1.0
+
+    reg = json.loads((tmp / "register" / "registration.json").read_text())
+    reg["captures"]["c2"]["common_from_rect"][2][3] += 40.0
+    (tmp / "off").mkdir()
+    (tmp / "off" / "registration.json").write_text(json.dumps(reg))
+    run = tmp / "off_circle"
+    run.mkdir()
+    ctx = stage_context(fuse, run, list(pairs), {
+        "register": tmp / "off", "triangulate": tmp / "triangulate",
+        "match": tmp / "match", "rectify": tmp / "rectify"}, **params)
+    fuse.SPEC.run(ctx)
+    assert "turntable" not in json.loads((ctx.out / "fuse.json").read_text())
+    # (the free ICP then refuses c2's 40 mm correction too: a second warning)
+    assert ctx.warnings[0].startswith("icp_motion: turntable not used (c2 lies"), ctx.warnings
+
+
 def test_unrelated_captures_opt_out_of_register_and_fuse(tmp_path):
     """stages.register.multiview: false -> two captures of unrelated scenes, no common model."""
     from workflow.pipeline.config import load_project

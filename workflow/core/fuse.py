@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .fuse_icp import balanced, joint, multiway, residual_spread, up_axis
+from .fuse_icp import balanced, joint, multiway, residual_spread, turntable_joint, up_axis
 from .options import param
 
 
@@ -59,6 +59,12 @@ class FuseOptions:
                               "(95 % efficiency for Gaussian noise): pairs beyond it (an "
                               "outline's stray depth, a wrong partner) do not pull; 0: plain "
                               "least squares", min=0.0)
+    icp_motion: str = param("free", "free: six pose parameters per capture; turntable: "
+                            "every pose is the reference's turned about one common axis (an "
+                            "object on a turntable before a fixed rig, or a rig on an orbit "
+                            "around it): the ICP solves for the axis and one angle per "
+                            "capture, all captures at once (icp_rounds Gauss-Newton steps)",
+                            choices=("free", "turntable"))
     icp_balance: bool = param(False, "thin the floor-like ICP points (normal along the "
                               "dominant normal) to as many as all others together")
     voxel_mm: float = param(1.0, "voxel side of the signed distance volume, mm", min=0.1)
@@ -240,17 +246,19 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray],
         up = up_axis(local, poses)
         local = [balanced(pc, T, up) for pc, T in zip(local, poses)]
     results = [IcpResult(True, 0.0, 0.0, 1.0, 0.0) for _ in clouds]
-    if (options.icp_robust and options.icp_method != "joint" and len(clouds) > 1
-            and options.icp_rounds):
+    turntable = options.icp_motion == "turntable" and len(clouds) > 1
+    if (options.icp_robust and options.icp_method != "joint" and not turntable
+            and len(clouds) > 1 and options.icp_rounds):
         scale = options.icp_robust * residual_spread(local, poses, max_distance_mm)
         if scale > 0:                               # joint re-estimates it at every step
             est = o3d.pipelines.registration.TransformationEstimationPointToPlane(
                 o3d.pipelines.registration.TukeyLoss(k=scale))
-    if options.icp_method == "joint" and len(clouds) > 1 and options.icp_rounds:
-        new, fitness = joint(local, poses, max_distance_mm, fixed,
+    if (options.icp_method == "joint" or turntable) and len(clouds) > 1 and options.icp_rounds:
+        solve = turntable_joint if turntable else joint
+        new, fitness = solve(local, poses, max_distance_mm, fixed,
                              iterations=options.icp_rounds,
                              tolerance_mm=max(options.icp_tolerance_mm, 1e-3),
-                             robust=options.icp_robust)
+                             robust=options.icp_robust)[:2]
         for k, T in enumerate(new):
             if k == fixed:
                 continue

@@ -111,45 +111,14 @@ def joint(local: list, poses: list[np.ndarray], max_distance_mm: float, fixed: i
     in a fixed order.
     """
     n = len(local)
-    pts = [np.asarray(p.points) for p in local]
-    nrm = [np.asarray(p.normals) for p in local]
-    wts = weights if weights is not None else [np.ones(len(p)) for p in pts]
-    mean = float(np.mean(np.concatenate(wts)))
-    wts = [w / mean for w in wts]                   # mean 1: the damping below is relative
+    pts, nrm, wts = _prepared(local, weights)
     poses = [np.array(T, dtype=np.float64) for T in poses]
     free = [k for k in range(n) if k != fixed]
     col = {k: 6 * i for i, k in enumerate(free)}
     fitness = [1.0] * n
     for _ in range(iterations):
-        world = [p @ T[:3, :3].T + T[:3, 3] for p, T in zip(pts, poses)]
-        wn = [m @ T[:3, :3].T for m, T in zip(nrm, poses)]
-        centre = np.concatenate(world).mean(axis=0)
-        pairs = []                                  # (k, j, x, q, m, w, r) per capture pair
-        for k in range(n):
-            fitness[k], found = capture_pairs(world, k, max_distance_mm)
-            for j, sel, q_idx in found:
-                x, q, m = world[k][sel], world[j][q_idx], wn[j][q_idx]
-                wk, wj = wts[k][sel], wts[j][q_idx]
-                pairs.append((k, j, x, q, m, wk * wj / (wk + wj), np.sum(m * (x - q), axis=1)))
-        scale = None
-        if robust and pairs:
-            scale = robust * 1.4826 * float(np.median(np.abs(np.concatenate(
-                [p[6] for p in pairs]))))
-        H = np.zeros((6 * len(free),) * 2)
-        g = np.zeros(6 * len(free))
-        for k, j, x, q, m, w, r in pairs:
-            if scale is not None:
-                w = w * np.clip(1 - (r / scale) ** 2, 0, None) ** 2
-            Jk = np.c_[np.cross(x - centre, m), m]
-            Jj = -np.c_[np.cross(q - centre, m), m]
-            for a, Ja in ((k, Jk), (j, Jj)):
-                if a == fixed:
-                    continue
-                ca = col[a]
-                g[ca:ca + 6] += (Ja * (w * r)[:, None]).sum(axis=0)
-                for b, Jb in ((k, Jk), (j, Jj)):
-                    if b != fixed:
-                        H[ca:ca + 6, col[b]:col[b] + 6] += (Ja * w[:, None]).T @ Jb
+        H, g, centre, fitness, world = _normal_equations(pts, nrm, wts, poses, max_distance_mm,
+                                                         free, robust)
         delta = np.linalg.solve(H + 1e-9 * np.trace(H) / len(H) * np.eye(len(H)), -g)
         largest = 0.0
         for k in free:
@@ -162,6 +131,136 @@ def joint(local: list, poses: list[np.ndarray], max_distance_mm: float, fixed: i
         if largest < tolerance_mm:
             break
     return poses, fitness
+
+
+def turntable_joint(local: list, poses: list[np.ndarray], max_distance_mm: float, fixed: int,
+                    *, iterations: int = 30, tolerance_mm: float = 0.001, robust: float = 0.0):
+    """:func:`joint`'s least-squares problem with every pose held to a turntable model
+    (:mod:`workflow.core.turntable`): the unknowns are the axis' direction (2) and place (2)
+    and the angle of each capture but ``fixed``, started from the model nearest to ``poses``.
+    Each Gauss-Newton step maps those unknowns onto the six small-motion parameters of every
+    capture (a numerical Jacobian, steps of 1e-6 rad and mm, exact to that order since the
+    motion is smooth) and solves the reduced normal equations ``B^T H B``.
+
+    Returns the model's poses, the per-capture fitness of the last step and the model."""
+    from .turntable import fit_turntable
+
+    n = len(local)
+    pts, nrm, wts = _prepared(local, None)
+    reference = np.array(poses[fixed], dtype=np.float64)
+    model = fit_turntable(poses, fixed)
+    free = [k for k in range(n) if k != fixed]
+    fitness = [1.0] * n
+    for _ in range(iterations):
+        cur = model.poses(reference)
+        H, g, centre, fitness, world = _normal_equations(pts, nrm, wts, cur, max_distance_mm,
+                                                         free, robust)
+        B = _turntable_basis(model, reference, free, centre)
+        Hr, gr = B.T @ H @ B, B.T @ g
+        d = np.linalg.solve(Hr + 1e-9 * np.trace(Hr) / len(Hr) * np.eye(len(Hr)), -gr)
+        model = _turntable_step(model, d, free)
+        new = model.poses(reference)
+        largest = 0.0
+        for k in free:
+            D, c = new[k] @ np.linalg.inv(cur[k]), world[k].mean(axis=0)
+            largest = max(largest, float(np.linalg.norm(D[:3, :3] @ c + D[:3, 3] - c)))
+        if largest < tolerance_mm:
+            break
+    return model.poses(reference), fitness, model
+
+
+def _turntable_step(model, d: np.ndarray, free: list[int]):
+    """The model moved by the reduced parameters ``d``: axis tilt (2, rad), axis shift (2, mm)
+    across it, then one angle per capture in ``free``."""
+    from .turntable import Turntable
+
+    e1, e2 = _across(model.axis)
+    axis = model.axis + d[0] * e1 + d[1] * e2
+    axis = axis / np.linalg.norm(axis)
+    point = model.point + d[2] * e1 + d[3] * e2
+    point = point - axis * (axis @ point)
+    angles = np.array(model.angles, dtype=np.float64)
+    angles[free] += d[4:]
+    return Turntable(axis, point, angles)
+
+
+def _turntable_basis(model, reference: np.ndarray, free: list[int], centre: np.ndarray):
+    """(6 x len(free), 4 + len(free)) Jacobian of :func:`_normal_equations`' small-motion
+    parameters (rotation vector, translation about ``centre``) of each capture in ``free`` with
+    respect to :func:`_turntable_step`'s reduced parameters, by forward differences."""
+    eps = 1e-6
+    base = model.poses(reference)
+    B = np.zeros((6 * len(free), 4 + len(free)))
+    for i in range(4 + len(free)):
+        d = np.zeros(4 + len(free))
+        d[i] = eps
+        moved = _turntable_step(model, d, free).poses(reference)
+        for c, k in enumerate(free):
+            D = moved[k] @ np.linalg.inv(base[k])
+            R = D[:3, :3]                          # a rotation of ~eps: its vector to
+            w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2
+            # O(eps^3) (cv2.Rodrigues returns 0 under 1e-5 rad)
+            t = D[:3, 3] + D[:3, :3] @ centre - centre
+            B[6 * c:6 * c + 6, i] = np.r_[w, t] / eps
+    return B
+
+
+def _across(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors perpendicular to ``axis`` and to each other (deterministic)."""
+    helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(axis, e1)
+
+
+def _prepared(local: list, weights):
+    """Points, normals and pair weights (mean 1) of open3d clouds, as numpy arrays."""
+    pts = [np.asarray(p.points) for p in local]
+    nrm = [np.asarray(p.normals) for p in local]
+    wts = weights if weights is not None else [np.ones(len(p)) for p in pts]
+    mean = float(np.mean(np.concatenate(wts)))
+    return pts, nrm, [w / mean for w in wts]       # mean 1: the damping is relative
+
+
+def _normal_equations(pts, nrm, wts, poses, max_distance_mm: float, free: list[int],
+                      robust: float):
+    """Gauss-Newton normal equations ``H d = -g`` of :func:`joint`'s point-to-plane problem at
+    ``poses``: six small-motion parameters (rotation vector, then translation, about the
+    points' centre) per capture in ``free``, in that order. Returns ``H``, ``g``, the centre,
+    the per-capture fitness and the points in the common frame."""
+    n = len(pts)
+    col = {k: 6 * i for i, k in enumerate(free)}
+    world = [p @ T[:3, :3].T + T[:3, 3] for p, T in zip(pts, poses)]
+    wn = [m @ T[:3, :3].T for m, T in zip(nrm, poses)]
+    centre = np.concatenate(world).mean(axis=0)
+    fitness = [1.0] * n
+    pairs = []                                      # (k, j, x, q, m, w, r) per capture pair
+    for k in range(n):
+        fitness[k], found = capture_pairs(world, k, max_distance_mm)
+        for j, sel, q_idx in found:
+            x, q, m = world[k][sel], world[j][q_idx], wn[j][q_idx]
+            wk, wj = wts[k][sel], wts[j][q_idx]
+            pairs.append((k, j, x, q, m, wk * wj / (wk + wj), np.sum(m * (x - q), axis=1)))
+    scale = None
+    if robust and pairs:
+        scale = robust * 1.4826 * float(np.median(np.abs(np.concatenate(
+            [p[6] for p in pairs]))))
+    H = np.zeros((6 * len(free),) * 2)
+    g = np.zeros(6 * len(free))
+    for k, j, x, q, m, w, r in pairs:
+        if scale is not None:
+            w = w * np.clip(1 - (r / scale) ** 2, 0, None) ** 2
+        Jk = np.c_[np.cross(x - centre, m), m]
+        Jj = -np.c_[np.cross(q - centre, m), m]
+        for a, Ja in ((k, Jk), (j, Jj)):
+            if a not in col:
+                continue
+            ca = col[a]
+            g[ca:ca + 6] += (Ja * (w * r)[:, None]).sum(axis=0)
+            for b, Jb in ((k, Jk), (j, Jj)):
+                if b in col:
+                    H[ca:ca + 6, col[b]:col[b] + 6] += (Ja * w[:, None]).T @ Jb
+    return H, g, centre, fitness, world
 
 
 def capture_pairs(world: list[np.ndarray], k: int, max_distance_mm: float):

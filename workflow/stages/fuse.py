@@ -34,7 +34,7 @@ the mesh. Captures that did not register are left out (register names them).
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -209,9 +209,22 @@ def run(ctx) -> None:
         return np.linalg.norm(transform(pts, T) - centre, axis=1) <= p.roi_radius_mm
 
     icp = [None] * len(names)
+    icp_params, turntable = p, None
+    if p.icp_motion == "turntable" and p.icp_rounds > 0 and len(poses) > 1:
+        from ..core.turntable import turntable_misfit
+
+        why = turntable_misfit(poses, centre, names)
+        if why is not None:
+            ctx.warn(f"icp_motion: turntable not used ({why}); each capture's pose is refined "
+                     f"on its own (icp_motion: free)")
+            icp_params = replace(p, icp_motion="free")
     if p.icp_rounds > 0:                           # ICP on the fused region only
         roi_clouds = [c[in_roi(c, T)] for c, T in zip(clouds, poses)]
-        poses, icp = refine_poses(roi_clouds, poses, p)
+        poses, icp = refine_poses(roi_clouds, poses, icp_params)
+        if icp_params.icp_motion == "turntable":
+            from ..core.turntable import fit_turntable
+
+            turntable = fit_turntable(poses).as_dict()
         refused = [n for n, r in zip(names, icp) if not r.accepted]
         if refused:
             ctx.warn(f"ICP refinement refused for {', '.join(refused)} (too little overlap or a "
@@ -336,6 +349,8 @@ def run(ctx) -> None:
     }
     if through is not None:
         info["seen_through_share"] = through
+    if turntable is not None:
+        info["turntable"] = turntable
     synth = ctx.optional("synth")
     truth_json = synth / reg["reference"] / "truth" / "objects.json" if synth else None
     if truth_json is not None and truth_json.is_file():

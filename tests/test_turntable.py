@@ -1,0 +1,90 @@
+"""The turntable motion model (core/turntable.py) and the ICP held to it (fuse_icp)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from tests.test_fuse import cloud, depth_map, world_from_cam
+
+from workflow.core.fuse import FuseOptions, refine_poses, transform
+from workflow.core.turntable import fit_turntable, off_model, turn_about, turntable_misfit
+
+AXIS = np.array([0.0, 0.0, 1.0])             # test_fuse's orbit turns about the world's z axis
+
+
+def _orbit(azimuths, axis=AXIS, point=np.zeros(3)):
+    """Poses on an exact turntable: the first camera turned about (axis, point)."""
+    first = world_from_cam(azimuths[0])
+    return [turn_about(axis, point, np.radians(a - azimuths[0])) @ first for a in azimuths]
+
+
+def test_fit_recovers_an_exact_turntable():
+    # a tilted axis away from the origin, the reference not at angle 0 of the world: the fit
+    # is closed form, so it recovers the model to rounding (1e-9)
+    axis = np.array([0.1, -0.2, 1.0]) / np.linalg.norm([0.1, -0.2, 1.0])
+    point = np.array([30.0, -12.0, 0.0])
+    point = point - axis * (axis @ point)
+    poses = _orbit([10, 55, 100, 190, 280], axis, point)
+    model = fit_turntable(poses)
+    np.testing.assert_allclose(model.axis, axis, atol=1e-9)
+    np.testing.assert_allclose(model.point, point, atol=1e-9)
+    np.testing.assert_allclose(np.degrees(model.angles), [0, 45, 90, 180, 270 - 360], atol=1e-9)
+    for T, S in zip(poses, model.poses(poses[0])):
+        np.testing.assert_allclose(T, S, atol=1e-9)
+    assert max(mm for _, mm in off_model(poses, model, poses[0], np.zeros(3))) < 1e-9
+
+
+def test_misfit_names_the_capture_off_the_circle():
+    poses = _orbit([0, 90, 180, 270])
+    assert turntable_misfit(poses, np.zeros(3)) is None
+    # 0.3 mm off the circle: within the 5 mm a registration may scatter (the turntable
+    # project's SfM poses lie 0.13-0.49 mm off theirs)
+    near = [p.copy() for p in poses]
+    near[2][:3, 3] += [0.3, 0.0, 0.0]
+    assert turntable_misfit(near, np.zeros(3)) is None
+    far = [p.copy() for p in poses]
+    far[2][:3, 3] += [0.0, 0.0, 40.0]           # a hand-held capture 40 mm higher
+    why = turntable_misfit(far, np.zeros(3), ["a", "b", "c", "d"])
+    assert why is not None and why.startswith("c lies") and "mm off the nearest turntable" in why
+    # captures turned by 3 deg only: the axis is not defined well enough
+    assert "turned by at most 3.0 deg" in turntable_misfit(_orbit([0, 2, 3]), np.zeros(3))
+
+
+def _at_objects(clouds, poses, truth, k, radius_mm=80.0):
+    """RMS (mm) of capture ``k``'s points within ``radius_mm`` of the turning axis (the
+    spheres and the floor under them: the far floor would weigh a rotation by its lever)."""
+    X = transform(clouds[k], truth[k])
+    m = np.linalg.norm(X[:, :2], axis=1) < radius_mm
+    return float(np.sqrt(((transform(clouds[k], poses[k]) - X)[m] ** 2).sum(axis=1).mean()))
+
+
+@pytest.mark.slow
+def test_icp_held_to_the_turntable_undoes_its_errors():
+    # four exact views of the spheres on the floor, the registration off along the model
+    # itself: the axis tilted by 0.2 deg and shifted by 0.8 mm, the angles off by 0.1-0.2 deg
+    # (1.2-1.8 mm RMS at the objects). Held to the turntable, the ICP takes every capture
+    # within 0.3 mm RMS there (measured 0.17-0.24 mm; the free joint solve reaches 0.20-0.22
+    # and the pose graph 0.22-0.31 mm on the same start, the limit of this fixture's 2 mm
+    # thinning and 1.4 mm pixel footprint), and the default free passes (3) stay at
+    # 0.29-0.82 mm
+    truth = _orbit([0, 90, 180, 270])
+    clouds = [cloud(depth_map(T)) for T in truth]
+    tilt = np.array([np.radians(0.2), 0.0, 1.0])
+    bad = [truth[0]] + [turn_about(tilt / np.linalg.norm(tilt), np.array([0.8, 0.0, 0.0]),
+                                   np.radians(a + d)) @ truth[0]
+                        for a, d in ((90, 0.1), (180, -0.2), (270, 0.15))]
+    icp = FuseOptions(icp_voxel_mm=2.0, icp_max_distance_mm=4.0, icp_rounds=20,
+                      icp_tolerance_mm=0.001, icp_motion="turntable")
+    refined, res = refine_poses(clouds, bad, icp)
+    for k in (1, 2, 3):
+        assert _at_objects(clouds, bad, truth, k) > 1.0, k
+        assert _at_objects(clouds, refined, truth, k) < 0.3, k
+        assert res[k].accepted
+    np.testing.assert_array_equal(refined[0], truth[0])     # the reference stays put
+    # the result is a turntable: every refined pose on one model (to the 1e-6 mm rounding)
+    model = fit_turntable(refined)
+    assert max(mm for _, mm in off_model(refined, model, refined[0], np.zeros(3))) < 1e-4
+    np.testing.assert_allclose(model.axis, AXIS, atol=1e-4)  # 0.2 deg tilt -> < 0.006 deg
+    free, _ = refine_poses(clouds, bad, replace(icp, icp_motion="free", icp_rounds=3))
+    assert (max(_at_objects(clouds, refined, truth, k) for k in (1, 2, 3))
+            < max(_at_objects(clouds, free, truth, k) for k in (1, 2, 3)))

@@ -1,0 +1,142 @@
+"""The turntable motion model: every capture's pose is the reference's turned about one line.
+
+A rig that stays put while the object turns on a turntable (or a rig carried on an orbit around
+a fixed object) sees the object from poses ``common_from_rect_k = M(theta_k) common_from_rect_0``,
+where ``M(theta)`` turns by ``theta`` about one fixed line (direction ``axis``, through ``point``)
+of the common frame. Instead of six free parameters per capture, the poses then have four for the
+line and one angle per capture. :func:`fit_turntable` finds that model nearest to a set of poses;
+:func:`workflow.core.fuse_icp.turntable_joint` refines it on the captures' points.
+
+Why it matters (docs/multiview.md, "The turntable model"): with free poses, ICP on a box and a
+sphere on a floor is almost blind to one half of the ring turning and moving outwards against the
+other (a ratio of about a million between its weakest and stiffest directions); the model has no
+such direction, since a capture cannot move off its circle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+#: the registration's poses count as a turntable when every capture lies within this of the
+#: nearest model (degrees, and mm at the objects' centre): ten times the scatter the turntable
+#: project's SfM poses show about their model (0.05-0.16 deg, 0.13-0.49 mm), far under what a
+#: hand-held walk-around deviates from any one circle (centimetres, degrees)
+MAX_OFF_DEG = 1.0
+MAX_OFF_MM = 5.0
+#: and when some capture is turned this far from the reference (degrees): the axis of a
+#: smaller turn is too poorly defined to hold the others to
+MIN_TURN_DEG = 10.0
+
+
+@dataclass(frozen=True)
+class Turntable:
+    """A turntable model in the common frame (mm, radians).
+
+    Attributes
+    ----------
+    axis : (3,) unit direction of the turning axis (sign: its largest component positive).
+    point : (3,) the axis' point nearest to the common frame's origin.
+    angles : per capture, the turn from the reference's pose (the reference's is 0).
+    """
+
+    axis: np.ndarray
+    point: np.ndarray
+    angles: np.ndarray
+
+    def turn(self, k: int) -> np.ndarray:
+        """The (4, 4) motion ``M(angles[k])`` of the common frame."""
+        return turn_about(self.axis, self.point, float(self.angles[k]))
+
+    def poses(self, reference: np.ndarray) -> list[np.ndarray]:
+        """Every capture's ``common_from_rect``: the reference's pose turned by its angle."""
+        return [self.turn(k) @ reference for k in range(len(self.angles))]
+
+    def as_dict(self) -> dict:
+        return {"axis": [round(float(v), 9) for v in self.axis],
+                "point_mm": [round(float(v), 6) for v in self.point],
+                "angles_deg": [round(float(np.degrees(a)), 6) for a in self.angles]}
+
+
+def turn_about(axis: np.ndarray, point: np.ndarray, angle: float) -> np.ndarray:
+    """The (4, 4) rigid motion turning by ``angle`` (radians) about the line through ``point``
+    along the unit vector ``axis``."""
+    R = _rodrigues(np.asarray(axis, np.float64) * angle)
+    M = np.eye(4)
+    M[:3, :3] = R
+    M[:3, 3] = point - R @ point
+    return M
+
+
+def fit_turntable(poses: list[np.ndarray], fixed: int = 0) -> Turntable:
+    """The turntable model nearest to ``poses`` (``common_from_rect``, capture ``fixed`` the
+    reference): the axis is the direction every relative rotation ``R_k`` leaves in place (the
+    least-squares null vector of the stacked ``R_k - I``), the point the least-squares solution
+    of ``(I - R_k) p = t_k`` across the ``t_k`` of the relative motions, and each angle the
+    turn about that axis that is nearest to ``R_k``. Needs at least one capture turned by more
+    than a few degrees from the reference (the axis is undefined otherwise)."""
+    ref_inv = np.linalg.inv(poses[fixed])
+    rel = [T @ ref_inv for k, T in enumerate(poses) if k != fixed]
+    A = sum((D[:3, :3] - np.eye(3)).T @ (D[:3, :3] - np.eye(3)) for D in rel)
+    _, vec = np.linalg.eigh(A)
+    axis = vec[:, 0] * np.sign(vec[np.argmax(np.abs(vec[:, 0])), 0])
+    M = np.concatenate([np.eye(3) - D[:3, :3] for D in rel])
+    t = np.concatenate([D[:3, 3] for D in rel])
+    point = np.linalg.lstsq(M, t, rcond=None)[0]
+    point = point - axis * (axis @ point)          # the foot nearest the origin
+    angles, it = [], iter(rel)
+    for k in range(len(poses)):
+        if k == fixed:
+            angles.append(0.0)
+            continue
+        R = next(it)[:3, :3]
+        s = axis @ np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2
+        c = (np.trace(R) - axis @ R @ axis) / 2
+        angles.append(float(np.arctan2(s, c)))
+    return Turntable(axis, point, np.array(angles))
+
+
+def off_model(poses: list[np.ndarray], model: Turntable, reference: np.ndarray,
+              at: np.ndarray) -> list[tuple[float, float]]:
+    """Per capture, how far its pose lies from the model's: the rotation (degrees) and the move
+    of the point ``at`` (mm) of the motion from one to the other."""
+    out = []
+    for T, S in zip(poses, model.poses(reference)):
+        D = T @ np.linalg.inv(S)
+        angle = np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1, 1)))
+        out.append((float(angle), float(np.linalg.norm(D[:3, :3] @ at + D[:3, 3] - at))))
+    return out
+
+
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the rotation vector ``w`` (radians)."""
+    theta = float(np.linalg.norm(w))
+    if theta < 1e-15:
+        return np.eye(3)
+    k = w / theta
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * (K @ K)
+
+
+def turntable_misfit(poses: list[np.ndarray], at: np.ndarray, names: list[str] | None = None,
+                     fixed: int = 0) -> str | None:
+    """Why ``poses`` are not a turntable's (one line, naming the capture by ``names``, default
+    its index), or None when they are: within :data:`MAX_OFF_DEG` and :data:`MAX_OFF_MM` of
+    their nearest model at the point ``at``, with some capture turned by at least
+    :data:`MIN_TURN_DEG`."""
+    if len(poses) < 2:
+        return "a turntable needs at least two captures"
+    model = fit_turntable(poses, fixed)
+    turn = float(np.degrees(np.max(np.abs(model.angles))))
+    if turn < MIN_TURN_DEG:
+        return f"the captures are turned by at most {turn:.1f} deg (at least {MIN_TURN_DEG:g})"
+    off = off_model(poses, model, poses[fixed], at)
+    k = int(np.argmax([max(deg / MAX_OFF_DEG, mm / MAX_OFF_MM) for deg, mm in off]))
+    deg, mm = off[k]
+    if deg <= MAX_OFF_DEG and mm <= MAX_OFF_MM:
+        return None
+    name = names[k] if names is not None else f"capture {k}"     # the worst one
+    return (f"{name} lies {deg:.2f} deg and {mm:.1f} mm off the nearest turntable "
+            f"(limits {MAX_OFF_DEG:g} deg, {MAX_OFF_MM:g} mm)")
