@@ -28,6 +28,11 @@ stages:
   # Since issue 16's "Why the refined matches are off on the box faces", the matches lk cannot
   # confirm take the plane of their refined neighbours: fused faces 0.42-0.60 -> 0.38-0.50 mm.
   match: {method: census-box, depth_min_mm: 450, depth_max_mm: 1400, fill: false, refine: lk}
+  # motion: turntable. The eight captures are one rig on one orbit, so the registration holds
+  # every pose to one turning axis (docs/multiview.md, "The turntable model"): the poses' weak
+  # direction, which left edge 2 at -0.18 %, is gone; camera centres 0.99 -> 0.30 mm RMS off
+  # the truth, every box edge and the sphere within 0.06 %.
+  register: {motion: turntable}
   # band_carving: the plane fill's band depth also carves where the measured depth around it
   # agrees (docs/multiview.md, "Plateaus on the box sides"): side faces 0.86-1.40 mm instead
   # of 0.95-1.53 mm RMS.

@@ -158,7 +158,7 @@ def turntable_joint(local: list, poses: list[np.ndarray], max_distance_mm: float
         B = _turntable_basis(model, reference, free, centre)
         Hr, gr = B.T @ H @ B, B.T @ g
         d = np.linalg.solve(Hr + 1e-9 * np.trace(Hr) / len(Hr) * np.eye(len(Hr)), -gr)
-        model = _turntable_step(model, d, free)
+        model = model.moved(d, free)
         new = model.poses(reference)
         largest = 0.0
         for k in free:
@@ -169,32 +169,18 @@ def turntable_joint(local: list, poses: list[np.ndarray], max_distance_mm: float
     return model.poses(reference), fitness, model
 
 
-def _turntable_step(model, d: np.ndarray, free: list[int]):
-    """The model moved by the reduced parameters ``d``: axis tilt (2, rad), axis shift (2, mm)
-    across it, then one angle per capture in ``free``."""
-    from .turntable import Turntable
-
-    e1, e2 = _across(model.axis)
-    axis = model.axis + d[0] * e1 + d[1] * e2
-    axis = axis / np.linalg.norm(axis)
-    point = model.point + d[2] * e1 + d[3] * e2
-    point = point - axis * (axis @ point)
-    angles = np.array(model.angles, dtype=np.float64)
-    angles[free] += d[4:]
-    return Turntable(axis, point, angles)
-
-
 def _turntable_basis(model, reference: np.ndarray, free: list[int], centre: np.ndarray):
     """(6 x len(free), 4 + len(free)) Jacobian of :func:`_normal_equations`' small-motion
     parameters (rotation vector, translation about ``centre``) of each capture in ``free`` with
-    respect to :func:`_turntable_step`'s reduced parameters, by forward differences."""
+    respect to :meth:`~workflow.core.turntable.Turntable.moved`'s small parameters, by forward
+    differences."""
     eps = 1e-6
     base = model.poses(reference)
     B = np.zeros((6 * len(free), 4 + len(free)))
     for i in range(4 + len(free)):
         d = np.zeros(4 + len(free))
         d[i] = eps
-        moved = _turntable_step(model, d, free).poses(reference)
+        moved = model.moved(d, free).poses(reference)
         for c, k in enumerate(free):
             D = moved[k] @ np.linalg.inv(base[k])
             R = D[:3, :3]                          # a rotation of ~eps: its vector to
@@ -203,14 +189,6 @@ def _turntable_basis(model, reference: np.ndarray, free: list[int], centre: np.n
             t = D[:3, 3] + D[:3, :3] @ centre - centre
             B[6 * c:6 * c + 6, i] = np.r_[w, t] / eps
     return B
-
-
-def _across(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors perpendicular to ``axis`` and to each other (deterministic)."""
-    helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
-    e1 = np.cross(axis, helper)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(axis, e1)
 
 
 def _prepared(local: list, weights):

@@ -66,6 +66,13 @@ class RegisterOptions:
                         "and then the lowest mean reprojection error is kept", min=1, max=32)
     num_threads: int = param(1, "threads for SIFT, matching and mapping (1 keeps the result "
                              "deterministic; -1: all cores)", min=-1)
+    motion: str = param("free", "free: each capture's pose on its own (COLMAP's model); "
+                        "turntable: the captures are one rig turned about one axis (an object "
+                        "on a turntable before a fixed rig, or a rig on an orbit around it): "
+                        "COLMAP's model is adjusted again with every pose held to that axis "
+                        "(4 numbers for the axis, one angle per capture), the points with them; "
+                        "poses that are no turntable's get a warning and stay free",
+                        choices=("free", "turntable"))
 
 
 @dataclass
@@ -292,6 +299,61 @@ def registration_from_model(names: list[str], geometries: list[RectifiedGeometry
         reg.colors = np.array([p.color for p in pts], dtype=np.uint8).reshape(-1, 3)
         reg.reprojection_error_px = float(rec.compute_mean_reprojection_error())
     return reg
+
+
+def turntable_adjust(rec, names: list[str], groups: list[int]) -> dict | str:
+    """Hold the reconstruction ``rec`` to one turntable (:func:`workflow.core.turntable.
+    turntable_bundle`): every registered capture's left camera becomes the reference's turned
+    about one axis, the points move with them, the rig stays; ``rec`` is changed in place.
+
+    Returns a record (``rms_start_px``, ``rms_px``, ``captures``), or a one-line reason when the
+    captures are no turntable's (more than one rig, fewer than two captures, or poses off the
+    nearest turntable: :func:`workflow.core.turntable.turntable_misfit`); ``rec`` is then
+    unchanged."""
+    import pycolmap
+
+    from .turntable import turntable_bundle, turntable_misfit
+
+    by_name = {im.name: im for im in rec.images.values() if im.has_pose}
+    pairs = [(n, by_name.get(image_name(g, LEFT, n)), by_name.get(image_name(g, RIGHT, n)), g)
+             for n, g in zip(names, groups)]
+    pairs = [(n, lt, rt, g) for n, lt, rt, g in pairs if lt is not None and rt is not None]
+    if len({g for *_, g in pairs}) > 1:
+        return "the captures come from more than one rig"
+    if len(pairs) < 2:
+        return "a turntable needs at least two registered captures"
+    sfm_from_rect = [np.linalg.inv(_rigid(lt.cam_from_world().matrix())) for _, lt, _, _ in pairs]
+    right_from_left = (_rigid(pairs[0][2].cam_from_world().matrix())
+                       @ sfm_from_rect[0])
+    ids = sorted(rec.points3D.keys())
+    col = {pid: i for i, pid in enumerate(ids)}
+    xyz = np.array([rec.points3D[i].xyz for i in ids], dtype=np.float64).reshape(-1, 3)
+    why = turntable_misfit(sfm_from_rect, xyz.mean(axis=0) if len(xyz) else np.zeros(3),
+                           [n for n, *_ in pairs])
+    if why is not None:
+        return why
+    obs = []
+    for k, (_, lt, rt, _) in enumerate(pairs):
+        for side, im in ((0, lt), (1, rt)):
+            params = list(rec.cameras[im.camera_id].params)
+            for p2 in im.points2D:
+                if p2.has_point3D():
+                    obs.append((k, side, col[p2.point3D_id], *p2.xy, *params))
+    model, poses, points, rms0, rms1 = turntable_bundle(sfm_from_rect, right_from_left, xyz,
+                                                        np.array(obs), fixed=0)
+    for (_, lt, _, _), T in zip(pairs, poses):
+        frame = rec.frames[lt.frame_id]
+        # the rig's pose from its left camera's: rig_from_world = left_from_rig^-1 @ left_from_world
+        left_from_rig = (_rigid(lt.cam_from_world().matrix())
+                         @ np.linalg.inv(_rigid(frame.rig_from_world.matrix())))
+        rig_from_world = np.linalg.inv(left_from_rig) @ np.linalg.inv(T)
+        frame.rig_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(rig_from_world[:3, :3]),
+                                                rig_from_world[:3, 3])
+    for pid, X in zip(ids, points):
+        rec.points3D[pid].xyz = X
+    rec.update_point_3d_errors()
+    return {"rms_start_px": round(rms0, 6), "rms_px": round(rms1, 6),
+            "captures": [n for n, *_ in pairs]}
 
 
 def similarity_fit(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:

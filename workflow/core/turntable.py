@@ -54,6 +54,18 @@ class Turntable:
         """Every capture's ``common_from_rect``: the reference's pose turned by its angle."""
         return [self.turn(k) @ reference for k in range(len(self.angles))]
 
+    def moved(self, d: np.ndarray, free: list[int]) -> "Turntable":
+        """The model moved by the small parameters ``d``: the axis tilted by ``d[0], d[1]``
+        (rad) and shifted by ``d[2], d[3]`` (mm) along :func:`across_axis`, then the angle of
+        each capture in ``free`` changed by ``d[4:]`` (rad)."""
+        e1, e2 = across_axis(self.axis)
+        axis = self.axis + d[0] * e1 + d[1] * e2
+        axis = axis / np.linalg.norm(axis)
+        point = self.point + d[2] * e1 + d[3] * e2
+        angles = np.array(self.angles, dtype=np.float64)
+        angles[free] += d[4:]
+        return Turntable(axis, point - axis * (axis @ point), angles)
+
     def as_dict(self) -> dict:
         return {"axis": [round(float(v), 9) for v in self.axis],
                 "point_mm": [round(float(v), 6) for v in self.point],
@@ -140,3 +152,71 @@ def turntable_misfit(poses: list[np.ndarray], at: np.ndarray, names: list[str] |
     name = names[k] if names is not None else f"capture {k}"     # the worst one
     return (f"{name} lies {deg:.2f} deg and {mm:.1f} mm off the nearest turntable "
             f"(limits {MAX_OFF_DEG:g} deg, {MAX_OFF_MM:g} mm)")
+
+
+def turntable_bundle(sfm_from_rect: list[np.ndarray], right_from_left: np.ndarray,
+                     points: np.ndarray, observations: np.ndarray, fixed: int = 0,
+                     max_steps: int = 200):
+    """Bundle adjustment of a fixed stereo rig's captures held to one turntable.
+
+    Parameters
+    ----------
+    sfm_from_rect : per capture, the (4, 4) pose of its left camera in the model's frame.
+    right_from_left : (4, 4) the rig: right camera from left camera (the same for every capture).
+    points : (M, 3) the model's 3-D points.
+    observations : (N, 8) rows ``capture, side (0 left, 1 right), point, x, y, fx, fy, cx, cy``:
+        each observation's pixel and its pinhole camera (px; COLMAP's convention, as the
+        model's cameras).
+    fixed : the reference capture, whose pose stays put (it and the rig fix the frame and the
+        scale).
+
+    The unknowns are the model's 4 + (n - 1) parameters (:func:`fit_turntable` of the poses,
+    the start) and every point; the reprojection errors are minimised in squared pixels (the
+    loss COLMAP's own bundle adjustment uses by default) by scipy's trust-region least squares
+    with the problem's sparsity (each residual depends on the model and on one point).
+
+    Returns ``(model, poses, points, rms_start_px, rms_px)``: the adjusted model, every
+    capture's ``sfm_from_rect`` on it, the adjusted points and the RMS reprojection error (px,
+    per image coordinate) at the model's start and at its end.
+    """
+    from scipy.optimize import least_squares
+    from scipy.sparse import lil_matrix
+
+    start = fit_turntable(sfm_from_rect, fixed)
+    reference = np.asarray(sfm_from_rect[fixed], np.float64)
+    free = [k for k in range(len(sfm_from_rect)) if k != fixed]
+    n_model = 4 + len(free)
+    obs = np.asarray(observations, np.float64)
+    cap, side, pt = obs[:, 0].astype(int), obs[:, 1].astype(int), obs[:, 2].astype(int)
+    def residuals(x):
+        poses = start.moved(x[:n_model], free).poses(reference)
+        cam = np.stack([np.linalg.inv(T) for T in poses])          # left cam_from_sfm
+        cams = np.stack([cam, np.einsum("ij,njk->nik", right_from_left, cam)])
+        R = cams[side, cap]
+        X = x[n_model:].reshape(-1, 3)[pt]
+        pc = np.einsum("nij,nj->ni", R[:, :3, :3], X) + R[:, :3, 3]
+        u = obs[:, 5] * pc[:, 0] / pc[:, 2] + obs[:, 7] - obs[:, 3]
+        v = obs[:, 6] * pc[:, 1] / pc[:, 2] + obs[:, 8] - obs[:, 4]
+        return np.concatenate([u, v])
+
+    sparsity = lil_matrix((2 * len(obs), n_model + 3 * len(points)), dtype=np.int8)
+    rows = np.arange(len(obs))
+    for r in (rows, rows + len(obs)):
+        sparsity[np.repeat(r, n_model), np.tile(np.arange(n_model), len(r))] = 1
+        for c in range(3):
+            sparsity[r, n_model + 3 * pt + c] = 1
+    x0 = np.concatenate([np.zeros(n_model), np.asarray(points, np.float64).ravel()])
+    rms_start = float(np.sqrt(np.mean(residuals(x0) ** 2)))
+    sol = least_squares(residuals, x0, jac_sparsity=sparsity.tocsr(), x_scale="jac",
+                        method="trf", xtol=1e-10, ftol=1e-10, max_nfev=max_steps)
+    model = start.moved(sol.x[:n_model], free)
+    return (model, model.poses(reference), sol.x[n_model:].reshape(-1, 3), rms_start,
+            float(np.sqrt(np.mean(sol.fun ** 2))))
+
+
+def across_axis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors perpendicular to ``axis`` and to each other (deterministic)."""
+    helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(axis, e1)

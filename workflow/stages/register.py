@@ -111,6 +111,14 @@ def run(ctx) -> None:
     geometries = [c.geometry for c in caps]
     groups = geometry_groups(geometries)
     model = reconstruct(caps, groups, work, p)
+    turntable = None
+    if p.motion == "turntable" and model is not None:
+        from ..core.register import turntable_adjust
+
+        turntable = turntable_adjust(model, [c.name for c in caps], groups)
+        if isinstance(turntable, str):
+            ctx.warn(f"motion: turntable not used ({turntable}); the poses stay COLMAP's")
+            turntable = None
     reg = registration_from_model([c.name for c in caps], geometries, groups, model)
     if reg.reference is None:
         raise InputError("no capture could be registered (no two views share enough matched "
@@ -144,6 +152,14 @@ def run(ctx) -> None:
         "captures": captures,
         "truth": truth,
     }
+    if turntable is not None:
+        from ..core.turntable import fit_turntable
+
+        ok = [c for c in reg.captures if c.registered]
+        turntable["model"] = fit_turntable([c.common_from_rect for c in ok],
+                                           [c.name for c in ok].index(reg.reference)).as_dict()
+        result["turntable"] = turntable
+        ctx.metric("turntable_rms_px", [turntable["rms_start_px"], turntable["rms_px"]])
     atomic_write_json(ctx.out / "registration.json", result)
     if len(reg.points_mm):
         write_ply(ctx.out / "sparse.ply", reg.points_mm.astype(np.float32), None,
