@@ -272,6 +272,35 @@ def test_fuse_stage_makes_one_closed_mesh_without_the_failed_capture(registered)
 
 
 @pytest.mark.slow
+def test_register_holds_an_orbit_to_one_turntable(registered):
+    # the same five orbit captures (and the unrelated one) with motion: turntable. The model's
+    # angles step by 60 deg within 0.5 deg, its axis is the world's z within 1 deg, and the
+    # camera centres lie no further from the truth than COLMAP's free poses put them (after
+    # the one similarity; measured: 0.36 mm free, 0.24 mm turntable at 0.5 m on these
+    # 320 x 240 images); the unrelated capture stays out
+    from workflow.stages import register
+
+    free, _, poses, _, tmp = registered
+    run = tmp / "turntable_register"
+    run.mkdir()
+    ctx = stage_context(register, run, list(poses), {"rectify": tmp / "rectify",
+                                                     "synth": tmp / "synth"},
+                        max_features=2000, motion="turntable")
+    register.SPEC.run(ctx)
+    held = json.loads((ctx.out / "registration.json").read_text())
+    assert held["failed"] == ["u5"] and held["turntable"]["captures"] == ["c0", "c1", "c2",
+                                                                         "c3", "c4"]
+    steps = (np.diff(held["turntable"]["model"]["angles_deg"]) + 180.0) % 360.0 - 180.0
+    np.testing.assert_allclose(np.abs(steps), 60.0, atol=0.5)
+    up = poses["c0"][:3, :3] @ [0.0, 0.0, 1.0]    # the world's z in c0's frame
+    axis = held["turntable"]["model"]["axis"]
+    assert np.degrees(np.arccos(abs(float(np.dot(axis, up))))) < 1.0
+    assert (held["truth"]["centre_rms_after_similarity_mm"]
+            <= free["truth"]["centre_rms_after_similarity_mm"]), (held["truth"], free["truth"])
+    assert held["turntable"]["rms_px"] < 1.0       # the adjustment's end: sub-pixel
+
+
+@pytest.mark.slow
 def test_fuse_stage_holds_an_orbit_to_one_turntable(registered):
     # the five captures lie on an orbit at 0, 60, ... 240 deg about the world's vertical: with
     # icp_motion turntable, fuse.json records one axis and the angles between them. The

@@ -88,3 +88,54 @@ def test_icp_held_to_the_turntable_undoes_its_errors():
     free, _ = refine_poses(clouds, bad, replace(icp, icp_motion="free", icp_rounds=3))
     assert (max(_at_objects(clouds, refined, truth, k) for k in (1, 2, 3))
             < max(_at_objects(clouds, free, truth, k) for k in (1, 2, 3)))
+
+
+def _rig_scene(noise_px, seed=0):
+    """Six captures of a fixed stereo rig (100 mm baseline, f 500 px) on a turntable about the
+    world's z axis, 400 points in a 200 mm cube at the axis; pinhole observations with
+    Gaussian noise. Returns the true left poses (sfm_from_rect), the rig, the points and the
+    observation rows of :func:`workflow.core.turntable.turntable_bundle`."""
+    rng = np.random.default_rng(seed)
+    first = world_from_cam(0.0, distance_mm=500.0, elevation_deg=30.0)
+    poses = [turn_about(AXIS, np.zeros(3), np.radians(a)) @ first for a in range(0, 360, 60)]
+    right_from_left = np.eye(4)
+    right_from_left[0, 3] = -100.0
+    X = rng.uniform(-100, 100, (400, 3)) + [0.0, 0.0, 20.0]
+    f, cx, cy = 500.0, 320.0, 240.0
+    rows = []
+    for k, T in enumerate(poses):
+        for side, C in ((0, np.linalg.inv(T)), (1, right_from_left @ np.linalg.inv(T))):
+            pc = X @ C[:3, :3].T + C[:3, 3]
+            uv = f * pc[:, :2] / pc[:, 2:] + [cx, cy] + rng.normal(0, noise_px, (len(X), 2))
+            seen = (uv[:, 0] > 0) & (uv[:, 0] < 640) & (uv[:, 1] > 0) & (uv[:, 1] < 480)
+            for i in np.flatnonzero(seen):
+                rows.append((k, side, i, uv[i, 0], uv[i, 1], f, f, cx, cy))
+    return poses, right_from_left, X, np.array(rows)
+
+
+def test_bundle_held_to_the_turntable_recovers_the_rig_poses():
+    # 0.3 px of noise; the start is off the model (each capture 0.3 deg and 2 mm off its true
+    # pose) and the points 1 mm off. The adjustment ends at the noise (RMS per image coordinate
+    # 1.15 -> 0.281 px measured; 0.25-0.35 allows for the noise's own spread over 4 800
+    # observations and the free points), the poses on one turntable, its angles within 0.05 deg
+    # of the 60 deg steps (measured 0.03) and within 0.2 mm of the truth at the points
+    # (measured 0.03-0.06 mm; the start is 0.8-3.8 mm off there)
+    from workflow.core.turntable import turntable_bundle
+
+    poses, rig, X, obs = _rig_scene(0.3)
+    rng = np.random.default_rng(1)
+    start = [poses[0]]
+    for T in poses[1:]:
+        D = turn_about(rng.normal(size=3) / np.sqrt(3), rng.normal(size=3), np.radians(0.3))
+        D[:3, 3] += rng.normal(0, 2.0 / np.sqrt(3), 3)
+        start.append(D @ T)
+    model, out, points, rms0, rms = turntable_bundle(start, rig, X + rng.normal(0, 1.0, X.shape),
+                                                     obs)
+    assert rms0 > 1.0 and 0.25 < rms < 0.35, (rms0, rms)
+    np.testing.assert_allclose(np.abs(model.axis), AXIS, atol=1e-3)   # 0.06 deg
+    steps = (np.diff(np.degrees(model.angles)) + 180.0) % 360.0 - 180.0
+    np.testing.assert_allclose(steps, 60.0, atol=0.05)
+    for k in range(1, 6):
+        moved = transform(X, out[k] @ np.linalg.inv(poses[k])) - X
+        assert np.sqrt((moved ** 2).sum(axis=1).mean()) < 0.2, k
+    np.testing.assert_array_equal(out[0], start[0])                   # the reference stays
