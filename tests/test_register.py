@@ -322,14 +322,17 @@ def test_fuse_stage_holds_an_orbit_to_one_turntable(registered):
         cloud = points_from_disparity(pair.disparity, geom, left_bgr=pair.left)
         write_ply(tmp / "triangulate" / name / "points.ply", cloud.points_mm.astype(np.float32),
                   None, cloud_vertex_attributes(cloud), ply_comments("rectified", name))
-    params = dict(voxel_mm=1.5, trunc_mm=4.5, roi_radius_mm=160.0, icp_voxel_mm=3.0,
-                  icp_rounds=10, icp_tolerance_mm=0.001, icp_motion="turntable")
-    run = tmp / "turntable"
-    run.mkdir()
-    ctx = stage_context(fuse, run, list(pairs), {
-        "register": tmp / "register", "triangulate": tmp / "triangulate",
-        "match": tmp / "match", "rectify": tmp / "rectify"}, **params)
-    fuse.SPEC.run(ctx)
+    def fused(folder, registration):
+        folder.mkdir()
+        ctx = stage_context(fuse, folder, list(pairs), {
+            "register": registration, "triangulate": tmp / "triangulate",
+            "match": tmp / "match", "rectify": tmp / "rectify"},
+            voxel_mm=1.5, trunc_mm=4.5, roi_radius_mm=160.0, icp_voxel_mm=3.0, icp_rounds=10,
+            icp_tolerance_mm=0.001, icp_motion="turntable")
+        fuse.SPEC.run(ctx)
+        return ctx
+
+    ctx = fused(tmp / "turntable", tmp / "register")
     model = json.loads((ctx.out / "fuse.json").read_text())["turntable"]
     assert not ctx.warnings
     steps = (np.diff(model["angles_deg"]) + 180.0) % 360.0 - 180.0   # angles in (-180, 180]
@@ -341,12 +344,7 @@ def test_fuse_stage_holds_an_orbit_to_one_turntable(registered):
     reg["captures"]["c2"]["common_from_rect"][2][3] += 40.0
     (tmp / "off").mkdir()
     (tmp / "off" / "registration.json").write_text(json.dumps(reg))
-    run = tmp / "off_circle"
-    run.mkdir()
-    ctx = stage_context(fuse, run, list(pairs), {
-        "register": tmp / "off", "triangulate": tmp / "triangulate",
-        "match": tmp / "match", "rectify": tmp / "rectify"}, **params)
-    fuse.SPEC.run(ctx)
+    ctx = fused(tmp / "off_circle", tmp / "off")
     assert "turntable" not in json.loads((ctx.out / "fuse.json").read_text())
     # (the free ICP then refuses c2's 40 mm correction too: a second warning)
     assert ctx.warnings[0].startswith("icp_motion: turntable not used (c2 lies"), ctx.warnings
