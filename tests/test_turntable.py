@@ -48,6 +48,9 @@ def test_misfit_names_the_capture_off_the_circle():
     assert why is not None and why.startswith("c lies") and "mm off the nearest turntable" in why
     # captures turned by 3 deg only: the axis is not defined well enough
     assert "turned by at most 3.0 deg" in turntable_misfit(_orbit([0, 2, 3]), np.zeros(3))
+    # a second ring (the rig 20 deg higher for two of the captures) is no one turntable's
+    rings = _orbit([0, 90, 180, 270]) + [world_from_cam(a, elevation_deg=60.0) for a in (45, 225)]
+    assert "mm off the nearest turntable" in turntable_misfit(rings, np.zeros(3))
 
 
 def _at_objects(clouds, poses, truth, k, radius_mm=80.0):
