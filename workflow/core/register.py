@@ -45,7 +45,8 @@ class RegisterOptions:
 
     max_features: int = param(8192, "most SIFT features per image", min=100)
     # COLMAP's own default (0.02 / 3). Lower gives more, weaker features. On the turntable 0.003,
-    # 0.004 and 0.005 each brought every box edge within 0.1 % (edge 2: -0.18 % at this value),
+    # 0.004 and 0.005 each brought every box edge within 0.1 % (edge 2: -0.18 % at this value,
+    # with the free poses; motion: turntable takes it to -0.06 %),
     # and 0.002 did not (-0.10 %): the edges move by about 0.1 % with the feature set, a spread
     # rather than a trend, and a value read off the project scored against its truth would be
     # fitted to it, so COLMAP's stays (docs/multiview.md "The SIFT threshold and the poses'
