@@ -258,7 +258,7 @@ def refine_poses(clouds: list[np.ndarray], poses: list[np.ndarray],
         new, fitness = solve(local, poses, max_distance_mm, fixed,
                              iterations=options.icp_rounds,
                              tolerance_mm=max(options.icp_tolerance_mm, 1e-3),
-                             robust=options.icp_robust)[:2]
+                             robust=options.icp_robust)
         for k, T in enumerate(new):
             if k == fixed:
                 continue

@@ -142,7 +142,7 @@ def turntable_joint(local: list, poses: list[np.ndarray], max_distance_mm: float
     capture (a numerical Jacobian, steps of 1e-6 rad and mm, exact to that order since the
     motion is smooth) and solves the reduced normal equations ``B^T H B``.
 
-    Returns the model's poses, the per-capture fitness of the last step and the model."""
+    Returns the model's poses and the per-capture fitness of the last step (as :func:`joint`)."""
     from .turntable import fit_turntable
 
     n = len(local)
@@ -151,8 +151,8 @@ def turntable_joint(local: list, poses: list[np.ndarray], max_distance_mm: float
     model = fit_turntable(poses, fixed)
     free = [k for k in range(n) if k != fixed]
     fitness = [1.0] * n
+    cur = model.poses(reference)
     for _ in range(iterations):
-        cur = model.poses(reference)
         H, g, centre, fitness, world = _normal_equations(pts, nrm, wts, cur, max_distance_mm,
                                                          free, robust)
         B = _turntable_basis(model, reference, free, centre)
@@ -164,9 +164,10 @@ def turntable_joint(local: list, poses: list[np.ndarray], max_distance_mm: float
         for k in free:
             D, c = new[k] @ np.linalg.inv(cur[k]), world[k].mean(axis=0)
             largest = max(largest, float(np.linalg.norm(D[:3, :3] @ c + D[:3, 3] - c)))
+        cur = new
         if largest < tolerance_mm:
             break
-    return model.poses(reference), fitness, model
+    return cur, fitness
 
 
 def _turntable_basis(model, reference: np.ndarray, free: list[int], centre: np.ndarray):
@@ -174,6 +175,8 @@ def _turntable_basis(model, reference: np.ndarray, free: list[int], centre: np.n
     parameters (rotation vector, translation about ``centre``) of each capture in ``free`` with
     respect to :meth:`~workflow.core.turntable.Turntable.moved`'s small parameters, by forward
     differences."""
+    from .turntable import rotation_sine_vector
+
     eps = 1e-6
     base = model.poses(reference)
     B = np.zeros((6 * len(free), 4 + len(free)))
@@ -183,9 +186,8 @@ def _turntable_basis(model, reference: np.ndarray, free: list[int], centre: np.n
         moved = model.moved(d, free).poses(reference)
         for c, k in enumerate(free):
             D = moved[k] @ np.linalg.inv(base[k])
-            R = D[:3, :3]                          # a rotation of ~eps: its vector to
-            w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2
-            # O(eps^3) (cv2.Rodrigues returns 0 under 1e-5 rad)
+            # a rotation of ~eps: its vector to O(eps^3) (cv2.Rodrigues returns 0 under 1e-5 rad)
+            w = rotation_sine_vector(D[:3, :3])
             t = D[:3, 3] + D[:3, :3] @ centre - centre
             B[6 * c:6 * c + 6, i] = np.r_[w, t] / eps
     return B

@@ -104,7 +104,7 @@ def fit_turntable(poses: list[np.ndarray], fixed: int = 0) -> Turntable:
             angles.append(0.0)
             continue
         R = next(it)[:3, :3]
-        s = axis @ np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2
+        s = axis @ rotation_sine_vector(R)
         c = (np.trace(R) - axis @ R @ axis) / 2
         angles.append(float(np.arctan2(s, c)))
     return Turntable(axis, point, np.array(angles))
@@ -120,6 +120,12 @@ def off_model(poses: list[np.ndarray], model: Turntable, reference: np.ndarray,
         angle = np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1, 1)))
         out.append((float(angle), float(np.linalg.norm(D[:3, :3] @ at + D[:3, 3] - at))))
     return out
+
+
+def rotation_sine_vector(R: np.ndarray) -> np.ndarray:
+    """``sin(angle) * axis`` of the rotation matrix ``R`` (half the vector of ``R - R^T``):
+    the rotation vector itself to third order for small rotations."""
+    return np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2
 
 
 def _rodrigues(w: np.ndarray) -> np.ndarray:
