@@ -75,7 +75,9 @@ class Turntable:
 def turn_about(axis: np.ndarray, point: np.ndarray, angle: float) -> np.ndarray:
     """The (4, 4) rigid motion turning by ``angle`` (radians) about the line through ``point``
     along the unit vector ``axis``."""
-    R = _rodrigues(np.asarray(axis, np.float64) * angle)
+    import cv2
+
+    R = cv2.Rodrigues((np.asarray(axis, np.float64) * angle).reshape(3, 1))[0]
     M = np.eye(4)
     M[:3, :3] = R
     M[:3, 3] = point - R @ point
@@ -126,16 +128,6 @@ def rotation_sine_vector(R: np.ndarray) -> np.ndarray:
     """``sin(angle) * axis`` of the rotation matrix ``R`` (half the vector of ``R - R^T``):
     the rotation vector itself to third order for small rotations."""
     return np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2
-
-
-def _rodrigues(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector ``w`` (radians)."""
-    theta = float(np.linalg.norm(w))
-    if theta < 1e-15:
-        return np.eye(3)
-    k = w / theta
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * (K @ K)
 
 
 def turntable_misfit(poses: list[np.ndarray], at: np.ndarray, names: list[str] | None = None,
