@@ -5,12 +5,15 @@ a fixed object) sees the object from poses ``common_from_rect_k = M(theta_k) com
 where ``M(theta)`` turns by ``theta`` about one fixed line (direction ``axis``, through ``point``)
 of the common frame. Instead of six free parameters per capture, the poses then have four for the
 line and one angle per capture. :func:`fit_turntable` finds that model nearest to a set of poses;
-:func:`workflow.core.fuse_icp.turntable_joint` refines it on the captures' points.
+:func:`turntable_bundle` refines it on the registration's image features (the register stage's
+``motion: turntable``), :func:`workflow.core.fuse_icp.turntable_joint` on the captures' points
+(the fuse stage's ``icp_motion: turntable``).
 
 Why it matters (docs/multiview.md, "The turntable model"): with free poses, ICP on a box and a
 sphere on a floor is almost blind to one half of the ring turning and moving outwards against the
 other (a ratio of about a million between its weakest and stiffest directions); the model has no
-such direction, since a capture cannot move off its circle.
+such direction, since a capture cannot move off its circle. One ring only: captures from a
+second height or tilt of the rig are no turntable's (:func:`turntable_misfit`).
 """
 
 from __future__ import annotations
